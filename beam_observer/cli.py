@@ -1,0 +1,258 @@
+"""
+Command line: ``beam-observer modes | simulate | decay``.
+
+Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
+``/**`` block, then an ``observer_node`` block if any); flags override it.
+Errors in the configuration print one line and exit with status 2.
+"""
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from beam_observer.model.analysis import (
+    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error,
+    sampled_error, simulate_observer)
+from beam_observer.model.checks import check_system
+from beam_observer.model.errors import ParameterError
+from beam_observer.settings import Settings, load_parameter_file
+
+DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                              'config', 'beam.yaml')
+
+
+def _default_config():
+    """``config/beam.yaml`` of a source checkout, else of the installed share dir."""
+    if os.path.exists(DEFAULT_CONFIG):
+        return DEFAULT_CONFIG
+    share = os.path.join(sys.prefix, 'share', 'beam_observer', 'config', 'beam.yaml')
+    return share if os.path.exists(share) else None
+
+
+def _settings(args, **overrides):
+    path = args.config or _default_config()
+    values = load_parameter_file(path) if path else {}
+    for name, value in overrides.items():
+        if value is not None:
+            values[name] = value
+    return Settings(values)
+
+
+class Progress:
+    """Progress lines on stderr for long runs (``label: 45%  3.2 s``)."""
+
+    def __init__(self, label, quiet=False):
+        self.label, self.quiet, self.start, self.last = label, quiet, time.monotonic(), -1
+
+    def __call__(self, fraction):
+        pct = int(100 * fraction)
+        if self.quiet or pct // 10 == self.last // 10 and pct != 100:
+            return
+        self.last = pct
+        print(f'{self.label}: {pct:3d}%  {time.monotonic() - self.start:6.1f} s',
+              file=sys.stderr, flush=True)
+
+
+# -- modes -----------------------------------------------------------------
+def cmd_modes(args):
+    """Print omega_j, B1, C1 and the check report."""
+    st = _settings(args, modes=args.modes)
+    system = st.system()
+    report = check_system(system, st.gains, 1.0 / st['observer.rate'])
+    if args.json:
+        json.dump({'omega': system.omega.tolist(),
+                   'frequency_hz': (system.omega / (2 * np.pi)).tolist(),
+                   'B1': system.b1.tolist(), 'C1': system.c1.tolist(),
+                   'output_model': system.output_model,
+                   'outputs': list(system.output_names), 'inputs': list(system.input_names),
+                   'checks': report.as_dicts()}, sys.stdout, indent=1)
+        print()
+        return 0
+    print(f'{system.n_modes} modes, output_model = {system.output_model}')
+    print(f'{"j":>4} {"omega (rad/s)":>16} {"f (Hz)":>12}   '
+          + ' '.join(f'{n:>13}' for n in system.input_names) + '   '
+          + ' '.join(f'{n:>17}' for n in system.output_names))
+    for j in range(system.n_modes):
+        print(f'{j + 1:4d} {system.omega[j]:16.8g} {system.omega[j] / (2 * np.pi):12.6g}   '
+              + ' '.join(f'{v:13.5g}' for v in system.b1[j]) + '   '
+              + ' '.join(f'{v:17.5g}' for v in system.c1[:, j]))
+    print('B1 columns: body_force per N (kg^-1/2), piezo per N m (kg^-1/2 m^-1); '
+          'C1 rows per unit xi_j, see README "Conventions and units".')
+    print(report.format())
+    return 0
+
+
+# -- simulate --------------------------------------------------------------
+def _run(system, st, gamma, method, dt, n_steps, progress):
+    e0 = paper_initial_error(system)
+    gains = [gamma] * system.n_outputs
+    if method == 'exact':
+        e = exact_error(system, gains, e0, dt, n_steps, progress)
+    elif method == 'sampled':
+        e = sampled_error(system, gains, dt, e0, n_steps, progress)
+    else:
+        # zoh's error depends on the plant's motion: plant at e0, observer at 0,
+        # driven by plant.input.* from the configuration.
+        _, norm = simulate_observer(system, gains, dt, n_steps, 'zoh', plant_state=e0,
+                                    signals=[st.input_signal()], progress=progress)
+        return norm, None
+    return np.sum(e ** 2, axis=1), e
+
+
+def cmd_simulate(args):
+    """Run the paper's experiment: ||e_N(t)||^2 for each gain."""
+    st = _settings(args, modes=args.modes)
+    if args.dt <= 0 or args.t_end <= 0:
+        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    system = st.system()
+    n_steps = int(round(args.t_end / args.dt))
+    t = np.arange(n_steps + 1) * args.dt
+    results = {}
+    for g in args.gains:
+        norm, e = _run(system, st, g, args.method, args.dt, n_steps,
+                       Progress(f'N={system.n_modes} gamma={g:g} {args.method}', args.quiet))
+        results[g] = (norm, e)
+        print(f'gamma = {g:g}: ||e(0)||^2 = {norm[0]:.6e}, ||e({t[-1]:g} s)||^2 = {norm[-1]:.6e}'
+              f' (ratio {norm[-1] / norm[0]:.3e})')
+    if args.csv:
+        with open(args.csv, 'w', newline='') as fh:
+            w = csv.writer(fh)
+            w.writerow(['gamma', 't', 'e_norm_sq'])
+            for g, (norm, _) in results.items():
+                for tk, nk in zip(t, norm):
+                    w.writerow([f'{g:g}', f'{tk:.9g}', f'{nk:.17g}'])
+        print(f'wrote {args.csv}')
+    if args.plot:
+        plot_simulation(args.plot, t, results, system, args.method)
+        print(f'wrote {args.plot}')
+    return 0
+
+
+def plot_simulation(path, t, results, system, method):
+    """Log-scale ``||e||^2`` per gain; with N = 6 also Delta_1..Delta_6 (Fig. 1)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    with_modes = system.n_modes == 6 and any(e is not None for _, e in results.values())
+    fig, axes = plt.subplots(2 if with_modes else 1, 1, figsize=(8, 7 if with_modes else 4.2),
+                             squeeze=False)
+    ax = axes[0, 0]
+    stride = max(1, t.size // 4000)
+    for g, (norm, _) in results.items():
+        ax.semilogy(t[::stride], norm[::stride], label=f'gamma = {g:g}')
+    ax.set_xlabel('t (s)')
+    ax.set_ylabel('||e_N(t)||^2')
+    ax.set_title(f'Observation error, N = {system.n_modes}, {method}, '
+                 f'output model {system.output_model}')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend()
+    if with_modes:
+        g, (_, e) = next((g, r) for g, r in results.items() if r[1] is not None)
+        ax = axes[1, 0]
+        for j in range(6):
+            ax.plot(t[::stride], e[::stride, j], label=f'Delta_{j + 1}')
+        ax.set_xlabel('t (s)')
+        ax.set_ylabel('Delta_j(t)')
+        ax.set_title(f'First six modal errors, gamma = {g:g} (Fig. 1 of the paper)')
+        ax.grid(True, alpha=0.3)
+        ax.legend(ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# -- decay -----------------------------------------------------------------
+def cmd_decay(args):
+    """Decay rate of ||e|| for every (N, gamma)."""
+    st = _settings(args)
+    if args.method == 'sampled' and not args.dt > 0:
+        raise ParameterError('--dt', args.dt, 'a step > 0 s')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    full = st.system(max(args.modes))
+    rows = []
+    for n in args.modes:
+        system = full.truncated(n)
+        for g in args.gains:
+            gains = [g] * system.n_outputs
+            d = (decay_rate_continuous(system, gains) if args.method == 'exact'
+                 else decay_rate_sampled(system, gains, args.dt))
+            rows.append({'modes': n, 'gamma': g, 'method': args.method,
+                         'dt': args.dt if args.method == 'sampled' else None,
+                         'rate': d.rate, 'rate_e_norm_sq': 2 * d.rate,
+                         'slowest_mode': d.slowest_mode,
+                         'eigenvalue': [d.eigenvalue.real, d.eigenvalue.imag]})
+    if args.json:
+        json.dump(rows, sys.stdout, indent=1)
+        print()
+        return 0
+    label = 'exact (continuous)' if args.method == 'exact' else f'sampled, h = {args.dt:g} s'
+    print(f'Decay rate sigma of ||e|| (||e||^2 ~ exp(-2 sigma t)), {label}')
+    print(f'{"N":>4} {"gamma":>7} {"sigma (1/s)":>13} {"slowest mode":>13} {"eigenvalue":>28}')
+    for r in rows:
+        ev = complex(*r['eigenvalue'])
+        print(f'{r["modes"]:4d} {r["gamma"]:7g} {r["rate"]:13.6g} {r["slowest_mode"]:13d} '
+              f'{ev.real:13.6g}{ev.imag:+13.6g}j')
+    return 0
+
+
+def build_parser():
+    """Build the argparse parser (exposed for documentation and tests)."""
+    parser = argparse.ArgumentParser(prog='beam-observer', description=__doc__.split('\n')[0])
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    def common(p):
+        p.add_argument('--config', help='ROS 2 parameter file (default: config/beam.yaml)')
+        p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+
+    p = sub.add_parser('modes', help='frequencies, B1, C1 and the assumption checks')
+    common(p)
+    p.add_argument('--modes', type=int, help='N (default: from the config)')
+    p.add_argument('--json', action='store_true', help='machine-readable output')
+    p.set_defaults(func=cmd_modes)
+
+    p = sub.add_parser('simulate', help="the paper's experiment: ||e_N(t)||^2")
+    common(p)
+    p.add_argument('--modes', type=int, required=True, help='N')
+    p.add_argument('--gains', type=float, nargs='+', required=True,
+                   help='one run per value; each applies to every output')
+    p.add_argument('--t-end', type=float, required=True, help='s')
+    p.add_argument('--method', choices=('exact', 'sampled', 'zoh'), default='exact')
+    p.add_argument('--dt', type=float, default=1e-3, help='output grid / sample step (s)')
+    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form)')
+    p.add_argument('--plot', help='write a PNG')
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('decay', help='decay rate of ||e|| for every (N, gamma)')
+    common(p)
+    p.add_argument('--modes', type=int, nargs='+', required=True, help='N values')
+    p.add_argument('--gains', type=float, nargs='+', required=True, help='gamma values')
+    p.add_argument('--method', choices=('exact', 'sampled'), default='exact')
+    p.add_argument('--dt', type=float, default=1e-3, help='sample step for sampled (s)')
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_decay)
+    return parser
+
+
+def main(argv=None):
+    """Entry point of ``beam-observer`` and ``python -m beam_observer``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ParameterError as err:
+        print(f'beam-observer: error: {err}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Mathematical core of beam_observer: numpy and scipy only, never ROS."""

@@ -1,0 +1,31 @@
+# beam_observer parameters: one file for every node and for the CLI.
+# Units: SI (m, kg, N, s, Hz).  See README.md, "Parameters", for every name.
+# The mechanical values are illustrative (the paper does not print them):
+# an aluminium strip 50 mm x 5 mm carrying a 0.5 kg body on a spring.
+/**:
+  ros__parameters:
+    beam:
+      length: 1.875              # l, m
+      body_position: 1.378       # l0, m
+      linear_density: 0.675      # rho, kg/m
+      bending_stiffness: 36.46   # EI, N m^2
+      body_mass: 0.5             # m, kg
+      spring_stiffness: 100.0    # kappa, N/m
+      sensor_positions: [0.075, 0.716, 1.128, 1.555]   # l_1..l_4, m
+      patch_starts: [0.20, 1.60] # a_p, m
+      patch_ends: [0.35, 1.75]   # e_p, m
+    modes: 16                    # N
+    output_model: paper          # paper | physical
+    observer:
+      method: sampled            # sampled | zoh
+      rate: 1000.0               # Hz
+      gains: [6.0, 6.0, 6.0, 6.0, 6.0]   # gamma_s, one per output
+    plant:
+      rate: 1000.0               # Hz
+      publish_clock: false
+      real_time_factor: 1.0
+      input:
+        kind: sine               # zero | step | sine | chirp
+        channel: 0               # 0 = body force (N); p = piezo patch p (N m)
+        amplitude: 1.0
+        frequency: 2.0           # Hz

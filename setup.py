@@ -1,0 +1,40 @@
+from glob import glob
+import os
+
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'beam_observer'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages',
+            ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'config'),
+            glob(os.path.join('config', '*.yaml'))),
+        (os.path.join('share', package_name, 'launch'),
+            glob(os.path.join('launch', '*.launch.py'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='beam_observer developers',
+    maintainer_email='maintainers@beam-observer.org',
+    description=(
+        'Real-time modal state estimation of a vibrating flexible beam '
+        'carrying a rigid body on a spring (Zuyev-Kalosha observer).'
+    ),
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'plant_node = beam_observer.plant_node:main',
+            'observer_node = beam_observer.observer_node:main',
+            'monitor_node = beam_observer.monitor_node:main',
+            'beam-observer = beam_observer.cli:main',
+        ],
+    },
+)
