@@ -239,7 +239,7 @@ def test_extreme_bodies_do_not_break_the_bracketing(m, kappa, frac):
 
 
 def test_body_resonance_equal_to_a_bare_frequency():
-    """Body resonance kappa / m = bare omega_3^2: the poles merge and the bare mode stays an eigenmode."""
+    """Body resonance kappa / m = bare omega_3^2: poles merge, the bare mode stays a mode."""
     bare3 = (3 * np.pi / DEFAULT.length) ** 2 * np.sqrt(
         DEFAULT.bending_stiffness / DEFAULT.linear_density)
     p = BeamParameters(body_mass=0.5, spring_stiffness=0.5 * bare3 ** 2)
