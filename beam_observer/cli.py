@@ -13,14 +13,13 @@ import os
 import sys
 import time
 
-import numpy as np
-
 from beam_observer.model.analysis import (
-    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error,
-    sampled_error, simulate_observer)
+    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error, sampled_error,
+    simulate_observer)
 from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
-from beam_observer.settings import Settings, load_parameter_file
+from beam_observer.settings import load_parameter_file, Settings
+import numpy as np
 
 DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                               'config', 'beam.yaml')
@@ -83,7 +82,7 @@ def cmd_modes(args):
               + ' '.join(f'{v:17.5g}' for v in system.c1[:, j]))
     print('B1 columns: body_force per N (kg^-1/2), piezo per N m (kg^-1/2 m^-1); '
           'C1 rows per unit xi_j, see README "Conventions and units".')
-    print(report.format())
+    print(report.to_text())
     return 0
 
 

@@ -11,15 +11,14 @@ parameters (see `beam_observer.params`), the CLI reads the file directly.
 
 from dataclasses import dataclass
 
-import numpy as np
-import yaml
-
 from beam_observer.model.beam import BeamParameters
-from beam_observer.model.checks import ERROR, check_system
+from beam_observer.model.checks import check_system, ERROR
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system, validate_gains
 from beam_observer.model.observer import METHODS
-from beam_observer.model.plant import SIGNAL_KINDS, InputSignal
+from beam_observer.model.plant import InputSignal, SIGNAL_KINDS
+import numpy as np
+import yaml
 
 FLOATS = 'float[]'
 

@@ -1,4 +1,4 @@
-# Copyright 2025 beam_observer developers
+# Copyright 2026 beam_observer developers
 #
 # Licensed under the Apache License, Version 2.0 (the "License");
 # you may not use this file except in compliance with the License.

@@ -6,12 +6,11 @@ import os
 import subprocess
 import sys
 
+from beam_observer.cli import main
+from beam_observer.settings import load_parameter_file, SCHEMA, Settings
 import numpy as np
 import pytest
 import yaml
-
-from beam_observer.cli import main
-from beam_observer.settings import SCHEMA, Settings, load_parameter_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')

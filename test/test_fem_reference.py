@@ -23,20 +23,20 @@ Closed forms used (derivations sketched here):
   ``1 / omega_1**2 <= rho l**4 / (90 EI) + m / k``, with ``k = kappa + 3 EI l / (a b)**2``.
 """
 
+from fem_reference import fem_frequencies, fem_mode_shapes
 import numpy as np
 import pytest
 import scipy.integrate
 import scipy.optimize
 
-from fem_reference import fem_frequencies, fem_mode_shapes
-
-BEAM = dict(length=1.875, body_position=1.378, linear_density=0.675, bending_stiffness=36.46)
+BEAM = {'length': 1.875, 'body_position': 1.378, 'linear_density': 0.675,
+        'bending_stiffness': 36.46}
 CASES = [
     dict(BEAM, body_mass=0.5, spring_stiffness=100.0),
     dict(BEAM, body_mass=3.0, spring_stiffness=0.0),
     dict(BEAM, body_mass=0.0, spring_stiffness=5.0e3),
-    dict(length=2.0, body_position=0.3, linear_density=1.3, bending_stiffness=10.0,
-         body_mass=0.7, spring_stiffness=40.0),
+    {'length': 2.0, 'body_position': 0.3, 'linear_density': 1.3, 'bending_stiffness': 10.0,
+     'body_mass': 0.7, 'spring_stiffness': 40.0},
 ]
 
 

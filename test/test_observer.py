@@ -1,19 +1,18 @@
 """Observer: Theorem 1 (Lyapunov), first-order consistency, convergence, the zoh floor."""
 
-import numpy as np
-import pytest
-from hypothesis import given, settings, strategies as st
-from scipy.integrate import solve_ivp
-
 from beam_observer.model.analysis import (
-    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error,
-    sampled_error, sampled_error_map, simulate_observer)
+    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error, sampled_error,
+    sampled_error_map, simulate_observer)
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.checks import sampling_check
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import Observer, zoh_matrices
-from beam_observer.model.plant import InputSignal, ModalPlant, input_vector
+from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
 
 DEFAULT = BeamParameters()
 SINE = [InputSignal('sine', channel=0, amplitude=1.0, frequency=2.0)]

@@ -1,16 +1,15 @@
 """Spectral problem: limits, finite-element cross-check, roots, orthogonality."""
 
-import numpy as np
-import pytest
-from hypothesis import given, settings, strategies as st
-from scipy.optimize import brentq
-
 from beam_observer.model.beam import (
     BeamParameters, frequency_function, quadrature_nodes, solve_spectrum, wavenumbers)
 from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.modal import ModalSystem, build_system
+from beam_observer.model.modal import build_system, ModalSystem
 from fem_reference import fem_frequencies, fem_mode_shapes
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from scipy.optimize import brentq
 
 DEFAULT = BeamParameters()
 HALF = 1.875 / 2

@@ -16,12 +16,11 @@ Decay rates are those of ``||e||`` (``||e||^2`` decays twice as fast):
 
 from dataclasses import dataclass
 
+from beam_observer.model.modal import validate_gains
+from beam_observer.model.observer import injection_matrix, Observer
+from beam_observer.model.plant import input_vector, ModalPlant
 import numpy as np
 from scipy.linalg import expm
-
-from beam_observer.model.modal import validate_gains
-from beam_observer.model.observer import Observer, injection_matrix
-from beam_observer.model.plant import ModalPlant, input_vector
 
 
 def paper_initial_error(system):

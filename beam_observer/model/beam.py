@@ -40,10 +40,9 @@ from dataclasses import dataclass, field
 import functools
 from functools import cached_property
 
+from beam_observer.model.errors import ParameterError
 import numpy as np
 from scipy.optimize import brentq
-
-from beam_observer.model.errors import ParameterError
 
 # |sin(n pi l0 / l)| below this: the bare mode n has a node at the body and is
 # an exact eigenfunction of the loaded beam (it never feels m or kappa).

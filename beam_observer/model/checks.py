@@ -14,10 +14,9 @@ Checks of the paper's assumptions and of the sampling, as a report object.
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import validate_gains
+import numpy as np
 
 # A coefficient |c_sj| below this fraction of its scale counts as zero.
 INVISIBLE = 1e-8
@@ -69,7 +68,7 @@ class CheckReport:
         """JSON-friendly list."""
         return [c.as_dict() for c in self.checks]
 
-    def format(self):
+    def to_text(self):
         """Multi-line human-readable block, one line per check."""
         width = max(len(c.name) for c in self.checks) if self.checks else 0
         return '\n'.join(f'[{c.level.upper():5s}] {c.name:{width}s}  {c.message}'

@@ -25,9 +25,8 @@ Outputs, two models (``output_model``):
     t)`` the curvature at sensor ``s - 1`` in 1/m: what real sensors deliver.
 """
 
-import numpy as np
-
 from beam_observer.model.errors import ParameterError
+import numpy as np
 
 OUTPUT_MODELS = ('paper', 'physical')
 

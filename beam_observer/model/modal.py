@@ -13,11 +13,10 @@ Everything is kept structured (a vector ``omega`` and the small matrices
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from beam_observer.model.beam import solve_spectrum
 from beam_observer.model.coefficients import input_matrix, input_names, output_matrix, output_names
 from beam_observer.model.errors import ParameterError
+import numpy as np
 
 
 @dataclass(frozen=True)

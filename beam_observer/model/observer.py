@@ -27,12 +27,11 @@ Two discretisations, both exact between samples (``method``):
     ``h``.  Cost O(N^2) per step.
 """
 
-import numpy as np
-from scipy.linalg import expm
-
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import ModalFlow
 from beam_observer.model.modal import validate_gains
+import numpy as np
+from scipy.linalg import expm
 
 METHODS = ('sampled', 'zoh')
 

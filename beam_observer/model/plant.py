@@ -9,10 +9,9 @@ the start of each step.
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import ModalFlow
+import numpy as np
 
 SIGNAL_KINDS = ('zero', 'step', 'sine', 'chirp')
 

@@ -1,0 +1,92 @@
+"""
+Conversions between ROS messages and numpy arrays, with validation.
+
+Samples travel as ``sensor_msgs/JointState``: outputs ``y`` in ``position``
+(names ``body_displacement``, ``curvature_1``, ...), inputs ``u`` in
+``effort`` (names ``body_force``, ``piezo_1``, ...), modal states ``xi`` in
+``position`` and ``eta`` in ``velocity`` (names ``mode_1``, ...).  Time
+stamps are handled as integer nanoseconds so that ordering and duplicate
+detection are exact.
+"""
+
+from array import array
+
+from builtin_interfaces.msg import Time
+import numpy as np
+from sensor_msgs.msg import JointState
+
+
+class SampleError(ValueError):
+    """A message that cannot be used, with a short machine-readable ``reason``."""
+
+    def __init__(self, reason, detail):
+        self.reason = reason
+        super().__init__(f'{reason}: {detail}')
+
+
+def stamp_to_ns(stamp):
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns):
+    """Integer nanoseconds to ``builtin_interfaces/Time``."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def to_array(values):
+    """Convert a float vector to ``array('d')``, the fast form for rosidl ``float64[]``."""
+    out = array('d')
+    out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
+    return out
+
+
+def read_vector(msg, field, names):
+    """
+    Extract and validate one float vector from a JointState.
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.JointState
+        The message.
+    field : {'position', 'velocity', 'effort'}
+        Which array to read.
+    names : list of str
+        The names the message must carry, in this order.
+
+    Returns
+    -------
+    ndarray
+        A copy of the values.
+
+    Raises
+    ------
+    SampleError
+        ``wrong_names``, ``wrong_length`` or ``non_finite``.
+
+    """
+    if list(msg.name) != names:
+        raise SampleError('wrong_names', f'expected {names}, got {list(msg.name)[:8]}')
+    raw = getattr(msg, field)
+    if len(raw) != len(names):
+        raise SampleError('wrong_length', f'{field} has {len(raw)} values, expected {len(names)}')
+    values = np.array(raw, dtype=float)
+    if not np.all(np.isfinite(values)):
+        raise SampleError('non_finite', f'{field} contains NaN or Inf')
+    return values
+
+
+def joint_state(stamp_ns, names, position=None, velocity=None, effort=None, frame_id=''):
+    """Build a JointState with the given stamp (ns), names and arrays."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    if position is not None:
+        msg.position = to_array(position)
+    if velocity is not None:
+        msg.velocity = to_array(velocity)
+    if effort is not None:
+        msg.effort = to_array(effort)
+    return msg
