@@ -187,7 +187,7 @@ def test_jump_condition_and_boundary_conditions_hold():
 beams = st.builds(
     lambda length, frac, rho, ei, m, kappa: BeamParameters(
         length=length, body_position=frac * length, linear_density=rho, bending_stiffness=ei,
-        body_mass=m, spring_stiffness=kappa, sensor_positions=(0.2 * length, 0.55 * length),
+        body_mass=m, spring_stiffness=kappa, sensor_positions=(),
         patch_starts=(), patch_ends=()),
     st.floats(0.5, 3.0), st.floats(0.05, 0.95), st.floats(0.1, 5.0), st.floats(1.0, 1e3),
     st.one_of(st.just(0.0), st.floats(1e-3, 50.0)),
