@@ -38,7 +38,7 @@ def _random_system(case, output_model='paper'):
     l, frac, rho, ei, m, kappa, n, _ = case
     p = BeamParameters(length=l, body_position=frac * l, linear_density=rho,
                        bending_stiffness=ei, body_mass=m, spring_stiffness=kappa,
-                       sensor_positions=(0.13 * l, 0.61 * l if frac < 0.5 else 0.41 * l),
+                       sensor_positions=(0.05 * l, 0.61 * l if frac < 0.5 else 0.41 * l),
                        patch_starts=(), patch_ends=())
     return build_system(p, n, output_model)
 
