@@ -57,6 +57,8 @@ SCHEMA = (
           'gains gamma_s > 0, one per output'),
     Param('observer.predict_to_current_time', False, bool,
           'publish the estimate predicted to the current time instead of the last sample time'),
+    Param('observer.reorder_window', 0.002, float,
+          'samples wait this long before they are folded in, so late ones keep their order (s)'),
     Param('observer.max_future', 0.5, float,
           'reject samples stamped more than this far ahead of the clock (s)'),
     Param('observer.sensor_timeout', 0.1, float, 'no sample for this long: stale (s)'),
@@ -82,6 +84,9 @@ SCHEMA = (
           ('sensor_data', 'reliable')),
     Param('qos.depth', 50, int, 'history depth of sample topics'),
     Param('monitor.log_period', 1.0, float, 'seconds between ||e||^2 log lines'),
+    Param('marker.rate', 20.0, float, 'deflection marker publish rate (Hz, 0 = off)'),
+    Param('marker.points', 64, int, 'points along the beam in the deflection marker'),
+    Param('diagnostics.period', 1.0, float, 'seconds between /diagnostics messages (wall time)'),
 )
 BY_NAME = {p.name: p for p in SCHEMA}
 
@@ -211,9 +216,17 @@ class Settings:
         for name in ('observer.rate', 'plant.rate', 'plant.real_time_factor'):
             if not (np.isfinite(v[name]) and v[name] > 0):
                 raise ParameterError(name, v[name], 'a finite number > 0')
-        for name in ('observer.max_future', 'observer.sensor_timeout', 'monitor.log_period'):
+        for name in ('observer.max_future', 'observer.sensor_timeout', 'monitor.log_period',
+                     'diagnostics.period'):
             if not (np.isfinite(v[name]) and v[name] > 0):
                 raise ParameterError(name, v[name], 'a finite number of seconds > 0')
+        if not (np.isfinite(v['observer.reorder_window']) and v['observer.reorder_window'] >= 0):
+            raise ParameterError('observer.reorder_window', v['observer.reorder_window'],
+                                 'a finite number of seconds >= 0')
+        if not (np.isfinite(v['marker.rate']) and v['marker.rate'] >= 0):
+            raise ParameterError('marker.rate', v['marker.rate'], 'a finite rate >= 0 Hz')
+        if v['marker.points'] < 2:
+            raise ParameterError('marker.points', v['marker.points'], 'an integer >= 2')
         if v['qos.depth'] < 1:
             raise ParameterError('qos.depth', v['qos.depth'], 'an integer >= 1')
         validate_gains(v['observer.gains'], self.n_outputs)

@@ -12,3 +12,5 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 settings.register_profile('default', deadline=None, print_blob=True)
 settings.load_profile('default')
+
+pytest_plugins = ['beam_observer.testing']

@@ -1,0 +1,258 @@
+"""
+``observer_node``: the Luenberger observer as a ROS 2 node.
+
+Subscribes ``outputs`` and ``inputs`` (sensor_msgs/JointState), folds the
+samples into the model observer in stamp order at ``observer.rate``, and
+publishes ``estimate`` (xibar in ``position``, etabar in ``velocity``),
+``innovation`` (``y - C1 xibar`` before each correction), ``deflection``
+(visualization_msgs/Marker) and ``/diagnostics``.  All mathematics is in
+`beam_observer.model`; stamp handling in `beam_observer.estimator`.
+
+``estimate`` carries its status in ``header.frame_id``: ``corrected`` (the
+estimate at the stamp of the last sample folded in), ``predicted`` (with
+``observer.predict_to_current_time``: propagated to the current time),
+``open_loop`` (stale sensors: open-loop prediction at the current time) or
+``held`` (stale sensors with ``observer.stale_behavior: hold``).
+"""
+
+import time
+
+from beam_observer import diagnostics
+from beam_observer.estimator import NS, SampleRejected, StreamingEstimator
+from beam_observer.markers import DeflectionMarker
+from beam_observer.messages import joint_state, read_vector, SampleError, stamp_to_ns
+from beam_observer.model.observer import Observer
+from beam_observer.params import (
+    declare_settings, result_qos, sample_qos, set_parameters_callback)
+from beam_observer.runner import run
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker
+
+MUTABLE = {'observer.gains', 'observer.method', 'observer.predict_to_current_time',
+           'observer.max_future', 'observer.sensor_timeout', 'observer.stale_behavior',
+           'observer.reorder_window', 'diagnostics.period', 'marker.rate',
+           'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma'}
+# Changing these builds a new model observer (the state carries over).
+REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
+
+
+def make_observer(system, settings, initial_state=None):
+    """Build the model observer that ``observer.method`` names."""
+    method = settings['observer.method']
+    dt = 1.0 / settings['observer.rate']
+    if method == 'kalman':
+        from beam_observer.model.kalman import KalmanObserver
+        return KalmanObserver(system, dt, settings['observer.kalman.measurement_sigma'],
+                              settings['observer.kalman.process_sigma'], initial_state)
+    return Observer(system, settings.gains, dt, method, initial_state)
+
+
+class ObserverNode(Node):
+    """The observer node (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('observer_node', **kwargs)
+        self.settings = declare_settings(self)
+        st = self.settings
+        self.system, report = st.checked_system(dt=1.0 / st['observer.rate'])
+        self.get_logger().info(
+            f'{self.system.n_modes} modes, outputs {list(self.system.output_names)}, '
+            f'method {st["observer.method"]}, {st["observer.rate"]:g} Hz, gains '
+            f'{st.gains.tolist()}; checks:\n' + report.to_text())
+        self.report = report
+        self.estimator = StreamingEstimator(make_observer(self.system, st),
+                                            st['observer.reorder_window'],
+                                            st['observer.max_future'])
+        self.output_names = list(self.system.output_names)
+        self.input_names = list(self.system.input_names)
+        self.mode_names = list(self.system.mode_names)
+        self.rejected = {}
+        self.last_reject_reason = ''
+        self.reset_count = 0
+        self._last_now_ns = None
+        self._last_log_wall = {}
+        self.rate = diagnostics.RateMeter()
+        self.stale_since = None
+        self._last_arrival_wall = None
+
+        qos = sample_qos(st)
+        self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
+        self.create_subscription(JointState, 'inputs', self.on_inputs, qos)
+        self.pub_estimate = self.create_publisher(JointState, 'estimate', result_qos(st))
+        self.pub_innovation = self.create_publisher(JointState, 'innovation', result_qos(st))
+        self.pub_marker = self.create_publisher(Marker, 'deflection', 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
+                                       (0.9, 0.4, 0.1, 1.0))
+        self._next_marker_ns = 0
+        self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
+        self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        set_parameters_callback(self, lambda: self.settings, self.apply_settings, MUTABLE)
+
+    # -- parameters ----------------------------------------------------------
+    def apply_settings(self, new):
+        """Apply validated run-time changes atomically (build first, then swap)."""
+        old = self.settings
+        observer = self.estimator.observer
+        if any(new.values.get(k) != old.values.get(k) for k in REBUILD):
+            replacement = make_observer(self.system, new)
+            replacement.xi[:] = observer.xi
+            replacement.eta[:] = observer.eta
+            observer = replacement
+        elif list(new.gains) != list(old.gains):
+            observer.set_gains(new.gains)     # validates before changing anything
+        self.estimator.observer = observer
+        self.estimator.reorder_window_ns = int(round(new['observer.reorder_window'] * NS))
+        self.estimator.max_future_ns = int(round(new['observer.max_future'] * NS))
+        if new['diagnostics.period'] != old['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
+        self.settings = new
+        self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
+                               f'method {new["observer.method"]}')
+
+    # -- intake ----------------------------------------------------------------
+    def _reject(self, topic, reason, detail):
+        self.rejected[(topic, reason)] = self.rejected.get((topic, reason), 0) + 1
+        self.last_reject_reason = f'{topic}: {reason}: {detail}'
+        wall = time.monotonic()
+        if wall - self._last_log_wall.get((topic, reason), -10.0) > 5.0:   # throttle
+            self._last_log_wall[(topic, reason)] = wall
+            self.get_logger().warning(f'rejected a message on {topic}: {reason}: {detail}')
+
+    def on_outputs(self, msg):
+        """Validate and queue an output sample."""
+        try:
+            y = read_vector(msg, 'position', self.output_names)
+            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, self._now_ns())
+        except (SampleError, SampleRejected) as err:
+            self._reject('outputs', err.reason, str(err))
+            return
+        self._last_arrival_wall = time.monotonic()
+
+    def on_inputs(self, msg):
+        """Validate and queue an input sample (zero-order hold from its stamp)."""
+        try:
+            u = read_vector(msg, 'effort', self.input_names)
+            self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, self._now_ns())
+        except (SampleError, SampleRejected) as err:
+            self._reject('inputs', err.reason, str(err))
+
+    def _now_ns(self):
+        return self.get_clock().now().nanoseconds
+
+    # -- the fixed-rate update ---------------------------------------------------
+    def on_timer(self):
+        """Fold in due samples, publish the estimate and the innovation."""
+        now = self._now_ns()
+        if self._last_now_ns is not None and now < self._last_now_ns:
+            self._time_jumped_back(now)
+        self._last_now_ns = now
+        self.rate.tick()
+        done = self.estimator.advance(now)
+        est = self.estimator
+        st = self.settings
+        stale = self._stale(now)
+        if done:
+            stamp, innovation = done[-1]
+            self.pub_innovation.publish(joint_state(stamp, self.output_names, innovation))
+            if st['observer.predict_to_current_time']:
+                xi, eta = est.predict(now)
+                self._publish_estimate(now, xi, eta, 'predicted')
+            else:
+                obs = est.observer
+                self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'corrected')
+        elif stale and est.time_ns is not None:
+            if st['observer.stale_behavior'] == 'predict':
+                xi, eta = est.predict(now)
+                self._publish_estimate(now, xi, eta, 'open_loop')
+            else:
+                obs = est.observer
+                self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'held')
+
+    def _publish_estimate(self, stamp_ns, xi, eta, status):
+        self.pub_estimate.publish(joint_state(stamp_ns, self.mode_names, xi, eta,
+                                              frame_id=status))
+        rate = self.settings['marker.rate']
+        if rate > 0 and stamp_ns >= self._next_marker_ns:
+            self._next_marker_ns = stamp_ns + int(NS / rate)
+            self.pub_marker.publish(self.marker.fill(self.get_clock().now().to_msg(), xi))
+
+    def _stale(self, now):
+        timeout = self.settings['observer.sensor_timeout']
+        wall_gap = (time.monotonic() - self._last_arrival_wall
+                    if self._last_arrival_wall is not None else np.inf)
+        stale = self.estimator.stale(now, timeout) or wall_gap > max(timeout, 0.5)
+        if stale and self.stale_since is None:
+            self.stale_since = now
+            if self.estimator.time_ns is not None:
+                self.get_logger().warning(
+                    f'no output sample for more than {timeout:g} s: stale, publishing the '
+                    + self._stale_action())
+        elif not stale and self.stale_since is not None:
+            self.stale_since = None
+            self.get_logger().info('outputs flowing again')
+        return stale
+
+    def _stale_action(self):
+        if self.settings['observer.stale_behavior'] == 'predict':
+            return 'open-loop prediction'
+        return 'held estimate'
+
+    def _time_jumped_back(self, now):
+        self.reset_count += 1
+        self.get_logger().warning(
+            f'time jumped back from {self._last_now_ns / NS:.6f} s to {now / NS:.6f} s '
+            '(simulation restarted or bag looped): estimate reset to the initial guess')
+        self.estimator.reset()
+
+    # -- diagnostics ---------------------------------------------------------------
+    def publish_diagnostics(self):
+        """Publish rate, staleness, rejected messages and the check report."""
+        name = self.get_fully_qualified_name()
+        now = self._now_ns()
+        requested = self.settings['observer.rate']
+        rate, wall_rate = self.rate.take(now / NS)
+        est = self.estimator
+        statuses = []
+        level = diagnostics.OK
+        if np.isfinite(rate) and rate < 0.9 * requested:
+            level = diagnostics.WARN
+        statuses.append(diagnostics.status(
+            name, 'rate', level, f'{rate:.1f} Hz of {requested:g} Hz requested',
+            {'requested_hz': requested, 'achieved_hz': f'{rate:.3f}',
+             'achieved_wall_hz': f'{wall_rate:.3f}', 'samples_processed': est.processed,
+             'pending': est.pending, 'method': self.settings['observer.method']}))
+        stale = self._stale(now)
+        statuses.append(diagnostics.status(
+            name, 'inputs', diagnostics.WARN if stale else diagnostics.OK,
+            f'stale: no output samples, publishing the {self._stale_action()}'
+            if stale else 'outputs flowing',
+            {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}', 'resets': self.reset_count}))
+        total = sum(self.rejected.values())
+        values = {f'{t}.{r}': n for (t, r), n in sorted(self.rejected.items())}
+        values['duplicates_skipped'] = est.skipped_duplicates
+        statuses.append(diagnostics.status(
+            name, 'rejected', diagnostics.WARN if total else diagnostics.OK,
+            f'{total} messages rejected' + (f'; last: {self.last_reject_reason}' if total else ''),
+            values))
+        worst = max((c.level for c in self.report.checks), key=['ok', 'warn', 'error'].index)
+        statuses.append(diagnostics.status(
+            name, 'checks', {'ok': diagnostics.OK, 'warn': diagnostics.WARN}.get(
+                worst, diagnostics.ERROR),
+            '; '.join(f'{c.name}: {c.level}' for c in self.report.checks),
+            {c.name: c.message for c in self.report.checks}))
+        self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
+
+
+def main(args=None):
+    """Run ``observer_node`` (``ros2 run beam_observer observer_node``)."""
+    return run(ObserverNode, 'observer_node', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,127 @@
+"""Stamp-ordered streaming around the observer (no ROS: injected time)."""
+
+from beam_observer.estimator import NS, SampleRejected, StreamingEstimator
+from beam_observer.model.analysis import paper_initial_error
+from beam_observer.model.beam import BeamParameters
+from beam_observer.model.modal import build_system
+from beam_observer.model.observer import Observer
+from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+import numpy as np
+import pytest
+
+DT_NS = 1_000_000
+SINE = [InputSignal('sine', 0, 1.0, 3.0)]
+
+
+@pytest.fixture(scope='module')
+def system():
+    return build_system(BeamParameters(), 8)
+
+
+def _samples(system, n):
+    plant = ModalPlant(system, DT_NS / NS, paper_initial_error(system))
+    out = []
+    for k in range(n):
+        u = input_vector(SINE, system.n_inputs, plant.time)
+        out.append((k * DT_NS, plant.output(), u))
+        plant.step(u)
+    return out, plant
+
+
+def test_in_order_stream_equals_direct_steps(system):
+    """Streaming y_k, u_k at t_k gives exactly the Observer.step sequence."""
+    samples, _ = _samples(system, 200)
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.0)
+    direct = Observer(system, [6.0] * 5, 1e-3)
+    for stamp, y, u in samples:
+        est.add_input(stamp, u, stamp)
+        est.add_output(stamp, y, stamp)
+        est.advance(stamp)
+    for stamp, y, u in samples[:-1]:
+        direct.step(y, u)
+    direct.correct(samples[-1][1])
+    np.testing.assert_allclose(est.observer.state, direct.state, rtol=1e-12, atol=1e-15)
+    assert est.time_ns == samples[-1][0] and est.processed == 200
+
+
+def test_shuffled_late_samples_within_the_window_give_the_same_estimate(system):
+    """Blocks of 10 samples, shuffled and delivered up to 14 ms late, window 20 ms."""
+    samples, _ = _samples(system, 300)
+    ref = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.02)
+    for stamp, y, u in samples:
+        ref.add_input(stamp, u, stamp)
+        ref.add_output(stamp, y, stamp)
+        ref.advance(stamp)
+    ref.advance(samples[-1][0] + 10 ** 9)
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.02)
+    rng = np.random.default_rng(3)
+    for start in range(0, 300, 10):
+        block = samples[start:start + 10]
+        now = block[-1][0] + 5 * DT_NS
+        for i in rng.permutation(len(block)):
+            stamp, y, u = block[i]
+            est.add_output(stamp, y, now)
+            est.add_input(stamp, u, now)
+        est.advance(now)
+    est.advance(samples[-1][0] + 10 ** 9)
+    np.testing.assert_array_equal(est.observer.state, ref.observer.state)
+    assert est.processed == 300
+
+
+def test_too_late_old_duplicate_and_future_samples_are_refused(system):
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.0,
+                             max_future=0.1)
+    y = np.zeros(5)
+    est.add_output(5 * DT_NS, y, 5 * DT_NS)
+    est.advance(5 * DT_NS)
+    before = est.observer.state
+    with pytest.raises(SampleRejected) as err:
+        est.add_output(5 * DT_NS, y, 6 * DT_NS)
+    assert err.value.reason == 'duplicate'
+    with pytest.raises(SampleRejected) as err:
+        est.add_output(3 * DT_NS, y, 6 * DT_NS)
+    assert err.value.reason == 'old'
+    with pytest.raises(SampleRejected) as err:
+        est.add_output(200 * DT_NS, y, 6 * DT_NS)
+    assert err.value.reason == 'future'
+    np.testing.assert_array_equal(est.observer.state, before)
+    # within max_future: waits until due
+    est.add_output(50 * DT_NS, np.ones(5), 6 * DT_NS)
+    assert est.advance(7 * DT_NS) == [] and est.pending == 1
+    assert len(est.advance(50 * DT_NS)) == 1
+
+
+def test_queued_duplicates_are_skipped_and_counted(system):
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.01)
+    est.add_output(DT_NS, np.ones(5), DT_NS)
+    est.add_output(DT_NS, np.ones(5), DT_NS)
+    assert len(est.advance(10 ** 9)) == 1 and est.skipped_duplicates == 1
+
+
+def test_gaps_are_propagated_exactly(system):
+    """20 % of samples dropped: the estimate still converges (exact flow over gaps)."""
+    samples, plant = _samples(system, 8000)
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3))
+    rng = np.random.default_rng(0)
+    for stamp, y, u in samples:
+        est.add_input(stamp, u, stamp)
+        if rng.random() > 0.2:
+            est.add_output(stamp, y, stamp)
+        est.advance(stamp)
+    # compare with the true state at the estimate time
+    truth = ModalPlant(system, DT_NS / NS, paper_initial_error(system))
+    for k in range(est.time_ns // DT_NS):
+        truth.step(input_vector(SINE, system.n_inputs, truth.time))
+    e = np.sum((truth.state - est.observer.state) ** 2)
+    assert e < 1e-9 * np.sum(paper_initial_error(system) ** 2)
+
+
+def test_prediction_leaves_the_state_alone(system):
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3,
+                                      initial_state=paper_initial_error(system)))
+    est.add_output(0, np.zeros(5), 0)
+    est.advance(0)
+    before = est.observer.state
+    xi, eta = est.predict(int(0.25 * NS))
+    np.testing.assert_array_equal(est.observer.state, before)
+    assert np.sum(xi ** 2 + eta ** 2) == pytest.approx(np.sum(before ** 2), rel=1e-12)
