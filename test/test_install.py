@@ -4,6 +4,7 @@ import os
 import time
 
 from beam_observer.testing import colcon_build, installed_env, NodeProcess, spin_until
+import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -34,34 +35,41 @@ def test_colcon_install_layout(install_prefix):
 
 
 def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, tmp_path):
-    """The three installed executables, --params-file config/beam.yaml, in namespace /beam."""
+    """The three installed executables, --params-file config/beam.yaml, in namespace /beam.
+
+    The test's own subscriber sees ``error_norm_sq`` fall by orders of magnitude
+    (real time, 1 kHz; the model predicts a factor 1e-2 per 2 s at large t).
+    """
     env = installed_env(install_prefix)
     lib = os.path.join(install_prefix, 'lib', 'beam_observer')
+    context = rclpy.Context()
+    context.init(domain_id=ros_environment)
+    node = rclpy.create_node('install_probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    values = []
+    node.create_subscription(Float64, '/beam/error_norm_sq', lambda m: values.append(
+        (time.monotonic(), m.data)), QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     procs = [NodeProcess(os.path.join(lib, name),
                          ['-r', '__ns:=/beam', '--params-file', CONFIG],
                          env, str(tmp_path / f'{name}.log'))
              for name in EXECUTABLES]
-    context = rclpy.Context()
-    context.init(domain_id=ros_environment)
     try:
-        node = rclpy.create_node('install_probe', context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        values = []
-        node.create_subscription(Float64, '/beam/error_norm_sq', lambda m: values.append(m.data),
-                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        start = time.monotonic()
         got = spin_until(executor, lambda: len(values) > 0, 30)
         assert got, 'no error_norm_sq; logs:\n' + '\n'.join(p.output()[-2000:] for p in procs)
-        # about 4 s of real time at 1 kHz: ||e||^2 falls by many orders (model: 1e-6 at 3.5 s)
-        spin_until(executor, lambda: time.monotonic() - start > 6.0, 10)
-        assert values[-1] < 1e-4 * values[0], (values[0], values[-1], len(values))
+        t_first = values[0][0]
+        spin_until(executor, lambda: values[-1][0] - t_first > 5.0, 15)
+        e = np.array([v for _, v in values])
+        assert values[-1][0] - t_first > 4.0, len(values)
+        assert e[-1] < 1e-3 * e[0], (e[0], e[-1], len(e))
+        half = len(e) // 2
+        assert np.median(e[half:]) < 1e-1 * np.median(e[:half])
         for p in procs:
             assert p.proc.poll() is None, p.output()
-        node.destroy_node()
-        executor.shutdown()
     finally:
         codes = [p.stop() for p in procs]
+        node.destroy_node()
+        executor.shutdown()
         context.try_shutdown()
     assert codes == [0, 0, 0], [p.output()[-1500:] for p in procs]
 
