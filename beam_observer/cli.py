@@ -170,8 +170,12 @@ def plot_simulation(path, t, results, system, method):
 
 # -- decay -----------------------------------------------------------------
 def cmd_decay(args):
-    """Decay rate of ||e|| for every (N, gamma)."""
+    """Decay rate of ||e|| for every (N, gamma); ``--atlas`` for the N x gamma atlas."""
     st = _settings(args)
+    if args.atlas:
+        return cmd_atlas(args, st)
+    if args.modes is None or args.gains is None:
+        raise ParameterError('--modes/--gains', None, 'both given (or --atlas)')
     if args.method == 'sampled' and not args.dt > 0:
         raise ParameterError('--dt', args.dt, 'a step > 0 s')
     for g in args.gains:
@@ -204,6 +208,54 @@ def cmd_decay(args):
     return 0
 
 
+def cmd_atlas(args, st):
+    """Decay-rate atlas: N = 1..N_max x gamma grid, both methods and output models."""
+    from beam_observer.figures import plot_atlas, plot_atlas_fit
+    from beam_observer.model.atlas import decay_atlas, fit_power_law, log_grid
+    if args.modes_max < 1:
+        raise ParameterError('--modes-max', args.modes_max, 'an integer >= 1')
+    dt = float(args.dt) if isinstance(args.dt, _DtArg) else 1.0 / st['observer.rate']
+    if not (np.isfinite(dt) and dt > 0):
+        raise ParameterError('--dt', dt, 'a step > 0 s')
+    gammas = log_grid(args.gains_grid)
+    modes = range(1, args.modes_max + 1)
+    atlas = decay_atlas(st.beam, modes, gammas, dt, tuple(args.output_models),
+                        progress=Progress(f'atlas N=1..{args.modes_max} x {gammas.size} gains',
+                                          args.quiet))
+    fits = {}
+    for a, model in enumerate(atlas.output_models):
+        for b, method in enumerate(atlas.methods):
+            for k, g in enumerate(atlas.gammas):
+                fits[(model, method, float(g))] = fit_power_law(atlas.modes,
+                                                                atlas.rate[a, b, :, k])
+    atlas.fits = fits
+    print(f'Decay-rate atlas: N = 1..{args.modes_max}, {gammas.size} gains, sampled h = {dt:g} s,'
+          f' {atlas.seconds:.1f} s; Newton-polished {atlas.refined.mean():.1%} of points')
+    print(f'{"model":>9} {"method":>8} {"gamma":>8} {"exponent":>9} {"+-":>6} '
+          f'{"range N":>11} {"max factor":>10}   local slopes [N, 2N]')
+    for (model, method, g), f in fits.items():
+        local = ' '.join(f'{s:+.2f}' for _, _, s in f.local[-4:])
+        print(f'{model:>9} {method:>8} {g:8.3g} {f.exponent:9.3f} {f.stderr:6.3f} '
+              f'{f.n_lo:>5d}-{f.n_hi:<5d} {f.max_factor:10.2f}   {local}')
+    with open(args.csv, 'w', newline='') as fh:
+        rows = list(atlas.rows())
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    fit_csv = os.path.splitext(args.csv)[0] + '_fits.csv'
+    with open(fit_csv, 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(['output_model', 'method', 'gamma', 'exponent', 'stderr', 'prefactor',
+                    'n_lo', 'n_hi', 'max_factor', 'points'])
+        for (model, method, g), f in fits.items():
+            w.writerow([model, method, f'{g:.6g}', f'{f.exponent:.6g}', f'{f.stderr:.3g}',
+                        f'{f.prefactor:.6g}', f.n_lo, f.n_hi, f'{f.max_factor:.4g}', f.points])
+    plot_atlas(args.plot, atlas)
+    plot_atlas_fit(args.fit_plot, atlas, fits)
+    print(f'wrote {args.csv}, {fit_csv}, {args.plot}, {args.fit_plot}')
+    return 0
+
+
 def build_parser():
     """Build the argparse parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(prog='beam-observer', description=__doc__.split('\n')[0])
@@ -233,13 +285,30 @@ def build_parser():
 
     p = sub.add_parser('decay', help='decay rate of ||e|| for every (N, gamma)')
     common(p)
-    p.add_argument('--modes', type=int, nargs='+', required=True, help='N values')
-    p.add_argument('--gains', type=float, nargs='+', required=True, help='gamma values')
+    p.add_argument('--modes', type=int, nargs='+', help='N values (required without --atlas)')
+    p.add_argument('--gains', type=float, nargs='+',
+                   help='gamma values (required without --atlas)')
     p.add_argument('--method', choices=('exact', 'sampled'), default='exact')
-    p.add_argument('--dt', type=float, default=1e-3, help='sample step for sampled (s)')
+    p.add_argument('--dt', type=_DtArg, default=1e-3,
+                   help='sample step for sampled (s); --atlas: default 1 / observer.rate')
     p.add_argument('--json', action='store_true')
+    g = p.add_argument_group('atlas (both methods, N = 1..N_max)')
+    g.add_argument('--atlas', action='store_true', help='compute the N x gamma atlas')
+    g.add_argument('--modes-max', type=int, default=200, help='N_max (default 200)')
+    g.add_argument('--gains-grid', default='0.1:100:10,0.8,6,12',
+                   help='LO:HI:COUNT (log grid) and/or numbers, comma separated')
+    g.add_argument('--output-models', nargs='+', choices=('paper', 'physical'),
+                   default=['paper', 'physical'])
+    g.add_argument('--csv', default='decay_atlas.csv',
+                   help='long-form CSV (fits go to <name>_fits.csv)')
+    g.add_argument('--plot', default='decay_atlas.png', help='heat-map PNG')
+    g.add_argument('--fit-plot', default='decay_atlas_fit.png', help='log-log fit PNG')
     p.set_defaults(func=cmd_decay)
     return parser
+
+
+class _DtArg(float):
+    """A float that remembers it was given on the command line (``--dt``)."""
 
 
 def main(argv=None):

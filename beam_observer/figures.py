@@ -1,0 +1,113 @@
+"""
+Figures of the studies (decay-rate atlas, gain design, noise), for the CLI and ``docs/``.
+
+matplotlib is imported inside each function (Agg backend), so importing this
+module costs nothing and the model stays free of it.
+"""
+
+import numpy as np
+
+PAPER_GAINS = (0.8, 6.0, 12.0)
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _edges(values, log):
+    v = np.log10(values) if log else np.asarray(values, float)
+    if v.size == 1:
+        e = np.array([v[0] - 0.5, v[0] + 0.5])
+    else:
+        mid = 0.5 * (v[1:] + v[:-1])
+        e = np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+    return 10 ** e if log else e
+
+
+def plot_atlas(path, atlas):
+    """
+    Heat maps of ``log10 sigma`` and of the limiting mode over ``(gamma, N)``.
+
+    Parameters
+    ----------
+    path : str
+        PNG to write.
+    atlas : Atlas
+        From `beam_observer.model.atlas.decay_atlas`.
+
+    """
+    plt = _plt()
+    n_models, n_methods = len(atlas.output_models), len(atlas.methods)
+    size = (4.2 * 2 * n_methods, 3.6 * n_models)
+    fig, axes = plt.subplots(n_models, 2 * n_methods, figsize=size, squeeze=False)
+    ge, ne = _edges(atlas.gammas, True), _edges(atlas.modes, False)
+    for a, model in enumerate(atlas.output_models):
+        for b, method in enumerate(atlas.methods):
+            label = 'continuous' if method == 'exact' else f'sampled h = {atlas.dt:g} s'
+            ax = axes[a, b]
+            rate = np.log10(np.maximum(atlas.rate[a, b], 1e-300))
+            im = ax.pcolormesh(ge, ne, rate, shading='flat', cmap='viridis')
+            fig.colorbar(im, ax=ax, label='log10 sigma (1/s)')
+            ax.set_title(f'{model}, {label}: rate', fontsize=9)
+            ax = axes[a, n_methods + b]
+            frac = atlas.slowest_mode[a, b] / atlas.modes[:, None]
+            im = ax.pcolormesh(ge, ne, frac, shading='flat', cmap='magma', vmin=0, vmax=1)
+            fig.colorbar(im, ax=ax, label='limiting mode j / N')
+            ax.set_title(f'{model}, {label}: limiting mode', fontsize=9)
+    for ax in axes.flat:
+        ax.set_xscale('log')
+        ax.set_xlabel('gamma (uniform)')
+        ax.set_ylabel('N')
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_atlas_fit(path, atlas, fits, gammas=PAPER_GAINS):
+    """
+    Log-log ``sigma`` against ``N`` with the fitted power laws over their ranges.
+
+    Parameters
+    ----------
+    path : str
+        PNG to write.
+    atlas : Atlas
+        The rates.
+    fits : dict
+        ``(model, method, gamma) -> PowerLawFit``.
+    gammas : sequence of float
+        The gains to draw (those present in the atlas).
+
+    """
+    plt = _plt()
+    n_models, n_methods = len(atlas.output_models), len(atlas.methods)
+    fig, axes = plt.subplots(n_models, n_methods, figsize=(6.2 * n_methods, 4.4 * n_models),
+                             squeeze=False)
+    picks = [k for k, g in enumerate(atlas.gammas) if any(np.isclose(g, gammas))]
+    if not picks:
+        picks = list(range(0, atlas.gammas.size, max(1, atlas.gammas.size // 3)))
+    for a, model in enumerate(atlas.output_models):
+        for b, method in enumerate(atlas.methods):
+            ax = axes[a, b]
+            for k in picks:
+                g = atlas.gammas[k]
+                line, = ax.loglog(atlas.modes, atlas.rate[a, b, :, k], '.', ms=3,
+                                  label=f'gamma = {g:g}')
+                fit = fits.get((model, method, float(g)))
+                if fit is not None:
+                    n = np.geomspace(fit.n_lo, fit.n_hi, 50)
+                    ax.loglog(n, fit.prefactor * n ** fit.exponent, '-', color=line.get_color(),
+                              lw=1.2, label=f'  fit N^{fit.exponent:.2f} on [{fit.n_lo}, '
+                              f'{fit.n_hi}]')
+            label = 'continuous' if method == 'exact' else f'sampled h = {atlas.dt:g} s'
+            ax.set_title(f'output model {model}, {label}', fontsize=10)
+            ax.set_xlabel('N (modes)')
+            ax.set_ylabel('sigma (1/s), ||e|| ~ exp(-sigma t)')
+            ax.grid(True, which='both', alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
