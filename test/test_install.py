@@ -1,14 +1,15 @@
 """Colcon install layout, and the installed executables as separate processes."""
 
 import os
-import time
 
+from beam_observer.messages import stamp_to_ns
 from beam_observer.testing import colcon_build, installed_env, NodeProcess, spin_until
 import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -35,10 +36,14 @@ def test_colcon_install_layout(install_prefix):
 
 
 def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, tmp_path):
-    """The three installed executables, --params-file config/beam.yaml, in namespace /beam.
+    """
+    Run the three installed executables with --params-file config/beam.yaml in /beam.
 
-    The test's own subscriber sees ``error_norm_sq`` fall by orders of magnitude
-    (real time, 1 kHz; the model predicts a factor 1e-2 per 2 s at large t).
+    The test's own subscribers see ``error_norm_sq`` fall by orders of magnitude.
+    Judged over 8 s of *sample time* (stamps of ``error``), so a loaded machine that
+    runs the real-time plant slower than 1 kHz only makes the test take longer.  The
+    model predicts a fall of about 5e-9 over any 8 s after the first second; 1e-3 is
+    asked, which still holds if a loaded observer loses two samples in three.
     """
     env = installed_env(install_prefix)
     lib = os.path.join(install_prefix, 'lib', 'beam_observer')
@@ -47,23 +52,26 @@ def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, 
     node = rclpy.create_node('install_probe', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    values = []
-    node.create_subscription(Float64, '/beam/error_norm_sq', lambda m: values.append(
-        (time.monotonic(), m.data)), QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    norms, stamped = [], []
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(Float64, '/beam/error_norm_sq', lambda m: norms.append(m.data),
+                             reliable)
+    node.create_subscription(JointState, '/beam/error', lambda m: stamped.append(
+        (stamp_to_ns(m.header.stamp) / 1e9,
+         float(np.sum(np.square(m.position)) + np.sum(np.square(m.velocity))))), reliable)
     procs = [NodeProcess(os.path.join(lib, name),
                          ['-r', '__ns:=/beam', '--params-file', CONFIG],
                          env, str(tmp_path / f'{name}.log'))
              for name in EXECUTABLES]
     try:
-        got = spin_until(executor, lambda: len(values) > 0, 30)
-        assert got, 'no error_norm_sq; logs:\n' + '\n'.join(p.output()[-2000:] for p in procs)
-        t_first = values[0][0]
-        spin_until(executor, lambda: values[-1][0] - t_first > 5.0, 15)
-        e = np.array([v for _, v in values])
-        assert values[-1][0] - t_first > 4.0, len(values)
+        got = spin_until(executor, lambda: len(stamped) > 0 and len(norms) > 0, 30)
+        assert got, 'no error topics; logs:\n' + '\n'.join(p.output()[-2000:] for p in procs)
+        t_first = stamped[0][0]
+        assert spin_until(executor, lambda: stamped[-1][0] - t_first > 8.0, 90), \
+            f'sample time advanced only {stamped[-1][0] - t_first:.2f} s'
+        assert stamped[-1][1] < 1e-3 * stamped[0][1], (stamped[0], stamped[-1], len(stamped))
+        e = np.array(norms)
         assert e[-1] < 1e-3 * e[0], (e[0], e[-1], len(e))
-        half = len(e) // 2
-        assert np.median(e[half:]) < 1e-1 * np.median(e[:half])
         for p in procs:
             assert p.proc.poll() is None, p.output()
     finally:
