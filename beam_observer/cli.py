@@ -1,5 +1,5 @@
 """
-Command line: ``beam-observer modes | simulate | decay``.
+Command line: ``beam-observer modes | simulate | decay | tune | noise``.
 
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
 ``/**`` block, then an ``observer_node`` block if any); flags override it.
@@ -256,6 +256,42 @@ def cmd_atlas(args, st):
     return 0
 
 
+# -- tune --------------------------------------------------------------------
+def cmd_tune(args):
+    """Per-output gains that maximise the decay rate; print and write a YAML snippet."""
+    from beam_observer.model.design import tune_gains, yaml_snippet
+    st = _settings(args, modes=args.modes)
+    dt = None
+    if args.method == 'sampled':
+        dt = float(args.dt) if isinstance(args.dt, _DtArg) else 1.0 / st['observer.rate']
+        if not (np.isfinite(dt) and dt > 0):
+            raise ParameterError('--dt', dt, 'a step > 0 s')
+    if args.starts < 1:
+        raise ParameterError('--starts', args.starts, 'an integer >= 1')
+    system = st.system()
+    result = tune_gains(system, args.method, dt, starts=args.starts, seed=args.seed,
+                        progress=Progress(f'tune N={system.n_modes} {args.method}', args.quiet))
+    how = 'continuous error' if args.method == 'exact' else f'sampled, h = {dt:g} s'
+    print(f'Gain design, N = {system.n_modes}, output_model = {system.output_model}, {how}, '
+          f'{result.evaluations} rate evaluations')
+    print(f'{"output":>20} {"gamma_s":>14}')
+    for name, g in zip(system.output_names, result.gains):
+        print(f'{name:>20} {g:14.8g}')
+    print(f'decay rate of ||e||: tuned {result.rate:.6g} 1/s (limiting mode '
+          f'{result.slowest_mode})')
+    print(f'                     best uniform gamma = {result.uniform_gamma:.6g}: '
+          f'{result.uniform_rate:.6g} 1/s (x{result.rate / result.uniform_rate:.3g})')
+    print(f'                     gamma = 6: {result.paper_rate:.6g} 1/s '
+          f'(x{result.rate / result.paper_rate:.3g})')
+    print('starts (rate, 1/s): ' + ', '.join(f'{v:.4g}' for _, v in result.starts))
+    snippet = yaml_snippet(result, system, args.method, dt)
+    print(snippet, end='')
+    with open(args.output, 'w', encoding='utf-8') as fh:
+        fh.write(snippet)
+    print(f'wrote {args.output}')
+    return 0
+
+
 def build_parser():
     """Build the argparse parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(prog='beam-observer', description=__doc__.split('\n')[0])
@@ -304,6 +340,17 @@ def build_parser():
     g.add_argument('--plot', default='decay_atlas.png', help='heat-map PNG')
     g.add_argument('--fit-plot', default='decay_atlas_fit.png', help='log-log fit PNG')
     p.set_defaults(func=cmd_decay)
+
+    p = sub.add_parser('tune', help='per-output gains that maximise the decay rate')
+    common(p)
+    p.add_argument('--modes', type=int, required=True, help='N')
+    p.add_argument('--method', choices=('exact', 'sampled'), default='exact')
+    p.add_argument('--dt', type=_DtArg, default=1e-3,
+                   help='sample step for sampled (s); default 1 / observer.rate')
+    p.add_argument('--starts', type=int, default=8, help='optimiser starts (default 8)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the random starts')
+    p.add_argument('--output', default='tuned_gains.yaml', help='YAML snippet to write')
+    p.set_defaults(func=cmd_tune)
     return parser
 
 
