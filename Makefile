@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean
+.PHONY: demo paper test bench lint clean
 
 $(STAMP): requirements.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -15,10 +15,15 @@ $(STAMP): requirements.txt setup.py
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps -e .
 	touch $@
 
-# The paper's experiment (N = 16, gamma in {0.8, 6, 12}), exact error dynamics.
+# The three nodes as separate processes over DDS, 20 s of simulated time;
+# writes demo_error.png.  (The offline paper experiment: `make paper`.)
 demo: $(STAMP)
+	$(PY) -m beam_observer.demo --config config/beam.yaml --t-end 20 --plot demo_error.png
+
+# The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
+paper: $(STAMP)
 	$(PY) -m beam_observer simulate --config config/beam.yaml --modes 16 \
-	    --gains 0.8 6 12 --t-end 20 --method sampled --dt 1e-3 --plot demo_error.png
+	    --gains 0.8 6 12 --t-end 20 --method sampled --dt 1e-3 --plot paper_error.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -27,4 +32,4 @@ lint: $(STAMP)
 	$(PY) -m pytest -q -m linter
 
 clean:
-	rm -rf build install log .pytest_cache demo_error.png
+	rm -rf build install log .pytest_cache demo_error.png paper_error.png

@@ -81,7 +81,8 @@ class ObserverNode(Node):
 
         qos = sample_qos(st)
         self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
-        self.create_subscription(JointState, 'inputs', self.on_inputs, qos)
+        self.create_subscription(JointState, 'inputs', self.on_inputs,
+                                 sample_qos(st, 'qos.inputs'))
         self.pub_estimate = self.create_publisher(JointState, 'estimate', result_qos(st))
         self.pub_innovation = self.create_publisher(JointState, 'innovation', result_qos(st))
         self.pub_marker = self.create_publisher(Marker, 'deflection', 10)

@@ -129,10 +129,10 @@ def result_qos(settings):
                       history=HistoryPolicy.KEEP_LAST)
 
 
-def sample_qos(settings):
-    """Return the QoS of the sample topics: sensor data or reliable, depth ``qos.depth``."""
+def sample_qos(settings, key='qos.samples'):
+    """Return the QoS of the sample topics (`key`): sensor data or reliable, ``qos.depth``."""
     depth = settings['qos.depth']
-    if settings['qos.samples'] == 'sensor_data':
+    if settings[key] == 'sensor_data':
         qos = QoSProfile(depth=depth)
         qos.history = HistoryPolicy.KEEP_LAST
         qos.reliability = qos_profile_sensor_data.reliability

@@ -68,7 +68,7 @@ class PlantNode(Node):
 
         qos = sample_qos(st)
         self.pub_outputs = self.create_publisher(JointState, 'outputs', qos)
-        self.pub_inputs = self.create_publisher(JointState, 'inputs', qos)
+        self.pub_inputs = self.create_publisher(JointState, 'inputs', sample_qos(st, 'qos.inputs'))
         self.pub_true = self.create_publisher(JointState, 'true_state', qos)
         self.pub_marker = self.create_publisher(Marker, 'deflection', 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)

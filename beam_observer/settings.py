@@ -21,6 +21,9 @@ import numpy as np
 import yaml
 
 FLOATS = 'float[]'
+# observer.method: the two Luenberger integrators of observer.py plus the
+# steady-state Kalman filter of beam_observer.model.kalman.
+OBSERVER_METHODS = METHODS + ('kalman',)
 
 
 @dataclass(frozen=True)
@@ -51,10 +54,15 @@ SCHEMA = (
           ('paper', 'physical')),
     Param('allow_unobservable', False, bool,
           'start even if some mode is seen by no output (Assumption 4 fails)'),
-    Param('observer.method', 'sampled', str, 'sampled | zoh', METHODS),
+    Param('observer.method', 'sampled', str, 'sampled | zoh | kalman', OBSERVER_METHODS),
     Param('observer.rate', 1000.0, float, 'observer update rate (Hz)'),
     Param('observer.gains', [6.0] * (1 + len(_B.sensor_positions)), FLOATS,
           'gains gamma_s > 0, one per output'),
+    Param('observer.kalman.measurement_sigma', [1e-3], FLOATS,
+          'kalman: measurement noise standard deviation per output, in output units '
+          '(one value: all outputs), > 0'),
+    Param('observer.kalman.process_sigma', 0.1, float,
+          'kalman: standard deviation of the random body force held over each sample (N), > 0'),
     Param('observer.predict_to_current_time', False, bool,
           'publish the estimate predicted to the current time instead of the last sample time'),
     Param('observer.reorder_window', 0.002, float,
@@ -80,9 +88,12 @@ SCHEMA = (
     Param('plant.noise.sigma', [0.0], FLOATS,
           'measurement noise standard deviation per output (one value: all outputs)'),
     Param('plant.noise.seed', 0, int, 'noise seed'),
-    Param('qos.samples', 'sensor_data', str, 'QoS of outputs/inputs/true_state/estimate',
+    Param('qos.samples', 'sensor_data', str, 'QoS of outputs and true_state',
           ('sensor_data', 'reliable')),
-    Param('qos.depth', 50, int, 'history depth of sample topics'),
+    Param('qos.inputs', 'reliable', str,
+          'QoS of inputs: a lost input corrupts the estimate (a lost output does not)',
+          ('sensor_data', 'reliable')),
+    Param('qos.depth', 1000, int, 'history depth of sample and result topics'),
     Param('monitor.log_period', 1.0, float, 'seconds between ||e||^2 log lines'),
     Param('marker.rate', 20.0, float, 'deflection marker publish rate (Hz, 0 = off)'),
     Param('marker.points', 64, int, 'points along the beam in the deflection marker'),
@@ -235,6 +246,15 @@ class Settings:
         if len(sigma) not in (1, self.n_outputs) or bad:
             raise ParameterError('plant.noise.sigma', sigma,
                                  f'1 or {self.n_outputs} finite values >= 0')
+        sigma = v['observer.kalman.measurement_sigma']
+        bad = any(not np.isfinite(s) or s <= 0 for s in sigma)
+        if len(sigma) not in (1, self.n_outputs) or bad:
+            raise ParameterError('observer.kalman.measurement_sigma', sigma,
+                                 f'1 or {self.n_outputs} finite values > 0')
+        sigma = v['observer.kalman.process_sigma']
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ParameterError('observer.kalman.process_sigma', sigma,
+                                 'a finite number > 0 (N)')
         if not 0 <= v['plant.input.channel'] < self.n_inputs:
             raise ParameterError('plant.input.channel', v['plant.input.channel'],
                                  f'an input index 0..{self.n_inputs - 1}')

@@ -1,0 +1,175 @@
+"""
+``make demo``: the three nodes as separate processes, as the launch file starts them.
+
+Runs ``plant_node``, ``observer_node`` and ``monitor_node`` in namespace
+``/beam`` with ``--params-file config/beam.yaml``, on simulated time driven by
+the plant (``/clock`` at ``--rtf`` times real time), on a private
+``ROS_DOMAIN_ID``.  Prints one line per simulated second (t, ||e||^2, orders
+of magnitude fallen), then a summary with the observer's achieved rate, writes
+``demo_error.png`` and stops every process it started.
+"""
+
+import argparse
+import math
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from beam_observer.messages import stamp_to_ns
+
+EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _executable(name):
+    """Find an installed node executable (venv bin, or ``ros2 run``'s lib dir)."""
+    here = os.path.join(os.path.dirname(sys.executable), name)
+    return here if os.access(here, os.X_OK) else shutil.which(name)
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser(prog='beam-observer demo', description=__doc__.split('\n')[1])
+    p.add_argument('--config', default=os.path.join(ROOT, 'config', 'beam.yaml'))
+    p.add_argument('--t-end', type=float, default=20.0, help='simulated seconds')
+    p.add_argument('--rtf', type=float, default=1.0, help='real-time factor of the plant')
+    p.add_argument('--plot', default='demo_error.png')
+    p.add_argument('--timeout', type=float, default=180.0, help='wall seconds before giving up')
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    """Run the demo; return 0 on success, 1 if the pipeline did not deliver."""
+    args = _parse(argv)
+    domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
+    logdir = tempfile.mkdtemp(prefix='beam_observer_demo_')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                           'ROS_LOG_DIR')})
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    ros_args = ['-r', '__ns:=/beam', '--params-file', args.config,
+                '-p', 'use_sim_time:=true']
+    extra = {'plant_node': ['-p', 'plant.publish_clock:=true',
+                            '-p', f'plant.real_time_factor:={args.rtf}']}
+    print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; starting '
+          + ', '.join(EXECUTABLES) + f' (sim time at {args.rtf:g}x real time)', flush=True)
+    procs, logs = [], []
+    for name in EXECUTABLES:
+        exe = _executable(name)
+        if exe is None:
+            print(f'demo: {name} not found (run `make demo`, which installs the package)',
+                  file=sys.stderr)
+            return 1
+        log = open(os.path.join(logdir, f'{name}.log'), 'w')
+        logs.append(log)
+        procs.append(subprocess.Popen([exe, '--ros-args', *ros_args, *extra.get(name, [])],
+                                      env=env, stdout=log, stderr=subprocess.STDOUT))
+    rclpy.init()
+    node = rclpy.create_node('demo_listener', namespace='/beam',
+                             parameter_overrides=[Parameter('use_sim_time', value=True)])
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    series = []
+    diag = {}
+
+    def on_error(msg):
+        e2 = float(np.sum(np.square(msg.position)) + np.sum(np.square(msg.velocity)))
+        series.append((stamp_to_ns(msg.header.stamp) / 1e9, e2))
+
+    def on_diag(msg):
+        for st in msg.status:
+            diag[st.name] = {kv.key: kv.value for kv in st.values}
+
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, 'error', on_error, reliable)
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
+    start = time.monotonic()
+    next_report = 1.0
+    status = 0
+    try:
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            if series:
+                t, e2 = series[-1]
+                while t >= next_report:
+                    e0 = series[0][1]
+                    fallen = math.log10(e0 / e2) if e2 > 0 else math.inf
+                    print(f't = {t:5.1f} s   ||e||^2 = {e2:10.3e}   orders fallen {fallen:5.1f}',
+                          flush=True)
+                    next_report += 1.0
+                if t >= args.t_end:
+                    break
+            if time.monotonic() - start > args.timeout or any(p.poll() is not None for p in procs):
+                print('demo: pipeline stopped delivering; see the logs in ' + logdir,
+                      file=sys.stderr)
+                status = 1
+                break
+        wall = time.monotonic() - start
+        end = time.monotonic() + 2.5          # one more diagnostics period
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for log in logs:
+            log.close()
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    codes = [p.returncode for p in procs]
+    if not series:
+        print('demo: no error samples received', file=sys.stderr)
+        return 1
+    t = np.array([s[0] for s in series])
+    e = np.array([s[1] for s in series])
+    obs = next((v for k, v in diag.items() if k.endswith('observer_node: rate')), {})
+    print('--- summary ---')
+    print(f'simulated {t[-1] - t[0]:.2f} s in {wall:.1f} s wall; {len(e)} matched estimates')
+    print(f'||e||^2: {e[0]:.3e} -> {e[-1]:.3e}, {math.log10(e[0] / e[-1]):.1f} orders of '
+          'magnitude')
+    if obs:
+        print(f'observer rate: {float(obs["achieved_hz"]):.1f} Hz achieved (sim time), '
+              f'{float(obs["achieved_wall_hz"]):.1f} Hz wall, {obs["requested_hz"]} Hz '
+              f'requested; {obs["samples_processed"]} samples processed')
+    print(f'processes stopped with exit codes {codes}')
+    _plot(args.plot, t, e)
+    print(f'wrote {args.plot}')
+    return status if all(c == 0 for c in codes) else 1
+
+
+def _plot(path, t, e):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    ax.semilogy(t, e)
+    ax.set_xlabel('t (s, simulated)')
+    ax.set_ylabel('||z - zbar||^2')
+    ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')
+    ax.grid(True, which='both', alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
