@@ -1,0 +1,321 @@
+"""
+A steady-state discrete Kalman filter for the sampled modal model (``observer.method: kalman``).
+
+The alternative to the Luenberger observer ``observer`` when the sensors are
+noisy.  The plant of ``linsys``-``output`` sampled with step ``h`` and the
+input held is exact::
+
+    z_{k+1} = Phi z_k + G (u_k + w_k e_0),    y_k = C z_k + v_k,
+
+with ``Phi = exp(A h)`` (one rotation by ``omega_j h`` per mode), ``G`` the
+zero-order-hold input matrix (`beam_observer.model.flow.ModalFlow`), ``w_k``
+a random body force held over the step (standard deviation
+``process_sigma``, N: it enters through column 0 of ``G``, ``b_j0 = W_j(l0)``)
+and ``v_k`` white measurement noise (``measurement_sigma`` per output).  With
+``Q = sigma_w^2 g g^T`` (``g`` = column 0 of ``G``) and ``R =
+diag(sigma_v^2)`` the predicted error covariance ``P`` solves the discrete
+algebraic Riccati equation::
+
+    P = Phi P Phi^T - Phi P C^T (C P C^T + R)^{-1} C P Phi^T + Q,
+
+and the filter gain is ``K = P C^T (C P C^T + R)^{-1}``.  Each step folds in
+the sample (``zbar <- zbar + K (y - C zbar)``) and then applies the exact flow
+over ``h``, like ``method: sampled``, whose injection
+``h C1^T (I + h Gamma C1 C1^T)^{-1} Gamma`` it replaces by ``K``.  Unlike
+that injection, ``K`` also corrects ``eta``.  Among all observers of this
+form (any constant gain) it has the smallest steady-state mean-square error
+when the noise model is right.
+"""
+
+from beam_observer.model.errors import ParameterError
+from beam_observer.model.flow import ModalFlow
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+
+def noise_parameters(measurement_sigma, process_sigma, n_outputs):
+    """
+    Validate the noise levels; return ``(sigma_v per output, sigma_w)``.
+
+    Parameters
+    ----------
+    measurement_sigma : float or sequence of float
+        One value for every output, or one per output; finite and ``> 0``.
+    process_sigma : float
+        Standard deviation of the body force (N) held over each step; finite
+        and ``> 0`` (with none, the conservative model would never forget its
+        initial estimate: the steady-state gain would be zero).
+    n_outputs : int
+        ``r``.
+
+    Returns
+    -------
+    sigma_v : ndarray, shape (r,)
+        Measurement noise per output.
+    sigma_w : float
+        Body-force noise (N).
+
+    """
+    name = 'observer.kalman.measurement_sigma'
+    try:
+        sv = np.array(measurement_sigma, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ParameterError(name, measurement_sigma, 'numbers > 0') from None
+    if sv.size not in (1, n_outputs):
+        raise ParameterError(name, sv.tolist(), f'1 or {n_outputs} values (got {sv.size})')
+    if not np.all(np.isfinite(sv)) or np.any(sv <= 0):
+        raise ParameterError(name, sv.tolist(), 'every value finite and > 0')
+    try:
+        sw = float(process_sigma)
+    except (TypeError, ValueError):
+        raise ParameterError('observer.kalman.process_sigma', process_sigma,
+                             'a number > 0 (N)') from None
+    if not (np.isfinite(sw) and sw > 0):
+        raise ParameterError('observer.kalman.process_sigma', process_sigma,
+                             'a finite number > 0 (N); with no process noise the steady-state '
+                             'gain is zero')
+    return np.broadcast_to(sv, (n_outputs,)).copy(), sw
+
+
+def discrete_model(system, tau):
+    """
+    Return ``Phi = exp(A tau)`` and ``g``, the body-force column of the ZOH input matrix.
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The truncated model (``linsys``).
+    tau : float
+        Step (s).
+
+    Returns
+    -------
+    phi : ndarray, shape (2N, 2N)
+        One rotation by ``omega_j tau`` per mode, ordered ``(xi, eta)``.
+    g : ndarray, shape (2N,)
+        Response of ``(xi, eta)`` to a unit body force held over `tau`.
+
+    """
+    n = system.n_modes
+    flow = ModalFlow(system.omega, system.b1, tau)
+    phi = np.zeros((2 * n, 2 * n))
+    phi[:n, :n] = np.diag(flow.cos)
+    phi[:n, n:] = np.diag(flow.sin)
+    phi[n:, :n] = -np.diag(flow.sin)
+    phi[n:, n:] = np.diag(flow.cos)
+    return phi, np.concatenate([flow.input_xi[:, 0], flow.input_eta[:, 0]])
+
+
+def kalman_design(system, tau, sigma_v, sigma_w):
+    """
+    Steady-state filter for step `tau`: ``Phi``, ``g``, ``P`` and ``K`` (see module docstring).
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The truncated model.
+    tau : float
+        Sample step ``h`` (s).
+    sigma_v : ndarray, shape (r,)
+        Measurement noise per output.
+    sigma_w : float
+        Body-force noise (N).
+
+    Returns
+    -------
+    phi : ndarray, shape (2N, 2N)
+        ``exp(A h)``.
+    g : ndarray, shape (2N,)
+        Body-force column of the zero-order-hold input matrix.
+    p : ndarray, shape (2N, 2N)
+        Predicted steady-state error covariance (DARE solution).
+    k : ndarray, shape (2N, r)
+        Filter gain ``P C^T (C P C^T + R)^{-1}``.
+
+    Raises
+    ------
+    ParameterError
+        If the Riccati equation has no stabilising solution (a mode that
+        neither the body force excites nor a sensor sees).
+
+    """
+    phi, g = discrete_model(system, tau)
+    c = system.c_matrix()
+    q = sigma_w ** 2 * np.outer(g, g)
+    r = np.diag(sigma_v ** 2)
+    try:
+        p = solve_discrete_are(phi.T, c.T, q, r)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise ParameterError('observer.kalman.process_sigma', sigma_w,
+                             f'a noise model with a stabilising Riccati solution ({err})'
+                             ) from None
+    if not np.all(np.isfinite(p)):
+        raise ParameterError('observer.kalman.process_sigma', sigma_w,
+                             'a noise model with a finite Riccati solution')
+    p = 0.5 * (p + p.T)
+    s = c @ p @ c.T + r
+    k = np.linalg.solve(s, c @ p).T
+    return phi, g, p, k
+
+
+class KalmanObserver:
+    """
+    Steady-state discrete Kalman filter with the interface of `Observer`.
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The model (the same as the plant's).
+    dt : float
+        Nominal sample step ``h`` (s).
+    measurement_sigma : float or sequence of float
+        Measurement noise, one value or one per output (output units).
+    process_sigma : float
+        Body-force noise (N) held over each step.
+    initial_state : ndarray, shape (2N,), optional
+        ``zbar(0)``; zero by default.
+
+    Notes
+    -----
+    ``step(y, u)`` folds in ``y`` (taken now) and advances by ``dt`` with
+    ``u`` held, like `Observer`.  ``correct(y, weight)`` with a ``weight``
+    other than ``dt`` uses the steady-state gain of a filter sampled every
+    ``weight`` seconds (computed once and cached).
+
+    """
+
+    method = 'kalman'
+
+    def __init__(self, system, dt, measurement_sigma, process_sigma, initial_state=None):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ParameterError('observer.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
+        self.system = system
+        self.dt = float(dt)
+        n = system.n_modes
+        self._initial = np.zeros(2 * n) if initial_state is None \
+            else np.array(initial_state, dtype=float)
+        if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
+            raise ValueError(f'initial_state must be {2 * n} finite values')
+        self._flows = {}
+        self.flow = self._flow(self.dt)
+        self.xi = np.empty(n)
+        self.eta = np.empty(n)
+        self.set_noise(measurement_sigma, process_sigma)
+        self.reset()
+
+    # -- configuration --------------------------------------------------
+    def set_noise(self, measurement_sigma, process_sigma):
+        """
+        Validate new noise levels and redesign the gain (all-or-nothing).
+
+        Parameters
+        ----------
+        measurement_sigma : float or sequence of float
+            One value or one per output, ``> 0``.
+        process_sigma : float
+            Body-force noise (N), ``> 0``.
+
+        Raises
+        ------
+        ParameterError
+            On invalid levels; the old filter stays.
+
+        """
+        sv, sw = noise_parameters(measurement_sigma, process_sigma, self.system.n_outputs)
+        phi, g, p, k = kalman_design(self.system, self.dt, sv, sw)
+        self.measurement_sigma, self.process_sigma = sv, sw
+        self.phi, self.g, self.covariance, self.gain = phi, g, p, k
+        self._gains = {self.dt: k}
+
+    @property
+    def filtered_covariance(self):
+        """``(I - K C) P``: the error covariance right after `correct`."""
+        return self.covariance - self.gain @ self.system.c_matrix() @ self.covariance
+
+    def reset(self, initial_state=None):
+        """Return the estimate to `initial_state` (default: the one given at construction)."""
+        z0 = self._initial if initial_state is None else np.asarray(initial_state, dtype=float)
+        n = self.system.n_modes
+        if z0.shape != (2 * n,) or not np.all(np.isfinite(z0)):
+            raise ValueError(f'initial_state must be {2 * n} finite values')
+        self.xi[:] = z0[:n]
+        self.eta[:] = z0[n:]
+
+    @property
+    def state(self):
+        """``zbar = (xibar, etabar)`` as a new array of length 2N."""
+        return np.concatenate([self.xi, self.eta])
+
+    # -- updates ----------------------------------------------------------
+    def _flow(self, tau):
+        flow = self._flows.get(tau)
+        if flow is None:
+            if len(self._flows) > 64:
+                self._flows.clear()
+            flow = self._flows[tau] = ModalFlow(self.system.omega, self.system.b1, tau)
+        return flow
+
+    def _check(self, y, u):
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.system.n_outputs,) or not np.all(np.isfinite(y)):
+            raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
+        if u is not None:
+            u = np.asarray(u, dtype=float)
+            if u.shape != (self.system.n_inputs,) or not np.all(np.isfinite(u)):
+                raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
+        return y, u
+
+    def innovation(self, y):
+        """``y - C1 xibar``, the output prediction error."""
+        return np.asarray(y, dtype=float) - self.system.c1 @ self.xi
+
+    def correct(self, y, weight=None):
+        """
+        Fold in the sample `y` taken now: ``zbar <- zbar + K (y - C1 xibar)``.
+
+        Parameters
+        ----------
+        y : ndarray, shape (r,)
+            The sample.
+        weight : float, optional
+            Sample spacing (s) the steady-state gain is designed for; the
+            nominal ``dt`` by default.
+
+        """
+        y, _ = self._check(y, None)
+        if weight is None or weight == self.dt:
+            k = self.gain
+        else:
+            if not (np.isfinite(weight) and weight > 0):
+                raise ValueError(f'weight must be finite and > 0, got {weight!r}')
+            k = self._gains.get(weight)
+            if k is None:
+                if len(self._gains) > 64:
+                    self._gains = {self.dt: self.gain}
+                k = self._gains[weight] = kalman_design(self.system, float(weight),
+                                                        self.measurement_sigma,
+                                                        self.process_sigma)[3]
+        dz = k @ (y - self.system.c1 @ self.xi)
+        n = self.system.n_modes
+        self.xi += dz[:n]
+        self.eta += dz[n:]
+
+    def propagate(self, tau, u=None):
+        """Open-loop prediction: the exact flow of ``A`` over `tau` with `u` held."""
+        if tau == 0:
+            return
+        if not (np.isfinite(tau) and tau > 0):
+            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
+        if u is not None:
+            _, u = self._check(np.zeros(self.system.n_outputs), u)
+        flow = self.flow if tau == self.dt else self._flow(tau)
+        flow.apply(self.xi, self.eta, u)
+
+    def step(self, y, u=None, tau=None):
+        """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
+        y, u = self._check(y, u)
+        tau = self.dt if tau is None else float(tau)
+        if not (np.isfinite(tau) and tau >= 0):
+            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
+        self.correct(y)
+        self.propagate(tau, u)

@@ -1,0 +1,186 @@
+"""Steady-state Kalman filter: Riccati solution, optimality, Monte Carlo vs theory, interface."""
+
+from beam_observer.model.analysis import paper_initial_error
+from beam_observer.model.beam import BeamParameters
+from beam_observer.model.design import tune_gains
+from beam_observer.model.errors import ParameterError
+from beam_observer.model.kalman import discrete_model, kalman_design, KalmanObserver
+from beam_observer.model.modal import build_system
+from beam_observer.model.noise_study import (
+    compare, error_map, luenberger, mean_square_std, steady_covariance)
+from beam_observer.model.observer import METHODS, Observer
+from beam_observer.model.plant import ModalPlant
+from beam_observer.settings import Settings
+import numpy as np
+import pytest
+
+H = 1e-3
+SIGMA_V = np.array([1e-5, 1e-4, 1e-4, 1e-4, 1e-4])   # m, then 1/m (physical outputs)
+SIGMA_W = 0.1                                        # N
+
+
+@pytest.fixture(scope='module')
+def sys6():
+    return build_system(BeamParameters(), 6, 'physical')
+
+
+@pytest.fixture(scope='module')
+def kf6(sys6):
+    return KalmanObserver(sys6, H, SIGMA_V, SIGMA_W)
+
+
+def _sda(a, g, h, iterations=80):
+    """
+    Structured doubling for ``X = A^T X (I + G X)^{-1} A + H``, independent of scipy's DARE.
+
+    A_{k+1} = A_k (I + G_k H_k)^{-1} A_k, G_{k+1} = G_k + A_k (I + G_k H_k)^{-1} G_k A_k^T,
+    H_{k+1} = H_k + A_k^T H_k (I + G_k H_k)^{-1} A_k; H_k -> X quadratically.
+    """
+    eye = np.eye(a.shape[0])
+    for _ in range(iterations):
+        w = np.linalg.inv(eye + g @ h)
+        a, g, h = a @ w @ a, g + a @ w @ g @ a.T, h + a.T @ h @ w @ a
+    return h
+
+
+@pytest.mark.parametrize('output_model', ['physical', 'paper'])
+def test_gain_solves_the_riccati_equation(output_model):
+    system = build_system(BeamParameters(), 4, output_model)
+    sv = SIGMA_V if output_model == 'physical' else np.full(5, 1e-3)
+    phi, g, p, k = kalman_design(system, H, sv, SIGMA_W)
+    c, r, q = system.c_matrix(), np.diag(sv ** 2), SIGMA_W ** 2 * np.outer(g, g)
+    resid = phi @ p @ phi.T - phi @ p @ c.T @ np.linalg.solve(c @ p @ c.T + r, c @ p @ phi.T) \
+        + q - p
+    assert np.abs(resid).max() <= 1e-8 * np.abs(p).max()
+    assert np.allclose(p, p.T) and np.linalg.eigvalsh(p).min() > -1e-12 * np.abs(p).max()
+    assert np.abs(np.linalg.eigvals(phi @ (np.eye(8) - k @ c))).max() < 1
+    # Independent solver (doubling on the dual problem A = Phi^T, G = C^T R^-1 C, H = Q).
+    x = _sda(phi.T, c.T @ np.linalg.solve(r, c), q)
+    assert np.allclose(x, p, rtol=1e-6, atol=1e-9 * np.abs(p).max())
+    assert k == pytest.approx(p @ c.T @ np.linalg.inv(c @ p @ c.T + r), rel=1e-9, abs=1e-12)
+
+
+def test_kalman_covariance_is_the_smallest(sys6, kf6):
+    """Trace of P_kalman <= that of P_luenberger for any gains; the Lyapunov and Riccati P agree."""
+    p_kf = steady_covariance(kf6, SIGMA_V, SIGMA_W)
+    assert np.abs(p_kf - kf6.covariance).max() <= 1e-6 * np.abs(kf6.covariance).max()
+    tuned = tune_gains(sys6, 'sampled', H, starts=3).gains
+    for gains in ([0.8] * 5, [6.0] * 5, [300.0] * 5, tuned):
+        p_l = steady_covariance(luenberger(sys6, gains, H), SIGMA_V, SIGMA_W)
+        assert np.trace(p_kf) < np.trace(p_l)
+        # PSD order, not just the trace: P_L - P_KF >= 0.
+        assert np.linalg.eigvalsh(p_l - p_kf).min() > -1e-9 * np.abs(p_l).max()
+
+
+def test_monte_carlo_matches_theory_and_kalman_is_not_worse(sys6):
+    """
+    White noise, one noise sequence for both; tolerance from the run length.
+
+    Each measured mean square must lie within 4 standard deviations of its
+    steady-state trace, the deviation being `mean_square_std` of the run
+    length; and the Kalman figure may exceed the Luenberger one by at most
+    the sum of the two deviations (times 4).
+    """
+    obs = {'kalman': KalmanObserver(sys6, H, SIGMA_V, SIGMA_W),
+           'luenberger': luenberger(sys6, [300.0] * 5, H)}
+    res = compare(sys6, H, obs, SIGMA_V, SIGMA_W, n_steps=30000, burn_in=2000, seed=3)
+    kf, lu = res
+    for r in res:
+        assert abs(r.measured_ms - r.theory_ms) <= 4 * r.theory_std, r
+        assert r.theory_std < 0.05 * r.theory_ms      # the run is long enough to mean something
+    assert kf.measured_ms <= lu.measured_ms + 4 * (kf.theory_std + lu.theory_std)
+    assert kf.theory_ms < lu.theory_ms
+
+
+def test_mean_square_std_matches_independent_batches():
+    """The run-length tolerance predicts the scatter of averages of a simulated scalar AR(1)."""
+    a, q, n = 0.9, 1.0, 400
+    p = q / (1 - a * a)
+    predicted = mean_square_std(np.array([[a]]), np.array([[p]]), n)
+    rng = np.random.default_rng(1)
+    runs = 2000
+    e = rng.standard_normal(runs) * np.sqrt(p)
+    acc = np.zeros(runs)
+    for _ in range(n):
+        e = a * e + rng.standard_normal(runs) * np.sqrt(q)
+        acc += e * e
+    assert np.std(acc / n) == pytest.approx(predicted, rel=0.1)
+
+
+def test_converges_on_noise_free_data(sys6, kf6):
+    plant = ModalPlant(sys6, H, paper_initial_error(sys6))
+    kf6.reset()
+    e0 = np.sum(plant.state ** 2)
+    for _ in range(3000):
+        kf6.step(plant.output())
+        plant.step()
+    assert np.sum((plant.state - kf6.state) ** 2) < 1e-10 * e0
+
+
+def test_interface_matches_observer(sys6, kf6):
+    assert kf6.method == 'kalman' and 'kalman' not in METHODS
+    z0 = np.linspace(-1, 1, 12)
+    kf6.reset(z0)
+    before = kf6.state
+    for bad in (np.zeros(4), np.array([0, 0, np.nan, 0, 0])):
+        with pytest.raises(ValueError):
+            kf6.step(bad)
+        with pytest.raises(ValueError):
+            kf6.correct(bad)
+    with pytest.raises(ValueError):
+        kf6.step(np.zeros(5), u=np.zeros(2))
+    with pytest.raises(ValueError):
+        kf6.propagate(-1.0)
+    assert np.array_equal(kf6.state, before)
+    y, u = np.arange(5.0) * 1e-3, np.array([1.0, 0.5, -0.5])
+    assert np.allclose(kf6.innovation(y), y - sys6.c1 @ kf6.xi)
+    kf6.step(y, u)
+    stepped = kf6.state
+    kf6.reset(z0)
+    kf6.correct(y)
+    kf6.propagate(H, u)
+    assert np.allclose(kf6.state, stepped)
+    # Prediction is the exact flow, the same as Observer's.
+    obs = Observer(sys6, [6.0] * 5, H, initial_state=z0)
+    kf6.reset(z0)
+    obs.propagate(0.0123, u)
+    kf6.propagate(0.0123, u)
+    assert np.allclose(kf6.state, obs.state)
+    # correct(weight=...) uses the steady-state gain designed for that spacing.
+    kf6.reset(z0)
+    kf6.correct(y, weight=2 * H)
+    k2 = kalman_design(sys6, 2 * H, kf6.measurement_sigma, kf6.process_sigma)[3]
+    assert np.allclose(kf6.state, z0 + k2 @ (y - sys6.c1 @ z0[:6]))
+    phi, g = discrete_model(sys6, H)
+    assert np.allclose(error_map(kf6)[0], phi @ (np.eye(12) - kf6.gain @ sys6.c_matrix()))
+
+
+@pytest.mark.parametrize('sv, sw', [(0.0, 0.1), ([1e-3] * 4, 0.1), (np.nan, 0.1), (1e-3, 0.0),
+                                    (1e-3, -1.0), (1e-3, np.inf), ('x', 0.1)])
+def test_bad_noise_levels_are_parameter_errors(sys6, kf6, sv, sw):
+    with pytest.raises(ParameterError):
+        KalmanObserver(sys6, H, sv, sw)
+    gain = kf6.gain.copy()
+    with pytest.raises(ParameterError):
+        kf6.set_noise(sv, sw)
+    assert np.array_equal(kf6.gain, gain)
+
+
+def test_bad_construction(sys6):
+    with pytest.raises(ParameterError):
+        KalmanObserver(sys6, 0.0, 1e-3, 0.1)
+    with pytest.raises(ValueError):
+        KalmanObserver(sys6, H, 1e-3, 0.1, initial_state=np.zeros(5))
+
+
+def test_settings_offer_kalman():
+    st = Settings({'observer.method': 'kalman', 'observer.kalman.measurement_sigma': [1e-4],
+                   'observer.kalman.process_sigma': 0.5})
+    assert st['observer.method'] == 'kalman'
+    for bad in ({'observer.kalman.measurement_sigma': [0.0]},
+                {'observer.kalman.measurement_sigma': [1e-3, 1e-3]},
+                {'observer.kalman.process_sigma': 0.0},
+                {'observer.method': 'extended'}):
+        with pytest.raises(ParameterError) as err:
+            Settings(bad)
+        assert next(iter(bad)) in str(err.value)
