@@ -16,6 +16,12 @@ import numpy as np
 from sensor_msgs.msg import JointState
 
 
+# Largest magnitude accepted in a sample: anything larger is a broken sensor
+# or a corrupted message (the modal states of a real beam are many orders
+# smaller), and folding it in could overflow the estimate.
+MAX_ABS = 1e12
+
+
 class SampleError(ValueError):
     """A message that cannot be used, with a short machine-readable ``reason``."""
 
@@ -63,7 +69,8 @@ def read_vector(msg, field, names):
     Raises
     ------
     SampleError
-        ``wrong_names``, ``wrong_length`` or ``non_finite``.
+        ``wrong_names``, ``wrong_length``, ``non_finite`` or ``out_of_range``
+        (``|value| > MAX_ABS``).
 
     """
     if list(msg.name) != names:
@@ -74,6 +81,8 @@ def read_vector(msg, field, names):
     values = np.array(raw, dtype=float)
     if not np.all(np.isfinite(values)):
         raise SampleError('non_finite', f'{field} contains NaN or Inf')
+    if np.any(np.abs(values) > MAX_ABS):
+        raise SampleError('out_of_range', f'{field} has a value beyond +-{MAX_ABS:g}')
     return values
 
 

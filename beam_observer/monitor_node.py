@@ -46,6 +46,8 @@ class MonitorNode(Node):
         self.last_stamp = None
         self.matches = 0
         self.rejected = {}
+        self.last_true_stamp = None
+        self.restarts = 0
         self._next_log_ns = None
         qos = sample_qos(self.settings)
         self.create_subscription(JointState, 'true_state', self.on_true, qos)
@@ -76,6 +78,9 @@ class MonitorNode(Node):
         if got is None:
             return
         stamp, xi, eta = got
+        if self.last_true_stamp is not None and stamp < self.last_true_stamp - NS:
+            self._restart(stamp)
+        self.last_true_stamp = stamp
         est = self.estimates.pop(stamp, None)
         if est is not None:
             self._match(stamp, (xi, eta), est)
@@ -93,6 +98,18 @@ class MonitorNode(Node):
             self._match(stamp, true, (xi, eta))
         else:
             self._keep(self.estimates, stamp, (xi, eta))
+
+    def _restart(self, stamp):
+        """True-state stamps went back (plant restarted): start matching afresh."""
+        self.restarts += 1
+        self.get_logger().warning(
+            f'true_state stamps jumped back from {self.last_true_stamp / NS:.3f} s to '
+            f'{stamp / NS:.3f} s (plant restarted?): matching restarts, orders fallen are '
+            'counted from the next match')
+        self.true.clear()
+        self.estimates.clear()
+        self.first = self.first_stamp = self.last = self.last_stamp = None
+        self._next_log_ns = None
 
     @staticmethod
     def _keep(store, stamp, value):
@@ -130,7 +147,8 @@ class MonitorNode(Node):
                   'first_error_norm_sq': self.first,
                   'orders_fallen': f'{self.orders_fallen():.2f}',
                   'last_stamp': f'{(self.last_stamp or 0) / NS:.6f}',
-                  'unmatched_true': len(self.true), 'unmatched_estimates': len(self.estimates)}
+                  'unmatched_true': len(self.true), 'unmatched_estimates': len(self.estimates),
+                  'plant_restarts': self.restarts}
         values.update({f'rejected.{t}.{r}': n for (t, r), n in self.rejected.items()})
         level = diagnostics.OK if self.matches and not total else diagnostics.WARN
         message = (f'||e||^2 = {self.last:.3e}, {self.orders_fallen():.1f} orders of magnitude '

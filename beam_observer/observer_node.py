@@ -27,7 +27,8 @@ from beam_observer.params import (
 from beam_observer.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker
@@ -73,6 +74,8 @@ class ObserverNode(Node):
         self.rejected = {}
         self.last_reject_reason = ''
         self.reset_count = 0
+        self.last_reset = ''
+        self.last_reset_wall = -1e9
         self._last_now_ns = None
         self._last_log_wall = {}
         self.rate = diagnostics.RateMeter()
@@ -94,6 +97,10 @@ class ObserverNode(Node):
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
         set_parameters_callback(self, lambda: self.settings, self.apply_settings, MUTABLE)
+        # Simulated time restarted or a bag looped: /clock jumps back.
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),
+            post_callback=self._on_time_jump)
 
     # -- parameters ----------------------------------------------------------
     def apply_settings(self, new):
@@ -204,12 +211,22 @@ class ObserverNode(Node):
             return 'open-loop prediction'
         return 'held estimate'
 
+    def _on_time_jump(self, jump):
+        if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
+            return          # ROS time switched on or off, not a jump within it
+        if jump.delta.nanoseconds < 0 and self._last_now_ns is not None:
+            self._time_jumped_back(self._now_ns())
+
     def _time_jumped_back(self, now):
         self.reset_count += 1
+        self.last_reset_wall = time.monotonic()
+        self.last_reset = (f'time jumped back from {self._last_now_ns / NS:.3f} s to '
+                           f'{now / NS:.3f} s: estimate reset')
         self.get_logger().warning(
             f'time jumped back from {self._last_now_ns / NS:.6f} s to {now / NS:.6f} s '
             '(simulation restarted or bag looped): estimate reset to the initial guess')
         self.estimator.reset()
+        self._last_now_ns = None
 
     # -- diagnostics ---------------------------------------------------------------
     def publish_diagnostics(self):
@@ -229,11 +246,15 @@ class ObserverNode(Node):
              'achieved_wall_hz': f'{wall_rate:.3f}', 'samples_processed': est.processed,
              'pending': est.pending, 'method': self.settings['observer.method']}))
         stale = self._stale(now)
+        message = (f'stale: no output samples, publishing the {self._stale_action()}'
+                   if stale else 'outputs flowing')
+        recent_reset = time.monotonic() - self.last_reset_wall < 10.0
+        if self.reset_count:
+            message += f'; {self.reset_count} resets, last: {self.last_reset}'
         statuses.append(diagnostics.status(
-            name, 'inputs', diagnostics.WARN if stale else diagnostics.OK,
-            f'stale: no output samples, publishing the {self._stale_action()}'
-            if stale else 'outputs flowing',
-            {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}', 'resets': self.reset_count}))
+            name, 'inputs', diagnostics.WARN if stale or recent_reset else diagnostics.OK,
+            message, {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}',
+                      'stale': stale, 'resets': self.reset_count}))
         total = sum(self.rejected.values())
         values = {f'{t}.{r}': n for (t, r), n in sorted(self.rejected.items())}
         values['duplicates_skipped'] = est.skipped_duplicates

@@ -78,14 +78,18 @@ def candidate_settings(settings, params, mutable):
 
     """
     values = dict(settings.values)
+    changed = []
     for param in params:
         if param.name == 'use_sim_time':
             continue
-        if param.name not in mutable:
+        values[param.name] = coerce(param.name, _value(param.value))
+        changed.append(param)
+    new = Settings(values)             # an invalid value is refused for what it is ...
+    for param in changed:              # ... a valid one for being structural
+        if param.name not in mutable and values[param.name] != settings.values[param.name]:
             raise ParameterError(param.name, _value(param.value),
                                  'no change at run time (restart the node to change it)')
-        values[param.name] = coerce(param.name, _value(param.value))
-    return Settings(values)
+    return new
 
 
 def set_parameters_callback(node, get_settings, apply, mutable):

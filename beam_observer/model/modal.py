@@ -121,8 +121,9 @@ def validate_gains(gains, n_outputs):
     except (TypeError, ValueError):
         raise ParameterError('observer.gains', gains, f'{n_outputs} numbers > 0') from None
     if gamma.size != n_outputs:
-        raise ParameterError('observer.gains', list(np.atleast_1d(gains)),
-                             f'{n_outputs} values, one per output (got {gamma.size})')
+        raise ParameterError('observer.gains', gamma.tolist(),
+                             f'{n_outputs} value{"s" * (n_outputs != 1)}, one per output '
+                             f'(got {gamma.size})')
     if not np.all(np.isfinite(gamma)) or np.any(gamma <= 0):
         raise ParameterError('observer.gains', gamma.tolist(), 'every gain finite and > 0')
     return gamma
