@@ -174,7 +174,7 @@ def test_stale_sensors_give_flagged_open_loop_prediction_or_hold(fed):
 
 
 def test_time_jump_back_resets_the_estimate(fed):
-    t = _good_stream(fed)
+    _good_stream(fed)
     assert fed.obs.estimator.processed > 0
     fed.tick(NS // 2)      # the clock restarts before the first sample
     assert fed.obs.reset_count == 1
