@@ -10,6 +10,11 @@ and ``B u = (0, B1 u)``, decouples into one rotation per mode.  Over a step
 
 with ``w = omega_j``.  This is ``exp(A tau)`` plus the exact zero-order-hold
 response, so it has no discretisation error.  Cost O(N (k + 1)) per step.
+
+In complex form, with ``w_j = xi_j + i eta_j``, the rotation is one product
+``w_j <- exp(-i omega_j tau) w_j``: `ModalFlow.advance` works on such a
+vector in a few vectorised operations (the observer's hot path), `apply` on
+separate ``xi`` and ``eta`` arrays.
 """
 
 import numpy as np
@@ -39,6 +44,13 @@ class ModalFlow:
         self.input_xi = (one_minus_cos / omega)[:, None] * b1
         self.input_eta = (self.sin / omega)[:, None] * b1
         self._tmp = np.empty_like(self.cos)
+        self._tmp2 = np.empty_like(self.cos)
+        # complex form: w = xi + i eta rotates by exp(-i theta); the input
+        # response, rows interleaved (xi_1, eta_1, xi_2, ...) as in w.view(float)
+        self.phase = self.cos - 1j * self.sin
+        self._input_w = np.empty((2 * theta.size, self.input_xi.shape[1]))
+        self._input_w[0::2] = self.input_xi
+        self._input_w[1::2] = self.input_eta
 
     def apply(self, xi, eta, u=None):
         """
@@ -52,12 +64,57 @@ class ModalFlow:
             Input held over the step; ``None`` means zero.
 
         """
-        tmp = self._tmp
+        tmp, tmp2 = self._tmp, self._tmp2
         np.multiply(self.sin, eta, out=tmp)
+        np.multiply(self.sin, xi, out=tmp2)
         eta *= self.cos
-        eta -= self.sin * xi
+        eta -= tmp2
         xi *= self.cos
         xi += tmp
         if u is not None:
-            xi += self.input_xi @ u
-            eta += self.input_eta @ u
+            xi += np.dot(self.input_xi, u)
+            eta += np.dot(self.input_eta, u)
+
+    def step_matrix(self, k):
+        """
+        Return ``M``: ``w.view(float) += M @ [d; u]`` adds ``R K d`` and the input response.
+
+        ``R = exp(A tau)`` is the rotation of `advance`; rows are interleaved
+        like ``w.view(float)`` (``xi_1, eta_1, xi_2, ...``).  Used by the
+        observer to fuse the injection ``K d`` with the flow.
+
+        Parameters
+        ----------
+        k : ndarray, shape (N, r)
+            Matrix acting on ``xi`` only (the injection gain).
+
+        Returns
+        -------
+        ndarray, shape (2N, r + k + 1)
+
+        """
+        rk = self.phase[:, None] * k
+        m = np.empty((self._input_w.shape[0], k.shape[1] + self._input_w.shape[1]))
+        m[0::2, :k.shape[1]] = rk.real
+        m[1::2, :k.shape[1]] = rk.imag
+        m[:, k.shape[1]:] = self._input_w
+        return m
+
+    def advance(self, w, u=None):
+        """
+        Advance ``w = xi + i eta`` in place by `tau` with input `u` held.
+
+        The same map as `apply` (up to rounding), on the complex form.
+
+        Parameters
+        ----------
+        w : ndarray of complex128, shape (N,), C-contiguous
+            ``xi + i eta``; modified in place.
+        u : ndarray, shape (k + 1,), optional
+            Input held over the step; ``None`` means zero.
+
+        """
+        np.multiply(w, self.phase, out=w)
+        if u is not None:
+            flat = w.view(np.float64)
+            flat += np.dot(self._input_w, u)

@@ -25,7 +25,16 @@ Two discretisations, both exact between samples (``method``):
     ``[[A - F C, B, F], [0, 0, 0]]``).  This is what ``observer`` becomes
     when ``y`` is known only at samples; it has an error floor of order
     ``h``.  Cost O(N^2) per step.
+
+The estimate is stored as one complex vector ``w = xibar + i etabar`` (the
+attributes ``xi`` and ``eta`` are views of its real and imaginary parts), so
+that the exact flow is a single vectorised product per step
+(`ModalFlow.advance`).  A ``sampled`` step is then a handful of numpy calls
+whatever ``N``: validation, ``C1 xibar``, ``K (y - C1 xibar)``, the rotation
+and the input response, with nothing allocated but the small results.
 """
+
+import math
 
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import ModalFlow
@@ -105,12 +114,20 @@ class Observer:
         self.dt = float(dt)
         self._flows = {}
         self.flow = self._flow(self.dt)
+        self._c1 = system.c1
+        self._y_shape = (system.n_outputs,)
+        self._u_shape = (system.n_inputs,)
         self._initial = np.zeros(2 * system.n_modes) if initial_state is None \
             else np.array(initial_state, dtype=float)
         if self._initial.shape != (2 * system.n_modes,) or not np.all(np.isfinite(self._initial)):
             raise ValueError(f'initial_state must be {2 * system.n_modes} finite values')
-        self.xi = np.empty(system.n_modes)
-        self.eta = np.empty(system.n_modes)
+        self._w = np.zeros(system.n_modes, dtype=complex)
+        self._xi, self._eta = self._w.real, self._w.imag
+        self._w_flat = self._w.view(np.float64)
+        # scratch [y - C1 xibar; u] of the fused sampled step
+        self._buf = np.zeros(system.n_outputs + system.n_inputs)
+        self._buf_y = self._buf[:system.n_outputs]
+        self._buf_u = self._buf[system.n_outputs:]
         self._zoh_cache = {}
         self.set_gains(gains)
         self.reset()
@@ -129,7 +146,8 @@ class Observer:
         gamma = validate_gains(gains, self.system.n_outputs)
         k = injection_matrix(self.system.c1, gamma, self.dt)
         zoh = zoh_matrices(self.system, gamma, self.dt) if self.method == 'zoh' else None
-        self.gamma, self._k, self._zoh = gamma, k, zoh
+        fused = self.flow.step_matrix(k)
+        self.gamma, self._k, self._zoh, self._fused = gamma, k, zoh, fused
         self._k_cache = {self.dt: k}
         self._zoh_cache = {self.dt: zoh} if zoh is not None else {}
 
@@ -137,13 +155,31 @@ class Observer:
         """Return the estimate to `initial_state` (default: the one given at construction)."""
         z0 = self._initial if initial_state is None else np.asarray(initial_state, dtype=float)
         n = self.system.n_modes
-        self.xi[:] = z0[:n]
-        self.eta[:] = z0[n:]
+        self._xi[:] = z0[:n]
+        self._eta[:] = z0[n:]
+
+    @property
+    def xi(self):
+        """``xibar`` (length N): a writable view of the estimate; assigning copies in."""
+        return self._xi
+
+    @xi.setter
+    def xi(self, value):
+        self._xi[:] = value
+
+    @property
+    def eta(self):
+        """``etabar`` (length N): a writable view of the estimate; assigning copies in."""
+        return self._eta
+
+    @eta.setter
+    def eta(self, value):
+        self._eta[:] = value
 
     @property
     def state(self):
         """``zbar = (xibar, etabar)`` as a new array of length 2N."""
-        return np.concatenate([self.xi, self.eta])
+        return np.concatenate([self._xi, self._eta])
 
     # -- updates ----------------------------------------------------------
     def _flow(self, tau):
@@ -154,19 +190,28 @@ class Observer:
             flow = self._flows[tau] = ModalFlow(self.system.omega, self.system.b1, tau)
         return flow
 
-    def _check(self, y, u):
+    # Validation on the hot path: a sum of squares is finite exactly when every
+    # entry is (squares cannot cancel), one call instead of two; only if it is
+    # not (a non-finite entry, or an overflow of the sum) is the full check run.
+    def _valid_y(self, y):
         y = np.asarray(y, dtype=float)
-        if y.shape != (self.system.n_outputs,) or not np.all(np.isfinite(y)):
-            raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
-        if u is not None:
-            u = np.asarray(u, dtype=float)
-            if u.shape != (self.system.n_inputs,) or not np.all(np.isfinite(u)):
+        if y.shape != self._y_shape or not math.isfinite(np.dot(y, y)):
+            if y.shape != self._y_shape or not np.all(np.isfinite(y)):
+                raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
+        return y
+
+    def _valid_u(self, u):
+        if u is None:
+            return None
+        u = np.asarray(u, dtype=float)
+        if u.shape != self._u_shape or not math.isfinite(np.dot(u, u)):
+            if u.shape != self._u_shape or not np.all(np.isfinite(u)):
                 raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
-        return y, u
+        return u
 
     def innovation(self, y):
         """``y - C1 xibar``, the output prediction error."""
-        return np.asarray(y, dtype=float) - self.system.c1 @ self.xi
+        return np.asarray(y, dtype=float) - np.dot(self._c1, self._xi)
 
     def correct(self, y, weight=None):
         """
@@ -180,7 +225,7 @@ class Observer:
             The ``h`` of the injection step; the nominal ``dt`` by default.
 
         """
-        y, _ = self._check(y, None)
+        y = self._valid_y(y)
         if weight is None or weight == self.dt:
             k = self._k
         else:
@@ -191,27 +236,60 @@ class Observer:
                 if len(self._k_cache) > 64:
                     self._k_cache = {self.dt: self._k}
                 k = self._k_cache[weight] = injection_matrix(self.system.c1, self.gamma, weight)
-        self.xi += k @ (y - self.system.c1 @ self.xi)
+        xi = self._xi
+        xi += np.dot(k, y - np.dot(self._c1, xi))
 
     def propagate(self, tau, u=None):
         """Open-loop prediction: the exact flow of ``A`` over `tau` with `u` held."""
         if tau == 0:
             return
-        if not (np.isfinite(tau) and tau > 0):
+        if not (math.isfinite(tau) and tau > 0):
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
-        if u is not None:
-            _, u = self._check(np.zeros(self.system.n_outputs), u)
+        u = self._valid_u(u)
         flow = self.flow if tau == self.dt else self._flow(tau)
-        flow.apply(self.xi, self.eta, u)
+        flow.advance(self._w, u)
+
+    def _step_nominal(self, y, u):
+        """
+        ``correct(y)`` then ``propagate(dt, u)``, fused (the hot path).
+
+        With ``d = y - C1 xibar`` and the rotation ``R = exp(A dt)`` the step
+        is ``w <- R w + [R K, input response] [d; u]``: one product with a
+        precomputed ``2N x (r + k + 1)`` matrix (`ModalFlow.step_matrix`).
+        Both vectors are validated through one sum of squares of ``[d; u]``
+        before the estimate is touched.
+        """
+        y = np.asarray(y, dtype=float)
+        buf = self._buf
+        if y.shape != self._y_shape:
+            self._valid_y(y)
+        np.subtract(y, np.dot(self._c1, self._xi), out=self._buf_y)
+        if u is None:
+            self._buf_u.fill(0.0)
+        else:
+            u = np.asarray(u, dtype=float)
+            if u.shape != self._u_shape:
+                self._valid_u(u)
+            self._buf_u[:] = u
+        if not math.isfinite(np.dot(buf, buf)):
+            self._valid_y(y)       # raise with the culprit named; the estimate is untouched
+            self._valid_u(u)
+        w = self._w
+        np.multiply(w, self.flow.phase, out=w)
+        self._w_flat += np.dot(self._fused, buf)
 
     def step(self, y, u=None, tau=None):
         """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
-        y, u = self._check(y, u)
-        tau = self.dt if tau is None else float(tau)
+        if self.method == 'sampled' and (tau is None or tau == self.dt):
+            self._step_nominal(y, u)
+            return
+        y = self._valid_y(y)
+        u = self._valid_u(u)
         if self.method == 'sampled':
             self.correct(y)
-            self.propagate(tau, u)
+            self.propagate(float(tau), u)
             return
+        tau = self.dt if tau is None else float(tau)
         mats = self._zoh_cache.get(tau)
         if mats is None:
             if not (np.isfinite(tau) and tau > 0):
@@ -220,9 +298,10 @@ class Observer:
                 self._zoh_cache = {self.dt: self._zoh}
             mats = self._zoh_cache[tau] = zoh_matrices(self.system, self.gamma, tau)
         phi, gam_u, gam_y = mats
-        z = phi @ self.state + gam_y @ y
+        z = np.dot(phi, self.state)
+        z += np.dot(gam_y, y)
         if u is not None:
-            z += gam_u @ u
+            z += np.dot(gam_u, u)
         n = self.system.n_modes
-        self.xi[:] = z[:n]
-        self.eta[:] = z[n:]
+        self._xi[:] = z[:n]
+        self._eta[:] = z[n:]
