@@ -28,6 +28,12 @@ paper: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# Benchmarks, each against its baseline timed in the same run: prints a
+# markdown table and writes bench/RESULTS.md (several minutes).  One BLAS
+# thread, as the package itself uses.  Timings never fail the target.
+bench: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) bench/run.py
+
 lint: $(STAMP)
 	$(PY) -m pytest -q -m linter
 
