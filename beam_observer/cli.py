@@ -284,11 +284,84 @@ def cmd_tune(args):
     print(f'                     gamma = 6: {result.paper_rate:.6g} 1/s '
           f'(x{result.rate / result.paper_rate:.3g})')
     print('starts (rate, 1/s): ' + ', '.join(f'{v:.4g}' for _, v in result.starts))
+    if args.plot:
+        _plot_tune(args.plot, st, system, args.method, dt, result)
+        print(f'wrote {args.plot}')
     snippet = yaml_snippet(result, system, args.method, dt)
     print(snippet, end='')
     with open(args.output, 'w', encoding='utf-8') as fh:
         fh.write(snippet)
     print(f'wrote {args.output}')
+    return 0
+
+
+def _plot_tune(path, st, system, method, dt, result):
+    """Rate against uniform gamma for this N (and the paper's N = 6, 16, 40 when smaller)."""
+    from beam_observer.figures import plot_gain_sweep
+    from beam_observer.model.atlas import slowest_eigenvalue
+    gammas = np.geomspace(1e-4, 1e5, 91)
+    curves = []
+    full = st.system(max(40, system.n_modes))
+    for n in sorted({6, 16, 40, system.n_modes}):
+        sub = full.truncated(n)
+        rate = [slowest_eigenvalue(sub, [g] * sub.n_outputs, method, dt).rate for g in gammas]
+        small = 0.5 * np.min(np.sum(sub.c1 ** 2, axis=0))
+        curves.append({'label': f'N = {n}', 'gamma': gammas, 'rate': np.array(rate),
+                       'small': small,
+                       'tuned': result.rate if n == system.n_modes else None})
+    how = 'continuous' if method == 'exact' else f'sampled, h = {dt:g} s'
+    plot_gain_sweep(path, curves, f'Decay rate vs uniform gamma ({how}, output model '
+                    f'{system.output_model}); dotted: gamma min_j sum_s c_sj^2 / 2')
+
+
+# -- noise -------------------------------------------------------------------
+def cmd_noise(args):
+    """Luenberger (gamma = 6, best uniform, tuned) against the Kalman filter under noise."""
+    from beam_observer.figures import plot_noise
+    from beam_observer.model.design import tune_gains
+    from beam_observer.model.kalman import KalmanObserver, noise_parameters
+    from beam_observer.model.noise_study import compare, luenberger
+    st = _settings(args)
+    dt = 1.0 / st['observer.rate']
+    full = st.system(max(args.modes))
+    sv, sw = noise_parameters(args.sigma, args.process_sigma, full.n_outputs)
+    n_steps, burn_in = int(round(args.t_end / dt)), int(round(args.burn_in / dt))
+    if not 0 <= burn_in < n_steps:
+        raise ParameterError('--burn-in', args.burn_in, '0 <= burn-in < --t-end')
+    record = max(1, n_steps // 2000)
+    studies, rows = {}, []
+    for n in args.modes:
+        system = full.truncated(n)
+        tuned = tune_gains(system, 'sampled', dt, starts=args.starts)
+        obs = {'luenberger gamma=6': luenberger(system, [6.0] * system.n_outputs, dt),
+               f'luenberger uniform {tuned.uniform_gamma:.3g}':
+                   luenberger(system, [tuned.uniform_gamma] * system.n_outputs, dt),
+               'luenberger tuned': luenberger(system, tuned.gains, dt),
+               'kalman': KalmanObserver(system, dt, sv, sw)}
+        res = compare(system, dt, obs, sv, sw, n_steps, burn_in, paper_initial_error(system),
+                      seed=args.seed, record_every=record,
+                      progress=Progress(f'noise N={n}', args.quiet))
+        studies[n] = res
+        print(f'N = {n}: sigma_v = {sv.tolist()}, sigma_w = {sw:g} N, h = {dt:g} s, '
+              f'{args.t_end:g} s ({args.burn_in:g} s burn-in); tuned gains '
+              + ', '.join(f'{g:.4g}' for g in tuned.gains))
+        print(f'  {"observer":<28} {"RMS measured":>13} {"RMS theory":>11} {"+-(ms)":>9} '
+              f'{"settle (s)":>10} {"rate (1/s)":>10}')
+        for r in res:
+            print(f'  {r.name:<28} {r.measured_rms:13.4e} {r.theory_rms:11.4e} '
+                  f'{r.theory_std / r.theory_ms:8.1%} {r.settling:10.4g} {r.rate:10.4g}')
+            rows.append([n, r.name, r.measured_rms, r.theory_rms, r.theory_std, r.theory_ms,
+                         r.settling, r.rate])
+    if args.csv:
+        with open(args.csv, 'w', newline='') as fh:
+            w = csv.writer(fh)
+            w.writerow(['modes', 'observer', 'rms_measured', 'rms_theory', 'ms_std',
+                        'ms_theory', 'settling_s', 'rate'])
+            w.writerows(rows)
+        print(f'wrote {args.csv}')
+    if args.plot:
+        plot_noise(args.plot, studies, dt, record)
+        print(f'wrote {args.plot}')
     return 0
 
 
@@ -350,7 +423,23 @@ def build_parser():
     p.add_argument('--starts', type=int, default=8, help='optimiser starts (default 8)')
     p.add_argument('--seed', type=int, default=0, help='seed of the random starts')
     p.add_argument('--output', default='tuned_gains.yaml', help='YAML snippet to write')
+    p.add_argument('--plot', help='PNG: rate against uniform gamma, tuned rate marked')
     p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser('noise', help='Luenberger vs Kalman filter under measurement noise')
+    common(p)
+    p.add_argument('--modes', type=int, nargs='+', default=[6, 16, 40], help='N values')
+    p.add_argument('--sigma', type=float, nargs='+', required=True,
+                   help='measurement noise per output (one value: all outputs)')
+    p.add_argument('--process-sigma', type=float, default=0.1,
+                   help='random body force (N) in the plant and the filter')
+    p.add_argument('--t-end', type=float, default=60.0, help='run length (s)')
+    p.add_argument('--burn-in', type=float, default=20.0, help='discarded start (s)')
+    p.add_argument('--starts', type=int, default=4, help='starts of the gain tuning')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--csv', help='write the table')
+    p.add_argument('--plot', help='write a PNG')
+    p.set_defaults(func=cmd_noise)
     return parser
 
 

@@ -111,3 +111,88 @@ def plot_atlas_fit(path, atlas, fits, gammas=PAPER_GAINS):
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_gain_sweep(path, curves, title):
+    """
+    Rate of ``||e||`` against a uniform gain, with asymptotes and tuned rates.
+
+    Parameters
+    ----------
+    path : str
+        PNG to write.
+    curves : list of dict
+        Each: ``label``, ``gamma`` (array), ``rate`` (array), optional
+        ``small`` (slope-1 asymptote coefficient: ``rate ~ small * gamma``),
+        ``tuned`` (rate of the tuned per-output gains).
+    title : str
+        Figure title.
+
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for c in curves:
+        line, = ax.loglog(c['gamma'], c['rate'], '-', lw=1.6, label=c['label'])
+        if c.get('small'):
+            g = np.asarray(c['gamma'])
+            g = g[g <= c['gamma'][np.argmax(c['rate'])]]
+            ax.loglog(g, c['small'] * g, ':', color=line.get_color(), lw=1)
+        if c.get('tuned'):
+            ax.axhline(c['tuned'], color=line.get_color(), ls='--', lw=1)
+            ax.annotate(f'tuned per output: {c["tuned"]:.3g}', (c['gamma'][0], c['tuned']),
+                        color=line.get_color(), fontsize=8, va='bottom')
+    ax.axvline(6.0, color='grey', lw=0.8, ls='-.')
+    ax.text(6.0, ax.get_ylim()[0], ' gamma = 6', color='grey', fontsize=8, va='bottom')
+    ax.set_xlabel('uniform gamma (every output)')
+    ax.set_ylabel('sigma (1/s), ||e|| ~ exp(-sigma t)')
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_noise(path, studies, dt, record_every):
+    """
+    ``||e||^2`` against time for each observer, and RMS against ``N``.
+
+    Parameters
+    ----------
+    path : str
+        PNG to write.
+    studies : dict
+        ``N -> list of NoiseResult`` (with traces).
+    dt : float
+        Sample step (s).
+    record_every : int
+        Trace stride in steps.
+
+    """
+    plt = _plt()
+    ns = sorted(studies)
+    fig, axes = plt.subplots(1, len(ns) + 1, figsize=(4.6 * (len(ns) + 1), 4.2), squeeze=False)
+    for ax, n in zip(axes[0], ns):
+        for r in studies[n]:
+            t = np.arange(1, len(r.trace) + 1) * dt * record_every
+            line, = ax.semilogy(t, r.trace, lw=0.8, label=r.name)
+            ax.axhline(r.theory_ms, color=line.get_color(), ls='--', lw=0.8)
+        ax.set_title(f'N = {n}: ||e||^2 (dashed: tr P)', fontsize=10)
+        ax.set_xlabel('t (s)')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=7)
+    ax = axes[0, -1]
+    names = [r.name for r in studies[ns[0]]]
+    for i, name in enumerate(names):
+        rms = [studies[n][i].measured_rms for n in ns]
+        theory = [studies[n][i].theory_rms for n in ns]
+        line, = ax.semilogy(ns, rms, 'o-', label=f'{name} (measured)')
+        ax.semilogy(ns, theory, 'x--', color=line.get_color(), lw=0.8)
+    ax.set_xlabel('N (modes)')
+    ax.set_ylabel('RMS ||e|| after convergence')
+    ax.set_title('RMS error (x: theory)', fontsize=10)
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -61,7 +61,7 @@ def test_gain_solves_the_riccati_equation(output_model):
 
 
 def test_kalman_covariance_is_the_smallest(sys6, kf6):
-    """Trace of P_kalman <= that of P_luenberger for any gains; the Lyapunov and Riccati P agree."""
+    """Trace of P_kalman <= that of P_luenberger for any gains; Lyapunov and Riccati P agree."""
     p_kf = steady_covariance(kf6, SIGMA_V, SIGMA_W)
     assert np.abs(p_kf - kf6.covariance).max() <= 1e-6 * np.abs(kf6.covariance).max()
     tuned = tune_gains(sys6, 'sampled', H, starts=3).gains

@@ -139,9 +139,9 @@ def tune_gains(system, method='exact', dt=None, starts=8, seed=0, bounds=None,
     seed : int
         Seed of the random starts.
     bounds : (float, float), optional
-        Box for every ``gamma_s``; by default four decades either side of the
-        rescaled start, per output (outputs in different units need gains of
-        different size).
+        Box for every ``gamma_s``; by default, per output, four decades beyond
+        the best uniform gain and the rescaled start (outputs in different
+        units need gains of different size).
     max_evaluations : int, optional
         Rate evaluations per Nelder-Mead run (default ``200 r``).
     progress : callable, optional
@@ -164,8 +164,8 @@ def tune_gains(system, method='exact', dt=None, starts=8, seed=0, bounds=None,
     x_uniform = np.full(r, np.log(g_uniform))
     x_scaled = x_uniform - np.log(scale)
     if bounds is None:
-        lo = np.maximum(x_scaled - 4 * np.log(10), np.log(1e-12))
-        hi = np.minimum(x_scaled + 4 * np.log(10), np.log(1e12))
+        lo = np.maximum(np.minimum(x_uniform, x_scaled) - 4 * np.log(10), np.log(1e-12))
+        hi = np.minimum(np.maximum(x_uniform, x_scaled) + 4 * np.log(10), np.log(1e12))
     else:
         if not (0 < bounds[0] < bounds[1] and np.all(np.isfinite(bounds))):
             raise ParameterError('bounds', bounds, '0 < lo < hi')
@@ -191,6 +191,8 @@ def tune_gains(system, method='exact', dt=None, starts=8, seed=0, bounds=None,
         if progress is not None:
             progress((i + 1) / (len(points) + 1))
     results.sort(key=lambda t: -t[1])
+    if results[0][1] < rate_uniform:     # Nelder-Mead never leaves a start for worse
+        results.insert(0, (x_uniform, rate_uniform))
     polished = run(results[0][0])
     if polished[1] >= results[0][1]:
         results.insert(0, polished)

@@ -165,6 +165,8 @@ class NoiseResult:
         `settling_time` to ``tr P`` from the initial error (s).
     rate : float
         ``-ln rho(M) / h`` (1/s), the transient's decay rate.
+    trace : tuple of float
+        ``||e_k||^2`` every ``record_every`` steps (empty unless asked for).
 
     """
 
@@ -174,6 +176,7 @@ class NoiseResult:
     measured_ms: float
     settling: float
     rate: float
+    trace: tuple = ()
 
     @property
     def theory_rms(self):
@@ -187,7 +190,7 @@ class NoiseResult:
 
 
 def compare(system, dt, observers, measurement_sigma, process_sigma, n_steps, burn_in,
-            initial_error=None, seed=0, horizon=None, progress=None):
+            initial_error=None, seed=0, horizon=None, record_every=0, progress=None):
     """
     Run the plant with noise and several observers on one noise sequence; return figures.
 
@@ -214,6 +217,8 @@ def compare(system, dt, observers, measurement_sigma, process_sigma, n_steps, bu
         Noise seed.
     horizon : int, optional
         Steps searched by `settling_time` (default `n_steps`).
+    record_every : int
+        Keep ``||e_k||^2`` every this many steps (0: none).
     progress : callable, optional
         Called with the fraction done now and then.
 
@@ -235,6 +240,7 @@ def compare(system, dt, observers, measurement_sigma, process_sigma, n_steps, bu
     names = list(observers)
     obs = [observers[k] for k in names]
     acc = np.zeros(len(obs))
+    traces = [[] for _ in obs]
     u = np.zeros(system.n_inputs)
     every = max(1, n_steps // 20)
     for k in range(n_steps):
@@ -243,21 +249,26 @@ def compare(system, dt, observers, measurement_sigma, process_sigma, n_steps, bu
             o.step(y)
         u[0] = sw * rng.standard_normal()
         plant.step(u)
-        if k + 1 > burn_in:
+        record = record_every and (k + 1) % record_every == 0
+        if k + 1 > burn_in or record:
             for i, o in enumerate(obs):
-                acc[i] += np.sum((plant.xi - o.xi) ** 2) + np.sum((plant.eta - o.eta) ** 2)
+                e2 = np.sum((plant.xi - o.xi) ** 2) + np.sum((plant.eta - o.eta) ** 2)
+                if k + 1 > burn_in:
+                    acc[i] += e2
+                if record:
+                    traces[i].append(e2)
         if progress is not None and (k + 1) % every == 0:
             progress((k + 1) / n_steps)
     n_avg = n_steps - burn_in
     out = []
-    for name, o, a in zip(names, obs, acc):
+    for name, o, a, tr_k in zip(names, obs, acc, traces):
         p = steady_covariance(o, sv, sw)
         m, _, _ = error_map(o)
         tr = float(np.trace(p))
         rho = float(np.abs(np.linalg.eigvals(m)).max())
         out.append(NoiseResult(name, tr, mean_square_std(m, p, n_avg), float(a / n_avg),
                                settling_time(m, e0, tr, dt, horizon or n_steps),
-                               float(-np.log(rho) / dt)))
+                               float(-np.log(rho) / dt), tuple(tr_k)))
     return out
 
 
