@@ -1,5 +1,8 @@
 """Steady-state Kalman filter: Riccati solution, optimality, Monte Carlo vs theory, interface."""
 
+import os
+
+from beam_observer.cli import main
 from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.design import tune_gains
@@ -184,3 +187,19 @@ def test_settings_offer_kalman():
         with pytest.raises(ParameterError) as err:
             Settings(bad)
         assert next(iter(bad)) in str(err.value)
+
+
+def test_noise_cli_table_and_plot(tmp_path, capsys):
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          'config', 'beam.yaml')
+    out, png = tmp_path / 'n.csv', tmp_path / 'n.png'
+    rc = main(['noise', '--config', config, '--modes', '3', '--sigma', '1e-3', '--t-end', '3',
+               '--burn-in', '1', '--starts', '3', '--quiet', '--csv', str(out), '--plot',
+               str(png)])
+    assert rc == 0
+    rows = out.read_text().splitlines()
+    assert rows[0].startswith('modes,observer,rms_measured') and len(rows) == 5
+    kalman = [r.split(',') for r in rows if ',kalman,' in r][0]
+    assert float(kalman[2]) == pytest.approx(float(kalman[3]), rel=0.3)
+    assert png.stat().st_size > 10000
+    assert main(['noise', '--config', config, '--modes', '3', '--sigma', '0', '--quiet']) == 2
