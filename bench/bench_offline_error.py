@@ -97,6 +97,8 @@ def reference_norms(system, gains, e0, times, dps=30, from_double=False):
         ``||e(t)||^2`` at `times`.
     consistency : float
         ``max_t max_i |Im e_i(t)| / ||e(t)||`` (zero in exact arithmetic).
+    eigenpairs : (ndarray, ndarray)
+        The eigenvalues and eigenvectors, rounded to double precision.
 
     """
     with mpmath.workdps(dps):
@@ -110,7 +112,30 @@ def reference_norms(system, gains, e0, times, dps=30, from_double=False):
             norm = mpmath.fsum(mpmath.re(v) ** 2 for v in e)
             worst = max(worst, float(max(abs(mpmath.im(v)) for v in e) / mpmath.sqrt(norm)))
             norms.append(float(norm))
-    return np.array(norms), worst
+        lam = np.array([complex(v) for v in values])
+        vec = np.array([[complex(vectors[i, j]) for j in range(vectors.cols)]
+                        for i in range(vectors.rows)])
+    return np.array(norms), worst, (lam, vec)
+
+
+def eigenpair_norms(eigenpairs, e0, times):
+    """
+    Return ``||e(t)||^2`` from given eigenpairs, evaluated in double precision.
+
+    Parameters
+    ----------
+    eigenpairs : (ndarray, ndarray)
+        Eigenvalues and eigenvectors of ``A - F C``.
+    e0 : ndarray, shape (2N,)
+        ``e(0)``.
+    times : sequence of float
+        Output times (s).
+
+    """
+    lam, vec = eigenpairs
+    coef = np.linalg.solve(vec, e0.astype(complex))
+    return np.array([float(np.sum((vec @ (np.exp(lam * t) * coef)).real ** 2))
+                     for t in times])
 
 
 def exact_norms(system, gains, e0, n_steps):
@@ -130,6 +155,41 @@ def exact_norms(system, gains, e0, n_steps):
 
     """
     return np.sum(exact_error(system, gains, e0, DT, n_steps) ** 2, axis=1)
+
+
+def eig_norms(system, gains, e0, n_steps):
+    """
+    Candidate (not shipped): `exact_norms` with ``exp((A - F C) h)`` from an eigendecomposition.
+
+    ``A - F C`` is close to normal here (its eigenvector matrix has a
+    condition number near 1), so ``V exp(Lambda h) V^-1`` can be formed
+    accurately; the stepping is the same as in `exact_error`.
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The model.
+    gains : sequence of float
+        ``gamma_s``.
+    e0 : ndarray, shape (2N,)
+        ``e(0)``.
+    n_steps : int
+        Output steps of ``DT``.
+
+    Returns
+    -------
+    norms : ndarray, shape (n_steps + 1,)
+    cond : float
+        Condition number of the eigenvector matrix.
+
+    """
+    lam, vec = np.linalg.eig(system.error_generator(gains))
+    phi = ((vec * np.exp(lam * DT)) @ np.linalg.inv(vec)).real
+    out = np.empty((n_steps + 1, e0.size))
+    out[0] = e0
+    for k in range(n_steps):
+        out[k + 1] = phi @ out[k]
+    return np.sum(out ** 2, axis=1), float(np.linalg.cond(vec))
 
 
 def solver_norms(method, gen, e0, n_steps, atol, budget):
@@ -212,7 +272,8 @@ def run(quick=False):
     n_steps = int(round(t_end / DT))
     idx = [int(round(t / DT)) for t in ref_times]
 
-    ref, consistency = reference_norms(system, gains, e0, ref_times, dps=20 if quick else 30)
+    ref, consistency, pairs = reference_norms(system, gains, e0, ref_times,
+                                              dps=20 if quick else 30)
     ref_seconds = time.perf_counter() - start
     atols = {'scaled': RTOL * float(np.max(np.abs(e0))),
              'componentwise': RTOL * float(np.min(np.abs(e0)))}
@@ -232,6 +293,8 @@ def run(quick=False):
             runs.append((method, label, atol, norms, seconds, stats, reached))
             exact_times.append(timed(lambda: exact_norms(system, gains, e0, n_steps))[1])
     exact_seconds = float(np.median(exact_times))
+    (eig, cond), eig_seconds = timed(lambda: eig_norms(system, gains, e0, n_steps))
+    eig_err = rel_err(eig)
 
     table = Table(['method', 'horizon computed', 'wall time', 'exact on the same horizon',
                    'time ratio (baseline / exact)', 'common check time',
@@ -240,6 +303,11 @@ def run(quick=False):
     table.add('exact (ours), `exact_error`', f'[0, {t_end:g}] s', Cell.time(exact_seconds),
               Cell.time(exact_seconds), Cell.ratio(1.0), f'{ref_times[-1]:g} s',
               Cell.sci(exact_err[-1]), Cell.sci(exact_err[-1]), '')
+    table.add('candidate, not shipped: exact with expm from eig', f'[0, {t_end:g}] s',
+              Cell.time(eig_seconds), Cell.time(exact_seconds),
+              Cell.ratio(eig_seconds / exact_seconds), f'{ref_times[-1]:g} s',
+              Cell.sci(eig_err[-1]), Cell.sci(exact_err[-1]),
+              Cell.ratio(eig_err[-1] / exact_err[-1]))
     goals_ok = []
     details = []
     for method, label, atol, norms, seconds, stats, reached in runs:
@@ -267,6 +335,7 @@ def run(quick=False):
     err_table = Table(['t (s)'] + [f'{t:g}' for t in ref_times])
     err_table.add('reference ||e||^2', *[Cell.sci(v) for v in ref])
     err_table.add('exact: rel. error', *[Cell.sci(v) for v in exact_err])
+    err_table.add('candidate (eig): rel. error', *[Cell.sci(v) for v in eig_err])
     for method, label, _, norms, _, _, _ in runs:
         err = rel_err(norms)
         err_table.add(f'{method} ({label}): rel. error',
@@ -287,9 +356,23 @@ def run(quick=False):
         f'arithmetic ({ref_seconds:.0f} s); consistency max |Im e| / ||e|| = '
         f'{consistency:.1e}.',
         '\n'.join(f'- {d}' for d in details),
+        'Candidate row (for the owner of `analysis.py`; not what ships): the same stepping '
+        'with exp((A - FC) h) formed from an eigendecomposition of A - FC in double '
+        f'precision (eigenvector condition number {cond:.2f}). The shipped expm of the stiff '
+        'A - FC (norm of (A - FC) h about 1e6 at N = 40) carries a relative error of '
+        'order eps x ||(A - FC) h|| into every step, which the 60 000 steps accumulate.',
+        'What an accurate exact method could reach: e(t) = V exp(Lambda t) V^-1 e(0) '
+        'evaluated in double precision with the reference eigenpairs rounded to double '
+        'has a relative error of at most '
+        f'{np.max(np.abs(eigenpair_norms(pairs, e0, ref_times) - ref) / ref):.1e} over the '
+        'check times, so eigenpairs accurate to double precision (e.g. eigenvalues '
+        'polished on the secular equation of the rank-r update, as beam_observer.model.atlas '
+        'does for the decay rates) '
+        'would make the exact method both faster and more accurate than every solver '
+        'setting above.',
     ]
     if not quick:
-        ref_d, _ = reference_norms(system, gains, e0, ref_times, dps=30, from_double=True)
+        ref_d, _, _ = reference_norms(system, gains, e0, ref_times, dps=30, from_double=True)
         notes.append(
             'Conditioning: the same reference with A - FC formed in double precision (as '
             'both methods form it) differs from the one above by at most '
