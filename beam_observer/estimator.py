@@ -13,6 +13,11 @@ Rules (see README, "Observer node"):
   has passed their stamp, so samples that arrive late by less than the window
   are still used in order.
 - The input holds from its stamp until the next input (zero-order hold).
+- An output is folded in only once the input stream covers its stamp (an
+  input stamped at or after it has arrived), so the estimate is never
+  propagated with a stale input; after ``input_wait`` it proceeds with the
+  held input and counts an input gap.  Without any input stream it does not
+  wait.
 - An output stamped at or before the last folded-in output is dropped
   (``old`` or ``duplicate``): there is no rewind.
 - An output stamped more than ``max_future`` after ``now`` is rejected
@@ -53,13 +58,17 @@ class StreamingEstimator:
         Seconds a sample waits before it is folded in (``>= 0``).
     max_future : float
         Seconds ahead of ``now`` beyond which a sample is rejected.
+    input_wait : float
+        Seconds (from its arrival) an output waits for the input stream to
+        cover its stamp (``0``: never wait).
 
     """
 
-    def __init__(self, observer, reorder_window=0.0, max_future=0.5):
+    def __init__(self, observer, reorder_window=0.0, max_future=0.5, input_wait=0.5):
         self.observer = observer
         self.reorder_window_ns = int(round(reorder_window * NS))
         self.max_future_ns = int(round(max_future * NS))
+        self.input_wait_ns = int(round(input_wait * NS))
         self._seq = itertools.count()
         n_inputs = observer.system.n_inputs
         self._zero_u = np.zeros(n_inputs)
@@ -77,6 +86,8 @@ class StreamingEstimator:
         self.y_held = None               # zoh only: the output held since the last sample
         self.processed = 0
         self.skipped_duplicates = 0
+        self.latest_input_ns = None      # newest input stamp received
+        self.input_gaps = 0              # outputs folded in without input coverage
 
     # -- intake ------------------------------------------------------------
     def add_output(self, stamp_ns, y, now_ns):
@@ -103,7 +114,8 @@ class StreamingEstimator:
             kind = 'duplicate' if stamp_ns == self.last_output_ns else 'old'
             raise SampleRejected(kind, f'stamp {stamp_ns / NS:.9f} s is not after the last '
                                  f'processed sample {self.last_output_ns / NS:.9f} s')
-        heapq.heappush(self._outputs, (stamp_ns, next(self._seq), np.array(y, dtype=float)))
+        heapq.heappush(self._outputs, (stamp_ns, next(self._seq), np.array(y, dtype=float),
+                                       now_ns))
         self.last_arrival_ns = now_ns
 
     def add_input(self, stamp_ns, u, now_ns):
@@ -121,6 +133,8 @@ class StreamingEstimator:
         """
         self._check_stamp(stamp_ns, now_ns)
         u = np.array(u, dtype=float)
+        if self.latest_input_ns is None or stamp_ns > self.latest_input_ns:
+            self.latest_input_ns = stamp_ns
         if self.time_ns is not None and stamp_ns < self.time_ns:
             if not self._inputs:
                 self.u_held = u
@@ -159,7 +173,12 @@ class StreamingEstimator:
         done = []
         obs = self.observer
         while self._outputs and self._outputs[0][0] <= cutoff:
-            stamp, _, y = heapq.heappop(self._outputs)
+            head, _, _, arrived = self._outputs[0]
+            if self.latest_input_ns is not None and self.latest_input_ns < head:
+                if now_ns - arrived < self.input_wait_ns:
+                    break                 # wait for the inputs up to this stamp
+                self.input_gaps += 1
+            stamp, _, y, _ = heapq.heappop(self._outputs)
             if self.last_output_ns is not None and stamp <= self.last_output_ns:
                 self.skipped_duplicates += 1     # queued twice before either was processed
                 continue
@@ -207,6 +226,13 @@ class StreamingEstimator:
             tau = (t_ns - self.time_ns) / NS
             ModalFlow(obs.system.omega, obs.system.b1, tau).apply(xi, eta, self.u_held)
         return xi, eta
+
+    def waiting_since(self):
+        """Arrival time (ns) of the oldest output held back for inputs, or None."""
+        if not self._outputs or self.latest_input_ns is None:
+            return None
+        head, _, _, arrived = self._outputs[0]
+        return arrived if self.latest_input_ns < head else None
 
     def stale(self, now_ns, timeout):
         """Tell whether no output has arrived for longer than `timeout` seconds."""

@@ -150,9 +150,10 @@ class MonitorNode(Node):
                   'unmatched_true': len(self.true), 'unmatched_estimates': len(self.estimates),
                   'plant_restarts': self.restarts}
         values.update({f'rejected.{t}.{r}': n for (t, r), n in self.rejected.items()})
-        level = diagnostics.OK if self.matches and not total else diagnostics.WARN
+        matched = self.last is not None
+        level = diagnostics.OK if matched and not total else diagnostics.WARN
         message = (f'||e||^2 = {self.last:.3e}, {self.orders_fallen():.1f} orders of magnitude '
-                   'below the first match' if self.matches else 'no matched stamps yet')
+                   'below the first match' if matched else 'no matched stamps yet')
         if total:
             message += f'; {total} messages rejected'
         statuses = [diagnostics.status(name, 'error', level, message, values)]

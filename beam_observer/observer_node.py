@@ -35,7 +35,7 @@ from visualization_msgs.msg import Marker
 
 MUTABLE = {'observer.gains', 'observer.method', 'observer.predict_to_current_time',
            'observer.max_future', 'observer.sensor_timeout', 'observer.stale_behavior',
-           'observer.reorder_window', 'diagnostics.period', 'marker.rate',
+           'observer.reorder_window', 'observer.input_wait', 'diagnostics.period', 'marker.rate',
            'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma'}
 # Changing these builds a new model observer (the state carries over).
 REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
@@ -67,7 +67,7 @@ class ObserverNode(Node):
         self.report = report
         self.estimator = StreamingEstimator(make_observer(self.system, st),
                                             st['observer.reorder_window'],
-                                            st['observer.max_future'])
+                                            st['observer.max_future'], st['observer.input_wait'])
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
@@ -112,11 +112,12 @@ class ObserverNode(Node):
             replacement.xi[:] = observer.xi
             replacement.eta[:] = observer.eta
             observer = replacement
-        elif list(new.gains) != list(old.gains):
+        elif list(new.gains) != list(old.gains) and hasattr(observer, 'set_gains'):
             observer.set_gains(new.gains)     # validates before changing anything
         self.estimator.observer = observer
         self.estimator.reorder_window_ns = int(round(new['observer.reorder_window'] * NS))
         self.estimator.max_future_ns = int(round(new['observer.max_future'] * NS))
+        self.estimator.input_wait_ns = int(round(new['observer.input_wait'] * NS))
         if new['diagnostics.period'] != old['diagnostics.period']:
             self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
         self.settings = new
@@ -174,7 +175,7 @@ class ObserverNode(Node):
             else:
                 obs = est.observer
                 self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'corrected')
-        elif stale and est.time_ns is not None:
+        elif (stale or self._waiting_for_inputs(now)) and est.time_ns is not None:
             if st['observer.stale_behavior'] == 'predict':
                 xi, eta = est.predict(now)
                 self._publish_estimate(now, xi, eta, 'open_loop')
@@ -205,6 +206,10 @@ class ObserverNode(Node):
             self.stale_since = None
             self.get_logger().info('outputs flowing again')
         return stale
+
+    def _waiting_for_inputs(self, now):
+        since = self.estimator.waiting_since()
+        return since is not None and now - since > self.settings['observer.sensor_timeout'] * NS
 
     def _stale_action(self):
         if self.settings['observer.stale_behavior'] == 'predict':
@@ -258,10 +263,15 @@ class ObserverNode(Node):
         total = sum(self.rejected.values())
         values = {f'{t}.{r}': n for (t, r), n in sorted(self.rejected.items())}
         values['duplicates_skipped'] = est.skipped_duplicates
+        values['input_gaps'] = est.input_gaps
+        message = f'{total} messages rejected' + (
+            f'; last: {self.last_reject_reason}' if total else '')
+        if est.input_gaps:
+            message += (f'; {est.input_gaps} outputs used without inputs up to their stamp '
+                        f'(waited observer.input_wait)')
         statuses.append(diagnostics.status(
-            name, 'rejected', diagnostics.WARN if total else diagnostics.OK,
-            f'{total} messages rejected' + (f'; last: {self.last_reject_reason}' if total else ''),
-            values))
+            name, 'rejected', diagnostics.WARN if total or est.input_gaps else diagnostics.OK,
+            message, values))
         worst = max((c.level for c in self.report.checks), key=['ok', 'warn', 'error'].index)
         statuses.append(diagnostics.status(
             name, 'checks', {'ok': diagnostics.OK, 'warn': diagnostics.WARN}.get(

@@ -135,11 +135,12 @@ def result_qos(settings):
 
 def sample_qos(settings, key='qos.samples'):
     """Return the QoS of the sample topics (`key`): sensor data or reliable, ``qos.depth``."""
-    depth = settings['qos.depth']
+    depth = settings['qos.inputs_depth' if key == 'qos.inputs' else 'qos.depth']
     if settings[key] == 'sensor_data':
         qos = QoSProfile(depth=depth)
         qos.history = HistoryPolicy.KEEP_LAST
         qos.reliability = qos_profile_sensor_data.reliability
         qos.durability = qos_profile_sensor_data.durability
         return qos
-    return result_qos(settings)
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)

@@ -37,6 +37,12 @@ def run(node_class, prog, args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:          # noqa: B902
+        # rclpy can fail inside a take or a wait set while SIGINT shuts the
+        # context down (seen: 'Unable to convert call argument', 'context is
+        # not valid'); that is a normal stop.  Anything else is a real error.
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -67,6 +67,10 @@ SCHEMA = (
           'publish the estimate predicted to the current time instead of the last sample time'),
     Param('observer.reorder_window', 0.002, float,
           'samples wait this long before they are folded in, so late ones keep their order (s)'),
+    Param('observer.input_wait', 3.5, float,
+          'an output waits this long (from arrival) for the input stream to reach its stamp, '
+          'longer than a reliable repair after an outage (Fast DDS heartbeat: 3 s) '
+          '(s, 0 = never)'),
     Param('observer.max_future', 0.5, float,
           'reject samples stamped more than this far ahead of the clock (s)'),
     Param('observer.sensor_timeout', 0.1, float, 'no sample for this long: stale (s)'),
@@ -94,6 +98,8 @@ SCHEMA = (
           'QoS of inputs: a lost input corrupts the estimate (a lost output does not)',
           ('sensor_data', 'reliable')),
     Param('qos.depth', 1000, int, 'history depth of sample and result topics'),
+    Param('qos.inputs_depth', 10000, int,
+          'history depth of inputs (reliable: covers a link outage this many samples long)'),
     Param('monitor.log_period', 1.0, float, 'seconds between ||e||^2 log lines'),
     Param('marker.rate', 20.0, float, 'deflection marker publish rate (Hz, 0 = off)'),
     Param('marker.points', 64, int, 'points along the beam in the deflection marker'),
@@ -231,15 +237,16 @@ class Settings:
                      'diagnostics.period'):
             if not (np.isfinite(v[name]) and v[name] > 0):
                 raise ParameterError(name, v[name], 'a finite number of seconds > 0')
-        if not (np.isfinite(v['observer.reorder_window']) and v['observer.reorder_window'] >= 0):
-            raise ParameterError('observer.reorder_window', v['observer.reorder_window'],
-                                 'a finite number of seconds >= 0')
+        for name in ('observer.reorder_window', 'observer.input_wait'):
+            if not (np.isfinite(v[name]) and v[name] >= 0):
+                raise ParameterError(name, v[name], 'a finite number of seconds >= 0')
         if not (np.isfinite(v['marker.rate']) and v['marker.rate'] >= 0):
             raise ParameterError('marker.rate', v['marker.rate'], 'a finite rate >= 0 Hz')
         if v['marker.points'] < 2:
             raise ParameterError('marker.points', v['marker.points'], 'an integer >= 2')
-        if v['qos.depth'] < 1:
-            raise ParameterError('qos.depth', v['qos.depth'], 'an integer >= 1')
+        for name in ('qos.depth', 'qos.inputs_depth'):
+            if v[name] < 1:
+                raise ParameterError(name, v[name], 'an integer >= 1')
         validate_gains(v['observer.gains'], self.n_outputs)
         sigma = v['plant.noise.sigma']
         bad = any(not np.isfinite(s) or s < 0 for s in sigma)

@@ -24,8 +24,9 @@ ros_context
 Helpers
 -------
 `spin_until`, `Pipeline` (the three nodes in one executor with parameter
-overrides), `Recorder`, `colcon_build`, `installed_env`, `NodeProcess` (an
-installed executable run as a separate process, stopped with SIGINT).
+overrides and remappings), `Recorder`, `colcon_build`, `installed_env`,
+`venv_executable`, `NodeProcess` (an installed executable run as a separate
+process, stopped with SIGINT).
 """
 
 import os
@@ -170,12 +171,14 @@ class Pipeline:
         Which of ``plant``, ``observer``, ``monitor`` to start.
     plant, observer, monitor : dict, optional
         Extra overrides for one node.
+    remap : dict, optional
+        Per node, ``{'plant': {'outputs': 'outputs_raw'}}``: topic remappings.
 
     """
 
     def __init__(self, context, overrides=None, namespace='beam', sim_time=True,
                  nodes=('plant', 'observer', 'monitor'), plant=None, observer=None,
-                 monitor=None):
+                 monitor=None, remap=None):
         from beam_observer.monitor_node import MonitorNode
         from beam_observer.observer_node import ObserverNode
         from beam_observer.plant_node import PlantNode
@@ -190,7 +193,10 @@ class Pipeline:
         classes = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode}
         self.nodes = {}
         for name in nodes:
+            rules = [arg for old, new in (remap or {}).get(name, {}).items()
+                     for arg in ('-r', f'{old}:={new}')]
             node = classes[name](context=context, namespace=namespace,
+                                 cli_args=['--ros-args', *rules] if rules else None,
                                  parameter_overrides=parameters({**common, **extra[name]}))
             self.nodes[name] = node
             self.executor.add_node(node)
@@ -232,6 +238,11 @@ class Pipeline:
 
     def __exit__(self, *exc):
         self.destroy()
+
+
+def venv_executable(name):
+    """Path of a node executable installed beside this Python (``pip install -e .``)."""
+    return os.path.join(os.path.dirname(sys.executable), name)
 
 
 def colcon_build(package_dir, workspace, timeout=300):

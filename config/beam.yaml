@@ -17,9 +17,12 @@
     modes: 16                    # N
     output_model: paper          # paper | physical
     observer:
-      method: sampled            # sampled | zoh
+      method: sampled            # sampled | zoh | kalman
       rate: 1000.0               # Hz
       gains: [6.0, 6.0, 6.0, 6.0, 6.0]   # gamma_s, one per output
+      kalman:                    # used when method: kalman
+        measurement_sigma: [0.001]   # per output (one value: all), in output units
+        process_sigma: 0.1       # random body force held over each sample, N
     plant:
       rate: 1000.0               # Hz
       publish_clock: false

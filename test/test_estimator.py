@@ -125,3 +125,34 @@ def test_prediction_leaves_the_state_alone(system):
     xi, eta = est.predict(int(0.25 * NS))
     np.testing.assert_array_equal(est.observer.state, before)
     assert np.sum(xi ** 2 + eta ** 2) == pytest.approx(np.sum(before ** 2), rel=1e-12)
+
+
+def test_outputs_wait_until_the_inputs_cover_their_stamp(system):
+    """An output is not folded in while inputs up to its stamp may still arrive."""
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), input_wait=0.5)
+    u = np.array([1.0, 0.0, 0.0])
+    est.add_input(0, u, 0)
+    est.add_output(0, np.zeros(5), 0)
+    assert len(est.advance(0)) == 1
+    est.add_output(5 * DT_NS, np.zeros(5), 5 * DT_NS)
+    assert est.advance(6 * DT_NS) == []          # inputs reach only t = 0
+    est.add_input(3 * DT_NS, 2 * u, 6 * DT_NS)   # a late input, still in time
+    est.add_input(5 * DT_NS, 3 * u, 6 * DT_NS)
+    assert len(est.advance(6 * DT_NS)) == 1 and est.input_gaps == 0
+    # compare with the exact sequence: u over [0, 3 ms), 2u over [3, 5 ms)
+    ref = Observer(system, [6.0] * 5, 1e-3)
+    ref.correct(np.zeros(5))
+    ref.propagate(3e-3, u)
+    ref.propagate(2e-3, 2 * u)
+    ref.correct(np.zeros(5))
+    np.testing.assert_allclose(est.observer.state, ref.state, rtol=1e-12, atol=1e-15)
+    # no inputs for longer than input_wait: proceed with the held input, counted
+    est.add_output(10 * DT_NS, np.zeros(5), 10 * DT_NS)
+    assert est.advance(11 * DT_NS) == []
+    assert len(est.advance(10 * DT_NS + NS)) == 1 and est.input_gaps == 1
+
+
+def test_without_any_input_stream_outputs_do_not_wait(system):
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), input_wait=0.5)
+    est.add_output(DT_NS, np.zeros(5), DT_NS)
+    assert len(est.advance(DT_NS)) == 1

@@ -163,3 +163,16 @@ def test_runtime_gain_change_and_refusals(ros_context):
         res = _set(pipe, 'observer.method', 'zoh')
         assert res.successful and obs.estimator.observer.method == 'zoh'
         np.testing.assert_array_equal(obs.estimator.observer.gamma, [1, 2, 3, 4, 5])
+
+
+def test_kalman_method_in_the_node_converges_under_noise(ros_context):
+    """Run observer.method: kalman in observer_node on noisy outputs: the error falls."""
+    overrides = {'modes': 6, 'observer.method': 'kalman', 'plant.noise.sigma': [1e-3],
+                 'observer.kalman.measurement_sigma': [1e-3]}
+    with Pipeline(ros_context, overrides, namespace='kalman', plant=FAST) as pipe:
+        e = _run_until(pipe, 4.0, timeout=120)
+        assert pipe.observer.estimator.observer.method == 'kalman'
+        mon = pipe.monitor
+        tail = e[-500:]
+        assert np.all(np.isfinite(tail))
+        assert np.median(tail) < 1e-2 * mon.first

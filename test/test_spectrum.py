@@ -226,7 +226,8 @@ def test_invalid_beams_are_rejected_with_the_parameter_name():
 
 
 @pytest.mark.parametrize('m, kappa, frac', [(3.2e-240, 0.0, 0.5), (3.9e-271, 1.0, 0.75),
-                                            (1e-12, 1e9, 0.3)])
+                                            (1e-12, 1e9, 0.3), (0.0, 2.2e-313, 0.5),
+                                            (0.5, 1e-300, 0.4)])
 def test_extreme_bodies_do_not_break_the_bracketing(m, kappa, frac):
     """Regressions found by hypothesis: denormal masses put the body pole far away."""
     p = BeamParameters(length=1.0, body_position=frac, linear_density=1.0,

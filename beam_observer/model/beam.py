@@ -36,6 +36,7 @@ overflow.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import functools
 from functools import cached_property
@@ -49,6 +50,9 @@ from scipy.optimize import brentq
 NODE_TOLERANCE = 1e-10
 # Relative offset from a pole of the frequency function used for brackets.
 POLE_OFFSET = 1e-13
+# A body lighter than this fraction of the beam, or a spring softer than this
+# fraction of EI / l^3, cannot move a frequency in double precision.
+NEGLIGIBLE = 1e-14
 # Modes normalised per quadrature batch (memory ~ NORM_CHUNK x quadrature nodes).
 NORM_CHUNK = 64
 
@@ -418,6 +422,7 @@ def wavenumbers(params, n_modes):
     if int(n_modes) != n_modes or n_modes < 1:
         raise ParameterError('modes', n_modes, 'an integer >= 1')
     n_modes = int(n_modes)
+    p = _without_negligible_body(p)
     if p.body_mass == 0 and p.spring_stiffness == 0:
         mu = np.arange(1, n_modes + 1) * np.pi / p.length
         return mu, np.ones(n_modes, dtype=bool), np.zeros(n_modes)
@@ -427,6 +432,23 @@ def wavenumbers(params, n_modes):
         if mu.size >= n_modes:
             return mu[:n_modes], node[:n_modes], sin_ml[:n_modes]
         n_bare *= 2         # only with many bare modes pinned by the body
+
+
+def _without_negligible_body(params):
+    """
+    Zero a mass or spring too small to change any frequency in double precision.
+
+    ``m / (rho l)`` or ``kappa l^3 / EI`` below 1e-14 shifts the frequencies by
+    less than that relative amount; dropping it keeps denormal values (which
+    overflow ``2 EI mu^3 / kappa``) out of the frequency function.
+    """
+    p = params
+    m = 0.0 if p.body_mass < NEGLIGIBLE * p.linear_density * p.length else p.body_mass
+    k = 0.0 if p.spring_stiffness * p.length ** 3 < NEGLIGIBLE * p.bending_stiffness \
+        else p.spring_stiffness
+    if m == p.body_mass and k == p.spring_stiffness:
+        return p
+    return dataclasses.replace(p, body_mass=m, spring_stiffness=k)
 
 
 def _roots_below_last_pole(params, n_bare):

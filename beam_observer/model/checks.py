@@ -22,8 +22,11 @@ import numpy as np
 INVISIBLE = 1e-8
 # ... and below this one as weak (a warning, convergence is slow).
 WEAK = 1e-4
-# Angles (rad) closer than this count as coincident in the sampling check.
+# Angles (rad) closer than this count as coincident in the sampling check ...
 ANGLE_TOLERANCE = 1e-6
+# ... and closer than this as nearly so: those modes converge, but slowly (at
+# 2.5e-4 rad from pi, mode 48 of the default beam at h = 1 ms decays at 1.3e-4 1/s).
+NEAR_ANGLE = 1e-3
 
 OK, WARN, ERROR = 'ok', 'warn', 'error'
 
@@ -173,21 +176,31 @@ def sampling_check(omega, dt):
     theta = np.mod(np.asarray(omega) * dt, 2 * np.pi)
     # Represent exp(+-i theta) by the angle folded into [0, pi].
     folded = np.where(theta > np.pi, 2 * np.pi - theta, theta)
-    real = tuple(int(j) + 1 for j in np.flatnonzero(
-        (folded < ANGLE_TOLERANCE) | (np.pi - folded < ANGLE_TOLERANCE)))
+    edge = np.minimum(folded, np.pi - folded)
     order = np.argsort(folded)
-    close = np.flatnonzero(np.diff(folded[order]) < ANGLE_TOLERANCE)
-    pairs = tuple((int(order[i]) + 1, int(order[i + 1]) + 1) for i in close)
-    above = int(np.sum(np.asarray(omega) * dt > np.pi))
-    problems = []
-    if real:
-        problems.append('sin(omega_j h) = 0 for modes ' + _mode_list(real))
-    if pairs:
-        problems.append('modes aliased onto each other: '
-                        + ', '.join(f'{a}~{b}' for a, b in pairs[:8]))
-    modes = tuple(sorted(set(real) | {m for pair in pairs for m in pair}))
+    gaps = np.diff(folded[order])
+
+    def findings(tol):
+        real = tuple(int(j) + 1 for j in np.flatnonzero(edge < tol))
+        pairs = tuple((int(order[i]) + 1, int(order[i + 1]) + 1)
+                      for i in np.flatnonzero(gaps < tol))
+        problems = []
+        if real:
+            problems.append('sin(omega_j h) ~ 0 for modes ' + _mode_list(real))
+        if pairs:
+            problems.append('modes aliased onto each other: '
+                            + ', '.join(f'{a}~{b}' for a, b in pairs[:8]))
+        return problems, tuple(sorted(set(real) | {m for pair in pairs for m in pair}))
+
+    problems, modes = findings(ANGLE_TOLERANCE)
     if problems:
         return Check('sampling', WARN, f'h = {dt:g} s is pathological: ' + '; '.join(problems)
                      + ' (these modes do not converge)', modes)
+    problems, modes = findings(NEAR_ANGLE)
+    if problems:
+        return Check('sampling', WARN, f'h = {dt:g} s is nearly pathological (within '
+                     f'{NEAR_ANGLE:g} rad): ' + '; '.join(problems)
+                     + ' (these modes converge slowly)', modes)
+    above = int(np.sum(np.asarray(omega) * dt > np.pi))
     note = f'; {above} modes above Nyquist (pi/h)' if above else ''
     return Check('sampling', OK, f'h = {dt:g} s keeps all {len(theta)} modes distinct{note}')
