@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo paper test bench lint clean
+.PHONY: demo paper test soak bench lint clean
 
 $(STAMP): requirements.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -25,8 +25,13 @@ paper: $(STAMP)
 	$(PY) -m beam_observer simulate --config config/beam.yaml --modes 16 \
 	    --gains 0.8 6 12 --t-end 20 --method sampled --dt 1e-3 --plot paper_error.png
 
+# Everything but the long soak and load runs (a few minutes).
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m 'not slow'
+
+# The long runs: 10^6 observer steps, four pipelines at once (CI runs them too).
+soak: $(STAMP)
+	$(PY) -m pytest -q -m slow -s
 
 # Benchmarks, each against its baseline timed in the same run: prints a
 # markdown table and writes bench/RESULTS.md (several minutes).  One BLAS
