@@ -15,8 +15,10 @@ sample per call, so each call does the work of one real update:
   precomputed (no validation);
 - solve_ivp: ``scipy.integrate.solve_ivp(method='Radau', rtol=1e-8)`` over
   one step of the continuous observer ``zbar' = (A - F C) zbar + B u + F y``
-  with ``y, u`` held, given the constant Jacobian ``A - F C`` (without it,
-  Radau would difference ``2N`` columns per Jacobian and be slower still).
+  with ``y, u`` held, three ways: as a user would call it (everything else
+  default: ``atol = 1e-6``, Jacobian by finite differences); given the exact
+  constant Jacobian ``A - F C`` (the strongest baseline); and given the
+  Jacobian with ``atol`` scaled to the state.
 """
 
 import math
@@ -115,7 +117,7 @@ class Cycle:
         self.k = (k + 1) % len(self.ys)
 
 
-def cases_for(system, ys, us, z0_scale, atols, call_limit):
+def cases_for(system, ys, us, z0_scale, ivp_cases, call_limit):
     """
     Build the timed cases for one ``N``.
 
@@ -127,8 +129,8 @@ def cases_for(system, ys, us, z0_scale, atols, call_limit):
         Sample sequence.
     z0_scale : float
         ``max |z|`` of the plant, to scale the absolute tolerance.
-    atols : dict of str to float
-        Case name to ``atol`` of the ``solve_ivp`` cases.
+    ivp_cases : dict of str to (float, bool)
+        Case name to ``(atol, exact Jacobian given)`` of the ``solve_ivp`` cases.
     call_limit : float
         A ``solve_ivp`` call running longer than this (s) skips its case.
 
@@ -166,10 +168,11 @@ def cases_for(system, ys, us, z0_scale, atols, call_limit):
             obs.propagate(DT, u)
         cases[name] = Cycle(split, ys, us)
     deadline = Deadline(call_limit)
-    for name, atol in atols.items():
+    for name, (atol, with_jac) in ivp_cases.items():
         ivp = {'z': ours.state}
+        jac = gen if with_jac else None
 
-        def radau(y, u, ivp=ivp, atol=atol):
+        def radau(y, u, ivp=ivp, atol=atol, jac=jac):
             forcing = b @ u + f @ y
 
             def rhs(t, z):
@@ -177,7 +180,7 @@ def cases_for(system, ys, us, z0_scale, atols, call_limit):
                 return gen @ z + forcing
             deadline.start()
             sol = solve_ivp(rhs, (0.0, DT), ivp['z'], method='Radau', rtol=RTOL, atol=atol,
-                            jac=gen)
+                            jac=jac)
             ivp['z'] = sol.y[:, -1]
         cases[name] = Cycle(radau, ys, us)
     return cases, agree
@@ -242,22 +245,24 @@ def run(quick=False):
     ivp_budget = 0.3 if quick else 20.0
     call_limit = 0.5 if quick else 30.0
     table = Table(['N', 'ours: `sampled`', 'before optimisation', 'dense 2N x 2N',
-                   'solve_ivp Radau, atol 1e-6', 'solve_ivp Radau, atol scaled',
-                   'dense / ours', 'Radau (1e-6) / ours', 'Radau (scaled) / ours',
-                   'before / ours', 'ours(N) / ours(40)', 'min Re lambda(A - FC)'])
+                   'solve_ivp Radau as called by a user', 'Radau + exact Jacobian',
+                   'Radau + Jacobian, atol scaled', 'dense / ours', 'Radau (user) / ours',
+                   'Radau (Jacobian) / ours', 'Radau (atol scaled) / ours', 'before / ours',
+                   'ours(N) / ours(40)', 'min Re lambda(A - FC)'])
     per_n, notes_n = {}, []
     for n in sizes:
         system = build_system(params, n)
         ys, us, z0 = samples(system, 200 if quick else 1000)
         scale = float(np.max(np.abs(z0)))
-        atols = {'radau_default': 1e-6, 'radau_scaled': RTOL * scale}
-        cases, agree = cases_for(system, ys, us, scale, atols, call_limit)
-        budgets = {'radau_default': ivp_budget, 'radau_scaled': ivp_budget}
+        ivp_cases = {'radau_user': (1e-6, False), 'radau_jac': (1e-6, True),
+                     'radau_scaled': (RTOL * scale, True)}
+        cases, agree = cases_for(system, ys, us, scale, ivp_cases, call_limit)
+        budgets = dict.fromkeys(ivp_cases, ivp_budget)
         res = interleave(cases, repeats, target=target, budget=budgets)
         lam = np.linalg.eigvals(system.error_generator([GAIN] * system.n_outputs))
         per_n[n] = res
         notes_n.append(f'N = {n}: ours and dense agree to {agree:.1e} (max |difference| / '
-                       f'max |z|) after {len(ys)} steps; scaled atol = {atols["radau_scaled"]:.1e}'
+                       f'max |z|) after {len(ys)} steps; scaled atol = {RTOL * scale:.1e}'
                        f'; max |Im lambda| = {np.max(np.abs(lam.imag)):.2e} 1/s' +
                        ''.join(f'; {k}: {v.skipped}' for k, v in res.items() if v.skipped))
         per_n[n]['min_re'] = float(np.min(lam.real))
@@ -266,10 +271,12 @@ def run(quick=False):
         res = per_n[n]
         ours = res['ours'].median
         table.add(str(n), Cell.time(ours), Cell.time(res['before'].median),
-                  Cell.time(res['dense'].median), time_cell(res['radau_default'], call_limit),
+                  Cell.time(res['dense'].median), time_cell(res['radau_user'], call_limit),
+                  time_cell(res['radau_jac'], call_limit),
                   time_cell(res['radau_scaled'], call_limit),
                   Cell.ratio(res['dense'].median / ours),
-                  ratio_cell(res['radau_default'], ours, call_limit),
+                  ratio_cell(res['radau_user'], ours, call_limit),
+                  ratio_cell(res['radau_jac'], ours, call_limit),
                   ratio_cell(res['radau_scaled'], ours, call_limit),
                   Cell.ratio(res['before'].median / ours),
                   Cell.ratio(ours / base), Cell.sci(res['min_re']))
@@ -284,25 +291,32 @@ def run(quick=False):
                   Cell.ratio(res['before_split'].median / res['ours_split'].median))
     goals = []
     if not quick:
-        r_def = per_n[40]['radau_default'].median / per_n[40]['ours'].median
-        r_sc = per_n[40]['radau_scaled'].median / per_n[40]['ours'].median
+        ratio = {k: per_n[40][k].median / per_n[40]['ours'].median
+                 for k in ('radau_user', 'radau_jac', 'radau_scaled')}
         growth = per_n[640]['ours'].median / per_n[40]['ours'].median
-        goals.append(Goal('at N = 40, at least 1000x faster than solve_ivp (Radau, rtol 1e-8)',
-                          r_def >= 1000 and r_sc >= 1000,
-                          f'{r_def:.0f}x with the scipy default atol = 1e-6, {r_sc:.0f}x with '
-                          'atol scaled to the state.'))
+        goals.append(Goal('at N = 40, at least 1000x faster than solve_ivp (Radau, rtol 1e-8) '
+                          'as a user calls it', ratio['radau_user'] >= 1000,
+                          f'{ratio["radau_user"]:.0f}x (other arguments default).'))
+        goals.append(Goal('the same against the strongest solve_ivp setting (the exact '
+                          'Jacobian given)', ratio['radau_jac'] >= 1000 and
+                          ratio['radau_scaled'] >= 1000,
+                          f'{ratio["radau_jac"]:.0f}x with atol = 1e-6, '
+                          f'{ratio["radau_scaled"]:.0f}x with atol scaled to the state.'))
         goals.append(Goal('cost growth from N = 40 to N = 640 at most 4x', growth <= 4,
                           f'ours(640) / ours(40) = {growth:.2f}.'))
     notes = [
         'Medians over interleaved repeats (each repeat runs every case once, in '
         'rotated order); ratios are baseline / ours, from the same run. '
         f'Step h = {DT:g} s, gamma_s = {GAIN:g}, rtol = {RTOL:g}. '
-        '"atol scaled" is rtol x max |z| of the plant state, so that every '
-        'component is held to about 1e-8 of the size of the state; the scipy default '
-        'atol = 1e-6 leaves components below 1e-6 uncontrolled (at N = 40 the '
-        'paper-like initial state has components down to 8e-7). '
-        'solve_ivp gets the exact constant Jacobian and stops after a time budget '
-        f'of {ivp_budget:g} s per case (fewer repeats, noted below).',
+        '"As called by a user": solve_ivp(f, (0, h), z, method="Radau", rtol=1e-8), so '
+        'atol = 1e-6 and a finite-difference Jacobian (2N evaluations of f) at every '
+        'call. "Exact Jacobian": jac = A - FC passed as a constant matrix, which Radau '
+        'then never re-evaluates. "atol scaled" is rtol x max |z| of the plant state, so '
+        'that every component is held to about 1e-8 of the size of the state; atol = '
+        '1e-6 leaves components below 1e-6 uncontrolled (at N = 40 the paper-like '
+        'initial state has components down to 8e-7). Each solve_ivp case stops after '
+        f'{ivp_budget:g} s of measuring (fewer repeats, noted below) and is skipped if a '
+        f'single call exceeds {call_limit:g} s.',
         'Stiffness: the eigenvalues of A - FC reach the "min Re" column; an '
         'explicit method would need steps below 2 / |min Re|. Radau is L-stable, so '
         'it copes, but every call pays step-size selection, a complex and a real LU '

@@ -184,7 +184,7 @@ def eig_norms(system, gains, e0, n_steps):
 
     """
     lam, vec = np.linalg.eig(system.error_generator(gains))
-    phi = ((vec * np.exp(lam * DT)) @ np.linalg.inv(vec)).real
+    phi = np.ascontiguousarray(((vec * np.exp(lam * DT)) @ np.linalg.inv(vec)).real)
     out = np.empty((n_steps + 1, e0.size))
     out[0] = e0
     for k in range(n_steps):
