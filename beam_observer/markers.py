@@ -40,6 +40,9 @@ class DeflectionMarker:
         self.msg.pose.orientation.w = 1.0
         self.msg.scale.x = 0.01
         self.msg.color.r, self.msg.color.g, self.msg.color.b, self.msg.color.a = color
+        # The points are built once; `fill` only writes their z.
+        self.msg.points = [Point(x=float(a), y=0.0, z=0.0) for a in self.x]
+        self._points = self.msg.points
 
     def deflection(self, xi):
         """``w(x)`` at the marker points (m) for modal displacements `xi`."""
@@ -49,5 +52,6 @@ class DeflectionMarker:
         """Return the Marker for state `xi`, stamped `stamp`."""
         w = self.deflection(xi)
         self.msg.header.stamp = stamp
-        self.msg.points = [Point(x=float(a), y=0.0, z=float(b)) for a, b in zip(self.x, w)]
+        for point, z in zip(self._points, w.tolist()):
+            point.z = z
         return self.msg

@@ -20,6 +20,7 @@ from sensor_msgs.msg import JointState
 # or a corrupted message (the modal states of a real beam are many orders
 # smaller), and folding it in could overflow the estimate.
 MAX_ABS = 1e12
+MAX_ABS_SQ = MAX_ABS * MAX_ABS
 
 
 class SampleError(ValueError):
@@ -73,16 +74,21 @@ def read_vector(msg, field, names):
         (``|value| > MAX_ABS``).
 
     """
-    if list(msg.name) != names:
-        raise SampleError('wrong_names', f'expected {names}, got {list(msg.name)[:8]}')
+    got = msg.name
+    if got != names and list(got) != names:     # a list compares at once, a tuple copied
+        raise SampleError('wrong_names', f'expected {names}, got {list(got)[:8]}')
     raw = getattr(msg, field)
     if len(raw) != len(names):
         raise SampleError('wrong_length', f'{field} has {len(raw)} values, expected {len(names)}')
     values = np.array(raw, dtype=float)
-    if not np.all(np.isfinite(values)):
-        raise SampleError('non_finite', f'{field} contains NaN or Inf')
-    if np.any(np.abs(values) > MAX_ABS):
-        raise SampleError('out_of_range', f'{field} has a value beyond +-{MAX_ABS:g}')
+    # One reduction on the hot path: every |value| <= MAX_ABS when the sum of
+    # squares is <= MAX_ABS^2, and NaN, Inf or an overflow fail the test;
+    # only then are the exact checks run (they may still accept the values).
+    if not np.dot(values, values) <= MAX_ABS_SQ:
+        if not np.all(np.isfinite(values)):
+            raise SampleError('non_finite', f'{field} contains NaN or Inf')
+        if np.any(np.abs(values) > MAX_ABS):
+            raise SampleError('out_of_range', f'{field} has a value beyond +-{MAX_ABS:g}')
     return values
 
 
@@ -99,3 +105,50 @@ def joint_state(stamp_ns, names, position=None, velocity=None, effort=None, fram
     if effort is not None:
         msg.effort = to_array(effort)
     return msg
+
+
+class JointStateWriter:
+    """
+    One reusable JointState with fixed names, filled in place for each publish.
+
+    The hot path of a node that publishes at a high rate: the message, its
+    name list and its ``float64[]`` arrays (``array('d')``, which rosidl
+    stores without checking each value) are built once; `fill` writes the
+    stamp and copies the vectors into the arrays through numpy views.
+    ``publish`` serialises the message at once, so reusing it is safe.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The names, in order.
+    fields : sequence of {'position', 'velocity', 'effort'}
+        The arrays that `fill` writes, in the order of its arguments.
+
+    """
+
+    def __init__(self, names, fields=('position',)):
+        self.msg = JointState()
+        self.msg.name = list(names)
+        self._views = []
+        for field in fields:
+            setattr(self.msg, field, array('d', bytes(8 * len(names))))
+            # a view of the array the message holds (the setter may have copied)
+            self._views.append(np.frombuffer(getattr(self.msg, field), dtype=float))
+        self._stamp = self.msg.header.stamp
+        self._header = self.msg.header
+
+    def fill(self, stamp_ns, *vectors, frame_id=''):
+        """
+        Write the stamp (ns), `frame_id` and one vector per field; return the message.
+
+        Raises
+        ------
+        ValueError
+            If a vector does not have one value per name.
+
+        """
+        self._stamp.sec, self._stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self._header.frame_id = frame_id
+        for view, values in zip(self._views, vectors):
+            view[:] = values
+        return self.msg

@@ -20,7 +20,7 @@ import time
 from beam_observer import diagnostics
 from beam_observer.estimator import NS, SampleRejected, StreamingEstimator
 from beam_observer.markers import DeflectionMarker
-from beam_observer.messages import joint_state, read_vector, SampleError, stamp_to_ns
+from beam_observer.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.model.observer import Observer
 from beam_observer.params import (
     declare_settings, result_qos, sample_qos, set_parameters_callback)
@@ -52,6 +52,20 @@ def make_observer(system, settings, initial_state=None):
     return Observer(system, settings.gains, dt, method, initial_state)
 
 
+def clock_reader(clock):
+    """
+    Return a function that reads `clock` as integer nanoseconds.
+
+    ``Clock.now()`` builds a ``Time`` (about 1.8 us); the clock's handle
+    gives the same reading (simulated time included) in about 0.4 us.  The
+    handle is rclpy's own object, so fall back to ``now()`` if it changes.
+    """
+    get_now = getattr(getattr(clock, 'handle', None), 'get_now', None)
+    if get_now is None or not isinstance(getattr(get_now(), 'nanoseconds', None), int):
+        return lambda: clock.now().nanoseconds
+    return lambda: get_now().nanoseconds
+
+
 class ObserverNode(Node):
     """The observer node (see the module docstring)."""
 
@@ -71,6 +85,10 @@ class ObserverNode(Node):
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
+        # Built once, filled in place per publish (no per-message allocation).
+        self._estimate_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        self._innovation_msg = JointStateWriter(self.output_names)
+        self._now_ns = clock_reader(self.get_clock())
         self.rejected = {}
         self.last_reject_reason = ''
         self.reset_count = 0
@@ -151,9 +169,6 @@ class ObserverNode(Node):
         except (SampleError, SampleRejected) as err:
             self._reject('inputs', err.reason, str(err))
 
-    def _now_ns(self):
-        return self.get_clock().now().nanoseconds
-
     # -- the fixed-rate update ---------------------------------------------------
     def on_timer(self):
         """Fold in due samples, publish the estimate and the innovation."""
@@ -168,7 +183,7 @@ class ObserverNode(Node):
         stale = self._stale(now)
         if done:
             stamp, innovation = done[-1]
-            self.pub_innovation.publish(joint_state(stamp, self.output_names, innovation))
+            self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
             if st['observer.predict_to_current_time']:
                 xi, eta = est.predict(now)
                 self._publish_estimate(now, xi, eta, 'predicted')
@@ -184,8 +199,7 @@ class ObserverNode(Node):
                 self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'held')
 
     def _publish_estimate(self, stamp_ns, xi, eta, status):
-        self.pub_estimate.publish(joint_state(stamp_ns, self.mode_names, xi, eta,
-                                              frame_id=status))
+        self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta, frame_id=status))
         rate = self.settings['marker.rate']
         if rate > 0 and stamp_ns >= self._next_marker_ns:
             self._next_marker_ns = stamp_ns + int(NS / rate)

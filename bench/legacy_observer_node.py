@@ -1,0 +1,123 @@
+"""
+The observer node's hot path as of commit 238f165, kept for before/after timing.
+
+`bench_ros_hotpath` runs this node beside the current ``ObserverNode`` in
+the same run (same source, same executor, same machine load).  The class
+below overrides exactly the callbacks that the optimisation changed
+(``on_outputs``, ``on_inputs``, ``on_timer``, ``_publish_estimate``,
+``_now_ns``) with that commit's code, and the helpers it called
+(``read_vector``, ``joint_state`` and ``to_array`` of
+``beam_observer.messages``) are copied here unchanged: a new JointState and
+a new name list per message, two numpy reductions per validation, and the
+clock read through ``Clock.now()``.  Everything else (the estimator, the
+model observer, diagnostics) is shared with the current node.
+"""
+
+from array import array
+import time
+
+from beam_observer.estimator import SampleRejected
+from beam_observer.messages import ns_to_stamp, SampleError, stamp_to_ns
+from beam_observer.observer_node import ObserverNode
+import numpy as np
+from sensor_msgs.msg import JointState
+
+MAX_ABS = 1e12
+
+
+def to_array(values):
+    """Convert a float vector to ``array('d')`` (commit 238f165)."""
+    out = array('d')
+    out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
+    return out
+
+
+def read_vector(msg, field, names):
+    """Extract and validate one float vector from a JointState (commit 238f165)."""
+    if list(msg.name) != names:
+        raise SampleError('wrong_names', f'expected {names}, got {list(msg.name)[:8]}')
+    raw = getattr(msg, field)
+    if len(raw) != len(names):
+        raise SampleError('wrong_length', f'{field} has {len(raw)} values, expected {len(names)}')
+    values = np.array(raw, dtype=float)
+    if not np.all(np.isfinite(values)):
+        raise SampleError('non_finite', f'{field} contains NaN or Inf')
+    if np.any(np.abs(values) > MAX_ABS):
+        raise SampleError('out_of_range', f'{field} has a value beyond +-{MAX_ABS:g}')
+    return values
+
+
+def joint_state(stamp_ns, names, position=None, velocity=None, effort=None, frame_id=''):
+    """Build a new JointState per message (commit 238f165)."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    if position is not None:
+        msg.position = to_array(position)
+    if velocity is not None:
+        msg.velocity = to_array(velocity)
+    if effort is not None:
+        msg.effort = to_array(effort)
+    return msg
+
+
+class LegacyObserverNode(ObserverNode):
+    """``ObserverNode`` with the callbacks of commit 238f165."""
+
+    def on_outputs(self, msg):
+        """Validate and queue an output sample."""
+        try:
+            y = read_vector(msg, 'position', self.output_names)
+            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, self._now_ns())
+        except (SampleError, SampleRejected) as err:
+            self._reject('outputs', err.reason, str(err))
+            return
+        self._last_arrival_wall = time.monotonic()
+
+    def on_inputs(self, msg):
+        """Validate and queue an input sample (zero-order hold from its stamp)."""
+        try:
+            u = read_vector(msg, 'effort', self.input_names)
+            self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, self._now_ns())
+        except (SampleError, SampleRejected) as err:
+            self._reject('inputs', err.reason, str(err))
+
+    def _now_ns(self):
+        return self.get_clock().now().nanoseconds
+
+    def on_timer(self):
+        """Fold in due samples, publish the estimate and the innovation."""
+        now = self._now_ns()
+        if self._last_now_ns is not None and now < self._last_now_ns:
+            self._time_jumped_back(now)
+        self._last_now_ns = now
+        self.rate.tick()
+        done = self.estimator.advance(now)
+        est = self.estimator
+        st = self.settings
+        stale = self._stale(now)
+        if done:
+            stamp, innovation = done[-1]
+            self.pub_innovation.publish(joint_state(stamp, self.output_names, innovation))
+            if st['observer.predict_to_current_time']:
+                xi, eta = est.predict(now)
+                self._publish_estimate(now, xi, eta, 'predicted')
+            else:
+                obs = est.observer
+                self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'corrected')
+        elif (stale or self._waiting_for_inputs(now)) and est.time_ns is not None:
+            if st['observer.stale_behavior'] == 'predict':
+                xi, eta = est.predict(now)
+                self._publish_estimate(now, xi, eta, 'open_loop')
+            else:
+                obs = est.observer
+                self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'held')
+
+    def _publish_estimate(self, stamp_ns, xi, eta, status):
+        self.pub_estimate.publish(joint_state(stamp_ns, self.mode_names, xi, eta,
+                                              frame_id=status))
+        rate = self.settings['marker.rate']
+        if rate > 0 and stamp_ns >= self._next_marker_ns:
+            self._next_marker_ns = stamp_ns + int(1_000_000_000 / rate)
+            self.pub_marker.publish(self.marker.fill(self.get_clock().now().to_msg(), xi))
