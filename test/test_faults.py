@@ -101,6 +101,7 @@ def test_plant_killed_and_restarted(context, tmp_path):
         assert watch.spin(lambda: stale_key in watch.diag and watch.diag[stale_key][2] > killed
                           and 'stale' in watch.diag[stale_key][1], 10), watch.diag
         assert watch.diag[stale_key][0] == 1
+        stale_at = time.monotonic()
         plant = procs[2] = _start('plant_node', ns, SIM + CLOCK, tmp_path, tag='_2')
         restarted = time.monotonic()
         # the clock restarts at 0: the observer resets, then converges again
@@ -112,6 +113,10 @@ def test_plant_killed_and_restarted(context, tmp_path):
         first_new = watch.since(restarted)[0][0]
         assert 'estimate reset' in observer.output() or first_new > last_old
         assert watch.spin(lambda: 'outputs flowing' in watch.diag[stale_key][1], 10)
+        print(f'plant restart: stale reported {stale_at - killed:.2f} s after the kill; '
+              f'after restart ||e||^2 {watch.since(restarted)[0][1]:.2e} -> '
+              f'{min(e for _, e in watch.since(restarted)):.2e}; '
+              f"reset logged: {'estimate reset' in observer.output()}")
     finally:
         codes = [p.stop() for p in procs]
         watch.close()
@@ -137,6 +142,8 @@ def test_observer_killed_and_restarted(context, tmp_path):
             watch.since(restarted)[-3:]
         first = watch.since(restarted)[0][1]
         assert first > 100 * at_kill, (first, at_kill)
+        print(f'observer restart: ||e||^2 {at_kill:.2e} at the kill, {first:.2e} after the '
+              f'restart, then {min(e for _, e in watch.since(restarted)):.2e}')
     finally:
         codes = [p.stop() for p in procs]
         watch.close()
@@ -169,6 +176,8 @@ def test_twenty_percent_of_outputs_dropped_by_a_relay(ros_context):
         assert 0.17 < dropped < 0.23, dropped
         # 80 % of the corrections: the model predicts ~1e-19 at 20 s; ask for 1e-15
         assert mon.last < 1e-15 * mon.first, (mon.first, mon.last)
+        print(f'relay: dropped {dropped:.1%} of {len(passed)} outputs; ||e||^2 fell '
+              f'{np.log10(mon.first / mon.last):.1f} orders in 20 s')
 
 
 @pytest.mark.slow
