@@ -4,8 +4,18 @@ Exact error dynamics, decay rates and the paper's experiments.
 The error ``e = z - zbar`` of the continuous observer obeys ``error``, ``e' =
 (A - F C) e``.  At high mode counts this system is extremely stiff
 (eigenvalues of ``A - F C`` reach about -1e9 at N = 40 for the default beam),
-so it is never integrated with an ODE solver here: ``e(t)`` on a uniform grid
-is ``expm((A - F C) dt)^k e(0)``, exact up to rounding.
+so it is never integrated with an ODE solver here.  `exact_error` evaluates
+the solution in closed form, ``e(t) = V exp(Lambda t) V^-1 e(0)``, from the
+eigendecomposition of `error_modes`: eigenvalues polished by Newton's method
+on the ``r x r`` secular determinant (`beam_observer.model.secular`), so that
+the small damping of the slow modes keeps its relative accuracy,
+eigenvectors from the null vectors of that determinant, and ``V^-1`` from the
+left eigenvectors ``J v`` (``J = diag(I, -I)``, since ``J (A - F C) J = (A - F
+C)^T``).  Where that decomposition is not trustworthy (an ill-conditioned
+eigenvector matrix, say near a double eigenvalue), it falls back on
+``expm((A - F C) dt)^k e(0)``, which is exact up to rounding but carries a
+relative error of order ``eps ||(A - F C) dt||`` into each step (about 3e-6
+after 60 000 steps at N = 40).
 
 Decay rates are those of ``||e||`` (``||e||^2`` decays twice as fast):
 
@@ -16,11 +26,26 @@ Decay rates are those of ``||e||`` (``||e||^2`` decays twice as fast):
 
 from dataclasses import dataclass
 
+from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import validate_gains
 from beam_observer.model.observer import injection_matrix, Observer
 from beam_observer.model.plant import input_vector, ModalPlant
+from beam_observer.model.secular import continuous_secular, null_vector, polish_continuous
 import numpy as np
 from scipy.linalg import expm
+
+EXACT_METHODS = ('auto', 'modal', 'expm')
+# The modal solution is used only if every eigenvalue has a condition number
+# (`ErrorModes.condition`) below this, ...
+MODAL_CONDITION_LIMIT = 1e6
+# ... every eigenpair has a relative residual below this, ...
+MODAL_RESIDUAL_LIMIT = 1e-10
+# ... no two eigenvalues agree to this relative accuracy, ...
+MODAL_DISTINCT = 1e-8
+# ... and the modes reproduce e(0) to this relative accuracy.
+MODAL_RECONSTRUCTION_LIMIT = 1e-10
+# Output times per block of the vectorised evaluation.
+MODAL_BLOCK = 4096
 
 
 def paper_initial_error(system):
@@ -37,25 +62,261 @@ def _ticker(progress, n_steps):
     return lambda k: progress(k / n_steps) if k % every == 0 or k == n_steps else None
 
 
-def exact_error(system, gains, e0, dt, n_steps, progress=None):
+@dataclass(frozen=True)
+class ErrorModes:
+    """
+    Eigendecomposition of ``A - F C`` for the closed-form ``e(t)``.
+
+    One entry per eigenvalue with ``Im lambda >= 0``; the conjugates are
+    implied.
+
+    Attributes
+    ----------
+    eigenvalues : ndarray of complex, shape (m,)
+        ``lambda_k`` (real ones with zero imaginary part).
+    vectors : ndarray of complex, shape (m, 2N)
+        Unit right eigenvectors ``v_k`` (rows), ordered ``(xi, eta)``; real
+        for real ``lambda_k``.
+    weights : ndarray, shape (m,)
+        1 for a real eigenvalue, 2 for a conjugate pair (``e`` sums ``2 Re``).
+    condition : float
+        Largest eigenvalue condition number ``1 / |v_k^T J v_k|`` (unit
+        ``v_k``; ``J v_k`` is the left eigenvector, see `coefficients`).  The
+        2-norm condition number of the ``2N x 2N`` eigenvector matrix lies
+        between it and ``2N`` times it.
+    residual : float
+        Largest ``||(A - F C) v - lambda v|| / ((|lambda| + ||F C||) ||v||)``.
+    refined : bool
+        Whether Newton converged for every eigenvalue.
+    reason : str
+        Empty if the decomposition is usable, else why not.
+
+    """
+
+    eigenvalues: np.ndarray
+    vectors: np.ndarray
+    weights: np.ndarray
+    condition: float
+    residual: float
+    refined: bool
+    reason: str
+
+    @property
+    def usable(self):
+        """Whether `exact_error` may use these modes."""
+        return not self.reason
+
+    def coefficients(self, e0):
+        """
+        Return ``c = V^-1 e0`` from the left eigenvectors ``u_k = J v_k``.
+
+        ``J (A - F C) J = (A - F C)^T`` with ``J = diag(I, -I)``, so ``J v_k``
+        is a left eigenvector for ``lambda_k`` and ``c_k = v_k^T J e0 / v_k^T J
+        v_k`` (plain transposes, no conjugation).
+        """
+        n = self.vectors.shape[1] // 2
+        jv = np.concatenate([self.vectors[:, :n], -self.vectors[:, n:]], axis=1)
+        return (jv @ e0) / np.sum(jv * self.vectors, axis=1)
+
+    def evaluate(self, times, coef):
+        """
+        Return ``e(t) = sum_k w_k Re(c_k exp(lambda_k t) v_k)`` at `times`.
+
+        Parameters
+        ----------
+        times : ndarray, shape (m_t,)
+            Times (s).
+        coef : ndarray of complex, shape (m,)
+            From `coefficients`.
+
+        Returns
+        -------
+        ndarray, shape (m_t, 2N)
+
+        """
+        p = np.exp(np.outer(times, self.eigenvalues)) * (self.weights * coef)
+        return p.real @ self.vectors.real - p.imag @ self.vectors.imag
+
+
+def error_modes(system, gains):
+    """
+    Eigendecomposition of ``A - F C`` with polished eigenvalues (`ErrorModes`).
+
+    The dense eigenvalues start Newton's method on the secular determinant
+    ``det S(lambda)``, ``S = I + g D(lambda) g^T``, ``g = Gamma^1/2 C1``
+    (`beam_observer.model.secular`).  Each eigenvector follows from the
+    null vector ``w`` of ``S(lambda)``: ``xi_j = -lambda q_j``, ``eta_j =
+    omega_j q_j``, ``q_j = (g^T w)_j / ((lambda - i omega_j)(lambda + i
+    omega_j))``.
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The model.
+    gains : sequence of float
+        ``gamma_s > 0``.
+
+    Returns
+    -------
+    ErrorModes
+        Its ``reason`` says why the modes are not to be used, if so.
+
+    Notes
+    -----
+    Checked against a 30-digit reference (``test/test_exact_error.py``, and
+    row 2 of ``bench/RESULTS.md`` at N = 40): eigenvalues to a relative error
+    of about ``eps`` in both parts, eigenvectors to about ``10 eps``.  A mode
+    that the outputs barely see (``|c_sj|`` some 1e-6 of the others) has
+    its eigenvector, and so its share of ``e(t)``, only to about 1e-10; a mode
+    that no output sees makes the decomposition unusable (the secular
+    matrix has no pole there) and `exact_error` falls back on ``expm``.
+
+    """
+    gamma = validate_gains(gains, system.n_outputs)
+    omega, g = system.omega, np.sqrt(gamma)[:, None] * system.c1
+    values = np.linalg.eigvals(system.error_generator(gamma))
+    start = values[values.imag >= 0]
+    real = start.imag == 0
+    with np.errstate(all='ignore'):
+        lam, ok = polish_continuous(omega, g, start)
+        # Newton's pole term is complex: a real root keeps a rounding-level imaginary part.
+        ok &= ~real | (np.abs(lam.imag) <= MODAL_DISTINCT * np.maximum(np.abs(lam), 1.0))
+        lam = np.where(real, lam.real + 0j, lam)
+        mat, _ = continuous_secular(omega, g)[0](lam)
+        q = (null_vector(mat) @ g) / ((lam[:, None] - 1j * omega) * (lam[:, None] + 1j * omega))
+        vec = np.concatenate([-lam[:, None] * q, omega * q], axis=1)
+        vec /= np.linalg.norm(vec, axis=1)[:, None]
+        # Unit phase on the largest entry; a real eigenvalue then has a real vector.
+        big = vec[np.arange(lam.size), np.argmax(np.abs(vec), axis=1)]
+        vec *= (np.abs(big) / big)[:, None]
+    vec = np.where(real[:, None], vec.real + 0j, vec)
+    weights = np.where(real, 1.0, 2.0)
+    if not np.all(np.isfinite(vec)):
+        return ErrorModes(lam, vec, weights, np.inf, np.inf, bool(ok.all()),
+                          'an eigenvector is not finite')
+    n = system.n_modes
+    xi, eta = vec[:, :n], vec[:, n:]
+    res = np.hstack([omega * eta - (xi @ g.T) @ g - lam[:, None] * xi,
+                     -omega * xi - lam[:, None] * eta])
+    residual = float(np.max(np.linalg.norm(res, axis=1)
+                            / (np.abs(lam) + np.linalg.norm(g, 2) ** 2)))
+    # 1 / |v^T J v| is the condition number of lambda (unit v, left vector J v).
+    with np.errstate(divide='ignore'):
+        condition = float(np.max(1.0 / np.abs(np.sum(xi * xi - eta * eta, axis=1))))
+    spectrum = np.concatenate([lam, lam[~real].conj()])
+    gap = np.abs(spectrum[:, None] - spectrum[None, :]) + np.diag(np.full(spectrum.size, np.inf))
+    if spectrum.size != 2 * n:
+        reason = f'{spectrum.size} eigenvalues for 2N = {2 * n}'
+    elif np.any(gap <= MODAL_DISTINCT * np.maximum(np.abs(spectrum), 1.0)[:, None]):
+        reason = f'two eigenvalues within {MODAL_DISTINCT:g} (relative) of each other'
+    elif not ok.all():
+        reason = f'Newton did not converge for {int(np.sum(~ok))} eigenvalue(s)'
+    elif not condition <= MODAL_CONDITION_LIMIT:
+        reason = f'eigenvalue condition number {condition:.1e}'
+    elif not residual <= MODAL_RESIDUAL_LIMIT:
+        reason = f'eigenpair residual {residual:.1e}'
+    else:
+        reason = ''
+    return ErrorModes(lam, vec, weights, condition, residual, bool(ok.all()), reason)
+
+
+def _expm_error(system, gains, e0, dt, n_steps, tick):
+    phi = expm(system.error_generator(gains) * dt)
+    out = np.empty((n_steps + 1, e0.size))
+    out[0] = e0
+    for k in range(n_steps):
+        out[k + 1] = phi @ out[k]
+        tick(k + 1)
+    return out
+
+
+def exact_error(system, gains, e0, dt, n_steps, progress=None, method='auto', info=None):
     """
     Exact solution of ``error`` on the grid ``t_k = k dt``, ``k = 0..n_steps``.
 
-    `progress`, if given, is called with the fraction done now and then.
+    Parameters
+    ----------
+    system : ModalSystem
+        The model.
+    gains : sequence of float
+        ``gamma_s > 0``.
+    e0 : ndarray, shape (2N,)
+        ``e(0)``.
+    dt : float
+        Grid step (s).
+    n_steps : int
+        Number of steps.
+    progress : callable, optional
+        Called with the fraction done now and then.
+    method : {'auto', 'modal', 'expm'}
+        ``modal``: ``e(t_k) = V exp(Lambda t_k) V^-1 e0`` from `error_modes`,
+        evaluated directly at every ``t_k`` (no accumulation over steps;
+        relative error about 1e-13 of ``||e||^2`` over 60 s at N = 40);
+        raises `ParameterError` if the decomposition is not usable.
+        ``expm``: ``e(t_k) = expm((A - F C) dt)^k e0`` by repeated products
+        (error growing with ``k``, see the module docstring).  ``auto``
+        (default): ``modal`` where usable, else ``expm``.
+    info : dict, optional
+        If given, receives ``method`` (the one used), ``reason`` (why not
+        ``modal``, or empty) and ``condition`` (`ErrorModes.condition`).
 
     Returns
     -------
     ndarray, shape (n_steps + 1, 2N)
-        ``e(t_k) = expm((A - F C) dt)^k e0``.
+        ``e(t_k)``.
 
     """
-    phi = expm(system.error_generator(gains) * dt)
-    out = np.empty((n_steps + 1, e0.size))
-    out[0] = e0
+    if method not in EXACT_METHODS:
+        raise ParameterError('method', method, ' or '.join(EXACT_METHODS))
+    e0 = np.asarray(e0, dtype=float)
     tick = _ticker(progress, n_steps)
-    for k in range(n_steps):
-        out[k + 1] = phi @ out[k]
-        tick(k + 1)
+    modes = None
+    reason = 'expm requested'
+    if method != 'expm':
+        modes = error_modes(system, gains)
+        reason = modes.reason
+        if not reason:
+            coef = modes.coefficients(e0)
+            back = modes.evaluate(np.zeros(1), coef)[0]
+            miss = np.linalg.norm(back - e0) / max(np.linalg.norm(e0), 1e-300)
+            if not miss <= MODAL_RECONSTRUCTION_LIMIT:
+                reason = f'the modes reproduce e(0) to {miss:.1e} only'
+        if reason and method == 'modal':
+            raise ParameterError('method', method, f'usable modes ({reason}); use expm')
+    if info is not None:
+        info.update(method='expm' if reason else 'modal', reason=reason,
+                    condition=modes.condition if modes is not None else float('nan'))
+    if reason:
+        return _expm_error(system, gains, e0, dt, n_steps, tick)
+    return _modal_error(modes, coef, e0, dt, n_steps, tick)
+
+
+def _modal_error(modes, coef, e0, dt, n_steps, tick):
+    """
+    `ErrorModes.evaluate` on the grid, in blocks of ``MODAL_BLOCK`` steps.
+
+    ``exp(lambda t_k)`` is ``exp(lambda k0 dt) exp(lambda i dt)`` with both
+    factors evaluated directly (``k = k0 + i``): two roundings per entry,
+    whatever ``k``, and one table of ``exp`` for all blocks.
+    """
+    lam = modes.eigenvalues
+    size = min(MODAL_BLOCK, n_steps + 1)
+    table = np.exp(np.outer(np.arange(size) * dt, lam)) * (modes.weights * coef)
+    tr, ti = table.real.copy(), table.imag.copy()
+    vr, vi = modes.vectors.real.copy(), modes.vectors.imag.copy()
+    out = np.empty((n_steps + 1, e0.size))
+    for k0 in range(0, n_steps + 1, size):
+        k1 = min(k0 + size, n_steps + 1)
+        base = np.exp(lam * (k0 * dt))
+        br, bi = base.real, base.imag
+        m = k1 - k0
+        pr = tr[:m] * br - ti[:m] * bi
+        pi = tr[:m] * bi + ti[:m] * br
+        block = out[k0:k1]
+        np.matmul(pr, vr, out=block)
+        block -= pi @ vi
+        tick(k1 - 1)
+    out[0] = e0
     return out
 
 

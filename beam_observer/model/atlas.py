@@ -28,6 +28,8 @@ polished by Newton's method on the secular determinant, whose terms are
 evaluated in factored form ``(lambda - i omega_j)(lambda + i omega_j)``, so the
 real part keeps its relative accuracy.  The eigenvector, and with it the mode
 that limits the rate, follows from the null vector of the ``r x r`` matrix.
+The continuous secular determinant and Newton's method are shared with
+`beam_observer.model.analysis.exact_error` (`beam_observer.model.secular`).
 
 The system is built once at ``N_max`` and truncated
 (`ModalSystem.truncated`): the first ``N`` modes of a longer spectrum are
@@ -40,12 +42,11 @@ import math
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system, validate_gains
 from beam_observer.model.observer import injection_matrix
+from beam_observer.model.secular import (
+    continuous_secular, newton, null_vector, polish_continuous)
 import numpy as np
 
 METHODS = ('exact', 'sampled')
-# Newton on the secular determinant: iterations and relative step tolerance.
-NEWTON_ITERATIONS = 30
-NEWTON_TOLERANCE = 1e-14
 # Candidates polished per solve: the slowest ones, and any within the dense
 # solver's error band of the slowest.
 MIN_CANDIDATES = 8
@@ -117,54 +118,6 @@ def sampled_map(system, gamma, dt):
     return m
 
 
-def _newton(evaluate, z0, pole_of, scale_of):
-    """
-    Newton's method on ``det M(z) (z - p)`` from the starts `z0` (vectorised).
-
-    ``evaluate(z)`` returns ``M`` and ``dM/dz`` with shapes ``(m, r, r)``;
-    ``pole_of(z)`` the nearest pole ``p`` of the secular matrix, removed so
-    that a root next to a pole is a simple zero of a regular function.
-    """
-    z = np.array(z0, dtype=complex)
-    done = np.zeros(z.size, bool)
-    for _ in range(NEWTON_ITERATIONS):
-        live = ~done
-        if not live.any():
-            break
-        zl = z[live]
-        mat, dmat = evaluate(zl)
-        with np.errstate(all='ignore'):
-            log_derivative = _trace_solve(mat, dmat)
-            p = pole_of(zl)
-            log_derivative = log_derivative + np.where(np.isfinite(p), 1.0 / (zl - p), 0.0)
-            step = -1.0 / log_derivative
-        step = np.where(np.isfinite(step), step, 0.0)
-        z[live] = zl + step
-        small = np.abs(step) <= NEWTON_TOLERANCE * scale_of(z[live])
-        done[np.flatnonzero(live)[small]] = True
-    return z, done
-
-
-def _trace_solve(mat, dmat):
-    """``tr(M^{-1} dM)`` per matrix; ``inf`` where ``M`` is exactly singular (a root)."""
-    try:
-        return np.trace(np.linalg.solve(mat, dmat), axis1=1, axis2=2)
-    except np.linalg.LinAlgError:
-        out = np.empty(mat.shape[0], complex)
-        for i in range(mat.shape[0]):
-            try:
-                out[i] = np.trace(np.linalg.solve(mat[i], dmat[i]))
-            except np.linalg.LinAlgError:
-                out[i] = np.inf
-        return out
-
-
-def _null_vector(mat):
-    """Right singular vector of the smallest singular value of each ``r x r`` matrix."""
-    _, _, vh = np.linalg.svd(mat)
-    return vh[..., -1, :].conj()
-
-
 def _unseen(system):
     """0-based modes with ``c_sj = 0`` for every output (eigenvalue ``i omega_j`` exactly)."""
     return np.flatnonzero(~np.any(system.c1 != 0, axis=0))
@@ -185,17 +138,12 @@ def _continuous(system, gamma):
     band = BAND_FACTOR * np.finfo(float).eps * np.abs(generator).sum(0).max()
     keep = order[:MIN_CANDIDATES]
     keep = np.union1d(keep, np.flatnonzero(upper.real >= upper.real.max() - band))
-    start = upper[keep]
-    evaluate, pole_of = _continuous_secular(omega, g)
-    lam, ok = _newton(evaluate, start, pole_of, lambda z: np.maximum(np.abs(z), 1.0))
-    # A step that wandered far from its dense start found another root: keep the start.
-    far = ~np.isfinite(lam) | (np.abs(lam - start) > 1e-3 * np.maximum(np.abs(start), 1.0))
-    lam = np.where(far, start, lam)
-    ok = ok & ~far
+    # A step that wandered far from its dense start found another root: the start is kept.
+    lam, ok = polish_continuous(omega, g, upper[keep])
     i = int(np.argmax(lam.real))
     best = lam[i]
-    mat, _ = evaluate(np.array([best]))
-    a = _null_vector(mat)[0]
+    mat, _ = continuous_secular(omega, g)[0](np.array([best]))
+    a = null_vector(mat)[0]
     xi = -(best / ((best - 1j * omega) * (best + 1j * omega))) * (g.T @ a)
     weight = np.abs(xi) ** 2 * (1.0 + omega ** 2 / max(abs(best), 1e-300) ** 2)
     return SlowestEigenvalue(float(-best.real), complex(best), int(np.argmax(weight)) + 1,
@@ -226,30 +174,8 @@ def mode_dampings(system, gains):
     gamma = validate_gains(gains, system.n_outputs)
     omega, g = system.omega, np.sqrt(gamma)[:, None] * system.c1
     values = np.linalg.eigvals(system.error_generator(gamma))
-    start = values[values.imag >= 0]
-    evaluate, pole_of = _continuous_secular(omega, g)
-    lam, _ = _newton(evaluate, start, pole_of, lambda z: np.maximum(np.abs(z), 1.0))
-    far = ~np.isfinite(lam) | (np.abs(lam - start) > 1e-3 * np.maximum(np.abs(start), 1.0))
-    lam = np.where(far, start, lam)
+    lam, _ = polish_continuous(omega, g, values[values.imag >= 0])
     return lam[np.argsort(lam.imag)]
-
-
-def _continuous_secular(omega, g):
-    r = g.shape[0]
-
-    def evaluate(lam):
-        lam = lam[:, None]
-        den = (lam - 1j * omega) * (lam + 1j * omega)
-        d = lam / den
-        dd = (omega ** 2 - lam ** 2) / den ** 2
-        mat = np.eye(r) + np.einsum('sj,mj,tj->mst', g, d, g)
-        return mat, np.einsum('sj,mj,tj->mst', g, dd, g)
-
-    def pole_of(lam):
-        j = np.argmin(np.abs(lam.imag[:, None] - omega), axis=1)
-        return 1j * omega[j]
-
-    return evaluate, pole_of
 
 
 def _sampled(system, gamma, dt):
@@ -287,14 +213,14 @@ def _sampled(system, gamma, dt):
         poles = np.concatenate([ep, em])
         return poles[np.argmin(np.abs(mu[:, None] - poles), axis=1)]
 
-    mu, ok = _newton(evaluate, start, pole_of, lambda z: np.ones(z.shape))
+    mu, ok = newton(evaluate, start, pole_of, lambda z: np.ones(z.shape))
     far = ~np.isfinite(mu) | (np.abs(mu - start) > 1e-6)
     mu = np.where(far, start, mu)
     ok = ok & ~far
     i = int(np.argmax(np.abs(mu)))
     best = mu[i]
     mat, _ = evaluate(np.array([best]))
-    bvec = _null_vector(mat)[0]
+    bvec = null_vector(mat)[0]
     den = (best - ep) * (best - em)
     f = c1.T @ bvec
     weight = (np.abs((best * cos - 1.0) / den) ** 2

@@ -1,0 +1,118 @@
+"""
+The closed-form exact error against an independent extended-precision reference.
+
+The reference forms ``A - F C`` in 30-digit mpmath arithmetic from the model
+data (``omega``, ``C1``, ``gamma`` taken as exact) and evaluates ``V
+exp(Lambda t) V^-1 e(0)`` from mpmath's own eigendecomposition: no secular
+equation, no Newton, no double-precision rounding.
+"""
+
+from beam_observer.model.analysis import error_modes, exact_error, paper_initial_error
+from beam_observer.model.beam import BeamParameters
+from beam_observer.model.errors import ParameterError
+from beam_observer.model.modal import build_system
+import mpmath
+import numpy as np
+import pytest
+
+DEFAULT = BeamParameters()
+DT = 1e-3
+# Vectors are compared up to t = 3 s: beyond, the phase omega t of a mode
+# rounded to double (an error of about eps omega t) dominates any method.
+VECTOR_TIMES = (0.001, 0.1, 1.0, 3.0)
+NORM_TIMES = (0.1, 1.0, 10.0, 60.0)
+
+
+def _reference(system, gains, e0, times, dps=30):
+    n = system.n_modes
+    with mpmath.workdps(dps):
+        omega = [mpmath.mpf(float(w)) for w in system.omega]
+        c1 = [[mpmath.mpf(float(v)) for v in row] for row in system.c1]
+        gam = [mpmath.mpf(float(g)) for g in gains]
+        m = mpmath.zeros(2 * n, 2 * n)
+        for i in range(n):
+            m[i, n + i] = omega[i]
+            m[n + i, i] = -omega[i]
+            for j in range(n):
+                m[i, j] -= mpmath.fsum(gam[s] * c1[s][i] * c1[s][j] for s in range(len(gam)))
+        values, vectors = mpmath.eig(m)
+        coef = mpmath.lu_solve(vectors, mpmath.matrix([float(v) for v in e0]))
+        out = []
+        for t in times:
+            e = vectors * mpmath.matrix([coef[k] * mpmath.exp(values[k] * mpmath.mpf(t))
+                                         for k in range(2 * n)])
+            out.append([mpmath.re(v) for v in e])
+            assert max(abs(mpmath.im(v)) for v in e) < mpmath.mpf(10) ** (6 - dps)
+        return out
+
+
+@pytest.fixture(scope='module')
+def sys16():
+    return build_system(DEFAULT, 16)
+
+
+CASES = [(6, 'paper', [6.0] * 5), (6, 'physical', [0.5, 6.0, 2.0, 12.0, 1.0]),
+         (16, 'paper', [6.0] * 5)]
+
+
+@pytest.mark.parametrize('n_modes, output_model, gains', CASES)
+def test_exact_error_matches_a_30_digit_reference(sys16, n_modes, output_model, gains):
+    """Relative error below 1e-12: of e(t) up to 3 s, of ||e(t)||^2 up to 60 s."""
+    system = (sys16.truncated(n_modes) if output_model == 'paper'
+              else build_system(DEFAULT, n_modes, output_model))
+    e0 = paper_initial_error(system)
+    times = sorted(set(VECTOR_TIMES + NORM_TIMES))
+    ref = dict(zip(times, _reference(system, gains, e0, times)))
+    info = {}
+    e = exact_error(system, gains, e0, DT, int(round(times[-1] / DT)), info=info)
+    assert info['method'] == 'modal', info
+    for t in times:
+        got = e[int(round(t / DT))]
+        want = np.array([float(v) for v in ref[t]])
+        with mpmath.workdps(30):
+            norm_ref = float(mpmath.fsum(v * v for v in ref[t]))
+        assert abs(got @ got - norm_ref) <= 1e-12 * norm_ref, t
+        if t in VECTOR_TIMES:
+            assert np.linalg.norm(got - want) <= 1e-12 * np.linalg.norm(want), t
+
+
+def test_modal_agrees_with_expm_stepping_within_its_accuracy(sys16):
+    """The old method (expm once, then products) agrees to its own error, ~1e-9 here."""
+    gains = [6.0] * 5
+    e0 = paper_initial_error(sys16)
+    modal = exact_error(sys16, gains, e0, DT, 3000, method='modal')
+    stepped = exact_error(sys16, gains, e0, DT, 3000, method='expm')
+    err = np.linalg.norm(modal - stepped, axis=1) / np.linalg.norm(modal, axis=1)
+    assert err.max() < 1e-8
+    assert np.array_equal(exact_error(sys16, gains, e0, DT, 3000), modal)
+
+
+def test_theorem_1_holds_for_the_modal_solution_at_n_40():
+    """||e(t)||^2 never increases on the paper's experiment (N = 40, 60 s at 1 ms)."""
+    system = build_system(DEFAULT, 40)
+    info = {}
+    e = exact_error(system, [6.0] * 5, paper_initial_error(system), DT, 60000, info=info)
+    assert info['method'] == 'modal' and info['condition'] < 2.0
+    norm = np.sum(e ** 2, axis=1)
+    assert np.all(np.diff(norm) <= 1e-13 * norm[:-1])
+
+
+def test_ill_conditioned_modes_fall_back_to_expm():
+    """Critical damping of one mode (a double real eigenvalue): expm stepping, reported."""
+    system = build_system(DEFAULT, 1)
+    w, k = system.omega[0], np.sum(system.c1[:, 0] ** 2)
+    gains = [2 * w / k] * 5
+    modes = error_modes(system, gains)
+    assert not modes.usable and modes.reason
+    e0 = paper_initial_error(system)
+    info = {}
+    e = exact_error(system, gains, e0, DT, 200, info=info)
+    assert info['method'] == 'expm' and info['reason'] == modes.reason
+    # Critically damped: xi = (1 - w t) e^{-w t} xi0 + w t e^{-w t} eta0 (Delta = delta).
+    t = np.arange(201) * DT
+    xi = ((1 - w * t) + w * t) * np.exp(-w * t) * e0[0]
+    np.testing.assert_allclose(e[:, 0], xi, rtol=1e-9)
+    with pytest.raises(ParameterError, match='method'):
+        exact_error(system, gains, e0, DT, 200, method='modal')
+    with pytest.raises(ParameterError, match='method'):
+        exact_error(system, gains, e0, DT, 200, method='eig')
