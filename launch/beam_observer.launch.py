@@ -20,6 +20,11 @@ Usage (ROS 2 Jazzy)::
     ros2 launch beam_observer beam_observer.launch.py
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true
     ros2 launch beam_observer beam_observer.launch.py params_file:=/path/to/beam.yaml
+    ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true publish_clock:=false
+
+With ``use_sim_time:=true`` the plant publishes ``/clock`` itself (``publish_clock``
+follows ``use_sim_time`` unless given); set ``publish_clock:=false`` when something
+else (a bag, a simulator) owns ``/clock``.
 """
 
 import os
@@ -36,12 +41,13 @@ NODES = ('plant_node', 'observer_node', 'monitor_node')
 
 
 def generate_launch_description():
-    """Return the launch description: two arguments and three nodes."""
+    """Return the launch description: three arguments and three nodes."""
     default_params_file = os.path.join(
         get_package_share_directory(PACKAGE), 'config', 'beam.yaml')
 
     use_sim_time = LaunchConfiguration('use_sim_time')
     params_file = LaunchConfiguration('params_file')
+    publish_clock = LaunchConfiguration('publish_clock')
 
     actions = [
         DeclareLaunchArgument(
@@ -52,8 +58,16 @@ def generate_launch_description():
             'params_file',
             default_value=default_params_file,
             description='Parameter file for all nodes (ros__parameters under /**).'),
+        DeclareLaunchArgument(
+            'publish_clock',
+            default_value=use_sim_time,
+            description='The plant drives /clock (default: the value of use_sim_time).'),
     ]
     for executable in NODES:
+        overrides = {'use_sim_time': use_sim_time}
+        if executable == 'plant_node':
+            # Under sim time somebody must publish /clock: by default the plant.
+            overrides['plant.publish_clock'] = publish_clock
         actions.append(Node(
             package=PACKAGE,
             executable=executable,
@@ -61,7 +75,7 @@ def generate_launch_description():
             namespace=NAMESPACE,
             # The value of use_sim_time is a substitution: launch_ros evaluates
             # it and loads it as YAML, so 'false'/'true' become booleans.
-            parameters=[params_file, {'use_sim_time': use_sim_time}],
+            parameters=[params_file, overrides],
             output='screen',
         ))
     return LaunchDescription(actions)

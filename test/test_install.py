@@ -98,3 +98,70 @@ def test_installed_node_refuses_bad_parameters(install_prefix, ros_environment, 
         assert p.proc.returncode == 2, out
         lines = [line for line in out.strip().splitlines() if line]
         assert len(lines) == 1 and name in lines[0] and 'Traceback' not in out, out
+
+
+class _Recorded:
+    """Stand-in for a launch action or substitution: records its arguments."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def _fake_launch_modules():
+    """``launch`` and ``launch_ros`` are not on PyPI: record what the file builds."""
+    import types
+    kinds = {'launch': {'LaunchDescription': type('LaunchDescription', (_Recorded,), {})},
+             'launch.actions': {'DeclareLaunchArgument':
+                                type('DeclareLaunchArgument', (_Recorded,), {})},
+             'launch.substitutions': {'LaunchConfiguration':
+                                      type('LaunchConfiguration', (_Recorded,), {})},
+             'launch_ros': {},
+             'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})}}
+    modules = {}
+    for name, attrs in kinds.items():
+        module = types.ModuleType(name)
+        module.__dict__.update(attrs)
+        modules[name] = module
+    return modules
+
+
+def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
+    """
+    The installed launch file, evaluated against recording stand-ins for launch/launch_ros.
+
+    Checks what a Jazzy ``ros2 launch`` would get: the three installed executables under
+    /beam, the installed params file, use_sim_time on every node, and under sim time a
+    plant that publishes /clock (otherwise every node would wait for a clock nobody drives).
+    """
+    import importlib.util
+    import sys
+    for name, module in _fake_launch_modules().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    monkeypatch.setenv('AMENT_PREFIX_PATH', install_prefix)
+    path = os.path.join(install_prefix, 'share', 'beam_observer', 'launch',
+                        'beam_observer.launch.py')
+    spec = importlib.util.spec_from_file_location('beam_observer_launch', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    (actions,) = description.args
+    arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
+                 for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
+    nodes = [a.kwargs for a in actions if type(a).__name__ == 'Node']
+    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock'}
+    assert arguments['use_sim_time']['default_value'] == 'false'
+    params_file = arguments['params_file']['default_value']
+    assert params_file == os.path.join(install_prefix, 'share', 'beam_observer', 'config',
+                                       'beam.yaml') and os.path.exists(params_file)
+    # publish_clock defaults to the value of use_sim_time
+    assert arguments['publish_clock']['default_value'].args == ('use_sim_time',)
+    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES)
+    for node in nodes:
+        assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
+        assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
+                                      node['executable']), os.X_OK)
+        file_param, overrides = node['parameters']
+        assert file_param.args == ('params_file',)
+        assert overrides['use_sim_time'].args == ('use_sim_time',)
+        if node['executable'] == 'plant_node':
+            assert overrides['plant.publish_clock'].args == ('publish_clock',)
