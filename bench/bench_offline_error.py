@@ -5,8 +5,13 @@ The paper's experiment: ``N = 40``, ``Delta_j(0) = delta_j(0) = 1 / (j
 omega_j)``, ``gamma_s = 6`` on every output, the continuous error system
 ``e' = (A - F C) e``.
 
-- ours: `beam_observer.model.analysis.exact_error` (``expm((A - F C) h)``
-  once, then one ``2N x 2N`` product per output step), as shipped;
+- ours: `beam_observer.model.analysis.exact_error` as shipped: the closed
+  form ``V exp(Lambda t_k) V^-1 e(0)`` at every output time, from eigenvalues
+  polished on the ``r x r`` secular determinant (``method='auto'``, which
+  resolves to ``modal`` here; the run reports which was used);
+- ours before: the same function with ``method='expm'`` (``expm((A - F C)
+  h)`` once, then one ``2N x 2N`` product per output step), shown for
+  comparison;
 - baselines: scipy's Radau and BDF (the steppers ``solve_ivp(method=...)``
   runs) with ``rtol = 1e-8``, the exact constant Jacobian, and output at
   every 1 ms point from their dense output, as ``solve_ivp(t_eval=...)``
@@ -17,9 +22,10 @@ The reference: ``e(t) = V exp(Lambda t) V^-1 e(0)`` from the
 eigendecomposition of ``A - F C`` in 30-digit arithmetic (mpmath), with
 ``A - F C`` formed in that arithmetic from the model data (``omega``,
 ``C1``, ``gamma`` as stored in double precision).  It is independent of
-both methods (no time stepping, no double-precision rounding), and its
-own consistency is reported (the imaginary part of ``e(t)``, which is zero
-in exact arithmetic).
+every method timed (mpmath's own dense eigensolver, no secular equation,
+no time stepping, no double-precision rounding), and its own consistency
+is reported (the imaginary part of ``e(t)``, which is zero in exact
+arithmetic).
 """
 
 import math
@@ -39,6 +45,8 @@ DT = 1e-3
 GAIN = 6.0
 RTOL = 1e-8
 SOLVERS = {'Radau': Radau, 'BDF': BDF}
+# Relative resolution of the comparison: the reference is rounded to double.
+RESOLUTION = 2.0 ** -53
 
 
 def generator_mp(system, gains, from_double=False):
@@ -138,9 +146,9 @@ def eigenpair_norms(eigenpairs, e0, times):
                      for t in times])
 
 
-def exact_norms(system, gains, e0, n_steps):
+def exact_norms(system, gains, e0, n_steps, method='auto', info=None):
     """
-    Return ``||e(t_k)||^2`` for ``k = 0..n_steps`` with the shipped exact method.
+    Return ``||e(t_k)||^2`` for ``k = 0..n_steps`` with `exact_error`.
 
     Parameters
     ----------
@@ -152,44 +160,14 @@ def exact_norms(system, gains, e0, n_steps):
         ``e(0)``.
     n_steps : int
         Output steps of ``DT``.
+    method : {'auto', 'modal', 'expm'}
+        Passed on; ``auto`` is what ships.
+    info : dict, optional
+        Receives the method used (see `exact_error`).
 
     """
-    return np.sum(exact_error(system, gains, e0, DT, n_steps) ** 2, axis=1)
-
-
-def eig_norms(system, gains, e0, n_steps):
-    """
-    Candidate (not shipped): `exact_norms` with ``exp((A - F C) h)`` from an eigendecomposition.
-
-    ``A - F C`` is close to normal here (its eigenvector matrix has a
-    condition number near 1), so ``V exp(Lambda h) V^-1`` can be formed
-    accurately; the stepping is the same as in `exact_error`.
-
-    Parameters
-    ----------
-    system : ModalSystem
-        The model.
-    gains : sequence of float
-        ``gamma_s``.
-    e0 : ndarray, shape (2N,)
-        ``e(0)``.
-    n_steps : int
-        Output steps of ``DT``.
-
-    Returns
-    -------
-    norms : ndarray, shape (n_steps + 1,)
-    cond : float
-        Condition number of the eigenvector matrix.
-
-    """
-    lam, vec = np.linalg.eig(system.error_generator(gains))
-    phi = np.ascontiguousarray(((vec * np.exp(lam * DT)) @ np.linalg.inv(vec)).real)
-    out = np.empty((n_steps + 1, e0.size))
-    out[0] = e0
-    for k in range(n_steps):
-        out[k + 1] = phi @ out[k]
-    return np.sum(out ** 2, axis=1), float(np.linalg.cond(vec))
+    return np.sum(exact_error(system, gains, e0, DT, n_steps, method=method, info=info) ** 2,
+                  axis=1)
 
 
 def solver_norms(method, gen, e0, n_steps, atol, budget):
@@ -281,8 +259,13 @@ def run(quick=False):
     def rel_err(norms):
         return np.abs(norms[idx] - ref) / ref
 
+    def floored(err):
+        # The reference is rounded to double: an error of 0 means within half an ulp.
+        return np.maximum(err, RESOLUTION)
+
     exact_times = []
-    exact, t = timed(lambda: exact_norms(system, gains, e0, n_steps))
+    used = {}
+    exact, t = timed(lambda: exact_norms(system, gains, e0, n_steps, info=used))
     exact_times.append(t)
     exact_err = rel_err(exact)
     runs = []
@@ -293,21 +276,24 @@ def run(quick=False):
             runs.append((method, label, atol, norms, seconds, stats, reached))
             exact_times.append(timed(lambda: exact_norms(system, gains, e0, n_steps))[1])
     exact_seconds = float(np.median(exact_times))
-    (eig, cond), eig_seconds = timed(lambda: eig_norms(system, gains, e0, n_steps))
-    eig_err = rel_err(eig)
+    stepped_runs = [timed(lambda: exact_norms(system, gains, e0, n_steps, 'expm'))
+                    for _ in range(3)]
+    stepped = stepped_runs[0][0]
+    stepped_seconds = float(np.median([t for _, t in stepped_runs]))
+    stepped_err = rel_err(stepped)
 
     table = Table(['method', 'horizon computed', 'wall time', 'exact on the same horizon',
                    'time ratio (baseline / exact)', 'common check time',
                    'rel. error of ||e||^2: baseline', 'rel. error: exact',
                    'exact more accurate by'])
-    table.add('exact (ours), `exact_error`', f'[0, {t_end:g}] s', Cell.time(exact_seconds),
-              Cell.time(exact_seconds), Cell.ratio(1.0), f'{ref_times[-1]:g} s',
-              Cell.sci(exact_err[-1]), Cell.sci(exact_err[-1]), '')
-    table.add('candidate, not shipped: exact with expm from eig', f'[0, {t_end:g}] s',
-              Cell.time(eig_seconds), Cell.time(exact_seconds),
-              Cell.ratio(eig_seconds / exact_seconds), f'{ref_times[-1]:g} s',
-              Cell.sci(eig_err[-1]), Cell.sci(exact_err[-1]),
-              Cell.ratio(eig_err[-1] / exact_err[-1]))
+    table.add(f'exact (ours), `exact_error` ({used["method"]})', f'[0, {t_end:g}] s',
+              Cell.time(exact_seconds), Cell.time(exact_seconds), Cell.ratio(1.0),
+              f'{ref_times[-1]:g} s', Cell.sci(exact_err[-1]), Cell.sci(exact_err[-1]), '')
+    table.add("exact before: `exact_error(method='expm')`, expm once then products",
+              f'[0, {t_end:g}] s', Cell.time(stepped_seconds), Cell.time(exact_seconds),
+              Cell.ratio(stepped_seconds / exact_seconds), f'{ref_times[-1]:g} s',
+              Cell.sci(stepped_err[-1]), Cell.sci(exact_err[-1]),
+              Cell.ratio(stepped_err[-1] / floored(exact_err[-1])))
     goals_ok = []
     details = []
     for method, label, atol, norms, seconds, stats, reached in runs:
@@ -319,7 +305,7 @@ def run(quick=False):
         i_c = common[-1] if common else None
         err_b = rel_err(np.where(np.isfinite(norms), norms, np.inf))
         ratio = seconds / t_ex
-        better = err_b[i_c] / exact_err[i_c] if i_c is not None else math.nan
+        better = err_b[i_c] / floored(exact_err[i_c]) if i_c is not None else math.nan
         cut = '' if reached == n_steps else ' (budget reached)'
         table.add(f'{method}, atol = {atol:.1e} ({label})', f'[0, {horizon:g}] s{cut}',
                   Cell.time(seconds), Cell.time(t_ex), Cell.ratio(ratio),
@@ -335,7 +321,8 @@ def run(quick=False):
     err_table = Table(['t (s)'] + [f'{t:g}' for t in ref_times])
     err_table.add('reference ||e||^2', *[Cell.sci(v) for v in ref])
     err_table.add('exact: rel. error', *[Cell.sci(v) for v in exact_err])
-    err_table.add('candidate (eig): rel. error', *[Cell.sci(v) for v in eig_err])
+    err_table.add("exact before (method='expm'): rel. error",
+                  *[Cell.sci(v) for v in stepped_err])
     for method, label, _, norms, _, _, _ in runs:
         err = rel_err(norms)
         err_table.add(f'{method} ({label}): rel. error',
@@ -356,28 +343,32 @@ def run(quick=False):
         f'arithmetic ({ref_seconds:.0f} s); consistency max |Im e| / ||e|| = '
         f'{consistency:.1e}.',
         '\n'.join(f'- {d}' for d in details),
-        'Candidate row (for the owner of `analysis.py`; not what ships): the same stepping '
-        'with exp((A - FC) h) formed from an eigendecomposition of A - FC in double '
-        f'precision (eigenvector condition number {cond:.2f}). The shipped expm of the stiff '
-        'A - FC (norm of (A - FC) h about 1e6 at N = 40) carries a relative error of '
+        f'Exact (ours): `exact_error` used the {used["method"]} method'
+        + (f' ({used["reason"]})' if used['reason'] else '')
+        + f'; largest eigenvalue condition number {used["condition"]:.3f}. It evaluates '
+        'e(t_k) = V exp(Lambda t_k) V^-1 e(0) directly at every output time, with the '
+        'eigenvalues polished by Newton on the 5 x 5 secular determinant (so the small '
+        'dampings keep their relative accuracy), eigenvectors from its null vectors and '
+        'V^-1 from the left eigenvectors J v; nothing accumulates over the 60 000 steps.',
+        "Exact before (method='expm', the fallback for ill-conditioned modes): expm of the "
+        'stiff A - FC (norm of (A - FC) h about 1e6 at N = 40) carries a relative error of '
         'order eps x ||(A - FC) h|| into every step, which the 60 000 steps accumulate.',
-        'What an accurate exact method could reach: e(t) = V exp(Lambda t) V^-1 e(0) '
-        'evaluated in double precision with the reference eigenpairs rounded to double '
-        'has a relative error of at most '
+        'The ceiling of double precision: e(t) = V exp(Lambda t) V^-1 e(0) evaluated in '
+        'double precision with the reference eigenpairs rounded to double has a relative '
+        'error of at most '
         f'{np.max(np.abs(eigenpair_norms(pairs, e0, ref_times) - ref) / ref):.1e} over the '
-        'check times, so eigenpairs accurate to double precision (e.g. eigenvalues '
-        'polished on the secular equation of the rank-r update, as beam_observer.model.atlas '
-        'does for the decay rates) '
-        'would make the exact method both faster and more accurate than every solver '
-        'setting above.',
+        f'check times; the shipped method reaches {np.max(exact_err):.1e}. An error shown '
+        'as 0 means agreement with the reference rounded to double; the "more accurate by" '
+        f'ratios then use {RESOLUTION:.1e} (half an ulp) in its place.',
     ]
     if not quick:
         ref_d, _, _ = reference_norms(system, gains, e0, ref_times, dps=30, from_double=True)
         notes.append(
             'Conditioning: the same reference with A - FC formed in double precision (as '
-            'both methods form it) differs from the one above by at most '
-            f'{np.max(np.abs(ref_d - ref) / ref):.1e} (relative, over the check times): '
-            'rounding the model matrix is not what limits the accuracy of either method.')
+            'the solvers and the expm method form it) differs from the one above by at most '
+            f'{np.max(np.abs(ref_d - ref) / ref):.1e} (relative, over the check times). '
+            'The modal method works from omega and Gamma^1/2 C1 (the dense matrix gives '
+            "only Newton's starting points), so that rounding does not reach it."),
     goals = []
     if not quick:
         met = all(ok for ok, *_ in goals_ok)

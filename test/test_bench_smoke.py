@@ -57,7 +57,7 @@ def test_observer_step_rows(sections):
 
 def test_offline_error_rows(sections):
     summary, errors = sections['offline_error'].tables
-    assert len(summary.rows) == 6     # exact, the eig candidate, Radau and BDF at two atols
+    assert len(summary.rows) == 6     # exact, exact before (expm), Radau and BDF at two atols
     exact = summary.rows[0]
     assert math.isfinite(exact[2].value) and exact[2].value > 0
     assert all(math.isfinite(c.value) for c in errors.rows[1][1:])   # exact's errors

@@ -164,8 +164,10 @@ def error_modes(system, gains):
     Notes
     -----
     Checked against a 30-digit reference (``test/test_exact_error.py``, and
-    row 2 of ``bench/RESULTS.md`` at N = 40): eigenvalues to a relative error
-    of about ``eps`` in both parts, eigenvectors to about ``10 eps``.  A mode
+    row 2 of ``bench/RESULTS.md``): at N = 40, gamma = 6 the imaginary parts
+    are within ``eps |lambda|``, the real parts (dampings) within a relative
+    ``5e-16`` (median; ``1e-13`` for the worst), the eigenvectors within
+    ``1e-14``, and ``||e(t)||^2`` within ``1.3e-13`` over 60 s.  A mode
     that the outputs barely see (``|c_sj|`` some 1e-6 of the others) has
     its eigenvector, and so its share of ``e(t)``, only to about 1e-10; a mode
     that no output sees makes the decomposition unusable (the secular
