@@ -44,8 +44,9 @@ MODAL_RESIDUAL_LIMIT = 1e-10
 MODAL_DISTINCT = 1e-8
 # ... and the modes reproduce e(0) to this relative accuracy.
 MODAL_RECONSTRUCTION_LIMIT = 1e-10
-# Output times per block of the vectorised evaluation.
-MODAL_BLOCK = 4096
+# Output times per block of the vectorised evaluation (small enough for the
+# block and its products to stay in cache: 256 is the fastest at N = 40).
+MODAL_BLOCK = 256
 
 
 def paper_initial_error(system):
