@@ -17,7 +17,7 @@ from beam_observer import diagnostics
 from beam_observer.estimator import NS
 from beam_observer.messages import joint_state, read_vector, SampleError, stamp_to_ns
 from beam_observer.params import (
-    declare_settings, result_qos, sample_qos, set_parameters_callback)
+    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
@@ -52,9 +52,9 @@ class MonitorNode(Node):
         qos = sample_qos(self.settings)
         self.create_subscription(JointState, 'true_state', self.on_true, qos)
         self.create_subscription(JointState, 'estimate', self.on_estimate, qos)
-        self.pub_norm = self.create_publisher(Float64, 'error_norm_sq', result_qos(self.settings))
-        self.pub_error = self.create_publisher(JointState, 'error', result_qos(self.settings))
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings))
+        self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings))
+        self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -23,7 +23,7 @@ from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.model.observer import Observer
 from beam_observer.params import (
-    declare_settings, result_qos, sample_qos, set_parameters_callback)
+    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -104,10 +104,10 @@ class ObserverNode(Node):
         self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
         self.create_subscription(JointState, 'inputs', self.on_inputs,
                                  sample_qos(st, 'qos.inputs'))
-        self.pub_estimate = self.create_publisher(JointState, 'estimate', result_qos(st))
-        self.pub_innovation = self.create_publisher(JointState, 'innovation', result_qos(st))
-        self.pub_marker = self.create_publisher(Marker, 'deflection', 10)
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st))
+        self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st))
+        self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
+        self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
                                        (0.9, 0.4, 0.1, 1.0))
         self._next_marker_ns = 0

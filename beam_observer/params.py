@@ -12,6 +12,7 @@ from beam_observer.model.errors import ParameterError
 from beam_observer.settings import coerce, SCHEMA, Settings
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import (
     HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
 
@@ -144,3 +145,36 @@ def sample_qos(settings, key='qos.samples'):
         return qos
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
+
+
+def create_publisher(node, msg_type, topic, qos):
+    """
+    Create a publisher; a reliable one without rclpy's default QoS event handlers.
+
+    rclpy gives every publisher two event handlers (incompatible QoS,
+    incompatible type) that only log, and the executor polls each one on
+    every wake-up: about 8 us per handler per wake-up here, which at 1 kHz
+    and a few publishers is a large part of a node's CPU.  A reliable,
+    volatile publisher is compatible with every subscriber's reliability and
+    durability, so its QoS warning can never fire for those; it keeps no
+    handlers.  A best-effort publisher (``qos.samples: sensor_data``) keeps
+    them: a reliable subscriber to it is a real mistake that they report.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node.
+    msg_type : type
+        Message class.
+    topic : str
+        Topic name.
+    qos : QoSProfile or int
+        As for ``Node.create_publisher`` (an int is a reliable keep-last depth).
+
+    """
+    profile = qos if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
+    if profile.reliability == ReliabilityPolicy.RELIABLE:
+        return node.create_publisher(
+            msg_type, topic, profile,
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+    return node.create_publisher(msg_type, topic, profile)

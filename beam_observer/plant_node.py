@@ -23,7 +23,8 @@ from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import joint_state, ns_to_stamp
 from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.plant import input_vector, MeasurementNoise, ModalPlant
-from beam_observer.params import declare_settings, sample_qos, set_parameters_callback
+from beam_observer.params import (
+    create_publisher, declare_settings, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -67,11 +68,12 @@ class PlantNode(Node):
         self.rate = diagnostics.RateMeter()
 
         qos = sample_qos(st)
-        self.pub_outputs = self.create_publisher(JointState, 'outputs', qos)
-        self.pub_inputs = self.create_publisher(JointState, 'inputs', sample_qos(st, 'qos.inputs'))
-        self.pub_true = self.create_publisher(JointState, 'true_state', qos)
-        self.pub_marker = self.create_publisher(Marker, 'deflection', 10)
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.pub_outputs = create_publisher(self, JointState, 'outputs', qos)
+        self.pub_inputs = create_publisher(self, JointState, 'inputs',
+                                           sample_qos(st, 'qos.inputs'))
+        self.pub_true = create_publisher(self, JointState, 'true_state', qos)
+        self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
+        self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
                                                      self.on_command, 10)
         self.marker = DeflectionMarker(self.system, st['marker.points'], 'true',
@@ -79,8 +81,9 @@ class PlantNode(Node):
         self._next_marker_ns = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if st['plant.publish_clock']:
-            self.pub_clock = self.create_publisher(
-                ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.pub_clock = create_publisher(
+                self, ClockMsg, '/clock',
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
             self.t0_ns = 0
             period = dt / st['plant.real_time_factor']
             # A steady timer: under use_sim_time a sim-time timer would wait for

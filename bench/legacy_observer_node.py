@@ -9,7 +9,8 @@ below overrides exactly the callbacks that the optimisation changed
 (``read_vector``, ``joint_state`` and ``to_array`` of
 ``beam_observer.messages``) are copied here unchanged: a new JointState and
 a new name list per message, two numpy reductions per validation, and the
-clock read through ``Clock.now()``.  Everything else (the estimator, the
+clock read through ``Clock.now()``.  Its four publishers are recreated with
+rclpy's default QoS event handlers, as they were then.  Everything else (the estimator, the
 model observer, diagnostics) is shared with the current node.
 """
 
@@ -19,8 +20,11 @@ import time
 from beam_observer.estimator import SampleRejected
 from beam_observer.messages import ns_to_stamp, SampleError, stamp_to_ns
 from beam_observer.observer_node import ObserverNode
+from beam_observer.params import result_qos
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker
 
 MAX_ABS = 1e12
 
@@ -63,7 +67,18 @@ def joint_state(stamp_ns, names, position=None, velocity=None, effort=None, fram
 
 
 class LegacyObserverNode(ObserverNode):
-    """``ObserverNode`` with the callbacks of commit 238f165."""
+    """``ObserverNode`` with the callbacks and publishers of commit 238f165."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        # publishers with rclpy's default event handlers, as then
+        for attr, msg_type, topic, qos in (
+                ('pub_estimate', JointState, 'estimate', result_qos(self.settings)),
+                ('pub_innovation', JointState, 'innovation', result_qos(self.settings)),
+                ('pub_marker', Marker, 'deflection', 10),
+                ('pub_diag', DiagnosticArray, '/diagnostics', 10)):
+            self.destroy_publisher(getattr(self, attr))
+            setattr(self, attr, self.create_publisher(msg_type, topic, qos))
 
     def on_outputs(self, msg):
         """Validate and queue an output sample."""

@@ -21,11 +21,14 @@ import sys
 import beam_observer  # noqa: F401  (first: one BLAS thread, see beam_observer/__init__.py)
 import bench_observer_step
 import bench_offline_error
+import bench_pipeline_scaling
 import bench_profiles
+import bench_ros_hotpath
 import bench_spectrum
 import harness
 
-BENCHMARKS = (bench_observer_step, bench_offline_error, bench_spectrum, bench_profiles)
+BENCHMARKS = (bench_observer_step, bench_offline_error, bench_spectrum, bench_profiles,
+              bench_ros_hotpath, bench_pipeline_scaling)
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_OUTPUT = os.path.join(HERE, 'RESULTS.md')
 PREAMBLE = (
