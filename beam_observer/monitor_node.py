@@ -15,7 +15,7 @@ import math
 
 from beam_observer import diagnostics
 from beam_observer.estimator import NS
-from beam_observer.messages import joint_state, read_vector, SampleError, stamp_to_ns
+from beam_observer.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
@@ -38,6 +38,7 @@ class MonitorNode(Node):
         self.settings = declare_settings(self)
         self.n_modes = self.settings['modes']
         self.mode_names = [f'mode_{j + 1}' for j in range(self.n_modes)]
+        self._error_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
         self.true = OrderedDict()
         self.estimates = OrderedDict()
         self.first = None
@@ -126,7 +127,7 @@ class MonitorNode(Node):
             self.first, self.first_stamp = e2, stamp
         self.last, self.last_stamp = e2, stamp
         self.pub_norm.publish(Float64(data=e2))
-        self.pub_error.publish(joint_state(stamp, self.mode_names, delta, small_delta))
+        self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
         period_ns = int(self.settings['monitor.log_period'] * NS)
         if self._next_log_ns is None or stamp >= self._next_log_ns:
             self._next_log_ns = stamp + period_ns

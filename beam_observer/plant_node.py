@@ -20,7 +20,7 @@ clock, stamped ``t_0 + k h`` exactly.
 from beam_observer import diagnostics
 from beam_observer.estimator import NS
 from beam_observer.markers import DeflectionMarker
-from beam_observer.messages import joint_state, ns_to_stamp
+from beam_observer.messages import JointStateWriter, ns_to_stamp
 from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.plant import input_vector, MeasurementNoise, ModalPlant
 from beam_observer.params import (
@@ -63,6 +63,10 @@ class PlantNode(Node):
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
+        # Built once, filled in place per sample (no per-message allocation).
+        self._inputs_msg = JointStateWriter(self.input_names, ('effort',))
+        self._outputs_msg = JointStateWriter(self.output_names)
+        self._true_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
         self.step_index = 0
         self.t0_ns = None
         self.rate = diagnostics.RateMeter()
@@ -136,9 +140,9 @@ class PlantNode(Node):
             self.pub_clock.publish(ClockMsg(clock=stamp))
         plant = self.plant
         u = self.current_input(plant.time)
-        self.pub_inputs.publish(joint_state(t_ns, self.input_names, effort=u))
-        self.pub_outputs.publish(joint_state(t_ns, self.output_names, plant.output()))
-        self.pub_true.publish(joint_state(t_ns, self.mode_names, plant.xi, plant.eta))
+        self.pub_inputs.publish(self._inputs_msg.fill(t_ns, u))
+        self.pub_outputs.publish(self._outputs_msg.fill(t_ns, plant.output()))
+        self.pub_true.publish(self._true_msg.fill(t_ns, plant.xi, plant.eta))
         rate = self.settings['marker.rate']
         if rate > 0 and t_ns >= self._next_marker_ns:
             self._next_marker_ns = t_ns + int(NS / rate)
