@@ -263,10 +263,21 @@ def run(quick=False):
         # The reference is rounded to double: an error of 0 means within half an ulp.
         return np.maximum(err, RESOLUTION)
 
-    exact_times = []
+    # Both exact methods are timed at the same moments (first one, then the other,
+    # alternately): before the baselines and after each of them.
+    exact_times, stepped_times = [], []
     used = {}
-    exact, t = timed(lambda: exact_norms(system, gains, e0, n_steps, info=used))
-    exact_times.append(t)
+
+    def time_both(modal_first):
+        got = {}
+        for method in ('auto', 'expm') if modal_first else ('expm', 'auto'):
+            got[method] = timed(lambda m=method: exact_norms(
+                system, gains, e0, n_steps, m, used if m == 'auto' else None))
+        exact_times.append(got['auto'][1])
+        stepped_times.append(got['expm'][1])
+        return got['auto'][0], got['expm'][0]
+
+    exact, stepped = time_both(True)
     exact_err = rel_err(exact)
     runs = []
     for label, atol in atols.items():
@@ -274,12 +285,9 @@ def run(quick=False):
             norms, seconds, stats = solver_norms(method, gen, e0, n_steps, atol, budget)
             reached = int(np.max(np.nonzero(np.isfinite(norms))[0]))
             runs.append((method, label, atol, norms, seconds, stats, reached))
-            exact_times.append(timed(lambda: exact_norms(system, gains, e0, n_steps))[1])
+            time_both(len(runs) % 2 == 0)
     exact_seconds = float(np.median(exact_times))
-    stepped_runs = [timed(lambda: exact_norms(system, gains, e0, n_steps, 'expm'))
-                    for _ in range(3)]
-    stepped = stepped_runs[0][0]
-    stepped_seconds = float(np.median([t for _, t in stepped_runs]))
+    stepped_seconds = float(np.median(stepped_times))
     stepped_err = rel_err(stepped)
 
     table = Table(['method', 'horizon computed', 'wall time', 'exact on the same horizon',
@@ -337,8 +345,10 @@ def run(quick=False):
         f'a wall-time budget of {budget:g} s; where it stops early, the time ratio is taken '
         f'on the horizon it reached (exact timed on that horizon too), because the solvers '
         f'get cheaper per simulated second as the components decay below atol, so '
-        f'extrapolating their early cost would flatter us. Exact: median of '
-        f'{len(exact_times)} runs interleaved with the baselines.',
+        f'extrapolating their early cost would flatter us. Exact and exact before: median '
+        f'of {len(exact_times)} runs each, interleaved with the baselines (each time both, '
+        'in alternating order). A run right after a baseline also pays for first touching '
+        'the 38 MB of output again, which on this machine can add some 60 ms.',
         f'Reference: eigendecomposition of A - FC in {20 if quick else 30}-digit mpmath '
         f'arithmetic ({ref_seconds:.0f} s); consistency max |Im e| / ||e|| = '
         f'{consistency:.1e}.',
