@@ -1,4 +1,4 @@
-"""Message helpers of the hot path: validation, reused JointStates, reused marker points."""
+"""Hot-path helpers: validation, reused JointStates and marker points, one-shot flow steps."""
 
 from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import JointStateWriter, MAX_ABS, read_vector, SampleError
@@ -76,3 +76,31 @@ def test_marker_points_follow_the_state():
         assert len(msg.points) == 16
         np.testing.assert_allclose([p.z for p in msg.points], marker.deflection(xi))
         np.testing.assert_allclose([p.x for p in msg.points], marker.x)
+
+
+def test_advance_once_is_the_modal_flow():
+    from beam_observer.model.flow import advance_once, ModalFlow
+    system = build_system(BeamParameters(), 40)
+    rng = np.random.default_rng(1)
+    for tau in (1e-3, 1.0007e-3, 3.3e-4, 0.25, 0.0):
+        w = rng.standard_normal(40) + 1j * rng.standard_normal(40)
+        u = rng.standard_normal(system.n_inputs)
+        for inp in (None, u):
+            a, b = w.copy(), w.copy()
+            ModalFlow(system.omega, system.b1, tau).advance(a, inp)
+            advance_once(b, system.omega, system.b1, tau, inp)
+            np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-15 * np.abs(a).max())
+
+
+def test_observer_propagates_jittered_steps_as_cached_ones():
+    from beam_observer.model.flow import ModalFlow
+    from beam_observer.model.observer import Observer
+    system = build_system(BeamParameters(), 16)
+    u = np.array([1.0, -0.5, 0.25])
+    obs = Observer(system, [6.0] * 5, 1e-3)
+    obs.reset(np.linspace(-1, 1, 32))
+    xi, eta = obs.xi.copy(), obs.eta.copy()
+    for tau in (1.1e-3, 0.9e-3, 1.1e-3, 1.1e-3, 2e-3):      # new, new, again (cached), ...
+        obs.propagate(tau, u)
+        ModalFlow(system.omega, system.b1, tau).apply(xi, eta, u)
+    np.testing.assert_allclose(obs.state, np.concatenate([xi, eta]), rtol=1e-12, atol=1e-14)

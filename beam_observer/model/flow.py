@@ -118,3 +118,36 @@ class ModalFlow:
         if u is not None:
             flat = w.view(np.float64)
             flat += np.dot(self._input_w, u)
+
+
+def advance_once(w, omega, b1, tau, u=None):
+    """
+    Advance ``w = xi + i eta`` in place by `tau`, keeping nothing for later.
+
+    The map of `ModalFlow.advance` (up to rounding) for a step length used
+    once, such as the gap between two sensor stamps that jitter: a few
+    vectorised calls on length-N vectors instead of building a `ModalFlow`
+    (which precomputes the ``N x (k + 1)`` input response for reuse).
+
+    Parameters
+    ----------
+    w : ndarray of complex128, shape (N,)
+        Modified in place.
+    omega : ndarray, shape (N,)
+        Modal frequencies (rad/s).
+    b1 : ndarray, shape (N, k + 1)
+        Input matrix ``B1``.
+    tau : float
+        Step length (s), ``>= 0``.
+    u : ndarray, shape (k + 1,), optional
+        Input held over the step; ``None`` means zero.
+
+    """
+    theta = omega * tau
+    phase = np.exp(-1j * theta)            # cos(theta) - i sin(theta)
+    np.multiply(w, phase, out=w)
+    if u is not None:
+        bu = np.dot(b1, u) / omega
+        half = np.sin(0.5 * theta)
+        w.real += 2.0 * half * half * bu    # (1 - cos) / omega B1 u, without cancellation
+        w.imag -= phase.imag * bu           # sin / omega B1 u

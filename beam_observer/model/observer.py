@@ -37,7 +37,7 @@ and the input response, with nothing allocated but the small results.
 import math
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.flow import ModalFlow
+from beam_observer.model.flow import advance_once, ModalFlow
 from beam_observer.model.modal import validate_gains
 import numpy as np
 from scipy.linalg import expm
@@ -113,6 +113,7 @@ class Observer:
         self.method = method
         self.dt = float(dt)
         self._flows = {}
+        self._seen_once = {}
         self.flow = self._flow(self.dt)
         self._c1 = system.c1
         self._y_shape = (system.n_outputs,)
@@ -246,7 +247,18 @@ class Observer:
         if not (math.isfinite(tau) and tau > 0):
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
         u = self._valid_u(u)
-        flow = self.flow if tau == self.dt else self._flow(tau)
+        flow = self.flow if tau == self.dt else self._flows.get(tau)
+        if flow is None:
+            # A step length seen for the first time (stamps that jitter give a
+            # new one per sample) is applied without building a ModalFlow; one
+            # that comes back is cached.
+            if self._seen_once.pop(tau, None) is None:
+                if len(self._seen_once) > 256:
+                    self._seen_once.clear()
+                self._seen_once[tau] = True
+                advance_once(self._w, self.system.omega, self.system.b1, tau, u)
+                return
+            flow = self._flow(tau)
         flow.advance(self._w, u)
 
     def _step_nominal(self, y, u):
