@@ -269,6 +269,9 @@ def run(quick=False):
     used = {}
 
     def time_both(modal_first):
+        # Touch as much fresh memory as one run allocates, so that neither method
+        # pays for the first touch after a baseline (up to ~60 ms on this machine).
+        np.sum(np.ones((n_steps + 1, e0.size)) ** 2, axis=1)
         got = {}
         for method in ('auto', 'expm') if modal_first else ('expm', 'auto'):
             got[method] = timed(lambda m=method: exact_norms(
@@ -347,8 +350,9 @@ def run(quick=False):
         f'get cheaper per simulated second as the components decay below atol, so '
         f'extrapolating their early cost would flatter us. Exact and exact before: median '
         f'of {len(exact_times)} runs each, interleaved with the baselines (each time both, '
-        'in alternating order). A run right after a baseline also pays for first touching '
-        'the 38 MB of output again, which on this machine can add some 60 ms.',
+        'in alternating order, after touching as much fresh memory as one run allocates: '
+        'otherwise whichever runs first after a baseline pays some 60 ms for first '
+        'touching its 38 MB of output).',
         f'Reference: eigendecomposition of A - FC in {20 if quick else 30}-digit mpmath '
         f'arithmetic ({ref_seconds:.0f} s); consistency max |Im e| / ||e|| = '
         f'{consistency:.1e}.',
