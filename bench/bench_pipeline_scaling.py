@@ -31,7 +31,7 @@ import beam_observer  # noqa: F401  (first: one BLAS thread)
 from beam_observer.testing import venv_executable
 from harness import Cell, Goal, Section, Table
 import numpy as np
-from ros_run import cpu_seconds, environment, Proc
+from ros_run import cpu_seconds, environment, machine_busy, Proc
 
 NAME = 'pipeline_scaling'
 TITLE = '5. Pipeline scaling with N (plant, observer, monitor as processes)'
@@ -111,7 +111,8 @@ def measure(modes, window, warmup=1.0):
     dict
         Per node: ``rate`` (counter per wall second), ``cpu`` (fraction of
         one core), ``wall_hz`` (median ``achieved_wall_hz`` of its timer, if
-        reported).
+        reported); ``other``: cores used by every other process on the
+        machine meanwhile (``/proc/stat``, less the pipeline and this one).
 
     """
     work = tempfile.mkdtemp(prefix='beam_scaling_')
@@ -132,11 +133,14 @@ def measure(modes, window, warmup=1.0):
             raise RuntimeError(f'pipeline N = {modes} did not report:\n{logs}')
         listener.spin_for(warmup)
         cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        busy0, me0 = machine_busy(), time.process_time()
         t0 = time.monotonic()
         listener.spin_for(window)
         t1 = time.monotonic()
         cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        out = {}
+        busy1, me1 = machine_busy(), time.process_time()
+        ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
+        out = {'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0)}
         for n in NODES:
             rec = listener.records[n]
             hz = [r[2] for r in rec if t0 <= r[0] <= t1 and math.isfinite(r[2])]
@@ -169,10 +173,12 @@ def run(quick=False):
     results = {n: measure(n, window) for n in sizes}
     table = Table(['N', 'plant steps/s', 'observer samples/s', 'observer ticks/s',
                    'monitor matches/s', 'CPU plant', 'CPU observer', 'CPU monitor',
-                   'CPU total'],
+                   'CPU total', 'CPU per sample (plant / observer / monitor)',
+                   'other load'],
                   caption=f'Requested {RATE:g} Hz for plant and observer; CPU in % of one '
-                          f'core over a {window:g} s window (this machine: '
-                          f'{os.cpu_count()} cores, shared):')
+                          f'core over a {window:g} s window; "other load": cores used '
+                          'meanwhile by every other process on the machine (this one '
+                          f'excluded; the machine has {os.cpu_count()} cores and is shared):')
     for n, r in results.items():
         total = sum(r[k]['cpu'] for k in NODES)
 
@@ -181,21 +187,25 @@ def run(quick=False):
 
         def cpu(value):
             return Cell(f'{100 * value:.0f} %', 100 * value)
+
+        per = [r[k]['cpu'] / r[k]['rate'] * 1e6 if r[k]['rate'] > 0 else math.nan
+               for k in NODES]
         table.add(str(n), rate(r['plant_node']['rate']), rate(r['observer_node']['rate']),
                   rate(r['observer_node']['wall_hz']), rate(r['monitor_node']['rate']),
                   cpu(r['plant_node']['cpu']), cpu(r['observer_node']['cpu']),
-                  cpu(r['monitor_node']['cpu']), cpu(total))
+                  cpu(r['monitor_node']['cpu']), cpu(total),
+                  Cell(' / '.join(f'{v:.0f} us' for v in per), per[1]),
+                  Cell(f"{r['other']:.2f} cores", r['other']))
     goals = []
     if quick:
         goals.append(Goal('quick mode: no verdicts', None))
-    else:
-        worst = min(min(r['plant_node']['rate'], r['observer_node']['rate'])
-                    for r in results.values())
-        goals.append(Goal(
-            'the pipeline keeps 1 kHz (plant steps and observer samples within 1 %) for every '
-            'N in {16, 40, 160}', worst >= 0.99 * RATE,
-            f'slowest: {worst:.0f} per s'))
-    notes = [__doc__.split('\n\n', 1)[1].strip()]
+    slowest = min(min(r['plant_node']['rate'], r['observer_node']['rate'])
+                  for r in results.values())
+    notes = [__doc__.split('\n\n', 1)[1].strip(),
+             'The issue sets no goal for this row. The slowest rate of plant or observer '
+             f'here: {slowest:.0f} per s of {RATE:g}. The monitor matches fewer: it pairs '
+             'an estimate with the true state of the same stamp, and a tick that folds in '
+             'two samples publishes one estimate.']
     section = Section(NAME, TITLE, tables=[table], goals=goals, notes=notes)
     section.seconds = time.perf_counter() - start
     return section

@@ -78,27 +78,30 @@ def _ladder(rates, duration, rounds):
         combined[kind] = []
         for i in range(len(rates)):
             segs = [r[i] for r in rounds_]
-            best = max(segs, key=lambda m: m['handled'])
 
             def med(key, segs=segs):
                 return float(np.median([m[key] for m in segs]))
             combined[kind].append({
-                'rate': rates[i], 'handled': best['handled'],
-                'handled_rate': best['handled_rate'], 'p50': med('p50'), 'p99': med('p99'),
+                'rate': rates[i], 'rounds': segs, 'handled': med('handled'),
+                'handled_rate': med('handled_rate'), 'p50': med('p50'), 'p99': med('p99'),
                 'missed': med('missed'), 'cpu': float(np.median([m['cpu'][0] for m in segs])),
                 'sink_cpu': float(np.median([m['cpu'][1] for m in segs])),
-                'source_cpu': float(np.median([m['cpu'][2] for m in segs])),
-                'callbacks': med('callbacks'), 'own_cpu': med('own_cpu'),
-                'sent_rate': med('sent_rate'),
-                'sustained': any(m['handled'] >= SUSTAINED_HANDLED and m['p99'] < SUSTAINED_P99
-                                 for m in segs)})
+                'callbacks': med('callbacks'), 'other': med('other')})
     return combined
 
 
-def _max_sustained(rows):
-    ok = [r for r in rows if r['sustained']]
-    return max((r['handled_rate'] for r in ok), default=0.0), max(
-        (r['rate'] for r in ok), default=0.0)
+def _sustained(m):
+    return m['handled'] >= SUSTAINED_HANDLED and m['p99'] < SUSTAINED_P99
+
+
+def _max_sustained(rows, rnd):
+    """Highest sample rate handled without loss or backlog in round `rnd` (samples/s)."""
+    return max((r['rounds'][rnd]['handled_rate'] for r in rows
+                if _sustained(r['rounds'][rnd])), default=0.0)
+
+
+def _per_round(rows, key, fmt):
+    return ' / '.join(fmt(m[key]) for m in rows)
 
 
 def callback_cost(quick):
@@ -188,32 +191,48 @@ def run(quick=False):
     duration = 0.6 if quick else 2.0
     ladder = _ladder(rates, duration, 1 if quick else 2)
 
-    table = Table(['rate (Hz)', 'node', 'handled', 'handled/s', 'latency p50', 'latency p99',
-                   'CPU node', 'of which callbacks', 'CPU sink', 'missed periods'],
-                  caption='Rate ladder (`reorder_window = 0`, observer timer 1 kHz; CPU in '
-                          '% of one core; "of which callbacks" is the CPU time inside the '
-                          "node's own callbacks, the rest of its CPU is rclpy's executor, "
-                          'take and deserialisation):')
+    rounds = len(ladder['relay'][0]['rounds'])
+    table = Table(['rate (Hz)', 'node', 'handled', 'latency p50', 'latency p99',
+                   'CPU node', 'of which callbacks', 'CPU sink', 'other load',
+                   'missed periods'],
+                  caption='Rate ladder (`reorder_window = 0`, observer timer 1 kHz), '
+                          + ('two rounds shown as round 1 / round 2; ' if rounds == 2 else '')
+                          + 'CPU in % of one core (median of the rounds); "of which '
+                          'callbacks" is the CPU time '
+                          "inside the node's own callbacks, the rest of its CPU is rclpy's "
+                          'executor, take and deserialisation; "other load": cores used '
+                          'meanwhile by processes outside this benchmark:')
     for i, rate in enumerate(rates):
         for kind in KINDS:
             m = ladder[kind][i]
-            table.add(f'{rate:g}', LABEL[kind], _pct(m['handled']),
-                      Cell(f"{m['handled_rate']:.0f}", m['handled_rate']), _us(m['p50']),
-                      _us(m['p99']), _pct(m['cpu'], 0), _pct(m['callbacks'], 0),
-                      _pct(m['sink_cpu'], 0),
-                      _pct(m['missed'], 2) if kind != 'relay' else Cell('-'))
+            segs = m['rounds']
+            table.add(f'{rate:g}', LABEL[kind],
+                      Cell(_per_round(segs, 'handled', lambda v: f'{100 * v:.1f} %'),
+                           100 * m['handled']),
+                      Cell(_per_round(segs, 'p50', lambda v: f'{v * 1e6:.0f}'), m['p50']),
+                      Cell(_per_round(segs, 'p99', lambda v: f'{v * 1e6:.0f}') + ' us',
+                           m['p99']),
+                      _pct(m['cpu'], 0), _pct(m['callbacks'], 0), _pct(m['sink_cpu'], 0),
+                      Cell(f"{m['other']:.2f} cores", m['other']),
+                      Cell(_per_round(segs, 'missed', lambda v: f'{100 * v:.2f} %'),
+                           m['missed']) if kind != 'relay' else Cell('-'))
 
-    summary = Table(['node', 'max sustained (samples/s)', 'vs relay', 'p50 at 1 kHz',
-                     'p99 at 1 kHz', 'p99 vs relay', 'CPU per sample at 1 kHz'],
-                    caption='Summary (sustained: >= 99 % handled and p99 < 20 ms):')
-    relay_max, _ = _max_sustained(ladder['relay'])
+    summary = Table(['node', 'max sustained (samples/s), per round', 'vs relay, per round',
+                     'p50 at 1 kHz', 'p99 at 1 kHz', 'p99 vs relay', 'CPU per sample at 1 kHz'],
+                    caption='Summary (sustained: >= 99 % handled and p99 < 20 ms; latency: '
+                            'median of the rounds):')
+    relay_max = [_max_sustained(ladder['relay'], r) for r in range(rounds)]
     relay_p99 = ladder['relay'][0]['p99']
+    ratios = {}
     for kind in KINDS:
-        top, _ = _max_sustained(ladder[kind])
+        tops = [_max_sustained(ladder[kind], r) for r in range(rounds)]
+        ratios[kind] = [t / b if b else math.nan for t, b in zip(tops, relay_max)]
         m = ladder[kind][0]
         per_sample = m['cpu'] / max(m['handled_rate'], 1.0)
-        summary.add(LABEL[kind], Cell(f'{top:.0f}', top),
-                    Cell.ratio(top / relay_max if relay_max else math.nan),
+        summary.add(LABEL[kind],
+                    Cell(' / '.join(f'{t:.0f}' for t in tops), float(np.median(tops))),
+                    Cell(' / '.join(f'{q:.2f}x' for q in ratios[kind]),
+                         float(np.median(ratios[kind]))),
                     _us(m['p50']), _us(m['p99']), Cell.ratio(m['p99'] / relay_p99),
                     _us(per_sample))
 
@@ -232,11 +251,11 @@ def run(quick=False):
     profile = ''
     if not quick:
         extras = (('observer, defaults (`reorder_window` 2 ms, timer 1 kHz)', (), False),
-                  ('observer, timer 4 kHz (`observer.rate` 4000, reorder 0)',
-                   ('observer.reorder_window=0.0', 'observer.rate=4000.0'), False),
+                  ('observer, timer 2 kHz (`observer.rate` 2000, reorder 0)',
+                   ('observer.reorder_window=0.0', 'observer.rate=2000.0'), False),
                   ('observer, outputs + inputs streams (reorder 0)', LADDER_PARAMS, True))
         for label, params, inputs in extras:
-            timer = 4000.0 if 'observer.rate=4000.0' in params else 1000.0
+            timer = 2000.0 if 'observer.rate=2000.0' in params else 1000.0
             r = hotpath_run('observer', (1000.0,), 3.0, params=params, modes=MODES,
                             inputs=inputs)
             extra_rows.append((label, segment_metrics(r, r['segments'][0], exact=False,
@@ -264,15 +283,17 @@ def run(quick=False):
 
     goals = []
     obs = ladder['observer']
-    obs_max, _ = _max_sustained(obs)
     half = 0.5e-3
     if quick:
         goals.append(Goal('quick mode: no verdicts', None))
     else:
+        ratio = float(np.median(ratios['observer']))
         goals.append(Goal(
-            "throughput at least 70 % of the relay's maximum", obs_max >= 0.7 * relay_max,
-            f'observer {obs_max:.0f} samples/s sustained vs relay {relay_max:.0f} '
-            f'({obs_max / relay_max:.0%})' if relay_max else 'relay sustained no rate'))
+            "throughput at least 70 % of the relay's maximum", ratio >= 0.7,
+            'highest rate sustained, observer / relay per round: '
+            + ', '.join(f'{q:.0%}' for q in ratios['observer'])
+            + f' (median {ratio:.0%}); before the optimisation: '
+            + ', '.join(f'{q:.0%}' for q in ratios['legacy'])))
         goals.append(Goal(
             "p99 latency at 1 kHz at most 1.5x the relay's", obs[0]['p99'] <= 1.5 * relay_p99,
             f"observer p99 {obs[0]['p99'] * 1e6:.0f} us vs relay {relay_p99 * 1e6:.0f} us "
@@ -280,7 +301,7 @@ def run(quick=False):
             f"included; minus the expected half period: {(obs[0]['p99'] - half) * 1e6:.0f} us "
             f"({(obs[0]['p99'] - half) / relay_p99:.2f}x)"
             + ''.join(f"; {label}: p99 {m['p99'] * 1e6:.0f} us ({m['p99'] / relay_p99:.2f}x)"
-                      for label, m in extra_rows if 'timer 4 kHz' in label)))
+                      for label, m in extra_rows if 'timer 2 kHz' in label)))
         goals.append(Goal('under 1 % missed timer periods at 1 kHz', obs[0]['missed'] < 0.01,
                           f"{obs[0]['missed']:.2%} of the 1 kHz periods had no tick"))
     notes = [__doc__.split('\n\n', 1)[1].strip(),

@@ -65,6 +65,16 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def machine_busy():
+    """Return the CPU seconds all processes on the machine have used (``/proc/stat``)."""
+    try:
+        with open('/proc/stat') as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return float('nan')
+    return (sum(fields[:8]) - fields[3] - fields[4]) / CLK_TCK
+
+
 class Relay:
     """The bare relay: one ``outputs`` sample in, one estimate-sized JointState out."""
 
@@ -248,7 +258,7 @@ def run_source(args):
     wall = time.time_ns
     for rate in args.rates:
         period = 1.0 / rate
-        cpu0 = [cpu_seconds(p) for p in pids]
+        cpu0 = [cpu_seconds(p) for p in pids] + [machine_busy()]
         w0 = wall()
         t = t0 = time.perf_counter()
         end = t0 + args.duration
@@ -272,7 +282,7 @@ def run_source(args):
             if gap > 0.0002:
                 time.sleep(gap - 0.0001)
         w1 = wall()
-        cpu1 = [cpu_seconds(p) for p in pids]
+        cpu1 = [cpu_seconds(p) for p in pids] + [machine_busy()]
         segments.append({'rate': rate, 'start': w0, 'end': w1, 'first': n0, 'last': len(sent),
                          'cpu0': cpu0, 'cpu1': cpu1, 'late': late})
         time.sleep(args.pause)

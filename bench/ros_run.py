@@ -97,6 +97,17 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def machine_busy():
+    """Return the CPU seconds all processes on the machine have used (``/proc/stat``)."""
+    try:
+        with open('/proc/stat') as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return float('nan')
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return (sum(fields[:8]) - idle) / CLK_TCK
+
+
 def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=0.4,
                 profile=None):
     """
@@ -193,8 +204,9 @@ def segment_metrics(run, seg, exact, drain=0.3, timer_rate=None):
         ``rate`` (requested), ``sent_rate``, ``handled`` (fraction of the
         samples sent that the DUT took and processed), ``handled_rate``
         (samples/s), ``p50``, ``p99`` (latency, s), ``missed`` (fraction of
-        timer periods without a tick), ``cpu`` (DUT, sink, source: fraction
-        of one core), ``late`` (source fell behind), ``callbacks`` (CPU time
+        timer periods without a tick), ``cpu`` (DUT, sink, source, whole
+        machine: fraction of one core), ``other`` (cores used by every other
+        process), ``late`` (source fell behind), ``callbacks`` (CPU time
         inside the DUT's callbacks per second) and ``own_cpu`` (the DUT's CPU
         time per second, as it measures it).
 
@@ -225,6 +237,7 @@ def segment_metrics(run, seg, exact, drain=0.3, timer_rate=None):
     missed = (1.0 - ticks / (t_ticks / 1e9 * timer_rate)) if timer_rate and t_ticks > 0 \
         else float('nan')
     cpu = [(b - a) / dur for a, b in zip(seg['cpu0'], seg['cpu1'])]
+    other = max(cpu[-1] - sum(cpu[:-1]), 0.0) if len(cpu) > 3 else float('nan')
     t_cpu = (counter(0, seg['end']) - counter(0, seg['start'])) / 1e9
     callbacks = (counter(5, seg['end']) - counter(5, seg['start'])) / t_cpu if t_cpu > 0 \
         else float('nan')
@@ -235,4 +248,5 @@ def segment_metrics(run, seg, exact, drain=0.3, timer_rate=None):
             'p50': float(np.percentile(lat, 50)), 'p99': float(np.percentile(lat, 99)),
             'mean': float(np.mean(lat)), 'delivered': float(ok.mean()) if len(ok) else 0.0,
             'missed': max(missed, 0.0) if np.isfinite(missed) else missed,
-            'cpu': cpu, 'late': seg['late'], 'callbacks': callbacks, 'own_cpu': own_cpu}
+            'cpu': cpu, 'other': other, 'late': seg['late'], 'callbacks': callbacks,
+            'own_cpu': own_cpu}
