@@ -116,3 +116,11 @@ def test_ill_conditioned_modes_fall_back_to_expm():
         exact_error(system, gains, e0, DT, 200, method='modal')
     with pytest.raises(ParameterError, match='method'):
         exact_error(system, gains, e0, DT, 200, method='eig')
+
+
+@pytest.mark.parametrize('method', ['modal', 'expm'])
+def test_progress_is_reported_about_twenty_times(sys16, method):
+    """The blocked modal evaluation reports progress as often as the stepping does."""
+    got = []
+    exact_error(sys16, [6.0] * 5, paper_initial_error(sys16), DT, 5000, got.append, method)
+    assert 19 <= len(got) <= 21 and got[-1] == 1.0 and np.all(np.diff(got) > 0)

@@ -56,11 +56,24 @@ def paper_initial_error(system):
 
 
 def _ticker(progress, n_steps):
-    """Call ``progress(fraction)`` about 20 times over a run; no-op when None."""
-    if progress is None:
+    """
+    Call ``progress(fraction)`` about 20 times over a run; no-op when None.
+
+    ``tick(k)`` reports when ``k`` has passed another twentieth of
+    `n_steps` since the last report (callers may advance ``k`` by more than
+    one), and at ``k = n_steps``.
+    """
+    if progress is None or n_steps <= 0:
         return lambda k: None
     every = max(1, n_steps // 20)
-    return lambda k: progress(k / n_steps) if k % every == 0 or k == n_steps else None
+    last = [0]
+
+    def tick(k):
+        if k // every > last[0] or k == n_steps:
+            last[0] = k // every
+            progress(k / n_steps)
+
+    return tick
 
 
 @dataclass(frozen=True)
