@@ -183,7 +183,10 @@ class ObserverNode(Node):
         stale = self._stale(now)
         if done:
             stamp, innovation = done[-1]
-            self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
+            # Unsubscribed topics are skipped (their QoS is volatile: no one
+            # could ever receive those messages); a publish costs tens of us.
+            if self.pub_innovation.get_subscription_count():
+                self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
             if st['observer.predict_to_current_time']:
                 xi, eta = est.predict(now)
                 self._publish_estimate(now, xi, eta, 'predicted')
@@ -199,11 +202,14 @@ class ObserverNode(Node):
                 self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'held')
 
     def _publish_estimate(self, stamp_ns, xi, eta, status):
-        self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta, frame_id=status))
+        if self.pub_estimate.get_subscription_count():
+            self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta,
+                                                              frame_id=status))
         rate = self.settings['marker.rate']
         if rate > 0 and stamp_ns >= self._next_marker_ns:
             self._next_marker_ns = stamp_ns + int(NS / rate)
-            self.pub_marker.publish(self.marker.fill(self.get_clock().now().to_msg(), xi))
+            if self.pub_marker.get_subscription_count():
+                self.pub_marker.publish(self.marker.fill(self.get_clock().now().to_msg(), xi))
 
     def _stale(self, now):
         timeout = self.settings['observer.sensor_timeout']

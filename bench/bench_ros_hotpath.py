@@ -110,8 +110,8 @@ def callback_cost(quick):
 
     ``on_outputs`` then ``on_timer`` (which folds the sample in and publishes
     the estimate and the innovation) for samples 1 ms apart, on a node
-    created in this process with no subscriber; interleaved with the same
-    for `LegacyObserverNode`.
+    created in this process, with a subscriber to both topics in the same
+    process; interleaved with the same for `LegacyObserverNode`.
 
     Returns
     -------
@@ -129,6 +129,19 @@ def callback_cost(quick):
     overrides = [Parameter('modes', value=MODES), Parameter('observer.reorder_window', value=0.0)]
     nodes = {'now': ObserverNode(context=context, parameter_overrides=overrides),
              'before': LegacyObserverNode(context=context, parameter_overrides=overrides)}
+    # a subscriber to what the timer publishes (never spun: the messages are
+    # delivered and dropped), so that both nodes really publish
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    probe = rclpy.create_node('bench_probe', context=context)
+    for topic in ('estimate', 'innovation'):
+        probe.create_subscription(JointState, topic, lambda _m: None,
+                                  qos_profile_sensor_data)
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and not all(
+            n.pub_estimate.get_subscription_count() and n.pub_innovation.get_subscription_count()
+            for n in nodes.values()):
+        time.sleep(0.02)
     y = np.random.default_rng(0).standard_normal(5) * 1e-3
     t0 = time.time_ns() - 3600 * 10**9
     cases = {}
@@ -144,7 +157,7 @@ def callback_cost(quick):
     try:
         return interleave(cases, repeats=3 if quick else 15, target=0.02 if quick else 0.05)
     finally:
-        for node in nodes.values():
+        for node in [*nodes.values(), probe]:
             node.destroy_node()
         context.try_shutdown()
 
