@@ -177,6 +177,10 @@ def run_dut(args):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:          # noqa: B902
+        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
+        if rclpy.ok():
+            raise
     record()
     if profiler is not None:
         profiler.stop()
@@ -219,6 +223,10 @@ def run_sink(args):
                 executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:          # noqa: B902
+        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
+        if rclpy.ok():
+            raise
     np.savez(args.out, stamp=np.array(stamps, dtype=np.int64),
              received=np.array(received, dtype=np.int64),
              corrected=np.array(corrected, dtype=bool))
