@@ -200,7 +200,8 @@ def run(quick=False):
 
     """
     start = time.perf_counter()
-    rates = (1000.0, 2000.0) if quick else (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
+    rates = (1000.0, 2000.0) if quick else (1000.0, 1500.0, 2000.0, 2500.0, 3000.0,
+                                                4000.0, 5000.0, 6000.0)
     duration = 0.6 if quick else 2.0
     ladder = _ladder(rates, duration, 1 if quick else 2)
 
@@ -250,11 +251,12 @@ def run(quick=False):
                     _us(per_sample))
 
     costs = callback_cost(quick)
-    cost_table = Table(['callbacks per sample, in-process (no DDS)', 'now', 'before',
+    cost_table = Table(['callbacks per sample, in-process', 'now', 'before',
                         'before / now'],
                        caption="The node's own work per sample (`on_outputs` + `on_timer`: "
                                'validate, queue, fold in, publish estimate and innovation), '
-                               'timed in this process, interleaved:')
+                               'timed in this process with a subscriber to both topics '
+                               'in the same process, no executor, interleaved:')
     cost_table.add('N = 40, one sample per timer tick', Cell.time(costs['now'].median),
                    Cell.time(costs['before'].median),
                    Cell.ratio(costs['before'].median / costs['now'].median))
