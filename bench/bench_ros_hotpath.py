@@ -200,8 +200,8 @@ def run(quick=False):
 
     """
     start = time.perf_counter()
-    rates = (1000.0, 2000.0) if quick else (1000.0, 1500.0, 2000.0, 2500.0, 3000.0,
-                                                4000.0, 5000.0, 6000.0)
+    rates = (1000.0, 2000.0) if quick else (
+        1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0, 5000.0, 6000.0)
     duration = 0.6 if quick else 2.0
     ladder = _ladder(rates, duration, 1 if quick else 2)
 
