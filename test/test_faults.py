@@ -291,6 +291,10 @@ def two_hosts():
             _ip('-n', ns, 'addr', 'add', f'{addr}/24', 'dev', dev)
             _ip('-n', ns, 'link', 'set', dev, 'up')
             _ip('-n', ns, 'link', 'set', 'lo', 'up')
+            # A host on a LAN routes through its interface (multicast included).  Without
+            # a route beyond the /24, Fast DDS discovery across the pair was found to fail
+            # on this machine at times, even with static peers.
+            _ip('-n', ns, 'route', 'add', 'default', 'dev', dev)
         yield
     finally:
         for ns in NETNS:
