@@ -98,6 +98,7 @@ def main(argv=None):
     start = time.monotonic()
     next_report = 1.0
     status = 0
+    n_end = 0
     try:
         while True:
             executor.spin_once(timeout_sec=0.05)
@@ -117,6 +118,9 @@ def main(argv=None):
                 status = 1
                 break
         wall = time.monotonic() - start
+        # The summary covers the same interval as `wall`; the drain below is only
+        # there to receive one more diagnostics report.
+        n_end = len(series)
         end = time.monotonic() + 2.5          # one more diagnostics period
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
@@ -136,14 +140,15 @@ def main(argv=None):
         executor.shutdown()
         rclpy.try_shutdown()
     codes = [p.returncode for p in procs]
-    if not series:
+    if n_end == 0:
         print('demo: no error samples received', file=sys.stderr)
         return 1
-    t = np.array([s[0] for s in series])
-    e = np.array([s[1] for s in series])
+    t = np.array([s[0] for s in series[:n_end]])
+    e = np.array([s[1] for s in series[:n_end]])
+    span = t[-1] - t[0]
     obs = next((v for k, v in diag.items() if k.endswith('observer_node: rate')), {})
     print('--- summary ---')
-    print(f'simulated {t[-1] - t[0]:.2f} s in {wall:.1f} s wall; {len(e)} matched estimates')
+    print(f'simulated {span:.2f} s in {wall:.1f} s wall; {len(e)} matched estimates')
     print(f'||e||^2: {e[0]:.3e} -> {e[-1]:.3e}, {math.log10(e[0] / e[-1]):.1f} orders of '
           'magnitude')
     if obs:

@@ -1,0 +1,32 @@
+"""`make demo`'s program, shortened: three processes, progress lines, summary, plot, exit 0."""
+
+import os
+import re
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
+    plot = tmp_path / 'demo_error.png'
+    proc = subprocess.run(
+        [sys.executable, '-m', 'beam_observer.demo', '--config',
+         os.path.join(ROOT, 'config', 'beam.yaml'), '--t-end', '4', '--plot', str(plot)],
+        capture_output=True, text=True, timeout=120, cwd=ROOT)
+    out = proc.stdout
+    assert proc.returncode == 0, out + proc.stderr
+    assert f'ROS_DOMAIN_ID={ros_environment}' in out
+    progress = re.findall(r't = +([\d.]+) s +\|\|e\|\|\^2 = +([\d.e+-]+) +orders fallen +([\d.]+)',
+                          out)
+    assert [float(t) for t, _, _ in progress] == [1.0, 2.0, 3.0, 4.0], out
+    # the error falls (the sampled observer, gamma = 6, N = 16: over an order per second)
+    assert float(progress[-1][2]) > 3.0, out
+    summary = out[out.index('--- summary ---'):]
+    span, wall = map(float, re.search(r'simulated ([\d.]+) s in ([\d.]+) s wall', summary)
+                     .groups())
+    assert 3.0 < span <= 4.5 and wall > 0
+    assert re.search(r'observer rate: [\d.]+ Hz achieved \(sim time\), [\d.]+ Hz wall, '
+                     r'1000(\.0)? Hz requested', summary), summary
+    assert 'processes stopped with exit codes [0, 0, 0]' in summary
+    assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
