@@ -20,7 +20,6 @@ from sensor_msgs.msg import JointState
 # or a corrupted message (the modal states of a real beam are many orders
 # smaller), and folding it in could overflow the estimate.
 MAX_ABS = 1e12
-MAX_ABS_SQ = MAX_ABS * MAX_ABS
 
 
 class SampleError(ValueError):
@@ -81,10 +80,11 @@ def read_vector(msg, field, names):
     if len(raw) != len(names):
         raise SampleError('wrong_length', f'{field} has {len(raw)} values, expected {len(names)}')
     values = np.array(raw, dtype=float)
-    # One reduction on the hot path: every |value| <= MAX_ABS when the sum of
-    # squares is <= MAX_ABS^2, and NaN, Inf or an overflow fail the test;
-    # only then are the exact checks run (they may still accept the values).
-    if not np.dot(values, values) <= MAX_ABS_SQ:
+    # One reduction on the hot path: NaN and Inf make the maximum fail the
+    # test too (a sum of squares would be cheaper but overflows, with a
+    # RuntimeWarning, on values near 1e300); only then are the specific
+    # checks run, to name the reason.
+    if not np.abs(values).max(initial=0.0) <= MAX_ABS:
         if not np.all(np.isfinite(values)):
             raise SampleError('non_finite', f'{field} contains NaN or Inf')
         if np.any(np.abs(values) > MAX_ABS):
