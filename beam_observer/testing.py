@@ -25,8 +25,8 @@ Helpers
 -------
 `spin_until`, `Pipeline` (the three nodes in one executor with parameter
 overrides and remappings), `Recorder`, `colcon_build`, `installed_env`,
-`venv_executable`, `NodeProcess` (an installed executable run as a separate
-process, stopped with SIGINT).
+`venv_executable`, `Process` and `NodeProcess` (a command, or an installed
+node executable, run as a separate process and stopped with SIGINT).
 """
 
 import os
@@ -283,7 +283,59 @@ def installed_env(prefix):
     return env
 
 
-class NodeProcess:
+class Process:
+    """
+    A command run as a separate process, its stdout and stderr in a log file.
+
+    Parameters
+    ----------
+    argv : list of str
+        The command.
+    env : dict, optional
+        Environment (see `installed_env`).
+    log_path : str, optional
+        File for the process's stdout and stderr.
+
+    """
+
+    def __init__(self, argv, env=None, log_path=None):
+        self.log_path = log_path or tempfile.mktemp(prefix='beam_node_', suffix='.log')
+        self._log = open(self.log_path, 'w')
+        self.proc = subprocess.Popen(list(argv), env=env, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
+        self.pid = self.proc.pid
+
+    def stop(self, timeout=10.0):
+        """Stop with SIGINT (a clean rclpy shutdown); SIGKILL if it does not exit."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        return self.wait(timeout)
+
+    def kill(self):
+        """Kill the process at once (SIGKILL), as a crash would."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+    def wait(self, timeout):
+        """Wait for the process to exit by itself (SIGKILL after `timeout`); its status."""
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+    def output(self):
+        """Everything the process printed so far."""
+        if not self._log.closed:
+            self._log.flush()
+        with open(self.log_path) as fh:
+            return fh.read()
+
+
+class NodeProcess(Process):
     """
     An installed node executable run as a separate process.
 
@@ -301,31 +353,4 @@ class NodeProcess:
     """
 
     def __init__(self, executable, ros_args=(), env=None, log_path=None):
-        self.log_path = log_path or tempfile.mktemp(prefix='beam_node_', suffix='.log')
-        self._log = open(self.log_path, 'w')
-        self.proc = subprocess.Popen([executable, '--ros-args', *ros_args], env=env,
-                                     stdout=self._log, stderr=subprocess.STDOUT)
-
-    def stop(self, timeout=10.0):
-        """Stop with SIGINT (a clean rclpy shutdown); SIGKILL if it does not exit."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
-
-    def kill(self):
-        """Kill the process at once (SIGKILL), as a crash would."""
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-
-    def output(self):
-        """Everything the process printed so far."""
-        self._log.flush()
-        with open(self.log_path) as fh:
-            return fh.read()
+        super().__init__([executable, '--ros-args', *ros_args], env, log_path)

@@ -28,10 +28,10 @@ import tempfile
 import time
 
 import beam_observer  # noqa: F401  (first: one BLAS thread)
-from beam_observer.testing import venv_executable
-from harness import Cell, Goal, Section, Table
+from beam_observer.testing import NodeProcess, venv_executable
+from harness import Cell, cpu_seconds, Goal, machine_busy, Section, Table
 import numpy as np
-from ros_run import cpu_seconds, environment, machine_busy, Proc
+from ros_run import environment
 
 NAME = 'pipeline_scaling'
 TITLE = '5. Pipeline scaling with N (plant, observer, monitor as processes)'
@@ -118,14 +118,14 @@ def measure(modes, window, warmup=1.0):
     work = tempfile.mkdtemp(prefix='beam_scaling_')
     env = environment(work)
     domain = int(env['ROS_DOMAIN_ID'])
-    args = ['--ros-args', '-r', '__ns:=/beam', '-p', f'modes:={modes}',
-            '-p', 'diagnostics.period:=0.5', '-p', 'use_sim_time:=false']
+    ros_args = ['-r', '__ns:=/beam', '-p', f'modes:={modes}',
+                '-p', 'diagnostics.period:=0.5', '-p', 'use_sim_time:=false']
     procs = {}
     listener = Listener(domain)
     try:
         for name in ('observer_node', 'monitor_node', 'plant_node'):
-            procs[name] = Proc([venv_executable(name), *args], env,
-                               os.path.join(work, f'{name}.log'))
+            procs[name] = NodeProcess(venv_executable(name), ros_args, env,
+                                      os.path.join(work, f'{name}.log'))
         ok = listener.spin_for(60.0, lambda: all(len(listener.records[n]) >= 2
                                                  for n in NODES))
         if not ok:

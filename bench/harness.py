@@ -363,6 +363,30 @@ class Section:
 
 
 # -- machine ----------------------------------------------------------------
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+
+
+def cpu_seconds(pid):
+    """Return user + system CPU time of process `pid` (s), from ``/proc/PID/stat``."""
+    try:
+        with open(f'/proc/{pid}/stat') as fh:
+            fields = fh.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def machine_busy():
+    """Return the CPU seconds all processes on the machine have used (``/proc/stat``)."""
+    try:
+        with open('/proc/stat') as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return float('nan')
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return (sum(fields[:8]) - idle) / CLK_TCK
+
+
 def _cpu_model():
     try:
         with open('/proc/cpuinfo') as fh:

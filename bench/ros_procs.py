@@ -43,6 +43,7 @@ sys.path.insert(0, HERE)
 import beam_observer  # noqa: E402,F401  (first: one BLAS thread)
 from beam_observer.messages import JointStateWriter  # noqa: E402
 from beam_observer.settings import Settings  # noqa: E402
+from harness import cpu_seconds, machine_busy  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
@@ -51,28 +52,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 import yaml  # noqa: E402
 
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 STATS_PERIOD = 0.05
-
-
-def cpu_seconds(pid):
-    """Return user + system CPU time of process `pid` (s), from ``/proc/PID/stat``."""
-    try:
-        with open(f'/proc/{pid}/stat') as fh:
-            fields = fh.read().rsplit(')', 1)[1].split()
-    except OSError:
-        return float('nan')
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
-def machine_busy():
-    """Return the CPU seconds all processes on the machine have used (``/proc/stat``)."""
-    try:
-        with open('/proc/stat') as fh:
-            fields = [int(v) for v in fh.readline().split()[1:]]
-    except (OSError, ValueError):
-        return float('nan')
-    return (sum(fields[:8]) - fields[3] - fields[4]) / CLK_TCK
 
 
 class Relay:

@@ -12,17 +12,15 @@ killed if they do not exit.
 import json
 import os
 import random
-import signal
-import subprocess
 import sys
 import tempfile
 import time
 
+from beam_observer.testing import Process
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 PROCS = os.path.join(HERE, 'ros_procs.py')
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 
 
 def environment(workdir):
@@ -35,77 +33,6 @@ def environment(workdir):
     for var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
         env.setdefault(var, '1')
     return env
-
-
-class Proc:
-    """
-    One benchmark process, its log in `workdir`.
-
-    Parameters
-    ----------
-    argv : list of str
-        The command.
-    env : dict
-        Environment.
-    log : str
-        Log file path.
-
-    """
-
-    def __init__(self, argv, env, log):
-        self.argv = argv
-        self.log = log
-        self._fh = open(log, 'w')
-        self.proc = subprocess.Popen(argv, env=env, stdout=self._fh, stderr=subprocess.STDOUT)
-        self.pid = self.proc.pid
-
-    def stop(self, timeout=10.0):
-        """SIGINT, wait; SIGKILL if needed.  Return the exit status."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._fh.close()
-        return self.proc.returncode
-
-    def wait(self, timeout):
-        """Wait for the process to exit by itself (kill it after `timeout`)."""
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self._fh.close()
-        return self.proc.returncode
-
-    def output(self):
-        """Return what the process printed."""
-        with open(self.log) as fh:
-            return fh.read()
-
-
-def cpu_seconds(pid):
-    """Return user + system CPU time of process `pid` (s), from ``/proc/PID/stat``."""
-    try:
-        with open(f'/proc/{pid}/stat') as fh:
-            fields = fh.read().rsplit(')', 1)[1].split()
-    except OSError:
-        return float('nan')
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
-def machine_busy():
-    """Return the CPU seconds all processes on the machine have used (``/proc/stat``)."""
-    try:
-        with open('/proc/stat') as fh:
-            fields = [int(v) for v in fh.readline().split()[1:]]
-    except (OSError, ValueError):
-        return float('nan')
-    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
-    return (sum(fields[:8]) - idle) / CLK_TCK
 
 
 def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=0.4,
@@ -151,16 +78,16 @@ def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=
     if profile:
         dut_args += ['--profile', profile]
     ready = os.path.join(work, 'ready')
-    dut = Proc(dut_args, env, os.path.join(work, 'dut.log'))
-    sink = Proc([py, PROCS, 'sink', '--out', os.path.join(work, 'sink.npz'), '--ready', ready],
-                env, os.path.join(work, 'sink.log'))
+    dut = Process(dut_args, env, os.path.join(work, 'dut.log'))
+    sink = Process([py, PROCS, 'sink', '--out', os.path.join(work, 'sink.npz'),
+                    '--ready', ready], env, os.path.join(work, 'sink.log'))
     src_out = os.path.join(work, 'source.json')
     src_args = [py, PROCS, 'source', '--rates', *[str(r) for r in rates], '--duration',
                 str(duration), '--pause', str(pause), '--pids', f'{dut.pid},{sink.pid}',
                 '--ready', ready, '--out', src_out]
     if inputs:
         src_args.append('--inputs')
-    source = Proc(src_args, env, os.path.join(work, 'source.log'))
+    source = Process(src_args, env, os.path.join(work, 'source.log'))
     total = 40.0 + len(rates) * (duration + pause)
     status = source.wait(total)
     time.sleep(0.2)
