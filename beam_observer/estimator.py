@@ -32,7 +32,7 @@ Rules (see README, "Observer node"):
 import heapq
 import itertools
 
-from beam_observer.model.flow import ModalFlow
+from beam_observer.model.flow import advance_once
 import numpy as np
 
 NS = 1_000_000_000
@@ -221,11 +221,13 @@ class StreamingEstimator:
         no further sample arrived).
         """
         obs = self.observer
-        xi, eta = obs.xi.copy(), obs.eta.copy()
-        if self.time_ns is not None and t_ns > self.time_ns:
-            tau = (t_ns - self.time_ns) / NS
-            ModalFlow(obs.system.omega, obs.system.b1, tau).apply(xi, eta, self.u_held)
-        return xi, eta
+        if self.time_ns is None or t_ns <= self.time_ns:
+            return obs.xi.copy(), obs.eta.copy()
+        # a step length used once (the time since the last sample): no ModalFlow built
+        w = obs.xi + 1j * obs.eta
+        advance_once(w, obs.system.omega, obs.system.b1, (t_ns - self.time_ns) / NS,
+                     self.u_held)
+        return w.real.copy(), w.imag.copy()
 
     def waiting_since(self):
         """Arrival time (ns) of the oldest output held back for inputs, or None."""

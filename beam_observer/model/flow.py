@@ -120,6 +120,44 @@ class ModalFlow:
             flat += np.dot(self._input_w, u)
 
 
+class FlowCache:
+    """
+    `ModalFlow` objects by step length, built on first use.
+
+    An observer meets the nominal step on every sample and a few other step
+    lengths (gaps, late samples) now and then; each distinct ``tau`` is built
+    once.  When more than `limit` are held (stamps that jitter), the cache is
+    emptied and refills.
+
+    Parameters
+    ----------
+    omega : ndarray, shape (N,)
+        Modal frequencies (rad/s).
+    b1 : ndarray, shape (N, k + 1)
+        Input matrix ``B1``.
+    limit : int
+        Most step lengths kept.
+
+    """
+
+    def __init__(self, omega, b1, limit=64):
+        self.omega, self.b1, self.limit = omega, b1, limit
+        self._flows = {}
+
+    def get(self, tau):
+        """Return the flow over `tau` if it is cached, else None."""
+        return self._flows.get(tau)
+
+    def __call__(self, tau):
+        """Return the flow over `tau`, building and caching it on first use."""
+        flow = self._flows.get(tau)
+        if flow is None:
+            if len(self._flows) > self.limit:
+                self._flows.clear()
+            flow = self._flows[tau] = ModalFlow(self.omega, self.b1, tau)
+        return flow
+
+
 def advance_once(w, omega, b1, tau, u=None):
     """
     Advance ``w = xi + i eta`` in place by `tau`, keeping nothing for later.

@@ -28,7 +28,7 @@ when the noise model is right.
 """
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.flow import ModalFlow
+from beam_observer.model.flow import FlowCache, ModalFlow
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
@@ -196,8 +196,8 @@ class KalmanObserver:
             else np.array(initial_state, dtype=float)
         if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
             raise ValueError(f'initial_state must be {2 * n} finite values')
-        self._flows = {}
-        self.flow = self._flow(self.dt)
+        self._flows = FlowCache(system.omega, system.b1)
+        self.flow = self._flows(self.dt)
         self.xi = np.empty(n)
         self.eta = np.empty(n)
         self.set_noise(measurement_sigma, process_sigma)
@@ -247,14 +247,6 @@ class KalmanObserver:
         return np.concatenate([self.xi, self.eta])
 
     # -- updates ----------------------------------------------------------
-    def _flow(self, tau):
-        flow = self._flows.get(tau)
-        if flow is None:
-            if len(self._flows) > 64:
-                self._flows.clear()
-            flow = self._flows[tau] = ModalFlow(self.system.omega, self.system.b1, tau)
-        return flow
-
     def _check(self, y, u):
         y = np.asarray(y, dtype=float)
         if y.shape != (self.system.n_outputs,) or not np.all(np.isfinite(y)):
@@ -308,7 +300,7 @@ class KalmanObserver:
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
         if u is not None:
             _, u = self._check(np.zeros(self.system.n_outputs), u)
-        flow = self.flow if tau == self.dt else self._flow(tau)
+        flow = self.flow if tau == self.dt else self._flows(tau)
         flow.apply(self.xi, self.eta, u)
 
     def step(self, y, u=None, tau=None):

@@ -37,7 +37,7 @@ and the input response, with nothing allocated but the small results.
 import math
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.flow import advance_once, ModalFlow
+from beam_observer.model.flow import advance_once, FlowCache
 from beam_observer.model.modal import validate_gains
 import numpy as np
 from scipy.linalg import expm
@@ -112,9 +112,9 @@ class Observer:
         self.system = system
         self.method = method
         self.dt = float(dt)
-        self._flows = {}
+        self._flows = FlowCache(system.omega, system.b1)
         self._seen_once = {}
-        self.flow = self._flow(self.dt)
+        self.flow = self._flows(self.dt)
         self._c1 = system.c1
         self._y_shape = (system.n_outputs,)
         self._u_shape = (system.n_inputs,)
@@ -183,14 +183,6 @@ class Observer:
         return np.concatenate([self._xi, self._eta])
 
     # -- updates ----------------------------------------------------------
-    def _flow(self, tau):
-        flow = self._flows.get(tau)
-        if flow is None:
-            if len(self._flows) > 64:
-                self._flows.clear()
-            flow = self._flows[tau] = ModalFlow(self.system.omega, self.system.b1, tau)
-        return flow
-
     # Validation on the hot path: a sum of squares is finite exactly when every
     # entry is (squares cannot cancel), one call instead of two; only if it is
     # not (a non-finite entry, or an overflow of the sum) is the full check run.
@@ -258,7 +250,7 @@ class Observer:
                 self._seen_once[tau] = True
                 advance_once(self._w, self.system.omega, self.system.b1, tau, u)
                 return
-            flow = self._flow(tau)
+            flow = self._flows(tau)
         flow.advance(self._w, u)
 
     def _step_nominal(self, y, u):
