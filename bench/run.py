@@ -25,10 +25,11 @@ import bench_pipeline_scaling
 import bench_profiles
 import bench_ros_hotpath
 import bench_spectrum
+import bench_zoh_jitter
 import harness
 
 BENCHMARKS = (bench_observer_step, bench_offline_error, bench_spectrum, bench_profiles,
-              bench_ros_hotpath, bench_pipeline_scaling)
+              bench_ros_hotpath, bench_pipeline_scaling, bench_zoh_jitter)
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_OUTPUT = os.path.join(HERE, 'RESULTS.md')
 PREAMBLE = (

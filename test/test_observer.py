@@ -9,6 +9,7 @@ from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import Observer, zoh_matrices
 from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.model.zoh import van_loan, ZohFlow
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
@@ -308,3 +309,65 @@ def test_pathological_sampling_really_stalls(sys16):
     assert rate > 0   # still a contraction here (C sees mode 1 directly)
     h = np.pi / system.omega[0]
     assert sampling_check(system.omega, h).level == 'warn'
+
+
+@pytest.mark.parametrize('n_modes', [6, 16, 40])
+def test_zoh_flow_matches_van_loan(n_modes):
+    """The eigendecomposition step equals expm of the Van Loan block for any tau (9.6)."""
+    system = build_system(DEFAULT, n_modes)
+    gamma = np.full(system.n_outputs, 6.0)
+    flow = ZohFlow(system, gamma)
+    assert flow.modal, flow.reason
+    rng = np.random.default_rng(n_modes)
+    z = rng.standard_normal(2 * n_modes)
+    y, u = rng.standard_normal(system.n_outputs), rng.standard_normal(system.n_inputs)
+    # expm itself carries an error of order eps ||(A - F C) tau||: measured 1e-15 .. 4e-13
+    # (N = 6), 5e-15 .. 1.3e-11 (N = 16), 6e-13 .. 1.2e-9 (N = 40) over these tau.
+    tol = {6: 1e-12, 16: 1e-10, 40: 1e-8}[n_modes]
+    for tau in (1e-5, 1e-4, 0.98e-3, 1e-3, 1.02e-3, 1e-2, 0.1):
+        phi, gam_u, gam_y = van_loan(system, gamma, tau)
+        ref = phi @ z + gam_u @ u + gam_y @ y
+        out = flow.advance(z, y, u, tau)
+        assert np.linalg.norm(out - ref) <= tol * np.linalg.norm(ref), tau
+        mats = flow.matrices(tau)
+        for got, want in zip(mats, (phi, gam_u, gam_y)):
+            assert np.max(np.abs(got - want)) <= 10 * tol * np.max(np.abs(want)), tau
+    assert flow.expm_calls == 0
+
+
+def test_zoh_jittered_steps_need_no_matrix_exponential(sys16, monkeypatch):
+    """A zoh observer fed a new step length every sample never calls expm (9.6)."""
+    import beam_observer.model.zoh as zoh
+    calls = []
+    real = zoh.expm
+    monkeypatch.setattr(zoh, 'expm', lambda m: calls.append(1) or real(m))
+    gamma = np.full(5, 6.0)
+    obs = Observer(sys16, gamma, 1e-3, 'zoh', initial_state=np.ones(32))
+    setup = len(calls)
+    rng = np.random.default_rng(3)
+    y, u = rng.standard_normal(5), rng.standard_normal(3)
+    taus = 1e-3 + rng.uniform(-20e-6, 20e-6, 50)
+    for tau in taus:
+        obs.step(y, u, tau)
+    assert len(calls) == setup == 0
+    ref = np.ones(32)
+    for tau in taus:
+        phi, gam_u, gam_y = van_loan(sys16, gamma, tau)
+        ref = phi @ ref + gam_u @ u + gam_y @ y
+    assert len(calls) == 50      # the count does see expm
+    np.testing.assert_allclose(obs.state, ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
+
+
+def test_zoh_falls_back_on_expm_when_the_modes_are_not_usable():
+    """Critical damping (a double eigenvalue): every new tau costs one expm, still exact."""
+    system = build_system(DEFAULT, 1)
+    w, k = system.omega[0], np.sum(system.c1[:, 0] ** 2)
+    gamma = np.full(5, 2 * w / k)
+    flow = ZohFlow(system, gamma)
+    assert not flow.modal and flow.reason
+    z, y, u = np.array([1.0, -0.5]), np.full(5, 0.1), np.array([1.0, 0.0, 0.0])
+    for tau in (1e-3, 1.01e-3, 1e-3):
+        phi, gam_u, gam_y = van_loan(system, gamma, tau)
+        np.testing.assert_allclose(flow.advance(z, y, u, tau), phi @ z + gam_u @ u + gam_y @ y,
+                                   rtol=1e-14)
+    assert flow.expm_calls == 2

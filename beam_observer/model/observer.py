@@ -39,8 +39,8 @@ import math
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import advance_once, FlowCache
 from beam_observer.model.modal import validate_gains
+from beam_observer.model.zoh import zoh_matrices, ZohFlow  # noqa: F401 (zoh_matrices re-exported)
 import numpy as np
-from scipy.linalg import expm
 
 METHODS = ('sampled', 'zoh')
 
@@ -55,28 +55,6 @@ def injection_matrix(c1, gamma, weight):
     r = c1.shape[0]
     m = np.eye(r) + weight * gamma[:, None] * (c1 @ c1.T)
     return weight * c1.T @ np.linalg.solve(m, np.diag(gamma))
-
-
-def zoh_matrices(system, gamma, tau):
-    """
-    Exact discretisation of ``observer`` with ``u`` and ``y`` held over `tau`.
-
-    Returns
-    -------
-    phi : ndarray, shape (2N, 2N)
-        ``exp((A - F C) tau)``.
-    gam_u, gam_y : ndarray, shapes (2N, k + 1) and (2N, r)
-        ``int_0^tau exp((A - F C) s) ds B`` and the same with ``F``.
-
-    """
-    n2, k1, r = 2 * system.n_modes, system.n_inputs, system.n_outputs
-    f = np.vstack([system.c1.T * gamma[None, :], np.zeros((system.n_modes, r))])
-    big = np.zeros((n2 + k1 + r, n2 + k1 + r))
-    big[:n2, :n2] = system.a_matrix() - f @ system.c_matrix()
-    big[:n2, n2:n2 + k1] = system.b_matrix()
-    big[:n2, n2 + k1:] = f
-    e = expm(big * tau)
-    return e[:n2, :n2], e[:n2, n2:n2 + k1], e[:n2, n2 + k1:]
 
 
 class Observer:
@@ -129,7 +107,6 @@ class Observer:
         self._buf = np.zeros(system.n_outputs + system.n_inputs)
         self._buf_y = self._buf[:system.n_outputs]
         self._buf_u = self._buf[system.n_outputs:]
-        self._zoh_cache = {}
         self.set_gains(gains)
         self.reset()
 
@@ -146,11 +123,12 @@ class Observer:
         """
         gamma = validate_gains(gains, self.system.n_outputs)
         k = injection_matrix(self.system.c1, gamma, self.dt)
-        zoh = zoh_matrices(self.system, gamma, self.dt) if self.method == 'zoh' else None
+        flow = ZohFlow(self.system, gamma) if self.method == 'zoh' else None
+        zoh = flow.matrices(self.dt) if flow is not None else None
         fused = self.flow.step_matrix(k)
         self.gamma, self._k, self._zoh, self._fused = gamma, k, zoh, fused
         self._k_cache = {self.dt: k}
-        self._zoh_cache = {self.dt: zoh} if zoh is not None else {}
+        self._zoh_flow = flow
 
     def reset(self, initial_state=None):
         """Return the estimate to `initial_state` (default: the one given at construction)."""
@@ -294,18 +272,18 @@ class Observer:
             self.propagate(float(tau), u)
             return
         tau = self.dt if tau is None else float(tau)
-        mats = self._zoh_cache.get(tau)
-        if mats is None:
+        if tau == self.dt:
+            phi, gam_u, gam_y = self._zoh
+            z = np.dot(phi, self.state)
+            z += np.dot(gam_y, y)
+            if u is not None:
+                z += np.dot(gam_u, u)
+        else:
+            # Any other step length (jittered stamps): O(N^2) from the
+            # eigendecomposition of A - F C, no matrix exponential (model/zoh.py).
             if not (np.isfinite(tau) and tau > 0):
                 raise ValueError(f'tau must be finite and > 0, got {tau!r}')
-            if len(self._zoh_cache) > 64:
-                self._zoh_cache = {self.dt: self._zoh}
-            mats = self._zoh_cache[tau] = zoh_matrices(self.system, self.gamma, tau)
-        phi, gam_u, gam_y = mats
-        z = np.dot(phi, self.state)
-        z += np.dot(gam_y, y)
-        if u is not None:
-            z += np.dot(gam_u, u)
+            z = self._zoh_flow.advance(self.state, y, u, tau)
         n = self.system.n_modes
         self._xi[:] = z[:n]
         self._eta[:] = z[n:]
