@@ -3,6 +3,7 @@
 from beam_observer.model.analysis import (
     decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error, sampled_error,
     sampled_error_map, simulate_observer)
+from beam_observer.model.atlas import slowest_eigenvalue
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.checks import sampling_check
 from beam_observer.model.errors import ParameterError
@@ -302,13 +303,29 @@ def test_sampling_check_names_pathological_modes(sys16):
 
 
 def test_pathological_sampling_really_stalls(sys16):
-    """At h = pi / omega_1 the first mode is not corrected: the warning is not idle."""
+    """
+    At h = pi / omega_1 or 2 pi / omega_1 the velocity part of mode 1 is never corrected.
+
+    ``exp(A h)`` is ``-I`` or ``I`` on mode 1 and the injection changes only
+    ``xi``, so ``eta_1`` maps to ``-eta_1`` or ``eta_1`` exactly at every step:
+    ``|eta_1|`` stays 1 over 2000 steps, and the polished rate is 0.  At a
+    non-pathological ``h = 1.1 pi / omega_1`` the same component falls below
+    1e-40.
+    """
     system = sys16.truncated(3)
-    h = 2 * np.pi / system.omega[0]      # exp(A h) = identity on mode 1
-    rate = decay_rate_sampled(system, [6.0] * 5, h).rate
-    assert rate > 0   # still a contraction here (C sees mode 1 directly)
-    h = np.pi / system.omega[0]
-    assert sampling_check(system.omega, h).level == 'warn'
+    gains = [6.0] * 5
+    e0 = np.array([1.0, 0.5, -0.5, 1.0, 0.3, 0.2])      # eta_1 = e0[3] = 1
+    for h in (np.pi / system.omega[0], 2 * np.pi / system.omega[0]):
+        assert sampling_check(system.omega, h).level == 'warn'
+        eta_1 = sampled_error(system, gains, h, e0, 2000)[:, 3]
+        assert np.all(np.abs(eta_1) >= 1.0 - 1e-12), h
+        slow = slowest_eigenvalue(system, gains, 'sampled', h)
+        assert abs(slow.rate) <= 1e-12 and slow.slowest_mode == 1
+    h = 1.1 * np.pi / system.omega[0]
+    assert sampling_check(system.omega, h).level == 'ok'
+    eta_1 = sampled_error(system, gains, h, e0, 2000)[:, 3]
+    assert abs(eta_1[-1]) < 1e-40
+    assert slowest_eigenvalue(system, gains, 'sampled', h).rate > 0.1
 
 
 @pytest.mark.parametrize('n_modes', [6, 16, 40])
