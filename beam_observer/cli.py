@@ -13,11 +13,12 @@ import os
 import sys
 import time
 
-from beam_observer.model.analysis import (
-    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error, sampled_error,
-    simulate_observer)
+from beam_observer.figures import plot_simulation
+from beam_observer.model.analysis import exact_error, sampled_error, simulate_observer
+from beam_observer.model.atlas import slowest_eigenvalue
 from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
+from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error, PAPER_MODES
 from beam_observer.settings import load_parameter_file, Settings
 import numpy as np
 
@@ -135,39 +136,6 @@ def cmd_simulate(args):
     return 0
 
 
-def plot_simulation(path, t, results, system, method):
-    """Log-scale ``||e||^2`` per gain; with N = 6 also Delta_1..Delta_6 (Fig. 1)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    with_modes = system.n_modes == 6 and any(e is not None for _, e in results.values())
-    fig, axes = plt.subplots(2 if with_modes else 1, 1, figsize=(8, 7 if with_modes else 4.2),
-                             squeeze=False)
-    ax = axes[0, 0]
-    stride = max(1, t.size // 4000)
-    for g, (norm, _) in results.items():
-        ax.semilogy(t[::stride], norm[::stride], label=f'gamma = {g:g}')
-    ax.set_xlabel('t (s)')
-    ax.set_ylabel('||e_N(t)||^2')
-    ax.set_title(f'Observation error, N = {system.n_modes}, {method}, '
-                 f'output model {system.output_model}')
-    ax.grid(True, which='both', alpha=0.3)
-    ax.legend()
-    if with_modes:
-        g, (_, e) = next((g, r) for g, r in results.items() if r[1] is not None)
-        ax = axes[1, 0]
-        for j in range(6):
-            ax.plot(t[::stride], e[::stride, j], label=f'Delta_{j + 1}')
-        ax.set_xlabel('t (s)')
-        ax.set_ylabel('Delta_j(t)')
-        ax.set_title(f'First six modal errors, gamma = {g:g} (Fig. 1 of the paper)')
-        ax.grid(True, alpha=0.3)
-        ax.legend(ncol=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 # -- decay -----------------------------------------------------------------
 def cmd_decay(args):
     """Decay rate of ||e|| for every (N, gamma); ``--atlas`` for the N x gamma atlas."""
@@ -187,12 +155,16 @@ def cmd_decay(args):
         system = full.truncated(n)
         for g in args.gains:
             gains = [g] * system.n_outputs
-            d = (decay_rate_continuous(system, gains) if args.method == 'exact'
-                 else decay_rate_sampled(system, gains, args.dt))
+            d = slowest_eigenvalue(system, gains, args.method,
+                                   args.dt if args.method == 'sampled' else None)
+            if not d.refined:
+                print(f'beam-observer: warning: N = {n}, gamma = {g:g}: Newton did not '
+                      f'converge on the secular determinant; the rate {d.rate:.3g} is only '
+                      f'the dense estimate', file=sys.stderr)
             rows.append({'modes': n, 'gamma': g, 'method': args.method,
                          'dt': args.dt if args.method == 'sampled' else None,
                          'rate': d.rate, 'rate_e_norm_sq': 2 * d.rate,
-                         'slowest_mode': d.slowest_mode,
+                         'slowest_mode': d.slowest_mode, 'refined': d.refined,
                          'eigenvalue': [d.eigenvalue.real, d.eigenvalue.imag]})
     if args.json:
         json.dump(rows, sys.stdout, indent=1)
@@ -281,7 +253,7 @@ def cmd_tune(args):
           f'{result.slowest_mode})')
     print(f'                     best uniform gamma = {result.uniform_gamma:.6g}: '
           f'{result.uniform_rate:.6g} 1/s (x{result.rate / result.uniform_rate:.3g})')
-    print(f'                     gamma = 6: {result.paper_rate:.6g} 1/s '
+    print(f'                     gamma = {PAPER_GAMMA:g}: {result.paper_rate:.6g} 1/s '
           f'(x{result.rate / result.paper_rate:.3g})')
     print('starts (rate, 1/s): ' + ', '.join(f'{v:.4g}' for _, v in result.starts))
     if args.plot:
@@ -298,11 +270,10 @@ def cmd_tune(args):
 def _plot_tune(path, st, system, method, dt, result):
     """Rate against uniform gamma for this N (and the paper's N = 6, 16, 40 when smaller)."""
     from beam_observer.figures import plot_gain_sweep
-    from beam_observer.model.atlas import slowest_eigenvalue
     gammas = np.geomspace(1e-4, 1e5, 91)
     curves = []
-    full = st.system(max(40, system.n_modes))
-    for n in sorted({6, 16, 40, system.n_modes}):
+    full = st.system(max(max(PAPER_MODES), system.n_modes))
+    for n in sorted({*PAPER_MODES, system.n_modes}):
         sub = full.truncated(n)
         rate = [slowest_eigenvalue(sub, [g] * sub.n_outputs, method, dt).rate for g in gammas]
         small = 0.5 * np.min(np.sum(sub.c1 ** 2, axis=0))
@@ -333,7 +304,8 @@ def cmd_noise(args):
     for n in args.modes:
         system = full.truncated(n)
         tuned = tune_gains(system, 'sampled', dt, starts=args.starts)
-        obs = {'luenberger gamma=6': luenberger(system, [6.0] * system.n_outputs, dt),
+        paper = luenberger(system, [PAPER_GAMMA] * system.n_outputs, dt)
+        obs = {f'luenberger gamma={PAPER_GAMMA:g}': paper,
                f'luenberger uniform {tuned.uniform_gamma:.3g}':
                    luenberger(system, [tuned.uniform_gamma] * system.n_outputs, dt),
                'luenberger tuned': luenberger(system, tuned.gains, dt),
@@ -428,7 +400,8 @@ def build_parser():
 
     p = sub.add_parser('noise', help='Luenberger vs Kalman filter under measurement noise')
     common(p)
-    p.add_argument('--modes', type=int, nargs='+', default=[6, 16, 40], help='N values')
+    p.add_argument('--modes', type=int, nargs='+', default=list(PAPER_MODES),
+                   help='N values')
     p.add_argument('--sigma', type=float, nargs='+', required=True,
                    help='measurement noise per output (one value: all outputs)')
     p.add_argument('--process-sigma', type=float, default=0.1,

@@ -1,16 +1,20 @@
 """
-Figures of the studies (decay-rate atlas, gain design, noise), for the CLI and ``docs/``.
+Figures of the studies (simulation, decay-rate atlas, gain design, noise), for the CLI and docs.
 
-matplotlib is imported inside each function (Agg backend), so importing this
-module costs nothing and the model stays free of it.
+The one plotting module: matplotlib is imported on the first figure and its
+Agg backend set up once (`_plt`), so importing this module costs nothing and
+the model stays free of it.
 """
 
+import functools
+
+from beam_observer.model.paper import PAPER_GAINS, PAPER_GAMMA
 import numpy as np
 
-PAPER_GAINS = (0.8, 6.0, 12.0)
 
-
+@functools.lru_cache(maxsize=None)
 def _plt():
+    """``matplotlib.pyplot`` with the Agg backend, set up once for every figure."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -141,8 +145,9 @@ def plot_gain_sweep(path, curves, title):
             ax.axhline(c['tuned'], color=line.get_color(), ls='--', lw=1)
             ax.annotate(f'tuned per output: {c["tuned"]:.3g}', (c['gamma'][0], c['tuned']),
                         color=line.get_color(), fontsize=8, va='bottom')
-    ax.axvline(6.0, color='grey', lw=0.8, ls='-.')
-    ax.text(6.0, ax.get_ylim()[0], ' gamma = 6', color='grey', fontsize=8, va='bottom')
+    ax.axvline(PAPER_GAMMA, color='grey', lw=0.8, ls='-.')
+    ax.text(PAPER_GAMMA, ax.get_ylim()[0], f' gamma = {PAPER_GAMMA:g}', color='grey',
+            fontsize=8, va='bottom')
     ax.set_xlabel('uniform gamma (every output)')
     ax.set_ylabel('sigma (1/s), ||e|| ~ exp(-sigma t)')
     ax.set_title(title, fontsize=10)
@@ -195,4 +200,35 @@ def plot_noise(path, studies, dt, record_every):
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_simulation(path, t, results, system, method):
+    """Log-scale ``||e||^2`` per gain; with N = 6 also Delta_1..Delta_6 (Fig. 1)."""
+    plt = _plt()
+    with_modes = system.n_modes == 6 and any(e is not None for _, e in results.values())
+    fig, axes = plt.subplots(2 if with_modes else 1, 1, figsize=(8, 7 if with_modes else 4.2),
+                             squeeze=False)
+    ax = axes[0, 0]
+    stride = max(1, t.size // 4000)
+    for g, (norm, _) in results.items():
+        ax.semilogy(t[::stride], norm[::stride], label=f'gamma = {g:g}')
+    ax.set_xlabel('t (s)')
+    ax.set_ylabel('||e_N(t)||^2')
+    ax.set_title(f'Observation error, N = {system.n_modes}, {method}, '
+                 f'output model {system.output_model}')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend()
+    if with_modes:
+        g, (_, e) = next((g, r) for g, r in results.items() if r[1] is not None)
+        ax = axes[1, 0]
+        for j in range(6):
+            ax.plot(t[::stride], e[::stride, j], label=f'Delta_{j + 1}')
+        ax.set_xlabel('t (s)')
+        ax.set_ylabel('Delta_j(t)')
+        ax.set_title(f'First six modal errors, gamma = {g:g} (Fig. 1 of the paper)')
+        ax.grid(True, alpha=0.3)
+        ax.legend(ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,18 +1,20 @@
 """Decay-rate atlas: shared points, closed-form limits, the high-N accuracy, the fit, the CLI."""
 
 import csv
+import json
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.analysis import (
-    decay_rate_continuous, decay_rate_sampled, sampled_error_map)
 from beam_observer.model.atlas import (
-    decay_atlas, fit_power_law, log_grid, mode_dampings, sampled_map, slowest_eigenvalue)
+    decay_atlas, fit_power_law, log_grid, mode_dampings, sampled_error_map, slowest_eigenvalue)
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
+from beam_observer.model.noise_study import decay_rate as noise_decay_rate, error_map, luenberger
+from beam_observer.model.observer import injection_matrix
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
@@ -28,25 +30,43 @@ README = {
 }
 
 
+def expm_sampled_map(system, gains, h):
+    """``exp(A h) (I + h C^T Gamma C)^{-1}`` from expm, independent of `sampled_error_map`."""
+    n = system.n_modes
+    correct = np.eye(2 * n)
+    correct[:n, :n] -= injection_matrix(system.c1, np.asarray(gains, float), h) @ system.c1
+    return expm(system.a_matrix() * h) @ correct
+
+
+def dense_rate(matrix, n, to_rate):
+    """Rate and limiting mode from the dense eigenpairs (the test's independent check)."""
+    values, vectors = np.linalg.eig(matrix)
+    i = int(np.argmin([to_rate(v) for v in values]))
+    v = vectors[:, i]
+    return to_rate(values[i]), int(np.argmax(np.abs(v[:n]) ** 2 + np.abs(v[n:]) ** 2)) + 1
+
+
 @pytest.fixture(scope='module')
 def shared():
     return decay_atlas(DEFAULT, [6, 16, 40], [0.8, 6.0, 12.0], H, ('paper',))
 
 
 def test_atlas_reproduces_the_model_rates_at_the_shared_points(shared):
-    """Same rates and limiting modes as decay_rate_continuous/sampled and the README table."""
+    """Same rates and limiting modes as the dense eigenpairs and the README table."""
     full = build_system(DEFAULT, 40)
     for i, n in enumerate(shared.modes):
         system = full.truncated(int(n))
         for k, g in enumerate(shared.gammas):
             gains = [g] * system.n_outputs
-            exact, sampled = decay_rate_continuous(system, gains), decay_rate_sampled(
-                system, gains, H)
+            exact = dense_rate(system.error_generator(gains), system.n_modes,
+                               lambda v: -v.real)
+            sampled = dense_rate(expm_sampled_map(system, gains, H), system.n_modes,
+                                 lambda v: -np.log(abs(v)) / H)
             # The dense solver itself is off by ~2e-6 at N = 40, gamma = 12 (see below).
-            assert shared.rate[0, 0, i, k] == pytest.approx(exact.rate, rel=1e-5)
-            assert shared.rate[0, 1, i, k] == pytest.approx(sampled.rate, rel=1e-8)
-            assert shared.slowest_mode[0, 0, i, k] == exact.slowest_mode
-            assert shared.slowest_mode[0, 1, i, k] == sampled.slowest_mode
+            assert shared.rate[0, 0, i, k] == pytest.approx(exact[0], rel=1e-5)
+            assert shared.rate[0, 1, i, k] == pytest.approx(sampled[0], rel=1e-8)
+            assert shared.slowest_mode[0, 0, i, k] == exact[1]
+            assert shared.slowest_mode[0, 1, i, k] == sampled[1]
             ref = README[(int(n), float(g))]
             assert shared.rate[0, 0, i, k] == pytest.approx(ref[0], rel=6e-4)
             assert shared.rate[0, 1, i, k] == pytest.approx(ref[2], rel=6e-4)
@@ -56,9 +76,10 @@ def test_atlas_reproduces_the_model_rates_at_the_shared_points(shared):
 
 
 def test_structured_sampled_map_equals_the_expm_one():
+    """The one sampled error map (rotations) equals expm(A h) times the injection step."""
     system = build_system(DEFAULT, 12)
     gamma = np.array([0.5, 1.0, 2.0, 4.0, 8.0])
-    assert np.allclose(sampled_map(system, gamma, H), sampled_error_map(system, gamma, H),
+    assert np.allclose(sampled_error_map(system, gamma, H), expm_sampled_map(system, gamma, H),
                        atol=1e-12)
 
 
@@ -163,3 +184,55 @@ def test_cli_atlas_writes_csv_fits_and_plots(tmp_path, capsys):
 def test_cli_decay_without_atlas_still_needs_modes_and_gains(capsys):
     assert main(['decay', '--config', CONFIG, '--gains', '6']) == 2
     assert '--modes' in capsys.readouterr().err
+
+
+def _decay_json(capsys, *args):
+    assert main(['decay', '--config', CONFIG, '--json', '--quiet', *args]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_decay_command_equals_the_atlas_at_200_modes(capsys):
+    """
+    11.1: ``decay --modes 200 --gains 6`` prints the polished rate, not the dense one.
+
+    Before, the command went through dense ``eig`` and printed sigma =
+    0.000213158 (4.5 % low) while ``decay --atlas`` and the 50-digit value say
+    2.2322e-4.
+    """
+    assert main(['decay', '--config', CONFIG, '--modes', '200', '--gains', '6']) == 0
+    captured = capsys.readouterr()
+    assert ' 0.00022322 ' in captured.out and '0.000213' not in captured.out
+    assert 'warning' not in captured.err
+    row, = _decay_json(capsys, '--modes', '200', '--gains', '6')
+    assert row['refined'] and row['slowest_mode'] == 200
+    assert row['rate'] == pytest.approx(2.23220259012164e-4, rel=1e-7)
+    atlas = decay_atlas(DEFAULT, [200], [6.0], H, ('paper',), ('exact',))
+    assert row['rate'] == pytest.approx(atlas.rate[0, 0, 0, 0], rel=1e-6)
+    assert abs(atlas.dense_rate[0, 0, 0, 0] - row['rate']) > 0.01 * row['rate']
+
+
+def test_decay_atlas_tune_and_noise_report_one_rate(tmp_path, capsys):
+    """``decay``, ``decay --atlas``, ``tune`` and ``noise`` agree (one implementation each)."""
+    out = tmp_path / 'atlas.csv'
+    assert main(['decay', '--config', CONFIG, '--atlas', '--modes-max', '12', '--gains-grid',
+                 '6', '--output-models', 'paper', '--csv', str(out), '--plot',
+                 str(tmp_path / 'a.png'), '--fit-plot', str(tmp_path / 'f.png'),
+                 '--quiet']) == 0
+    capsys.readouterr()
+    atlas = {(r['method'], int(r['modes'])): float(r['rate']) for r in csv.DictReader(open(out))}
+    exact = _decay_json(capsys, '--modes', '4', '12', '--gains', '6')
+    sampled = _decay_json(capsys, '--modes', '4', '12', '--gains', '6', '--method', 'sampled',
+                          '--dt', str(H))
+    for e, s in zip(exact, sampled):
+        assert e['rate'] == pytest.approx(atlas[('exact', e['modes'])], rel=1e-12)
+        assert s['rate'] == pytest.approx(atlas[('sampled', s['modes'])], rel=1e-12)
+    # tune: its "gamma = 6" line is the same number
+    assert main(['tune', '--config', CONFIG, '--modes', '4', '--starts', '1', '--quiet',
+                 '--output', str(tmp_path / 'g.yaml')]) == 0
+    line, = [x for x in capsys.readouterr().out.splitlines() if 'gamma = 6:' in x]
+    assert float(line.split(':')[1].split()[0]) == pytest.approx(exact[0]['rate'], rel=1e-5)
+    # noise: the Luenberger rate and error map are the sampled ones
+    system = build_system(DEFAULT, 12)
+    obs = luenberger(system, [6.0] * system.n_outputs, H)
+    assert noise_decay_rate(obs) == pytest.approx(atlas[('sampled', 12)], rel=1e-12)
+    np.testing.assert_array_equal(error_map(obs)[0], sampled_error_map(system, obs.gamma, H))

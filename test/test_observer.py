@@ -1,9 +1,8 @@
 """Observer: Theorem 1 (Lyapunov), first-order consistency, convergence, the zoh floor."""
 
 from beam_observer.model.analysis import (
-    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error, sampled_error,
-    sampled_error_map, simulate_observer)
-from beam_observer.model.atlas import slowest_eigenvalue
+    exact_error, paper_initial_error, sampled_error, simulate_observer)
+from beam_observer.model.atlas import sampled_error_map, slowest_eigenvalue
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.checks import sampling_check
 from beam_observer.model.errors import ParameterError
@@ -217,7 +216,7 @@ def test_default_beam_40_modes_sampled(sys40):
     assert np.all(np.diff(norm) <= 1e-12 * norm[:-1])
     assert rel[60000] < 1e-7
     assert rel[100000] < 1e-9
-    rate = decay_rate_sampled(sys40, gains, 1e-3).rate
+    rate = slowest_eigenvalue(sys40, gains, 'sampled', 1e-3).rate
     observed = -np.log(norm[100000] / norm[60000]) / (2 * 40.0)
     assert observed == pytest.approx(rate, rel=0.02)
 
@@ -232,7 +231,7 @@ def test_paper_observation_40_modes_decay_slower_than_16(sys16, sys40, gamma):
     keeps widening.
     """
     gains = [gamma] * 5
-    assert decay_rate_continuous(sys40, gains).rate < decay_rate_continuous(sys16, gains).rate
+    assert slowest_eigenvalue(sys40, gains).rate < slowest_eigenvalue(sys16, gains).rate
     rel = {}
     for system in (sys16, sys40):
         e = exact_error(system, gains, paper_initial_error(system), 1.0, 200)
@@ -250,7 +249,7 @@ def test_decay_rate_matches_the_exact_time_domain_slope(sys40, n_modes, gamma):
     e = exact_error(system, gains, paper_initial_error(system), 2.0, 500)
     norm = np.sum(e ** 2, axis=1)
     slope = -np.log(norm[500] / norm[200]) / (2 * 600.0)
-    assert slope == pytest.approx(decay_rate_continuous(system, gains).rate, rel=1e-3)
+    assert slope == pytest.approx(slowest_eigenvalue(system, gains).rate, rel=1e-3)
 
 
 def test_gains_are_validated_and_kept_on_refusal(sys16):

@@ -17,18 +17,16 @@ eigenvector matrix, say near a double eigenvalue), it falls back on
 relative error of order ``eps ||(A - F C) dt||`` into each step (about 3e-6
 after 60 000 steps at N = 40).
 
-Decay rates are those of ``||e||`` (``||e||^2`` decays twice as fast):
-
-- continuous: ``-max Re lambda(A - F C)`` (the spectral abscissa, negated);
-- ``sampled`` at step ``h``: ``-ln rho(M) / h`` with ``M = exp(A h) (I + h
-  C^T Gamma C)^{-1}`` the error map of one step.
+Decay rates (polished on the secular determinant) are in
+`beam_observer.model.atlas` (`~beam_observer.model.atlas.slowest_eigenvalue`),
+the one-step error map of ``sampled`` is
+`beam_observer.model.atlas.sampled_error_map`, and the paper's constants
+(initial error, gains) are in `beam_observer.model.paper`.
 """
 
-from dataclasses import dataclass
-
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.modal import validate_gains
-from beam_observer.model.observer import injection_matrix, Observer
+from beam_observer.model.observer import Observer
+from beam_observer.model.paper import paper_initial_error  # noqa: F401 (re-exported)
 from beam_observer.model.plant import input_vector, ModalPlant
 from beam_observer.model.secular import (  # noqa: F401 (re-exported)
     error_modes, ErrorModes, MODAL_CONDITION_LIMIT, MODAL_DISTINCT, MODAL_RECONSTRUCTION_LIMIT,
@@ -40,12 +38,6 @@ EXACT_METHODS = ('auto', 'modal', 'expm')
 # Output times per block of the vectorised evaluation (small enough for the
 # block and its products to stay in cache: 256 is the fastest at N = 40).
 MODAL_BLOCK = 256
-
-
-def paper_initial_error(system):
-    """``Delta_j(0) = delta_j(0) = 1 / (j omega_j)`` (section ``sec_simulations``)."""
-    d = 1.0 / (np.arange(1, system.n_modes + 1) * system.omega)
-    return np.concatenate([d, d])
 
 
 def _ticker(progress, n_steps):
@@ -169,16 +161,6 @@ def _modal_error(modes, coef, e0, dt, n_steps, tick):
     return out
 
 
-def sampled_error_map(system, gains, dt):
-    """Dense one-step error map of ``method: sampled``, ``exp(A h) (I + h C^T Gamma C)^{-1}``."""
-    gamma = validate_gains(gains, system.n_outputs)
-    n = system.n_modes
-    k = injection_matrix(system.c1, gamma, dt)
-    correct = np.eye(2 * n)
-    correct[:n, :n] -= k @ system.c1
-    return expm(system.a_matrix() * dt) @ correct
-
-
 def sampled_error(system, gains, dt, e0, n_steps, progress=None):
     """
     Error of the ``sampled`` observer, computed by running `Observer` itself.
@@ -203,50 +185,6 @@ def sampled_error(system, gains, dt, e0, n_steps, progress=None):
         out[k + 1, n:] = -obs.eta
         tick(k + 1)
     return out
-
-
-@dataclass(frozen=True)
-class DecayRate:
-    """
-    Asymptotic decay rate of ``||e||``.
-
-    Attributes
-    ----------
-    rate : float
-        ``sigma`` in 1/s: ``||e(t)|| ~ exp(-sigma t)``.
-    eigenvalue : complex
-        The slowest eigenvalue (continuous: of ``A - F C``; sampled: its
-        continuous equivalent ``log(lambda) / h``).
-    slowest_mode : int
-        1-based index of the mode that dominates the slowest eigenvector.
-
-    """
-
-    rate: float
-    eigenvalue: complex
-    slowest_mode: int
-
-
-def _slowest(values, vectors, n, to_rate):
-    i = int(np.argmax([to_rate(v) * -1 for v in values]))
-    v = vectors[:, i]
-    weight = np.abs(v[:n]) ** 2 + np.abs(v[n:]) ** 2
-    return i, int(np.argmax(weight)) + 1
-
-
-def decay_rate_continuous(system, gains):
-    """Decay rate of ``||e||`` for ``error``: ``-max Re lambda(A - F C)``."""
-    values, vectors = np.linalg.eig(system.error_generator(gains))
-    i, mode = _slowest(values, vectors, system.n_modes, lambda v: -v.real)
-    return DecayRate(float(-values[i].real), complex(values[i]), mode)
-
-
-def decay_rate_sampled(system, gains, dt):
-    """Decay rate of ``||e||`` for ``method: sampled``: ``-ln rho(M) / h``."""
-    values, vectors = np.linalg.eig(sampled_error_map(system, gains, dt))
-    i, mode = _slowest(values, vectors, system.n_modes, lambda v: -np.log(abs(v)))
-    lam = complex(values[i])
-    return DecayRate(float(-np.log(abs(lam)) / dt), complex(np.log(lam) / dt), mode)
 
 
 def simulate_observer(system, gains, dt, n_steps, method='sampled', plant_state=None,

@@ -1,7 +1,7 @@
 """
 Decay-rate atlas: the rate of ``||e||`` over grids of mode counts ``N`` and gains ``gamma``.
 
-Two error maps, as in `beam_observer.model.analysis`:
+Two error maps (the exact error ``e(t)`` itself is `beam_observer.model.analysis`):
 
 - continuous (``error``): ``e' = (A - F C) e``, rate ``-max Re lambda``;
 - ``method: sampled`` at step ``h``: ``e_{k+1} = exp(A h) (I + h C^T Gamma
@@ -43,7 +43,7 @@ from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system, validate_gains
 from beam_observer.model.observer import injection_matrix
 from beam_observer.model.secular import (
-    continuous_secular, newton, null_vector, polish_continuous)
+    continuous_secular, error_modes, newton, null_vector, polish_continuous)
 import numpy as np
 
 METHODS = ('exact', 'sampled')
@@ -82,20 +82,20 @@ class SlowestEigenvalue:
 
 
 # -- the two error maps, structured ------------------------------------------
-def sampled_map(system, gamma, dt):
+def sampled_error_map(system, gains, dt):
     """
     Dense one-step error map of ``method: sampled``, built from the rotations.
 
     ``M = exp(A h) (I + h C^T Gamma C)^{-1}``: the implicit injection step
     (``I - K C1`` on ``xi``, `injection_matrix`) followed by one rotation by
-    ``omega_j h`` per mode.  Same matrix as
-    `beam_observer.model.analysis.sampled_error_map`, without ``expm``.
+    ``omega_j h`` per mode.  The one home of this matrix (the tests check it
+    against ``expm(A h)`` times the injection).
 
     Parameters
     ----------
     system : ModalSystem
         The truncated model.
-    gamma : ndarray, shape (r,)
+    gains : sequence of float
         ``gamma_s > 0``.
     dt : float
         ``h`` (s).
@@ -106,6 +106,7 @@ def sampled_map(system, gamma, dt):
         ``M``, ordered ``(xi, eta)``.
 
     """
+    gamma = validate_gains(gains, system.n_outputs)
     n = system.n_modes
     theta = system.omega * dt
     c, s = np.cos(theta), np.sin(theta)
@@ -154,8 +155,9 @@ def mode_dampings(system, gains):
     """
     Damping ``-Re lambda`` of every eigenvalue of ``A - F C`` (``error``), polished.
 
-    All eigenvalues in the upper half-plane are refined on the secular
-    determinant (see the module docstring); real ones are kept.  This is the
+    The eigenvalues of `beam_observer.model.secular.error_modes` (all in the
+    upper half-plane refined on the secular determinant, see the module
+    docstring).  This is the
     spectrum behind the rate: the rate is the smallest damping.
 
     Parameters
@@ -171,16 +173,13 @@ def mode_dampings(system, gains):
         The eigenvalues with ``Im >= 0``, sorted by ``Im``.
 
     """
-    gamma = validate_gains(gains, system.n_outputs)
-    omega, g = system.omega, np.sqrt(gamma)[:, None] * system.c1
-    values = np.linalg.eigvals(system.error_generator(gamma))
-    lam, _ = polish_continuous(omega, g, values[values.imag >= 0])
+    lam = error_modes(system, gains).eigenvalues
     return lam[np.argsort(lam.imag)]
 
 
 def _sampled(system, gamma, dt):
     omega, c1 = system.omega, system.c1
-    values = np.linalg.eigvals(sampled_map(system, gamma, dt))
+    values = np.linalg.eigvals(sampled_error_map(system, gamma, dt))
     mod = np.abs(values)
     dense_rate = float(-np.log(mod.max()) / dt)
     theta = omega * dt
@@ -235,10 +234,9 @@ def slowest_eigenvalue(system, gains, method='exact', dt=None):
 
     Implements the spectral abscissa of ``error`` (``A - F C`` with ``F``
     from ``obsmatr``) or the spectral radius of the ``sampled`` map; see the
-    module docstring.  Agrees with
-    `beam_observer.model.analysis.decay_rate_continuous` and
-    `~beam_observer.model.analysis.decay_rate_sampled` where the dense
-    solver is accurate, and stays accurate where it is not.
+    module docstring.  The one implementation of the decay rate: ``beam-observer
+    decay``, ``decay --atlas``, ``tune`` and ``noise`` all call it.  The
+    dense eigenvalues are only its starting points (``dense_rate``).
 
     Parameters
     ----------

@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 from beam_observer.model.atlas import slowest_eigenvalue
 from beam_observer.model.errors import ParameterError
+from beam_observer.model.paper import PAPER_GAMMA
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
 BOUNDS = (1e-4, 1e5)
-PAPER_GAMMA = 6.0
 
 
 @dataclass(frozen=True)
@@ -231,7 +231,7 @@ def yaml_snippet(result, system, method, dt=None):
             f'{system.output_model}, {how}\n'
             f'# decay rate of ||e||: {result.rate:.6g} 1/s tuned (limiting mode '
             f'{result.slowest_mode}), {result.uniform_rate:.6g} 1/s best uniform gamma = '
-            f'{result.uniform_gamma:.6g}, {result.paper_rate:.6g} 1/s gamma = 6\n'
+            f'{result.uniform_gamma:.6g}, {result.paper_rate:.6g} 1/s gamma = {PAPER_GAMMA:g}\n'
             '/**:\n'
             '  ros__parameters:\n'
             '    observer:\n'

@@ -24,6 +24,7 @@ tolerance a comparison of two RMS figures over a finite run can claim.
 
 from dataclasses import dataclass
 
+from beam_observer.model.atlas import sampled_error_map, slowest_eigenvalue
 from beam_observer.model.kalman import discrete_model
 from beam_observer.model.modal import validate_gains
 from beam_observer.model.observer import injection_matrix, Observer
@@ -55,14 +56,27 @@ def error_map(observer):
     n = system.n_modes
     if observer.method == 'kalman':
         phi, g, l_gain = observer.phi, observer.g, observer.gain
-    elif observer.method == 'sampled':
-        phi, g = discrete_model(system, observer.dt)
-        l_gain = np.vstack([injection_matrix(system.c1, observer.gamma, observer.dt),
-                            np.zeros((n, system.n_outputs))])
-    else:
+        return phi @ (np.eye(2 * n) - l_gain @ system.c_matrix()), phi @ l_gain, g
+    if observer.method != 'sampled':
         raise ValueError(f'no one-step error map for method {observer.method!r}')
-    m = phi @ (np.eye(2 * n) - l_gain @ system.c_matrix())
-    return m, phi @ l_gain, g
+    phi, g = discrete_model(system, observer.dt)
+    l_gain = np.vstack([injection_matrix(system.c1, observer.gamma, observer.dt),
+                        np.zeros((n, system.n_outputs))])
+    return sampled_error_map(system, observer.gamma, observer.dt), phi @ l_gain, g
+
+
+def decay_rate(observer):
+    """
+    ``-ln rho(M) / h`` (1/s) of the one-step error map of `observer`.
+
+    ``sampled``: the polished rate of `beam_observer.model.atlas.slowest_eigenvalue`
+    (the one the ``decay`` and ``tune`` commands print); ``kalman``: from the
+    dense eigenvalues of its map (its gain has no secular structure).
+    """
+    if observer.method == 'sampled':
+        return slowest_eigenvalue(observer.system, observer.gamma, 'sampled', observer.dt).rate
+    m, _, _ = error_map(observer)
+    return float(-np.log(np.abs(np.linalg.eigvals(m)).max()) / observer.dt)
 
 
 def steady_covariance(observer, measurement_sigma, process_sigma):
@@ -164,7 +178,7 @@ class NoiseResult:
     settling : float
         `settling_time` to ``tr P`` from the initial error (s).
     rate : float
-        ``-ln rho(M) / h`` (1/s), the transient's decay rate.
+        ``-ln rho(M) / h`` (1/s), the transient's decay rate (`decay_rate`).
     trace : tuple of float
         ``||e_k||^2`` every ``record_every`` steps (empty unless asked for).
 
@@ -265,10 +279,9 @@ def compare(system, dt, observers, measurement_sigma, process_sigma, n_steps, bu
         p = steady_covariance(o, sv, sw)
         m, _, _ = error_map(o)
         tr = float(np.trace(p))
-        rho = float(np.abs(np.linalg.eigvals(m)).max())
         out.append(NoiseResult(name, tr, mean_square_std(m, p, n_avg), float(a / n_avg),
                                settling_time(m, e0, tr, dt, horizon or n_steps),
-                               float(-np.log(rho) / dt), tuple(tr_k)))
+                               decay_rate(o), tuple(tr_k)))
     return out
 
 
