@@ -148,22 +148,10 @@ def eigenpair_norms(eigenpairs, e0, times):
 
 def exact_norms(system, gains, e0, n_steps, method='auto', info=None):
     """
-    Return ``||e(t_k)||^2`` for ``k = 0..n_steps`` with `exact_error`.
+    Return ``||e(t_k)||^2`` for ``k = 0..n_steps`` (steps of ``DT``) with `exact_error`.
 
-    Parameters
-    ----------
-    system : ModalSystem
-        The model.
-    gains : sequence of float
-        ``gamma_s``.
-    e0 : ndarray, shape (2N,)
-        ``e(0)``.
-    n_steps : int
-        Output steps of ``DT``.
-    method : {'auto', 'modal', 'expm'}
-        Passed on; ``auto`` is what ships.
-    info : dict, optional
-        Receives the method used (see `exact_error`).
+    `system`, `gains`, `e0` as for `reference_norms`; `method` (``auto``
+    is what ships) and `info` (receives the method used) are passed on.
 
     """
     return np.sum(exact_error(system, gains, e0, DT, n_steps, method=method, info=info) ** 2,

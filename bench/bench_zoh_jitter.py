@@ -32,23 +32,11 @@ JITTER = 20e-6
 
 def cases_for(system, ys, us, taus):
     """
-    Build the timed cases for one ``N``; return them and the agreement.
+    Return the timed cases (name to callable) for one ``N``, and their agreement.
 
-    Parameters
-    ----------
-    system : ModalSystem
-        The model.
-    ys, us : ndarray
-        Sample sequence.
-    taus : ndarray
-        Jittered step lengths, one per sample.
-
-    Returns
-    -------
-    cases : dict of str to callable
-    agree : float
-        ``max |z_ours - z_before| / max |z_before|`` after the sequence.
-
+    The cases consume the samples `ys`, `us` and the step lengths `taus`
+    cyclically; the agreement is ``max |z_ours - z_before| / max
+    |z_before|`` after one pass.
     """
     gains = [GAIN] * system.n_outputs
     gamma = np.asarray(gains)
@@ -79,19 +67,7 @@ def cases_for(system, ys, us, taus):
 
 
 def run(quick=False):
-    """
-    Run the benchmark.
-
-    Parameters
-    ----------
-    quick : bool
-        Tiny sizes and repeats (the smoke test), no verdicts.
-
-    Returns
-    -------
-    Section
-
-    """
+    """Time row 6 and return its `Section` (`quick`: N = 6, 16 only, few repeats, no goal)."""
     start = time.perf_counter()
     params = BeamParameters()
     sizes = (6, 16) if quick else (6, 16, 40)

@@ -11,6 +11,7 @@ from beam_observer.model.analysis import error_modes, exact_error, paper_initial
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
+from beam_observer.model.zoh import held_input_matrix, van_loan, ZohFlow
 import mpmath
 import numpy as np
 import pytest
@@ -23,18 +24,25 @@ VECTOR_TIMES = (0.001, 0.1, 1.0, 3.0)
 NORM_TIMES = (0.1, 1.0, 10.0, 60.0)
 
 
+def _generator(system, gains):
+    """Return ``A - F C`` in mpmath from ``omega``, ``C1``, ``gamma`` (call inside ``workdps``)."""
+    n = system.n_modes
+    omega = [mpmath.mpf(float(w)) for w in system.omega]
+    c1 = [[mpmath.mpf(float(v)) for v in row] for row in system.c1]
+    gam = [mpmath.mpf(float(g)) for g in gains]
+    m = mpmath.zeros(2 * n, 2 * n)
+    for i in range(n):
+        m[i, n + i] = omega[i]
+        m[n + i, i] = -omega[i]
+        for j in range(n):
+            m[i, j] -= mpmath.fsum(gam[s] * c1[s][i] * c1[s][j] for s in range(len(gam)))
+    return m
+
+
 def _reference(system, gains, e0, times, dps=30):
     n = system.n_modes
     with mpmath.workdps(dps):
-        omega = [mpmath.mpf(float(w)) for w in system.omega]
-        c1 = [[mpmath.mpf(float(v)) for v in row] for row in system.c1]
-        gam = [mpmath.mpf(float(g)) for g in gains]
-        m = mpmath.zeros(2 * n, 2 * n)
-        for i in range(n):
-            m[i, n + i] = omega[i]
-            m[n + i, i] = -omega[i]
-            for j in range(n):
-                m[i, j] -= mpmath.fsum(gam[s] * c1[s][i] * c1[s][j] for s in range(len(gam)))
+        m = _generator(system, gains)
         values, vectors = mpmath.eig(m)
         coef = mpmath.lu_solve(vectors, mpmath.matrix([float(v) for v in e0]))
         out = []
@@ -124,3 +132,36 @@ def test_progress_is_reported_about_twenty_times(sys16, method):
     got = []
     exact_error(sys16, [6.0] * 5, paper_initial_error(sys16), DT, 5000, got.append, method)
     assert 19 <= len(got) <= 21 and got[-1] == 1.0 and np.all(np.diff(got) > 0)
+
+
+@pytest.mark.parametrize('n_modes', [6, 16])
+def test_zoh_step_matches_a_30_digit_reference(n_modes):
+    """
+    One zoh step of any length (9.6) against ``V exp(Lambda tau) V^-1`` in mpmath.
+
+    The held-input term is ``V diag(expm1(lambda tau) / lambda) V^-1 [B, F] (u,
+    y)``.  Measured: the eigendecomposition step is within 2e-15 at N = 6 and
+    16; ``expm`` of the Van Loan block within 2e-14 (N = 6) and 3e-12 (N =
+    16) for tau = 1e-4 .. 1e-2 s, its error growing with ``||(A - F C) tau||``.
+    """
+    system = build_system(DEFAULT, n_modes)
+    gamma = np.full(system.n_outputs, 6.0)
+    flow = ZohFlow(system, gamma)
+    rng = np.random.default_rng(n_modes)
+    z = rng.standard_normal(2 * n_modes)
+    y, u = rng.standard_normal(system.n_outputs), rng.standard_normal(system.n_inputs)
+    with mpmath.workdps(30):
+        values, vectors = mpmath.eig(_generator(system, gamma))
+        held = mpmath.matrix((held_input_matrix(system, gamma) @ np.concatenate([u, y])).tolist())
+        cz = mpmath.lu_solve(vectors, mpmath.matrix(z.tolist()))
+        ch = mpmath.lu_solve(vectors, held)
+        for tau in (1e-4, 1e-3, 1.02e-3, 1e-2):
+            t = mpmath.mpf(tau)
+            coef = mpmath.matrix([mpmath.exp(lam * t) * cz[k] + mpmath.expm1(lam * t) / lam * ch[k]
+                                  for k, lam in enumerate(values)])
+            ref = np.array([float(mpmath.re(v)) for v in vectors * coef])
+            scale = np.linalg.norm(ref)
+            assert np.linalg.norm(flow.advance(z, y, u, tau) - ref) <= 5e-15 * scale, tau
+            phi, gam_u, gam_y = van_loan(system, gamma, tau)
+            expm_step = phi @ z + gam_u @ u + gam_y @ y
+            assert np.linalg.norm(expm_step - ref) <= 1e-11 * scale, tau

@@ -91,19 +91,8 @@ def sampled_error_map(system, gains, dt):
     ``omega_j h`` per mode.  The one home of this matrix (the tests check it
     against ``expm(A h)`` times the injection).
 
-    Parameters
-    ----------
-    system : ModalSystem
-        The truncated model.
-    gains : sequence of float
-        ``gamma_s > 0``.
-    dt : float
-        ``h`` (s).
-
-    Returns
-    -------
-    ndarray, shape (2N, 2N)
-        ``M``, ordered ``(xi, eta)``.
+    Returns ``M`` (shape ``(2N, 2N)``, ordered ``(xi, eta)``) of the model
+    `system` with the gains `gains` (``gamma_s > 0``) at the step `dt` (s).
 
     """
     gamma = validate_gains(gains, system.n_outputs)

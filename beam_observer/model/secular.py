@@ -137,10 +137,8 @@ def polish_continuous(omega, g, start):
 
     Parameters
     ----------
-    omega : ndarray, shape (N,)
-        ``omega_j``.
-    g : ndarray, shape (r, N)
-        ``Gamma^1/2 C1``.
+    omega, g : ndarray
+        As for `continuous_secular`.
     start : ndarray of complex
         Dense eigenvalues (the starts).
 
@@ -258,17 +256,9 @@ def error_modes(system, gains):
     omega_j q_j``, ``q_j = (g^T w)_j / ((lambda - i omega_j)(lambda + i
     omega_j))``.
 
-    Parameters
-    ----------
-    system : ModalSystem
-        The model.
-    gains : sequence of float
-        ``gamma_s > 0``.
-
-    Returns
-    -------
-    ErrorModes
-        Its ``reason`` says why the modes are not to be used, if so.
+    Returns the `ErrorModes` of the model `system` with the gains `gains`
+    (``gamma_s > 0``); its ``reason`` says why the modes are not to be
+    used, if so.
 
     Notes
     -----

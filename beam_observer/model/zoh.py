@@ -27,12 +27,15 @@ decomposition is not usable (an ill-conditioned eigenvector matrix, two
 eigenvalues too close, a mode no output sees), `ZohFlow` falls back on
 `van_loan` for each ``tau``.
 
-Accuracy against ``scipy.linalg.expm`` of the Van Loan block (default beam,
-``output_model: paper``, gamma = 6, tau = 0.1 ms .. 10 ms; see
-``test/test_observer.py::test_zoh_flow_matches_van_loan``): the step agrees to
-a relative 1e-12 (N = 6), 1e-11 (N = 16) and 1e-9 (N = 40) of ``||zbar||``;
-at N = 40 the eigenvalues of ``M`` reach -1e9 and ``expm`` itself carries an
-error of order ``eps ||M tau||``.
+Accuracy (default beam, ``output_model: paper``, gamma = 6, tau = 0.1 ms ..
+10 ms).  Against a 30-digit mpmath eigendecomposition of ``M``
+(``test/test_exact_error.py::test_zoh_step_matches_a_30_digit_reference``)
+one step is right to 2e-15 of ``||zbar||`` at N = 6 and 16, where ``expm``
+of the Van Loan block is off by up to 2e-14 and 3e-12.  Against ``expm``
+(``test/test_observer.py::test_zoh_flow_matches_van_loan``) the two agree to
+4e-13 (N = 6), 1.3e-11 (N = 16) and 1.2e-9 (N = 40, tau up to 0.1 s): the
+eigenvalues of ``M`` reach -1.2e9 there, and the difference is ``expm``'s
+own error, of order ``eps ||M tau||``.
 """
 
 from beam_observer.model.secular import error_modes
@@ -54,14 +57,7 @@ def van_loan(system, gamma, tau):
     """
     ``Phi``, ``Gamma_u``, ``Gamma_y`` from ``expm`` of the Van Loan block (O(N^3)).
 
-    Parameters
-    ----------
-    system : ModalSystem
-        The model.
-    gamma : ndarray, shape (r,)
-        ``gamma_s > 0`` (validated by the caller).
-    tau : float
-        Step (s).
+    `system` and `gamma` as for `ZohFlow`; `tau` is the step (s).
 
     Returns
     -------
@@ -214,14 +210,7 @@ def zoh_matrices(system, gamma, tau):
     Exact discretisation of ``observer`` with ``u`` and ``y`` held over `tau`.
 
     A one-off `ZohFlow(system, gamma).matrices(tau)`; for many step lengths
-    keep the `ZohFlow`.
-
-    Returns
-    -------
-    phi : ndarray, shape (2N, 2N)
-        ``exp((A - F C) tau)``.
-    gam_u, gam_y : ndarray, shapes (2N, k + 1) and (2N, r)
-        ``int_0^tau exp((A - F C) s) ds B`` and the same with ``F``.
+    keep the `ZohFlow`.  Returns ``(phi, gam_u, gam_y)`` as `van_loan` does.
 
     """
     return ZohFlow(system, np.asarray(gamma, dtype=float)).matrices(tau)
