@@ -31,11 +31,13 @@ Accuracy (default beam, ``output_model: paper``, gamma = 6, tau = 0.1 ms ..
 10 ms).  Against a 30-digit mpmath eigendecomposition of ``M``
 (``test/test_exact_error.py::test_zoh_step_matches_a_30_digit_reference``)
 one step is right to 2e-15 of ``||zbar||`` at N = 6 and 16, where ``expm``
-of the Van Loan block is off by up to 2e-14 and 3e-12.  Against ``expm``
-(``test/test_observer.py::test_zoh_flow_matches_van_loan``) the two agree to
-4e-13 (N = 6), 1.3e-11 (N = 16) and 1.2e-9 (N = 40, tau up to 0.1 s): the
-eigenvalues of ``M`` reach -1.2e9 there, and the difference is ``expm``'s
-own error, of order ``eps ||M tau||``.
+of the Van Loan block is off by up to 2e-14 and 3e-12.  At N = 40 (the same
+reference, measured once: 7 min of mpmath, too long for a test) it is right
+to 7e-15, ``expm`` to 4e-11 at tau = 1 ms and 3.6e-10 at 10 ms.  Against
+``expm`` (``test/test_observer.py::test_zoh_flow_matches_van_loan``) the two
+agree to 4e-13 (N = 6), 1.3e-11 (N = 16) and 1.2e-9 (N = 40, tau up to
+0.1 s): the eigenvalues of ``M`` reach -1.2e9 there, and the difference is
+``expm``'s own error, of order ``eps ||M tau||``.
 """
 
 from beam_observer.model.secular import error_modes
