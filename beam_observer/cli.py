@@ -18,7 +18,7 @@ from beam_observer.model.analysis import exact_error, sampled_error, simulate_ob
 from beam_observer.model.atlas import slowest_eigenvalue
 from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error, PAPER_MODES
+from beam_observer.model.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
 from beam_observer.settings import load_parameter_file, Settings
 import numpy as np
 
@@ -376,7 +376,7 @@ def build_parser():
     g = p.add_argument_group('atlas (both methods, N = 1..N_max)')
     g.add_argument('--atlas', action='store_true', help='compute the N x gamma atlas')
     g.add_argument('--modes-max', type=int, default=200, help='N_max (default 200)')
-    g.add_argument('--gains-grid', default='0.1:100:10,0.8,6,12',
+    g.add_argument('--gains-grid', default=','.join(['0.1:100:10', *map(str, PAPER_GAINS)]),
                    help='LO:HI:COUNT (log grid) and/or numbers, comma separated')
     g.add_argument('--output-models', nargs='+', choices=('paper', 'physical'),
                    default=['paper', 'physical'])

@@ -29,7 +29,7 @@ from beam_observer.model.beam import BeamParameters
 from beam_observer.model.flow import ModalFlow
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import injection_matrix, Observer
-from beam_observer.model.paper import paper_initial_error
+from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
 from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
 from harness import Cell, Deadline, Goal, interleave, Section, Table
 from legacy_observer import LegacyObserver
@@ -39,7 +39,7 @@ from scipy.integrate import solve_ivp
 NAME = 'observer_step'
 TITLE = '1. Observer update cost per step (r = 5 outputs)'
 DT = 1e-3
-GAIN = 6.0
+GAIN = PAPER_GAMMA
 RTOL = 1e-8
 SIGNAL = [InputSignal('sine', channel=0, amplitude=1.0, frequency=2.0)]
 

@@ -31,9 +31,10 @@ arithmetic).
 import math
 import time
 
-from beam_observer.model.analysis import exact_error, paper_initial_error
+from beam_observer.model.analysis import exact_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.modal import build_system
+from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
 from harness import Cell, Goal, Section, Table, timed
 import mpmath
 import numpy as np
@@ -42,7 +43,7 @@ from scipy.integrate import BDF, Radau
 NAME = 'offline_error'
 TITLE = '2. Offline ||e_40(t)||^2 on [0, 60] s at 1 ms output'
 DT = 1e-3
-GAIN = 6.0
+GAIN = PAPER_GAMMA
 RTOL = 1e-8
 SOLVERS = {'Radau': Radau, 'BDF': BDF}
 # Relative resolution of the comparison: the reference is rounded to double.

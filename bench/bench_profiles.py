@@ -10,10 +10,11 @@ frame, trimmed to its top lines.
 
 import time
 
-from beam_observer.model.analysis import exact_error, paper_initial_error
+from beam_observer.model.analysis import exact_error
 from beam_observer.model.beam import BeamParameters, solve_spectrum
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import Observer
+from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
 import bench_observer_step
 import bench_spectrum
 from harness import Section
@@ -120,7 +121,7 @@ def run(quick=False):
          f'{20 if quick else 200} calls)',
          _radau_steps(system, ys, us, 20 if quick else 200), True),
         (f'`exact_error` (N = {n_err}, {steps} steps)',
-         lambda: exact_error(err_system, [6.0] * err_system.n_outputs,
+         lambda: exact_error(err_system, [PAPER_GAMMA] * err_system.n_outputs,
                              paper_initial_error(err_system), 1e-3, steps)),
         (f'`solve_spectrum` ({50 if quick else 500} modes)',
          lambda: solve_spectrum(params, 50 if quick else 500)),

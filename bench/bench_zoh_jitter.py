@@ -18,6 +18,7 @@ import time
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import Observer
+from beam_observer.model.paper import PAPER_GAMMA
 from beam_observer.model.zoh import van_loan
 from bench_observer_step import Cycle, samples
 from harness import Cell, Goal, interleave, Section, Table
@@ -26,7 +27,7 @@ import numpy as np
 NAME = 'zoh_jitter'
 TITLE = '6. zoh update cost under +-20 us stamp jitter (r = 5 outputs)'
 DT = 1e-3
-GAIN = 6.0
+GAIN = PAPER_GAMMA
 JITTER = 20e-6
 
 
