@@ -2,7 +2,7 @@
 Figures of the studies (simulation, decay-rate atlas, gain design, noise), for the CLI and docs.
 
 The one plotting module: matplotlib is imported on the first figure and its
-Agg backend set up once (`_plt`), so importing this module costs nothing and
+Agg backend set up once (`pyplot`), so importing this module costs nothing and
 the model stays free of it.
 """
 
@@ -13,7 +13,7 @@ import numpy as np
 
 
 @functools.lru_cache(maxsize=None)
-def _plt():
+def pyplot():
     """``matplotlib.pyplot`` with the Agg backend, set up once for every figure."""
     import matplotlib
     matplotlib.use('Agg')
@@ -43,7 +43,7 @@ def plot_atlas(path, atlas):
         From `beam_observer.model.atlas.decay_atlas`.
 
     """
-    plt = _plt()
+    plt = pyplot()
     n_models, n_methods = len(atlas.output_models), len(atlas.methods)
     size = (4.2 * 2 * n_methods, 3.6 * n_models)
     fig, axes = plt.subplots(n_models, 2 * n_methods, figsize=size, squeeze=False)
@@ -86,7 +86,7 @@ def plot_atlas_fit(path, atlas, fits, gammas=PAPER_GAINS):
         The gains to draw (those present in the atlas).
 
     """
-    plt = _plt()
+    plt = pyplot()
     n_models, n_methods = len(atlas.output_models), len(atlas.methods)
     fig, axes = plt.subplots(n_models, n_methods, figsize=(6.2 * n_methods, 4.4 * n_models),
                              squeeze=False)
@@ -133,7 +133,7 @@ def plot_gain_sweep(path, curves, title):
         Figure title.
 
     """
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 5))
     for c in curves:
         line, = ax.loglog(c['gamma'], c['rate'], '-', lw=1.6, label=c['label'])
@@ -174,7 +174,7 @@ def plot_noise(path, studies, dt, record_every):
         Trace stride in steps.
 
     """
-    plt = _plt()
+    plt = pyplot()
     ns = sorted(studies)
     fig, axes = plt.subplots(1, len(ns) + 1, figsize=(4.6 * (len(ns) + 1), 4.2), squeeze=False)
     for ax, n in zip(axes[0], ns):
@@ -205,7 +205,7 @@ def plot_noise(path, studies, dt, record_every):
 
 def plot_simulation(path, t, results, system, method):
     """Log-scale ``||e||^2`` per gain; with N = 6 also Delta_1..Delta_6 (Fig. 1)."""
-    plt = _plt()
+    plt = pyplot()
     with_modes = system.n_modes == 6 and any(e is not None for _, e in results.values())
     fig, axes = plt.subplots(2 if with_modes else 1, 1, figsize=(8, 7 if with_modes else 4.2),
                              squeeze=False)
