@@ -31,9 +31,10 @@ arithmetic).
 import math
 import time
 
-from beam_observer.model.analysis import exact_error, paper_initial_error
+from beam_observer.model.analysis import exact_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.modal import build_system
+from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
 from harness import Cell, Goal, Section, Table, timed
 import mpmath
 import numpy as np
@@ -42,7 +43,7 @@ from scipy.integrate import BDF, Radau
 NAME = 'offline_error'
 TITLE = '2. Offline ||e_40(t)||^2 on [0, 60] s at 1 ms output'
 DT = 1e-3
-GAIN = 6.0
+GAIN = PAPER_GAMMA
 RTOL = 1e-8
 SOLVERS = {'Radau': Radau, 'BDF': BDF}
 # Relative resolution of the comparison: the reference is rounded to double.
@@ -148,22 +149,10 @@ def eigenpair_norms(eigenpairs, e0, times):
 
 def exact_norms(system, gains, e0, n_steps, method='auto', info=None):
     """
-    Return ``||e(t_k)||^2`` for ``k = 0..n_steps`` with `exact_error`.
+    Return ``||e(t_k)||^2`` for ``k = 0..n_steps`` (steps of ``DT``) with `exact_error`.
 
-    Parameters
-    ----------
-    system : ModalSystem
-        The model.
-    gains : sequence of float
-        ``gamma_s``.
-    e0 : ndarray, shape (2N,)
-        ``e(0)``.
-    n_steps : int
-        Output steps of ``DT``.
-    method : {'auto', 'modal', 'expm'}
-        Passed on; ``auto`` is what ships.
-    info : dict, optional
-        Receives the method used (see `exact_error`).
+    `system`, `gains`, `e0` as for `reference_norms`; `method` (``auto``
+    is what ships) and `info` (receives the method used) are passed on.
 
     """
     return np.sum(exact_error(system, gains, e0, DT, n_steps, method=method, info=info) ** 2,

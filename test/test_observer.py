@@ -1,14 +1,15 @@
 """Observer: Theorem 1 (Lyapunov), first-order consistency, convergence, the zoh floor."""
 
 from beam_observer.model.analysis import (
-    decay_rate_continuous, decay_rate_sampled, exact_error, paper_initial_error, sampled_error,
-    sampled_error_map, simulate_observer)
+    exact_error, paper_initial_error, sampled_error, simulate_observer)
+from beam_observer.model.atlas import sampled_error_map, slowest_eigenvalue
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.checks import sampling_check
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import Observer, zoh_matrices
 from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.model.zoh import van_loan, ZohFlow
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
@@ -215,7 +216,7 @@ def test_default_beam_40_modes_sampled(sys40):
     assert np.all(np.diff(norm) <= 1e-12 * norm[:-1])
     assert rel[60000] < 1e-7
     assert rel[100000] < 1e-9
-    rate = decay_rate_sampled(sys40, gains, 1e-3).rate
+    rate = slowest_eigenvalue(sys40, gains, 'sampled', 1e-3).rate
     observed = -np.log(norm[100000] / norm[60000]) / (2 * 40.0)
     assert observed == pytest.approx(rate, rel=0.02)
 
@@ -230,7 +231,7 @@ def test_paper_observation_40_modes_decay_slower_than_16(sys16, sys40, gamma):
     keeps widening.
     """
     gains = [gamma] * 5
-    assert decay_rate_continuous(sys40, gains).rate < decay_rate_continuous(sys16, gains).rate
+    assert slowest_eigenvalue(sys40, gains).rate < slowest_eigenvalue(sys16, gains).rate
     rel = {}
     for system in (sys16, sys40):
         e = exact_error(system, gains, paper_initial_error(system), 1.0, 200)
@@ -248,7 +249,7 @@ def test_decay_rate_matches_the_exact_time_domain_slope(sys40, n_modes, gamma):
     e = exact_error(system, gains, paper_initial_error(system), 2.0, 500)
     norm = np.sum(e ** 2, axis=1)
     slope = -np.log(norm[500] / norm[200]) / (2 * 600.0)
-    assert slope == pytest.approx(decay_rate_continuous(system, gains).rate, rel=1e-3)
+    assert slope == pytest.approx(slowest_eigenvalue(system, gains).rate, rel=1e-3)
 
 
 def test_gains_are_validated_and_kept_on_refusal(sys16):
@@ -301,10 +302,88 @@ def test_sampling_check_names_pathological_modes(sys16):
 
 
 def test_pathological_sampling_really_stalls(sys16):
-    """At h = pi / omega_1 the first mode is not corrected: the warning is not idle."""
+    """
+    At h = pi / omega_1 or 2 pi / omega_1 the velocity part of mode 1 is never corrected.
+
+    ``exp(A h)`` is ``-I`` or ``I`` on mode 1 and the injection changes only
+    ``xi``, so ``eta_1`` maps to ``-eta_1`` or ``eta_1`` exactly at every step:
+    ``|eta_1|`` stays 1 over 2000 steps, and the polished rate is 0.  At a
+    non-pathological ``h = 1.1 pi / omega_1`` the same component falls below
+    1e-40.
+    """
     system = sys16.truncated(3)
-    h = 2 * np.pi / system.omega[0]      # exp(A h) = identity on mode 1
-    rate = decay_rate_sampled(system, [6.0] * 5, h).rate
-    assert rate > 0   # still a contraction here (C sees mode 1 directly)
-    h = np.pi / system.omega[0]
-    assert sampling_check(system.omega, h).level == 'warn'
+    gains = [6.0] * 5
+    e0 = np.array([1.0, 0.5, -0.5, 1.0, 0.3, 0.2])      # eta_1 = e0[3] = 1
+    for h in (np.pi / system.omega[0], 2 * np.pi / system.omega[0]):
+        assert sampling_check(system.omega, h).level == 'warn'
+        eta_1 = sampled_error(system, gains, h, e0, 2000)[:, 3]
+        assert np.all(np.abs(eta_1) >= 1.0 - 1e-12), h
+        slow = slowest_eigenvalue(system, gains, 'sampled', h)
+        assert abs(slow.rate) <= 1e-12 and slow.slowest_mode == 1
+    h = 1.1 * np.pi / system.omega[0]
+    assert sampling_check(system.omega, h).level == 'ok'
+    eta_1 = sampled_error(system, gains, h, e0, 2000)[:, 3]
+    assert abs(eta_1[-1]) < 1e-40
+    assert slowest_eigenvalue(system, gains, 'sampled', h).rate > 0.1
+
+
+@pytest.mark.parametrize('n_modes', [6, 16, 40])
+def test_zoh_flow_matches_van_loan(n_modes):
+    """The eigendecomposition step equals expm of the Van Loan block for any tau (9.6)."""
+    system = build_system(DEFAULT, n_modes)
+    gamma = np.full(system.n_outputs, 6.0)
+    flow = ZohFlow(system, gamma)
+    assert flow.modal, flow.reason
+    rng = np.random.default_rng(n_modes)
+    z = rng.standard_normal(2 * n_modes)
+    y, u = rng.standard_normal(system.n_outputs), rng.standard_normal(system.n_inputs)
+    # expm itself carries an error of order eps ||(A - F C) tau||: measured 1e-15 .. 4e-13
+    # (N = 6), 5e-15 .. 1.3e-11 (N = 16), 6e-13 .. 1.2e-9 (N = 40) over these tau.
+    tol = {6: 1e-12, 16: 1e-10, 40: 1e-8}[n_modes]
+    for tau in (1e-5, 1e-4, 0.98e-3, 1e-3, 1.02e-3, 1e-2, 0.1):
+        phi, gam_u, gam_y = van_loan(system, gamma, tau)
+        ref = phi @ z + gam_u @ u + gam_y @ y
+        out = flow.advance(z, y, u, tau)
+        assert np.linalg.norm(out - ref) <= tol * np.linalg.norm(ref), tau
+        mats = flow.matrices(tau)
+        for got, want in zip(mats, (phi, gam_u, gam_y)):
+            assert np.max(np.abs(got - want)) <= 10 * tol * np.max(np.abs(want)), tau
+    assert flow.expm_calls == 0
+
+
+def test_zoh_jittered_steps_need_no_matrix_exponential(sys16, monkeypatch):
+    """A zoh observer fed a new step length every sample never calls expm (9.6)."""
+    import beam_observer.model.zoh as zoh
+    calls = []
+    real = zoh.expm
+    monkeypatch.setattr(zoh, 'expm', lambda m: calls.append(1) or real(m))
+    gamma = np.full(5, 6.0)
+    obs = Observer(sys16, gamma, 1e-3, 'zoh', initial_state=np.ones(32))
+    setup = len(calls)
+    rng = np.random.default_rng(3)
+    y, u = rng.standard_normal(5), rng.standard_normal(3)
+    taus = 1e-3 + rng.uniform(-20e-6, 20e-6, 50)
+    for tau in taus:
+        obs.step(y, u, tau)
+    assert len(calls) == setup == 0
+    ref = np.ones(32)
+    for tau in taus:
+        phi, gam_u, gam_y = van_loan(sys16, gamma, tau)
+        ref = phi @ ref + gam_u @ u + gam_y @ y
+    assert len(calls) == 50      # the count does see expm
+    np.testing.assert_allclose(obs.state, ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
+
+
+def test_zoh_falls_back_on_expm_when_the_modes_are_not_usable():
+    """Critical damping (a double eigenvalue): every new tau costs one expm, still exact."""
+    system = build_system(DEFAULT, 1)
+    w, k = system.omega[0], np.sum(system.c1[:, 0] ** 2)
+    gamma = np.full(5, 2 * w / k)
+    flow = ZohFlow(system, gamma)
+    assert not flow.modal and flow.reason
+    z, y, u = np.array([1.0, -0.5]), np.full(5, 0.1), np.array([1.0, 0.0, 0.0])
+    for tau in (1e-3, 1.01e-3, 1e-3):
+        phi, gam_u, gam_y = van_loan(system, gamma, tau)
+        np.testing.assert_allclose(flow.advance(z, y, u, tau), phi @ z + gam_u @ u + gam_y @ y,
+                                   rtol=1e-14)
+    assert flow.expm_calls == 2
