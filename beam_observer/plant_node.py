@@ -5,17 +5,46 @@ At ``plant.rate`` it publishes, all stamped with the sample time ``t_k``:
 ``outputs`` (y in ``position``), ``inputs`` (u in ``effort``, held until the
 next sample), ``true_state`` (xi in ``position``, eta in ``velocity``) and,
 at ``marker.rate``, the true deflection on ``deflection``
-(visualization_msgs/Marker).  The input comes from the signal generator
-(``plant.input.*``) or, once a publisher appears on ``commands``
-(std_msgs/Float64MultiArray, one value per input, the ros2_control
-convention), from the latest valid command, held until the next.
+(visualization_msgs/Marker).
 
-With ``plant.publish_clock: true`` the plant owns simulated time: it
+Input.  The input is the sum of two parts, clipped per input to the
+actuator limits ``plant.input_limits`` (the body force in N, each piezo
+moment in N m):
+
+- the signal generator ``plant.input.*`` (a disturbance: a shaker driven by
+  a signal generator), off with ``plant.input.kind: command``;
+- the latest valid command on ``commands`` (std_msgs/Float64MultiArray, one
+  value per input, the ros2_control convention): zero until the first one,
+  then held until the next one, whether or not its publisher still exists
+  (``ros2 topic pub --once`` works), or until ``plant.command_timeout``
+  seconds of plant time have passed since it arrived (0 = no timeout); then
+  the command part is zero again until a new command arrives.  A command
+  that has timed out never comes back.
+
+They add so that a controller (publishing commands at the sample rate) and a
+disturbance from the generator can act together, as on a real rig where the
+controller's and the disturbance's signals are summed before one amplifier.
+A command of the wrong length or with a non-finite value is rejected and
+the previous command is held; a finite command beyond the limits is clipped
+(the actuator saturates, as a real amplifier would; refusing it would leave
+the previous, possibly opposite command in force), counted and warned about
+at most once per 5 s.  The generator's amplitude must be within the limit of
+its channel (refused at start and at run time otherwise).
+
+Time.  With ``plant.publish_clock: true`` the plant owns simulated time: it
 publishes ``/clock`` at ``t_k`` before each sample, at
 ``plant.real_time_factor`` simulated seconds per wall second (all nodes then
-run with ``use_sim_time: true``).  Otherwise its samples follow the node
-clock, stamped ``t_0 + k h`` exactly.
+run with ``use_sim_time: true``); if it cannot keep that pace, simulated
+time simply runs slower (every node follows ``/clock``).  Otherwise its
+samples follow the node clock, stamped ``t_0 + k h`` exactly; when a tick
+comes late the plant catches up by up to `CATCH_UP` samples per tick, and a
+plant that cannot keep up even so falls behind the clock.  Either way the
+``lag`` status in /diagnostics reports how far simulated time is behind the
+schedule and the steps per wall second achieved against those requested; a
+lag beyond `LAG_WARN` seconds is warned about once, and its recovery logged.
 """
+
+import time
 
 from beam_observer import diagnostics
 from beam_observer.estimator import NS
@@ -26,7 +55,8 @@ from beam_observer.model.plant import input_vector, MeasurementNoise, ModalPlant
 from beam_observer.params import (
     create_publisher, declare_settings, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
-from diagnostic_msgs.msg import DiagnosticArray
+from beam_observer.settings import input_limits
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -38,7 +68,15 @@ from visualization_msgs.msg import Marker
 
 MUTABLE = {'plant.input.kind', 'plant.input.channel', 'plant.input.amplitude',
            'plant.input.frequency', 'plant.input.frequency_end', 'plant.input.duration',
+           'plant.input_limits', 'plant.command_timeout',
            'diagnostics.period', 'marker.rate'}
+# Most samples one timer tick publishes when it comes late (wall-clock mode).
+CATCH_UP = 10
+# Lag (s of simulated time behind the schedule) beyond which the plant warns once.
+LAG_WARN = 1.0
+# Warnings about rejected or clipped commands: at most one per this many wall seconds.
+LOG_THROTTLE = 5.0
+STALE = DiagnosticStatus.STALE[0]
 
 
 class PlantNode(Node):
@@ -58,8 +96,18 @@ class PlantNode(Node):
             if any(s > 0 for s in sigma) else None
         self.plant = ModalPlant(self.system, dt, z0, noise)
         self.signals = [st.input_signal()]
-        self.command = None
+        self.limits = input_limits(st)
+        self.command = None             # the command in force (None: none, or timed out)
+        self.command_time = None        # plant time (s) at which it arrived
         self.rejected_commands = 0
+        self.clipped_commands = 0       # commands beyond the limits on their own
+        self.saturated_steps = 0        # samples whose input (generator + command) was clipped
+        self.timed_out_commands = 0
+        self._last_log_wall = {}
+        self.lag = 0.0                  # s of simulated time behind the schedule
+        self.behind = False             # lag beyond LAG_WARN (warned once, until recovered)
+        self.max_lag = 0.0
+        self._wall0 = None              # monotonic wall time of the first tick
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
@@ -107,39 +155,90 @@ class PlantNode(Node):
                if st['plant.publish_clock'] else ''))
 
     def apply_settings(self, new):
-        """Apply validated run-time changes (the input signal)."""
+        """Apply validated run-time changes (input signal, limits, command timeout)."""
         self.signals = [new.input_signal()]
+        self.limits = input_limits(new)
         self.settings = new
 
+    def _warn(self, reason, text):
+        """Log `text` as a warning at most once per `LOG_THROTTLE` wall seconds per reason."""
+        wall = time.monotonic()
+        if wall - self._last_log_wall.get(reason, -np.inf) >= LOG_THROTTLE:
+            self._last_log_wall[reason] = wall
+            self.get_logger().warning(text)
+
     def on_command(self, msg):
-        """Take a command vector u (one value per input), held until the next."""
+        """Take a command vector u (one value per input), held until the next (or timeout)."""
         u = np.asarray(msg.data, dtype=float)
         if u.shape != (self.system.n_inputs,) or not np.all(np.isfinite(u)):
             self.rejected_commands += 1
-            if self.rejected_commands in (1, 10, 100) or self.rejected_commands % 1000 == 0:
-                self.get_logger().warning(
-                    f'rejected command {list(msg.data)[:8]}: expected '
-                    f'{self.system.n_inputs} finite values {self.input_names}; '
-                    'holding the previous input')
+            self._warn('rejected', f'rejected command {str(list(msg.data[:8]))[:200]}: '
+                       f'expected {self.system.n_inputs} finite values {self.input_names}; '
+                       f'holding the previous input ({self.rejected_commands} rejected)')
             return
+        if np.any(np.abs(u) > self.limits):
+            self.clipped_commands += 1
+            self._warn('clipped', f'command {np.array2string(u, precision=4)} beyond '
+                       f'plant.input_limits {self.limits.tolist()}: clipped '
+                       f'({self.clipped_commands} commands clipped)')
         self.command = u
+        self.command_time = self.plant.time
+
+    def _expire_command(self, t):
+        """Drop the command in force if it is older than ``plant.command_timeout`` at `t`."""
+        timeout = self.settings['plant.command_timeout']
+        if self.command is not None and timeout > 0 and t - self.command_time >= timeout:
+            self.command = None
+            self.timed_out_commands += 1
+            self.get_logger().info(
+                f'no command for {timeout:g} s (plant.command_timeout): the command part of '
+                'the input is zero until the next command')
+
+    def raw_input(self, t):
+        """Return the generator at time `t` (s) plus the command in force, before the limits."""
+        u = input_vector(self.signals, self.system.n_inputs, t)
+        if self.command is not None:
+            u = u + self.command
+        return u
 
     def current_input(self, t):
-        """Return u at time `t` (s): the latest command if commanded, else the generator."""
-        if self.command is not None and self.sub_commands.get_publisher_count() > 0:
-            return self.command
-        return input_vector(self.signals, self.system.n_inputs, t)
+        """Return the input applied at time `t` (s): `raw_input` clipped to the limits."""
+        return np.clip(self.raw_input(t), -self.limits, self.limits)
+
+    def source(self):
+        """Say what drives the input: ``generator``, ``commands`` or both."""
+        commanded = self.command is not None
+        if self.settings['plant.input.kind'] == 'command':
+            return 'commands' if commanded else 'commands (none yet: zero)'
+        return 'generator + commands' if commanded else 'generator'
 
     def on_timer(self):
+        """Publish the sample at ``t_k`` and advance the plant (catching up if late)."""
+        if self._wall0 is None:
+            self._wall0 = time.monotonic()
+        count = 1
+        if self.pub_clock is None:
+            now = self.get_clock().now().nanoseconds
+            if self.t0_ns is None:
+                self.t0_ns = now
+            # samples due by now (the one at t_k is due from t_k on)
+            due = (now - self.t0_ns) // self.dt_ns + 1
+            count = int(min(max(due - self.step_index, 1), CATCH_UP))
+        for _ in range(count):
+            self._sample()
+
+    def _sample(self):
         """Publish the sample at ``t_k`` and advance the plant to ``t_{k+1}``."""
-        if self.t0_ns is None:
-            self.t0_ns = self.get_clock().now().nanoseconds
         t_ns = self.t0_ns + self.step_index * self.dt_ns
         stamp = ns_to_stamp(t_ns)
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp))
         plant = self.plant
-        u = self.current_input(plant.time)
+        self._expire_command(plant.time)
+        raw = self.raw_input(plant.time)
+        u = np.clip(raw, -self.limits, self.limits)
+        if np.any(u != raw):
+            self.saturated_steps += 1
         self.pub_inputs.publish(self._inputs_msg.fill(t_ns, u))
         self.pub_outputs.publish(self._outputs_msg.fill(t_ns, plant.output()))
         self.pub_true.publish(self._true_msg.fill(t_ns, plant.xi, plant.eta))
@@ -151,18 +250,77 @@ class PlantNode(Node):
         self.step_index += 1
         self.rate.tick()
 
+    def update_lag(self):
+        """
+        Measure how far simulated time is behind its schedule; warn once past `LAG_WARN`.
+
+        Without ``plant.publish_clock`` the schedule is the node clock (the
+        sample ``t_k`` is due at ``t_k``); with it, ``plant.real_time_factor``
+        times the wall time since the first sample.
+
+        Returns
+        -------
+        lag : float
+            Simulated seconds behind the schedule (0 when on time).
+        wall : float
+            Wall seconds since the first sample.
+
+        """
+        if self._wall0 is None:
+            return 0.0, 0.0
+        wall = time.monotonic() - self._wall0
+        sim_next = self.step_index * self.dt_ns / NS       # time of the next sample
+        if self.pub_clock is None:
+            schedule = (self.get_clock().now().nanoseconds - self.t0_ns) / NS
+        else:
+            schedule = wall * self.settings['plant.real_time_factor']
+        self.lag = max(0.0, schedule - sim_next)
+        self.max_lag = max(self.max_lag, self.lag)
+        if self.lag > LAG_WARN and not self.behind:
+            self.behind = True
+            self.get_logger().warning(
+                f'the plant is {self.lag:.2f} s behind {self._schedule_name()} '
+                f'({self.step_index / wall if wall > 0 else float("nan"):.0f} steps per wall '
+                f'second of {self._wanted_wall_rate():g} requested): lower plant.rate or '
+                'plant.real_time_factor, or run on simulated time (plant.publish_clock)')
+        elif self.behind and self.lag < 0.5 * LAG_WARN:
+            self.behind = False
+            self.get_logger().info(
+                f'the plant has caught up with {self._schedule_name()} '
+                f'(lag {self.lag:.3f} s, at most {self.max_lag:.2f} s)')
+        return self.lag, wall
+
+    def _schedule_name(self):
+        if self.pub_clock is None:
+            return 'the clock'
+        return f'{self.settings["plant.real_time_factor"]:g}x real time'
+
+    def _wanted_wall_rate(self):
+        st = self.settings
+        return st['plant.rate'] * (st['plant.real_time_factor'] if st['plant.publish_clock']
+                                   else 1.0)
+
     def publish_diagnostics(self):
-        """Publish the achieved rate and the input source."""
+        """Publish the achieved rate, the lag behind the schedule and the input source."""
         name = self.get_fully_qualified_name()
         st = self.settings
         t_sim = (self.step_index * self.dt_ns) / NS
         rate, wall_rate = self.rate.take(t_sim)
-        wanted_wall = st['plant.rate'] * (st['plant.real_time_factor']
-                                          if st['plant.publish_clock'] else 1.0)
+        wanted_wall = self._wanted_wall_rate()
         level = diagnostics.WARN if np.isfinite(wall_rate) and wall_rate < 0.9 * wanted_wall \
             else diagnostics.OK
-        source = 'commands' if (self.command is not None and
-                                self.sub_commands.get_publisher_count() > 0) else 'generator'
+        lag, wall = self.update_lag()
+        mean_rate = self.step_index / wall if wall > 0 else float('nan')
+        if self._wall0 is None:
+            lag_level, lag_text = STALE, 'no sample yet'
+        else:
+            lag_level = diagnostics.WARN if lag > LAG_WARN else diagnostics.OK
+            lag_text = (f'simulated time {lag:.3f} s behind {self._schedule_name()}; '
+                        f'{mean_rate:.1f} steps per wall second of {wanted_wall:g} requested')
+        source = self.source()
+        cmd = self.command
+        cmd_level = diagnostics.WARN if (self.rejected_commands or self.clipped_commands) \
+            else diagnostics.OK
         statuses = [
             diagnostics.status(name, 'rate', level,
                                f'{wall_rate:.1f} samples per wall second of {wanted_wall:g} '
@@ -170,10 +328,24 @@ class PlantNode(Node):
                                {'requested_hz': st['plant.rate'], 'achieved_wall_hz':
                                 f'{wall_rate:.3f}', 'sim_time': f'{t_sim:.6f}',
                                 'steps': self.step_index, 'energy': f'{self.plant.energy():.6g}'}),
-            diagnostics.status(name, 'commands',
-                               diagnostics.WARN if self.rejected_commands else diagnostics.OK,
-                               f'input from {source}; {self.rejected_commands} commands rejected',
-                               {'source': source, 'rejected': self.rejected_commands}),
+            diagnostics.status(name, 'lag', lag_level, lag_text,
+                               {'lag_s': f'{lag:.6f}', 'max_lag_s': f'{self.max_lag:.6f}',
+                                'sim_time_s': f'{t_sim:.6f}', 'wall_time_s': f'{wall:.6f}',
+                                'steps_per_wall_s': f'{mean_rate:.3f}',
+                                'requested_steps_per_wall_s': f'{wanted_wall:g}',
+                                'behind': self.behind}),
+            diagnostics.status(
+                name, 'commands', cmd_level,
+                f'input from {source}; {self.rejected_commands} commands rejected, '
+                f'{self.clipped_commands} clipped to plant.input_limits, '
+                f'{self.saturated_steps} samples saturated, {self.timed_out_commands} timed out',
+                {'source': source, 'rejected': self.rejected_commands,
+                 'clipped': self.clipped_commands, 'saturated_samples': self.saturated_steps,
+                 'timed_out': self.timed_out_commands,
+                 'command': 'none' if cmd is None else str(cmd.tolist())[:200],
+                 'command_age_s': 'none' if cmd is None
+                 else f'{self.plant.time - self.command_time:.6f}',
+                 'limits': str(self.limits.tolist())[:200]}),
         ]
         self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
 

@@ -266,6 +266,7 @@ class Settings:
             raise ParameterError('plant.input.channel', v['plant.input.channel'],
                                  f'an input index 0..{self.n_inputs - 1}')
         self.input_signal()
+        check_plant_inputs(self)
 
     def __getitem__(self, name):
         return self.values[name]
@@ -328,3 +329,101 @@ class Settings:
                     f'true, or sensors that see every mode: {c.message}')
             raise ParameterError(c.name, '-', c.message)
         return system, report
+
+
+# -- plant workstream (issues 9.5, 10.3): actuator limits and commands --------------
+# A separate block, in the old positional form, for the integrator to reconcile
+# with the restructured schema.  `check_plant_inputs` is the cross-check that
+# `Settings` calls.
+#
+# Default limits (the aluminium strip 50 mm x 5 mm of the default beam):
+# - body force 44.5 N: the rated sine force (peak, 10 lbf) of a Brüel & Kjær
+#   Type 4809 electrodynamic vibration exciter, a usual laboratory shaker for
+#   a beam of this size;
+# - piezo moment 0.34 N m per patch: a PZT-5A patch pair (E_p = 61 GPa,
+#   d31 = -171 pm/V, 0.5 mm thick, 50 mm wide, one on each face) driven at
+#   200 V (0.4 kV/mm, inside the usual bipolar field limit) on the 5 mm
+#   aluminium strip (E = 70 GPa): Crawley & de Luis (1987) uniform-strain
+#   model, M = psi / (psi + 6) E_p d31 V b t_b with psi = E t_b / (E_p t_p) =
+#   11.5, i.e. 0.657 * 0.522 N m = 0.343 N m.
+# Upper bound of any limit: INPUT_LIMIT_MAX (N or N m), two orders of
+# magnitude beyond any laboratory actuator for this beam, so that a held
+# input at the limit keeps the outputs many decades inside the observer's
+# +-1e12 range (a lossless beam forced at a resonance still grows linearly in
+# time at any amplitude; only damping bounds that).
+INPUT_LIMIT_MAX = 1e4
+PLANT_SCHEMA = (
+    Param('plant.input_limits', [44.5, 0.34], FLOATS,
+          'actuator limits |u_i|: body force (N), then each piezo patch moment (N m); one '
+          'value per input, or two (the force, then one value for every patch); the input '
+          '(generator plus command) is clipped to them, each in (0, 1e4]'),
+    Param('plant.command_timeout', 0.0, float,
+          'a command holds until the next one or for this long in plant time, then its part '
+          'of the input returns to zero (s, 0 = until the next command)'),
+)
+SCHEMA = SCHEMA + PLANT_SCHEMA
+BY_NAME.update({p.name: p for p in PLANT_SCHEMA})
+
+
+def input_limits(settings):
+    """
+    Return the actuator limits, one per input, from ``plant.input_limits``.
+
+    Parameters
+    ----------
+    settings : Settings
+        Validated settings.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(settings.n_inputs,)``: the body force limit (N), then one
+        moment limit (N m) per piezo patch.
+
+    """
+    limits = list(settings['plant.input_limits'])
+    n = settings.n_inputs
+    if len(limits) != n:            # the two-value form: force, one value for every patch
+        limits = (limits[:1] + limits[1:2] * (n - 1))[:n]
+    return np.array(limits, dtype=float)
+
+
+def check_plant_inputs(settings):
+    """
+    Cross-check ``plant.input_limits``, ``plant.command_timeout`` and the generator.
+
+    Parameters
+    ----------
+    settings : Settings
+        The settings being built.
+
+    Raises
+    ------
+    ParameterError
+        If the limits have the wrong length or a value outside
+        ``(0, INPUT_LIMIT_MAX]``, the timeout is not a finite number >= 0,
+        or the generator's amplitude exceeds the limit of its channel.
+
+    """
+    v = settings.values
+    limits = v['plant.input_limits']
+    n = settings.n_inputs
+    if (len(limits) not in {n, 2} or len(limits) < min(n, 2)
+            or not all(np.isfinite(x) and 0 < x <= INPUT_LIMIT_MAX for x in limits)):
+        raise ParameterError(
+            'plant.input_limits', limits,
+            f'{n} values (the body force in N, then one moment in N m per piezo patch) or 2 '
+            f'(the force, then one value for every patch), each finite, > 0 and '
+            f'<= {INPUT_LIMIT_MAX:g}')
+    timeout = v['plant.command_timeout']
+    if not (np.isfinite(timeout) and timeout >= 0):
+        raise ParameterError('plant.command_timeout', timeout,
+                             'a finite number of seconds >= 0 (0 = until the next command)')
+    if v['plant.input.kind'] in ('step', 'sine', 'chirp'):
+        channel = v['plant.input.channel']
+        limit = input_limits(settings)[channel]
+        if abs(v['plant.input.amplitude']) > limit:
+            unit = 'N' if channel == 0 else 'N m'
+            raise ParameterError(
+                'plant.input.amplitude', v['plant.input.amplitude'],
+                f'|amplitude| <= plant.input_limits of input {channel}: {limit:g} {unit}')

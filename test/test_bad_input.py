@@ -195,13 +195,13 @@ def test_plant_rejects_bad_commands_and_holds_the_previous(ros_context):
         plant = pipe.plant
         pub = pipe.probe.create_publisher(Float64MultiArray, 'commands', 10)
         assert pipe.spin_until(lambda: pub.get_subscription_count() > 0, 5)
-        pub.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))
+        pub.publish(Float64MultiArray(data=[1.0, 0.2, 0.3]))    # within plant.input_limits
         assert pipe.spin_until(lambda: plant.command is not None, 5)
-        np.testing.assert_array_equal(plant.current_input(0.0), [1.0, 2.0, 3.0])
+        np.testing.assert_array_equal(plant.current_input(0.0), [1.0, 0.2, 0.3])
         for bad in ([1.0, 2.0], [1.0, float('nan'), 3.0], [1.0, 2.0, 3.0, 4.0]):
             pub.publish(Float64MultiArray(data=bad))
         assert pipe.spin_until(lambda: plant.rejected_commands == 3, 5)
-        np.testing.assert_array_equal(plant.current_input(0.0), [1.0, 2.0, 3.0])
+        np.testing.assert_array_equal(plant.current_input(0.0), [1.0, 0.2, 0.3])
         steps = plant.step_index
         assert pipe.spin_until(lambda: plant.step_index > steps + 10, 5)
 

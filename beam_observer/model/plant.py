@@ -13,7 +13,9 @@ from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import ModalFlow
 import numpy as np
 
-SIGNAL_KINDS = ('zero', 'step', 'sine', 'chirp')
+# 'command': the generator is off and the plant node's input comes from its
+# ``commands`` topic only (the signal itself is zero).
+SIGNAL_KINDS = ('zero', 'step', 'sine', 'chirp', 'command')
 
 
 @dataclass(frozen=True)
@@ -23,7 +25,8 @@ class InputSignal:
 
     Parameters
     ----------
-    kind : {'zero', 'step', 'sine', 'chirp'}
+    kind : {'zero', 'step', 'sine', 'chirp', 'command'}
+        ``command`` is zero here (the plant node's commands drive).
     channel : int
         Input index ``i`` (0 = body force in N, ``p >= 1`` = piezo ``p`` in N m).
     amplitude : float
@@ -63,7 +66,7 @@ class InputSignal:
     def __call__(self, t):
         """Value at time `t` (s)."""
         tau = t - self.start_time
-        if self.kind == 'zero' or tau < 0:
+        if self.kind in ('zero', 'command') or tau < 0:
             return 0.0
         if self.kind == 'step':
             return self.amplitude
