@@ -187,7 +187,9 @@ class PlantNode(Node):
     def _expire_command(self, t):
         """Drop the command in force if it is older than ``plant.command_timeout`` at `t`."""
         timeout = self.settings['plant.command_timeout']
-        if self.command is not None and timeout > 0 and t - self.command_time >= timeout:
+        # (a tolerance of 1e-6 step: a timeout of k steps holds exactly k samples)
+        if (self.command is not None and timeout > 0
+                and t - self.command_time >= timeout - 1e-6 * self.plant.dt):
             self.command = None
             self.timed_out_commands += 1
             self.get_logger().info(
