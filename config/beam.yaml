@@ -27,8 +27,10 @@
       rate: 1000.0               # Hz
       publish_clock: false
       real_time_factor: 1.0
+      input_limits: [44.5, 0.34] # |u|: shaker body force N, then each piezo patch N m
+      command_timeout: 0.0       # s of plant time a command holds (0 = until the next)
       input:
-        kind: sine               # zero | step | sine | chirp
+        kind: sine               # zero | step | sine | chirp (added to commands) | command
         channel: 0               # 0 = body force (N); p = piezo patch p (N m)
         amplitude: 1.0
         frequency: 2.0           # Hz
