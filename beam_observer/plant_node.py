@@ -36,9 +36,11 @@ publishes ``/clock`` at ``t_k`` before each sample, at
 ``plant.real_time_factor`` simulated seconds per wall second (all nodes then
 run with ``use_sim_time: true``); if it cannot keep that pace, simulated
 time simply runs slower (every node follows ``/clock``).  Otherwise its
-samples follow the node clock, stamped ``t_0 + k h`` exactly; when a tick
-comes late the plant catches up by up to `CATCH_UP` samples per tick, and a
-plant that cannot keep up even so falls behind the clock.  Either way the
+samples follow the node clock, stamped ``t_0 + k h`` exactly, one per timer
+tick: a plant that cannot keep up falls behind the clock and stays behind
+(it never crowds out other nodes to catch up), unless
+``plant.max_catch_up`` > 1 lets a late tick publish up to that many samples
+due since, so that a short stall is caught up.  Either way the
 ``lag`` status in /diagnostics reports how far simulated time is behind the
 schedule and the steps per wall second achieved against those requested; a
 lag beyond `LAG_WARN` seconds is warned about once, and its recovery logged.
@@ -68,10 +70,8 @@ from visualization_msgs.msg import Marker
 
 MUTABLE = {'plant.input.kind', 'plant.input.channel', 'plant.input.amplitude',
            'plant.input.frequency', 'plant.input.frequency_end', 'plant.input.duration',
-           'plant.input_limits', 'plant.command_timeout',
+           'plant.input_limits', 'plant.command_timeout', 'plant.max_catch_up',
            'diagnostics.period', 'marker.rate'}
-# Most samples one timer tick publishes when it comes late (wall-clock mode).
-CATCH_UP = 10
 # Lag (s of simulated time behind the schedule) beyond which the plant warns once.
 LAG_WARN = 1.0
 # Warnings about rejected or clipped commands: at most one per this many wall seconds.
@@ -215,17 +215,17 @@ class PlantNode(Node):
         return 'generator + commands' if commanded else 'generator'
 
     def on_timer(self):
-        """Publish the sample at ``t_k`` and advance the plant (catching up if late)."""
+        """Publish the sample at ``t_k`` and advance the plant (see ``plant.max_catch_up``)."""
         if self._wall0 is None:
             self._wall0 = time.monotonic()
+        if self.t0_ns is None:
+            self.t0_ns = self.get_clock().now().nanoseconds
         count = 1
-        if self.pub_clock is None:
-            now = self.get_clock().now().nanoseconds
-            if self.t0_ns is None:
-                self.t0_ns = now
+        catch_up = self.settings['plant.max_catch_up']
+        if self.pub_clock is None and catch_up > 1:
             # samples due by now (the one at t_k is due from t_k on)
-            due = (now - self.t0_ns) // self.dt_ns + 1
-            count = int(min(max(due - self.step_index, 1), CATCH_UP))
+            due = (self.get_clock().now().nanoseconds - self.t0_ns) // self.dt_ns + 1
+            count = int(min(max(due - self.step_index, 1), catch_up))
         for _ in range(count):
             self._sample()
 

@@ -331,7 +331,7 @@ class Settings:
         return system, report
 
 
-# -- plant workstream (issues 9.5, 10.3): actuator limits and commands --------------
+# -- plant workstream (issues 9.5, 10.3, 10.7): actuator limits, commands, catch-up -----
 # A separate block, in the old positional form, for the integrator to reconcile
 # with the restructured schema.  `check_plant_inputs` is the cross-check that
 # `Settings` calls.
@@ -360,6 +360,9 @@ PLANT_SCHEMA = (
     Param('plant.command_timeout', 0.0, float,
           'a command holds until the next one or for this long in plant time, then its part '
           'of the input returns to zero (s, 0 = until the next command)'),
+    Param('plant.max_catch_up', 1, int,
+          'without /clock: samples one late timer tick may publish to catch up with the clock '
+          '(1 = none: a plant that falls behind stays behind), 1..1000'),
 )
 SCHEMA = SCHEMA + PLANT_SCHEMA
 BY_NAME.update({p.name: p for p in PLANT_SCHEMA})
@@ -402,7 +405,8 @@ def check_plant_inputs(settings):
     ParameterError
         If the limits have the wrong length or a value outside
         ``(0, INPUT_LIMIT_MAX]``, the timeout is not a finite number >= 0,
-        or the generator's amplitude exceeds the limit of its channel.
+        ``plant.max_catch_up`` is outside 1..1000, or the generator's
+        amplitude exceeds the limit of its channel.
 
     """
     v = settings.values
@@ -415,6 +419,9 @@ def check_plant_inputs(settings):
             f'{n} values (the body force in N, then one moment in N m per piezo patch) or 2 '
             f'(the force, then one value for every patch), each finite, > 0 and '
             f'<= {INPUT_LIMIT_MAX:g}')
+    if not 1 <= v['plant.max_catch_up'] <= 1000:
+        raise ParameterError('plant.max_catch_up', v['plant.max_catch_up'],
+                             'an integer from 1 (no catching up) to 1000')
     timeout = v['plant.command_timeout']
     if not (np.isfinite(timeout) and timeout >= 0):
         raise ParameterError('plant.command_timeout', timeout,

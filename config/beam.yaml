@@ -29,6 +29,7 @@
       real_time_factor: 1.0
       input_limits: [44.5, 0.34] # |u|: shaker body force N, then each piezo patch N m
       command_timeout: 0.0       # s of plant time a command holds (0 = until the next)
+      max_catch_up: 1            # samples a late tick may publish (wall clock; 1 = none)
       input:
         kind: sine               # zero | step | sine | chirp (added to commands) | command
         channel: 0               # 0 = body force (N); p = piezo patch p (N m)

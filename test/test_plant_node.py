@@ -93,6 +93,8 @@ def test_default_limits_are_a_shaker_and_a_piezo_patch():
     ({'plant.command_timeout': -1.0}, 'plant.command_timeout'),
     ({'plant.command_timeout': float('nan')}, 'plant.command_timeout'),
     ({'plant.command_timeout': float('inf')}, 'plant.command_timeout'),
+    ({'plant.max_catch_up': 0}, 'plant.max_catch_up'),
+    ({'plant.max_catch_up': 1001}, 'plant.max_catch_up'),
 ])
 def test_limits_and_the_generator_amplitude_are_checked(values, name):
     with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
@@ -282,10 +284,16 @@ def _lag_statuses(pipe):
     return latest
 
 
-def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch):
-    """Wall-clock plant at 1 kHz whose step takes 3 ms: it falls behind, says so, catches up."""
-    with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace='lag',
-                  sim_time=False) as pipe:
+@pytest.mark.parametrize('catch_up', [1, 10])
+def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch, catch_up):
+    """
+    Wall-clock plant at 1 kHz whose step takes 3 ms: it falls behind and says so.
+
+    When the load goes, a plant allowed to catch up (``plant.max_catch_up``
+    10) does and says so; one that is not (the default, 1) stays behind.
+    """
+    with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace=f'lag{catch_up}',
+                  sim_time=False, plant={'plant.max_catch_up': catch_up}) as pipe:
         plant = pipe.plant
         latest = _lag_statuses(pipe)
         step = plant.plant.step
@@ -305,6 +313,14 @@ def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch)
         behind = (plant.get_clock().now().nanoseconds - plant.t0_ns) * 1e-9 - plant.plant.time
         assert behind > LAG_WARN
         monkeypatch.setattr(plant.plant, 'step', step)        # the load goes away
+        if catch_up == 1:
+            lag = float(values['lag_s'])
+            pipe.spin_until(lambda: False, 2.0)
+            plant.publish_diagnostics()
+            assert pipe.spin_until(lambda: float(
+                {kv.key: kv.value for kv in latest().values}['lag_s']) >= lag, 10)
+            assert plant.behind and latest().level[0] == 1
+            return
         assert pipe.spin_until(lambda: not plant.behind, 30)
         assert pipe.spin_until(lambda: latest().level[0] == 0, 10)
         values = {kv.key: kv.value for kv in latest().values}
