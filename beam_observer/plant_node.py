@@ -97,6 +97,7 @@ class PlantNode(Node):
         self.plant = ModalPlant(self.system, dt, z0, noise)
         self.signals = [st.input_signal()]
         self.limits = input_limits(st)
+        self._limit_list = self.limits.tolist()
         self.command = None             # the command in force (None: none, or timed out)
         self.command_time = None        # plant time (s) at which it arrived
         self.rejected_commands = 0
@@ -158,6 +159,7 @@ class PlantNode(Node):
         """Apply validated run-time changes (input signal, limits, command timeout)."""
         self.signals = [new.input_signal()]
         self.limits = input_limits(new)
+        self._limit_list = self.limits.tolist()
         self.settings = new
 
     def _warn(self, reason, text):
@@ -198,14 +200,24 @@ class PlantNode(Node):
 
     def raw_input(self, t):
         """Return the generator at time `t` (s) plus the command in force, before the limits."""
-        u = input_vector(self.signals, self.system.n_inputs, t)
+        u = input_vector(self.signals, self.system.n_inputs, t)     # a new array
         if self.command is not None:
-            u = u + self.command
+            u += self.command
         return u
+
+    def _clip(self, u):
+        """Clip `u` in place to the limits; return whether anything was clipped."""
+        # a Python-level test first: on 3 values it is several times faster than np.clip
+        if any(abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
+            np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
+            return True
+        return False
 
     def current_input(self, t):
         """Return the input applied at time `t` (s): `raw_input` clipped to the limits."""
-        return np.clip(self.raw_input(t), -self.limits, self.limits)
+        u = self.raw_input(t)
+        self._clip(u)
+        return u
 
     def source(self):
         """Say what drives the input: ``generator``, ``commands`` or both."""
@@ -237,9 +249,8 @@ class PlantNode(Node):
             self.pub_clock.publish(ClockMsg(clock=stamp))
         plant = self.plant
         self._expire_command(plant.time)
-        raw = self.raw_input(plant.time)
-        u = np.clip(raw, -self.limits, self.limits)
-        if np.any(u != raw):
+        u = self.raw_input(plant.time)
+        if self._clip(u):
             self.saturated_steps += 1
         self.pub_inputs.publish(self._inputs_msg.fill(t_ns, u))
         self.pub_outputs.publish(self._outputs_msg.fill(t_ns, plant.output()))

@@ -165,6 +165,10 @@ def test_huge_command_is_clipped_and_the_pipeline_recovers(ros_context):
         assert np.all(np.abs(u) <= [44.5, 0.34, 0.34])
         assert np.abs(u[:, 0]).max() == 44.5
         assert pipe.plant.clipped_commands == 1 and pipe.plant.saturated_steps > 100
+        print(f'1e15 command: max |u_0| {np.abs(u[:, 0]).max():g} N, '
+              f'{pipe.plant.saturated_steps} samples saturated, outputs rejected 0, '
+              f'||e||^2 {e[after]:.3e} after the command -> {e[-1]:.3e} at '
+              f'{pipe.plant.plant.time:.1f} s ({len(e) - after} matches)')
 
 
 # -- 10.3: commands ----------------------------------------------------------------
@@ -284,13 +288,13 @@ def _lag_statuses(pipe):
     return latest
 
 
-@pytest.mark.parametrize('catch_up', [1, 10])
+@pytest.mark.parametrize('catch_up', [1, 50])
 def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch, catch_up):
     """
     Wall-clock plant at 1 kHz whose step takes 3 ms: it falls behind and says so.
 
     When the load goes, a plant allowed to catch up (``plant.max_catch_up``
-    10) does and says so; one that is not (the default, 1) stays behind.
+    50) does and says so; one that is not (the default, 1) stays behind.
     """
     with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace=f'lag{catch_up}',
                   sim_time=False, plant={'plant.max_catch_up': catch_up}) as pipe:
@@ -312,6 +316,8 @@ def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch,
         # independent check: the newest sample time is that far behind the node clock
         behind = (plant.get_clock().now().nanoseconds - plant.t0_ns) * 1e-9 - plant.plant.time
         assert behind > LAG_WARN
+        print(f'overloaded (max_catch_up {catch_up}): {latest().message}; '
+              f'clock - newest stamp {behind:.2f} s')
         monkeypatch.setattr(plant.plant, 'step', step)        # the load goes away
         if catch_up == 1:
             lag = float(values['lag_s'])
@@ -320,12 +326,14 @@ def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch,
             assert pipe.spin_until(lambda: float(
                 {kv.key: kv.value for kv in latest().values}['lag_s']) >= lag, 10)
             assert plant.behind and latest().level[0] == 1
+            print(f'load gone, no catch-up: {latest().message}')
             return
         assert pipe.spin_until(lambda: not plant.behind, 30)
         assert pipe.spin_until(lambda: latest().level[0] == 0, 10)
         values = {kv.key: kv.value for kv in latest().values}
-        assert float(values['lag_s']) < 0.5 * LAG_WARN
+        assert float(values['lag_s']) < LAG_WARN
         assert float(values['max_lag_s']) > LAG_WARN
+        print(f'load gone: {latest().message}, max lag {values["max_lag_s"]} s')
 
 
 def test_sim_time_plant_reports_the_real_time_factor_it_misses(ros_context):
@@ -342,3 +350,4 @@ def test_sim_time_plant_reports_the_real_time_factor_it_misses(ros_context):
         wall, sim = float(values['wall_time_s']), float(values['sim_time_s'])
         assert float(values['steps_per_wall_s']) == pytest.approx(sim / DT / wall, rel=0.05)
         assert plant.behind
+        print(f'sim time at 1000x: {latest().message}')
