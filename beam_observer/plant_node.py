@@ -151,7 +151,8 @@ class PlantNode(Node):
         self.get_logger().info(
             f'plant: {self.system.n_modes} modes at {st["plant.rate"]:g} Hz, input '
             f'{st["plant.input.kind"]} on {self.input_names[st["plant.input.channel"]]}, '
-            f'initial condition {st["plant.initial_condition"]}'
+            f'initial condition {st["plant.initial_condition"]}, actuator limits '
+            f'{self.limits.tolist()}'
             + (f', publishing /clock at {st["plant.real_time_factor"]:g}x real time'
                if st['plant.publish_clock'] else ''))
 
