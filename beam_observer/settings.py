@@ -328,3 +328,103 @@ class Settings:
                     f'true, or sensors that see every mode: {c.message}')
             raise ParameterError(c.name, '-', c.message)
         return system, report
+
+    def plant_beam(self):
+        """
+        Return the plant's `BeamParameters`: ``beam.*`` with ``plant.beam.*`` overrides.
+
+        Raises
+        ------
+        ParameterError
+            Naming the ``plant.beam.*`` parameter that makes the plant's beam
+            invalid (for example a plant sensor outside the beam), or
+            ``plant.beam.length`` if it differs from ``beam.length`` (the
+            projection on the observer's modes needs one span).
+
+        """
+        v = self.values
+        fields = {}
+        for key in _BEAM_KEYS:
+            value = v[f'plant.beam.{key}']
+            if _inherits(value):
+                value = v[f'beam.{key}']
+            fields[key] = tuple(value) if isinstance(value, list) else value
+        if fields['length'] != v['beam.length']:
+            raise ParameterError('plant.beam.length', fields['length'],
+                                 f'the observer\'s beam.length = {v["beam.length"]:g} m '
+                                 '(NaN: the same)')
+        try:
+            return BeamParameters(**fields)
+        except ParameterError as err:
+            name = err.name if err.name.startswith('plant.') else f'plant.{err.name}'
+            raise ParameterError(name, err.value, err.allowed) from None
+
+    def check_plant(self):
+        """
+        Check the plant parameters against the observer's; raise `ParameterError` naming one.
+
+        ``plant.modes >= modes``; ``plant.model: fem`` needs ``output_model:
+        physical``; the plant's beam must be valid and have as many sensors and
+        patches as the observer's.  Called by `plant_system` (not by the
+        constructor: commands that never build a plant accept any ``modes``).
+        """
+        v = self.values
+        if v['plant.modes'] < v['modes']:
+            raise ParameterError('plant.modes', v['plant.modes'],
+                                 f'an integer >= modes = {v["modes"]}')
+        if v['plant.model'] == 'fem' and v['output_model'] != 'physical':
+            raise ParameterError('plant.model', 'fem',
+                                 'output_model: physical (the finite-element plant has physical '
+                                 'outputs only), or plant.model: modal')
+        if v['plant.fem.elements'] < 8:
+            raise ParameterError('plant.fem.elements', v['plant.fem.elements'],
+                                 'an integer >= 8')
+        beam = self.plant_beam()
+        if len(beam.sensor_positions) != len(self.beam.sensor_positions):
+            raise ParameterError('plant.beam.sensor_positions', list(beam.sensor_positions),
+                                 f'{len(self.beam.sensor_positions)} positions, as beam.*')
+        if len(beam.patch_starts) != len(self.beam.patch_starts):
+            raise ParameterError('plant.beam.patch_starts', list(beam.patch_starts),
+                                 f'{len(self.beam.patch_starts)} patches, as beam.*')
+        return beam
+
+    def plant_system(self, n_modes=None):
+        """
+        Build the plant's `ModalSystem` (``plant.modes`` modes of the plant's beam).
+
+        With ``plant.modes == modes`` and no ``plant.beam.*`` override it is
+        `system` itself.
+        """
+        beam = self.check_plant()
+        return build_system(beam, n_modes or self.values['plant.modes'],
+                            self.values['output_model'])
+
+
+# -- the simulated plant (issue 12): richer than the observer's model ----------
+# plant.beam.* default to NaN (a list: [NaN]), meaning "the same as beam.*"; a
+# given value overrides beam.* for the plant only.
+PLANT_MODELS = ('modal', 'fem')
+_BEAM_KEYS = ('length', 'body_position', 'linear_density', 'bending_stiffness', 'body_mass',
+              'spring_stiffness', 'sensor_positions', 'patch_starts', 'patch_ends')
+_INHERIT = float('nan')
+PLANT_SCHEMA = (
+    Param('plant.modes', 100, int,
+          'modes the plant simulates exactly (>= modes); true_state has this many'),
+    Param('plant.model', 'modal', str,
+          'modal: exact modal beam; fem: independent finite elements (physical outputs only)',
+          PLANT_MODELS),
+    Param('plant.fem.elements', 200, int, 'fem: number of Hermite-cubic elements (>= 8)'),
+) + tuple(
+    Param(f'plant.beam.{key}', [_INHERIT] if BY_NAME[f'beam.{key}'].kind == FLOATS else _INHERIT,
+          BY_NAME[f'beam.{key}'].kind,
+          f'plant only: {BY_NAME[f"beam.{key}"].description}; NaN (default): as beam.{key}')
+    for key in _BEAM_KEYS)
+SCHEMA = SCHEMA + PLANT_SCHEMA
+BY_NAME.update((p.name, p) for p in PLANT_SCHEMA)
+
+
+def _inherits(value):
+    """Whether a ``plant.beam.*`` value is the NaN that means "as beam.*"."""
+    if isinstance(value, list):
+        return len(value) == 1 and np.isnan(value[0])
+    return np.isnan(value)

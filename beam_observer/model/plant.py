@@ -114,9 +114,17 @@ class ModalPlant:
     """
     The truncated beam, advanced exactly.
 
+    The simulated plant is ``ModalPlant(settings.plant_system(), dt, ...)``:
+    ``plant.modes`` modes (default 100, ``>= modes``) of the plant's own beam
+    (``plant.beam.*`` overriding ``beam.*``).  With ``plant.modes == modes``
+    and no override that system is the observer's own, bit for bit (the
+    matched case).  The finite-element plant is this class advancing a
+    `beam_observer.model.fem.FemSystem` (the same exact modal flow, on the
+    finite-element eigenvectors).
+
     Parameters
     ----------
-    system : ModalSystem
+    system : ModalSystem or FemSystem
     dt : float
         Step (s).
     initial_state : ndarray, shape (2N,), optional
