@@ -20,6 +20,7 @@ from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
 from beam_observer.settings import load_parameter_file, Settings
 import numpy as np
+import yaml
 
 DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                               'config', 'beam.yaml')
@@ -104,7 +105,12 @@ def _run(system, st, gamma, method, dt, n_steps, progress):
 
 
 def cmd_simulate(args):
-    """Run the paper's experiment: ||e_N(t)||^2 for each gain."""
+    """Run the paper's experiment: ||e_N(t)||^2 for each gain (--plant-modes: a richer plant)."""
+    if args.plant_modes is not None:
+        return cmd_simulate_plant(args)
+    if args.plant_model or args.plant_set or args.output_model:
+        raise ParameterError('--plant-model/--plant-set/--output-model', '...',
+                             'only with --plant-modes (without it: the paper\'s experiment)')
     st = _settings(args, modes=args.modes)
     if args.dt <= 0 or args.t_end <= 0:
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
@@ -131,6 +137,87 @@ def cmd_simulate(args):
         print(f'wrote {args.csv}')
     if args.plot:
         plot_simulation(args.plot, t, results, system, args.method)
+        print(f'wrote {args.plot}')
+    return 0
+
+
+def _plant_set(items):
+    """``--plant-set beam.KEY=VALUE`` (repeatable) as ``plant.beam.KEY`` overrides."""
+    out = {}
+    for item in items or ():
+        key, sep, text = item.partition('=')
+        key = key.strip()
+        if key.startswith('plant.'):
+            key = key[len('plant.'):]
+        if not sep or not key.startswith('beam.'):
+            raise ParameterError('--plant-set', item, 'beam.KEY=VALUE, e.g. '
+                                 'beam.bending_stiffness=38.0')
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ParameterError('--plant-set', item, 'a number or a list [a, b, ...]') from None
+        out[f'plant.{key}'] = value
+    return out
+
+
+def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=None,
+                        plant_set=()):
+    """Settings of a run with a richer plant, checked (``plant.*`` refusals name the parameter)."""
+    path = args.config or _default_config()
+    values = load_parameter_file(path) if path else {}
+    values.update({'modes': modes, 'plant.modes': n_plant})
+    if output_model:
+        values['output_model'] = output_model
+    if plant_model:
+        values['plant.model'] = plant_model
+    values.update(_plant_set(plant_set))
+    st = Settings(values)
+    st.check_plant()
+    return st
+
+
+def cmd_simulate_plant(args):
+    """Plant of --plant-modes modes and the observer side by side: the three error measures."""
+    from beam_observer.model.observer import Observer
+    from beam_observer.model.spillover import build_plant, simulate_spillover
+    if args.method not in ('sampled', 'zoh'):
+        raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
+    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
+            and args.t_end > 0):
+        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    st = _spillover_settings(args, args.plant_modes, args.modes, args.output_model,
+                             args.plant_model, args.plant_set)
+    n_steps = int(round(args.t_end / args.dt))
+    signals = [st.input_signal()]
+    rows = {}
+    for g in args.gains:
+        setup = build_plant(st, args.dt)
+        system = setup.observer_system.truncated(args.modes)
+        obs = Observer(system, [g] * system.n_outputs, args.dt, args.method)
+        label = (f'N={args.modes} gamma={g:g} {args.method} plant {st["plant.model"]} '
+                 f'{args.plant_modes}')
+        t, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals,
+                                           progress=Progress(label, args.quiet))
+        rows[g] = (t, e2, s2, dw)
+        print(f'gamma = {g:g}: ||e_N(0)||^2 = {e2[0]:.6e}, at {t[-1]:g} s: ||e_N||^2 = '
+              f'{e2[-1]:.6e}, state_error_sq = {s2[-1]:.6e}, deflection_error = '
+              f'{dw[-1]:.3e} m')
+    if args.csv:
+        with open(args.csv, 'w', newline='') as fh:
+            w = csv.writer(fh)
+            w.writerow(['gamma', 't', 'e_norm_sq', 'state_error_sq', 'deflection_error'])
+            for g, (t, e2, s2, dw) in rows.items():
+                for row in zip(t, e2, s2, dw):
+                    w.writerow([f'{g:g}', f'{row[0]:.9g}'] + [f'{v:.17g}' for v in row[1:]])
+        print(f'wrote {args.csv}')
+    if args.plot:
+        system = st.system()
+        plot_simulation(args.plot, rows[args.gains[0]][0],
+                        {g: (r[1], None) for g, r in rows.items()}, system,
+                        f'{args.method}, plant {st["plant.model"]} {args.plant_modes} modes')
         print(f'wrote {args.plot}')
     return 0
 
@@ -388,8 +475,17 @@ def build_parser():
     p.add_argument('--t-end', type=float, required=True, help='s')
     p.add_argument('--method', choices=('exact', 'sampled', 'zoh'), default='exact')
     p.add_argument('--dt', type=float, default=1e-3, help='output grid / sample step (s)')
-    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form)')
+    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form; with --plant-modes also '
+                   'state_error_sq,deflection_error)')
     p.add_argument('--plot', help='write a PNG')
+    g = p.add_argument_group('a plant richer than the observer (sampled and zoh)')
+    g.add_argument('--plant-modes', type=int, help='plant.modes: the plant simulates NP >= N '
+                   'modes (without it: the paper\'s truncated experiment)')
+    g.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
+    g.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
+                   help='plant.beam.KEY override, repeatable (beam.bending_stiffness=38.0)')
+    g.add_argument('--output-model', choices=('paper', 'physical'),
+                   help='output_model (fem needs physical)')
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser('decay', help='decay rate of ||e|| for every (N, gamma)')

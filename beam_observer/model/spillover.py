@@ -217,3 +217,113 @@ class ErrorMeasures:
         """Return the `Measures` of `estimate` against `truth`."""
         return Measures(error_norm_sq(truth, estimate), state_error_sq(truth, estimate),
                         deflection_error(truth, estimate, self.grid))
+
+
+@dataclass
+class PlantSetup:
+    """
+    A simulated plant beside the observer's model (see `build_plant`).
+
+    Attributes
+    ----------
+    plant : ModalPlant
+        Advancing a `ModalSystem` (``plant.model: modal``) or a `FemSystem`.
+    projection : Projection
+        Plant state to the observer beam's first ``plant.modes`` modes.
+    observer_system : ModalSystem
+        The observer beam's first ``plant.modes`` modes (truncate for ``N``).
+    measures : ErrorMeasures
+
+    """
+
+    plant: object
+    projection: Projection
+    observer_system: object
+    measures: ErrorMeasures
+
+    def true_state(self):
+        """``true_state``: the plant's fields on the observer's modes, ``(xi, eta)``."""
+        return self.projection(self.plant.state)
+
+
+def build_plant(settings, dt, initial='paper'):
+    """
+    Build the plant that `settings` describe and its projection on the observer's modes.
+
+    Parameters
+    ----------
+    settings : Settings
+        ``plant.modes``, ``plant.model``, ``plant.fem.elements``,
+        ``plant.beam.*`` and the observer's ``beam.*``, ``output_model``.
+    dt : float
+        Plant step (s).
+    initial : {'paper', 'zero'}
+        ``paper``: ``Delta_j = delta_j = 1 / (j omega_j)`` on the first
+        ``plant.modes`` modes of the plant (its own frequencies).
+
+    Raises
+    ------
+    ParameterError
+        From `Settings.check_plant`, naming the parameter.
+
+    """
+    from beam_observer.model.fem import build_fem_system
+    from beam_observer.model.plant import ModalPlant
+    n_plant = settings['plant.modes']
+    if settings['plant.model'] == 'fem':
+        beam = settings.check_plant()
+        plant_system = build_fem_system(beam, settings['plant.fem.elements'])
+    else:
+        plant_system = settings.plant_system()
+    observer_system = settings.system(n_plant)
+    z0 = paper_start(plant_system.omega, n_plant) if initial == 'paper' else None
+    plant = ModalPlant(plant_system, dt, z0)
+    return PlantSetup(plant, Projection(observer_system.spectrum, plant_system),
+                      observer_system, ErrorMeasures(observer_system.spectrum))
+
+
+def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, progress=None):
+    """
+    Step the plant and an observer side by side and record the three measures.
+
+    Parameters
+    ----------
+    setup : PlantSetup
+    observer : Observer
+        Of ``N <= plant.modes`` modes of the observer's beam, stepping at the
+        plant's ``dt``.
+    n_steps : int
+    signals : sequence of InputSignal
+        The plant's input (also given to the observer).
+    record_every : int
+        Record every this many steps (and at step 0).
+    progress : callable, optional
+        ``progress(fraction)`` about 20 times.
+
+    Returns
+    -------
+    t, e_norm_sq, state_error_sq, deflection_error : ndarray
+        At the recorded steps.
+
+    """
+    from beam_observer.model.plant import input_vector
+    plant = setup.plant
+    n_inputs = plant.system.n_inputs
+    n_rec = n_steps // record_every + 1
+    out = np.empty((4, n_rec))
+    every = max(1, n_steps // 20)
+
+    def record(i):
+        m = setup.measures(setup.true_state(), observer.state)
+        out[:, i] = plant.time, m.e_norm_sq, m.state_error_sq, m.deflection_error
+
+    record(0)
+    for k in range(n_steps):
+        u = input_vector(signals, n_inputs, plant.time)
+        observer.step(plant.output(), u)
+        plant.step(u)
+        if (k + 1) % record_every == 0:
+            record((k + 1) // record_every)
+        if progress is not None and ((k + 1) % every == 0 or k + 1 == n_steps):
+            progress((k + 1) / n_steps)
+    return tuple(out)
