@@ -110,7 +110,7 @@ def cmd_simulate(args):
         return cmd_simulate_plant(args)
     if args.plant_model or args.plant_set or args.output_model:
         raise ParameterError('--plant-model/--plant-set/--output-model', '...',
-                             'only with --plant-modes (without it: the paper\'s experiment)')
+                             "only with --plant-modes (without it: the paper's experiment)")
     st = _settings(args, modes=args.modes)
     if args.dt <= 0 or args.t_end <= 0:
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
@@ -162,7 +162,7 @@ def _plant_set(items):
 
 def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=None,
                         plant_set=()):
-    """Settings of a run with a richer plant, checked (``plant.*`` refusals name the parameter)."""
+    """Return the checked settings of a run with a richer plant (refusals name the parameter)."""
     path = args.config or _default_config()
     values = load_parameter_file(path) if path else {}
     values.update({'modes': modes, 'plant.modes': n_plant})
@@ -480,7 +480,7 @@ def build_parser():
     p.add_argument('--plot', help='write a PNG')
     g = p.add_argument_group('a plant richer than the observer (sampled and zoh)')
     g.add_argument('--plant-modes', type=int, help='plant.modes: the plant simulates NP >= N '
-                   'modes (without it: the paper\'s truncated experiment)')
+                   "modes (without it: the paper's truncated experiment)")
     g.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
     g.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
                    help='plant.beam.KEY override, repeatable (beam.bending_stiffness=38.0)')

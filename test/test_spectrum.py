@@ -4,8 +4,8 @@ from beam_observer.model.beam import (
     BeamParameters, frequency_function, quadrature_nodes, solve_spectrum, wavenumbers)
 from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
+from beam_observer.model.fem import fem_frequencies, fem_mode_shapes
 from beam_observer.model.modal import build_system, ModalSystem
-from fem_reference import fem_frequencies, fem_mode_shapes
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest

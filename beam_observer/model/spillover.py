@@ -156,7 +156,7 @@ def error_norm_sq(truth, estimate):
 
 
 def state_error_sq(truth, estimate):
-    """The whole error in the energy norm: `error_norm_sq` plus the truth beyond mode ``N``."""
+    """Return the whole error in the energy norm: `error_norm_sq` plus the truth beyond ``N``."""
     z = np.asarray(truth, float)
     m, n = z.size // 2, np.asarray(estimate).size // 2
     tail = z[n:m] @ z[n:m] + z[m + n:] @ z[m + n:]
@@ -289,10 +289,12 @@ def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, pro
     Parameters
     ----------
     setup : PlantSetup
+        The plant and its projection.
     observer : Observer
         Of ``N <= plant.modes`` modes of the observer's beam, stepping at the
         plant's ``dt``.
     n_steps : int
+        Number of steps.
     signals : sequence of InputSignal
         The plant's input (also given to the observer).
     record_every : int
