@@ -1,5 +1,5 @@
 """
-Command line: ``beam-observer modes | simulate | decay | tune | noise``.
+Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover``.
 
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
 ``/**`` block, then an ``observer_node`` block if any); flags override it.
@@ -255,6 +255,76 @@ def plot_simulation(path, t, results, system, method):
     plt.close(fig)
 
 
+# -- spillover ---------------------------------------------------------------
+def cmd_spillover(args):
+    """Print the steady floors of the three error measures per (N, gamma), input and case."""
+    from beam_observer.model.spillover import SENSITIVITY_CASES, spillover_study
+    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
+            and args.t_end > 0):
+        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    if min(args.modes) < 1:
+        raise ParameterError('--modes', args.modes, 'integers >= 1')
+    st = _spillover_settings(args, args.plant_modes, max(args.modes), args.output_model,
+                             args.plant_model, args.plant_set)
+    cases = ('nominal',) if args.no_sensitivity else SENSITIVITY_CASES
+    progress = Progress(f'spillover plant {st["plant.model"]} {args.plant_modes}', args.quiet)
+    rows = spillover_study(st, args.modes, args.gains, args.dt, args.t_end, tuple(args.input),
+                           cases, (args.input[0],), args.method,
+                           progress=lambda f, _label: progress(f))
+    print(f'Spillover floors (median over the last third of {args.t_end:g} s): plant '
+          f'{st["plant.model"]} {args.plant_modes} modes, observer {args.method} h = '
+          f'{args.dt:g} s, output_model {st["output_model"]}, paper start on every plant mode')
+    print(f'{"input":>6} {"case":>16} {"N":>4} {"gamma":>7} {"||e_N||^2":>11} '
+          f'{"state_err^2":>11} {"beyond N":>9} {"defl. (m)":>10}')
+    for r in rows:
+        beyond = 1 - r['e_norm_sq'] / r['state_error_sq'] if r['state_error_sq'] > 0 else 0.0
+        print(f'{r["input"]:>6} {r["case"]:>16} {r["modes"]:4d} {r["gamma"]:7g} '
+              f'{r["e_norm_sq"]:11.3e} {r["state_error_sq"]:11.3e} {beyond:9.1%} '
+              f'{r["deflection_error"]:10.3e}')
+    if args.csv:
+        with open(args.csv, 'w', newline='') as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        print(f'wrote {args.csv}')
+    if args.plot:
+        plot_spillover(args.plot, rows, st)
+        print(f'wrote {args.plot}')
+    return 0
+
+
+def plot_spillover(path, rows, st):
+    """Floors against gamma, one line per (N, input): ||e_N||^2, state_error_sq, deflection."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    nominal = [r for r in rows if r['case'] == 'nominal']
+    styles = {'sine': '-o', 'chirp': '--s'}
+    for kind in sorted({r['input'] for r in nominal}):
+        for n in sorted({r['modes'] for r in nominal}):
+            sel = sorted((r for r in nominal if r['input'] == kind and r['modes'] == n),
+                         key=lambda r: r['gamma'])
+            g = [r['gamma'] for r in sel]
+            for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
+                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'),
+                          label=f'N = {n}, {kind}')
+    for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
+                                'deflection_error floor (m)')):
+        ax.set_xlabel('gamma')
+        ax.set_title(title)
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
+                 f'output model {st["output_model"]}')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 # -- decay -----------------------------------------------------------------
 def cmd_decay(args):
     """Decay rate of ||e|| for every (N, gamma); ``--atlas`` for the N x gamma atlas."""
@@ -487,6 +557,29 @@ def build_parser():
     g.add_argument('--output-model', choices=('paper', 'physical'),
                    help='output_model (fem needs physical)')
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('spillover', help='error floors of an observer on a richer plant')
+    common(p)
+    p.add_argument('--modes', type=int, nargs='+', default=[6, 16, 40], help='N values')
+    p.add_argument('--plant-modes', type=int, default=200, help='plant.modes (>= every N)')
+    p.add_argument('--gains', type=float, nargs='+', default=[0.8, 6.0, 12.0],
+                   help='uniform gamma values')
+    p.add_argument('--input', nargs='+', choices=('sine', 'chirp'), default=['sine', 'chirp'],
+                   help='plant input: plant.input.frequency sine, 2-50 Hz chirp (the first '
+                   'one is used for the parameter-error cases)')
+    p.add_argument('--t-end', type=float, default=10.0, help='run length (s)')
+    p.add_argument('--dt', type=float, default=1e-3, help='sample step (s)')
+    p.add_argument('--method', choices=('sampled', 'zoh'), default='sampled')
+    p.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
+    p.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
+                   help='plant.beam.KEY override, repeatable')
+    p.add_argument('--output-model', choices=('paper', 'physical'), help='output_model')
+    p.add_argument('--no-sensitivity', action='store_true',
+                   help='skip the parameter-error cases (EI +-2 %%, body mass +-10 %%, '
+                   'sensor 1 5 mm off)')
+    p.add_argument('--csv', help='write the table')
+    p.add_argument('--plot', help='write a PNG')
+    p.set_defaults(func=cmd_spillover)
 
     p = sub.add_parser('decay', help='decay rate of ||e|| for every (N, gamma)')
     common(p)

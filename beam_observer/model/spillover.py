@@ -240,6 +240,12 @@ class PlantSetup:
     projection: Projection
     observer_system: object
     measures: ErrorMeasures
+    initial_state: object = None
+
+    def restart(self):
+        """Put a new plant at the initial state (same system, step and projection)."""
+        from beam_observer.model.plant import ModalPlant
+        self.plant = ModalPlant(self.plant.system, self.plant.dt, self.initial_state)
 
     def true_state(self):
         """``true_state``: the plant's fields on the observer's modes, ``(xi, eta)``."""
@@ -279,7 +285,7 @@ def build_plant(settings, dt, initial='paper'):
     z0 = paper_start(plant_system.omega, n_plant) if initial == 'paper' else None
     plant = ModalPlant(plant_system, dt, z0)
     return PlantSetup(plant, Projection(observer_system.spectrum, plant_system),
-                      observer_system, ErrorMeasures(observer_system.spectrum))
+                      observer_system, ErrorMeasures(observer_system.spectrum), z0)
 
 
 def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, progress=None):
@@ -329,3 +335,108 @@ def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, pro
         if progress is not None and ((k + 1) % every == 0 or k + 1 == n_steps):
             progress((k + 1) / n_steps)
     return tuple(out)
+
+
+# -- the study of the floor -----------------------------------------------------
+SENSITIVITY_CASES = ('nominal', 'EI +2%', 'EI -2%', 'body mass +10%', 'body mass -10%',
+                     'sensor 1 +5 mm')
+
+
+def perturbation(settings, case):
+    """Return the ``plant.beam.*`` overrides of one `SENSITIVITY_CASES` entry."""
+    beam = settings.beam
+    if case == 'nominal':
+        return {}
+    if case.startswith('EI'):
+        return {'plant.beam.bending_stiffness':
+                beam.bending_stiffness * (1.02 if '+' in case else 0.98)}
+    if case.startswith('body mass'):
+        return {'plant.beam.body_mass': beam.body_mass * (1.1 if '+' in case else 0.9)}
+    if case == 'sensor 1 +5 mm':
+        return {'plant.beam.sensor_positions':
+                [beam.sensor_positions[0] + 0.005, *beam.sensor_positions[1:]]}
+    raise ValueError(f'unknown case {case!r}')
+
+
+def input_signals(settings, kind, t_end):
+    """
+    Return the study's input on ``plant.input.channel`` with ``plant.input.amplitude``.
+
+    ``sine``: ``plant.input.frequency``; ``chirp``: 2 to 50 Hz, swept in
+    ``t_end / 3`` and repeated, so that the last third (where the floor is
+    measured) is one whole sweep.
+    """
+    from beam_observer.model.plant import InputSignal
+    channel, amplitude = settings['plant.input.channel'], settings['plant.input.amplitude']
+    if kind == 'sine':
+        return [InputSignal('sine', channel, amplitude, settings['plant.input.frequency'])]
+    if kind == 'chirp':
+        return [InputSignal('chirp', channel, amplitude, 2.0, 50.0, t_end / 3.0)]
+    raise ValueError(f'unknown input {kind!r}')
+
+
+def floor(values):
+    """Return the steady floor of a record: the median over its last third."""
+    values = np.asarray(values)
+    return float(np.median(values[-max(1, values.size // 3):]))
+
+
+def spillover_study(settings, modes, gains, dt, t_end, inputs=('sine', 'chirp'),
+                    cases=SENSITIVITY_CASES, sensitivity_inputs=('sine',), method='sampled',
+                    record_every=10, progress=None):
+    """
+    Floors of the three measures for every (input, case, N, gamma).
+
+    Parameters
+    ----------
+    settings : Settings
+        ``plant.modes`` (``>= max(modes)``), ``plant.model``, the beams.
+    modes : sequence of int
+        Observer sizes ``N``.
+    gains : sequence of float
+        Uniform ``gamma`` values.
+    dt, t_end : float
+        Step and run length (s).
+    inputs : sequence of {'sine', 'chirp'}
+        Inputs of the nominal plant.
+    cases : sequence of str
+        `SENSITIVITY_CASES` entries; the perturbed ones are run with the
+        `sensitivity_inputs` only.
+    sensitivity_inputs : sequence of str
+        Inputs of the perturbed plants.
+    method : {'sampled', 'zoh'}
+        Observer integrator.
+    record_every : int
+        Steps between recorded values.
+    progress : callable, optional
+        ``progress(fraction, label)`` after every run.
+
+    Returns
+    -------
+    list of dict
+        Keys ``input, case, modes, gamma, e_norm_sq, state_error_sq,
+        deflection_error, e_norm_sq_start``.
+
+    """
+    from beam_observer.model.observer import Observer
+    n_steps = int(round(t_end / dt))
+    plan = [(case, kind) for case in cases
+            for kind in (inputs if case == 'nominal' else sensitivity_inputs)]
+    total, done, rows = len(plan) * len(modes) * len(gains), 0, []
+    for case, kind in plan:
+        st = type(settings)({**settings.values, **perturbation(settings, case)})
+        setup = build_plant(st, dt)
+        signals = input_signals(st, kind, t_end)
+        for n in modes:
+            system = setup.observer_system.truncated(n)
+            for g in gains:
+                setup.restart()
+                obs = Observer(system, [g] * system.n_outputs, dt, method)
+                _, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals, record_every)
+                rows.append({'input': kind, 'case': case, 'modes': n, 'gamma': g,
+                             'e_norm_sq': floor(e2), 'state_error_sq': floor(s2),
+                             'deflection_error': floor(dw), 'e_norm_sq_start': e2[0]})
+                done += 1
+                if progress is not None:
+                    progress(done / total, f'{kind} {case} N={n} gamma={g:g}')
+    return rows
