@@ -274,16 +274,18 @@ def cmd_spillover(args):
     rows = spillover_study(st, args.modes, args.gains, args.dt, args.t_end, tuple(args.input),
                            cases, (args.input[0],), args.method,
                            progress=lambda f, _label: progress(f))
-    print(f'Spillover floors (median over the last third of {args.t_end:g} s): plant '
+    print(f'Spillover floors (median over the last third of {args.t_end:g} s; last/mid: '
+          'that over the median of the middle third, < 0.5: not settled): plant '
           f'{st["plant.model"]} {args.plant_modes} modes, observer {args.method} h = '
           f'{args.dt:g} s, output_model {st["output_model"]}, paper start on every plant mode')
     print(f'{"input":>6} {"case":>16} {"N":>4} {"gamma":>7} {"||e_N||^2":>11} '
-          f'{"state_err^2":>11} {"beyond N":>9} {"defl. (m)":>10}')
+          f'{"state_err^2":>11} {"beyond N":>9} {"defl. (m)":>10} {"last/mid":>8}')
     for r in rows:
         beyond = 1 - r['e_norm_sq'] / r['state_error_sq'] if r['state_error_sq'] > 0 else 0.0
         print(f'{r["input"]:>6} {r["case"]:>16} {r["modes"]:4d} {r["gamma"]:7g} '
               f'{r["e_norm_sq"]:11.3e} {r["state_error_sq"]:11.3e} {beyond:9.1%} '
-              f'{r["deflection_error"]:10.3e}')
+              f'{r["deflection_error"]:10.3e} {r["settling"]:8.2f}'
+              + ('' if r['settling'] >= 0.5 else '  still falling'))
     if args.csv:
         with open(args.csv, 'w', newline='') as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -312,12 +314,15 @@ def plot_spillover(path, rows, st):
             for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
                 ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'),
                           label=f'N = {n}, {kind}')
+                falling = [r for r in sel if r['settling'] < 0.5]
+                ax.loglog([r['gamma'] for r in falling], [r[key] for r in falling], 'o',
+                          ms=12, mfc='none', mec='k')
     for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
                                 'deflection_error floor (m)')):
         ax.set_xlabel('gamma')
         ax.set_title(title)
         ax.grid(True, which='both', alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=8, title='ringed: still falling')
     fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
                  f'output model {st["output_model"]}')
     fig.tight_layout()

@@ -4,7 +4,7 @@ import csv
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.spillover import floor, input_signals
+from beam_observer.model.spillover import floor, input_signals, settling
 from beam_observer.settings import Settings
 import numpy as np
 
@@ -15,6 +15,8 @@ CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
 def test_floor_is_the_median_of_the_last_third():
     assert floor([100.0, 100.0, 100.0, 100.0, 2.0, 3.0]) == 2.5   # the last 2 of 6
     assert floor(np.arange(9.0)) == 7.0
+    assert settling(np.ones(30)) == 1.0
+    assert settling(np.exp(-np.arange(30.0))) < 1e-3
 
 
 def test_chirp_sweeps_2_to_50_hz_once_in_the_last_third():
@@ -37,7 +39,7 @@ def test_spillover_table_csv_plot_and_progress(tmp_path, capsys):
     for r in rows:
         e2, s2 = float(r['e_norm_sq']), float(r['state_error_sq'])
         assert 0 < e2 <= s2 and float(r['deflection_error']) > 0
-        assert e2 < float(r['e_norm_sq_start'])
+        assert e2 < float(r['e_norm_sq_start']) and float(r['settling']) > 0
     nominal = {(r['input'], r['modes']): float(r['e_norm_sq']) for r in rows
                if r['case'] == 'nominal'}
     ei = {r['modes']: float(r['e_norm_sq']) for r in rows if r['case'] == 'EI +2%'}

@@ -381,6 +381,19 @@ def floor(values):
     return float(np.median(values[-max(1, values.size // 3):]))
 
 
+def settling(values):
+    """
+    Return the floor over the median of the middle third of a record.
+
+    Near 1: the record has settled on its floor; well below 1 (say < 0.5):
+    it was still falling, and `floor` is an upper bound, not the floor.
+    """
+    values = np.asarray(values)
+    third = max(1, values.size // 3)
+    middle = float(np.median(values[third:values.size - third] if values.size > 2 else values))
+    return floor(values) / middle if middle > 0 else 1.0
+
+
 def spillover_study(settings, modes, gains, dt, t_end, inputs=('sine', 'chirp'),
                     cases=SENSITIVITY_CASES, sensitivity_inputs=('sine',), method='sampled',
                     record_every=10, progress=None):
@@ -415,7 +428,8 @@ def spillover_study(settings, modes, gains, dt, t_end, inputs=('sine', 'chirp'),
     -------
     list of dict
         Keys ``input, case, modes, gamma, e_norm_sq, state_error_sq,
-        deflection_error, e_norm_sq_start``.
+        deflection_error, e_norm_sq_start, settling`` (`settling` of
+        ``||e_N||^2``: below 0.5 the run was too short to reach the floor).
 
     """
     from beam_observer.model.observer import Observer
@@ -435,7 +449,8 @@ def spillover_study(settings, modes, gains, dt, t_end, inputs=('sine', 'chirp'),
                 _, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals, record_every)
                 rows.append({'input': kind, 'case': case, 'modes': n, 'gamma': g,
                              'e_norm_sq': floor(e2), 'state_error_sq': floor(s2),
-                             'deflection_error': floor(dw), 'e_norm_sq_start': e2[0]})
+                             'deflection_error': floor(dw), 'e_norm_sq_start': e2[0],
+                             'settling': settling(e2)})
                 done += 1
                 if progress is not None:
                     progress(done / total, f'{kind} {case} N={n} gamma={g:g}')
