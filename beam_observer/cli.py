@@ -275,7 +275,7 @@ def cmd_spillover(args):
                            cases, (args.input[0],), args.method,
                            progress=lambda f, _label: progress(f))
     print(f'Spillover floors (median over the last third of {args.t_end:g} s; last/mid: '
-          'that over the median of the middle third, < 0.5: not settled): plant '
+          'that over the median of the middle third, outside 0.5..2: not settled): plant '
           f'{st["plant.model"]} {args.plant_modes} modes, observer {args.method} h = '
           f'{args.dt:g} s, output_model {st["output_model"]}, paper start on every plant mode')
     print(f'{"input":>6} {"case":>16} {"N":>4} {"gamma":>7} {"||e_N||^2":>11} '
@@ -285,7 +285,8 @@ def cmd_spillover(args):
         print(f'{r["input"]:>6} {r["case"]:>16} {r["modes"]:4d} {r["gamma"]:7g} '
               f'{r["e_norm_sq"]:11.3e} {r["state_error_sq"]:11.3e} {beyond:9.1%} '
               f'{r["deflection_error"]:10.3e} {r["settling"]:8.2f}'
-              + ('' if r['settling'] >= 0.5 else '  still falling'))
+              + ('  still falling' if r['settling'] < 0.5 else
+                 '  still rising' if r['settling'] > 2.0 else ''))
     if args.csv:
         with open(args.csv, 'w', newline='') as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -306,15 +307,17 @@ def plot_spillover(path, rows, st):
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     nominal = [r for r in rows if r['case'] == 'nominal']
     styles = {'sine': '-o', 'chirp': '--s'}
-    for kind in sorted({r['input'] for r in nominal}):
-        for n in sorted({r['modes'] for r in nominal}):
+    sizes = sorted({r['modes'] for r in nominal})
+    colors = {n: f'C{i}' for i, n in enumerate(sizes)}
+    for kind in sorted({r['input'] for r in nominal}, reverse=True):
+        for n in sizes:
             sel = sorted((r for r in nominal if r['input'] == kind and r['modes'] == n),
                          key=lambda r: r['gamma'])
             g = [r['gamma'] for r in sel]
             for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
-                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'),
+                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'), color=colors[n],
                           label=f'N = {n}, {kind}')
-                falling = [r for r in sel if r['settling'] < 0.5]
+                falling = [r for r in sel if not 0.5 <= r['settling'] <= 2.0]
                 ax.loglog([r['gamma'] for r in falling], [r[key] for r in falling], 'o',
                           ms=12, mfc='none', mec='k')
     for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
@@ -322,7 +325,7 @@ def plot_spillover(path, rows, st):
         ax.set_xlabel('gamma')
         ax.set_title(title)
         ax.grid(True, which='both', alpha=0.3)
-    axes[0].legend(fontsize=8, title='ringed: still falling')
+    axes[0].legend(fontsize=8, title='ringed: not settled')
     fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
                  f'output model {st["output_model"]}')
     fig.tight_layout()

@@ -68,3 +68,9 @@ def test_impossible_plant_is_one_line_and_status_2(argv, name, capsys):
                  '--t-end', '0.01', '--method', 'sampled', *argv])
     err = capsys.readouterr().err.strip()
     assert code == 2 and '\n' not in err and err.startswith(f'beam-observer: error: {name} ')
+
+
+def test_matched_plant_still_falls_to_round_off(tmp_path):
+    _, d = _run(tmp_path, 'matched.csv', '--modes', '6', '--gains', '6', '--t-end', '6',
+                '--method', 'sampled', '--plant-modes', '6')
+    assert d[-1, 2] < 1e-25 * d[0, 2] and d[-1, 3] == d[-1, 2] and d[-1, 4] < 1e-12

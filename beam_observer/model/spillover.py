@@ -386,7 +386,8 @@ def settling(values):
     Return the floor over the median of the middle third of a record.
 
     Near 1: the record has settled on its floor; well below 1 (say < 0.5):
-    it was still falling, and `floor` is an upper bound, not the floor.
+    it was still falling, and `floor` is an upper bound, not the floor;
+    well above 1 (> 2): still rising (a resonance building up).
     """
     values = np.asarray(values)
     third = max(1, values.size // 3)
