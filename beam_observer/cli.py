@@ -1,5 +1,5 @@
 """
-Command line: ``beam-observer modes | simulate | decay | tune | noise``.
+Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover``.
 
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
 ``/**`` block, then an ``observer_node`` block if any); flags override it.
@@ -21,6 +21,7 @@ from beam_observer.model.errors import ParameterError
 from beam_observer.model.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
 from beam_observer.settings import load_parameter_file, Settings
 import numpy as np
+import yaml
 
 DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                               'config', 'beam.yaml')
@@ -105,7 +106,12 @@ def _run(system, st, gamma, method, dt, n_steps, progress):
 
 
 def cmd_simulate(args):
-    """Run the paper's experiment: ||e_N(t)||^2 for each gain."""
+    """Run the paper's experiment: ||e_N(t)||^2 for each gain (--plant-modes: a richer plant)."""
+    if args.plant_modes is not None:
+        return cmd_simulate_plant(args)
+    if args.plant_model or args.plant_set or args.output_model:
+        raise ParameterError('--plant-model/--plant-set/--output-model', '...',
+                             "only with --plant-modes (without it: the paper's experiment)")
     st = _settings(args, modes=args.modes)
     if args.dt <= 0 or args.t_end <= 0:
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
@@ -134,6 +140,164 @@ def cmd_simulate(args):
         plot_simulation(args.plot, t, results, system, args.method)
         print(f'wrote {args.plot}')
     return 0
+
+
+def _plant_set(items):
+    """``--plant-set beam.KEY=VALUE`` (repeatable) as ``plant.beam.KEY`` overrides."""
+    out = {}
+    for item in items or ():
+        key, sep, text = item.partition('=')
+        key = key.strip()
+        if key.startswith('plant.'):
+            key = key[len('plant.'):]
+        if not sep or not key.startswith('beam.'):
+            raise ParameterError('--plant-set', item, 'beam.KEY=VALUE, e.g. '
+                                 'beam.bending_stiffness=38.0')
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ParameterError('--plant-set', item, 'a number or a list [a, b, ...]') from None
+        out[f'plant.{key}'] = value
+    return out
+
+
+def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=None,
+                        plant_set=()):
+    """Return the checked settings of a run with a richer plant (refusals name the parameter)."""
+    path = args.config or _default_config()
+    values = load_parameter_file(path) if path else {}
+    values.update({'modes': modes, 'plant.modes': n_plant})
+    if output_model:
+        values['output_model'] = output_model
+    if plant_model:
+        values['plant.model'] = plant_model
+    values.update(_plant_set(plant_set))
+    st = Settings(values)
+    st.check_plant()
+    return st
+
+
+def cmd_simulate_plant(args):
+    """Plant of --plant-modes modes and the observer side by side: the three error measures."""
+    from beam_observer.model.observer import Observer
+    from beam_observer.model.spillover import build_plant, simulate_spillover
+    if args.method not in ('sampled', 'zoh'):
+        raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
+    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
+            and args.t_end > 0):
+        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    st = _spillover_settings(args, args.plant_modes, args.modes, args.output_model,
+                             args.plant_model, args.plant_set)
+    n_steps = int(round(args.t_end / args.dt))
+    signals = [st.input_signal()]
+    rows = {}
+    for g in args.gains:
+        setup = build_plant(st, args.dt)
+        system = setup.observer_system.truncated(args.modes)
+        obs = Observer(system, [g] * system.n_outputs, args.dt, args.method)
+        label = (f'N={args.modes} gamma={g:g} {args.method} plant {st["plant.model"]} '
+                 f'{args.plant_modes}')
+        t, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals,
+                                           progress=Progress(label, args.quiet))
+        rows[g] = (t, e2, s2, dw)
+        print(f'gamma = {g:g}: ||e_N(0)||^2 = {e2[0]:.6e}, at {t[-1]:g} s: ||e_N||^2 = '
+              f'{e2[-1]:.6e}, state_error_sq = {s2[-1]:.6e}, deflection_error = '
+              f'{dw[-1]:.3e} m')
+    if args.csv:
+        with open(args.csv, 'w', newline='') as fh:
+            w = csv.writer(fh)
+            w.writerow(['gamma', 't', 'e_norm_sq', 'state_error_sq', 'deflection_error'])
+            for g, (t, e2, s2, dw) in rows.items():
+                for row in zip(t, e2, s2, dw):
+                    w.writerow([f'{g:g}', f'{row[0]:.9g}'] + [f'{v:.17g}' for v in row[1:]])
+        print(f'wrote {args.csv}')
+    if args.plot:
+        system = st.system()
+        plot_simulation(args.plot, rows[args.gains[0]][0],
+                        {g: (r[1], None) for g, r in rows.items()}, system,
+                        f'{args.method}, plant {st["plant.model"]} {args.plant_modes} modes')
+        print(f'wrote {args.plot}')
+    return 0
+
+
+# -- spillover ---------------------------------------------------------------
+def cmd_spillover(args):
+    """Print the steady floors of the three error measures per (N, gamma), input and case."""
+    from beam_observer.model.spillover import SENSITIVITY_CASES, spillover_study
+    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
+            and args.t_end > 0):
+        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    if min(args.modes) < 1:
+        raise ParameterError('--modes', args.modes, 'integers >= 1')
+    st = _spillover_settings(args, args.plant_modes, max(args.modes), args.output_model,
+                             args.plant_model, args.plant_set)
+    cases = ('nominal',) if args.no_sensitivity else SENSITIVITY_CASES
+    progress = Progress(f'spillover plant {st["plant.model"]} {args.plant_modes}', args.quiet)
+    rows = spillover_study(st, args.modes, args.gains, args.dt, args.t_end, tuple(args.input),
+                           cases, (args.input[0],), args.method,
+                           progress=lambda f, _label: progress(f))
+    print(f'Spillover floors (median over the last third of {args.t_end:g} s; last/mid: '
+          'that over the median of the middle third, outside 0.5..2: not settled): plant '
+          f'{st["plant.model"]} {args.plant_modes} modes, observer {args.method} h = '
+          f'{args.dt:g} s, output_model {st["output_model"]}, paper start on every plant mode')
+    print(f'{"input":>6} {"case":>16} {"N":>4} {"gamma":>7} {"||e_N||^2":>11} '
+          f'{"state_err^2":>11} {"beyond N":>9} {"defl. (m)":>10} {"last/mid":>8}')
+    for r in rows:
+        beyond = 1 - r['e_norm_sq'] / r['state_error_sq'] if r['state_error_sq'] > 0 else 0.0
+        print(f'{r["input"]:>6} {r["case"]:>16} {r["modes"]:4d} {r["gamma"]:7g} '
+              f'{r["e_norm_sq"]:11.3e} {r["state_error_sq"]:11.3e} {beyond:9.1%} '
+              f'{r["deflection_error"]:10.3e} {r["settling"]:8.2f}'
+              + ('  still falling' if r['settling'] < 0.5 else
+                 '  still rising' if r['settling'] > 2.0 else ''))
+    if args.csv:
+        with open(args.csv, 'w', newline='') as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        print(f'wrote {args.csv}')
+    if args.plot:
+        plot_spillover(args.plot, rows, st)
+        print(f'wrote {args.plot}')
+    return 0
+
+
+def plot_spillover(path, rows, st):
+    """Floors against gamma, one line per (N, input): ||e_N||^2, state_error_sq, deflection."""
+    from beam_observer.figures import pyplot
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    nominal = [r for r in rows if r['case'] == 'nominal']
+    styles = {'sine': '-o', 'chirp': '--s'}
+    sizes = sorted({r['modes'] for r in nominal})
+    colors = {n: f'C{i}' for i, n in enumerate(sizes)}
+    for kind in sorted({r['input'] for r in nominal}, reverse=True):
+        for n in sizes:
+            sel = sorted((r for r in nominal if r['input'] == kind and r['modes'] == n),
+                         key=lambda r: r['gamma'])
+            g = [r['gamma'] for r in sel]
+            for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
+                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'), color=colors[n],
+                          label=f'N = {n}, {kind}')
+                falling = [r for r in sel if not 0.5 <= r['settling'] <= 2.0]
+                ax.loglog([r['gamma'] for r in falling], [r[key] for r in falling], 'o',
+                          ms=12, mfc='none', mec='k')
+    for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
+                                'deflection_error floor (m)')):
+        ax.set_xlabel('gamma')
+        ax.set_title(title)
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0].legend(fontsize=8, title='ringed: not settled')
+    fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
+                 f'output model {st["output_model"]}')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 # -- decay -----------------------------------------------------------------
@@ -360,9 +524,41 @@ def build_parser():
     p.add_argument('--t-end', type=float, required=True, help='s')
     p.add_argument('--method', choices=('exact', 'sampled', 'zoh'), default='exact')
     p.add_argument('--dt', type=float, default=1e-3, help='output grid / sample step (s)')
-    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form)')
+    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form; with --plant-modes also '
+                   'state_error_sq,deflection_error)')
     p.add_argument('--plot', help='write a PNG')
+    g = p.add_argument_group('a plant richer than the observer (sampled and zoh)')
+    g.add_argument('--plant-modes', type=int, help='plant.modes: the plant simulates NP >= N '
+                   "modes (without it: the paper's truncated experiment)")
+    g.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
+    g.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
+                   help='plant.beam.KEY override, repeatable (beam.bending_stiffness=38.0)')
+    g.add_argument('--output-model', choices=('paper', 'physical'),
+                   help='output_model (fem needs physical)')
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('spillover', help='error floors of an observer on a richer plant')
+    common(p)
+    p.add_argument('--modes', type=int, nargs='+', default=[6, 16, 40], help='N values')
+    p.add_argument('--plant-modes', type=int, default=200, help='plant.modes (>= every N)')
+    p.add_argument('--gains', type=float, nargs='+', default=[0.8, 6.0, 12.0],
+                   help='uniform gamma values')
+    p.add_argument('--input', nargs='+', choices=('sine', 'chirp'), default=['sine', 'chirp'],
+                   help='plant input: plant.input.frequency sine, 2-50 Hz chirp (the first '
+                   'one is used for the parameter-error cases)')
+    p.add_argument('--t-end', type=float, default=10.0, help='run length (s)')
+    p.add_argument('--dt', type=float, default=1e-3, help='sample step (s)')
+    p.add_argument('--method', choices=('sampled', 'zoh'), default='sampled')
+    p.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
+    p.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
+                   help='plant.beam.KEY override, repeatable')
+    p.add_argument('--output-model', choices=('paper', 'physical'), help='output_model')
+    p.add_argument('--no-sensitivity', action='store_true',
+                   help='skip the parameter-error cases (EI +-2 %%, body mass +-10 %%, '
+                   'sensor 1 5 mm off)')
+    p.add_argument('--csv', help='write the table')
+    p.add_argument('--plot', help='write a PNG')
+    p.set_defaults(func=cmd_spillover)
 
     p = sub.add_parser('decay', help='decay rate of ||e|| for every (N, gamma)')
     common(p)

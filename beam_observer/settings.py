@@ -330,6 +330,75 @@ class Settings:
             raise ParameterError(c.name, '-', c.message)
         return system, report
 
+    def plant_beam(self):
+        """
+        Return the plant's `BeamParameters`: ``beam.*`` with ``plant.beam.*`` overrides.
+
+        Raises
+        ------
+        ParameterError
+            Naming the ``plant.beam.*`` parameter that makes the plant's beam
+            invalid (for example a plant sensor outside the beam), or
+            ``plant.beam.length`` if it differs from ``beam.length`` (the
+            projection on the observer's modes needs one span).
+
+        """
+        v = self.values
+        fields = {}
+        for key in _BEAM_KEYS:
+            value = v[f'plant.beam.{key}']
+            if _inherits(value):
+                value = v[f'beam.{key}']
+            fields[key] = tuple(value) if isinstance(value, list) else value
+        if fields['length'] != v['beam.length']:
+            raise ParameterError('plant.beam.length', fields['length'],
+                                 f'the observer\'s beam.length = {v["beam.length"]:g} m '
+                                 '(NaN: the same)')
+        try:
+            return BeamParameters(**fields)
+        except ParameterError as err:
+            name = err.name if err.name.startswith('plant.') else f'plant.{err.name}'
+            raise ParameterError(name, err.value, err.allowed) from None
+
+    def check_plant(self):
+        """
+        Check the plant parameters against the observer's; raise `ParameterError` naming one.
+
+        ``plant.modes >= modes``; ``plant.model: fem`` needs ``output_model:
+        physical``; the plant's beam must be valid and have as many sensors and
+        patches as the observer's.  Called by `plant_system` (not by the
+        constructor: commands that never build a plant accept any ``modes``).
+        """
+        v = self.values
+        if v['plant.modes'] < v['modes']:
+            raise ParameterError('plant.modes', v['plant.modes'],
+                                 f'an integer >= modes = {v["modes"]}')
+        if v['plant.model'] == 'fem' and v['output_model'] != 'physical':
+            raise ParameterError('plant.model', 'fem',
+                                 'output_model: physical (the finite-element plant has physical '
+                                 'outputs only), or plant.model: modal')
+        if v['plant.fem.elements'] < 8:
+            raise ParameterError('plant.fem.elements', v['plant.fem.elements'],
+                                 'an integer >= 8')
+        beam = self.plant_beam()
+        if len(beam.sensor_positions) != len(self.beam.sensor_positions):
+            raise ParameterError('plant.beam.sensor_positions', list(beam.sensor_positions),
+                                 f'{len(self.beam.sensor_positions)} positions, as beam.*')
+        if len(beam.patch_starts) != len(self.beam.patch_starts):
+            raise ParameterError('plant.beam.patch_starts', list(beam.patch_starts),
+                                 f'{len(self.beam.patch_starts)} patches, as beam.*')
+        return beam
+
+    def plant_system(self, n_modes=None):
+        """
+        Build the plant's `ModalSystem` (``plant.modes`` modes of the plant's beam).
+
+        With ``plant.modes == modes`` and no ``plant.beam.*`` override it is
+        `system` itself.
+        """
+        beam = self.check_plant()
+        return build_system(beam, n_modes or self.values['plant.modes'],
+                            self.values['output_model'])
 
 # -- plant workstream (issues 9.5, 10.3, 10.7): actuator limits, commands, catch-up -----
 # A separate block, in the old positional form, for the integrator to reconcile
@@ -352,7 +421,7 @@ class Settings:
 # +-1e12 range (a lossless beam forced at a resonance still grows linearly in
 # time at any amplitude; only damping bounds that).
 INPUT_LIMIT_MAX = 1e4
-PLANT_SCHEMA = (
+ACTUATOR_SCHEMA = (
     Param('plant.input_limits', [44.5, 0.34], FLOATS,
           'actuator limits |u_i|: body force (N), then each piezo patch moment (N m); one '
           'value per input, or two (the force, then one value for every patch); the input '
@@ -364,8 +433,8 @@ PLANT_SCHEMA = (
           'without /clock: samples one late timer tick may publish to catch up with the clock '
           '(1 = none: a plant that falls behind stays behind), 1..1000'),
 )
-SCHEMA = SCHEMA + PLANT_SCHEMA
-BY_NAME.update({p.name: p for p in PLANT_SCHEMA})
+SCHEMA = SCHEMA + ACTUATOR_SCHEMA
+BY_NAME.update({p.name: p for p in ACTUATOR_SCHEMA})
 
 
 def input_limits(settings):
@@ -434,3 +503,33 @@ def check_plant_inputs(settings):
             raise ParameterError(
                 'plant.input.amplitude', v['plant.input.amplitude'],
                 f'|amplitude| <= plant.input_limits of input {channel}: {limit:g} {unit}')
+
+
+# -- the simulated plant (issue 12): richer than the observer's model ----------
+# plant.beam.* default to NaN (a list: [NaN]), meaning "the same as beam.*"; a
+# given value overrides beam.* for the plant only.
+PLANT_MODELS = ('modal', 'fem')
+_BEAM_KEYS = ('length', 'body_position', 'linear_density', 'bending_stiffness', 'body_mass',
+              'spring_stiffness', 'sensor_positions', 'patch_starts', 'patch_ends')
+_INHERIT = float('nan')
+SIM_PLANT_SCHEMA = (
+    Param('plant.modes', 100, int,
+          'modes the plant simulates exactly (>= modes); true_state has this many'),
+    Param('plant.model', 'modal', str,
+          'modal: exact modal beam; fem: independent finite elements (physical outputs only)',
+          PLANT_MODELS),
+    Param('plant.fem.elements', 200, int, 'fem: number of Hermite-cubic elements (>= 8)'),
+) + tuple(
+    Param(f'plant.beam.{key}', [_INHERIT] if BY_NAME[f'beam.{key}'].kind == FLOATS else _INHERIT,
+          BY_NAME[f'beam.{key}'].kind,
+          f'plant only: {BY_NAME[f"beam.{key}"].description}; NaN (default): as beam.{key}')
+    for key in _BEAM_KEYS)
+SCHEMA = SCHEMA + SIM_PLANT_SCHEMA
+BY_NAME.update((p.name, p) for p in SIM_PLANT_SCHEMA)
+
+
+def _inherits(value):
+    """Whether a ``plant.beam.*`` value is the NaN that means "as beam.*"."""
+    if isinstance(value, list):
+        return len(value) == 1 and np.isnan(value[0])
+    return np.isnan(value)
