@@ -4,16 +4,31 @@ Diagnostics without diagnostic_updater: status builders and a rate meter.
 Each node publishes ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics``
 about once per second, one ``DiagnosticStatus`` per concern (rate, inputs,
 rejected messages, checks).
+
+Every status is built by `status`, which cuts its name and message to
+`MAX_MESSAGE` characters, every key and value to `MAX_VALUE`, and keeps at
+most `MAX_VALUES` key/value pairs: whatever a node puts in a status (an
+echo of a rejected message included), no ``/diagnostics`` message can be
+huge.
 """
 
 import time
 
+from beam_observer.messages import cut
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-# Levels as ints (DiagnosticStatus stores them as one byte).
+# Levels as ints (DiagnosticStatus stores them as one byte).  STALE: the
+# quantity the status is about is not fresh (diagnostic_msgs level 3).
 OK = DiagnosticStatus.OK[0]
 WARN = DiagnosticStatus.WARN[0]
 ERROR = DiagnosticStatus.ERROR[0]
+STALE = DiagnosticStatus.STALE[0]
+
+# Longest status name and message, key and value (characters), and most
+# key/value pairs in one status.
+MAX_MESSAGE = 400
+MAX_VALUE = 200
+MAX_VALUES = 64
 
 
 def status(node_name, name, level, message, values=None):
@@ -27,11 +42,13 @@ def status(node_name, name, level, message, values=None):
     name : str
         The concern, e.g. ``rate``.
     level : int
-        `OK`, `WARN` or `ERROR`.
+        `OK`, `WARN`, `ERROR` or `STALE`.
     message : str
-        One-line summary.
+        One-line summary, cut to `MAX_MESSAGE` characters.
     values : dict, optional
-        Key/value pairs (converted with ``str``).
+        Key/value pairs (converted with ``str``, each cut to `MAX_VALUE`
+        characters); beyond `MAX_VALUES` pairs the rest are left out and a
+        last pair ``values_left_out`` says how many.
 
     Returns
     -------
@@ -39,10 +56,14 @@ def status(node_name, name, level, message, values=None):
         The status.
 
     """
+    items = list((values or {}).items())
+    pairs = [KeyValue(key=cut(k, MAX_VALUE), value=cut(v, MAX_VALUE))
+             for k, v in items[:MAX_VALUES]]
+    if len(items) > MAX_VALUES:
+        pairs[-1] = KeyValue(key='values_left_out', value=str(len(items) - MAX_VALUES + 1))
     return DiagnosticStatus(
-        level=bytes([level]), name=f'{node_name}: {name}', message=message,
-        hardware_id='beam_observer',
-        values=[KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()])
+        level=bytes([level]), name=cut(f'{node_name}: {name}', MAX_MESSAGE),
+        message=cut(message, MAX_MESSAGE), hardware_id='beam_observer', values=pairs)
 
 
 def array(stamp, statuses):

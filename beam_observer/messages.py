@@ -7,6 +7,10 @@ Samples travel as ``sensor_msgs/JointState``: outputs ``y`` in ``position``
 ``position`` and ``eta`` in ``velocity`` (names ``mode_1``, ...).  Time
 stamps are handled as integer nanoseconds so that ordering and duplicate
 detection are exact.
+
+Message content that is echoed back (in a `SampleError`, hence in log lines
+and in ``/diagnostics``) is cut to `MAX_ECHO` characters by `cut`: one
+message with eight names of 1 MB each must not become an 8 MB log line.
 """
 
 from array import array
@@ -21,13 +25,78 @@ from sensor_msgs.msg import JointState
 # smaller), and folding it in could overflow the estimate.
 MAX_ABS = 1e12
 
+# Longest echo of message content (characters): `cut` shortens beyond it.
+MAX_ECHO = 300
+# Longest echo of one name inside a list of names (characters).
+MAX_ECHO_NAME = 24
+# Names echoed from a list of names.
+MAX_ECHO_NAMES = 6
+
+
+def cut(text, limit=MAX_ECHO):
+    """
+    Return ``str(text)`` cut to at most `limit` characters, saying how long it was.
+
+    Parameters
+    ----------
+    text : object
+        Anything; converted with ``str``.
+    limit : int
+        Most characters returned (at least 40).
+
+    Returns
+    -------
+    str
+        `text` unchanged if short enough, else its start followed by
+        ``'... (N characters)'`` (N the original length), `limit` characters
+        in all.
+
+    """
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    tail = f'... ({len(text)} characters)'
+    return text[:max(0, max(limit, 40) - len(tail))] + tail
+
+
+def describe_names(names):
+    """
+    Echo a list of names briefly: at most `MAX_ECHO_NAMES`, each cut to `MAX_ECHO_NAME`.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The names (e.g. ``JointState.name``), of any length.
+
+    Returns
+    -------
+    str
+        ``['a', 'b', ... (N names)]``, never longer than `MAX_ECHO`.
+
+    """
+    shown = [cut(n, MAX_ECHO_NAME) for n in list(names[:MAX_ECHO_NAMES])]
+    more = f', ... ({len(names)} names)' if len(names) > MAX_ECHO_NAMES else ''
+    return cut(f'[{", ".join(repr(n) for n in shown)}{more}]')
+
 
 class SampleError(ValueError):
-    """A message that cannot be used, with a short machine-readable ``reason``."""
+    """
+    A message that cannot be used, with a short machine-readable ``reason``.
+
+    Parameters
+    ----------
+    reason : str
+        Machine-readable reason (``wrong_names``, ...), cut to 40 characters.
+    detail : str
+        Human-readable detail, cut to `MAX_ECHO` characters: it may quote
+        message content, and the text of the error is logged and published.
+
+    """
 
     def __init__(self, reason, detail):
-        self.reason = reason
-        super().__init__(f'{reason}: {detail}')
+        self.reason = cut(reason, 40)
+        self.detail = cut(detail)
+        super().__init__(f'{self.reason}: {self.detail}')
 
 
 def stamp_to_ns(stamp):
@@ -75,7 +144,8 @@ def read_vector(msg, field, names):
     """
     got = msg.name
     if got != names and list(got) != names:     # a list compares at once, a tuple copied
-        raise SampleError('wrong_names', f'expected {names}, got {list(got)[:8]}')
+        raise SampleError('wrong_names',
+                          f'expected {describe_names(names)}, got {describe_names(got)}')
     raw = getattr(msg, field)
     if len(raw) != len(names):
         raise SampleError('wrong_length', f'{field} has {len(raw)} values, expected {len(names)}')
