@@ -383,13 +383,14 @@ class MonitorNode(Node):
         self._arrive(stamp, (xi, eta), self.estimates, self.true)
 
     def _arrive(self, stamp, value, mine, other):
-        mine.receive(stamp, self.get_clock().now().nanoseconds)
+        now = self.get_clock().now().nanoseconds
+        mine.receive(stamp, now)
         partner = other.store.pop(stamp, None)
         if partner is not None:
             mine.skip_older(stamp)
             other.skip_older(stamp)
             true, est = (value, partner) if mine is self.true else (partner, value)
-            self._match(stamp, true, est)
+            self._match(stamp, true, est, now)
         elif other.newest is not None and stamp <= other.newest:
             mine.late += 1             # its partner is gone or never came: it cannot match
         elif mine.put(stamp, value):
@@ -410,12 +411,12 @@ class MonitorNode(Node):
         self.last_match_node = self.last_match_wall = None
         self._next_log_ns = None
 
-    def _match(self, stamp, true, est):
+    def _match(self, stamp, true, est, now):
         delta = true[0] - est[0]
         small_delta = true[1] - est[1]
         e2 = float(delta @ delta + small_delta @ small_delta)
         self.matches += 1
-        self.last_match_node = self.get_clock().now().nanoseconds
+        self.last_match_node = now
         self.last_match_wall = time.monotonic()
         if self.first is None:
             self.first, self.first_stamp = e2, stamp
