@@ -28,18 +28,24 @@ Freshness
 
 One source per topic
     Two observers in one namespace publish on one ``estimate`` topic; their
-    estimates must not be mixed into one error.  rclpy's message info has
-    no publisher GID, but every publisher numbers its messages
-    (``publication_sequence_number``): while more than one publisher is
-    matched, a number that goes back starts a hold of `HOLD` seconds, and a
-    second one within it shows two interleaved streams.  Matching then
-    pauses (the topic's messages are dropped and counted) until one
-    publisher is left; the ``publishers`` status is ERROR and names them
-    with their GIDs.  One jump (an observer restarted while the dead one is
-    still matched) only costs the messages of one hold.  Not caught: a
-    second stream whose numbers run less than `MAX_GAP` ahead of the first
-    lets its first message through before the jump back is seen.
-    The same guard protects ``true_state``.
+    estimates must not be mixed into one error.  rclpy 7.1's message info
+    has no publisher GID, but every publisher numbers its messages
+    (``publication_sequence_number``).  While more than one publisher is
+    matched, a publisher joining or a jump in the numbers (back, or forward
+    by more than `MAX_GAP`) starts a hold of `HOLD` seconds in which the
+    topic's messages are not used, and two jumps within one hold show two
+    interleaved streams.  Matching then pauses (the topic's messages are
+    dropped and counted, the buffers cleared, one ERROR logged) and the
+    ``publishers`` status is ERROR, naming the publishers with their GIDs.
+    It resumes when one publisher is left and `CLEAN_RUN` messages in a row
+    show no jump (what the other sent may still be queued), or when one
+    stream has run alone for `QUIET` seconds while the others stay matched
+    but silent (a killed observer stays matched until its DDS lease runs
+    out); orders fallen are then counted from the next match.  One jump (an
+    observer restarted while the dead one is still matched) only costs the
+    messages of one hold.  Not caught: a second stream whose numbers run
+    less than `MAX_GAP` ahead of the first lets its first message through
+    before the jump back is seen.  The same guard protects ``true_state``.
 """
 
 from collections import OrderedDict
@@ -65,8 +71,8 @@ KEEP = 2048
 KEEP_TIME = 2.0
 # ||e||^2 is stale when no stamp has matched for this long (s, node clock or wall).
 STALE_AFTER = 1.0
-# Seconds (wall) that a topic is held after its sequence numbers went back
-# while several publishers are matched.
+# Seconds (wall) that a topic is held after a publisher joined or its
+# sequence numbers jumped while several publishers are matched.
 HOLD = 0.5
 # Seconds (wall) between two WARN lines of one kind.
 LOG_EVERY = 5.0
@@ -77,6 +83,9 @@ MAX_GAP = 100
 # After mixing, matching resumes once one publisher is left and this many
 # messages in a row have run without a jump.
 CLEAN_RUN = 20
+# ... or, with several publishers still matched, once no jump has been seen
+# for this long (s, wall) and the last CLEAN_RUN messages ran clean.
+QUIET = 2.0
 _SEQUENCE_UNSUPPORTED = 2 ** 63     # rmw reports an unsupported number as UINT64_MAX
 
 
@@ -173,14 +182,15 @@ class SingleSource:
     subscription : rclpy.subscription.Subscription
         Its subscription (``get_publisher_count`` is asked at every message).
     hold : float
-        Wall seconds a topic is held after its sequence numbers went back
-        while several publishers were matched.
+        Wall seconds a topic is held after a publisher joined or its
+        sequence numbers jumped while several publishers were matched.
 
     Attributes
     ----------
     mixed : bool
         Two interleaved streams were seen: everything is dropped until at
-        most one publisher is matched.
+        most one publisher is matched, or one stream has run alone for
+        `QUIET` seconds.
     resuming : bool
         One publisher is left after mixing: messages are dropped until
         `CLEAN_RUN` in a row have consecutive numbers (the subscription's
@@ -202,8 +212,9 @@ class SingleSource:
         self.hold = hold
         self.last_sequence = None
         self.hold_until = None
-        self._back_in_hold = 0
+        self._jumps_in_hold = 0
         self._clean = 0
+        self._last_jump = -math.inf
         self.mixed = False
         self.resuming = False
         self.held = 0
@@ -232,12 +243,15 @@ class SingleSource:
         if sequence is not None and sequence >= _SEQUENCE_UNSUPPORTED:
             sequence = None
         # a number going back, or forward by more than MAX_GAP: another stream
-        back = (sequence is not None and self.last_sequence is not None
+        jump = (sequence is not None and self.last_sequence is not None
                 and not 0 < sequence - self.last_sequence <= MAX_GAP)
         self.received += 1
-        self._clean = 0 if back else self._clean + 1
+        self._clean = 0 if jump else self._clean + 1
         if sequence is not None:
             self.last_sequence = sequence
+        wall = time.monotonic()
+        if jump:
+            self._last_jump = wall
         if count <= 1:
             if self.mixed:      # the queue may still hold the other's messages
                 self.mixed, self.resuming = False, True
@@ -247,17 +261,18 @@ class SingleSource:
                 return False
             self.resuming = False
             return True
-        wall = time.monotonic()
-        if joined or (back and not self._holding(wall)):
-            self.hold_until, self._back_in_hold = wall + self.hold, 0
-        if back:
-            self._back_in_hold += 1
-        # two jumps within one hold: two interleaved streams (one is a restart);
-        # without numbers the streams cannot be told apart at all
-        if sequence is None or self._back_in_hold >= 2:
+        if joined or (jump and not self._holding(wall)):
+            self.hold_until, self._jumps_in_hold = wall + self.hold, 0
+        if jump:
+            self._jumps_in_hold += 1
+        # two jumps within one hold: two interleaved streams (one jump is a
+        # restart); without numbers the streams cannot be told apart at all
+        if sequence is None or (jump and self._jumps_in_hold >= 2):
             if not self.mixed:
                 self.episodes += 1
             self.mixed = True
+        elif self.mixed and self._clean >= CLEAN_RUN and wall - self._last_jump >= QUIET:
+            self.mixed = False      # one stream again: the others are matched but silent
         if self.mixed or self._holding(wall):
             self.held += 1
             return False
@@ -345,9 +360,11 @@ class MonitorNode(Node):
                 f'({self.publisher_names(topic)}): matching paused, their messages are not '
                 'mixed into one error', 600))
         elif was_mixed and not source.mixed:
+            left = ('one publisher left' if source.publishers <= 1 else
+                    f'one stream for {QUIET:g} s ({source.publishers} publishers matched)')
             self.get_logger().warning(
-                f'one publisher left on {topic}: matching resumes after {CLEAN_RUN} messages '
-                'in a row from it; orders fallen are counted from the next match')
+                f'{left} on {topic}: matching resumes once {CLEAN_RUN} messages in a row run '
+                'clean; orders fallen are counted from the next match')
         return ok
 
     def publisher_names(self, topic):

@@ -196,6 +196,11 @@ def test_a_restarted_publisher_beside_a_silent_one_is_not_called_mixing(lone_mon
     assert source.admit(_info(1002)) is False and source.admit(_info(7)) is False
     assert source.mixed and source.episodes == 1
     assert source.admit(_info(8)) is False          # paused while two are matched
+    for seq in range(9, 9 + monitor_node.CLEAN_RUN):
+        assert source.admit(_info(seq)) is False
+    # ... until one stream has run alone for QUIET seconds (the other silent)
+    time.sleep(monitor_node.QUIET + 0.05)
+    assert source.admit(_info(9 + monitor_node.CLEAN_RUN)) is True and not source.mixed
     pipe.probe.destroy_publisher(pub_a)
     other.destroy_publisher(pub_b)
     other.destroy_node()
@@ -267,7 +272,9 @@ def test_huge_names_are_cut_in_diagnostics_and_in_log_lines(ros_context, capfd):
         sizes = [len(serialize_message(d)) for d in diag.messages]
         assert max(sizes) < 20_000, sizes
         echoed = [s for d in diag.messages for s in d.status if 'wrong_names' in s.message]
-        assert len(echoed) == 2, [s.message for d in diag.messages for s in d.status]
+        # the nodes' timers may have published more (each second): all are short
+        assert {s.name.split(':')[0] for s in echoed} == set(names), [
+            s.message for d in diag.messages for s in d.status]
         for s in echoed:
             assert "'aaaa" in s.message and 'characters' in s.message   # cut, and says so
             assert len(s.message) <= 400
