@@ -9,8 +9,9 @@ stamps are handled as integer nanoseconds so that ordering and duplicate
 detection are exact.
 
 Message content that is echoed back (in a `SampleError`, hence in log lines
-and in ``/diagnostics``) is cut to `MAX_ECHO` characters by `cut`: one
-message with eight names of 1 MB each must not become an 8 MB log line.
+and in ``/diagnostics``) is cut to `MAX_ECHO` characters by `cut` and
+`describe_names`: one message with eight names of 1 MB each must not become
+an 8 MB log line.
 """
 
 from array import array
@@ -28,9 +29,9 @@ MAX_ABS = 1e12
 # Longest echo of message content (characters): `cut` shortens beyond it.
 MAX_ECHO = 300
 # Longest echo of one name inside a list of names (characters).
-MAX_ECHO_NAME = 24
+MAX_ECHO_NAME = 32
 # Names echoed from a list of names.
-MAX_ECHO_NAMES = 6
+MAX_ECHO_NAMES = 4
 
 
 def cut(text, limit=MAX_ECHO):
@@ -42,26 +43,25 @@ def cut(text, limit=MAX_ECHO):
     text : object
         Anything; converted with ``str``.
     limit : int
-        Most characters returned (at least 40).
+        Most characters returned (at least 24).
 
     Returns
     -------
     str
         `text` unchanged if short enough, else its start followed by
-        ``'... (N characters)'`` (N the original length), `limit` characters
-        in all.
+        ``'...(N chars)'`` (N the original length), `limit` characters in all.
 
     """
     text = str(text)
     if len(text) <= limit:
         return text
-    tail = f'... ({len(text)} characters)'
-    return text[:max(0, max(limit, 40) - len(tail))] + tail
+    tail = f'...({len(text)} chars)'
+    return text[:max(0, max(limit, 24) - len(tail))] + tail
 
 
 def describe_names(names):
     """
-    Echo a list of names briefly: at most `MAX_ECHO_NAMES`, each cut to `MAX_ECHO_NAME`.
+    Echo a list of names briefly: the first `MAX_ECHO_NAMES`, each cut to `MAX_ECHO_NAME`.
 
     Parameters
     ----------
@@ -71,12 +71,14 @@ def describe_names(names):
     Returns
     -------
     str
-        ``['a', 'b', ... (N names)]``, never longer than `MAX_ECHO`.
+        ``['a', 'b']``, or ``12 names ['a', 'b', 'c', 'd', ...]`` for a
+        longer list; never longer than `MAX_ECHO`.
 
     """
-    shown = [cut(n, MAX_ECHO_NAME) for n in list(names[:MAX_ECHO_NAMES])]
-    more = f', ... ({len(names)} names)' if len(names) > MAX_ECHO_NAMES else ''
-    return cut(f'[{", ".join(repr(n) for n in shown)}{more}]')
+    shown = ', '.join(repr(cut(n, MAX_ECHO_NAME)) for n in list(names[:MAX_ECHO_NAMES]))
+    if len(names) > MAX_ECHO_NAMES:
+        return cut(f'{len(names)} names [{shown}, ...]')
+    return cut(f'[{shown}]')
 
 
 class SampleError(ValueError):

@@ -12,7 +12,7 @@ def test_cut_keeps_short_text_and_says_how_long_long_text_was():
     assert cut('short') == 'short'
     assert cut('x' * MAX_ECHO) == 'x' * MAX_ECHO
     long = cut('y' * 1_000_000)
-    assert len(long) == MAX_ECHO and long.endswith('... (1000000 characters)')
+    assert len(long) == MAX_ECHO and long.endswith('yyy...(1000000 chars)')
     assert len(cut('z' * 500, 60)) == 60
     assert cut(12345) == '12345'
 
@@ -20,8 +20,9 @@ def test_cut_keeps_short_text_and_says_how_long_long_text_was():
 def test_describe_names_cuts_each_name_and_the_list():
     text = describe_names(['m' * 1_000_000] * 8)
     assert len(text) <= MAX_ECHO
-    assert '(1000000 characters)' in text and '(8 names)' in text
+    assert text.startswith("8 names ['mmm") and text.count('...(1000000 chars)') == 4
     assert describe_names(('a', 'b')) == "['a', 'b']"
+    assert describe_names([]) == '[]'
     assert len(describe_names(['n'] * 10 ** 6)) <= MAX_ECHO
 
 
@@ -31,7 +32,8 @@ def test_wrong_names_with_eight_1_mb_names_give_a_short_error():
         read_vector(msg, 'position', ['a', 'b'])
     assert err.value.reason == 'wrong_names'
     assert len(str(err.value)) <= MAX_ECHO + 40, len(str(err.value))
-    assert "expected ['a', 'b'], got ['qqqq" in str(err.value)
+    assert "expected ['a', 'b'], got 8 names ['qqqq" in str(err.value), str(err.value)
+    assert not str(err.value).endswith('chars)')        # the detail itself was not cut
 
 
 def test_sample_error_cuts_any_detail():

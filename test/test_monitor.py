@@ -276,7 +276,7 @@ def test_huge_names_are_cut_in_diagnostics_and_in_log_lines(ros_context, capfd):
         assert {s.name.split(':')[0] for s in echoed} == set(names), [
             s.message for d in diag.messages for s in d.status]
         for s in echoed:
-            assert "'aaaa" in s.message and 'characters' in s.message   # cut, and says so
+            assert "8 names ['aaaa" in s.message and '(1000000 chars)' in s.message
             assert len(s.message) <= 400
         assert pipe.spin_until(lambda: sum('rejected a message' in m.msg
                                            for m in logs.messages) >= 2, 10)
