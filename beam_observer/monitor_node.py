@@ -8,6 +8,9 @@ state squared, kg m^2/s^2) and ``error`` (sensor_msgs/JointState: ``Delta_j``
 in ``position``, ``delta_j`` in ``velocity``, same stamp).  It logs
 ``||e||^2`` once per ``monitor.log_period`` and reports in ``/diagnostics``
 how many orders of magnitude ``||e||^2`` has fallen since the first match.
+A message that `read_vector` refuses is counted per topic and reason, and
+the last one is echoed in the ``error`` status and logged as a WARN at most
+once per 5 s per reason, cut short (see `beam_observer.messages.cut`).
 
 Matching
     Each side waits in a `MatchingBuffer` for its partner, bounded by count

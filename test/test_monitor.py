@@ -238,6 +238,8 @@ def test_two_observers_in_one_namespace_are_not_mixed(ros_context):
         # the sampled observer alone: ||e||^2 never rises (a zoh estimate mixed in would)
         assert e.size > 300 and np.all(np.diff(e) <= 1e-12 * e[:-1]), np.diff(e).max()
         assert _status(mon.diagnostic_statuses(), 'error').level == b'\x00'
+        print(f'two observers: {source.held} estimates held, {e.size} errors published, '
+              f'max rise {np.diff(e).max():.2e}')
 
 
 def test_huge_names_are_cut_in_diagnostics_and_in_log_lines(ros_context, capfd):
@@ -285,3 +287,7 @@ def test_huge_names_are_cut_in_diagnostics_and_in_log_lines(ros_context, capfd):
     err = capfd.readouterr().err
     console = [line for line in err.splitlines() if 'rejected a message' in line]
     assert len(console) == 2 and max(len(line) for line in console) < 1200
+    with capfd.disabled():
+        print(f'8 MB of names: largest /diagnostics message {max(sizes)} bytes, /rosout '
+              f'lines {sorted(len(m) for m in lines)} and console lines '
+              f'{sorted(len(line) for line in console)} characters')
