@@ -22,28 +22,208 @@ Rules (see README, "Observer node"):
   (``old`` or ``duplicate``): there is no rewind.
 - An output stamped more than ``max_future`` after ``now`` is rejected
   (``future``); one within it waits until due.
-- Between samples the estimate is propagated exactly: by the flow of ``A``
-  after the sample was folded in by ``correct`` (``sampled``, ``kalman``), or
-  by the continuous observer with the last output held (``zoh``).  `predict`
-  gives the open-loop prediction at any later time without changing the
-  state.
+- Between samples the estimate is propagated exactly through the observer's
+  interface (`beam_observer.model.observer.OBSERVER_INTERFACE`): the
+  estimator calls ``fold_in(y)`` and ``propagate(tau, u)`` whatever the
+  method; what the method does with them (correct, or hold ``y`` for one
+  nominal period: ``zoh``) is the observer's business.  `predict` gives the
+  open-loop prediction at any later time without changing the state.
+- While stale (no output has arrived for ``sensor_timeout``, `stale`), due
+  inputs are consumed by open-loop propagation, so no backlog builds up; an
+  output that comes back stamped before the estimate time is ``old``.
+- Every queue is bounded by count (``queue_limit``) and by age
+  (``queue_age``: entries stamped that long before ``now``); what is dropped
+  is counted in ``dropped`` (per queue).
+- A method switch (`switch`) builds nothing itself: it takes a fresh observer
+  and copies the state over, nothing else.  It is refused while the running
+  observer has folded in fewer than its ``dwell`` samples (the Kalman filter:
+  see `beam_observer.model.kalman.dwell_samples`), so that any sequence of
+  accepted switches contracts the error.
+- A state that is not finite (or whose squared norm overflows) is reset to
+  the initial guess and counted (``nonfinite_resets``).
 """
 
 import heapq
 import itertools
+import math
+import time
 
-from beam_observer.model.flow import advance_once
+from beam_observer.model.errors import ParameterError
 import numpy as np
 
 NS = 1_000_000_000
+QUEUE_LIMIT = 100_000        # entries per queue (outputs, inputs)
+QUEUE_AGE = 10.0             # s: entries stamped longer ago than this before now are dropped
+
+# Status levels, numerically those of diagnostic_msgs/DiagnosticStatus.
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 
 class SampleRejected(ValueError):
-    """A sample that is not used, with a short ``reason`` for counting."""
+    """A sample that is not used, with a short ``reason`` for counting and a ``detail``."""
 
     def __init__(self, reason, detail):
         self.reason = reason
+        self.detail = detail
         super().__init__(f'{reason}: {detail}')
+
+
+class SwitchRefused(ParameterError):
+    """A method change that would come before the running method has run its dwell."""
+
+
+def _seconds_to_ns(name, value):
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= 1e6):
+        raise ParameterError(name, value, 'a finite number of seconds in [0, 1e6]')
+    return int(round(value * NS))
+
+
+def check_timing(reorder_window, max_future, input_wait, sensor_timeout=None):
+    """
+    Return the timing rules in nanoseconds after checking them (`StreamingEstimator.set_timing`).
+
+    Raises
+    ------
+    ParameterError
+        A value that is not a finite number of seconds in ``[0, 1e6]``.
+
+    """
+    return (_seconds_to_ns('observer.reorder_window', reorder_window),
+            _seconds_to_ns('observer.max_future', max_future),
+            _seconds_to_ns('observer.input_wait', input_wait),
+            None if sensor_timeout is None
+            else _seconds_to_ns('observer.sensor_timeout', sensor_timeout))
+
+
+class LogThrottle:
+    """
+    Allow one log line per `period` seconds and kind; count the suppressed ones.
+
+    Parameters
+    ----------
+    period : float
+        Seconds between two lines of the same kind.
+    clock : callable
+        Returns seconds (monotonic wall time by default).
+
+    """
+
+    def __init__(self, period=5.0, clock=time.monotonic):
+        self.period, self.clock = period, clock
+        self._last = {}
+        self.suppressed = {}
+
+    def __call__(self, kind):
+        """
+        Return None if a line of `kind` must be suppressed now, else the count suppressed since.
+
+        The caller logs when the result is not None, mentioning the count if it
+        is positive.
+        """
+        now = self.clock()
+        last = self._last.get(kind)
+        if last is not None and now - last < self.period:
+            self.suppressed[kind] = self.suppressed.get(kind, 0) + 1
+            return None
+        self._last[kind] = now
+        return self.suppressed.pop(kind, 0)
+
+
+def rate_status(achieved, requested, ticks):
+    """
+    Level and message of an update rate measured over the last period.
+
+    Parameters
+    ----------
+    achieved : float
+        Updates per second of the node's clock (nan when the clock did not
+        advance).
+    requested : float
+        The configured rate (Hz).
+    ticks : int
+        Updates counted in the period.
+
+    Returns
+    -------
+    (int, str)
+        STALE when nothing ran or the rate is unknown (a clock that stopped
+        says nothing about the rate), WARN below 90 % of `requested`, else OK.
+
+    """
+    if ticks == 0:
+        return STALE, ('no update in the last period: the clock did not advance (/clock '
+                       'stopped?); nothing is published')
+    if not math.isfinite(achieved):
+        return STALE, f'rate not measured yet ({ticks} updates so far)'
+    text = f'{achieved:.1f} Hz of {requested:g} Hz requested'
+    return (WARN if achieved < 0.9 * requested else OK), text
+
+
+def estimate_status(stale, action, publish_age, fresh_within):
+    """
+    Level and message of the estimate stream.
+
+    Parameters
+    ----------
+    stale : bool
+        No output sample has arrived for the sensor timeout (`StreamingEstimator.stale`).
+    action : str
+        What the node publishes while stale (``open-loop prediction`` or
+        ``held estimate``).
+    publish_age : float or None
+        Wall seconds since the last estimate was published (None: never).
+    fresh_within : float
+        Wall seconds within which an estimate must have been published for
+        the stream to count as live.
+
+    Returns
+    -------
+    (int, str)
+        WARN and what is really published when stale or when nothing has
+        been published within `fresh_within` (a stopped clock stops the
+        update timer: then nothing is published, whatever the stale
+        behaviour says), else OK.
+
+    """
+    if publish_age is None or publish_age > fresh_within:
+        since = 'yet' if publish_age is None else f'for {publish_age:.1f} s'
+        why = ('stale: no output samples' if stale else 'no estimate due')
+        return WARN, (f'{why}; nothing published {since} (no output sample folded in yet, '
+                      'or the clock does not advance)')
+    if stale:
+        return WARN, f'stale: no output samples, publishing the {action}'
+    return OK, 'outputs flowing'
+
+
+def fault_status(nonfinite_resets, since_last, recent=10.0):
+    """
+    Level and message of the non-finite resets: ERROR within `recent` s of the last one.
+
+    Parameters
+    ----------
+    nonfinite_resets : int
+        `StreamingEstimator.nonfinite_resets`.
+    since_last : float or None
+        Seconds since the last reset (None: never).
+    recent : float
+        Seconds the ERROR is shown after a reset.
+
+    """
+    if not nonfinite_resets:
+        return OK, 'estimate finite'
+    text = (f'{nonfinite_resets} non-finite estimates reset to the initial guess, the last '
+            f'{since_last:.1f} s ago')
+    return (ERROR if since_last is not None and since_last < recent else WARN), text
+
+
+def queue_status(lengths, dropped, limit, age_s):
+    """Level and message of the sample queues: WARN once anything was dropped."""
+    text = ', '.join(f'{k} {n}' for k, n in lengths.items()) + ' queued'
+    if any(dropped.values()):
+        return WARN, (text + '; dropped ' + ', '.join(f'{k} {n}' for k, n in dropped.items())
+                      + f' (bounds: {limit} entries, {age_s:g} s)')
+    return OK, text
 
 
 class StreamingEstimator:
@@ -52,8 +232,9 @@ class StreamingEstimator:
 
     Parameters
     ----------
-    observer : Observer
-        The model observer (its ``dt`` is the injection weight ``h``).
+    observer : Observer or KalmanObserver
+        The model observer (its ``dt`` is the nominal step ``h``); anything
+        with the interface of `beam_observer.model.observer.OBSERVER_INTERFACE`.
     reorder_window : float
         Seconds a sample waits before it is folded in (``>= 0``).
     max_future : float
@@ -61,18 +242,44 @@ class StreamingEstimator:
     input_wait : float
         Seconds (from its arrival) an output waits for the input stream to
         cover its stamp (``0``: never wait).
+    sensor_timeout : float
+        Seconds without an arriving output after which the estimator is
+        stale (`stale`).
+    queue_limit : int
+        Most entries in each queue.
+    queue_age : float
+        Entries stamped more than this many seconds before ``now`` are dropped.
 
     """
 
-    def __init__(self, observer, reorder_window=0.0, max_future=0.5, input_wait=0.5):
+    def __init__(self, observer, reorder_window=0.0, max_future=0.5, input_wait=0.5,
+                 sensor_timeout=0.1, queue_limit=QUEUE_LIMIT, queue_age=QUEUE_AGE):
         self.observer = observer
-        self.reorder_window_ns = int(round(reorder_window * NS))
-        self.max_future_ns = int(round(max_future * NS))
-        self.input_wait_ns = int(round(input_wait * NS))
+        self.set_timing(reorder_window, max_future, input_wait, sensor_timeout)
+        self.queue_limit = int(queue_limit)
+        self.queue_age_ns = _seconds_to_ns('queue_age', queue_age)
         self._seq = itertools.count()
         n_inputs = observer.system.n_inputs
         self._zero_u = np.zeros(n_inputs)
+        self.nonfinite_resets = 0         # the state became non-finite and was reset
+        self.last_nonfinite_ns = None
+        self.dropped = {'outputs': 0, 'inputs': 0}   # queue overflow or age
         self.reset()
+
+    def set_timing(self, reorder_window, max_future, input_wait, sensor_timeout=None):
+        """
+        Set the timing rules (seconds), all or nothing.
+
+        Raises
+        ------
+        ParameterError
+            A value that is not a finite number of seconds in ``[0, 1e6]``.
+
+        """
+        values = check_timing(reorder_window, max_future, input_wait, sensor_timeout)
+        self.reorder_window_ns, self.max_future_ns, self.input_wait_ns = values[:3]
+        if values[3] is not None:
+            self.sensor_timeout_ns = values[3]
 
     def reset(self):
         """Forget all samples and return the observer to its initial guess."""
@@ -82,15 +289,52 @@ class StreamingEstimator:
         self.time_ns = None              # time of the estimate
         self.last_output_ns = None       # stamp of the last folded-in output
         self.last_arrival_ns = None      # clock time the last output arrived
+        self.last_arrival_wall = None    # wall time (s) the last output arrived
         self.u_held = self._zero_u.copy()
-        self.y_held = None               # zoh only: the output held since the last sample
         self.processed = 0
         self.skipped_duplicates = 0
         self.latest_input_ns = None      # newest input stamp received
         self.input_gaps = 0              # outputs folded in without input coverage
+        self.folded_since_switch = 0     # samples the current observer has folded in
+        self.open_loop_inputs = 0        # inputs consumed open loop while stale
+
+    # -- method switches -----------------------------------------------------
+    def switch(self, observer, name='observer.method', value=None):
+        """
+        Replace the observer by `observer` (fresh), copying the state and nothing else.
+
+        Parameters
+        ----------
+        observer : Observer or KalmanObserver
+            A newly built observer, of any method.
+        name, value
+            The parameter (and its new value) that asked for the switch, for
+            the refusal.
+
+        Raises
+        ------
+        SwitchRefused
+            The running observer has folded in fewer samples than its
+            ``dwell``: switching now could expand the error (the refusal says
+            how long to wait).  Nothing is changed.
+
+        """
+        old = self.observer
+        wait = old.dwell - self.folded_since_switch
+        if wait > 0:
+            raise SwitchRefused(
+                name, observer.method if value is None else value,
+                f'a change only after the running {old.method} observer has folded in '
+                f'{old.dwell} samples (its error map needs that many to contract the error '
+                f'by half; it has folded in {self.folded_since_switch}): try again in {wait} '
+                f'samples ({wait * old.dt:.3g} s at the nominal rate)')
+        observer.xi[:] = old.xi
+        observer.eta[:] = old.eta
+        self.observer = observer
+        self.folded_since_switch = 0
 
     # -- intake ------------------------------------------------------------
-    def add_output(self, stamp_ns, y, now_ns):
+    def add_output(self, stamp_ns, y, now_ns, wall_s=None):
         """
         Queue an output sample ``y`` stamped `stamp_ns`.
 
@@ -102,6 +346,8 @@ class StreamingEstimator:
             Finite values (checked by the caller).
         now_ns : int
             Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic), for `stale`.
 
         Raises
         ------
@@ -114,9 +360,15 @@ class StreamingEstimator:
             kind = 'duplicate' if stamp_ns == self.last_output_ns else 'old'
             raise SampleRejected(kind, f'stamp {stamp_ns / NS:.9f} s is not after the last '
                                  f'processed sample {self.last_output_ns / NS:.9f} s')
-        heapq.heappush(self._outputs, (stamp_ns, next(self._seq), np.array(y, dtype=float),
-                                       now_ns))
+        if self.time_ns is not None and stamp_ns < self.time_ns:
+            raise SampleRejected('old', f'stamp {stamp_ns / NS:.9f} s is before the estimate '
+                                 f'time {self.time_ns / NS:.9f} s (propagated open loop '
+                                 'while stale)')
+        self._push(self._outputs, 'outputs',
+                   (stamp_ns, next(self._seq), np.array(y, dtype=float), now_ns))
         self.last_arrival_ns = now_ns
+        if wall_s is not None:
+            self.last_arrival_wall = wall_s
 
     def add_input(self, stamp_ns, u, now_ns):
         """
@@ -140,7 +392,13 @@ class StreamingEstimator:
                 self.u_held = u
             raise SampleRejected('late', f'input stamped {stamp_ns / NS:.9f} s arrived after '
                                  f'the estimate reached {self.time_ns / NS:.9f} s')
-        heapq.heappush(self._inputs, (stamp_ns, next(self._seq), u))
+        self._push(self._inputs, 'inputs', (stamp_ns, next(self._seq), u))
+
+    def _push(self, queue, name, entry):
+        if len(queue) >= self.queue_limit:
+            heapq.heappop(queue)                 # the oldest stamp goes
+            self.dropped[name] += 1
+        heapq.heappush(queue, entry)
 
     def _check_stamp(self, stamp_ns, now_ns):
         if stamp_ns > now_ns + self.max_future_ns:
@@ -149,18 +407,28 @@ class StreamingEstimator:
 
     @property
     def pending(self):
-        """Return the number of queued outputs."""
-        return len(self._outputs)
+        """Return the number of queued samples (outputs and inputs)."""
+        return len(self._outputs) + len(self._inputs)
+
+    @property
+    def queue_lengths(self):
+        """Return ``{'outputs': n, 'inputs': n}``, the length of each queue."""
+        return {'outputs': len(self._outputs), 'inputs': len(self._inputs)}
 
     # -- processing ----------------------------------------------------------
-    def advance(self, now_ns):
+    def advance(self, now_ns, wall_s=None):
         """
         Fold in every queued sample due by ``now - reorder_window``, in stamp order.
+
+        While stale (`stale`), due inputs are consumed by open-loop
+        propagation, so that no backlog waits for outputs that do not come.
 
         Parameters
         ----------
         now_ns : int
             Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic), for `stale`.
 
         Returns
         -------
@@ -169,6 +437,7 @@ class StreamingEstimator:
             innovation is ``y - C1 xibar`` before the correction.
 
         """
+        self._drop_aged(now_ns)
         cutoff = now_ns - self.reorder_window_ns
         done = []
         obs = self.observer
@@ -183,15 +452,45 @@ class StreamingEstimator:
                 self.skipped_duplicates += 1     # queued twice before either was processed
                 continue
             self._advance_inputs_to(stamp)
-            innovation = obs.innovation(y)
-            if obs.method == 'zoh':
-                self.y_held = y          # injected continuously until the next sample
-            else:
-                obs.correct(y)
+            done.append((stamp, obs.innovation(y)))
+            obs.fold_in(y)
             self.last_output_ns = stamp
             self.processed += 1
-            done.append((stamp, innovation))
+            self.folded_since_switch += 1
+        if self._inputs and self._inputs[0][0] <= cutoff and self.stale(now_ns, wall_s):
+            self._consume_inputs_open_loop(cutoff)
+        self._check_finite(now_ns)
         return done
+
+    def _consume_inputs_open_loop(self, cutoff):
+        """Apply the inputs due by `cutoff` (not past a queued output) open loop."""
+        if self._outputs:
+            cutoff = min(cutoff, self._outputs[0][0])
+        while self._inputs and self._inputs[0][0] <= cutoff:
+            # (the second smallest stamp of a heap is at index 1 or 2)
+            if self.time_ns is None and (len(self._inputs) < 2
+                                         or min(self._inputs[1:3])[0] > cutoff):
+                break     # before any output: the newest due input stays for the first one
+            t_u, _, u = heapq.heappop(self._inputs)
+            if self.time_ns is not None:
+                self._propagate_to(max(t_u, self.time_ns))
+            self.u_held = u
+            self.open_loop_inputs += 1
+
+    def _drop_aged(self, now_ns):
+        oldest = now_ns - self.queue_age_ns
+        for queue, name in ((self._outputs, 'outputs'), (self._inputs, 'inputs')):
+            while queue and queue[0][0] < oldest:
+                heapq.heappop(queue)
+                self.dropped[name] += 1
+
+    def _check_finite(self, now_ns):
+        obs = self.observer
+        if math.isfinite(np.dot(obs.xi, obs.xi) + np.dot(obs.eta, obs.eta)):
+            return
+        obs.reset()
+        self.nonfinite_resets += 1
+        self.last_nonfinite_ns = now_ns
 
     def _advance_inputs_to(self, stamp):
         """Propagate the estimate to `stamp`, switching inputs at their stamps."""
@@ -205,11 +504,7 @@ class StreamingEstimator:
 
     def _propagate_to(self, t_ns):
         if t_ns > self.time_ns:
-            tau = (t_ns - self.time_ns) / NS
-            if self.y_held is not None:
-                self.observer.step(self.y_held, self.u_held, tau)     # zoh
-            else:
-                self.observer.propagate(tau, self.u_held)
+            self.observer.propagate((t_ns - self.time_ns) / NS, self.u_held)
             self.time_ns = t_ns
 
     def predict(self, t_ns):
@@ -223,11 +518,7 @@ class StreamingEstimator:
         obs = self.observer
         if self.time_ns is None or t_ns <= self.time_ns:
             return obs.xi.copy(), obs.eta.copy()
-        # a step length used once (the time since the last sample): no ModalFlow built
-        w = obs.xi + 1j * obs.eta
-        advance_once(w, obs.system.omega, obs.system.b1, (t_ns - self.time_ns) / NS,
-                     self.u_held)
-        return w.real.copy(), w.imag.copy()
+        return obs.predict((t_ns - self.time_ns) / NS, self.u_held)
 
     def waiting_since(self):
         """Arrival time (ns) of the oldest output held back for inputs, or None."""
@@ -236,8 +527,27 @@ class StreamingEstimator:
         head, _, _, arrived = self._outputs[0]
         return arrived if self.latest_input_ns < head else None
 
-    def stale(self, now_ns, timeout):
-        """Tell whether no output has arrived for longer than `timeout` seconds."""
+    def stale(self, now_ns, wall_s=None, timeout=None):
+        """
+        Tell whether no output has arrived for longer than the sensor timeout.
+
+        Parameters
+        ----------
+        now_ns : int
+            Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic): also stale when no output has
+            arrived for ``max(timeout, 0.5 s)`` of wall time (a clock that
+            stopped does not make old samples fresh).
+        timeout : float, optional
+            Seconds; ``sensor_timeout`` by default.
+
+        """
+        timeout_ns = self.sensor_timeout_ns if timeout is None else timeout * NS
         if self.last_arrival_ns is None:
             return True
-        return now_ns - self.last_arrival_ns > timeout * NS
+        if now_ns - self.last_arrival_ns > timeout_ns:
+            return True
+        if wall_s is not None and self.last_arrival_wall is not None:
+            return wall_s - self.last_arrival_wall > max(timeout_ns / NS, 0.5)
+        return False

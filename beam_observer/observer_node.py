@@ -13,19 +13,28 @@ estimate at the stamp of the last sample folded in), ``predicted`` (with
 ``observer.predict_to_current_time``: propagated to the current time),
 ``open_loop`` (stale sensors: open-loop prediction at the current time) or
 ``held`` (stale sensors with ``observer.stale_behavior: hold``).
+
+The node is a thin translation: stamp handling, staleness, method switches
+(and their dwell), queue bounds, the non-finite reset and the status rules
+are in `beam_observer.estimator`.  Repeated log lines (refusals, stale,
+outputs flowing again, drops, resets) are throttled to one per 5 s per kind,
+with the number suppressed.
 """
 
 import time
 
 from beam_observer import diagnostics
-from beam_observer.estimator import NS, SampleRejected, StreamingEstimator
+from beam_observer.estimator import (
+    check_timing, estimate_status, fault_status, LogThrottle, queue_status, rate_status,
+    SampleRejected, StreamingEstimator)
+from beam_observer.estimator import NS, STALE as CORE_STALE
 from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.model.observer import Observer
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
@@ -37,7 +46,8 @@ MUTABLE = {'observer.gains', 'observer.method', 'observer.predict_to_current_tim
            'observer.max_future', 'observer.sensor_timeout', 'observer.stale_behavior',
            'observer.reorder_window', 'observer.input_wait', 'diagnostics.period', 'marker.rate',
            'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma'}
-# Changing these builds a new model observer (the state carries over).
+# Changing these builds a new model observer (the state carries over, nothing else;
+# refused while the running one has not run its dwell: StreamingEstimator.switch).
 REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
 
 
@@ -50,6 +60,11 @@ def make_observer(system, settings, initial_state=None):
         return KalmanObserver(system, dt, settings['observer.kalman.measurement_sigma'],
                               settings['observer.kalman.process_sigma'], initial_state)
     return Observer(system, settings.gains, dt, method, initial_state)
+
+
+# Core status levels (beam_observer.estimator) to diagnostic_msgs levels.
+LEVELS = {0: diagnostics.OK, 1: diagnostics.WARN, 2: diagnostics.ERROR,
+          CORE_STALE: DiagnosticStatus.STALE[0]}
 
 
 def clock_reader(clock):
@@ -81,7 +96,8 @@ class ObserverNode(Node):
         self.report = report
         self.estimator = StreamingEstimator(make_observer(self.system, st),
                                             st['observer.reorder_window'],
-                                            st['observer.max_future'], st['observer.input_wait'])
+                                            st['observer.max_future'], st['observer.input_wait'],
+                                            st['observer.sensor_timeout'])
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
@@ -95,10 +111,13 @@ class ObserverNode(Node):
         self.last_reset = ''
         self.last_reset_wall = -1e9
         self._last_now_ns = None
-        self._last_log_wall = {}
+        self._throttle = LogThrottle(5.0)
         self.rate = diagnostics.RateMeter()
         self.stale_since = None
-        self._last_arrival_wall = None
+        self._seen_nonfinite = 0
+        self._seen_dropped = 0
+        self.last_publish_wall = None       # wall time of the last estimate published
+        self.last_publish_status = None
 
         qos = sample_qos(st)
         self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
@@ -124,18 +143,17 @@ class ObserverNode(Node):
     def apply_settings(self, new):
         """Apply validated run-time changes atomically (build first, then swap)."""
         old = self.settings
-        observer = self.estimator.observer
-        if any(new.values.get(k) != old.values.get(k) for k in REBUILD):
-            replacement = make_observer(self.system, new)
-            replacement.xi[:] = observer.xi
-            replacement.eta[:] = observer.eta
-            observer = replacement
-        elif list(new.gains) != list(old.gains) and hasattr(observer, 'set_gains'):
-            observer.set_gains(new.gains)     # validates before changing anything
-        self.estimator.observer = observer
-        self.estimator.reorder_window_ns = int(round(new['observer.reorder_window'] * NS))
-        self.estimator.max_future_ns = int(round(new['observer.max_future'] * NS))
-        self.estimator.input_wait_ns = int(round(new['observer.input_wait'] * NS))
+        est = self.estimator
+        timing = (new['observer.reorder_window'], new['observer.max_future'],
+                  new['observer.input_wait'], new['observer.sensor_timeout'])
+        check_timing(*timing)            # raises before anything changed
+        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
+        if changed:
+            # a fresh observer, state copied; refused (nothing changed) before its dwell
+            est.switch(make_observer(self.system, new), changed[0], new.values.get(changed[0]))
+        elif list(new.gains) != list(old.gains) and hasattr(est.observer, 'set_gains'):
+            est.observer.set_gains(new.gains)     # validates before changing anything
+        est.set_timing(*timing)
         if new['diagnostics.period'] != old['diagnostics.period']:
             self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
         self.settings = new
@@ -143,23 +161,40 @@ class ObserverNode(Node):
                                f'method {new["observer.method"]}')
 
     # -- intake ----------------------------------------------------------------
-    def _reject(self, topic, reason, detail):
+    def _log(self, kind, text, level='warning'):
+        """Log `text` at most once per 5 s per `kind`, saying how many were suppressed."""
+        suppressed = self._throttle(kind)
+        if suppressed is None:
+            return
+        if suppressed:
+            text += f' ({suppressed} more suppressed in the last 5 s)'
+        logger = self.get_logger()      # one call site per severity (rclpy requires it)
+        if level == 'error':
+            logger.error(text)
+        elif level == 'info':
+            logger.info(text)
+        else:
+            logger.warning(text)
+
+    def _reject(self, topic, err):
+        reason = err.reason
+        detail = getattr(err, 'detail', None)
+        if detail is None:        # the message names the reason first: do not repeat it
+            detail = str(err)
+            detail = detail[len(reason) + 2:] if detail.startswith(f'{reason}: ') else detail
         self.rejected[(topic, reason)] = self.rejected.get((topic, reason), 0) + 1
         self.last_reject_reason = f'{topic}: {reason}: {detail}'
-        wall = time.monotonic()
-        if wall - self._last_log_wall.get((topic, reason), -10.0) > 5.0:   # throttle
-            self._last_log_wall[(topic, reason)] = wall
-            self.get_logger().warning(f'rejected a message on {topic}: {reason}: {detail}')
+        self._log(('rejected', topic, reason),
+                  f'rejected a message on {topic}: {reason}: {detail}')
 
     def on_outputs(self, msg):
         """Validate and queue an output sample."""
         try:
             y = read_vector(msg, 'position', self.output_names)
-            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, self._now_ns())
+            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, self._now_ns(),
+                                      time.monotonic())
         except (SampleError, SampleRejected) as err:
-            self._reject('outputs', err.reason, str(err))
-            return
-        self._last_arrival_wall = time.monotonic()
+            self._reject('outputs', err)
 
     def on_inputs(self, msg):
         """Validate and queue an input sample (zero-order hold from its stamp)."""
@@ -167,7 +202,7 @@ class ObserverNode(Node):
             u = read_vector(msg, 'effort', self.input_names)
             self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, self._now_ns())
         except (SampleError, SampleRejected) as err:
-            self._reject('inputs', err.reason, str(err))
+            self._reject('inputs', err)
 
     # -- the fixed-rate update ---------------------------------------------------
     def on_timer(self):
@@ -177,8 +212,9 @@ class ObserverNode(Node):
             self._time_jumped_back(now)
         self._last_now_ns = now
         self.rate.tick()
-        done = self.estimator.advance(now)
         est = self.estimator
+        done = est.advance(now, time.monotonic())
+        self._report_faults()
         st = self.settings
         stale = self._stale(now)
         if done:
@@ -201,7 +237,22 @@ class ObserverNode(Node):
                 obs = est.observer
                 self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'held')
 
+    def _report_faults(self):
+        est = self.estimator
+        if est.nonfinite_resets != self._seen_nonfinite:
+            self._seen_nonfinite = est.nonfinite_resets
+            self._log('nonfinite', f'the estimate became non-finite: reset to the initial guess '
+                      f'({est.nonfinite_resets} such resets)', 'error')
+        dropped = sum(est.dropped.values())
+        if dropped != self._seen_dropped:
+            self._seen_dropped = dropped
+            self._log('dropped', f'queue bound reached: dropped {est.dropped} so far (queues '
+                      f'{est.queue_lengths}, limit {est.queue_limit} entries, '
+                      f'{est.queue_age_ns / NS:g} s)')
+
     def _publish_estimate(self, stamp_ns, xi, eta, status):
+        self.last_publish_wall = time.monotonic()
+        self.last_publish_status = status
         if self.pub_estimate.get_subscription_count():
             self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta,
                                                               frame_id=status))
@@ -213,18 +264,15 @@ class ObserverNode(Node):
 
     def _stale(self, now):
         timeout = self.settings['observer.sensor_timeout']
-        wall_gap = (time.monotonic() - self._last_arrival_wall
-                    if self._last_arrival_wall is not None else np.inf)
-        stale = self.estimator.stale(now, timeout) or wall_gap > max(timeout, 0.5)
+        stale = self.estimator.stale(now, time.monotonic())
         if stale and self.stale_since is None:
             self.stale_since = now
             if self.estimator.time_ns is not None:
-                self.get_logger().warning(
-                    f'no output sample for more than {timeout:g} s: stale, publishing the '
-                    + self._stale_action())
+                self._log('stale', f'no output sample for more than {timeout:g} s: stale, '
+                          'publishing the ' + self._stale_action())
         elif not stale and self.stale_since is not None:
             self.stale_since = None
-            self.get_logger().info('outputs flowing again')
+            self._log('flowing', 'outputs flowing again', 'info')
         return stale
 
     def _waiting_for_inputs(self, now):
@@ -255,31 +303,49 @@ class ObserverNode(Node):
 
     # -- diagnostics ---------------------------------------------------------------
     def publish_diagnostics(self):
-        """Publish rate, staleness, rejected messages and the check report."""
+        """Publish rate, staleness, queues, faults, rejected messages and the check report."""
         name = self.get_fully_qualified_name()
         now = self._now_ns()
-        requested = self.settings['observer.rate']
+        wall = time.monotonic()
+        st = self.settings
+        requested = st['observer.rate']
+        ticks = self.rate.count
         rate, wall_rate = self.rate.take(now / NS)
         est = self.estimator
         statuses = []
-        level = diagnostics.OK
-        if np.isfinite(rate) and rate < 0.9 * requested:
-            level = diagnostics.WARN
+        level, message = rate_status(rate, requested, ticks)
         statuses.append(diagnostics.status(
-            name, 'rate', level, f'{rate:.1f} Hz of {requested:g} Hz requested',
+            name, 'rate', LEVELS[level], message,
             {'requested_hz': requested, 'achieved_hz': f'{rate:.3f}',
              'achieved_wall_hz': f'{wall_rate:.3f}', 'samples_processed': est.processed,
-             'pending': est.pending, 'method': self.settings['observer.method']}))
+             'pending': est.pending, 'method': st['observer.method']}))
         stale = self._stale(now)
-        message = (f'stale: no output samples, publishing the {self._stale_action()}'
-                   if stale else 'outputs flowing')
-        recent_reset = time.monotonic() - self.last_reset_wall < 10.0
+        age = None if self.last_publish_wall is None else wall - self.last_publish_wall
+        level, message = estimate_status(stale, self._stale_action(), age,
+                                         max(1.0, 2 * st['observer.sensor_timeout']))
+        recent_reset = wall - self.last_reset_wall < 10.0
         if self.reset_count:
             message += f'; {self.reset_count} resets, last: {self.last_reset}'
+        if recent_reset:
+            level = max(level, 1)
         statuses.append(diagnostics.status(
-            name, 'inputs', diagnostics.WARN if stale or recent_reset else diagnostics.OK,
+            name, 'inputs', LEVELS[level],
             message, {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}',
-                      'stale': stale, 'resets': self.reset_count}))
+                      'stale': stale, 'resets': self.reset_count,
+                      'last_published': self.last_publish_status or 'nothing',
+                      'open_loop_inputs': est.open_loop_inputs}))
+        since = (None if est.last_nonfinite_ns is None
+                 else (now - est.last_nonfinite_ns) / NS)
+        level, message = fault_status(est.nonfinite_resets, since)
+        statuses.append(diagnostics.status(name, 'estimate', LEVELS[level], message,
+                                           {'nonfinite_resets': est.nonfinite_resets}))
+        lengths = est.queue_lengths
+        level, message = queue_status(lengths, est.dropped, est.queue_limit,
+                                      est.queue_age_ns / NS)
+        statuses.append(diagnostics.status(
+            name, 'queues', LEVELS[level], message,
+            {**{f'{k}_queued': n for k, n in lengths.items()},
+             **{f'{k}_dropped': n for k, n in est.dropped.items()}}))
         total = sum(self.rejected.values())
         values = {f'{t}.{r}': n for (t, r), n in sorted(self.rejected.items())}
         values['duplicates_skipped'] = est.skipped_duplicates

@@ -29,6 +29,7 @@ when the noise model is right.
 
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import FlowCache, ModalFlow
+from beam_observer.model.observer import predict_open_loop
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
@@ -158,6 +159,44 @@ def kalman_design(system, tau, sigma_v, sigma_w):
     return phi, g, p, k
 
 
+def dwell_samples(error_map, limit=100_000):
+    """
+    Smallest ``n`` with ``||M^m||_2 <= 1/2`` for every ``m`` in ``[n, 2n)``, or `limit`.
+
+    Then every run of ``m >= n`` steps contracts the error by at least half:
+    ``m`` splits into pieces of lengths in ``[n, 2n)``, each of norm
+    ``<= 1/2``.  A Kalman step alone is not a contraction in the Euclidean
+    modal norm (``||Phi (I - K C)||_2`` is 19 at N = 16 with the default
+    noise model, although its spectral radius is below 1): a method switch
+    away from the filter before it has run ``n`` samples could expand the
+    error, and a sequence of such switches diverge.  The Frobenius norm
+    (an upper bound of the 2-norm) is used, one matrix product per power.
+
+    Parameters
+    ----------
+    error_map : ndarray, shape (2N, 2N)
+        ``M``, the error map of one sample step.
+    limit : int
+        Most powers tried; returned if the bound is not reached by then.
+
+    Returns
+    -------
+    int
+
+    """
+    power = np.eye(error_map.shape[0])
+    last_above = 0
+    for m in range(1, 2 * limit):
+        power = error_map @ power
+        if np.sqrt(np.einsum('ij,ij->', power, power)) > 0.5:
+            last_above = m
+            if m >= limit:
+                return limit
+        elif m >= 2 * last_above + 1:
+            return last_above + 1
+    return limit
+
+
 class KalmanObserver:
     """
     Steady-state discrete Kalman filter with the interface of `Observer`.
@@ -181,6 +220,12 @@ class KalmanObserver:
     ``u`` held, like `Observer`.  ``correct(y, weight)`` with a ``weight``
     other than ``dt`` uses the steady-state gain of a filter sampled every
     ``weight`` seconds (computed once and cached).
+
+    The estimator's interface is that of `Observer`: ``fold_in`` is
+    `correct`, ``propagate`` the exact flow, ``predict`` the open-loop
+    prediction.  ``dwell`` (`dwell_samples` of the error map
+    ``Phi (I - K C)``) is the number of samples the filter must fold in
+    before a switch away from it cannot expand the error.
 
     """
 
@@ -226,6 +271,12 @@ class KalmanObserver:
         self.measurement_sigma, self.process_sigma = sv, sw
         self.phi, self.g, self.covariance, self.gain = phi, g, p, k
         self._gains = {self.dt: k}
+        self.dwell = dwell_samples(self.error_map)
+
+    @property
+    def error_map(self):
+        """``M = Phi (I - K C)``: ``e <- M e`` over one nominal sample step."""
+        return self.phi @ (np.eye(self.phi.shape[0]) - self.gain @ self.system.c_matrix())
 
     @property
     def filtered_covariance(self):
@@ -291,6 +342,16 @@ class KalmanObserver:
         n = self.system.n_modes
         self.xi += dz[:n]
         self.eta += dz[n:]
+
+    def fold_in(self, y):
+        """Use the sample `y` taken now (the correction of `correct`)."""
+        self.correct(y)
+
+    def predict(self, tau, u=None):
+        """Return the open-loop prediction ``(xibar, etabar)`` `tau` ahead; the state is kept."""
+        if u is not None:
+            _, u = self._check(np.zeros(self.system.n_outputs), u)
+        return predict_open_loop(self.xi + 1j * self.eta, self.system, tau, u)
 
     def propagate(self, tau, u=None):
         """Open-loop prediction: the exact flow of ``A`` over `tau` with `u` held."""

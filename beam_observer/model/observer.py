@@ -26,6 +26,17 @@ Two discretisations, both exact between samples (``method``):
     when ``y`` is known only at samples; it has an error floor of order
     ``h``.  Cost O(N^2) per step.
 
+Both (and `beam_observer.model.kalman.KalmanObserver`) offer the interface
+the streaming estimator drives, whatever the method (`OBSERVER_INTERFACE`):
+``reset``, ``innovation(y)``, ``fold_in(y)`` (``sampled``, ``kalman``: the
+correction; ``zoh``: hold ``y``), ``propagate(tau, u)`` (between samples:
+the exact flow of ``A``; ``zoh``: the continuous observer with the held
+output, for at most one nominal period after the sample, then open loop),
+``predict(tau, u)`` (the open-loop prediction, state untouched),
+``set_gains`` where it applies, and ``dwell``: the number of samples a method
+must fold in before a switch away from it is safe (0 for ``sampled`` and
+``zoh``, whose error maps are non-expansive in the Euclidean modal norm).
+
 The estimate is stored as one complex vector ``w = xibar + i etabar`` (the
 attributes ``xi`` and ``eta`` are views of its real and imaginary parts), so
 that the exact flow is a single vectorised product per step
@@ -43,6 +54,33 @@ import numpy as np
 from scipy.linalg import expm
 
 METHODS = ('sampled', 'zoh')
+# What `beam_observer.estimator.StreamingEstimator` calls on every method.
+OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'xi', 'eta',
+                      'state', 'dwell', 'method', 'dt', 'system')
+# An injection step whose r x r system is worse conditioned than this is refused.
+MAX_INJECTION_CONDITION = 1e12
+
+
+def predict_open_loop(w, system, tau, u):
+    """
+    Return ``(xibar, etabar)`` advanced by the exact flow of ``A`` over `tau`, `w` untouched.
+
+    Parameters
+    ----------
+    w : ndarray of complex128, shape (N,)
+        ``xibar + i etabar``.
+    system : ModalSystem
+        The model.
+    tau : float
+        Step (s); ``<= 0`` returns the state as it is.
+    u : ndarray, shape (k + 1,), optional
+        Input held over the step.
+
+    """
+    w = np.array(w, dtype=complex)
+    if tau > 0:
+        advance_once(w, system.omega, system.b1, tau, u)
+    return w.real.copy(), w.imag.copy()
 
 
 def injection_matrix(c1, gamma, weight):
@@ -55,6 +93,30 @@ def injection_matrix(c1, gamma, weight):
     r = c1.shape[0]
     m = np.eye(r) + weight * gamma[:, None] * (c1 @ c1.T)
     return weight * c1.T @ np.linalg.solve(m, np.diag(gamma))
+
+
+def check_injection(c1, gamma, weight):
+    """
+    Return `injection_matrix` after checking what the gains do, else raise `ParameterError`.
+
+    Refused: gains whose ``r x r`` system ``I + h Gamma C1 C1^T`` is not finite
+    or has a condition number above `MAX_INJECTION_CONDITION` (its solve
+    would lose every digit), and an injection matrix that is not finite.
+    """
+    with np.errstate(over='ignore', invalid='ignore'):
+        m = np.eye(c1.shape[0]) + weight * gamma[:, None] * (c1 @ c1.T)
+        cond = np.linalg.cond(m) if np.all(np.isfinite(m)) else np.inf
+        if not cond <= MAX_INJECTION_CONDITION:
+            raise ParameterError(
+                'observer.gains', gamma.tolist(),
+                f'gains whose injection step is well conditioned: cond(I + h Gamma C1 C1^T) '
+                f'= {cond:.3g} > {MAX_INJECTION_CONDITION:g} at h = {weight:g} s')
+        k = injection_matrix(c1, gamma, weight)
+    if not np.all(np.isfinite(k)):
+        raise ParameterError('observer.gains', gamma.tolist(),
+                             'gains whose injection matrix h C1^T (I + h Gamma C1 C1^T)^-1 '
+                             'Gamma is finite')
+    return k
 
 
 def zoh_matrices(system, gamma, tau):
@@ -102,7 +164,15 @@ class Observer:
     estimate to the next sample time and ``correct(y)`` to fold it in
     (``sampled``), or ``step(y, u, tau)``.
 
+    The estimator's interface (see the module docstring) is ``fold_in(y)``
+    then ``propagate(tau, u)`` for every method: ``zoh`` holds the sample
+    folded in and injects it over at most one nominal period ``dt`` of the
+    propagation that follows; past that it propagates open loop (an output
+    gap is not covered by a stale sample).
+
     """
+
+    dwell = 0       # sampled and zoh maps are non-expansive: a switch away is always safe
 
     def __init__(self, system, gains, dt, method='sampled', initial_state=None):
         if method not in METHODS:
@@ -130,6 +200,8 @@ class Observer:
         self._buf_y = self._buf[:system.n_outputs]
         self._buf_u = self._buf[system.n_outputs:]
         self._zoh_cache = {}
+        self._y_held = None       # zoh: the sample folded in last
+        self._hold_left = 0.0     # zoh: seconds the held sample still covers
         self.set_gains(gains)
         self.reset()
 
@@ -141,13 +213,21 @@ class Observer:
         Raises
         ------
         ParameterError
-            If `gains` is not ``r`` finite positive numbers; the old gains stay.
+            If `gains` is not ``r`` finite positive numbers, or what they do is
+            not usable: an ill-conditioned or non-finite injection step
+            (`check_injection`) or non-finite ``zoh`` or fused step matrices;
+            the old gains stay.
 
         """
         gamma = validate_gains(gains, self.system.n_outputs)
-        k = injection_matrix(self.system.c1, gamma, self.dt)
-        zoh = zoh_matrices(self.system, gamma, self.dt) if self.method == 'zoh' else None
-        fused = self.flow.step_matrix(k)
+        k = check_injection(self.system.c1, gamma, self.dt)
+        with np.errstate(over='ignore', invalid='ignore'):
+            zoh = zoh_matrices(self.system, gamma, self.dt) if self.method == 'zoh' else None
+            fused = self.flow.step_matrix(k)
+        if not np.all(np.isfinite(fused)) or (
+                zoh is not None and not all(np.all(np.isfinite(x)) for x in zoh)):
+            raise ParameterError('observer.gains', gamma.tolist(),
+                                 f'gains whose {self.method} step matrices are finite')
         self.gamma, self._k, self._zoh, self._fused = gamma, k, zoh, fused
         self._k_cache = {self.dt: k}
         self._zoh_cache = {self.dt: zoh} if zoh is not None else {}
@@ -158,6 +238,7 @@ class Observer:
         n = self.system.n_modes
         self._xi[:] = z0[:n]
         self._eta[:] = z0[n:]
+        self._y_held, self._hold_left = None, 0.0
 
     @property
     def xi(self):
@@ -232,13 +313,45 @@ class Observer:
         xi = self._xi
         xi += np.dot(k, y - np.dot(self._c1, xi))
 
+    def fold_in(self, y):
+        """
+        Use the sample `y` taken now: ``sampled`` corrects, ``zoh`` holds it.
+
+        ``zoh`` injects the held sample continuously over the next nominal
+        period of `propagate` (and no longer: see the class notes).
+        """
+        if self.method == 'zoh':
+            self._y_held = self._valid_y(y).copy()
+            self._hold_left = self.dt
+        else:
+            self.correct(y)
+
+    def predict(self, tau, u=None):
+        """Return the open-loop prediction ``(xibar, etabar)`` `tau` ahead; the state is kept."""
+        return predict_open_loop(self._w, self.system, tau, self._valid_u(u))
+
     def propagate(self, tau, u=None):
-        """Open-loop prediction: the exact flow of ``A`` over `tau` with `u` held."""
+        """
+        Advance by `tau` with `u` held: the exact flow of ``A`` (open loop).
+
+        ``zoh`` with a sample held by `fold_in`: the continuous observer with
+        that sample injected, over the part of `tau` the hold still covers
+        (one nominal period from the sample), then open loop.
+        """
         if tau == 0:
             return
         if not (math.isfinite(tau) and tau > 0):
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
         u = self._valid_u(u)
+        if self._y_held is not None:
+            held = min(tau, self._hold_left)
+            self._zoh_step(self._y_held, u, held)
+            self._hold_left -= held
+            if self._hold_left < 0.5e-9:        # stamps are whole nanoseconds
+                self._y_held = None
+            tau -= held
+            if tau <= 0.0:
+                return
         flow = self.flow if tau == self.dt else self._flows.get(tau)
         if flow is None:
             # A step length seen for the first time (stamps that jitter give a
@@ -293,7 +406,10 @@ class Observer:
             self.correct(y)
             self.propagate(float(tau), u)
             return
-        tau = self.dt if tau is None else float(tau)
+        self._zoh_step(y, u, self.dt if tau is None else float(tau))
+
+    def _zoh_step(self, y, u, tau):
+        """The continuous observer over `tau` with `y` and `u` held (the one zoh path)."""
         mats = self._zoh_cache.get(tau)
         if mats is None:
             if not (np.isfinite(tau) and tau > 0):
