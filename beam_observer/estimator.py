@@ -31,9 +31,11 @@ Rules (see README, "Observer node"):
 - While stale (no output has arrived for ``sensor_timeout``, `stale`), due
   inputs are consumed by open-loop propagation, so no backlog builds up; an
   output that comes back stamped before the estimate time is ``old``.
-- Every queue is bounded by count (``queue_limit``) and by age
-  (``queue_age``: entries stamped that long before ``now``); what is dropped
-  is counted in ``dropped`` (per queue).
+- Every queue is bounded by count (``queue_limit``: the oldest stamp goes)
+  and by age (an entry that has waited longer than ``queue_age``, or than
+  the longest legitimate wait ``reorder_window + max_future + input_wait +
+  1 s`` if that is longer, goes); what is dropped is counted in ``dropped``
+  (per queue).
 - A method switch (`switch`) builds nothing itself: it takes a fresh observer
   and copies the state over, nothing else.  It is refused while the running
   observer has folded in fewer than its ``dwell`` samples (the Kalman filter:
@@ -53,7 +55,7 @@ import numpy as np
 
 NS = 1_000_000_000
 QUEUE_LIMIT = 100_000        # entries per queue (outputs, inputs)
-QUEUE_AGE = 10.0             # s: entries stamped longer ago than this before now are dropped
+QUEUE_AGE = 10.0             # s: entries queued longer than this (at least) are dropped
 
 # Status levels, numerically those of diagnostic_msgs/DiagnosticStatus.
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
@@ -248,7 +250,8 @@ class StreamingEstimator:
     queue_limit : int
         Most entries in each queue.
     queue_age : float
-        Entries stamped more than this many seconds before ``now`` are dropped.
+        Entries queued for more than this many seconds (or the longest
+        legitimate wait, if longer) are dropped.
 
     """
 
@@ -392,7 +395,7 @@ class StreamingEstimator:
                 self.u_held = u
             raise SampleRejected('late', f'input stamped {stamp_ns / NS:.9f} s arrived after '
                                  f'the estimate reached {self.time_ns / NS:.9f} s')
-        self._push(self._inputs, 'inputs', (stamp_ns, next(self._seq), u))
+        self._push(self._inputs, 'inputs', (stamp_ns, next(self._seq), u, now_ns))
 
     def _push(self, queue, name, entry):
         if len(queue) >= self.queue_limit:
@@ -471,16 +474,18 @@ class StreamingEstimator:
             if self.time_ns is None and (len(self._inputs) < 2
                                          or min(self._inputs[1:3])[0] > cutoff):
                 break     # before any output: the newest due input stays for the first one
-            t_u, _, u = heapq.heappop(self._inputs)
+            t_u, _, u, _ = heapq.heappop(self._inputs)
             if self.time_ns is not None:
                 self._propagate_to(max(t_u, self.time_ns))
             self.u_held = u
             self.open_loop_inputs += 1
 
     def _drop_aged(self, now_ns):
-        oldest = now_ns - self.queue_age_ns
+        """Drop queue heads (oldest stamps) that have waited too long (by arrival)."""
+        longest = max(self.queue_age_ns, self.reorder_window_ns + self.max_future_ns
+                      + self.input_wait_ns + NS)
         for queue, name in ((self._outputs, 'outputs'), (self._inputs, 'inputs')):
-            while queue and queue[0][0] < oldest:
+            while queue and now_ns - queue[0][3] > longest:
                 heapq.heappop(queue)
                 self.dropped[name] += 1
 
@@ -497,7 +502,7 @@ class StreamingEstimator:
         if self.time_ns is None:
             self.time_ns = stamp
         while self._inputs and self._inputs[0][0] <= stamp:
-            t_u, _, u = heapq.heappop(self._inputs)
+            t_u, _, u, _ = heapq.heappop(self._inputs)
             self._propagate_to(max(t_u, self.time_ns))
             self.u_held = u
         self._propagate_to(stamp)

@@ -156,3 +156,58 @@ def test_without_any_input_stream_outputs_do_not_wait(system):
     est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), input_wait=0.5)
     est.add_output(DT_NS, np.zeros(5), DT_NS)
     assert len(est.advance(DT_NS)) == 1
+
+
+def test_inputs_without_outputs_keep_the_queues_bounded(system):
+    """
+    600 000 inputs (10 min at 1 kHz) and no outputs: the queues stay short, no backlog.
+
+    While stale the due inputs are propagated open loop as they come; before,
+    every input was kept (600 000 queued, not counted in ``pending``) and the
+    returning output propagated the whole backlog in one call (9.6 s here).
+    """
+    import time
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.002,
+                             input_wait=3.5, sensor_timeout=0.1)
+    zero_u, zero_y = np.zeros(system.n_inputs), np.zeros(system.n_outputs)
+    for k in range(100):
+        est.add_input(k * DT_NS, zero_u, k * DT_NS)
+        est.add_output(k * DT_NS, zero_y, k * DT_NS)
+        est.advance(k * DT_NS)
+    longest = 0
+    for k in range(100, 600_100):
+        est.add_input(k * DT_NS, zero_u, k * DT_NS)
+        if k % 10 == 0:
+            est.advance(k * DT_NS)
+            longest = max(longest, est.pending)
+    assert longest <= 0.1 * 1000 + 20, longest       # the sensor timeout's worth
+    assert est.queue_lengths['outputs'] == 0 and est.pending == est.queue_lengths['inputs']
+    assert est.open_loop_inputs > 599_000 and sum(est.dropped.values()) == 0
+    k = 600_100
+    est.add_input(k * DT_NS, zero_u, k * DT_NS)
+    est.add_output(k * DT_NS, zero_y, k * DT_NS)
+    start = time.perf_counter()
+    done = est.advance(k * DT_NS + 2 * DT_NS)
+    took = time.perf_counter() - start
+    assert len(done) == 1 and est.time_ns == k * DT_NS
+    assert took < 0.05, took
+
+
+def test_every_queue_is_bounded_by_count_and_age(system):
+    from beam_observer.estimator import OK, queue_status, WARN
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), max_future=0.5,
+                             queue_limit=50, queue_age=0.05, sensor_timeout=10.0)
+    for k in range(100):                     # outputs up to 100 ms ahead: wait until due
+        est.add_output((k + 1) * DT_NS, np.zeros(5), 0)
+    assert est.queue_lengths['outputs'] == 50 and est.dropped['outputs'] == 50
+    assert queue_status(est.queue_lengths, est.dropped, 50, 0.05)[0] == WARN
+    # age: what waited longer than the longest legitimate wait (here 0.2 + 1 s) goes
+    est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), max_future=0.1,
+                             input_wait=0.1, queue_age=0.05, sensor_timeout=100.0)
+    est.add_output(0, np.zeros(5), 0)
+    est.advance(0)
+    assert queue_status(est.queue_lengths, est.dropped, 50, 0.05)[0] == OK
+    for k in range(1, 2001):                 # not stale (timeout 100 s): inputs wait
+        est.add_input(k * DT_NS, np.zeros(3), k * DT_NS)
+    est.advance(2000 * DT_NS)
+    assert est.queue_lengths['inputs'] == 1201 and est.dropped['inputs'] == 799
