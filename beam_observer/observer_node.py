@@ -35,7 +35,6 @@ from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-import numpy as np
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.node import Node

@@ -7,7 +7,7 @@ error ``e = z - zbar`` is known exactly.
 """
 
 from beam_observer.estimator import (
-    ERROR, fault_status, NS, OK, StreamingEstimator, SwitchRefused)
+    ERROR, fault_status, OK, StreamingEstimator, SwitchRefused)
 from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.errors import ParameterError
@@ -106,7 +106,7 @@ def test_kalman_error_map_expands_and_its_dwell_contracts(sys16):
 
 
 def test_zoh_then_sampled_forgets_the_held_output(sys16):
-    """zoh -> sampled: the last zoh sample is not injected again (it was, for good: 2e-3)."""
+    """Switch zoh -> sampled: the last zoh sample is not injected again (it was: 2e-3)."""
     rig = Rig(sys16, Observer(sys16, [6.0] * 5, H, 'zoh'))
     rig.step(300)
     rig.est.switch(Observer(sys16, [6.0] * 5, H, 'sampled'))
@@ -135,7 +135,7 @@ def test_switch_away_from_kalman_waits_for_its_dwell(sys16):
 
 
 def _peak(kf):
-    """max over m < 2 dwell of ||M^m||_2: the most a Kalman run can amplify the error."""
+    """Return max over m < 2 dwell of ||M^m||_2: the most a Kalman run can amplify the error."""
     m, p, peak = kf.error_map, np.eye(kf.error_map.shape[0]), 1.0
     for _ in range(2 * kf.dwell):
         p = m @ p

@@ -409,7 +409,7 @@ class Observer:
         self._zoh_step(y, u, self.dt if tau is None else float(tau))
 
     def _zoh_step(self, y, u, tau):
-        """The continuous observer over `tau` with `y` and `u` held (the one zoh path)."""
+        """Integrate the continuous observer over `tau`, `y` and `u` held (the one zoh path)."""
         mats = self._zoh_cache.get(tau)
         if mats is None:
             if not (np.isfinite(tau) and tau > 0):
