@@ -15,7 +15,7 @@ from beam_observer.model.kalman import KalmanObserver
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import injection_matrix, Observer, zoh_matrices
 from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
-from hypothesis import given, HealthCheck, settings, strategies as st
+from hypothesis import example, given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -134,13 +134,24 @@ def test_switch_away_from_kalman_waits_for_its_dwell(sys16):
     rig.est.switch(KalmanObserver(sys16, H, [1e-3], 0.1))
 
 
+_PEAKS = {}
+
+
 def _peak(kf):
     """Return max over m < 2 dwell of ||M^m||_2: the most a Kalman run can amplify the error."""
-    m, p, peak = kf.error_map, np.eye(kf.error_map.shape[0]), 1.0
-    for _ in range(2 * kf.dwell):
-        p = m @ p
-        peak = max(peak, np.linalg.norm(p, 2))
-    return peak
+    key = (tuple(kf.measurement_sigma), kf.process_sigma)
+    if key not in _PEAKS:
+        m, p, peak = kf.error_map, np.eye(kf.error_map.shape[0]), 1.0
+        for _ in range(2 * kf.dwell):
+            p = m @ p
+            peak = max(peak, np.linalg.norm(p, 2))
+        _PEAKS[key] = peak
+    return _PEAKS[key]
+
+
+# The issue's storm: 10 zoh steps, 40 Kalman steps, repeated (spectral radius 2.22 per
+# cycle without a dwell: ||e||^2 grew 1.45-fold per cycle, past the bound after 18).
+ALTERNATING = [(('method', 'zoh', 1e-3, 0.1), 10), (('method', 'kalman', 1e-3, 0.1), 40)] * 25
 
 
 CHANGE = st.one_of(
@@ -152,9 +163,10 @@ CHANGE = st.one_of(
 )
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.data_too_large])
 @given(changes=st.lists(st.tuples(CHANGE, st.integers(1, 80)), min_size=1, max_size=25))
+@example(changes=ALTERNATING)
 def test_any_sequence_of_accepted_changes_converges(changes):
     """
     Random method switches, gains, reorder windows and output gaps between runs of samples.
@@ -164,10 +176,11 @@ def test_any_sequence_of_accepted_changes_converges(changes):
     Before the fix the held zoh output stayed injected (a floor near 2e-3)
     and alternating methods diverged (to 7e23, then NaN).
     """
-    system = _SYS8
+    system = _SYS16
     gains = [6.0] * 5
     rig = Rig(system, Observer(system, gains, H, 'sampled'), reorder_window=0.0,
               sensor_timeout=1.0)
+    rig.e0 = rig.step(1)     # the error at the first sample (the input moves the plant before)
     bound = 1.0
     for change, n in changes:
         kind = change[0]
@@ -207,7 +220,7 @@ def test_any_sequence_of_accepted_changes_converges(changes):
     assert e < 1e-20 * rig.e0, e
 
 
-_SYS8 = build_system(BeamParameters(), 8)
+_SYS16 = build_system(BeamParameters(), 16)
 
 
 def test_zoh_gap_propagates_open_loop(sys16):
