@@ -56,8 +56,10 @@ def make_observer(system, settings, initial_state=None):
     dt = 1.0 / settings['observer.rate']
     if method == 'kalman':
         from beam_observer.model.kalman import KalmanObserver
-        return KalmanObserver(system, dt, settings['observer.kalman.measurement_sigma'],
-                              settings['observer.kalman.process_sigma'], initial_state)
+        kf = KalmanObserver(system, dt, settings['observer.kalman.measurement_sigma'],
+                            settings['observer.kalman.process_sigma'], initial_state)
+        kf.dwell            # computed now, not in the parameter callback that switches away
+        return kf
     return Observer(system, settings.gains, dt, method, initial_state)
 
 

@@ -225,7 +225,9 @@ class KalmanObserver:
     `correct`, ``propagate`` the exact flow, ``predict`` the open-loop
     prediction.  ``dwell`` (`dwell_samples` of the error map
     ``Phi (I - K C)``) is the number of samples the filter must fold in
-    before a switch away from it cannot expand the error.
+    before a switch away from it cannot expand the error; it is computed
+    once, on first use (the observer node asks at construction, so that a
+    refused switch answers at once).
 
     """
 
@@ -271,7 +273,14 @@ class KalmanObserver:
         self.measurement_sigma, self.process_sigma = sv, sw
         self.phi, self.g, self.covariance, self.gain = phi, g, p, k
         self._gains = {self.dt: k}
-        self.dwell = dwell_samples(self.error_map)
+        self._dwell = None
+
+    @property
+    def dwell(self):
+        """`dwell_samples` of `error_map`, computed on first use (seconds at N = 40)."""
+        if self._dwell is None:
+            self._dwell = dwell_samples(self.error_map)
+        return self._dwell
 
     @property
     def error_map(self):
