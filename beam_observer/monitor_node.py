@@ -27,7 +27,6 @@ from std_msgs.msg import Float64
 
 # Unmatched messages kept per side (about 2 s at 1 kHz).
 KEEP = 2048
-MUTABLE = {'monitor.log_period', 'diagnostics.period'}
 
 
 class MonitorNode(Node):
@@ -35,7 +34,7 @@ class MonitorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('monitor_node', **kwargs)
-        self.settings = declare_settings(self)
+        self.settings = declare_settings(self, 'monitor')
         self.n_modes = self.settings['modes']
         self.mode_names = [f'mode_{j + 1}' for j in range(self.n_modes)]
         self._error_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
@@ -59,9 +58,11 @@ class MonitorNode(Node):
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
-        set_parameters_callback(self, lambda: self.settings, self._apply, MUTABLE)
+        set_parameters_callback(self, lambda: self.settings, self._apply)
 
     def _apply(self, new):
+        if new['diagnostics.period'] != self.settings['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
         self.settings = new
 
     def _read(self, msg, topic):

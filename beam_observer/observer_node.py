@@ -33,10 +33,6 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker
 
-MUTABLE = {'observer.gains', 'observer.method', 'observer.predict_to_current_time',
-           'observer.max_future', 'observer.sensor_timeout', 'observer.stale_behavior',
-           'observer.reorder_window', 'observer.input_wait', 'diagnostics.period', 'marker.rate',
-           'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma'}
 # Changing these builds a new model observer (the state carries over).
 REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
 
@@ -71,7 +67,7 @@ class ObserverNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('observer_node', **kwargs)
-        self.settings = declare_settings(self)
+        self.settings = declare_settings(self, 'observer')
         st = self.settings
         self.system, report = st.checked_system(dt=1.0 / st['observer.rate'])
         self.get_logger().info(
@@ -114,7 +110,7 @@ class ObserverNode(Node):
         self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
-        set_parameters_callback(self, lambda: self.settings, self.apply_settings, MUTABLE)
+        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
         # Simulated time restarted or a bag looped: /clock jumps back.
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),

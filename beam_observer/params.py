@@ -1,48 +1,66 @@
 """
-Declare the shared parameter schema on a ROS node and validate changes.
+Declare a node's parameters from the schema and validate changes.
 
-Every entry of `beam_observer.settings.SCHEMA` becomes a ROS parameter with
-dynamic typing (so ``rate: 1000`` in a YAML file is accepted for a float and
-``gains: [6, 6, 6, 6, 6]`` for a float list); the values are then checked
-by `beam_observer.settings.Settings`, which raises a `ParameterError` that
-names the parameter, its value and what is allowed.
+Each node declares only the `beam_observer.settings.SCHEMA` entries it owns
+(`beam_observer.settings.owned`), statically typed: a ``ros2 param set`` of
+another type is refused by rclpy and leaves the type alone.  Integers for a
+float and lists of integers for a float list are converted (``rate: 1000``
+in a YAML file, ``gains: [6, 6, 6, 6, 6]``), both in the overrides before
+declaration and in a pre-set callback at run time, so the declared type
+stays.  The descriptor shows the range (``FloatingPointRange`` /
+``IntegerRange``), the unit and ``read_only`` for parameters that cannot
+change at run time.  Values are checked by `beam_observer.settings.coerce`
+(one value) and `beam_observer.settings.Settings` (across parameters),
+which raise a `ParameterError` naming the parameter, its value and what is
+allowed.
 """
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.settings import coerce, SCHEMA, Settings
+from beam_observer.settings import coerce, FLOATS, owned, runtime_names, Settings
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.parameter import Parameter
 from rclpy.qos import (
     HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
 
+ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
+             float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING,
+             FLOATS: Parameter.Type.DOUBLE_ARRAY}
+_ARRAYS = (Parameter.Type.BYTE_ARRAY, Parameter.Type.BOOL_ARRAY, Parameter.Type.INTEGER_ARRAY,
+           Parameter.Type.DOUBLE_ARRAY, Parameter.Type.STRING_ARRAY)
 
-def declare_settings(node):
+
+def descriptor(p) -> ParameterDescriptor:
     """
-    Declare every schema parameter on `node` and return the validated `Settings`.
+    Return the `ParameterDescriptor` of schema entry `p`.
 
-    Parameters
-    ----------
-    node : rclpy.node.Node
-        The node (its overrides come from ``--ros-args`` and params files).
-
-    Returns
-    -------
-    Settings
-        The checked values.
-
-    Raises
-    ------
-    ParameterError
-        The first invalid value, by name.
-
+    Statically typed; ``read_only`` unless `p` changes at run time; a
+    ``FloatingPointRange`` or ``IntegerRange`` for a bounded number (for a
+    float list the per-element range is in ``additional_constraints``); the
+    unit, the range and the nodes in the description.
     """
-    values = {}
-    for p in SCHEMA:
-        desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
-        param = node.declare_parameter(p.name, p.default, desc)
-        values[p.name] = _value(param.value)
-    return Settings(values)
+    unit = f' [{p.unit}]' if p.unit else ''
+    rng = p.range_text().replace(' \\| ', ' | ')
+    constraints = f'range {rng}{unit}' if p.numeric else (
+        f'one of {rng}' if p.choices else '')
+    if p.why:
+        constraints += f' ({p.why})'
+    if not p.runtime:
+        constraints += ('; ' if constraints else '') + 'read-only: restart the node to change it'
+    d = ParameterDescriptor(
+        name=p.name, type=ROS_TYPES[p.kind].value, description=p.description + unit,
+        additional_constraints=constraints, read_only=not p.runtime, dynamic_typing=False)
+    if p.kind in (int, float) and p.low is not None and p.high is not None:
+        low = p.low if p.off is None else min(p.low, p.off)
+        high = p.high if p.off is None else max(p.high, p.off)
+        if p.kind is int:
+            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                         to_value=float(high), step=0.0)]
+    return d
 
 
 def _value(value):
@@ -54,7 +72,84 @@ def _value(value):
     return value
 
 
-def candidate_settings(settings, params, mutable):
+def convert(p, param):
+    """
+    Return `param` converted to the declared type of schema entry `p`, or unchanged.
+
+    An integer for a float becomes a double, a list of integers (or an
+    empty list of any type) for a float list a double array; anything else
+    is returned as it is (rclpy then refuses a wrong type).
+    """
+    t = param.type_
+    if p.kind is float and t == Parameter.Type.INTEGER:
+        return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+    if p.kind is FLOATS and t in _ARRAYS and t != Parameter.Type.DOUBLE_ARRAY:
+        values = list(param.value)
+        if t == Parameter.Type.INTEGER_ARRAY or not values:
+            return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in values])
+    return param
+
+
+def _to_ros(p, value):
+    return Parameter(p.name, ROS_TYPES[p.kind], [float(v) for v in value] if p.kind is FLOATS
+                     else value)
+
+
+def declare_settings(node, owner: str) -> Settings:
+    """
+    Declare the parameters `owner` owns on `node` and return the validated `Settings`.
+
+    Each override (``--ros-args -p``, a params file, ``parameter_overrides``)
+    is converted to the declared type and checked before it is declared, so
+    an invalid one raises `ParameterError` (and the runner exits with status
+    2 and one line) instead of an rclpy exception.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node (its overrides come from ``--ros-args`` and params files).
+    owner : str
+        ``plant``, ``observer`` or ``monitor`` (`beam_observer.settings.NODES`).
+
+    Returns
+    -------
+    Settings
+        The checked values (parameters `owner` does not own keep their defaults).
+
+    Raises
+    ------
+    ParameterError
+        The first invalid value, by name.
+
+    """
+    overrides = getattr(node, '_parameter_overrides', {})
+    values = {}
+    for p in owned(owner):
+        override = overrides.get(p.name)
+        raw = p.default
+        if override is not None and override.type_ != Parameter.Type.NOT_SET:
+            raw = _value(convert(p, override).value)
+        value = coerce(p.name, raw)
+        typed = _to_ros(p, value)
+        desc = descriptor(p)
+        declare_typed = getattr(node, '_declare_parameter_common', None)
+        if declare_typed is not None and not node.has_parameter(p.name):
+            # declare_parameter infers the type of an empty list as a byte array.
+            declare_typed([typed], {p.name: desc})
+        else:
+            node.declare_parameter(p.name, typed.value, desc, ignore_override=True)
+        values[p.name] = value
+    settings = Settings(values, node=owner)
+    node.add_pre_set_parameters_callback(lambda params: _convert_all(owner, params))
+    return settings
+
+
+def _convert_all(owner, params):
+    by_name = {p.name: p for p in owned(owner)}
+    return [convert(by_name[q.name], q) if q.name in by_name else q for q in params]
+
+
+def candidate_settings(settings: Settings, params, mutable=None) -> Settings:
     """
     Return the `Settings` that a parameter change would produce, or raise.
 
@@ -64,8 +159,9 @@ def candidate_settings(settings, params, mutable):
         The values in force.
     params : list of rclpy.parameter.Parameter
         The requested changes.
-    mutable : set of str
-        Names that may change at run time; others are refused.
+    mutable : set of str, optional
+        Names that may change at run time; others are refused.  Default:
+        from the schema, for the node of `settings`.
 
     Returns
     -------
@@ -78,6 +174,8 @@ def candidate_settings(settings, params, mutable):
         Naming the refused parameter and why.
 
     """
+    if mutable is None:
+        mutable = runtime_names(settings.node)
     values = dict(settings.values)
     changed = []
     for param in params:
@@ -85,15 +183,15 @@ def candidate_settings(settings, params, mutable):
             continue
         values[param.name] = coerce(param.name, _value(param.value))
         changed.append(param)
-    new = Settings(values)             # an invalid value is refused for what it is ...
-    for param in changed:              # ... a valid one for being structural
+    new = Settings(values, node=settings.node)   # an invalid value is refused for what it is ...
+    for param in changed:                        # ... a valid one for being structural
         if param.name not in mutable and values[param.name] != settings.values[param.name]:
             raise ParameterError(param.name, _value(param.value),
                                  'no change at run time (restart the node to change it)')
     return new
 
 
-def set_parameters_callback(node, get_settings, apply, mutable):
+def set_parameters_callback(node, get_settings, apply, mutable=None):
     """
     Install an on-set-parameters callback that validates and applies atomically.
 
@@ -107,20 +205,39 @@ def set_parameters_callback(node, get_settings, apply, mutable):
         Called with the new `Settings` when the change is valid; it must
         either apply everything or raise `ParameterError` having changed
         nothing.
-    mutable : set of str
-        Parameters that may change at run time.
+    mutable : set of str, optional
+        Parameters that may change at run time (default: from the schema).
+
+    Notes
+    -----
+    A refusal always names a parameter of the request: when building the
+    new state fails on a value the request did not change (the Kalman
+    filter's Riccati equation depends on both noise levels), the refusal
+    names the changed one and says what else was involved.
 
     """
     def callback(params):
         try:
             new = candidate_settings(get_settings(), params, mutable)
-            apply(new)
+            try:
+                apply(new)
+            except ParameterError as err:
+                raise _as_request_error(err, params, new) from None
         except ParameterError as err:
             node.get_logger().warning(f'parameter change refused: {err}')
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(callback)
+
+
+def _as_request_error(err, params, new):
+    names = [q.name for q in params if q.name != 'use_sim_time']
+    if err.name in names or not names:
+        return err
+    name = names[0]
+    return ParameterError(name, new[name],
+                          f'{err.allowed} (with {err.name} = {err.value!r})')
 
 
 def result_qos(settings):

@@ -36,17 +36,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
-MUTABLE = {'plant.input.kind', 'plant.input.channel', 'plant.input.amplitude',
-           'plant.input.frequency', 'plant.input.frequency_end', 'plant.input.duration',
-           'diagnostics.period', 'marker.rate'}
-
 
 class PlantNode(Node):
     """The plant simulator node (see the module docstring)."""
 
     def __init__(self, **kwargs):
         super().__init__('plant_node', **kwargs)
-        self.settings = declare_settings(self)
+        self.settings = declare_settings(self, 'plant')
         st = self.settings
         self.system = st.system()
         self.dt_ns = int(round(NS / st['plant.rate']))
@@ -98,7 +94,7 @@ class PlantNode(Node):
             self.timer = self.create_timer(dt, self.on_timer)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=steady)
-        set_parameters_callback(self, lambda: self.settings, self.apply_settings, MUTABLE)
+        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
         self.get_logger().info(
             f'plant: {self.system.n_modes} modes at {st["plant.rate"]:g} Hz, input '
             f'{st["plant.input.kind"]} on {self.input_names[st["plant.input.channel"]]}, '
@@ -107,8 +103,10 @@ class PlantNode(Node):
                if st['plant.publish_clock'] else ''))
 
     def apply_settings(self, new):
-        """Apply validated run-time changes (the input signal)."""
+        """Apply validated run-time changes (the input signal, the diagnostics period)."""
         self.signals = [new.input_signal()]
+        if new['diagnostics.period'] != self.settings['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
         self.settings = new
 
     def on_command(self, msg):

@@ -1,15 +1,23 @@
 """
 The parameter contract shared by ``config/beam.yaml``, the nodes and the CLI.
 
-Every parameter has a dotted name (``beam.length``, ``observer.gains``), a
-default, a type and a description.  `load_parameter_file` reads the
+`SCHEMA` holds one `Param` per parameter: its dotted name (``beam.length``,
+``observer.gains``), default, type, unit, range, description, the nodes that
+own it, whether it can change at run time and what a change rebuilds.
+Everything else is generated from it: each node's declared parameters and
+run-time set (`owned`, `runtime_names`), the range check (`coerce`, the only
+place where a single value is checked), the ROS descriptors
+(`beam_observer.params`) and the README table (`readme_table`,
+``python -m beam_observer.settings``).  `load_parameter_file` reads the
 ``ros__parameters`` blocks of a ROS 2 parameter file into a flat dict;
-`Settings` checks a flat dict against the schema and builds the model
-objects from it.  No ROS import here: the nodes declare `SCHEMA` as ROS
-parameters (see `beam_observer.params`), the CLI reads the file directly.
+`Settings` checks a flat dict (each value against its range, then the
+checks across parameters) and builds the model objects from it.  No ROS
+import here.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, KW_ONLY
+import math
+import sys
 
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.checks import check_system, ERROR
@@ -24,88 +32,251 @@ FLOATS = 'float[]'
 # observer.method: the two Luenberger integrators of observer.py plus the
 # steady-state Kalman filter of beam_observer.model.kalman.
 OBSERVER_METHODS = METHODS + ('kalman',)
+PLANT, OBSERVER, MONITOR = 'plant', 'observer', 'monitor'
+NODES = (PLANT, OBSERVER, MONITOR)
+_KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string', FLOATS: 'float[]'}
+
+
+def _default_owners(name):
+    """Nodes that declare `name` when its entry does not say: by the name's first part."""
+    head = name.split('.', 1)[0]
+    return (head,) if head in NODES else NODES
 
 
 @dataclass(frozen=True)
 class Param:
-    """One parameter: dotted ``name``, ``default``, ``kind``, ``description``, ``choices``."""
+    """
+    One parameter of the schema.
+
+    The first five fields are positional (``Param(name, default, kind,
+    description, choices)``); the rest are keyword-only.
+
+    Attributes
+    ----------
+    name : str
+        Dotted name (``observer.gains``).
+    default : object
+        Default value.
+    kind : type or str
+        ``bool``, ``int``, ``float``, ``str`` or `FLOATS` (a list of floats).
+    description : str
+        One line, without the unit.
+    choices : tuple of str
+        The allowed strings (empty: any).
+    unit : str
+        SI unit of the value (of each element for lists); empty if none.
+    low, high : float or None
+        Range of a number (of each element of a list); None: unbounded on
+        that side (only for the model's own checks, e.g. sensor positions
+        inside the beam).
+    low_open, high_open : bool
+        The bound itself is excluded.
+    off : float or None
+        One value outside the range that switches the feature off
+        (``marker.rate: 0``).
+    owners : tuple of str
+        The nodes (`NODES`) that declare it; the CLI reads every parameter.
+        Default: the node its name starts with, else all three.
+    runtime : bool
+        It may change at run time through the parameter service; otherwise
+        it is read-only in the node (restart to change it).
+    rebuilds : str
+        What a run-time change rebuilds (for the README).
+    why : str
+        The reason for the range (for the README).
+
+    """
 
     name: str
     default: object
     kind: object
     description: str
     choices: tuple = ()
+    _: KW_ONLY
+    unit: str = ''
+    low: float = None
+    high: float = None
+    low_open: bool = False
+    high_open: bool = False
+    off: float = None
+    owners: tuple = None
+    runtime: bool = False
+    rebuilds: str = ''
+    why: str = field(default='', compare=False)
+
+    def __post_init__(self):
+        if self.owners is None:
+            object.__setattr__(self, 'owners', _default_owners(self.name))
+
+    @property
+    def numeric(self) -> bool:
+        """True for ``int``, ``float`` and ``float[]`` parameters."""
+        return self.kind in (int, float, FLOATS)
+
+    def in_range(self, x) -> bool:
+        """True if the number `x` is allowed (finite, within the range, or `off`)."""
+        if self.off is not None and x == self.off:
+            return True
+        if not math.isfinite(x):
+            return False
+        if self.low is not None and (x < self.low or self.low_open and x == self.low):
+            return False
+        if self.high is not None and (x > self.high or self.high_open and x == self.high):
+            return False
+        return True
+
+    def range_text(self) -> str:
+        """The range as text: ``1 .. 1e+05``, ``(0, 1e+06]``, ``0 or 0.01 .. 1000``."""
+        if not self.numeric:
+            return ' \\| '.join(self.choices) if self.choices else ''
+        if self.low is None and self.high is None:
+            return 'finite'
+        lo = '-inf' if self.low is None else f'{self.low:g}'
+        hi = 'inf' if self.high is None else f'{self.high:g}'
+        if self.low_open or self.high_open:
+            text = f'{"(" if self.low_open else "["}{lo}, {hi}{")" if self.high_open else "]"}'
+        else:
+            text = f'{lo} .. {hi}'
+        return text if self.off is None else f'{self.off:g} or {text}'
+
+    def allowed(self) -> str:
+        """What a refusal says is expected, e.g. ``a number in 1 .. 1e+05 Hz``."""
+        unit = f' {self.unit}' if self.unit else ''
+        rng = self.range_text().replace(' \\| ', ' | ')
+        if self.off is not None:
+            rng = rng.split(' or ', 1)[1]
+        if self.kind is FLOATS:
+            return f'a list of numbers, each in {rng}{unit}'
+        what = 'an integer' if self.kind is int else 'a number'
+        text = f'{what} in {rng}{unit}'
+        return text if self.off is None else f'{self.off:g} (off) or {text}'
 
 
 _B = BeamParameters()
+_BEAM = (PLANT, OBSERVER)
+_RATE = dict(unit='Hz', low=1.0, high=1e5,
+             why='1 Hz .. 100 kHz: a step of 10 us .. 1 s')
+_PERIOD = dict(unit='s', low=1e-3, high=3600.0, why='1 ms .. 1 h')
+
+
 SCHEMA = (
-    Param('beam.length', _B.length, float, 'beam length l (m)'),
-    Param('beam.body_position', _B.body_position, float, 'body attachment point l0 (m)'),
-    Param('beam.linear_density', _B.linear_density, float, 'linear density rho (kg/m)'),
-    Param('beam.bending_stiffness', _B.bending_stiffness, float, 'bending stiffness EI (N m^2)'),
-    Param('beam.body_mass', _B.body_mass, float, 'body mass m (kg)'),
-    Param('beam.spring_stiffness', _B.spring_stiffness, float, 'spring stiffness kappa (N/m)'),
+    Param('beam.length', _B.length, float, 'beam length l', unit='m', low=0.01, high=100.0,
+          owners=_BEAM, why='a 1 cm strip .. a 100 m span'),
+    Param('beam.body_position', _B.body_position, float, 'body attachment point l0, inside (0, l)',
+          unit='m', low=0.0, high=100.0, low_open=True, owners=_BEAM),
+    Param('beam.linear_density', _B.linear_density, float, 'linear density rho', unit='kg/m',
+          low=1e-3, high=1e4, owners=_BEAM),
+    Param('beam.bending_stiffness', _B.bending_stiffness, float, 'bending stiffness EI',
+          unit='N m^2', low=1e-3, high=1e9, owners=_BEAM),
+    Param('beam.body_mass', _B.body_mass, float, 'body mass m', unit='kg', low=0.0, high=1e4,
+          owners=_BEAM),
+    Param('beam.spring_stiffness', _B.spring_stiffness, float, 'spring stiffness kappa',
+          unit='N/m', low=0.0, high=1e9, owners=_BEAM),
     Param('beam.sensor_positions', list(_B.sensor_positions), FLOATS,
-          'curvature sensor positions l_1..l_{r-1} (m)'),
-    Param('beam.patch_starts', list(_B.patch_starts), FLOATS, 'piezo patch starts a_p (m)'),
-    Param('beam.patch_ends', list(_B.patch_ends), FLOATS, 'piezo patch ends e_p (m)'),
-    Param('modes', 16, int, 'number of modes N'),
+          'curvature sensor positions l_1..l_{r-1}, inside (0, l), not at l0', unit='m',
+          low=0.0, high=100.0, low_open=True, owners=_BEAM),
+    Param('beam.patch_starts', list(_B.patch_starts), FLOATS, 'piezo patch starts a_p',
+          unit='m', low=0.0, high=100.0, low_open=True, owners=_BEAM),
+    Param('beam.patch_ends', list(_B.patch_ends), FLOATS, 'piezo patch ends e_p', unit='m',
+          low=0.0, high=100.0, low_open=True, owners=_BEAM),
+    Param('modes', 16, int, 'number of modes N', low=1, high=1000),
     Param('output_model', 'paper', str, 'paper: y = C1 xi as printed; physical: y in m and 1/m',
-          ('paper', 'physical')),
+          ('paper', 'physical'), owners=_BEAM),
     Param('allow_unobservable', False, bool,
-          'start even if some mode is seen by no output (Assumption 4 fails)'),
-    Param('observer.method', 'sampled', str, 'sampled | zoh | kalman', OBSERVER_METHODS),
-    Param('observer.rate', 1000.0, float, 'observer update rate (Hz)'),
+          'start even if some mode is seen by no output (Assumption 4 fails)',
+          owners=(OBSERVER,)),
+    Param('observer.method', 'sampled', str, 'the integrator', OBSERVER_METHODS, runtime=True,
+          rebuilds='the model observer (the state carries over)'),
+    Param('observer.rate', 1000.0, float, 'observer update rate', **_RATE),
     Param('observer.gains', [6.0] * (1 + len(_B.sensor_positions)), FLOATS,
-          'gains gamma_s > 0, one per output'),
+          'gains gamma_s, one per output', low=0.0, high=1e6, low_open=True, runtime=True,
+          rebuilds='the injection matrix (state kept)',
+          why='gamma > 0 (Theorem 1); up to 1e6: h gamma |c|^2 stays below 1e15 at the '
+              'default beam, N = 1000 and 1 Hz, so (I + h Gamma C C^T) is well inside '
+              'double precision'),
     Param('observer.kalman.measurement_sigma', [1e-3], FLOATS,
           'kalman: measurement noise standard deviation per output, in output units '
-          '(one value: all outputs), > 0'),
+          '(one value: all outputs)', low=1e-9, high=1e6, runtime=True,
+          rebuilds='the Kalman gain (Riccati solution; the state carries over)',
+          why='sigma^2 finite and normal; the Riccati solution is checked when it is built'),
     Param('observer.kalman.process_sigma', 0.1, float,
-          'kalman: standard deviation of the random body force held over each sample (N), > 0'),
+          'kalman: standard deviation of the random body force held over each sample',
+          unit='N', low=1e-9, high=1e6, runtime=True,
+          rebuilds='the Kalman gain (Riccati solution; the state carries over)',
+          why='sigma^2 finite and normal; the Riccati solution is checked when it is built'),
     Param('observer.predict_to_current_time', False, bool,
-          'publish the estimate predicted to the current time instead of the last sample time'),
+          'publish the estimate predicted to the current time instead of the last sample time',
+          runtime=True),
     Param('observer.reorder_window', 0.002, float,
-          'samples wait this long before they are folded in, so late ones keep their order (s)'),
+          'samples wait this long before they are folded in, so late ones keep their order',
+          unit='s', low=0.0, high=10.0, runtime=True),
     Param('observer.input_wait', 3.5, float,
           'an output waits this long (from arrival) for the input stream to reach its stamp, '
-          'longer than a reliable repair after an outage (Fast DDS heartbeat: 3 s) '
-          '(s, 0 = never)'),
+          'longer than a reliable repair after an outage (Fast DDS heartbeat: 3 s); 0 = never',
+          unit='s', low=0.0, high=3600.0, runtime=True),
     Param('observer.max_future', 0.5, float,
-          'reject samples stamped more than this far ahead of the clock (s)'),
-    Param('observer.sensor_timeout', 0.1, float, 'no sample for this long: stale (s)'),
+          'reject samples stamped more than this far ahead of the clock', runtime=True,
+          **_PERIOD),
+    Param('observer.sensor_timeout', 0.1, float, 'no sample for this long: stale', runtime=True,
+          **_PERIOD),
     Param('observer.stale_behavior', 'predict', str,
           'when stale: predict (open loop, flagged) or hold the last estimate',
-          ('predict', 'hold')),
-    Param('plant.rate', 1000.0, float, 'plant sample rate (Hz)'),
+          ('predict', 'hold'), runtime=True),
+    Param('plant.rate', 1000.0, float, 'plant sample rate', **_RATE),
     Param('plant.publish_clock', False, bool, 'drive /clock (simulated time)'),
-    Param('plant.real_time_factor', 1.0, float, 'simulated seconds per wall second'),
+    Param('plant.real_time_factor', 1.0, float,
+          'simulated seconds per wall second (with plant.publish_clock)',
+          low=1e-3, high=1e3),
     Param('plant.initial_condition', 'paper', str,
           'paper: Delta_j = delta_j = 1/(j omega_j) (observer starts at 0); zero',
           ('paper', 'zero')),
-    Param('plant.input.kind', 'sine', str, 'zero | step | sine | chirp', SIGNAL_KINDS),
-    Param('plant.input.channel', 0, int, 'input index (0 body force in N, p piezo p in N m)'),
-    Param('plant.input.amplitude', 1.0, float, 'amplitude (N or N m)'),
-    Param('plant.input.frequency', 2.0, float, 'frequency (Hz); chirp start'),
-    Param('plant.input.frequency_end', 50.0, float, 'chirp end frequency (Hz)'),
-    Param('plant.input.duration', 10.0, float, 'chirp sweep time (s)'),
+    Param('plant.input.kind', 'sine', str, 'the input signal generator', SIGNAL_KINDS,
+          runtime=True, rebuilds='the input signal'),
+    Param('plant.input.channel', 0, int,
+          'input index (0 body force in N, p piezo patch p in N m)', low=0, high=1000,
+          runtime=True, rebuilds='the input signal'),
+    Param('plant.input.amplitude', 1.0, float, 'amplitude', unit='N or N m', low=-1e4,
+          high=1e4, runtime=True, rebuilds='the input signal'),
+    Param('plant.input.frequency', 2.0, float, 'frequency; chirp start', unit='Hz', low=0.0,
+          high=1e5, runtime=True, rebuilds='the input signal'),
+    Param('plant.input.frequency_end', 50.0, float, 'chirp end frequency', unit='Hz', low=0.0,
+          high=1e5, runtime=True, rebuilds='the input signal'),
+    Param('plant.input.duration', 10.0, float, 'chirp sweep time', unit='s', low=1e-3,
+          high=1e6, runtime=True, rebuilds='the input signal'),
     Param('plant.noise.sigma', [0.0], FLOATS,
-          'measurement noise standard deviation per output (one value: all outputs)'),
-    Param('plant.noise.seed', 0, int, 'noise seed'),
+          'measurement noise standard deviation per output (one value: all outputs), '
+          'in output units', low=0.0, high=1e6),
+    Param('plant.noise.seed', 0, int, 'noise seed', low=0, high=2 ** 32 - 1),
     Param('qos.samples', 'sensor_data', str, 'QoS of outputs and true_state',
           ('sensor_data', 'reliable')),
     Param('qos.inputs', 'reliable', str,
           'QoS of inputs: a lost input corrupts the estimate (a lost output does not)',
-          ('sensor_data', 'reliable')),
-    Param('qos.depth', 1000, int, 'history depth of sample and result topics'),
+          ('sensor_data', 'reliable'), owners=_BEAM),
+    Param('qos.depth', 1000, int, 'history depth of sample and result topics', low=1,
+          high=100_000),
     Param('qos.inputs_depth', 10000, int,
-          'history depth of inputs (reliable: covers a link outage this many samples long)'),
-    Param('monitor.log_period', 1.0, float, 'seconds between ||e||^2 log lines'),
-    Param('marker.rate', 20.0, float, 'deflection marker publish rate (Hz, 0 = off)'),
-    Param('marker.points', 64, int, 'points along the beam in the deflection marker'),
-    Param('diagnostics.period', 1.0, float, 'seconds between /diagnostics messages (wall time)'),
+          'history depth of inputs (reliable: covers a link outage this many samples long)',
+          low=1, high=1_000_000, owners=_BEAM),
+    Param('monitor.log_period', 1.0, float, 'time between ||e||^2 log lines', runtime=True,
+          **_PERIOD),
+    Param('marker.rate', 20.0, float, 'deflection marker publish rate; 0 = off', unit='Hz',
+          low=0.01, high=1000.0, off=0.0, owners=_BEAM, runtime=True),
+    Param('marker.points', 64, int, 'points along the beam in the deflection marker', low=2,
+          high=10_000, owners=_BEAM),
+    Param('diagnostics.period', 1.0, float, 'time between /diagnostics messages (wall time)',
+          runtime=True, rebuilds='the diagnostics timer', **_PERIOD),
 )
 BY_NAME = {p.name: p for p in SCHEMA}
+
+
+def owned(node: str) -> tuple:
+    """Return the `Param` entries that `node` (``plant``, ``observer``, ``monitor``) declares."""
+    return tuple(p for p in SCHEMA if node in p.owners)
+
+
+def runtime_names(node: str) -> frozenset:
+    """Return the names `node` accepts changes of at run time (the others are read-only)."""
+    return frozenset(p.name for p in owned(node) if p.runtime)
 
 
 def flatten(tree, prefix=''):
@@ -161,11 +332,35 @@ def load_parameter_file(path, node_name='observer_node'):
     return wild
 
 
-def coerce(name, value):
-    """Convert `value` to the schema type of `name`, or raise `ParameterError`."""
-    p = BY_NAME.get(name)
+_LOOKUP = {}
+
+
+def param(name: str) -> Param:
+    """Return the schema entry `name` (entries appended to `SCHEMA` later included)."""
+    if _LOOKUP.get('schema') is not SCHEMA:
+        _LOOKUP.clear()
+        _LOOKUP.update({p.name: p for p in SCHEMA}, schema=SCHEMA)
+    p = _LOOKUP.get(name) if name != 'schema' else None
     if p is None:
-        raise ParameterError(name, value, 'a known parameter (see README, "Parameters")')
+        raise ParameterError(name, '...', 'a known parameter (see README, "Parameters")')
+    return p
+
+
+def coerce(name: str, value):
+    """
+    Convert `value` to the schema type of `name` and check its range, or raise.
+
+    This is the one place where a single value is checked: type (integers
+    are accepted for floats, lists of integers for float lists), choices,
+    and the range of every number.
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter, its value and what is allowed.
+
+    """
+    p = param(name)
     kind = p.kind
     try:
         if kind is bool:
@@ -173,11 +368,11 @@ def coerce(name, value):
                 raise TypeError
             out = bool(value)
         elif kind is int:
-            if isinstance(value, bool) or int(value) != value:
+            if isinstance(value, (bool, np.bool_, str, bytes)) or int(value) != value:
                 raise TypeError
             out = int(value)
         elif kind is float:
-            if isinstance(value, bool):
+            if isinstance(value, (bool, np.bool_, str, bytes)):
                 raise TypeError
             out = float(value)
         elif kind is str:
@@ -185,18 +380,26 @@ def coerce(name, value):
                 raise TypeError
             out = value
         else:
-            if isinstance(value, (str, bytes, dict)) or isinstance(value, bool):
+            if isinstance(value, (str, bytes, dict, bool)):
                 raise TypeError
             values = list(value) if np.ndim(value) else [value]
-            if any(isinstance(v, (bool, str)) for v in values):
+            if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in values):
                 raise TypeError
             out = [float(v) for v in values]
-    except (TypeError, ValueError):
-        names = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
-        raise ParameterError(name, value, names.get(kind, 'a list of numbers')) from None
+    except (TypeError, ValueError, OverflowError):
+        names = {bool: 'true or false', str: 'a string'}
+        raise ParameterError(name, _short(value), names.get(kind) or p.allowed()) from None
     if p.choices and out not in p.choices:
         raise ParameterError(name, out, ' | '.join(p.choices))
+    if p.numeric and not all(p.in_range(x) for x in (out if kind is FLOATS else [out])):
+        raise ParameterError(name, _short(out), p.allowed())
     return out
+
+
+def _short(value, limit=200):
+    """`value` itself, or its repr cut to `limit` characters (for messages)."""
+    text = repr(value)
+    return value if len(text) <= limit else text[:limit] + '...'
 
 
 class Settings:
@@ -208,6 +411,10 @@ class Settings:
     values : dict
         Dotted names to values; missing names take their defaults, unknown
         names are an error.
+    node : str, optional
+        ``plant``, ``observer`` or ``monitor``: `values` are that node's own
+        parameters (the others keep their defaults) and only the checks
+        across its own parameters run.  None (the CLI): every check.
 
     Raises
     ------
@@ -216,11 +423,12 @@ class Settings:
 
     """
 
-    def __init__(self, values=None):
+    def __init__(self, values: dict = None, node: str = None):
         merged = {p.name: p.default for p in SCHEMA}
         for name, value in (values or {}).items():
             merged[name] = coerce(name, value)
         self.values = merged
+        self.node = node
         v = merged
         self.beam = BeamParameters(
             length=v['beam.length'], body_position=v['beam.body_position'],
@@ -228,44 +436,26 @@ class Settings:
             body_mass=v['beam.body_mass'], spring_stiffness=v['beam.spring_stiffness'],
             sensor_positions=tuple(v['beam.sensor_positions']),
             patch_starts=tuple(v['beam.patch_starts']), patch_ends=tuple(v['beam.patch_ends']))
-        if v['modes'] < 1:
-            raise ParameterError('modes', v['modes'], 'an integer >= 1')
-        for name in ('observer.rate', 'plant.rate', 'plant.real_time_factor'):
-            if not (np.isfinite(v[name]) and v[name] > 0):
-                raise ParameterError(name, v[name], 'a finite number > 0')
-        for name in ('observer.max_future', 'observer.sensor_timeout', 'monitor.log_period',
-                     'diagnostics.period'):
-            if not (np.isfinite(v[name]) and v[name] > 0):
-                raise ParameterError(name, v[name], 'a finite number of seconds > 0')
-        for name in ('observer.reorder_window', 'observer.input_wait'):
-            if not (np.isfinite(v[name]) and v[name] >= 0):
-                raise ParameterError(name, v[name], 'a finite number of seconds >= 0')
-        if not (np.isfinite(v['marker.rate']) and v['marker.rate'] >= 0):
-            raise ParameterError('marker.rate', v['marker.rate'], 'a finite rate >= 0 Hz')
-        if v['marker.points'] < 2:
-            raise ParameterError('marker.points', v['marker.points'], 'an integer >= 2')
-        for name in ('qos.depth', 'qos.inputs_depth'):
-            if v[name] < 1:
-                raise ParameterError(name, v[name], 'an integer >= 1')
-        validate_gains(v['observer.gains'], self.n_outputs)
-        sigma = v['plant.noise.sigma']
-        bad = any(not np.isfinite(s) or s < 0 for s in sigma)
-        if len(sigma) not in (1, self.n_outputs) or bad:
-            raise ParameterError('plant.noise.sigma', sigma,
-                                 f'1 or {self.n_outputs} finite values >= 0')
+        # Ranges were checked by coerce; what follows needs more than one parameter.
+        if self._owns('observer.gains'):
+            validate_gains(v['observer.gains'], self.n_outputs)
+        if self._owns('plant.noise.sigma') and len(v['plant.noise.sigma']) not in (
+                1, self.n_outputs):
+            raise ParameterError('plant.noise.sigma', v['plant.noise.sigma'],
+                                 f'1 or {self.n_outputs} values')
         sigma = v['observer.kalman.measurement_sigma']
-        bad = any(not np.isfinite(s) or s <= 0 for s in sigma)
-        if len(sigma) not in (1, self.n_outputs) or bad:
+        if self._owns('observer.kalman.measurement_sigma') and len(sigma) not in (
+                1, self.n_outputs):
             raise ParameterError('observer.kalman.measurement_sigma', sigma,
-                                 f'1 or {self.n_outputs} finite values > 0')
-        sigma = v['observer.kalman.process_sigma']
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ParameterError('observer.kalman.process_sigma', sigma,
-                                 'a finite number > 0 (N)')
-        if not 0 <= v['plant.input.channel'] < self.n_inputs:
-            raise ParameterError('plant.input.channel', v['plant.input.channel'],
-                                 f'an input index 0..{self.n_inputs - 1}')
-        self.input_signal()
+                                 f'1 or {self.n_outputs} values')
+        if self._owns('plant.input.channel'):
+            if not v['plant.input.channel'] < self.n_inputs:
+                raise ParameterError('plant.input.channel', v['plant.input.channel'],
+                                     f'an input index 0..{self.n_inputs - 1}')
+            self.input_signal()
+
+    def _owns(self, name):
+        return self.node is None or self.node in param(name).owners
 
     def __getitem__(self, name):
         return self.values[name]
@@ -328,3 +518,78 @@ class Settings:
                     f'true, or sensors that see every mode: {c.message}')
             raise ParameterError(c.name, '-', c.message)
         return system, report
+
+
+# -- the README's parameter table, generated ----------------------------------
+README_BEGIN = '<!-- generated by `python -m beam_observer.settings`: do not edit -->'
+README_END = '<!-- end of generated parameter table -->'
+
+
+def _cell(text):
+    return str(text).replace('|', '\\|') if '\\|' not in str(text) else str(text)
+
+
+def _default_text(p):
+    if p.kind is bool:
+        return 'true' if p.default else 'false'
+    if p.kind is FLOATS:
+        return '[' + ', '.join(f'{x:g}' for x in p.default) + ']'
+    if p.kind is float:
+        return f'{p.default:g}'
+    return str(p.default)
+
+
+def readme_table() -> str:
+    """
+    Return the README's "Parameters" block: the run-time list and the table.
+
+    Generated from `SCHEMA`; ``test_params.py`` checks that README.md holds
+    exactly this text between `README_BEGIN` and `README_END`.
+    """
+    lines = [README_BEGIN, '']
+    for node in NODES:
+        names = ', '.join(f'`{n}`' for n in sorted(runtime_names(node)))
+        lines.append(f'- `{node}_node` changes at run time: {names}.')
+    lines += ['', 'Every other parameter is read-only in the running node (`ros2 param describe` '
+              'says so): restart the node to change it.', '',
+              '| name | type | default | range | unit | nodes | run time | meaning |',
+              '|---|---|---|---|---|---|---|---|']
+    for p in SCHEMA:
+        run = ('yes' + (f': rebuilds {p.rebuilds}' if p.rebuilds else '')) if p.runtime \
+            else 'no'
+        meaning = p.description + (f' (range: {p.why})' if p.why else '')
+        lines.append('| ' + ' | '.join(_cell(c) for c in (
+            f'`{p.name}`', _KIND_NAMES.get(p.kind, str(p.kind)), _default_text(p),
+            p.range_text(), p.unit, ', '.join(p.owners), run, meaning)) + ' |')
+    lines += ['', README_END]
+    return '\n'.join(lines) + '\n'
+
+
+def readme_block(text: str) -> str:
+    """The generated block as it stands in `text` (README.md), or '' if absent."""
+    if README_BEGIN not in text or README_END not in text:
+        return ''
+    start = text.index(README_BEGIN)
+    end = text.index(README_END) + len(README_END)
+    return text[start:end] + '\n'
+
+
+def update_readme(path: str) -> bool:
+    """Rewrite the generated block of the README at `path`; return True if it changed."""
+    with open(path, encoding='utf-8') as fh:
+        text = fh.read()
+    old = readme_block(text)
+    if not old:
+        raise ValueError(f'{path}: no generated parameter block ({README_BEGIN})')
+    new_text = text.replace(old, readme_table())
+    if new_text != text:
+        with open(path, 'w', encoding='utf-8') as fh:
+            fh.write(new_text)
+    return new_text != text
+
+
+if __name__ == '__main__':          # python -m beam_observer.settings [README.md]
+    if len(sys.argv) > 1:
+        print('updated' if update_readme(sys.argv[1]) else 'up to date', sys.argv[1])
+    else:
+        sys.stdout.write(readme_table())
