@@ -191,9 +191,10 @@ SCHEMA = (
     Param('observer.gains', [6.0] * (1 + len(_B.sensor_positions)), FLOATS,
           'gains gamma_s, one per output', low=0.0, high=1e6, low_open=True, runtime=True,
           rebuilds='the injection matrix (state kept)',
-          why='gamma > 0 (Theorem 1); up to 1e6: h gamma |c|^2 stays below 1e15 at the '
-              'default beam, N = 1000 and 1 Hz, so (I + h Gamma C C^T) is well inside '
-              'double precision'),
+          why='gamma > 0 (Theorem 1); at most 1e6, far beyond the paper\'s 0.8 .. 12: '
+              'h gamma |C1 C1^T| stays below 1e22 (default beam, N = 1000, 1 Hz), no '
+              'overflow, and the injection matrix is finite and near its infinite-gain '
+              'limit'),
     Param('observer.kalman.measurement_sigma', [1e-3], FLOATS,
           'kalman: measurement noise standard deviation per output, in output units '
           '(one value: all outputs)', low=1e-9, high=1e6, runtime=True,

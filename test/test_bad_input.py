@@ -249,14 +249,16 @@ def test_runtime_invalid_values_are_refused_for_what_they_are(ros_context):
             assert pipe.spin_until(fut.done, 5)
             return fut.result().results[0]
 
-        r = set_('beam.sensor_positions', [0.075, 2.5, 1.1, 1.5])
-        assert not r.successful and 'inside (0, 1.875)' in r.reason
+        r = set_('beam.sensor_positions', [0.075, 2.5, 1.1, 1.5])   # structural: read-only
+        assert not r.successful and 'read-only parameter: beam.sensor_positions' in r.reason
+        r = set_('observer.gains', [6.0, 6.0])      # run-time, invalid for what it is
+        assert not r.successful and '5 values' in r.reason
         r = set_('observer.rate', -1.0)
         assert not r.successful and 'observer.rate' in r.reason
         r = set_('observer.sensor_timeout', float('nan'))
         assert not r.successful and 'observer.sensor_timeout' in r.reason
         r = set_('beam.length', 2.5)          # valid but structural
-        assert not r.successful and 'restart' in r.reason
+        assert not r.successful and 'read-only' in r.reason
         assert pipe.observer.settings.beam.sensor_positions == (0.075, 0.716, 1.128, 1.555)
 
 

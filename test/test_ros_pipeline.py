@@ -157,7 +157,7 @@ def test_runtime_gain_change_and_refusals(ros_context):
         np.testing.assert_array_equal(obs.estimator.observer._k, k_before)
         assert list(obs.get_parameter('observer.gains').value) == [1, 2, 3, 4, 5]
         res = _set(pipe, 'beam.length', 2.0)
-        assert not res.successful and 'restart' in res.reason
+        assert not res.successful and 'read-only' in res.reason
         res = _set(pipe, 'observer.method', 'euler')
         assert not res.successful and 'sampled' in res.reason
         res = _set(pipe, 'observer.method', 'zoh')
