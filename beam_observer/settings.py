@@ -110,11 +110,11 @@ class Param:
 
     @property
     def numeric(self) -> bool:
-        """True for ``int``, ``float`` and ``float[]`` parameters."""
+        """Return True for ``int``, ``float`` and ``float[]`` parameters."""
         return self.kind in (int, float, FLOATS)
 
     def in_range(self, x) -> bool:
-        """True if the number `x` is allowed (finite, within the range, or `off`)."""
+        """Return True if the number `x` is allowed (finite, within the range, or `off`)."""
         if self.off is not None and x == self.off:
             return True
         if not math.isfinite(x):
@@ -126,7 +126,7 @@ class Param:
         return True
 
     def range_text(self) -> str:
-        """The range as text: ``1 .. 1e+05``, ``(0, 1e+06]``, ``0 or 0.01 .. 1000``."""
+        """Return the range as text: ``1 .. 1e+05``, ``(0, 1e+06]``, ``0 or 0.01 .. 1000``."""
         if not self.numeric:
             return ' \\| '.join(self.choices) if self.choices else ''
         if self.low is None and self.high is None:
@@ -140,7 +140,7 @@ class Param:
         return text if self.off is None else f'{self.off:g} or {text}'
 
     def allowed(self) -> str:
-        """What a refusal says is expected, e.g. ``a number in 1 .. 1e+05 Hz``."""
+        """Return what a refusal says is expected, e.g. ``a number in 1 .. 1e+05 Hz``."""
         unit = f' {self.unit}' if self.unit else ''
         rng = self.range_text().replace(' \\| ', ' | ')
         if self.off is not None:
@@ -154,9 +154,8 @@ class Param:
 
 _B = BeamParameters()
 _BEAM = (PLANT, OBSERVER)
-_RATE = dict(unit='Hz', low=1.0, high=1e5,
-             why='1 Hz .. 100 kHz: a step of 10 us .. 1 s')
-_PERIOD = dict(unit='s', low=1e-3, high=3600.0, why='1 ms .. 1 h')
+_RATE = {'unit': 'Hz', 'low': 1.0, 'high': 1e5, 'why': '1 Hz .. 100 kHz: a step of 10 us .. 1 s'}
+_PERIOD = {'unit': 's', 'low': 1e-3, 'high': 3600.0, 'why': '1 ms .. 1 h'}
 
 
 SCHEMA = (
@@ -191,7 +190,7 @@ SCHEMA = (
     Param('observer.gains', [6.0] * (1 + len(_B.sensor_positions)), FLOATS,
           'gains gamma_s, one per output', low=0.0, high=1e6, low_open=True, runtime=True,
           rebuilds='the injection matrix (state kept)',
-          why='gamma > 0 (Theorem 1); at most 1e6, far beyond the paper\'s 0.8 .. 12: '
+          why="gamma > 0 (Theorem 1); at most 1e6, far beyond the paper's 0.8 .. 12: "
               'h gamma |C1 C1^T| stays below 1e22 (default beam, N = 1000, 1 Hz), no '
               'overflow, and the injection matrix is finite and near its infinite-gain '
               'limit'),
@@ -567,7 +566,7 @@ def readme_table() -> str:
 
 
 def readme_block(text: str) -> str:
-    """The generated block as it stands in `text` (README.md), or '' if absent."""
+    """Return the generated block as it stands in `text` (README.md), or '' if absent."""
     if README_BEGIN not in text or README_END not in text:
         return ''
     start = text.index(README_BEGIN)

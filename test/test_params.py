@@ -33,7 +33,7 @@ CANDIDATES = (0.0, 1e-300, -1e-300, 1e300, -1e300, math.inf, -math.inf, math.nan
 
 
 def _outside(p, x):
-    """True if `x` is outside the range the schema states (read here, not from Param)."""
+    """Return True if `x` is outside the stated range (read here, not from Param)."""
     if p.off is not None and x == p.off:
         return False
     if not math.isfinite(x):
@@ -46,7 +46,7 @@ def _outside(p, x):
 
 
 def _as_value(p, x):
-    """The parameter value that puts number `x` into `p` (first element of a list)."""
+    """Return the parameter value that puts number `x` into `p` (first element of a list)."""
     if p.kind is FLOATS:
         return [x] + [float(v) for v in p.default[1:]]
     return x
@@ -72,7 +72,7 @@ def test_every_numeric_parameter_has_a_stated_finite_range():
 
 
 def test_readme_table_is_the_schema():
-    """README "Parameters" is generated: regenerate with python -m beam_observer.settings README.md."""
+    """README "Parameters" is generated (python -m beam_observer.settings README.md)."""
     with open(os.path.join(ROOT, 'README.md'), encoding='utf-8') as fh:
         text = fh.read()
     assert readme_block(text) == readme_table()
