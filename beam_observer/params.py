@@ -16,7 +16,7 @@ allowed.
 """
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.settings import coerce, FLOATS, owned, runtime_names, Settings
+from beam_observer.settings import coerce, FLOATS, NODES, owned, runtime_names, Settings
 import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
@@ -95,7 +95,7 @@ def _to_ros(p, value):
                      else value)
 
 
-def declare_settings(node, owner: str) -> Settings:
+def declare_settings(node, owner: str = None) -> Settings:
     """
     Declare the parameters `owner` owns on `node` and return the validated `Settings`.
 
@@ -108,8 +108,9 @@ def declare_settings(node, owner: str) -> Settings:
     ----------
     node : rclpy.node.Node
         The node (its overrides come from ``--ros-args`` and params files).
-    owner : str
-        ``plant``, ``observer`` or ``monitor`` (`beam_observer.settings.NODES`).
+    owner : str, optional
+        ``plant``, ``observer`` or ``monitor`` (`beam_observer.settings.NODES`);
+        by default the node's name without ``_node``.
 
     Returns
     -------
@@ -122,6 +123,10 @@ def declare_settings(node, owner: str) -> Settings:
         The first invalid value, by name.
 
     """
+    if owner is None:
+        owner = node.get_name().removesuffix('_node')
+    if owner not in NODES:
+        raise ValueError(f'declare_settings: owner {owner!r} is not one of {NODES}')
     overrides = getattr(node, '_parameter_overrides', {})
     values = {}
     for p in owned(owner):
@@ -130,6 +135,11 @@ def declare_settings(node, owner: str) -> Settings:
         if override is not None and override.type_ != Parameter.Type.NOT_SET:
             raw = _value(convert(p, override).value)
         value = coerce(p.name, raw)
+        values[p.name] = value
+        if p.kind not in ROS_TYPES:       # a kind this module does not know: as before
+            node.declare_parameter(p.name, raw, ParameterDescriptor(
+                description=p.description, dynamic_typing=True), ignore_override=True)
+            continue
         typed = _to_ros(p, value)
         desc = descriptor(p)
         declare_typed = getattr(node, '_declare_parameter_common', None)
@@ -138,7 +148,6 @@ def declare_settings(node, owner: str) -> Settings:
             declare_typed([typed], {p.name: desc})
         else:
             node.declare_parameter(p.name, typed.value, desc, ignore_override=True)
-        values[p.name] = value
     settings = Settings(values, node=owner)
     node.add_pre_set_parameters_callback(lambda params: _convert_all(owner, params))
     return settings

@@ -158,6 +158,31 @@ def test_node_start_with_a_bad_value_raises_parameter_error(context, case):
     assert err.value.name == p.name
 
 
+START_EDGES = [(n, p, x) for p, x in EDGES for n in p.owners
+               if not (p.name == 'modes' and x > 100)]
+
+
+@pytest.mark.parametrize('case', START_EDGES, ids=lambda c: f'{c[0]}:{c[1].name}={c[2]!r}')
+def test_node_starts_at_each_range_edge_or_refuses_cleanly(context, case):
+    """Before: observer.rate 1e-300 ended in OverflowError; now every accepted value starts."""
+    node_name, p, x = case
+    value = _as_value(p, x)
+    if p.name == 'plant.input.channel' and x > 0:
+        value = 2
+    try:
+        node = NODE_CLASSES[node_name](context=context, namespace='edge',
+                                       parameter_overrides=parameters({'modes': 4,
+                                                                       p.name: value}))
+    except ParameterError as err:      # a check across parameters (e.g. l0 beyond l)
+        assert err.name != 'modes', err
+        return
+    try:
+        assert node.settings[p.name] == value
+        node.publish_diagnostics()
+    finally:
+        node.destroy_node()
+
+
 def test_each_node_declares_only_its_own_parameters(context):
     nodes = {name: cls(context=context, namespace='own',
                        parameter_overrides=parameters({'modes': 4}))
