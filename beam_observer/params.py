@@ -187,8 +187,9 @@ def candidate_settings(settings: Settings, params, mutable=None) -> Settings:
         mutable = runtime_names(settings.node)
     values = dict(settings.values)
     changed = []
+    known = settings.values if settings.node is None else {p.name for p in owned(settings.node)}
     for param in params:
-        if param.name == 'use_sim_time':
+        if param.name not in known:     # use_sim_time, or declared by someone else
             continue
         values[param.name] = coerce(param.name, _value(param.value))
         changed.append(param)
@@ -241,7 +242,7 @@ def set_parameters_callback(node, get_settings, apply, mutable=None):
 
 
 def _as_request_error(err, params, new):
-    names = [q.name for q in params if q.name != 'use_sim_time']
+    names = [q.name for q in params if q.name in new.values]
     if err.name in names or not names:
         return err
     name = names[0]

@@ -184,7 +184,9 @@ SCHEMA = (
     Param('allow_unobservable', False, bool,
           'start even if some mode is seen by no output (Assumption 4 fails)',
           owners=(OBSERVER,)),
-    Param('observer.method', 'sampled', str, 'the integrator', OBSERVER_METHODS, runtime=True,
+    Param('observer.method', 'sampled', str,
+          "sampled: exact flow and implicit injection; zoh: the paper's observer with y held; "
+          'kalman: steady-state Kalman filter', OBSERVER_METHODS, runtime=True,
           rebuilds='the model observer (the state carries over)'),
     Param('observer.rate', 1000.0, float, 'observer update rate', **_RATE),
     Param('observer.gains', [6.0] * (1 + len(_B.sensor_positions)), FLOATS,
