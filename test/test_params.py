@@ -52,7 +52,9 @@ def _as_value(p, x):
     return x
 
 
-BAD = [(p, x) for p in NUMERIC for x in CANDIDATES if _outside(p, x)]
+BAD = [(p, x) for p in NUMERIC for x in CANDIDATES if _outside(p, x)] + [
+    (p, x) for p in NUMERIC if p.kind is int
+    for x in (int(p.low) - 1, int(p.high) + 1, 2 ** 62, -2 ** 62) if _outside(p, x)]
 WRONG_TYPE = [(p, v) for p in NUMERIC for v in ('x', True, [1.0, 'x'])]
 EDGES = [(p, x) for p in NUMERIC
          for x in (p.low, p.high, p.off) if x is not None and not _outside(p, x)]
@@ -261,7 +263,7 @@ def test_run_time_bad_value_is_refused_and_the_old_value_kept(nodes, case):
     old = node.get_parameter(p.name).value
     result = node.set_parameters([Parameter(p.name, value=_as_value(p, x))])[0]
     # a float for an integer parameter is refused by rclpy, for its type
-    words = 'Wrong parameter type' if p.kind is int else p.name
+    words = 'Wrong parameter type' if p.kind is int and isinstance(x, float) else p.name
     assert not result.successful and words in result.reason, result.reason
     assert node.settings[p.name] == before
     new = node.get_parameter(p.name).value
@@ -293,6 +295,23 @@ def test_run_time_edge_value_is_applied_and_the_node_keeps_running(nodes, case):
     finally:
         node.set_parameters([Parameter(p.name, value=_as_value(p, before) if p.kind is not
                                        FLOATS else before)])
+
+
+RUN_WRONG_TYPE = [(n, p, v) for p, v in ROS_WRONG_TYPE for n in p.owners if p.runtime]
+
+
+@pytest.mark.parametrize('case', RUN_WRONG_TYPE, ids=lambda c: f'{c[0]}:{c[1].name}={c[2]!r}')
+def test_run_time_wrong_type_is_refused_and_the_type_kept(nodes, case):
+    node_name, p, value = case
+    node = nodes[node_name]
+    old_type = node.describe_parameter(p.name).type
+    old = node.get_parameter(p.name).value
+    result = node.set_parameters([Parameter(p.name, value=value)])[0]
+    assert not result.successful and 'Wrong parameter type' in result.reason, result.reason
+    assert node.describe_parameter(p.name).type == old_type
+    assert not node.describe_parameter(p.name).dynamic_typing
+    new = node.get_parameter(p.name).value
+    assert (list(new) if p.kind is FLOATS else new) == (list(old) if p.kind is FLOATS else old)
 
 
 # -- 10.5: types through the real parameter service -----------------------------------
@@ -364,10 +383,10 @@ def test_diagnostics_period_change_is_applied(nodes, context, node_name):
     try:
         assert node.set_parameters([Parameter('diagnostics.period', value=0.05)])[0].successful
         assert node.diag_timer.timer_period_ns == 50_000_000
-        spin_until(executor, lambda: False, 0.3)
+        assert spin_until(executor, lambda: sum(rec) > 0, 10)     # discovery
         start = sum(rec)
-        spin_until(executor, lambda: False, 1.0)
-        assert sum(rec) - start >= 8, sum(rec) - start   # 20 per second (1 before)
+        spin_until(executor, lambda: False, 2.0)
+        assert sum(rec) - start >= 10, sum(rec) - start   # 40 in 2 s (2 before)
     finally:
         node.set_parameters([Parameter('diagnostics.period', value=1.0)])
         executor.remove_node(probe)
