@@ -3,7 +3,8 @@ Declare a node's parameters from the schema and validate changes.
 
 Each node declares only the `beam_observer.settings.SCHEMA` entries it owns
 (`beam_observer.settings.owned`), statically typed: a ``ros2 param set`` of
-another type is refused by rclpy and leaves the type alone.  Integers for a
+another type, or out of range, is refused with the words of
+`beam_observer.settings.coerce` and leaves value and type alone.  Integers for a
 float and lists of integers for a float list are converted (``rate: 1000``
 in a YAML file, ``gains: [6, 6, 6, 6, 6]``), both in the overrides before
 declaration and in a pre-set callback at run time, so the declared type
@@ -149,13 +150,64 @@ def declare_settings(node, owner: str = None) -> Settings:
         else:
             node.declare_parameter(p.name, typed.value, desc, ignore_override=True)
     settings = Settings(values, node=owner)
-    node.add_pre_set_parameters_callback(lambda params: _convert_all(owner, params))
+    node.add_pre_set_parameters_callback(_PreSet(node, owner))
+    node.add_on_set_parameters_callback(lambda params: _held_back(node, params))
     return settings
 
 
-def _convert_all(owner, params):
-    by_name = {p.name: p for p in owned(owner)}
-    return [convert(by_name[q.name], q) if q.name in by_name else q for q in params]
+def _held_back(node, params):
+    """Return the refusal `_PreSet` kept for one of `params`, else success."""
+    refusals = getattr(node, '_beam_refusals', {})
+    for q in params:
+        if q.name in refusals:
+            err = refusals.pop(q.name)
+            node.get_logger().warning(f'parameter change refused: {err}')
+            return SetParametersResult(successful=False, reason=str(err))
+    return SetParametersResult(successful=True)
+
+
+class _PreSet:
+    """
+    The pre-set callback: convert integers, and hold back values `coerce` refuses.
+
+    rclpy checks the type and the descriptor's range before the on-set
+    callback runs and refuses with its own words (no unit, no parameter
+    name for a type).  A value of the wrong type or outside the range is
+    therefore replaced here by the parameter's current value, and the
+    refusal (`coerce`'s, naming the parameter, the value and what is
+    allowed) is kept for the on-set callback, which returns it.  Nothing is
+    set and the descriptor is untouched.
+    """
+
+    def __init__(self, node, owner):
+        self.node = node
+        self.by_name = {p.name: p for p in owned(owner)}
+        node._beam_refusals = {}
+
+    def __call__(self, params):
+        refusals = self.node._beam_refusals
+        refusals.clear()
+        out = []
+        for q in params:
+            p = self.by_name.get(q.name)
+            if p is None or not self.node.has_parameter(q.name):
+                out.append(q)
+                continue
+            q = convert(p, q)
+            try:
+                if q.type_ != ROS_TYPES.get(p.kind, q.type_):
+                    raise ParameterError(p.name, _value(q.value), _expected_type(p))
+                coerce(p.name, _value(q.value))
+            except ParameterError as err:
+                refusals[q.name] = err
+                q = self.node.get_parameter(q.name)
+            out.append(q)
+        return out
+
+
+def _expected_type(p):
+    names = {bool: 'true or false', str: 'a string'}
+    return names.get(p.kind) or p.allowed()
 
 
 def candidate_settings(settings: Settings, params, mutable=None) -> Settings:
@@ -227,6 +279,9 @@ def set_parameters_callback(node, get_settings, apply, mutable=None):
 
     """
     def callback(params):
+        held = _held_back(node, params)
+        if not held.successful:
+            return held
         try:
             new = candidate_settings(get_settings(), params, mutable)
             try:

@@ -262,9 +262,8 @@ def test_run_time_bad_value_is_refused_and_the_old_value_kept(nodes, case):
     before = node.settings[p.name]
     old = node.get_parameter(p.name).value
     result = node.set_parameters([Parameter(p.name, value=_as_value(p, x))])[0]
-    # a float for an integer parameter is refused by rclpy, for its type
-    words = 'Wrong parameter type' if p.kind is int and isinstance(x, float) else p.name
-    assert not result.successful and words in result.reason, result.reason
+    assert not result.successful and result.reason.startswith(f'{p.name} = '), result.reason
+    assert 'expected' in result.reason
     assert node.settings[p.name] == before
     new = node.get_parameter(p.name).value
     assert (list(new) if p.kind is FLOATS else new) == (list(old) if p.kind is FLOATS else old)
@@ -307,7 +306,8 @@ def test_run_time_wrong_type_is_refused_and_the_type_kept(nodes, case):
     old_type = node.describe_parameter(p.name).type
     old = node.get_parameter(p.name).value
     result = node.set_parameters([Parameter(p.name, value=value)])[0]
-    assert not result.successful and 'Wrong parameter type' in result.reason, result.reason
+    # before: rclpy's 'Wrong parameter type' (no name), or with dynamic typing the type changed
+    assert not result.successful and result.reason.startswith(f'{p.name} = '), result.reason
     assert node.describe_parameter(p.name).type == old_type
     assert not node.describe_parameter(p.name).dynamic_typing
     new = node.get_parameter(p.name).value
@@ -346,7 +346,9 @@ def test_set_parameters_service_converts_integers_and_keeps_types(nodes, context
                     SetParameters.Request(parameters=[
                         Parameter('observer.gains', value='hello').to_parameter_msg(),
                         Parameter('observer.sensor_timeout', value=1).to_parameter_msg()]))
-        assert not res.results[0].successful and 'type' in res.results[0].reason
+        assert not res.results[0].successful
+        assert res.results[0].reason == ("observer.gains = 'hello': expected a list of "
+                                         'numbers, each in (0, 1e+06]')
         assert res.results[1].successful      # an integer for a float: converted
         assert obs.get_parameter('observer.sensor_timeout').type_ == Parameter.Type.DOUBLE
         desc = _call(probe, executor, DescribeParameters, f'{name}/describe_parameters',
