@@ -190,9 +190,10 @@ SCHEMA = (
           rebuilds='the model observer (the state carries over)'),
     Param('observer.rate', 1000.0, float, 'observer update rate', **_RATE),
     Param('observer.gains', [6.0] * (1 + len(_B.sensor_positions)), FLOATS,
-          'gains gamma_s, one per output', low=0.0, high=1e6, low_open=True, runtime=True,
+          'gains gamma_s, one per output', low=1e-6, high=1e6, runtime=True,
           rebuilds='the injection matrix (state kept)',
-          why="gamma > 0 (Theorem 1); at most 1e6, far beyond the paper's 0.8 .. 12: "
+          why='gamma > 0 (Theorem 1), at least 1e-6 (no subnormal arithmetic in the '
+              "injection); at most 1e6, far beyond the paper's 0.8 .. 12: "
               'h gamma |C1 C1^T| stays below 1e22 (default beam, N = 1000, 1 Hz), no '
               'overflow, and the injection matrix is finite and near its infinite-gain '
               'limit'),

@@ -348,7 +348,7 @@ def test_set_parameters_service_converts_integers_and_keeps_types(nodes, context
                         Parameter('observer.sensor_timeout', value=1).to_parameter_msg()]))
         assert not res.results[0].successful
         assert res.results[0].reason == ("observer.gains = 'hello': expected a list of "
-                                         'numbers, each in (0, 1e+06]')
+                                         'numbers, each in 1e-06 .. 1e+06')
         assert res.results[1].successful      # an integer for a float: converted
         assert obs.get_parameter('observer.sensor_timeout').type_ == Parameter.Type.DOUBLE
         desc = _call(probe, executor, DescribeParameters, f'{name}/describe_parameters',
