@@ -77,13 +77,15 @@ def convert(p, param):
     """
     Return `param` converted to the declared type of schema entry `p`, or unchanged.
 
-    An integer for a float becomes a double, a list of integers (or an
-    empty list of any type) for a float list a double array; anything else
-    is returned as it is (rclpy then refuses a wrong type).
+    An integer for a float becomes a double; a list of integers (or an
+    empty list of any type) or a single number for a float list a double
+    array; anything else is returned as it is (and refused for its type).
     """
     t = param.type_
     if p.kind is float and t == Parameter.Type.INTEGER:
         return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+    if p.kind is FLOATS and t in (Parameter.Type.INTEGER, Parameter.Type.DOUBLE):
+        return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, [float(param.value)])
     if p.kind is FLOATS and t in _ARRAYS and t != Parameter.Type.DOUBLE_ARRAY:
         values = list(param.value)
         if t == Parameter.Type.INTEGER_ARRAY or not values:

@@ -351,6 +351,12 @@ def test_set_parameters_service_converts_integers_and_keeps_types(nodes, context
                                          'numbers, each in 1e-06 .. 1e+06')
         assert res.results[1].successful      # an integer for a float: converted
         assert obs.get_parameter('observer.sensor_timeout').type_ == Parameter.Type.DOUBLE
+        res = _call(probe, executor, SetParameters, f'{name}/set_parameters',
+                    SetParameters.Request(parameters=[Parameter(
+                        'observer.kalman.measurement_sigma', value=0.01).to_parameter_msg()]))
+        assert res.results[0].successful      # one number for a list: a list of one
+        got = obs.get_parameter('observer.kalman.measurement_sigma')
+        assert got.type_ == Parameter.Type.DOUBLE_ARRAY and list(got.value) == [0.01]
         desc = _call(probe, executor, DescribeParameters, f'{name}/describe_parameters',
                      DescribeParameters.Request(names=['observer.gains', 'observer.rate',
                                                        'modes', 'observer.sensor_timeout']))
@@ -367,7 +373,8 @@ def test_set_parameters_service_converts_integers_and_keeps_types(nodes, context
         assert not res.results[0].successful and 'read-only' in res.results[0].reason
     finally:
         obs.set_parameters([Parameter('observer.gains', value=[6.0] * 5),
-                            Parameter('observer.sensor_timeout', value=0.1)])
+                            Parameter('observer.sensor_timeout', value=0.1),
+                            Parameter('observer.kalman.measurement_sigma', value=[1e-3])])
         executor.remove_node(probe)
         probe.destroy_node()
 
