@@ -17,7 +17,8 @@ allowed.
 """
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.settings import coerce, FLOATS, NODES, owned, runtime_names, Settings
+from beam_observer.settings import (
+    coerce, FLOATS, NODES, owned, runtime_names, Settings, shorten)
 import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
@@ -198,7 +199,7 @@ class _PreSet:
             q = convert(p, q)
             try:
                 if q.type_ != ROS_TYPES.get(p.kind, q.type_):
-                    raise ParameterError(p.name, _value(q.value), _expected_type(p))
+                    raise ParameterError(p.name, shorten(_value(q.value)), _expected_type(p))
                 coerce(p.name, _value(q.value))
             except ParameterError as err:
                 refusals[q.name] = err
@@ -250,7 +251,7 @@ def candidate_settings(settings: Settings, params, mutable=None) -> Settings:
     new = Settings(values, node=settings.node)   # an invalid value is refused for what it is ...
     for param in changed:                        # ... a valid one for being structural
         if param.name not in mutable and values[param.name] != settings.values[param.name]:
-            raise ParameterError(param.name, _value(param.value),
+            raise ParameterError(param.name, shorten(_value(param.value)),
                                  'no change at run time (restart the node to change it)')
     return new
 

@@ -392,16 +392,16 @@ def coerce(name: str, value):
             out = [float(v) for v in values]
     except (TypeError, ValueError, OverflowError):
         names = {bool: 'true or false', str: 'a string'}
-        raise ParameterError(name, _short(value), names.get(kind) or p.allowed()) from None
+        raise ParameterError(name, shorten(value), names.get(kind) or p.allowed()) from None
     if p.choices and out not in p.choices:
-        raise ParameterError(name, out, ' | '.join(p.choices))
+        raise ParameterError(name, shorten(out), ' | '.join(p.choices))
     if p.numeric and not all(p.in_range(x) for x in (out if kind is FLOATS else [out])):
-        raise ParameterError(name, _short(out), p.allowed())
+        raise ParameterError(name, shorten(out), p.allowed())
     return out
 
 
-def _short(value, limit=200):
-    """`value` itself, or its repr cut to `limit` characters (for messages)."""
+def shorten(value, limit=200):
+    """Return `value` itself, or its repr cut to `limit` characters (for messages)."""
     text = repr(value)
     return value if len(text) <= limit else text[:limit] + '...'
 
@@ -433,7 +433,13 @@ class Settings:
             merged[name] = coerce(name, value)
         self.values = merged
         self.node = node
-        v = merged
+        try:
+            self._check()
+        except ParameterError as err:      # the model echoes whole lists: cut them
+            raise ParameterError(err.name, shorten(err.value), err.allowed) from None
+
+    def _check(self):
+        v = self.values
         self.beam = BeamParameters(
             length=v['beam.length'], body_position=v['beam.body_position'],
             linear_density=v['beam.linear_density'], bending_stiffness=v['beam.bending_stiffness'],

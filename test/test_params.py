@@ -414,3 +414,14 @@ def test_kalman_refusal_names_measurement_sigma(context):
         assert node.settings['observer.kalman.measurement_sigma'] == [1e-3]
     finally:
         node.destroy_node()
+
+
+def test_refusals_echo_at_most_a_few_hundred_characters(nodes):
+    obs = nodes['observer']
+    for name, value in (('observer.gains', 'x' * 1_000_000),
+                        ('observer.method', 'y' * 1_000_000),
+                        ('observer.gains', [1e300] * 100_000),
+                        ('observer.gains', [6.0] * 100_000)):
+        result = obs.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and result.reason.startswith(name)
+        assert len(result.reason) < 400, len(result.reason)
