@@ -79,7 +79,6 @@ STALE_AFTER = 1.0
 HOLD = 0.5
 # Seconds (wall) between two WARN lines of one kind.
 LOG_EVERY = 5.0
-MUTABLE = {'monitor.log_period', 'diagnostics.period'}
 # A sequence number this far ahead of the last one (a burst of losses is
 # shorter) counts as a jump to another stream, like one that goes back.
 MAX_GAP = 100
@@ -290,7 +289,7 @@ class MonitorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('monitor_node', **kwargs)
-        self.settings = declare_settings(self)
+        self.settings = declare_settings(self, 'monitor')
         self.n_modes = self.settings['modes']
         self.mode_names = [f'mode_{j + 1}' for j in range(self.n_modes)]
         self._error_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
@@ -321,9 +320,11 @@ class MonitorNode(Node):
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
-        set_parameters_callback(self, lambda: self.settings, self._apply, MUTABLE)
+        set_parameters_callback(self, lambda: self.settings, self._apply)
 
     def _apply(self, new):
+        if new['diagnostics.period'] != self.settings['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
         self.settings = new
 
     @property

@@ -54,8 +54,9 @@ def test_plant_beam_overrides_only_the_plant():
      'plant.fem.elements'),
 ])
 def test_impossible_plants_are_refused_by_name(values, name):
-    st = Settings(values)
+    # a value outside its schema range is refused when the settings are built,
+    # a combination when the plant is
     with pytest.raises(ParameterError) as err:
-        st.plant_system()
+        Settings(values).plant_system()
     assert err.value.name == name
     assert '\n' not in str(err.value)

@@ -102,8 +102,8 @@ def test_limits_and_the_generator_amplitude_are_checked(values, name):
 
 
 def test_amplitude_beyond_a_limit_is_fine_while_the_generator_is_off():
-    Settings({'plant.input.kind': 'command', 'plant.input.amplitude': 1e9})
-    Settings({'plant.input.kind': 'zero', 'plant.input.amplitude': 1e9})
+    Settings({'plant.input.kind': 'command', 'plant.input.amplitude': 1e4})
+    Settings({'plant.input.kind': 'zero', 'plant.input.amplitude': 1e4})
 
 
 def test_generator_beyond_the_limits_is_refused_at_start_and_at_run_time(ros_context):
