@@ -12,19 +12,34 @@
   <maintainer email="maintainers@beam-observer.org">beam_observer developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every third-party import has its rosdep key here; test/test_package_xml.py
+       compares this list with the imports of beam_observer/, launch/, test/, bench/. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- launch/beam_observer.launch.py and the `ros2 launch` command -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- the command line's and the demo's plots -->
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <!-- extended-precision references of the tests and benchmarks -->
+  <test_depend>python3-mpmath</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

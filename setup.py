@@ -31,10 +31,11 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'plant_node = beam_observer.plant_node:main',
-            'observer_node = beam_observer.observer_node:main',
-            'monitor_node = beam_observer.monitor_node:main',
-            'beam-observer = beam_observer.cli:main',
+            # through beam_observer.entry: one BLAS thread before numpy is imported
+            'plant_node = beam_observer.entry:plant_node',
+            'observer_node = beam_observer.entry:observer_node',
+            'monitor_node = beam_observer.entry:monitor_node',
+            'beam-observer = beam_observer.entry:cli',
         ],
     },
 )

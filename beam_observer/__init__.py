@@ -4,15 +4,9 @@ beam_observer: modal state estimation of a flexible beam carrying a body on a sp
 The mathematics lives in `beam_observer.model` (numpy and scipy only); the
 ROS 2 nodes are thin wrappers around it.
 
-All matrices here are small (at most a few hundred rows), where a threaded
-BLAS only adds overhead and, on a loaded machine, stalls: unless the user has
-chosen otherwise, OpenBLAS is limited to one thread (this only takes effect
-if numpy has not been imported yet).
+Importing the package changes nothing in the caller's process: no
+environment variable is set.  The programs the package installs (the node
+executables, ``beam-observer``, ``python -m beam_observer`` and the demo)
+and the benchmarks limit numpy's BLAS to one thread before numpy is
+imported, through `beam_observer.blas`.
 """
-
-import os
-import sys
-
-if 'numpy' not in sys.modules:
-    for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
-        os.environ.setdefault(_var, '1')

@@ -2,6 +2,7 @@
 
 import sys
 
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
 from beam_observer.cli import main
 
 sys.exit(main())

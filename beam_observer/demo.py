@@ -13,23 +13,18 @@ import argparse
 import math
 import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
+from beam_observer.entry import find_executable
 from beam_observer.messages import stamp_to_ns
 
 EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _executable(name):
-    """Find an installed node executable (venv bin, or ``ros2 run``'s lib dir)."""
-    here = os.path.join(os.path.dirname(sys.executable), name)
-    return here if os.access(here, os.X_OK) else shutil.which(name)
 
 
 def _parse(argv):
@@ -67,10 +62,10 @@ def main(argv=None):
           + ', '.join(EXECUTABLES) + f' (sim time at {args.rtf:g}x real time)', flush=True)
     procs, logs = [], []
     for name in EXECUTABLES:
-        exe = _executable(name)
-        if exe is None:
-            print(f'demo: {name} not found (run `make demo`, which installs the package)',
-                  file=sys.stderr)
+        try:
+            exe = find_executable(name)      # as `ros2 run` finds it, then the venv
+        except FileNotFoundError as exc:
+            print(f'demo: {exc}; `make demo` installs the package', file=sys.stderr)
             return 1
         log = open(os.path.join(logdir, f'{name}.log'), 'w')
         logs.append(log)

@@ -25,17 +25,22 @@ Helpers
 -------
 `spin_until`, `Pipeline` (the three nodes in one executor with parameter
 overrides and remappings), `Recorder`, `colcon_build`, `installed_env`,
-`venv_executable`, `Process` and `NodeProcess` (a command, or an installed
-node executable, run as a separate process and stopped with SIGINT).
+`node_executable` (an installed node executable, found as ``ros2 run``
+finds it: the ament index of a sourced workspace first, then the virtual
+environment), `venv_executable`, `Process` and `NodeProcess` (a command,
+or an installed node executable, run as a separate process and stopped
+with SIGINT).
 """
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 
+from beam_observer.entry import find_executable
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -240,8 +245,26 @@ class Pipeline:
         self.destroy()
 
 
-def venv_executable(name):
-    """Path of a node executable installed beside this Python (``pip install -e .``)."""
+def node_executable(name: str, package: str = 'beam_observer') -> str:
+    """
+    Return the path of an installed node executable, found as ``ros2 run`` finds it.
+
+    ``<prefix>/lib/<package>/<name>`` for the prefix the ament index gives
+    (``AMENT_PREFIX_PATH``: a workspace whose ``install/setup.bash`` is
+    sourced, as under ``colcon test``), else beside ``sys.executable``
+    (``pip install -e .`` in the virtual environment of ``make test``).
+    Raises `FileNotFoundError` naming both places if neither has it.
+    """
+    return find_executable(name, package)
+
+
+def venv_executable(name: str) -> str:
+    """
+    Path of a node executable beside this Python (``pip install -e .``), found or not.
+
+    Only the virtual environment's copy; tests should use `node_executable`,
+    which also finds a colcon workspace's installed executables.
+    """
     return os.path.join(os.path.dirname(sys.executable), name)
 
 
@@ -265,6 +288,8 @@ def colcon_build(package_dir, workspace, timeout=300):
 
     """
     colcon = os.path.join(os.path.dirname(sys.executable), 'colcon')
+    if not os.access(colcon, os.X_OK):
+        colcon = shutil.which('colcon') or colcon     # a system-wide ROS install
     proc = subprocess.run([colcon, 'build', '--base-paths', package_dir], cwd=workspace,
                           capture_output=True, text=True, timeout=timeout)
     if proc.returncode != 0:

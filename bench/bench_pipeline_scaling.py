@@ -27,8 +27,8 @@ import sys
 import tempfile
 import time
 
-import beam_observer  # noqa: F401  (first: one BLAS thread)
-from beam_observer.testing import NodeProcess, venv_executable
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
+from beam_observer.testing import node_executable, NodeProcess
 from harness import Cell, cpu_seconds, Goal, machine_busy, Section, Table
 import numpy as np
 from ros_run import environment
@@ -124,7 +124,7 @@ def measure(modes, window, warmup=1.0):
     listener = Listener(domain)
     try:
         for name in ('observer_node', 'monitor_node', 'plant_node'):
-            procs[name] = NodeProcess(venv_executable(name), ros_args, env,
+            procs[name] = NodeProcess(node_executable(name), ros_args, env,
                                       os.path.join(work, f'{name}.log'))
         ok = listener.spin_for(60.0, lambda: all(len(listener.records[n]) >= 2
                                                  for n in NODES))

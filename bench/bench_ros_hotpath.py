@@ -39,7 +39,7 @@ import random
 import sys
 import time
 
-import beam_observer  # noqa: F401  (first: one BLAS thread)
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
 from harness import Cell, Goal, interleave, Section, Table
 import numpy as np
 from ros_run import hotpath_run, segment_metrics

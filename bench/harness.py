@@ -22,7 +22,7 @@ import subprocess
 import sys
 import time
 
-import beam_observer  # noqa: F401  (first: one BLAS thread, see beam_observer/__init__.py)
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
 import numpy as np
 import scipy
 

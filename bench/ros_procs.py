@@ -40,7 +40,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
-import beam_observer  # noqa: E402,F401  (first: one BLAS thread)
+import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
 from beam_observer.messages import JointStateWriter  # noqa: E402
 from beam_observer.settings import Settings  # noqa: E402
 from harness import cpu_seconds, machine_busy  # noqa: E402

@@ -18,7 +18,7 @@ import argparse
 import os
 import sys
 
-import beam_observer  # noqa: F401  (first: one BLAS thread, see beam_observer/__init__.py)
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
 import bench_observer_step
 import bench_offline_error
 import bench_pipeline_scaling

@@ -3,10 +3,8 @@
 import os
 import sys
 
-for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS'):
-    os.environ.setdefault(_var, '1')
-
-from hypothesis import settings  # noqa: E402
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread in the test process)
+from hypothesis import settings
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 

@@ -13,7 +13,7 @@ from beam_observer.model.beam import BeamParameters
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import Observer
 from beam_observer.model.plant import ModalPlant
-from beam_observer.testing import NodeProcess, Pipeline, spin_until, venv_executable
+from beam_observer.testing import node_executable, NodeProcess, Pipeline, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
@@ -64,7 +64,7 @@ class Watch:
 
 def _start(name, namespace, args, tmp_path, env=None, tag=''):
     ros_args = ['-r', f'__ns:=/{namespace}', '--params-file', CONFIG, *args]
-    return NodeProcess(venv_executable(name), ros_args, env,
+    return NodeProcess(node_executable(name), ros_args, env,
                        str(tmp_path / f'{namespace}_{name}{tag}.log'))
 
 
@@ -317,10 +317,10 @@ def test_link_cut_between_two_hosts(two_hosts, ros_environment, tmp_path):
 
     args = ['--ros-args', '-r', '__ns:=/beam', '--params-file', CONFIG]
     record = tmp_path / 'probe.jsonl'
-    procs = [in_ns(1, [venv_executable('observer_node'), *args], 'observer.log'),
-             in_ns(1, [venv_executable('monitor_node'), *args], 'monitor.log'),
+    procs = [in_ns(1, [node_executable('observer_node'), *args], 'observer.log'),
+             in_ns(1, [node_executable('monitor_node'), *args], 'monitor.log'),
              in_ns(1, [sys.executable, PROBE, str(record)], 'probe.log'),
-             in_ns(0, [venv_executable('plant_node'), *args], 'plant.log')]
+             in_ns(0, [node_executable('plant_node'), *args], 'plant.log')]
 
     def read():
         if not record.exists():
