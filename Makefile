@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo paper test soak bench lint clean
+.PHONY: demo paper test soak colcon-test bench lint clean
 
 $(STAMP): requirements.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -25,7 +25,9 @@ paper: $(STAMP)
 	$(PY) -m beam_observer simulate --config config/beam.yaml --modes 16 \
 	    --gains 0.8 6 12 --t-end 20 --method sampled --dt 1e-3 --plot paper_error.png
 
-# Everything but the long soak and load runs (a few minutes).
+# Everything but the long soak and load runs (a few minutes).  setup.cfg's
+# addopts leave the slow tests out of every run that does not select them
+# (colcon test too); -m 'not slow' here says so again.
 test: $(STAMP)
 	$(PY) -m pytest -q -m 'not slow'
 
@@ -33,9 +35,16 @@ test: $(STAMP)
 soak: $(STAMP)
 	$(PY) -m pytest -q -m slow -s
 
+# What a ROS user runs: colcon build, colcon test (the tests of `make test`,
+# against the installed package) and colcon test-result in a temporary
+# workspace; fails if a test fails.  CI runs it.
+colcon-test: $(STAMP)
+	.ci/colcon-test
+
 # Benchmarks, each against its baseline timed in the same run: prints a
 # markdown table and writes bench/RESULTS.md (several minutes).  One BLAS
-# thread, as the package itself uses.  Timings never fail the target.
+# thread, as the package's programs use (bench/run.py sets it too).  Timings
+# never fail the target.
 bench: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) bench/run.py
 

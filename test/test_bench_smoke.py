@@ -22,7 +22,12 @@ def bench():
 
 @pytest.fixture(scope='module')
 def sections(bench):
-    """Every benchmark's quick-mode section (timings are never asserted on)."""
+    """
+    Every benchmark's quick-mode section, run once for the module (timings never asserted).
+
+    The ROS benchmarks start the installed node executables (`node_executable`: a colcon
+    workspace's under ``colcon test``, the virtual environment's under ``make test``).
+    """
     return {s.name: s for s in bench.run(quick=True)}
 
 
@@ -70,9 +75,18 @@ def test_spectrum_rows(sections):
     assert len(levels.rows) >= 2
 
 
-def test_main_writes_markdown(bench, tmp_path):
+def test_main_writes_markdown(bench, sections, tmp_path, monkeypatch):
+    """``run.py --quick --only spectrum --output X``, on the section already run (not again)."""
+    calls = []
+
+    def cached_run(names=None, quick=False, log=None):
+        calls.append((names, quick))
+        return [sections[name] for name in names]
+
+    monkeypatch.setattr(bench, 'run', cached_run)
     out = tmp_path / 'RESULTS.md'
     assert bench.main(['--quick', '--only', 'spectrum', '--output', str(out)]) == 0
+    assert calls == [(['spectrum'], True)]
     text = out.read_text()
     assert text.startswith('# beam_observer benchmarks')
     assert "numpy's BLAS" in text and 'Quick mode' in text

@@ -24,6 +24,7 @@ def test_readme_harness_example_runs(tmp_path):
     (tmp_path / 'test_my_controller.py').write_text(test)
     proc = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider',
                            str(tmp_path)], capture_output=True, text=True, cwd=tmp_path,
-                          timeout=300)
+                          timeout=300, env={k: v for k, v in os.environ.items()
+                                            if k != 'PYTEST_ADDOPTS'})   # colcon test's
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert '1 passed' in proc.stdout

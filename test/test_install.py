@@ -3,7 +3,8 @@
 import os
 
 from beam_observer.messages import stamp_to_ns
-from beam_observer.testing import colcon_build, installed_env, NodeProcess, spin_until
+from beam_observer.testing import colcon_build, installed_env, node_executable, NodeProcess
+from beam_observer.testing import spin_until
 import numpy as np
 import pytest
 import rclpy
@@ -33,6 +34,14 @@ def test_colcon_install_layout(install_prefix):
                                        'beam_observer'))
     for rel in ('package.xml', 'config/beam.yaml', 'launch/beam_observer.launch.py'):
         assert os.path.exists(os.path.join(share, 'beam_observer', rel)), rel
+
+
+def test_node_executable_finds_the_workspace_install_first(install_prefix, monkeypatch):
+    """With the workspace on AMENT_PREFIX_PATH (as after setup.bash), its lib/ wins."""
+    monkeypatch.setenv('AMENT_PREFIX_PATH', install_prefix)
+    for name in EXECUTABLES:
+        assert node_executable(name) == os.path.join(install_prefix, 'lib', 'beam_observer',
+                                                     name)
 
 
 def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, tmp_path):

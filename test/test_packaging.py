@@ -109,11 +109,18 @@ def test_find_executable_prefers_the_ament_index_then_the_venv(tmp_path, monkeyp
 
 
 def _pytest(tmp_path, *args):
-    """Run pytest with the repository's setup.cfg on the files in `tmp_path`."""
+    """
+    Run pytest with the repository's setup.cfg on the files in `tmp_path`.
+
+    Without ``PYTEST_ADDOPTS``: ``colcon test`` passes its options (``--junit-xml``,
+    ``--pytest-args``) to the pytest it runs in that variable, and they are not
+    for this inner run.
+    """
+    env = {k: v for k, v in os.environ.items() if k != 'PYTEST_ADDOPTS'}
     proc = subprocess.run([sys.executable, '-m', 'pytest', '-c', os.path.join(ROOT, 'setup.cfg'),
                            '--rootdir', str(tmp_path), '-p', 'no:cacheprovider', '-v',
                            *args, str(tmp_path)], capture_output=True, text=True,
-                          timeout=120, cwd=tmp_path)
+                          timeout=120, cwd=tmp_path, env=env)
     return proc.returncode, proc.stdout + proc.stderr
 
 
