@@ -28,6 +28,8 @@ setup(
         'carrying a rigid body on a spring (Zuyev-Kalosha observer).'
     ),
     license='Apache-2.0',
+    # colcon test runs pytest when setup.py names it as a test dependency
+    extras_require={'test': ['pytest']},
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [

@@ -7,6 +7,11 @@ the plant (``/clock`` at ``--rtf`` times real time), on a private
 ``ROS_DOMAIN_ID``.  Prints one line per simulated second (t, ||e||^2, orders
 of magnitude fallen), then a summary with the observer's achieved rate, writes
 ``demo_error.png`` and stops every process it started.
+
+The executables are found as ``ros2 run`` finds them
+(`beam_observer.entry.find_executable`): a sourced workspace's
+``install/beam_observer/lib/beam_observer/`` first, then the virtual
+environment of ``make demo``.
 """
 
 import argparse
@@ -60,17 +65,27 @@ def main(argv=None):
                             '-p', f'plant.real_time_factor:={args.rtf}']}
     print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; starting '
           + ', '.join(EXECUTABLES) + f' (sim time at {args.rtf:g}x real time)', flush=True)
+    try:
+        exes = {name: find_executable(name) for name in EXECUTABLES}  # as `ros2 run` does
+    except FileNotFoundError as exc:
+        print(f'demo: {exc}; `make demo` installs the package', file=sys.stderr)
+        return 1
     procs, logs = [], []
-    for name in EXECUTABLES:
-        try:
-            exe = find_executable(name)      # as `ros2 run` finds it, then the venv
-        except FileNotFoundError as exc:
-            print(f'demo: {exc}; `make demo` installs the package', file=sys.stderr)
-            return 1
+
+    def launch(name):
         log = open(os.path.join(logdir, f'{name}.log'), 'w')
         logs.append(log)
-        procs.append(subprocess.Popen([exe, '--ros-args', *ros_args, *extra.get(name, [])],
+        procs.append(subprocess.Popen([exes[name], '--ros-args', *ros_args,
+                                       *extra.get(name, [])],
                                       env=env, stdout=log, stderr=subprocess.STDOUT))
+
+    # The plant drives simulated time from the moment it starts, so it starts last,
+    # once the observer and the monitor are up and this listener sees the error topic
+    # (on a loaded machine the nodes take seconds to start: the first simulated
+    # seconds would otherwise pass before anyone listens).
+    for name in EXECUTABLES:
+        if name != 'plant_node':
+            launch(name)
     rclpy.init()
     node = rclpy.create_node('demo_listener', namespace='/beam',
                              parameter_overrides=[Parameter('use_sim_time', value=True)])
@@ -90,11 +105,25 @@ def main(argv=None):
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(JointState, 'error', on_error, reliable)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
+
+    def ready():
+        return (node.count_subscribers('outputs') >= 1 and node.count_subscribers('true_state')
+                >= 1 and node.count_publishers('estimate') >= 1
+                and node.count_publishers('error') >= 1)
+
     start = time.monotonic()
     next_report = 1.0
     status = 0
     n_end = 0
     try:
+        while not ready():
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - start > args.timeout or any(p.poll() is not None for p in procs):
+                print('demo: observer and monitor did not start; see the logs in ' + logdir,
+                      file=sys.stderr)
+                return 1
+        launch('plant_node')
+        start = time.monotonic()
         while True:
             executor.spin_once(timeout_sec=0.05)
             if series:

@@ -19,7 +19,10 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
     assert f'ROS_DOMAIN_ID={ros_environment}' in out
     progress = re.findall(r't = +([\d.]+) s +\|\|e\|\|\^2 = +([\d.e+-]+) +orders fallen +([\d.]+)',
                           out)
-    assert [float(t) for t, _, _ in progress] == [1.0, 2.0, 3.0, 4.0], out
+    # one line per simulated second, at the first matched estimate at or after it (a loaded
+    # machine drops some: 2151 of 4000 were matched in one run, so a line may read 2.1)
+    times = [float(t) for t, _, _ in progress]
+    assert len(times) == 4 and all(k <= t < k + 0.5 for k, t in zip((1, 2, 3, 4), times)), out
     # the error falls (the sampled observer, gamma = 6, N = 16: over an order per second)
     assert float(progress[-1][2]) > 3.0, out
     summary = out[out.index('--- summary ---'):]

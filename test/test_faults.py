@@ -147,7 +147,7 @@ def test_observer_killed_and_restarted(context, tmp_path):
     finally:
         codes = [p.stop() for p in procs]
         watch.close()
-    assert codes == [0, 0, 0]
+    assert codes == [0, 0, 0], [p.output()[-800:] for p in procs]
 
 
 def test_twenty_percent_of_outputs_dropped_by_a_relay(ros_context):
