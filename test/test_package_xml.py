@@ -140,7 +140,7 @@ def _files(patterns):
 
 def _local_modules():
     return {os.path.splitext(os.path.basename(p))[0]
-            for p in _files(('test/*.py', 'bench/*.py'))}
+            for p in _files(('test/**/*.py', 'bench/*.py'))}
 
 
 def test_package_xml_declares_every_import():
