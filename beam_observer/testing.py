@@ -39,17 +39,19 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence
 
 from beam_observer.entry import find_executable
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 DOMAIN_ENV = 'ROS_DOMAIN_ID'
 
 
-def session_domain_id():
+def session_domain_id() -> int:
     """
     Return a ROS domain id for this process: ``BEAM_OBSERVER_TEST_DOMAIN`` or from the PID.
 
@@ -60,7 +62,7 @@ def session_domain_id():
 
 
 @pytest.fixture(scope='session')
-def ros_environment():
+def ros_environment() -> Iterator[int]:
     """Isolate this session's DDS traffic; yield the domain id."""
     domain = session_domain_id()
     saved = {k: os.environ.get(k) for k in (DOMAIN_ENV, 'ROS_AUTOMATIC_DISCOVERY_RANGE',
@@ -78,7 +80,7 @@ def ros_environment():
 
 
 @pytest.fixture
-def ros_context(ros_environment):
+def ros_context(ros_environment: int) -> Iterator[rclpy.Context]:
     """Yield an initialised rclpy Context on the session's domain."""
     context = rclpy.Context()
     context.init(domain_id=ros_environment)
@@ -88,7 +90,8 @@ def ros_context(ros_environment):
         context.try_shutdown()
 
 
-def spin_until(executor, predicate, timeout, step=0.005):
+def spin_until(executor: Executor, predicate: Callable[[], Any], timeout: float,
+               step: float = 0.005) -> bool:
     """
     Spin `executor` until ``predicate()`` is true or `timeout` wall seconds pass.
 
@@ -117,7 +120,7 @@ def spin_until(executor, predicate, timeout, step=0.005):
     return bool(predicate())
 
 
-def parameters(overrides):
+def parameters(overrides: Mapping[str, Any]) -> List[Parameter]:
     """Turn ``{'observer.gains': [...], ...}`` into a list of rclpy Parameters."""
     return [Parameter(name, value=value) for name, value in overrides.items()]
 
@@ -141,7 +144,8 @@ class Recorder:
 
     """
 
-    def __init__(self, node, topic, msg_type, qos=100, transform=None):
+    def __init__(self, node: Node, topic: str, msg_type: type, qos: Any = 100,
+                 transform: Optional[Callable[[Any], Any]] = None) -> None:
         self.messages = []
         self._transform = transform or (lambda m: m)
         self.subscription = node.create_subscription(msg_type, topic, self._on, qos)
@@ -149,10 +153,10 @@ class Recorder:
     def _on(self, msg):
         self.messages.append(self._transform(msg))
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.messages)
 
-    def __getitem__(self, i):
+    def __getitem__(self, i: int) -> Any:
         return self.messages[i]
 
 
@@ -181,9 +185,13 @@ class Pipeline:
 
     """
 
-    def __init__(self, context, overrides=None, namespace='beam', sim_time=True,
-                 nodes=('plant', 'observer', 'monitor'), plant=None, observer=None,
-                 monitor=None, remap=None):
+    def __init__(self, context: rclpy.Context, overrides: Optional[Mapping[str, Any]] = None,
+                 namespace: str = 'beam', sim_time: bool = True,
+                 nodes: Sequence[str] = ('plant', 'observer', 'monitor'),
+                 plant: Optional[Mapping[str, Any]] = None,
+                 observer: Optional[Mapping[str, Any]] = None,
+                 monitor: Optional[Mapping[str, Any]] = None,
+                 remap: Optional[Mapping[str, Mapping[str, str]]] = None) -> None:
         from beam_observer.monitor_node import MonitorNode
         from beam_observer.observer_node import ObserverNode
         from beam_observer.plant_node import PlantNode
@@ -223,25 +231,26 @@ class Pipeline:
         """Return the MonitorNode."""
         return self.nodes['monitor']
 
-    def record(self, topic, msg_type, qos=1000, transform=None):
+    def record(self, topic: str, msg_type: type, qos: Any = 1000,
+               transform: Optional[Callable[[Any], Any]] = None) -> Recorder:
         """Return a `Recorder` on `topic` (created on the probe node)."""
         return Recorder(self.probe, topic, msg_type, qos, transform)
 
-    def spin_until(self, predicate, timeout):
+    def spin_until(self, predicate: Callable[[], Any], timeout: float) -> bool:
         """Spin until ``predicate()`` or `timeout` wall seconds (see `spin_until`)."""
         return spin_until(self.executor, predicate, timeout)
 
-    def destroy(self):
+    def destroy(self) -> None:
         """Destroy every node and the executor."""
         for node in list(self.nodes.values()) + [self.probe]:
             self.executor.remove_node(node)
             node.destroy_node()
         self.executor.shutdown()
 
-    def __enter__(self):
+    def __enter__(self) -> 'Pipeline':
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: Any) -> None:
         self.destroy()
 
 
@@ -268,7 +277,7 @@ def venv_executable(name: str) -> str:
     return os.path.join(os.path.dirname(sys.executable), name)
 
 
-def colcon_build(package_dir, workspace, timeout=300):
+def colcon_build(package_dir: str, workspace: str, timeout: float = 300) -> str:
     """
     Build the package with colcon in `workspace` (never in the source tree).
 
@@ -297,7 +306,7 @@ def colcon_build(package_dir, workspace, timeout=300):
     return os.path.join(workspace, 'install', 'beam_observer')
 
 
-def installed_env(prefix):
+def installed_env(prefix: str) -> Dict[str, str]:
     """Environment in which the installed executables run (what setup.bash sets)."""
     site = os.path.join(prefix, 'lib', f'python{sys.version_info[0]}.{sys.version_info[1]}',
                         'site-packages')
@@ -323,26 +332,27 @@ class Process:
 
     """
 
-    def __init__(self, argv, env=None, log_path=None):
+    def __init__(self, argv: Sequence[str], env: Optional[Mapping[str, str]] = None,
+                 log_path: Optional[str] = None) -> None:
         self.log_path = log_path or tempfile.mktemp(prefix='beam_node_', suffix='.log')
         self._log = open(self.log_path, 'w')
         self.proc = subprocess.Popen(list(argv), env=env, stdout=self._log,
                                      stderr=subprocess.STDOUT)
         self.pid = self.proc.pid
 
-    def stop(self, timeout=10.0):
+    def stop(self, timeout: float = 10.0) -> int:
         """Stop with SIGINT (a clean rclpy shutdown); SIGKILL if it does not exit."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         return self.wait(timeout)
 
-    def kill(self):
+    def kill(self) -> None:
         """Kill the process at once (SIGKILL), as a crash would."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
 
-    def wait(self, timeout):
+    def wait(self, timeout: float) -> int:
         """Wait for the process to exit by itself (SIGKILL after `timeout`); its status."""
         try:
             self.proc.wait(timeout)
@@ -352,7 +362,7 @@ class Process:
         self._log.close()
         return self.proc.returncode
 
-    def output(self):
+    def output(self) -> str:
         """Everything the process printed so far."""
         if not self._log.closed:
             self._log.flush()
@@ -377,5 +387,7 @@ class NodeProcess(Process):
 
     """
 
-    def __init__(self, executable, ros_args=(), env=None, log_path=None):
+    def __init__(self, executable: str, ros_args: Sequence[str] = (),
+                 env: Optional[Mapping[str, str]] = None,
+                 log_path: Optional[str] = None) -> None:
         super().__init__([executable, '--ros-args', *ros_args], env, log_path)
