@@ -25,26 +25,33 @@ Helpers
 -------
 `spin_until`, `Pipeline` (the three nodes in one executor with parameter
 overrides and remappings), `Recorder`, `colcon_build`, `installed_env`,
-`venv_executable`, `Process` and `NodeProcess` (a command, or an installed
-node executable, run as a separate process and stopped with SIGINT).
+`node_executable` (an installed node executable, found as ``ros2 run``
+finds it: the ament index of a sourced workspace first, then the virtual
+environment), `venv_executable`, `Process` and `NodeProcess` (a command,
+or an installed node executable, run as a separate process and stopped
+with SIGINT).
 """
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence
 
+from beam_observer.entry import find_executable
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 DOMAIN_ENV = 'ROS_DOMAIN_ID'
 
 
-def session_domain_id():
+def session_domain_id() -> int:
     """
     Return a ROS domain id for this process: ``BEAM_OBSERVER_TEST_DOMAIN`` or from the PID.
 
@@ -55,7 +62,7 @@ def session_domain_id():
 
 
 @pytest.fixture(scope='session')
-def ros_environment():
+def ros_environment() -> Iterator[int]:
     """Isolate this session's DDS traffic; yield the domain id."""
     domain = session_domain_id()
     saved = {k: os.environ.get(k) for k in (DOMAIN_ENV, 'ROS_AUTOMATIC_DISCOVERY_RANGE',
@@ -73,7 +80,7 @@ def ros_environment():
 
 
 @pytest.fixture
-def ros_context(ros_environment):
+def ros_context(ros_environment: int) -> Iterator[rclpy.Context]:
     """Yield an initialised rclpy Context on the session's domain."""
     context = rclpy.Context()
     context.init(domain_id=ros_environment)
@@ -83,7 +90,8 @@ def ros_context(ros_environment):
         context.try_shutdown()
 
 
-def spin_until(executor, predicate, timeout, step=0.005):
+def spin_until(executor: Executor, predicate: Callable[[], Any], timeout: float,
+               step: float = 0.005) -> bool:
     """
     Spin `executor` until ``predicate()`` is true or `timeout` wall seconds pass.
 
@@ -112,7 +120,7 @@ def spin_until(executor, predicate, timeout, step=0.005):
     return bool(predicate())
 
 
-def parameters(overrides):
+def parameters(overrides: Mapping[str, Any]) -> List[Parameter]:
     """Turn ``{'observer.gains': [...], ...}`` into a list of rclpy Parameters."""
     return [Parameter(name, value=value) for name, value in overrides.items()]
 
@@ -136,7 +144,8 @@ class Recorder:
 
     """
 
-    def __init__(self, node, topic, msg_type, qos=100, transform=None):
+    def __init__(self, node: Node, topic: str, msg_type: type, qos: Any = 100,
+                 transform: Optional[Callable[[Any], Any]] = None) -> None:
         self.messages = []
         self._transform = transform or (lambda m: m)
         self.subscription = node.create_subscription(msg_type, topic, self._on, qos)
@@ -144,10 +153,10 @@ class Recorder:
     def _on(self, msg):
         self.messages.append(self._transform(msg))
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.messages)
 
-    def __getitem__(self, i):
+    def __getitem__(self, i: int) -> Any:
         return self.messages[i]
 
 
@@ -176,9 +185,13 @@ class Pipeline:
 
     """
 
-    def __init__(self, context, overrides=None, namespace='beam', sim_time=True,
-                 nodes=('plant', 'observer', 'monitor'), plant=None, observer=None,
-                 monitor=None, remap=None):
+    def __init__(self, context: rclpy.Context, overrides: Optional[Mapping[str, Any]] = None,
+                 namespace: str = 'beam', sim_time: bool = True,
+                 nodes: Sequence[str] = ('plant', 'observer', 'monitor'),
+                 plant: Optional[Mapping[str, Any]] = None,
+                 observer: Optional[Mapping[str, Any]] = None,
+                 monitor: Optional[Mapping[str, Any]] = None,
+                 remap: Optional[Mapping[str, Mapping[str, str]]] = None) -> None:
         from beam_observer.monitor_node import MonitorNode
         from beam_observer.observer_node import ObserverNode
         from beam_observer.plant_node import PlantNode
@@ -218,34 +231,53 @@ class Pipeline:
         """Return the MonitorNode."""
         return self.nodes['monitor']
 
-    def record(self, topic, msg_type, qos=1000, transform=None):
+    def record(self, topic: str, msg_type: type, qos: Any = 1000,
+               transform: Optional[Callable[[Any], Any]] = None) -> Recorder:
         """Return a `Recorder` on `topic` (created on the probe node)."""
         return Recorder(self.probe, topic, msg_type, qos, transform)
 
-    def spin_until(self, predicate, timeout):
+    def spin_until(self, predicate: Callable[[], Any], timeout: float) -> bool:
         """Spin until ``predicate()`` or `timeout` wall seconds (see `spin_until`)."""
         return spin_until(self.executor, predicate, timeout)
 
-    def destroy(self):
+    def destroy(self) -> None:
         """Destroy every node and the executor."""
         for node in list(self.nodes.values()) + [self.probe]:
             self.executor.remove_node(node)
             node.destroy_node()
         self.executor.shutdown()
 
-    def __enter__(self):
+    def __enter__(self) -> 'Pipeline':
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: Any) -> None:
         self.destroy()
 
 
-def venv_executable(name):
-    """Path of a node executable installed beside this Python (``pip install -e .``)."""
+def node_executable(name: str, package: str = 'beam_observer') -> str:
+    """
+    Return the path of an installed node executable, found as ``ros2 run`` finds it.
+
+    ``<prefix>/lib/<package>/<name>`` for the prefix the ament index gives
+    (``AMENT_PREFIX_PATH``: a workspace whose ``install/setup.bash`` is
+    sourced, as under ``colcon test``), else beside ``sys.executable``
+    (``pip install -e .`` in the virtual environment of ``make test``).
+    Raises `FileNotFoundError` naming both places if neither has it.
+    """
+    return find_executable(name, package)
+
+
+def venv_executable(name: str) -> str:
+    """
+    Path of a node executable beside this Python (``pip install -e .``), found or not.
+
+    Only the virtual environment's copy; tests should use `node_executable`,
+    which also finds a colcon workspace's installed executables.
+    """
     return os.path.join(os.path.dirname(sys.executable), name)
 
 
-def colcon_build(package_dir, workspace, timeout=300):
+def colcon_build(package_dir: str, workspace: str, timeout: float = 300) -> str:
     """
     Build the package with colcon in `workspace` (never in the source tree).
 
@@ -265,6 +297,8 @@ def colcon_build(package_dir, workspace, timeout=300):
 
     """
     colcon = os.path.join(os.path.dirname(sys.executable), 'colcon')
+    if not os.access(colcon, os.X_OK):
+        colcon = shutil.which('colcon') or colcon     # a system-wide ROS install
     proc = subprocess.run([colcon, 'build', '--base-paths', package_dir], cwd=workspace,
                           capture_output=True, text=True, timeout=timeout)
     if proc.returncode != 0:
@@ -272,7 +306,7 @@ def colcon_build(package_dir, workspace, timeout=300):
     return os.path.join(workspace, 'install', 'beam_observer')
 
 
-def installed_env(prefix):
+def installed_env(prefix: str) -> Dict[str, str]:
     """Environment in which the installed executables run (what setup.bash sets)."""
     site = os.path.join(prefix, 'lib', f'python{sys.version_info[0]}.{sys.version_info[1]}',
                         'site-packages')
@@ -298,26 +332,27 @@ class Process:
 
     """
 
-    def __init__(self, argv, env=None, log_path=None):
+    def __init__(self, argv: Sequence[str], env: Optional[Mapping[str, str]] = None,
+                 log_path: Optional[str] = None) -> None:
         self.log_path = log_path or tempfile.mktemp(prefix='beam_node_', suffix='.log')
         self._log = open(self.log_path, 'w')
         self.proc = subprocess.Popen(list(argv), env=env, stdout=self._log,
                                      stderr=subprocess.STDOUT)
         self.pid = self.proc.pid
 
-    def stop(self, timeout=10.0):
+    def stop(self, timeout: float = 10.0) -> int:
         """Stop with SIGINT (a clean rclpy shutdown); SIGKILL if it does not exit."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         return self.wait(timeout)
 
-    def kill(self):
+    def kill(self) -> None:
         """Kill the process at once (SIGKILL), as a crash would."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
 
-    def wait(self, timeout):
+    def wait(self, timeout: float) -> int:
         """Wait for the process to exit by itself (SIGKILL after `timeout`); its status."""
         try:
             self.proc.wait(timeout)
@@ -327,7 +362,7 @@ class Process:
         self._log.close()
         return self.proc.returncode
 
-    def output(self):
+    def output(self) -> str:
         """Everything the process printed so far."""
         if not self._log.closed:
             self._log.flush()
@@ -352,5 +387,7 @@ class NodeProcess(Process):
 
     """
 
-    def __init__(self, executable, ros_args=(), env=None, log_path=None):
+    def __init__(self, executable: str, ros_args: Sequence[str] = (),
+                 env: Optional[Mapping[str, str]] = None,
+                 log_path: Optional[str] = None) -> None:
         super().__init__([executable, '--ros-args', *ros_args], env, log_path)
