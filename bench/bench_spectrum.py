@@ -5,7 +5,7 @@ Row 3: the spectral problem, 500 modes, vs the finite-element model.
   derived frequency condition, bracketed by interlacing; shapes normalised
   by quadrature), timed whole;
 - baseline: the independent Hermite-cubic finite-element model of
-  ``test/fem_reference.py`` (dense, singular values of ``G R^-1``), with
+  `beam_observer.model.fem` (it shares no code with the spectral solver), with
   the element count doubled until its first 50 frequencies stop improving or
   the next refinement would exceed the time budget.
 
@@ -18,18 +18,13 @@ the rate of the method (``h^4``, a factor 16 per doubling).
 """
 
 import math
-import os
-import sys
 import time
 
 from beam_observer.model.beam import BeamParameters, solve_spectrum
+from beam_observer.model.fem import fem_frequencies
 from harness import Cell, Goal, Section, Table, timed
 import mpmath
 import numpy as np
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                'test'))
-from fem_reference import fem_frequencies  # noqa: E402, I100
 
 NAME = 'spectrum'
 TITLE = '3. Spectral problem: 500 modes vs the finite-element model'

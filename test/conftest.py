@@ -1,4 +1,4 @@
-"""Shared test configuration: make ``test/`` importable (fem_reference) and tune hypothesis."""
+"""Shared test configuration: make ``test/`` importable (helper modules) and tune hypothesis."""
 
 import os
 import sys
