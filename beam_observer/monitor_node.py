@@ -2,12 +2,31 @@
 ``monitor_node``: the squared estimation error ``||z - zbar||^2`` at matched stamps.
 
 Subscribes ``true_state`` (from the plant) and ``estimate`` (from the
-observer), pairs messages with equal stamps, and publishes
-``error_norm_sq`` (std_msgs/Float64, ``||e||^2`` in the units of the modal
-state squared, kg m^2/s^2) and ``error`` (sensor_msgs/JointState: ``Delta_j``
-in ``position``, ``delta_j`` in ``velocity``, same stamp).  It logs
-``||e||^2`` once per ``monitor.log_period`` and reports in ``/diagnostics``
-how many orders of magnitude ``||e||^2`` has fallen since the first match.
+observer), pairs messages with equal stamps, and publishes at each match:
+
+``error_norm_sq`` (std_msgs/Float64)
+    ``||e_N||^2`` over the observer's ``N`` modes, in the units of the modal
+    state squared (kg m^2/s^2).
+``error`` (sensor_msgs/JointState)
+    ``Delta_j`` in ``position``, ``delta_j`` in ``velocity``, same stamp.
+``state_error_sq`` (std_msgs/Float64)
+    The whole error in the energy norm: ``||e_N||^2`` plus the truth's modes
+    beyond ``N`` (where the estimate is zero), so always ``>=
+    error_norm_sq``.
+``deflection_error`` (std_msgs/Float64)
+    RMS over `GRID_POINTS` equally spaced points of ``[0, l]`` of ``w(x, t) -
+    wbar(x, t)`` (m), from the truth's modes and the estimate's.
+
+These follow `beam_observer.model.spillover` (`error_norm_sq`,
+`state_error_sq`, `deflection_error`).  ``true_state`` carries the first
+``M`` modes of the observer's beam, ``mode_1 .. mode_M`` with ``N <= M <=
+max(N, plant.modes)`` (the plant node publishes ``M = plant.modes``); a
+message with other names is rejected (``wrong_names``).  It logs
+``||e||^2`` and ``state_error_sq`` once per ``monitor.log_period`` and
+reports in ``/diagnostics`` how many orders of magnitude ``||e||^2`` has
+fallen since the first match, the last ``state_error_sq`` and
+``deflection_error``, and the share of ``state_error_sq`` beyond mode ``N``
+(the spillover floor that no observer of ``N`` modes can remove).
 A message that `read_vector` refuses is counted per topic and reason, and
 the last one is echoed in the ``error`` status and logged as a WARN at most
 once per 5 s per reason, cut short (see `beam_observer.messages.cut`).
@@ -58,7 +77,9 @@ import time
 from beam_observer import diagnostics
 from beam_observer.estimator import NS
 from beam_observer.messages import (
-    cut, JointStateWriter, read_vector, SampleError, stamp_to_ns)
+    cut, describe_names, JointStateWriter, read_vector, SampleError, stamp_to_ns)
+from beam_observer.model.spillover import deflection_grid, GRID_POINTS
+import numpy as np
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
@@ -293,6 +314,16 @@ class MonitorNode(Node):
         self.settings = declare_settings(self)
         self.n_modes = self.settings['modes']
         self.mode_names = [f'mode_{j + 1}' for j in range(self.n_modes)]
+        # the truth: up to plant.modes modes of the observer's beam
+        self.n_truth_max = max(self.n_modes, self.settings['plant.modes'])
+        self.truth_names = [f'mode_{j + 1}' for j in range(self.n_truth_max)]
+        self._truth_names = {}          # M -> names, built on first use
+        # w(x_i) = sum_j xi_j W_j(x_i) / omega_j on the deflection grid, shape (M, p)
+        self.grid = deflection_grid(self.settings.system(self.n_truth_max).spectrum,
+                                    GRID_POINTS)
+        self.last_state = None          # state_error_sq at the last match
+        self.last_deflection = None     # deflection_error at the last match (m)
+        self.truth_modes = None         # M of the last true_state used
         self._error_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
         self.true = MatchingBuffer('true_state')
         self.estimates = MatchingBuffer('estimate')
@@ -317,6 +348,10 @@ class MonitorNode(Node):
                         'estimate': SingleSource('estimate', sub_est)}
         self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings))
         self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings))
+        self.pub_state = create_publisher(self, Float64, 'state_error_sq',
+                                          result_qos(self.settings))
+        self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
+                                               result_qos(self.settings))
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
@@ -338,10 +373,25 @@ class MonitorNode(Node):
             self._last_warn[kind] = wall
             self.get_logger().warning(cut(text, 400))
 
+    def _names_of(self, msg, topic):
+        """Return the names a message on `topic` must carry: N, or for the truth its own M."""
+        if topic == 'estimate':
+            return self.mode_names
+        m = len(msg.name)
+        names = self._truth_names.get(m)
+        if names is None:
+            if not self.n_modes <= m <= self.n_truth_max:
+                raise SampleError('wrong_names', f'expected mode_1 .. mode_M with '
+                                  f'{self.n_modes} <= M <= {self.n_truth_max} (plant.modes), '
+                                  f'got {describe_names(msg.name)}')
+            names = self._truth_names[m] = self.truth_names[:m]
+        return names
+
     def _read(self, msg, topic):
         try:
-            xi = read_vector(msg, 'position', self.mode_names)
-            eta = read_vector(msg, 'velocity', self.mode_names)
+            names = self._names_of(msg, topic)
+            xi = read_vector(msg, 'position', names)
+            eta = read_vector(msg, 'velocity', names)
         except SampleError as err:
             key = (topic, err.reason)
             self.rejected[key] = self.rejected.get(key, 0) + 1
@@ -428,13 +478,24 @@ class MonitorNode(Node):
         self.true.clear()
         self.estimates.clear()
         self.first = self.first_stamp = self.last = self.last_stamp = None
+        self.last_state = self.last_deflection = self.truth_modes = None
         self.last_match_node = self.last_match_wall = None
         self._next_log_ns = None
 
     def _match(self, stamp, true, est, now):
-        delta = true[0] - est[0]
-        small_delta = true[1] - est[1]
+        n = self.n_modes
+        xi, eta = true
+        delta = xi[:n] - est[0]
+        small_delta = eta[:n] - est[1]
         e2 = float(delta @ delta + small_delta @ small_delta)
+        m = xi.size
+        tail_xi, tail_eta = xi[n:], eta[n:]
+        state = e2 + float(tail_xi @ tail_xi + tail_eta @ tail_eta)
+        w = delta @ self.grid[:n]
+        if m > n:
+            w += tail_xi @ self.grid[n:m]
+        deflection = float(np.sqrt(w @ w / w.size))
+        self.last_state, self.last_deflection, self.truth_modes = state, deflection, m
         self.matches += 1
         self.last_match_node = now
         self.last_match_wall = time.monotonic()
@@ -443,11 +504,23 @@ class MonitorNode(Node):
         self.last, self.last_stamp = e2, stamp
         self.pub_norm.publish(Float64(data=e2))
         self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
+        self.pub_state.publish(Float64(data=state))
+        self.pub_deflection.publish(Float64(data=deflection))
         period_ns = int(self.settings['monitor.log_period'] * NS)
         if self._next_log_ns is None or stamp >= self._next_log_ns:
             self._next_log_ns = stamp + period_ns
             self.get_logger().info(f't = {stamp / NS:9.3f} s  ||e||^2 = {e2:.3e}  '
-                                   f'orders fallen {self.orders_fallen():5.1f}')
+                                   f'orders fallen {self.orders_fallen():5.1f}  '
+                                   f'state_error_sq = {state:.3e}  '
+                                   f'deflection_error = {deflection:.3e} m')
+
+    def share_beyond_n(self):
+        """Return the share of the last ``state_error_sq`` beyond mode ``N`` (nan before)."""
+        if self.last_state is None or self.last is None:
+            return math.nan
+        if self.last_state <= 0:
+            return 0.0
+        return max(0.0, self.last_state - self.last) / self.last_state
 
     def orders_fallen(self):
         """Return ``log10(||e(first)||^2 / ||e(last)||^2)`` (nan before two matches)."""
@@ -525,14 +598,19 @@ class MonitorNode(Node):
                   'last_stamp': f'{(self.last_stamp or 0) / NS:.6f}',
                   'age_node_s': f'{node_age:.3f}', 'age_wall_s': f'{wall_age:.3f}',
                   'stale_after_s': STALE_AFTER, 'estimate_lag_s': lag,
-                  'plant_restarts': self.restarts, 'rejected': total}
+                  'plant_restarts': self.restarts, 'rejected': total,
+                  'state_error_sq': self.last_state, 'deflection_error_m': self.last_deflection,
+                  'share_beyond_mode_n': f'{self.share_beyond_n():.6g}',
+                  'observer_modes': self.n_modes, 'truth_modes': self.truth_modes}
         values.update({f'rejected.{t}.{r}': n for (t, r), n in sorted(self.rejected.items())})
         if total:
             values['last_rejected'] = self.last_reject
         if self.is_fresh():
             level = diagnostics.WARN if total else diagnostics.OK
             message = (f'||e||^2 = {self.last:.3e}, {self.orders_fallen():.1f} orders of '
-                       'magnitude below the first match')
+                       f'magnitude below the first match; state_error_sq = '
+                       f'{self.last_state:.3e} ({100 * self.share_beyond_n():.3g} % beyond mode '
+                       f'{self.n_modes}), deflection_error = {self.last_deflection:.3e} m')
         else:
             level = diagnostics.STALE
             message = ('stale: ' + ('no matched stamps yet' if self.last is None else

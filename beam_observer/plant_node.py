@@ -7,6 +7,26 @@ next sample), ``true_state`` (xi in ``position``, eta in ``velocity``) and,
 at ``marker.rate``, the true deflection on ``deflection``
 (visualization_msgs/Marker).
 
+The plant (`beam_observer.model.spillover.build_plant`).  It is richer than
+the observer's model: ``plant.modes`` modes (default 100, at least
+``modes``) of its own beam (``beam.*`` with the ``plant.beam.*`` overrides),
+or, with ``plant.model: fem``, an independent finite-element beam of
+``plant.fem.elements`` Hermite-cubic elements (``output_model: physical``
+only), advanced exactly with the input held over each step.  The outputs
+come from the plant's own field.  ``true_state`` speaks the observer's
+language: the plant's deflection and velocity projected on the first
+``plant.modes`` modes of the beam the observer assumes (``beam.*``), in its
+energy inner product, names ``mode_1 .. mode_<plant.modes>``; for the
+matched modal plant (``plant.modes = modes``, no override) it is the plant's
+state itself, and the estimation error falls to round-off.  The deflection
+marker shows that projected truth.  Impossible combinations (``plant.modes <
+modes``, ``fem`` with ``paper`` outputs, a plant sensor outside the beam,
+...) exit at start with status 2 and one line naming the parameter
+(`Settings.check_plant`); through the parameter service they are refused
+naming the parameter too (every ``plant.modes``, ``plant.model``,
+``plant.fem.*`` and ``plant.beam.*`` change is structural: refused at run
+time).
+
 Input.  The input is the sum of two parts, clipped per input to the
 actuator limits ``plant.input_limits`` (the body force in N, each piezo
 moment in N m):
@@ -52,14 +72,16 @@ from beam_observer import diagnostics
 from beam_observer.estimator import NS
 from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import JointStateWriter, ns_to_stamp
-from beam_observer.model.analysis import paper_initial_error
-from beam_observer.model.plant import input_vector, MeasurementNoise, ModalPlant
+from beam_observer.model.errors import ParameterError
+from beam_observer.model.plant import input_vector, MeasurementNoise
+from beam_observer.model.spillover import build_plant
 from beam_observer.params import (
     create_publisher, declare_settings, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
-from beam_observer.settings import input_limits
+from beam_observer.settings import coerce, input_limits, Settings
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -86,15 +108,18 @@ class PlantNode(Node):
         super().__init__('plant_node', **kwargs)
         self.settings = declare_settings(self)
         st = self.settings
-        self.system = st.system()
+        st.check_plant()            # ParameterError naming the parameter: exit 2
         self.dt_ns = int(round(NS / st['plant.rate']))
         dt = self.dt_ns / NS
-        z0 = paper_initial_error(self.system) if st['plant.initial_condition'] == 'paper' \
-            else None
+        # the plant (modal or finite elements) and its projection on the observer's modes
+        self.setup = build_plant(st, dt, st['plant.initial_condition'])
+        self.plant = self.setup.plant
+        self.system = self.plant.system
+        self.projection = self.setup.projection
         sigma = st['plant.noise.sigma']
-        noise = MeasurementNoise(sigma, self.system.n_outputs, st['plant.noise.seed']) \
-            if any(s > 0 for s in sigma) else None
-        self.plant = ModalPlant(self.system, dt, z0, noise)
+        if any(s > 0 for s in sigma):
+            self.plant.noise = MeasurementNoise(sigma, self.system.n_outputs,
+                                                st['plant.noise.seed'])
         self.signals = [st.input_signal()]
         self.limits = input_limits(st)
         self._limit_list = self.limits.tolist()
@@ -111,11 +136,13 @@ class PlantNode(Node):
         self._wall0 = None              # monotonic wall time of the first tick
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
-        self.mode_names = list(self.system.mode_names)
+        # true_state: the first plant.modes modes of the observer's beam
+        self.mode_names = list(self.setup.observer_system.mode_names)
         # Built once, filled in place per sample (no per-message allocation).
         self._inputs_msg = JointStateWriter(self.input_names, ('effort',))
         self._outputs_msg = JointStateWriter(self.output_names)
         self._true_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        self._n_true = len(self.mode_names)
         self.step_index = 0
         self.t0_ns = None
         self.rate = diagnostics.RateMeter()
@@ -129,7 +156,7 @@ class PlantNode(Node):
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
                                                      self.on_command, 10)
-        self.marker = DeflectionMarker(self.system, st['marker.points'], 'true',
+        self.marker = DeflectionMarker(self.setup.observer_system, st['marker.points'], 'true',
                                        (0.1, 0.5, 0.9, 1.0))
         self._next_marker_ns = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -148,13 +175,51 @@ class PlantNode(Node):
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=steady)
         set_parameters_callback(self, lambda: self.settings, self.apply_settings, MUTABLE)
+        # added last, so called first: an impossible plant is refused for what it is
+        self.add_on_set_parameters_callback(self._check_plant_change)
         self.get_logger().info(
-            f'plant: {self.system.n_modes} modes at {st["plant.rate"]:g} Hz, input '
+            f'plant at {st["plant.rate"]:g} Hz: {self.describe_plant()}; input '
             f'{st["plant.input.kind"]} on {self.input_names[st["plant.input.channel"]]}, '
             f'initial condition {st["plant.initial_condition"]}, actuator limits '
             f'{self.limits.tolist()}'
             + (f', publishing /clock at {st["plant.real_time_factor"]:g}x real time'
                if st['plant.publish_clock'] else ''))
+
+    def describe_plant(self):
+        """Say which plant runs: model, modes or elements, overrides, projection."""
+        st = self.settings
+        if st['plant.model'] == 'fem':
+            what = (f'finite-element beam ({self.system.beam.n_elements} elements, '
+                    f'{self.system.n_modes} modes)')
+        else:
+            what = f'{self.system.n_modes} exact modes'
+        overrides = [name for name in st.values if name.startswith('plant.beam.')
+                     and not _inherits(st[name])]
+        if overrides:
+            what += ' with ' + ', '.join(overrides)
+        if self.projection.matched:
+            what += ', true_state = its state (the beam the observer assumes)'
+        else:
+            what += f', true_state projected on {len(self.mode_names)} modes of beam.*'
+        return f'{what} (the observer models {st["modes"]})'
+
+    def _check_plant_change(self, params):
+        """Refuse a parameter change that makes an impossible plant, naming the parameter."""
+        values = dict(self.settings.values)
+        for param in params:
+            if param.name in values:
+                try:
+                    values[param.name] = coerce(param.name, _plain(param.value))
+                except ParameterError:
+                    return SetParametersResult(successful=True)     # refused by the next check
+        try:
+            Settings(values).check_plant()
+        except ParameterError as err:
+            self.get_logger().warning(f'parameter change refused: {err}')
+            return SetParametersResult(successful=False, reason=str(err))
+        except Exception:          # noqa: B902 -- an invalid value: the next check names it
+            pass
+        return SetParametersResult(successful=True)
 
     def apply_settings(self, new):
         """Apply validated run-time changes (input signal, limits, command timeout)."""
@@ -255,11 +320,16 @@ class PlantNode(Node):
             self.saturated_steps += 1
         self.pub_inputs.publish(self._inputs_msg.fill(t_ns, u))
         self.pub_outputs.publish(self._outputs_msg.fill(t_ns, plant.output()))
-        self.pub_true.publish(self._true_msg.fill(t_ns, plant.xi, plant.eta))
+        if self.projection.matched:
+            xi, eta = plant.xi, plant.eta
+        else:
+            z = self.projection(plant.state)
+            xi, eta = z[:self._n_true], z[self._n_true:]
+        self.pub_true.publish(self._true_msg.fill(t_ns, xi, eta))
         rate = self.settings['marker.rate']
         if rate > 0 and t_ns >= self._next_marker_ns:
             self._next_marker_ns = t_ns + int(NS / rate)
-            self.pub_marker.publish(self.marker.fill(stamp, plant.xi))
+            self.pub_marker.publish(self.marker.fill(stamp, xi))
         plant.step(u)
         self.step_index += 1
         self.rate.tick()
@@ -362,6 +432,19 @@ class PlantNode(Node):
                  'limits': str(self.limits.tolist())[:200]}),
         ]
         self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
+
+
+def _plain(value):
+    """Plain Python value of a parameter (arrays as lists)."""
+    if isinstance(value, (list, tuple)) or hasattr(value, 'typecode') or hasattr(value, 'tolist'):
+        return list(value)
+    return value
+
+
+def _inherits(value):
+    """Whether a ``plant.beam.*`` value is the NaN that means "as beam.*"."""
+    values = value if isinstance(value, (list, tuple)) else [value]
+    return len(values) == 1 and isinstance(values[0], float) and np.isnan(values[0])
 
 
 def main(args=None):

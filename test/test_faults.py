@@ -153,7 +153,7 @@ def test_observer_killed_and_restarted(context, tmp_path):
 def test_twenty_percent_of_outputs_dropped_by_a_relay(ros_context):
     """A relay drops 20 % of outputs at random; the sampled observer still converges."""
     rng = np.random.default_rng(11)
-    with Pipeline(ros_context, {'modes': 16}, namespace='lossy',
+    with Pipeline(ros_context, {'modes': 16, 'plant.modes': 16}, namespace='lossy',
                   plant={'plant.real_time_factor': 50.0},
                   remap={'plant': {'outputs': 'outputs_raw'}}) as pipe:
         from beam_observer.params import sample_qos
@@ -239,7 +239,7 @@ def test_four_pipelines_at_1khz_at_once(context, tmp_path):
     for ns in spaces:
         procs += [_start('monitor_node', ns, [], tmp_path), _start('observer_node', ns, [],
                                                                    tmp_path),
-                  _start('plant_node', ns, [], tmp_path)]
+                  _start('plant_node', ns, ['-p', 'plant.modes:=16'], tmp_path)]   # matched
     try:
         start = time.monotonic()
         done = {}

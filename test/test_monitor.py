@@ -209,7 +209,8 @@ def test_a_restarted_publisher_beside_a_silent_one_is_not_called_mixing(lone_mon
 def test_two_observers_in_one_namespace_are_not_mixed(ros_context):
     """Plant, monitor and two observers (sampled, zoh) both /NS/observer_node: no mixed stream."""
     ns = 'two_observers'
-    overrides = {'modes': 8, 'observer.method': 'sampled'}
+    # the matched plant (plant.modes = modes): the sampled error falls monotonically
+    overrides = {'modes': 8, 'plant.modes': 8, 'observer.method': 'sampled'}
     with Pipeline(ros_context, overrides, namespace=ns,
                   plant={'plant.real_time_factor': 5.0}) as pipe:
         errors = pipe.record('error_norm_sq', Float64, transform=lambda m: m.data)

@@ -24,8 +24,13 @@ def _run_until(pipe, t_end, timeout):
 
 
 def test_sampled_converges_below_1e_minus_20_in_20_s(ros_context):
-    """Sim time, default beam, N = 16, gamma = 6, sampled, 1 kHz, sine on the body force."""
-    with Pipeline(ros_context, {'modes': 16, 'observer.method': 'sampled'},
+    """Sim time, default beam, N = 16, gamma = 6, sampled, 1 kHz, sine on the body force.
+
+    The matched case (``plant.modes = modes``): the plant is the observer's
+    model, so the error falls to round-off (with the default 100-mode plant it
+    stops at the spillover floor: `test_spillover_floor_matches_the_offline_study`).
+    """
+    with Pipeline(ros_context, {'modes': 16, 'plant.modes': 16, 'observer.method': 'sampled'},
                   plant=FAST) as pipe:
         e = _run_until(pipe, 20.0, timeout=180)
         mon = pipe.monitor
@@ -40,8 +45,9 @@ def test_sampled_converges_below_1e_minus_20_in_20_s(ros_context):
 
 
 def test_zoh_shows_its_floor(ros_context):
-    """The same with zoh: ||e||^2 stalls far above round-off (the comparison is real)."""
-    with Pipeline(ros_context, {'modes': 16, 'observer.method': 'zoh'}, plant=FAST) as pipe:
+    """The same (matched) with zoh: ||e||^2 stalls far above round-off (the comparison is real)."""
+    with Pipeline(ros_context, {'modes': 16, 'plant.modes': 16, 'observer.method': 'zoh'},
+                  plant=FAST) as pipe:
         e = _run_until(pipe, 12.0, timeout=180)
         tail = e[-2000:] / e[0]
         assert tail.min() > 1e-8, tail.min()
@@ -167,7 +173,8 @@ def test_runtime_gain_change_and_refusals(ros_context):
 
 def test_kalman_method_in_the_node_converges_under_noise(ros_context):
     """Run observer.method: kalman in observer_node on noisy outputs: the error falls."""
-    overrides = {'modes': 6, 'observer.method': 'kalman', 'plant.noise.sigma': [1e-3],
+    overrides = {'modes': 6, 'plant.modes': 6, 'observer.method': 'kalman',
+                 'plant.noise.sigma': [1e-3],
                  'observer.kalman.measurement_sigma': [1e-3]}
     with Pipeline(ros_context, overrides, namespace='kalman', plant=FAST) as pipe:
         e = _run_until(pipe, 4.0, timeout=120)
