@@ -5,7 +5,8 @@ Runs ``plant_node``, ``observer_node`` and ``monitor_node`` in namespace
 ``/beam`` with ``--params-file config/beam.yaml``, on simulated time driven by
 the plant (``/clock`` at ``--rtf`` times real time), on a private
 ``ROS_DOMAIN_ID``.  Prints one line per simulated second (t, ||e||^2, orders
-of magnitude fallen), then a summary with the observer's achieved rate, writes
+of magnitude fallen, state_error_sq), then a summary with the floor reached
+and the observer's achieved rate, writes
 ``demo_error.png`` and stops every process it started.
 """
 
@@ -58,6 +59,7 @@ def main(argv=None):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
 
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config,
                 '-p', 'use_sim_time:=true']
@@ -83,6 +85,7 @@ def main(argv=None):
     executor.add_node(node)
     series = []
     diag = {}
+    state_sq = []          # state_error_sq, published beside error at the same stamps
 
     def on_error(msg):
         e2 = float(np.sum(np.square(msg.position)) + np.sum(np.square(msg.velocity)))
@@ -94,6 +97,8 @@ def main(argv=None):
 
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(JointState, 'error', on_error, reliable)
+    node.create_subscription(Float64, 'state_error_sq', lambda m: state_sq.append(m.data),
+                             reliable)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
     start = time.monotonic()
     next_report = 1.0
@@ -107,8 +112,11 @@ def main(argv=None):
                 while t >= next_report:
                     e0 = series[0][1]
                     fallen = math.log10(e0 / e2) if e2 > 0 else math.inf
-                    print(f't = {t:5.1f} s   ||e||^2 = {e2:10.3e}   orders fallen {fallen:5.1f}',
-                          flush=True)
+                    # the k-th state_error_sq and the k-th error are of the same match
+                    k = min(len(series), len(state_sq)) - 1
+                    whole = f'{state_sq[k]:10.3e}' if k >= 0 else '       nan'
+                    print(f't = {t:5.1f} s   ||e||^2 = {e2:10.3e}   orders fallen {fallen:5.1f}'
+                          f'   state_error_sq = {whole}', flush=True)
                     next_report += 1.0
                 if t >= args.t_end:
                     break
@@ -151,6 +159,7 @@ def main(argv=None):
     print(f'simulated {span:.2f} s in {wall:.1f} s wall; {len(e)} matched estimates')
     print(f'||e||^2: {e[0]:.3e} -> {e[-1]:.3e}, {math.log10(e[0] / e[-1]):.1f} orders of '
           'magnitude')
+    _print_floor(e, np.array(state_sq[:n_end]), diag)
     if obs:
         print(f'observer rate: {float(obs["achieved_hz"]):.1f} Hz achieved (sim time), '
               f'{float(obs["achieved_wall_hz"]):.1f} Hz wall, {obs["requested_hz"]} Hz '
@@ -159,6 +168,20 @@ def main(argv=None):
     _plot(args.plot, t, e)
     print(f'wrote {args.plot}')
     return status if all(c == 0 for c in codes) else 1
+
+
+def _print_floor(e, state_sq, diag):
+    """Say what floor the error reached: median of the last third, and why it is there."""
+    from beam_observer.model.spillover import floor
+    mon = next((v for k, v in diag.items() if k.endswith('monitor_node: error')), {})
+    share = mon.get('share_beyond_mode_n', 'nan')
+    print(f'floor (median of the last third): ||e||^2 = {floor(e):.3e} '
+          f'({math.log10(e[0] / floor(e)):.1f} orders below the start), state_error_sq = '
+          + (f'{floor(state_sq):.3e}' if state_sq.size else 'nan')
+          + f'; share of state_error_sq beyond mode N: {share}')
+    print('(the plant has more modes than the observer: the error stops at the spillover '
+          'floor, see docs/spillover.md; plant.modes = modes gives the matched case, which '
+          'falls to round-off)')
 
 
 def _plot(path, t, e):

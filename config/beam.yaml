@@ -24,6 +24,14 @@
         measurement_sigma: [0.001]   # per output (one value: all), in output units
         process_sigma: 0.1       # random body force held over each sample, N
     plant:
+      # The simulated beam is richer than the observer's model: 100 exact modes
+      # (the observer keeps `modes`), so ||e||^2 stops at the spillover floor
+      # instead of falling to round-off.  plant.modes: 16 (= modes) is the
+      # matched case; plant.model: fem (with output_model: physical) is an
+      # independent finite-element beam; plant.beam.KEY overrides beam.KEY for
+      # the plant only.  See docs/spillover.md.
+      modes: 100                 # plant.modes, >= modes
+      model: modal               # modal | fem
       rate: 1000.0               # Hz
       publish_clock: false
       real_time_factor: 1.0

@@ -22,7 +22,13 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
     assert [float(t) for t, _, _ in progress] == [1.0, 2.0, 3.0, 4.0], out
     # the error falls (the sampled observer, gamma = 6, N = 16: over an order per second)
     assert float(progress[-1][2]) > 3.0, out
+    # the realistic plant (plant.modes: 100): the whole error is reported beside ||e||^2
+    whole = re.findall(r'orders fallen +[\d.]+ +state_error_sq = +([\d.e+-]+)', out)
+    assert len(whole) == 4 and all(float(w) > 0 for w in whole), out
     summary = out[out.index('--- summary ---'):]
+    assert re.search(r'floor \(median of the last third\): \|\|e\|\|\^2 = [\d.e+-]+ .*'
+                     r'state_error_sq = [\d.e+-]+; share of state_error_sq beyond mode N: '
+                     r'[\d.e+-]+', summary), summary
     span, wall = map(float, re.search(r'simulated ([\d.]+) s in ([\d.]+) s wall', summary)
                      .groups())
     assert 3.0 < span <= 4.5 and wall > 0

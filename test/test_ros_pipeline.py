@@ -32,10 +32,13 @@ def test_sampled_converges_below_1e_minus_20_in_20_s(ros_context):
     """
     with Pipeline(ros_context, {'modes': 16, 'plant.modes': 16, 'observer.method': 'sampled'},
                   plant=FAST) as pipe:
+        whole = pipe.record('state_error_sq', Float64, transform=lambda m: m.data)
         e = _run_until(pipe, 20.0, timeout=180)
         mon = pipe.monitor
         assert mon.matches > 5000     # one estimate per observer tick (ticks may cover 2 samples)
         assert mon.last < 1e-20 * mon.first
+        # matched: no modes beyond N, the whole error is ||e_N||^2 and falls to round-off too
+        assert mon.last_state == mon.last and whole[-1] < 1e-20 * mon.first
         # what a subscriber of error_norm_sq sees (it may miss some under load)
         assert e.size > 1000 and e[-1] < 1e-20 * mon.first
         # the first match is after the first correction: just below ||e(0)||^2
