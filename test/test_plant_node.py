@@ -135,7 +135,8 @@ def test_generator_beyond_the_limits_is_refused_at_start_and_at_run_time(ros_con
 
 def test_huge_command_is_clipped_and_the_pipeline_recovers(ros_context):
     """[1e15, 0, 0] once, then zeros: the observer keeps accepting outputs and converges."""
-    with Pipeline(ros_context, {'modes': 8}, namespace='huge',
+    # the matched plant (plant.modes = modes): the error falls without a spillover floor
+    with Pipeline(ros_context, {'modes': 8, 'plant.modes': 8}, namespace='huge',
                   plant={'plant.real_time_factor': 20.0}) as pipe:
         errors = pipe.record('error_norm_sq', Float64, transform=lambda m: m.data)
         inputs = _inputs(pipe)
