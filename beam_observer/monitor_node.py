@@ -79,11 +79,11 @@ from beam_observer.estimator import NS
 from beam_observer.messages import (
     cut, describe_names, JointStateWriter, read_vector, SampleError, stamp_to_ns)
 from beam_observer.model.spillover import deflection_grid, GRID_POINTS
-import numpy as np
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState

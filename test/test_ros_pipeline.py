@@ -24,7 +24,8 @@ def _run_until(pipe, t_end, timeout):
 
 
 def test_sampled_converges_below_1e_minus_20_in_20_s(ros_context):
-    """Sim time, default beam, N = 16, gamma = 6, sampled, 1 kHz, sine on the body force.
+    """
+    Sim time, default beam, N = 16, gamma = 6, sampled, 1 kHz, sine on the body force.
 
     The matched case (``plant.modes = modes``): the plant is the observer's
     model, so the error falls to round-off (with the default 100-mode plant it
