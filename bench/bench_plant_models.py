@@ -98,14 +98,53 @@ def run_one(label, args, seconds, warmup=3.0):
     return rate, cpu, codes
 
 
+def in_process(rounds=5, samples=1000):
+    """CPU per `PlantNode._sample` (publish the sample, step the plant), no executor."""
+    import numpy as np
+    import rclpy
+    from beam_observer.plant_node import PlantNode
+    from beam_observer.testing import parameters
+    ctx = rclpy.Context()
+    ctx.init(domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    nodes = {}
+    for i, (label, args) in enumerate(PLANTS.items()):
+        values = {a.split(':=')[0]: a.split(':=')[1] for a in args if ':=' in a}
+        values = {k: (v if k in ('plant.model', 'output_model') else float(v)
+                      if '.' in v else int(v)) for k, v in values.items()}
+        node = PlantNode(context=ctx, namespace=f'cap{i}', parameter_overrides=parameters(values))
+        node.t0_ns = 0
+        node.destroy_timer(node.timer)
+        nodes[label] = node
+    cpu = {label: [] for label in nodes}
+    for _ in range(rounds):           # interleaved: every plant sees the same load
+        for label, node in nodes.items():
+            c0 = time.process_time()
+            for _ in range(samples):
+                node._sample()
+            cpu[label].append((time.process_time() - c0) / samples)
+    print(f'load average {os.getloadavg()[0]:.1f}')
+    print('| plant | CPU per sample (median of rounds) |')
+    print('| --- | --- |')
+    for label, values in cpu.items():
+        print(f'| {label} | {1e6 * np.median(values):.0f} us |')
+    for node in nodes.values():
+        node.destroy_node()
+    ctx.try_shutdown()
+
+
 def main(argv=None):
     """Run every plant `--rounds` times, alternating; print the table."""
     p = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     p.add_argument('--seconds', type=float, default=8.0)
     p.add_argument('--rounds', type=int, default=2)
+    p.add_argument('--in-process', action='store_true',
+                   help='time PlantNode._sample in this process instead (no executor)')
     args = p.parse_args(argv)
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if args.in_process:
+        in_process()
+        return 0
     rows = []
     for r in range(args.rounds):
         for label, extra in PLANTS.items():
