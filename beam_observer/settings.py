@@ -156,33 +156,35 @@ class Param:
 
 _B = BeamParameters()
 _BEAM = (PLANT, OBSERVER)
+# beam.*, output_model: every node (the monitor evaluates the observer beam's
+# mode shapes for deflection_error)
 _RATE = {'unit': 'Hz', 'low': 1.0, 'high': 1e5, 'why': '1 Hz .. 100 kHz: a step of 10 us .. 1 s'}
 _PERIOD = {'unit': 's', 'low': 1e-3, 'high': 3600.0, 'why': '1 ms .. 1 h'}
 
 
 SCHEMA = (
     Param('beam.length', _B.length, float, 'beam length l', unit='m', low=0.01, high=100.0,
-          owners=_BEAM, why='a 1 cm strip .. a 100 m span'),
+          owners=NODES, why='a 1 cm strip .. a 100 m span'),
     Param('beam.body_position', _B.body_position, float, 'body attachment point l0, inside (0, l)',
-          unit='m', low=0.0, high=100.0, low_open=True, owners=_BEAM),
+          unit='m', low=0.0, high=100.0, low_open=True, owners=NODES),
     Param('beam.linear_density', _B.linear_density, float, 'linear density rho', unit='kg/m',
-          low=1e-3, high=1e4, owners=_BEAM),
+          low=1e-3, high=1e4, owners=NODES),
     Param('beam.bending_stiffness', _B.bending_stiffness, float, 'bending stiffness EI',
-          unit='N m^2', low=1e-3, high=1e9, owners=_BEAM),
+          unit='N m^2', low=1e-3, high=1e9, owners=NODES),
     Param('beam.body_mass', _B.body_mass, float, 'body mass m', unit='kg', low=0.0, high=1e4,
-          owners=_BEAM),
+          owners=NODES),
     Param('beam.spring_stiffness', _B.spring_stiffness, float, 'spring stiffness kappa',
-          unit='N/m', low=0.0, high=1e9, owners=_BEAM),
+          unit='N/m', low=0.0, high=1e9, owners=NODES),
     Param('beam.sensor_positions', list(_B.sensor_positions), FLOATS,
           'curvature sensor positions l_1..l_{r-1}, inside (0, l), not at l0', unit='m',
-          low=0.0, high=100.0, low_open=True, owners=_BEAM),
+          low=0.0, high=100.0, low_open=True, owners=NODES),
     Param('beam.patch_starts', list(_B.patch_starts), FLOATS, 'piezo patch starts a_p',
-          unit='m', low=0.0, high=100.0, low_open=True, owners=_BEAM),
+          unit='m', low=0.0, high=100.0, low_open=True, owners=NODES),
     Param('beam.patch_ends', list(_B.patch_ends), FLOATS, 'piezo patch ends e_p', unit='m',
-          low=0.0, high=100.0, low_open=True, owners=_BEAM),
+          low=0.0, high=100.0, low_open=True, owners=NODES),
     Param('modes', 16, int, 'number of modes N', low=1, high=1000),
     Param('output_model', 'paper', str, 'paper: y = C1 xi as printed; physical: y in m and 1/m',
-          ('paper', 'physical'), owners=_BEAM),
+          ('paper', 'physical'), owners=NODES),
     Param('allow_unobservable', False, bool,
           'start even if some mode is seen by no output (Assumption 4 fails)',
           owners=(OBSERVER,)),
@@ -550,7 +552,7 @@ class Settings:
         fields = {}
         for key in _BEAM_KEYS:
             value = v[f'plant.beam.{key}']
-            if _inherits(value):
+            if inherits(value):
                 value = v[f'beam.{key}']
             fields[key] = tuple(value) if isinstance(value, list) else value
         if fields['length'] != v['beam.length']:
@@ -722,7 +724,7 @@ _INHERIT = float('nan')
 SIM_PLANT_SCHEMA = (
     Param('plant.modes', 100, int,
           'modes the plant simulates exactly (>= modes); true_state has this many', low=1,
-          high=2000),
+          high=2000, owners=(PLANT, MONITOR)),
     Param('plant.model', 'modal', str,
           'modal: exact modal beam; fem: independent finite elements (physical outputs only)',
           PLANT_MODELS),
@@ -740,7 +742,7 @@ SCHEMA = SCHEMA + SIM_PLANT_SCHEMA
 BY_NAME.update((p.name, p) for p in SIM_PLANT_SCHEMA)
 
 
-def _inherits(value):
+def inherits(value):
     """Whether a ``plant.beam.*`` value is the NaN that means "as beam.*"."""
     if isinstance(value, list):
         return len(value) == 1 and np.isnan(value[0])
