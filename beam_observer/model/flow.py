@@ -120,14 +120,72 @@ class ModalFlow:
             flat += np.dot(self._input_w, u)
 
 
-class FlowCache:
+class StepCache:
     """
-    `ModalFlow` objects by step length, built on first use.
+    Objects by step length (s), built on first use: the one step-length cache.
 
     An observer meets the nominal step on every sample and a few other step
     lengths (gaps, late samples) now and then; each distinct ``tau`` is built
     once.  When more than `limit` are held (stamps that jitter), the cache is
-    emptied and refills.
+    emptied and refills.  `seen_before` tells a step length met for the first
+    time (jittered stamps give a new one per sample: the caller may then apply
+    it without building anything) from one that comes back (worth caching).
+
+    Parameters
+    ----------
+    build : callable
+        ``build(tau)`` returns the object for step `tau`.
+    limit : int
+        Most step lengths kept.
+
+    """
+
+    def __init__(self, build, limit=64):
+        self.build, self.limit = build, limit
+        self._items = {}
+        self._seen_once = {}
+
+    def get(self, tau):
+        """Return the object for `tau` if it is cached, else None."""
+        return self._items.get(tau)
+
+    def __call__(self, tau):
+        """Return the object for `tau`, building and caching it on first use."""
+        item = self._items.get(tau)
+        if item is None:
+            if len(self._items) > self.limit:
+                self._items.clear()
+            item = self._items[tau] = self.build(tau)
+        return item
+
+    def put(self, tau, item):
+        """Cache `item` for `tau` (the nominal step, built by the owner)."""
+        if len(self._items) > self.limit:
+            self._items.clear()
+        self._items[tau] = item
+
+    def clear(self):
+        """Forget every cached object."""
+        self._items.clear()
+        self._seen_once.clear()
+
+    def seen_before(self, tau):
+        """
+        Tell whether `tau` was asked about before (and forget it then); remember it if not.
+
+        At most ``4 * limit`` first-time step lengths are remembered.
+        """
+        if self._seen_once.pop(tau, None) is not None:
+            return True
+        if len(self._seen_once) > 4 * self.limit:
+            self._seen_once.clear()
+        self._seen_once[tau] = True
+        return False
+
+
+class FlowCache(StepCache):
+    """
+    `ModalFlow` objects by step length, built on first use (a `StepCache`).
 
     Parameters
     ----------
@@ -141,21 +199,8 @@ class FlowCache:
     """
 
     def __init__(self, omega, b1, limit=64):
-        self.omega, self.b1, self.limit = omega, b1, limit
-        self._flows = {}
-
-    def get(self, tau):
-        """Return the flow over `tau` if it is cached, else None."""
-        return self._flows.get(tau)
-
-    def __call__(self, tau):
-        """Return the flow over `tau`, building and caching it on first use."""
-        flow = self._flows.get(tau)
-        if flow is None:
-            if len(self._flows) > self.limit:
-                self._flows.clear()
-            flow = self._flows[tau] = ModalFlow(self.omega, self.b1, tau)
-        return flow
+        self.omega, self.b1 = omega, b1
+        super().__init__(lambda tau: ModalFlow(omega, b1, tau), limit)
 
 
 def advance_once(w, omega, b1, tau, u=None):

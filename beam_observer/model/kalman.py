@@ -28,8 +28,9 @@ when the noise model is right.
 """
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.flow import FlowCache, ModalFlow
-from beam_observer.model.observer import predict_open_loop
+from beam_observer.model.flow import ModalFlow
+from beam_observer.model.modal import validate_gains
+from beam_observer.model.observer import ModalObserver
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
@@ -197,7 +198,7 @@ def dwell_samples(error_map, limit=100_000):
     return limit
 
 
-class KalmanObserver:
+class KalmanObserver(ModalObserver):
     """
     Steady-state discrete Kalman filter with the interface of `Observer`.
 
@@ -217,36 +218,27 @@ class KalmanObserver:
     Notes
     -----
     ``step(y, u)`` folds in ``y`` (taken now) and advances by ``dt`` with
-    ``u`` held, like `Observer`.  ``correct(y, weight)`` with a ``weight``
-    other than ``dt`` uses the steady-state gain of a filter sampled every
-    ``weight`` seconds (computed once and cached).
+    ``u`` held, like `Observer`, through the same fused product
+    (`ModalObserver._step_nominal`: here ``K`` corrects ``eta`` as well).
+    ``correct(y, weight)`` with a ``weight`` other than ``dt`` uses the
+    steady-state gain of a filter sampled every ``weight`` seconds (computed
+    once and cached).
 
-    The estimator's interface is that of `Observer`: ``fold_in`` is
-    `correct`, ``propagate`` the exact flow, ``predict`` the open-loop
-    prediction.  ``dwell`` (`dwell_samples` of the error map
-    ``Phi (I - K C)``) is the number of samples the filter must fold in
-    before a switch away from it cannot expand the error; it is computed
-    once, on first use (the observer node asks at construction, so that a
-    refused switch answers at once).
+    The estimator's interface is that of `Observer` (the common base
+    `ModalObserver`): ``fold_in`` is `correct`, ``propagate`` the exact flow,
+    ``predict`` the open-loop prediction, ``set_gains`` validates the gains
+    and keeps them out of the filter.  ``dwell`` (`dwell_samples` of the
+    error map ``Phi (I - K C)``) is the number of samples the filter must
+    fold in before a switch away from it cannot expand the error; it is
+    computed once, on first use (`beam_observer.model.observer.build_observer`
+    asks at construction, so that a refused switch answers at once).
 
     """
 
     method = 'kalman'
 
     def __init__(self, system, dt, measurement_sigma, process_sigma, initial_state=None):
-        if not (np.isfinite(dt) and dt > 0):
-            raise ParameterError('observer.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
-        self.system = system
-        self.dt = float(dt)
-        n = system.n_modes
-        self._initial = np.zeros(2 * n) if initial_state is None \
-            else np.array(initial_state, dtype=float)
-        if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
-            raise ValueError(f'initial_state must be {2 * n} finite values')
-        self._flows = FlowCache(system.omega, system.b1)
-        self.flow = self._flows(self.dt)
-        self.xi = np.empty(n)
-        self.eta = np.empty(n)
+        super().__init__(system, dt, initial_state)
         self.set_noise(measurement_sigma, process_sigma)
         self.reset()
 
@@ -270,10 +262,37 @@ class KalmanObserver:
         """
         sv, sw = noise_parameters(measurement_sigma, process_sigma, self.system.n_outputs)
         phi, g, p, k = kalman_design(self.system, self.dt, sv, sw)
+        n = self.system.n_modes
+        fused = self.flow.step_matrix(k[:n] + 1j * k[n:])
         self.measurement_sigma, self.process_sigma = sv, sw
         self.phi, self.g, self.covariance, self.gain = phi, g, p, k
-        self._gains = {self.dt: k}
+        self._set_nominal(k, fused)
         self._dwell = None
+
+    def set_gains(self, gains):
+        """
+        Validate the Luenberger gains ``gamma_s``; the filter does not use them.
+
+        They matter only after a switch to ``sampled`` or ``zoh`` (which
+        builds a new observer from the settings).
+
+        Raises
+        ------
+        ParameterError
+            If `gains` is not ``r`` finite positive numbers.
+
+        """
+        validate_gains(gains, self.system.n_outputs)
+
+    def _design_gain(self, weight):
+        return kalman_design(self.system, float(weight), self.measurement_sigma,
+                             self.process_sigma)[3]
+
+    def _inject(self, k, d):
+        dz = np.dot(k, d)
+        n = self.system.n_modes
+        self._xi += dz[:n]
+        self._eta += dz[n:]
 
     @property
     def dwell(self):
@@ -292,35 +311,6 @@ class KalmanObserver:
         """``(I - K C) P``: the error covariance right after `correct`."""
         return self.covariance - self.gain @ self.system.c_matrix() @ self.covariance
 
-    def reset(self, initial_state=None):
-        """Return the estimate to `initial_state` (default: the one given at construction)."""
-        z0 = self._initial if initial_state is None else np.asarray(initial_state, dtype=float)
-        n = self.system.n_modes
-        if z0.shape != (2 * n,) or not np.all(np.isfinite(z0)):
-            raise ValueError(f'initial_state must be {2 * n} finite values')
-        self.xi[:] = z0[:n]
-        self.eta[:] = z0[n:]
-
-    @property
-    def state(self):
-        """``zbar = (xibar, etabar)`` as a new array of length 2N."""
-        return np.concatenate([self.xi, self.eta])
-
-    # -- updates ----------------------------------------------------------
-    def _check(self, y, u):
-        y = np.asarray(y, dtype=float)
-        if y.shape != (self.system.n_outputs,) or not np.all(np.isfinite(y)):
-            raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
-        if u is not None:
-            u = np.asarray(u, dtype=float)
-            if u.shape != (self.system.n_inputs,) or not np.all(np.isfinite(u)):
-                raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
-        return y, u
-
-    def innovation(self, y):
-        """``y - C1 xibar``, the output prediction error."""
-        return np.asarray(y, dtype=float) - self.system.c1 @ self.xi
-
     def correct(self, y, weight=None):
         """
         Fold in the sample `y` taken now: ``zbar <- zbar + K (y - C1 xibar)``.
@@ -334,50 +324,4 @@ class KalmanObserver:
             nominal ``dt`` by default.
 
         """
-        y, _ = self._check(y, None)
-        if weight is None or weight == self.dt:
-            k = self.gain
-        else:
-            if not (np.isfinite(weight) and weight > 0):
-                raise ValueError(f'weight must be finite and > 0, got {weight!r}')
-            k = self._gains.get(weight)
-            if k is None:
-                if len(self._gains) > 64:
-                    self._gains = {self.dt: self.gain}
-                k = self._gains[weight] = kalman_design(self.system, float(weight),
-                                                        self.measurement_sigma,
-                                                        self.process_sigma)[3]
-        dz = k @ (y - self.system.c1 @ self.xi)
-        n = self.system.n_modes
-        self.xi += dz[:n]
-        self.eta += dz[n:]
-
-    def fold_in(self, y):
-        """Use the sample `y` taken now (the correction of `correct`)."""
-        self.correct(y)
-
-    def predict(self, tau, u=None):
-        """Return the open-loop prediction ``(xibar, etabar)`` `tau` ahead; the state is kept."""
-        if u is not None:
-            _, u = self._check(np.zeros(self.system.n_outputs), u)
-        return predict_open_loop(self.xi + 1j * self.eta, self.system, tau, u)
-
-    def propagate(self, tau, u=None):
-        """Open-loop prediction: the exact flow of ``A`` over `tau` with `u` held."""
-        if tau == 0:
-            return
-        if not (np.isfinite(tau) and tau > 0):
-            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
-        if u is not None:
-            _, u = self._check(np.zeros(self.system.n_outputs), u)
-        flow = self.flow if tau == self.dt else self._flows(tau)
-        flow.apply(self.xi, self.eta, u)
-
-    def step(self, y, u=None, tau=None):
-        """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
-        y, u = self._check(y, u)
-        tau = self.dt if tau is None else float(tau)
-        if not (np.isfinite(tau) and tau >= 0):
-            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
-        self.correct(y)
-        self.propagate(tau, u)
+        super().correct(y, weight)

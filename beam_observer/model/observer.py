@@ -27,13 +27,18 @@ Two discretisations, both exact between samples (``method``):
     ``h``.  Cost O(N^2) per step.
 
 Both (and `beam_observer.model.kalman.KalmanObserver`) offer the interface
-the streaming estimator drives, whatever the method (`OBSERVER_INTERFACE`):
+the streaming estimator drives, whatever the method, written down as the
+protocol `ObserverInterface` (names in `OBSERVER_INTERFACE`) and implemented
+once for all three by the base `ModalObserver` (the estimate, validation,
+the exact flow through one step-length cache, the correction, the fused
+nominal step); `build_observer` makes one from plain arguments:
 ``reset``, ``innovation(y)``, ``fold_in(y)`` (``sampled``, ``kalman``: the
 correction; ``zoh``: hold ``y``), ``propagate(tau, u)`` (between samples:
 the exact flow of ``A``; ``zoh``: the continuous observer with the held
 output, for at most one nominal period after the sample, then open loop),
 ``predict(tau, u)`` (the open-loop prediction, state untouched),
-``set_gains`` where it applies, and ``dwell``: the number of samples a method
+``set_gains`` (validated by every method, used where it applies: not by
+``kalman``), and ``dwell``: the number of samples a method
 must fold in before a switch away from it is safe (0 for ``sampled`` and
 ``zoh``, whose error maps are non-expansive in the Euclidean modal norm).
 
@@ -46,17 +51,18 @@ and the input response, with nothing allocated but the small results.
 """
 
 import math
+from typing import Optional, Protocol, runtime_checkable, Tuple
 
 from beam_observer.model.errors import ParameterError
-from beam_observer.model.flow import advance_once, FlowCache
+from beam_observer.model.flow import advance_once, FlowCache, StepCache
 from beam_observer.model.modal import validate_gains
 from beam_observer.model.zoh import zoh_matrices, ZohFlow  # noqa: F401 (zoh_matrices re-exported)
 import numpy as np
 
 METHODS = ('sampled', 'zoh')
-# What `beam_observer.estimator.StreamingEstimator` calls on every method.
-OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'xi', 'eta',
-                      'state', 'dwell', 'method', 'dt', 'system')
+# What `beam_observer.estimator.StreamingEstimator` calls on every method (`ObserverInterface`).
+OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'set_gains',
+                      'xi', 'eta', 'state', 'dwell', 'method', 'dt', 'system')
 # An injection step whose r x r system is worse conditioned than this is refused.
 MAX_INJECTION_CONDITION = 1e12
 
@@ -119,104 +125,125 @@ def check_injection(c1, gamma, weight):
     return k
 
 
-class Observer:
+@runtime_checkable
+class ObserverInterface(Protocol):
     """
-    Sampled-data Luenberger observer for a `ModalSystem`.
+    What `beam_observer.estimator.StreamingEstimator` calls, whatever the method.
+
+    Implemented by `Observer` (``sampled``, ``zoh``) and
+    `beam_observer.model.kalman.KalmanObserver` through their common base
+    `ModalObserver`; the names are listed in `OBSERVER_INTERFACE`.
+    """
+
+    method: str
+    dt: float
+    system: object
+    dwell: int
+    xi: np.ndarray
+    eta: np.ndarray
+
+    @property
+    def state(self) -> np.ndarray:
+        """``zbar = (xibar, etabar)``, a new array of length 2N."""
+
+    def reset(self, initial_state: Optional[np.ndarray] = None) -> None:
+        """Return the estimate to `initial_state` (default: the initial guess)."""
+
+    def innovation(self, y: np.ndarray) -> np.ndarray:
+        """``y - C1 xibar``, the output prediction error."""
+
+    def fold_in(self, y: np.ndarray) -> None:
+        """Use the sample `y` taken at the estimate time."""
+
+    def propagate(self, tau: float, u: Optional[np.ndarray] = None) -> None:
+        """Advance the estimate by `tau` s with the input `u` held."""
+
+    def predict(self, tau: float, u: Optional[np.ndarray] = None
+                ) -> Tuple[np.ndarray, np.ndarray]:
+        """Open-loop prediction ``(xibar, etabar)`` `tau` s ahead; the state is kept."""
+
+    def set_gains(self, gains) -> None:
+        """Apply new gains ``gamma_s`` where the method uses them (validated either way)."""
+
+
+class ModalObserver:
+    """
+    What the three observers share: the estimate, validation, the exact flow, the steps.
+
+    The estimate is one complex vector ``w = xibar + i etabar`` (`xi` and
+    `eta` are views of its parts); the exact flow of ``A`` between samples
+    (`propagate`) goes through one step-length cache (`FlowCache`), the
+    correction gain for a step length other than ``dt`` through another
+    (`StepCache`).  A subclass sets the nominal gain ``_k`` and the fused
+    step matrix ``_fused`` (`ModalFlow.step_matrix`), and says how a gain
+    enters the state (`_inject`) and how it is designed for another step
+    length (`_design_gain`).
 
     Parameters
     ----------
     system : ModalSystem
-    gains : sequence of float
-        ``gamma_s > 0``, one per output.
     dt : float
         Nominal step ``h`` (s): the sample period.
-    method : {'sampled', 'zoh'}
     initial_state : ndarray, shape (2N,), optional
         ``zbar(0) = (xibar, etabar)``; zero by default.
 
-    Notes
-    -----
-    ``step(y, u)`` consumes the sample ``y`` taken at the current estimate
-    time and the input ``u`` held from then on, and advances the estimate by
-    ``dt``.  For irregular sample times use ``propagate(tau, u)`` to move the
-    estimate to the next sample time and ``correct(y)`` to fold it in
-    (``sampled``), or ``step(y, u, tau)``.
-
-    The estimator's interface (see the module docstring) is ``fold_in(y)``
-    then ``propagate(tau, u)`` for every method: ``zoh`` holds the sample
-    folded in and injects it over at most one nominal period ``dt`` of the
-    propagation that follows; past that it propagates open loop (an output
-    gap is not covered by a stale sample).
-
     """
 
-    dwell = 0       # sampled and zoh maps are non-expansive: a switch away is always safe
+    method = ''
+    dwell = 0       # samples to fold in before a switch away is safe (see the module docstring)
 
-    def __init__(self, system, gains, dt, method='sampled', initial_state=None):
-        if method not in METHODS:
-            raise ParameterError('observer.method', method, ' or '.join(METHODS))
+    def __init__(self, system, dt, initial_state=None):
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError('observer.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
         self.system = system
-        self.method = method
         self.dt = float(dt)
         self._flows = FlowCache(system.omega, system.b1)
-        self._seen_once = {}
         self.flow = self._flows(self.dt)
+        self._gains = StepCache(self._design_gain)
         self._c1 = system.c1
         self._y_shape = (system.n_outputs,)
         self._u_shape = (system.n_inputs,)
-        self._initial = np.zeros(2 * system.n_modes) if initial_state is None \
+        n = system.n_modes
+        self._initial = np.zeros(2 * n) if initial_state is None \
             else np.array(initial_state, dtype=float)
-        if self._initial.shape != (2 * system.n_modes,) or not np.all(np.isfinite(self._initial)):
-            raise ValueError(f'initial_state must be {2 * system.n_modes} finite values')
-        self._w = np.zeros(system.n_modes, dtype=complex)
+        if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
+            raise ValueError(f'initial_state must be {2 * n} finite values')
+        self._w = np.zeros(n, dtype=complex)
         self._xi, self._eta = self._w.real, self._w.imag
         self._w_flat = self._w.view(np.float64)
-        # scratch [y - C1 xibar; u] of the fused sampled step
+        # scratch [y - C1 xibar; u] of the fused step
         self._buf = np.zeros(system.n_outputs + system.n_inputs)
         self._buf_y = self._buf[:system.n_outputs]
         self._buf_u = self._buf[system.n_outputs:]
-        self._y_held = None       # zoh: the sample folded in last
-        self._hold_left = 0.0     # zoh: seconds the held sample still covers
-        self.set_gains(gains)
-        self.reset()
 
-    # -- configuration --------------------------------------------------
+    # -- what a method provides -------------------------------------------------
+    def _design_gain(self, weight):
+        """The correction gain for samples `weight` s apart."""
+        raise NotImplementedError
+
+    def _inject(self, k, d):
+        """Add the correction of gain `k` for the innovation `d` to the estimate."""
+        raise NotImplementedError
+
     def set_gains(self, gains):
-        """
-        Validate and apply new gains ``gamma_s`` (all-or-nothing).
+        """Apply new gains ``gamma_s`` where the method uses them."""
+        raise NotImplementedError
 
-        Raises
-        ------
-        ParameterError
-            If `gains` is not ``r`` finite positive numbers, or what they do is
-            not usable: an ill-conditioned or non-finite injection step
-            (`check_injection`) or non-finite ``zoh`` or fused step matrices;
-            the old gains stay.
+    def _set_nominal(self, k, fused):
+        """Install the nominal gain and fused step matrix; empty the gain cache."""
+        self._k, self._fused = k, fused
+        self._gains.clear()
+        self._gains.put(self.dt, k)
 
-        """
-        gamma = validate_gains(gains, self.system.n_outputs)
-        k = check_injection(self.system.c1, gamma, self.dt)
-        with np.errstate(over='ignore', invalid='ignore'):
-            flow = ZohFlow(self.system, gamma) if self.method == 'zoh' else None
-            zoh = flow.matrices(self.dt) if flow is not None else None
-            fused = self.flow.step_matrix(k)
-        if not np.all(np.isfinite(fused)) or (
-                zoh is not None and not all(np.all(np.isfinite(x)) for x in zoh)):
-            raise ParameterError('observer.gains', gamma.tolist(),
-                                 f'gains whose {self.method} step matrices are finite')
-        self.gamma, self._k, self._zoh, self._fused = gamma, k, zoh, fused
-        self._k_cache = {self.dt: k}
-        self._zoh_flow = flow
-
+    # -- the estimate -------------------------------------------------------------
     def reset(self, initial_state=None):
         """Return the estimate to `initial_state` (default: the one given at construction)."""
         z0 = self._initial if initial_state is None else np.asarray(initial_state, dtype=float)
         n = self.system.n_modes
+        if z0.shape != (2 * n,) or not np.all(np.isfinite(z0)):
+            raise ValueError(f'initial_state must be {2 * n} finite values')
         self._xi[:] = z0[:n]
         self._eta[:] = z0[n:]
-        self._y_held, self._hold_left = None, 0.0
 
     @property
     def xi(self):
@@ -241,10 +268,10 @@ class Observer:
         """``zbar = (xibar, etabar)`` as a new array of length 2N."""
         return np.concatenate([self._xi, self._eta])
 
-    # -- updates ----------------------------------------------------------
-    # Validation on the hot path: a sum of squares is finite exactly when every
-    # entry is (squares cannot cancel), one call instead of two; only if it is
-    # not (a non-finite entry, or an overflow of the sum) is the full check run.
+    # -- validation ---------------------------------------------------------------
+    # On the hot path: a sum of squares is finite exactly when every entry is
+    # (squares cannot cancel), one call instead of two; only if it is not (a
+    # non-finite entry, or an overflow of the sum) is the full check run.
     def _valid_y(self, y):
         y = np.asarray(y, dtype=float)
         if y.shape != self._y_shape or not math.isfinite(np.dot(y, y)):
@@ -261,20 +288,23 @@ class Observer:
                 raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
         return u
 
+    # -- updates ------------------------------------------------------------------
     def innovation(self, y):
         """``y - C1 xibar``, the output prediction error."""
         return np.asarray(y, dtype=float) - np.dot(self._c1, self._xi)
 
     def correct(self, y, weight=None):
         """
-        Fold in the sample `y` taken now (``sampled``: the implicit injection step).
+        Fold in the sample `y` taken now with the method's gain.
 
         Parameters
         ----------
         y : ndarray, shape (r,)
             The sample.
         weight : float, optional
-            The ``h`` of the injection step; the nominal ``dt`` by default.
+            The sample spacing ``h`` (s) the gain is designed for; the
+            nominal ``dt`` by default (other values are designed once and
+            cached).
 
         """
         y = self._valid_y(y)
@@ -283,62 +313,36 @@ class Observer:
         else:
             if not (np.isfinite(weight) and weight > 0):
                 raise ValueError(f'weight must be finite and > 0, got {weight!r}')
-            k = self._k_cache.get(weight)
-            if k is None:
-                if len(self._k_cache) > 64:
-                    self._k_cache = {self.dt: self._k}
-                k = self._k_cache[weight] = injection_matrix(self.system.c1, self.gamma, weight)
-        xi = self._xi
-        xi += np.dot(k, y - np.dot(self._c1, xi))
+            k = self._gains(weight)
+        self._inject(k, y - np.dot(self._c1, self._xi))
 
     def fold_in(self, y):
-        """
-        Use the sample `y` taken now: ``sampled`` corrects, ``zoh`` holds it.
-
-        ``zoh`` injects the held sample continuously over the next nominal
-        period of `propagate` (and no longer: see the class notes).
-        """
-        if self.method == 'zoh':
-            self._y_held = self._valid_y(y).copy()
-            self._hold_left = self.dt
-        else:
-            self.correct(y)
+        """Use the sample `y` taken now (the correction of `correct`)."""
+        self.correct(y)
 
     def predict(self, tau, u=None):
         """Return the open-loop prediction ``(xibar, etabar)`` `tau` ahead; the state is kept."""
         return predict_open_loop(self._w, self.system, tau, self._valid_u(u))
 
-    def propagate(self, tau, u=None):
-        """
-        Advance by `tau` with `u` held: the exact flow of ``A`` (open loop).
-
-        ``zoh`` with a sample held by `fold_in`: the continuous observer with
-        that sample injected, over the part of `tau` the hold still covers
-        (one nominal period from the sample), then open loop.
-        """
-        if tau == 0:
-            return
+    def _check_tau(self, tau):
         if not (math.isfinite(tau) and tau > 0):
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
-        u = self._valid_u(u)
-        if self._y_held is not None:
-            held = min(tau, self._hold_left)
-            self._zoh_step(self._y_held, u, held)
-            self._hold_left -= held
-            if self._hold_left < 0.5e-9:        # stamps are whole nanoseconds
-                self._y_held = None
-            tau -= held
-            if tau <= 0.0:
-                return
+
+    def propagate(self, tau, u=None):
+        """Advance by `tau` with `u` held: the exact flow of ``A`` (open loop)."""
+        if tau == 0:
+            return
+        self._check_tau(tau)
+        self._flow(tau, self._valid_u(u))
+
+    def _flow(self, tau, u):
+        """The exact flow over `tau` > 0 (`u` validated), through the step-length cache."""
         flow = self.flow if tau == self.dt else self._flows.get(tau)
         if flow is None:
             # A step length seen for the first time (stamps that jitter give a
             # new one per sample) is applied without building a ModalFlow; one
             # that comes back is cached.
-            if self._seen_once.pop(tau, None) is None:
-                if len(self._seen_once) > 256:
-                    self._seen_once.clear()
-                self._seen_once[tau] = True
+            if not self._flows.seen_before(tau):
                 advance_once(self._w, self.system.omega, self.system.b1, tau, u)
                 return
             flow = self._flows(tau)
@@ -375,15 +379,143 @@ class Observer:
 
     def step(self, y, u=None, tau=None):
         """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
-        if self.method == 'sampled' and (tau is None or tau == self.dt):
+        if tau is None or tau == self.dt:
             self._step_nominal(y, u)
             return
         y = self._valid_y(y)
         u = self._valid_u(u)
-        if self.method == 'sampled':
+        tau = float(tau)
+        if not (math.isfinite(tau) and tau >= 0):
+            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
+        self.correct(y)
+        self.propagate(tau, u)
+
+
+class Observer(ModalObserver):
+    """
+    Sampled-data Luenberger observer for a `ModalSystem`.
+
+    Parameters
+    ----------
+    system : ModalSystem
+    gains : sequence of float
+        ``gamma_s > 0``, one per output.
+    dt : float
+        Nominal step ``h`` (s): the sample period.
+    method : {'sampled', 'zoh'}
+    initial_state : ndarray, shape (2N,), optional
+        ``zbar(0) = (xibar, etabar)``; zero by default.
+
+    Notes
+    -----
+    ``step(y, u)`` consumes the sample ``y`` taken at the current estimate
+    time and the input ``u`` held from then on, and advances the estimate by
+    ``dt``.  For irregular sample times use ``propagate(tau, u)`` to move the
+    estimate to the next sample time and ``correct(y)`` to fold it in
+    (``sampled``), or ``step(y, u, tau)``.
+
+    The estimator's interface (see the module docstring) is ``fold_in(y)``
+    then ``propagate(tau, u)`` for every method: ``zoh`` holds the sample
+    folded in and injects it over at most one nominal period ``dt`` of the
+    propagation that follows; past that it propagates open loop (an output
+    gap is not covered by a stale sample).
+
+    """
+
+    dwell = 0       # sampled and zoh maps are non-expansive: a switch away is always safe
+
+    def __init__(self, system, gains, dt, method='sampled', initial_state=None):
+        if method not in METHODS:
+            raise ParameterError('observer.method', method, ' or '.join(METHODS))
+        super().__init__(system, dt, initial_state)
+        self.method = method
+        self._y_held = None       # zoh: the sample folded in last
+        self._hold_left = 0.0     # zoh: seconds the held sample still covers
+        self.set_gains(gains)
+        self.reset()
+
+    # -- configuration --------------------------------------------------
+    def set_gains(self, gains):
+        """
+        Validate and apply new gains ``gamma_s`` (all-or-nothing).
+
+        Raises
+        ------
+        ParameterError
+            If `gains` is not ``r`` finite positive numbers, or what they do is
+            not usable: an ill-conditioned or non-finite injection step
+            (`check_injection`) or non-finite ``zoh`` or fused step matrices;
+            the old gains stay.
+
+        """
+        gamma = validate_gains(gains, self.system.n_outputs)
+        k = check_injection(self.system.c1, gamma, self.dt)
+        with np.errstate(over='ignore', invalid='ignore'):
+            flow = ZohFlow(self.system, gamma) if self.method == 'zoh' else None
+            zoh = flow.matrices(self.dt) if flow is not None else None
+            fused = self.flow.step_matrix(k)
+        if not np.all(np.isfinite(fused)) or (
+                zoh is not None and not all(np.all(np.isfinite(x)) for x in zoh)):
+            raise ParameterError('observer.gains', gamma.tolist(),
+                                 f'gains whose {self.method} step matrices are finite')
+        self.gamma, self._zoh, self._zoh_flow = gamma, zoh, flow
+        self._set_nominal(k, fused)
+
+    def _design_gain(self, weight):
+        return injection_matrix(self.system.c1, self.gamma, weight)
+
+    def _inject(self, k, d):
+        self._xi += np.dot(k, d)
+
+    def reset(self, initial_state=None):
+        """Return the estimate to `initial_state` (default: the one given at construction)."""
+        super().reset(initial_state)
+        self._y_held, self._hold_left = None, 0.0
+
+    # -- updates ----------------------------------------------------------
+    def fold_in(self, y):
+        """
+        Use the sample `y` taken now: ``sampled`` corrects, ``zoh`` holds it.
+
+        ``zoh`` injects the held sample continuously over the next nominal
+        period of `propagate` (and no longer: see the class notes).
+        """
+        if self.method == 'zoh':
+            self._y_held = self._valid_y(y).copy()
+            self._hold_left = self.dt
+        else:
             self.correct(y)
-            self.propagate(float(tau), u)
+
+    def propagate(self, tau, u=None):
+        """
+        Advance by `tau` with `u` held: the exact flow of ``A`` (open loop).
+
+        ``zoh`` with a sample held by `fold_in`: the continuous observer with
+        that sample injected, over the part of `tau` the hold still covers
+        (one nominal period from the sample), then open loop.
+        """
+        if tau == 0:
             return
+        self._check_tau(tau)
+        u = self._valid_u(u)
+        if self._y_held is not None:
+            held = min(tau, self._hold_left)
+            self._zoh_step(self._y_held, u, held)
+            self._hold_left -= held
+            if self._hold_left < 0.5e-9:        # stamps are whole nanoseconds
+                self._y_held = None
+            tau -= held
+            if tau <= 0.0:
+                return
+        self._flow(tau, u)
+
+    def step(self, y, u=None, tau=None):
+        """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
+        if self.method == 'sampled':
+            super().step(y, u, tau)
+            return
+        y = self._valid_y(y)
+        u = self._valid_u(u)
         self._zoh_step(y, u, self.dt if tau is None else float(tau))
 
     def _zoh_step(self, y, u, tau):
@@ -403,3 +535,38 @@ class Observer:
         n = self.system.n_modes
         self._xi[:] = z[:n]
         self._eta[:] = z[n:]
+
+
+def build_observer(system, method, dt, gains, measurement_sigma=None, process_sigma=None,
+                   initial_state=None):
+    """
+    Build the observer that `method` names (``sampled``, ``zoh`` or ``kalman``).
+
+    Parameters
+    ----------
+    system : ModalSystem
+    method : str
+        ``sampled``, ``zoh`` (`Observer`) or ``kalman``
+        (`beam_observer.model.kalman.KalmanObserver`).
+    dt : float
+        Nominal sample step (s).
+    gains : sequence of float
+        ``gamma_s`` (``sampled``, ``zoh``; validated but unused by ``kalman``).
+    measurement_sigma, process_sigma
+        The Kalman filter's noise model (``kalman`` only).
+    initial_state : ndarray, shape (2N,), optional
+        The initial guess; zero by default.
+
+    Returns
+    -------
+    ObserverInterface
+        For ``kalman`` its ``dwell`` is computed here (seconds at N = 40),
+        not on first use: a switch away from it can then be refused at once.
+
+    """
+    if method == 'kalman':
+        from beam_observer.model.kalman import KalmanObserver
+        kf = KalmanObserver(system, dt, measurement_sigma, process_sigma, initial_state)
+        kf.dwell            # computed now, not in a parameter callback that switches away
+        return kf
+    return Observer(system, gains, dt, method, initial_state)
