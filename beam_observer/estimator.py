@@ -49,8 +49,10 @@ import heapq
 import itertools
 import math
 import time
+from typing import List, NamedTuple, Optional, Tuple
 
 from beam_observer.model.errors import ParameterError
+from beam_observer.model.observer import build_observer
 import numpy as np
 
 NS = 1_000_000_000
@@ -59,6 +61,74 @@ QUEUE_AGE = 10.0             # s: entries queued longer than this (at least) are
 
 # Status levels, numerically those of diagnostic_msgs/DiagnosticStatus.
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+# What a published estimate is (its header.frame_id): see `StreamingEstimator.tick`.
+STATUSES = ('corrected', 'predicted', 'open_loop', 'held')
+PUBLISH_MODES = ('timer', 'sample')      # observer.publish
+STALE_BEHAVIORS = ('predict', 'hold')    # observer.stale_behavior
+# The wall-clock staleness test (`StreamingEstimator.stale`) fires after
+# max(sensor_timeout, WALL_STALE_MIN) s of wall time without an output.  It is
+# there only for a clock that stopped (simulated time paused, the /clock
+# publisher gone): the ROS clock then does not advance, so the clock test never
+# fires and old samples would pass for fresh.  It must not fire on a healthy
+# stream, whose wall spacing is the clock spacing divided by the real-time
+# factor of a simulation (plant.real_time_factor < 1 stretches it) plus the
+# scheduling stalls of a loaded machine (tens to hundreds of ms on two shared
+# cores); with the default sensor_timeout of 0.1 s those would flip the status
+# for nothing.  Half a second keeps a stopped clock detected within a second.
+WALL_STALE_MIN = 0.5
+
+# Changing these settings builds a new model observer (the state carries over,
+# nothing else; refused while the running one has not run its dwell: `switch`).
+REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
+
+
+def make_observer(system, settings, initial_state=None):
+    """
+    Build the model observer that ``observer.method`` names, from `settings`.
+
+    Parameters
+    ----------
+    system : ModalSystem
+    settings : beam_observer.settings.Settings
+        ``observer.method``, ``observer.rate``, ``observer.gains`` and the
+        ``observer.kalman.*`` noise model are read.
+    initial_state : ndarray, shape (2N,), optional
+
+    Returns
+    -------
+    ObserverInterface
+        See `beam_observer.model.observer.build_observer`.
+
+    """
+    return build_observer(system, settings['observer.method'], 1.0 / settings['observer.rate'],
+                          settings.gains, settings['observer.kalman.measurement_sigma'],
+                          settings['observer.kalman.process_sigma'], initial_state)
+
+
+class Estimate(NamedTuple):
+    """An estimate to publish: ``(xibar, etabar)`` at `stamp_ns`, and what it is (`STATUSES`)."""
+
+    stamp_ns: int
+    xi: np.ndarray
+    eta: np.ndarray
+    status: str
+
+
+class Tick(NamedTuple):
+    """
+    What one update gives the node to publish and to log.
+
+    ``estimate`` is None when nothing is due; ``innovations`` lists
+    ``(stamp_ns, y - C1 xibar)`` for every output folded in, in stamp order;
+    ``events`` lists ``(kind, text)`` for the log: ``time_jump``, ``stale``,
+    ``flowing``, ``nonfinite``, ``dropped``.  The arrays may be views of the
+    observer's state: use them before the next call.
+    """
+
+    estimate: Optional[Estimate]
+    innovations: List[Tuple[int, np.ndarray]]
+    events: List[Tuple[str, str]]
 
 
 class SampleRejected(ValueError):
@@ -96,6 +166,17 @@ def check_timing(reorder_window, max_future, input_wait, sensor_timeout=None):
             _seconds_to_ns('observer.input_wait', input_wait),
             None if sensor_timeout is None
             else _seconds_to_ns('observer.sensor_timeout', sensor_timeout))
+
+
+def settings_timing(settings):
+    """The `StreamingEstimator.configure` arguments that `settings` gives (observer.*)."""
+    return dict(reorder_window=settings['observer.reorder_window'],
+                max_future=settings['observer.max_future'],
+                input_wait=settings['observer.input_wait'],
+                sensor_timeout=settings['observer.sensor_timeout'],
+                predict_to_current_time=settings['observer.predict_to_current_time'],
+                stale_behavior=settings['observer.stale_behavior'],
+                publish=settings['observer.publish'])
 
 
 class LogThrottle:
@@ -258,6 +339,10 @@ class StreamingEstimator:
     def __init__(self, observer, reorder_window=0.0, max_future=0.5, input_wait=0.5,
                  sensor_timeout=0.1, queue_limit=QUEUE_LIMIT, queue_age=QUEUE_AGE):
         self.observer = observer
+        self.predict_to_current_time = False
+        self.stale_behavior = 'predict'
+        self.publish = 'timer'
+        self.wall_timeout = None          # None: max(sensor_timeout, WALL_STALE_MIN)
         self.set_timing(reorder_window, max_future, input_wait, sensor_timeout)
         self.queue_limit = int(queue_limit)
         self.queue_age_ns = _seconds_to_ns('queue_age', queue_age)
@@ -267,11 +352,119 @@ class StreamingEstimator:
         self.nonfinite_resets = 0         # the state became non-finite and was reset
         self.last_nonfinite_ns = None
         self.dropped = {'outputs': 0, 'inputs': 0}   # queue overflow or age
+        self.reset_count = 0              # resets because the clock jumped back
+        self.last_reset = ''
+        self.last_reset_wall = None       # wall time (s) of the last such reset
+        self.stale_since = None           # clock time the estimator became stale
+        self._last_now_ns = None
+        self._seen_nonfinite = 0
+        self._seen_dropped = 0
         self.reset()
+
+    @classmethod
+    def from_settings(cls, observer, settings):
+        """Build one with the timing and publishing rules of `settings` (`configure`)."""
+        est = cls(observer)
+        est.configure(**settings_timing(settings))
+        return est
+
+    def configure(self, reorder_window=None, max_future=None, input_wait=None,
+                  sensor_timeout=None, predict_to_current_time=None, stale_behavior=None,
+                  publish=None, wall_timeout=None):
+        """
+        Set the timing and publishing rules, all or nothing (None: unchanged).
+
+        Parameters
+        ----------
+        reorder_window, max_future, input_wait, sensor_timeout : float
+            Seconds (see the class parameters).
+        predict_to_current_time : bool
+            Publish the estimate predicted to ``now`` (``predicted``) instead
+            of the one at the last sample stamp (``corrected``).
+        stale_behavior : {'predict', 'hold'}
+            While stale: the open-loop prediction at ``now`` (``open_loop``)
+            or the last estimate at its stamp (``held``).
+        publish : {'timer', 'sample'}
+            ``timer``: samples are folded in and the estimate published by
+            `tick` only.  ``sample``: `take_arrivals` folds in each sample
+            that is in order as soon as it arrives (`take_arrivals`); `tick`
+            still drives the rest.
+        wall_timeout : float
+            Seconds of wall time without an output after which `stale` says
+            so (a clock that stopped); ``max(sensor_timeout,
+            WALL_STALE_MIN)`` by default (see `WALL_STALE_MIN` for why).
+
+        Raises
+        ------
+        ParameterError
+            A value out of range; nothing is changed.
+
+        """
+        timing = self.check_configuration(reorder_window, max_future, input_wait,
+                                          sensor_timeout, stale_behavior=stale_behavior,
+                                          publish=publish, wall_timeout=wall_timeout)
+        self.reorder_window_ns, self.max_future_ns, self.input_wait_ns = timing[:3]
+        if timing[3] is not None:
+            self.sensor_timeout_ns = timing[3]
+        if predict_to_current_time is not None:
+            self.predict_to_current_time = bool(predict_to_current_time)
+        if stale_behavior is not None:
+            self.stale_behavior = stale_behavior
+        if publish is not None:
+            self.publish = publish
+        if wall_timeout is not None:
+            self.wall_timeout = float(wall_timeout)
+
+    def check_configuration(self, reorder_window=None, max_future=None, input_wait=None,
+                            sensor_timeout=None, predict_to_current_time=None,
+                            stale_behavior=None, publish=None, wall_timeout=None):
+        """
+        Raise `ParameterError` if `configure` would refuse these values; change nothing.
+
+        Returns
+        -------
+        tuple
+            The timing rules in ns (`check_timing`).
+
+        """
+        timing = check_timing(
+            self.reorder_window_ns / NS if reorder_window is None else reorder_window,
+            self.max_future_ns / NS if max_future is None else max_future,
+            self.input_wait_ns / NS if input_wait is None else input_wait,
+            sensor_timeout)
+        if stale_behavior is not None and stale_behavior not in STALE_BEHAVIORS:
+            raise ParameterError('observer.stale_behavior', stale_behavior,
+                                 ' or '.join(STALE_BEHAVIORS))
+        if publish is not None and publish not in PUBLISH_MODES:
+            raise ParameterError('observer.publish', publish, ' or '.join(PUBLISH_MODES))
+        if wall_timeout is not None:
+            _seconds_to_ns('observer.wall_timeout', wall_timeout)
+        return timing
+
+    def apply_observer_settings(self, system, new, old):
+        """
+        Apply changed observer settings: a new observer (`REBUILD`) or new gains.
+
+        Parameters
+        ----------
+        system : ModalSystem
+        new, old : beam_observer.settings.Settings
+
+        Raises
+        ------
+        SwitchRefused, ParameterError
+            Nothing is changed.
+
+        """
+        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
+        if changed:
+            self.switch(make_observer(system, new), changed[0], new.values.get(changed[0]))
+        elif list(new.gains) != list(old.gains):
+            self.observer.set_gains(new.gains)     # validates before changing anything
 
     def set_timing(self, reorder_window, max_future, input_wait, sensor_timeout=None):
         """
-        Set the timing rules (seconds), all or nothing.
+        Set the timing rules (seconds), all or nothing (`configure` with these four).
 
         Raises
         ------
@@ -279,10 +472,7 @@ class StreamingEstimator:
             A value that is not a finite number of seconds in ``[0, 1e6]``.
 
         """
-        values = check_timing(reorder_window, max_future, input_wait, sensor_timeout)
-        self.reorder_window_ns, self.max_future_ns, self.input_wait_ns = values[:3]
-        if values[3] is not None:
-            self.sensor_timeout_ns = values[3]
+        self.configure(reorder_window, max_future, input_wait, sensor_timeout)
 
     def reset(self):
         """Forget all samples and return the observer to its initial guess."""
@@ -442,15 +632,46 @@ class StreamingEstimator:
         """
         self._drop_aged(now_ns)
         cutoff = now_ns - self.reorder_window_ns
+        done = self._fold_due(cutoff, now_ns)
+        if self._inputs and self._inputs[0][0] <= cutoff and self.stale(now_ns, wall_s):
+            self._consume_inputs_open_loop(cutoff)
+        self._check_finite(now_ns)
+        return done
+
+    def _covered(self, stamp, arrived, now_ns):
+        """Whether the output at `stamp` may be folded in now (inputs cover it, or waited)."""
+        if self.latest_input_ns is None or self.latest_input_ns >= stamp:
+            return True
+        if now_ns - arrived < self.input_wait_ns:
+            return False                 # wait for the inputs up to this stamp
+        self.input_gaps += 1
+        return True
+
+    def _fold_due(self, cutoff, now_ns, in_order_ns=None):
+        """
+        Fold in the queued outputs stamped by `cutoff`, in stamp order.
+
+        With `in_order_ns` (``publish: sample``) an output is taken only if it
+        follows the last one folded in by at most that many ns (the next
+        sample, not one after a gap that a late sample may still fill).
+
+        Every sample takes the same two calls, ``fold_in`` then (at the next
+        sample) ``propagate``, whatever the batching: the result does not
+        depend on when samples arrive, bit for bit (the fused
+        `ModalObserver.step` would give a round-off difference depending on
+        which samples happen to be folded in together).
+        """
         done = []
         obs = self.observer
-        while self._outputs and self._outputs[0][0] <= cutoff:
-            head, _, _, arrived = self._outputs[0]
-            if self.latest_input_ns is not None and self.latest_input_ns < head:
-                if now_ns - arrived < self.input_wait_ns:
-                    break                 # wait for the inputs up to this stamp
-                self.input_gaps += 1
-            stamp, _, y, _ = heapq.heappop(self._outputs)
+        outputs = self._outputs
+        while outputs and outputs[0][0] <= cutoff:
+            head, _, _, arrived = outputs[0]
+            if in_order_ns is not None and self.last_output_ns is not None \
+                    and head - self.last_output_ns > in_order_ns:
+                break
+            if not self._covered(head, arrived, now_ns):
+                break
+            stamp, _, y, _ = heapq.heappop(outputs)
             if self.last_output_ns is not None and stamp <= self.last_output_ns:
                 self.skipped_duplicates += 1     # queued twice before either was processed
                 continue
@@ -460,10 +681,154 @@ class StreamingEstimator:
             self.last_output_ns = stamp
             self.processed += 1
             self.folded_since_switch += 1
-        if self._inputs and self._inputs[0][0] <= cutoff and self.stale(now_ns, wall_s):
-            self._consume_inputs_open_loop(cutoff)
-        self._check_finite(now_ns)
         return done
+
+    def take_arrivals(self, now_ns, wall_s=None):
+        """
+        ``publish: sample``: fold in the outputs that are in order now and say what to publish.
+
+        Called after each `add_output` and `add_input`.  An output is folded
+        in at once, without waiting for the reorder window, when it is stamped
+        by `now_ns`, the inputs cover its stamp and it is the next sample (at
+        most 1.5 nominal periods after the last one folded in, or the first);
+        one after a gap waits for the window (a late sample may still fill
+        the gap), like one the inputs do not cover yet (up to
+        ``input_wait``), and is then taken by `tick`.
+
+        Returns
+        -------
+        Tick or None
+            None when nothing was folded in (or ``publish`` is ``timer``).
+
+        """
+        if self.publish != 'sample' or not self._outputs:
+            return None
+        done = self._fold_due(now_ns, now_ns, int(1.5 * self.observer.dt * NS))
+        if not done:
+            return None
+        events = self._fault_events(now_ns)
+        return Tick(self._estimate_now(now_ns), done, events)
+
+    def tick(self, now_ns, wall_s=None):
+        """
+        The fixed-rate update: fold in what is due and say what to publish and log.
+
+        Rules (README, "Observer node"): the clock going back (`now_ns`
+        before the last tick: simulation restarted, bag looped) resets the
+        estimator (event ``time_jump``).  When outputs were folded in, the
+        estimate is published: ``corrected`` at the last stamp folded in, or
+        ``predicted`` to `now_ns` with ``predict_to_current_time``.
+        Otherwise, when stale (`stale`) or when an output has waited for the
+        inputs longer than the sensor timeout, and some output was folded in
+        before: ``open_loop`` (the open-loop prediction at `now_ns`,
+        ``stale_behavior: predict``) or ``held`` (the last estimate at its
+        stamp, ``hold``).  Else nothing is published.
+
+        Parameters
+        ----------
+        now_ns : int
+            Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic), for `stale`.
+
+        Returns
+        -------
+        Tick
+
+        """
+        events = []
+        if self._last_now_ns is not None and now_ns < self._last_now_ns:
+            events.append(('time_jump', self.time_jumped_back(now_ns, wall_s)))
+        self._last_now_ns = now_ns
+        done = self.advance(now_ns, wall_s)
+        events += self._fault_events(now_ns)
+        stale, change = self.update_stale(now_ns, wall_s)
+        if change:
+            events.append(change)
+        if done:
+            estimate = self._estimate_now(now_ns)
+        elif (stale or self.waiting_for_inputs(now_ns)) and self.time_ns is not None:
+            obs = self.observer
+            if self.stale_behavior == 'predict':
+                xi, eta = self.predict(now_ns)
+                estimate = Estimate(now_ns, xi, eta, 'open_loop')
+            else:
+                estimate = Estimate(self.time_ns, obs.xi, obs.eta, 'held')
+        else:
+            estimate = None
+        return Tick(estimate, done, events)
+
+    def _estimate_now(self, now_ns):
+        """The estimate after outputs were folded in: corrected, or predicted to now."""
+        if self.predict_to_current_time:
+            xi, eta = self.predict(now_ns)
+            return Estimate(now_ns, xi, eta, 'predicted')
+        obs = self.observer
+        return Estimate(self.time_ns, obs.xi, obs.eta, 'corrected')
+
+    def _fault_events(self, now_ns):
+        events = []
+        if self.nonfinite_resets != self._seen_nonfinite:
+            self._seen_nonfinite = self.nonfinite_resets
+            events.append(('nonfinite', 'the estimate became non-finite: reset to the initial '
+                           f'guess ({self.nonfinite_resets} such resets)'))
+        dropped = sum(self.dropped.values())
+        if dropped != self._seen_dropped:
+            self._seen_dropped = dropped
+            events.append(('dropped', f'queue bound reached: dropped {self.dropped} so far '
+                           f'(queues {self.queue_lengths}, limit {self.queue_limit} entries, '
+                           f'{self.queue_age_ns / NS:g} s)'))
+        return events
+
+    def stale_action(self):
+        """What is published while stale: ``open-loop prediction`` or ``held estimate``."""
+        return 'open-loop prediction' if self.stale_behavior == 'predict' else 'held estimate'
+
+    def update_stale(self, now_ns, wall_s=None):
+        """
+        Return ``(stale, event)``: `stale` now, and ``(kind, text)`` if that changed, else None.
+
+        ``stale`` is logged only once some output was folded in (before that
+        nothing is published anyway); ``flowing`` when outputs come back.
+        """
+        stale = self.stale(now_ns, wall_s)
+        event = None
+        if stale and self.stale_since is None:
+            self.stale_since = now_ns
+            if self.time_ns is not None:
+                event = ('stale', f'no output sample for more than '
+                         f'{self.sensor_timeout_ns / NS:g} s: stale, publishing the '
+                         + self.stale_action())
+        elif not stale and self.stale_since is not None:
+            self.stale_since = None
+            event = ('flowing', 'outputs flowing again')
+        return stale, event
+
+    def waiting_for_inputs(self, now_ns):
+        """Whether an output has waited for the inputs longer than the sensor timeout."""
+        since = self.waiting_since()
+        return since is not None and now_ns - since > self.sensor_timeout_ns
+
+    def time_jumped_back(self, now_ns, wall_s=None):
+        """
+        Reset after the clock went back to `now_ns`; return the log line.
+
+        Counted in ``reset_count``; ``last_reset`` keeps a short account.
+        """
+        last = self._last_now_ns if self._last_now_ns is not None else now_ns
+        self.reset_count += 1
+        self.last_reset_wall = time.monotonic() if wall_s is None else wall_s
+        self.last_reset = (f'time jumped back from {last / NS:.3f} s to {now_ns / NS:.3f} s: '
+                           'estimate reset')
+        self.reset()
+        self._last_now_ns = None
+        return (f'time jumped back from {last / NS:.6f} s to {now_ns / NS:.6f} s '
+                '(simulation restarted or bag looped): estimate reset to the initial guess')
+
+    @property
+    def last_now_ns(self):
+        """Clock time of the last `tick` (None before the first and after a reset)."""
+        return self._last_now_ns
 
     def _consume_inputs_open_loop(self, cutoff):
         """Apply the inputs due by `cutoff` (not past a queued output) open loop."""
@@ -542,8 +907,9 @@ class StreamingEstimator:
             Current clock time (ns).
         wall_s : float, optional
             Current wall time (s, monotonic): also stale when no output has
-            arrived for ``max(timeout, 0.5 s)`` of wall time (a clock that
-            stopped does not make old samples fresh).
+            arrived for ``max(timeout, WALL_STALE_MIN)`` of wall time (or
+            ``wall_timeout``, `configure`): a clock that stopped does not
+            make old samples fresh (see `WALL_STALE_MIN` for the floor).
         timeout : float, optional
             Seconds; ``sensor_timeout`` by default.
 
@@ -554,5 +920,7 @@ class StreamingEstimator:
         if now_ns - self.last_arrival_ns > timeout_ns:
             return True
         if wall_s is not None and self.last_arrival_wall is not None:
-            return wall_s - self.last_arrival_wall > max(timeout_ns / NS, 0.5)
+            wall_timeout = (max(timeout_ns / NS, WALL_STALE_MIN) if self.wall_timeout is None
+                            else self.wall_timeout)
+            return wall_s - self.last_arrival_wall > wall_timeout
         return False

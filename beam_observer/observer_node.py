@@ -25,12 +25,11 @@ import time
 
 from beam_observer import diagnostics
 from beam_observer.estimator import (
-    check_timing, estimate_status, fault_status, LogThrottle, queue_status, rate_status,
-    SampleRejected, StreamingEstimator)
-from beam_observer.estimator import NS, STALE as CORE_STALE
+    estimate_status, fault_status, LogThrottle, make_observer, queue_status, rate_status,
+    SampleRejected, settings_timing, StreamingEstimator)
+from beam_observer.estimator import NS, REBUILD, STALE as CORE_STALE  # noqa: F401 (REBUILD)
 from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
-from beam_observer.model.observer import Observer
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.runner import run
@@ -44,23 +43,12 @@ from visualization_msgs.msg import Marker
 MUTABLE = {'observer.gains', 'observer.method', 'observer.predict_to_current_time',
            'observer.max_future', 'observer.sensor_timeout', 'observer.stale_behavior',
            'observer.reorder_window', 'observer.input_wait', 'diagnostics.period', 'marker.rate',
-           'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma'}
-# Changing these builds a new model observer (the state carries over, nothing else;
-# refused while the running one has not run its dwell: StreamingEstimator.switch).
-REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
-
-
-def make_observer(system, settings, initial_state=None):
-    """Build the model observer that ``observer.method`` names."""
-    method = settings['observer.method']
-    dt = 1.0 / settings['observer.rate']
-    if method == 'kalman':
-        from beam_observer.model.kalman import KalmanObserver
-        kf = KalmanObserver(system, dt, settings['observer.kalman.measurement_sigma'],
-                            settings['observer.kalman.process_sigma'], initial_state)
-        kf.dwell            # computed now, not in the parameter callback that switches away
-        return kf
-    return Observer(system, settings.gains, dt, method, initial_state)
+           'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma',
+           'observer.publish'}
+# Changing one of REBUILD builds a new model observer (the state carries over,
+# nothing else; refused while the running one has not run its dwell):
+# StreamingEstimator.apply_observer_settings.  make_observer (re-exported
+# here for old callers) is in the core, beam_observer.estimator.
 
 
 # Core status levels (beam_observer.estimator) to diagnostic_msgs levels.
@@ -95,10 +83,7 @@ class ObserverNode(Node):
             f'method {st["observer.method"]}, {st["observer.rate"]:g} Hz, gains '
             f'{st.gains.tolist()}; checks:\n' + report.to_text())
         self.report = report
-        self.estimator = StreamingEstimator(make_observer(self.system, st),
-                                            st['observer.reorder_window'],
-                                            st['observer.max_future'], st['observer.input_wait'],
-                                            st['observer.sensor_timeout'])
+        self.estimator = StreamingEstimator.from_settings(make_observer(self.system, st), st)
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
@@ -108,15 +93,8 @@ class ObserverNode(Node):
         self._now_ns = clock_reader(self.get_clock())
         self.rejected = {}
         self.last_reject_reason = ''
-        self.reset_count = 0
-        self.last_reset = ''
-        self.last_reset_wall = -1e9
-        self._last_now_ns = None
         self._throttle = LogThrottle(5.0)
         self.rate = diagnostics.RateMeter()
-        self.stale_since = None
-        self._seen_nonfinite = 0
-        self._seen_dropped = 0
         self.last_publish_wall = None       # wall time of the last estimate published
         self.last_publish_status = None
 
@@ -145,21 +123,26 @@ class ObserverNode(Node):
         """Apply validated run-time changes atomically (build first, then swap)."""
         old = self.settings
         est = self.estimator
-        timing = (new['observer.reorder_window'], new['observer.max_future'],
-                  new['observer.input_wait'], new['observer.sensor_timeout'])
-        check_timing(*timing)            # raises before anything changed
-        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
-        if changed:
-            # a fresh observer, state copied; refused (nothing changed) before its dwell
-            est.switch(make_observer(self.system, new), changed[0], new.values.get(changed[0]))
-        elif list(new.gains) != list(old.gains) and hasattr(est.observer, 'set_gains'):
-            est.observer.set_gains(new.gains)     # validates before changing anything
-        est.set_timing(*timing)
+        timing = settings_timing(new)
+        est.check_configuration(**timing)      # raises before anything changed
+        est.apply_observer_settings(self.system, new, old)
+        est.configure(**timing)
         if new['diagnostics.period'] != old['diagnostics.period']:
             self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
         self.settings = new
         self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
                                f'method {new["observer.method"]}')
+
+    # -- state kept in the estimator ------------------------------------------------
+    @property
+    def stale_since(self):
+        """Clock time (ns) the estimator became stale, or None (`StreamingEstimator`)."""
+        return self.estimator.stale_since
+
+    @property
+    def reset_count(self):
+        """Resets after the clock jumped back."""
+        return self.estimator.reset_count
 
     # -- intake ----------------------------------------------------------------
     def _log(self, kind, text, level='warning'):
@@ -192,64 +175,53 @@ class ObserverNode(Node):
         """Validate and queue an output sample."""
         try:
             y = read_vector(msg, 'position', self.output_names)
-            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, self._now_ns(),
-                                      time.monotonic())
+            now, wall = self._now_ns(), time.monotonic()
+            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, now, wall)
         except (SampleError, SampleRejected) as err:
             self._reject('outputs', err)
+            return
+        if self.estimator.publish == 'sample':
+            self._publish(self.estimator.take_arrivals(now, wall))
 
     def on_inputs(self, msg):
         """Validate and queue an input sample (zero-order hold from its stamp)."""
         try:
             u = read_vector(msg, 'effort', self.input_names)
-            self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, self._now_ns())
+            now = self._now_ns()
+            self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, now)
         except (SampleError, SampleRejected) as err:
             self._reject('inputs', err)
+            return
+        if self.estimator.publish == 'sample' and self.estimator.pending:
+            self._publish(self.estimator.take_arrivals(now, time.monotonic()))
 
     # -- the fixed-rate update ---------------------------------------------------
     def on_timer(self):
-        """Fold in due samples, publish the estimate and the innovation."""
-        now = self._now_ns()
-        if self._last_now_ns is not None and now < self._last_now_ns:
-            self._time_jumped_back(now)
-        self._last_now_ns = now
+        """Run the estimator's update (`StreamingEstimator.tick`) and publish what it says."""
         self.rate.tick()
-        est = self.estimator
-        done = est.advance(now, time.monotonic())
-        self._report_faults()
-        st = self.settings
-        stale = self._stale(now)
-        if done:
-            stamp, innovation = done[-1]
+        self._publish(self.estimator.tick(self._now_ns(), time.monotonic()))
+
+    _LEVELS = {'time_jump': 'warning', 'stale': 'warning', 'flowing': 'info',
+               'nonfinite': 'error', 'dropped': 'warning'}
+
+    def _publish(self, tick):
+        """Log the events of `tick` and publish its innovation and estimate."""
+        if tick is None:
+            return
+        for kind, text in tick.events:
+            if kind == 'time_jump':
+                self.get_logger().warning(text)       # never throttled
+            else:
+                self._log(kind, text, self._LEVELS.get(kind, 'warning'))
+        if tick.innovations:
+            stamp, innovation = tick.innovations[-1]
             # Unsubscribed topics are skipped (their QoS is volatile: no one
             # could ever receive those messages); a publish costs tens of us.
             if self.pub_innovation.get_subscription_count():
                 self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
-            if st['observer.predict_to_current_time']:
-                xi, eta = est.predict(now)
-                self._publish_estimate(now, xi, eta, 'predicted')
-            else:
-                obs = est.observer
-                self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'corrected')
-        elif (stale or self._waiting_for_inputs(now)) and est.time_ns is not None:
-            if st['observer.stale_behavior'] == 'predict':
-                xi, eta = est.predict(now)
-                self._publish_estimate(now, xi, eta, 'open_loop')
-            else:
-                obs = est.observer
-                self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'held')
-
-    def _report_faults(self):
-        est = self.estimator
-        if est.nonfinite_resets != self._seen_nonfinite:
-            self._seen_nonfinite = est.nonfinite_resets
-            self._log('nonfinite', f'the estimate became non-finite: reset to the initial guess '
-                      f'({est.nonfinite_resets} such resets)', 'error')
-        dropped = sum(est.dropped.values())
-        if dropped != self._seen_dropped:
-            self._seen_dropped = dropped
-            self._log('dropped', f'queue bound reached: dropped {est.dropped} so far (queues '
-                      f'{est.queue_lengths}, limit {est.queue_limit} entries, '
-                      f'{est.queue_age_ns / NS:g} s)')
+        estimate = tick.estimate
+        if estimate is not None:
+            self._publish_estimate(*estimate)
 
     def _publish_estimate(self, stamp_ns, xi, eta, status):
         self.last_publish_wall = time.monotonic()
@@ -264,43 +236,17 @@ class ObserverNode(Node):
                 self.pub_marker.publish(self.marker.fill(self.get_clock().now().to_msg(), xi))
 
     def _stale(self, now):
-        timeout = self.settings['observer.sensor_timeout']
-        stale = self.estimator.stale(now, time.monotonic())
-        if stale and self.stale_since is None:
-            self.stale_since = now
-            if self.estimator.time_ns is not None:
-                self._log('stale', f'no output sample for more than {timeout:g} s: stale, '
-                          'publishing the ' + self._stale_action())
-        elif not stale and self.stale_since is not None:
-            self.stale_since = None
-            self._log('flowing', 'outputs flowing again', 'info')
+        stale, event = self.estimator.update_stale(now, time.monotonic())
+        if event is not None:
+            self._log(event[0], event[1], self._LEVELS[event[0]])
         return stale
-
-    def _waiting_for_inputs(self, now):
-        since = self.estimator.waiting_since()
-        return since is not None and now - since > self.settings['observer.sensor_timeout'] * NS
-
-    def _stale_action(self):
-        if self.settings['observer.stale_behavior'] == 'predict':
-            return 'open-loop prediction'
-        return 'held estimate'
 
     def _on_time_jump(self, jump):
         if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
             return          # ROS time switched on or off, not a jump within it
-        if jump.delta.nanoseconds < 0 and self._last_now_ns is not None:
-            self._time_jumped_back(self._now_ns())
-
-    def _time_jumped_back(self, now):
-        self.reset_count += 1
-        self.last_reset_wall = time.monotonic()
-        self.last_reset = (f'time jumped back from {self._last_now_ns / NS:.3f} s to '
-                           f'{now / NS:.3f} s: estimate reset')
-        self.get_logger().warning(
-            f'time jumped back from {self._last_now_ns / NS:.6f} s to {now / NS:.6f} s '
-            '(simulation restarted or bag looped): estimate reset to the initial guess')
-        self.estimator.reset()
-        self._last_now_ns = None
+        if jump.delta.nanoseconds < 0 and self.estimator.last_now_ns is not None:
+            self.get_logger().warning(
+                self.estimator.time_jumped_back(self._now_ns(), time.monotonic()))
 
     # -- diagnostics ---------------------------------------------------------------
     def publish_diagnostics(self):
@@ -322,17 +268,17 @@ class ObserverNode(Node):
              'pending': est.pending, 'method': st['observer.method']}))
         stale = self._stale(now)
         age = None if self.last_publish_wall is None else wall - self.last_publish_wall
-        level, message = estimate_status(stale, self._stale_action(), age,
+        level, message = estimate_status(stale, est.stale_action(), age,
                                          max(1.0, 2 * st['observer.sensor_timeout']))
-        recent_reset = wall - self.last_reset_wall < 10.0
-        if self.reset_count:
-            message += f'; {self.reset_count} resets, last: {self.last_reset}'
+        recent_reset = est.last_reset_wall is not None and wall - est.last_reset_wall < 10.0
+        if est.reset_count:
+            message += f'; {est.reset_count} resets, last: {est.last_reset}'
         if recent_reset:
             level = max(level, 1)
         statuses.append(diagnostics.status(
             name, 'inputs', LEVELS[level],
             message, {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}',
-                      'stale': stale, 'resets': self.reset_count,
+                      'stale': stale, 'resets': est.reset_count,
                       'last_published': self.last_publish_status or 'nothing',
                       'open_loop_inputs': est.open_loop_inputs}))
         since = (None if est.last_nonfinite_ns is None

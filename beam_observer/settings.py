@@ -533,3 +533,14 @@ def _inherits(value):
     if isinstance(value, list):
         return len(value) == 1 and np.isnan(value[0])
     return np.isnan(value)
+
+
+# -- the observer's publishing mode (issue 13) ---------------------------------
+OBSERVER_PUBLISH_SCHEMA = (
+    Param('observer.publish', 'timer', str,
+          'timer: fold in and publish at observer.rate; sample: fold in each in-order sample '
+          'on arrival and publish its corrected estimate at once (the timer still drives '
+          'predictions and staleness)', ('timer', 'sample')),
+)
+SCHEMA = SCHEMA + OBSERVER_PUBLISH_SCHEMA
+BY_NAME.update((p.name, p) for p in OBSERVER_PUBLISH_SCHEMA)

@@ -195,8 +195,7 @@ def test_any_sequence_of_accepted_changes_converges(changes):
                 rig.est.switch(new)
             elif kind == 'gains':
                 gains = change[1]
-                if hasattr(rig.est.observer, 'set_gains'):
-                    rig.est.observer.set_gains(gains)
+                rig.est.observer.set_gains(gains)     # every method (kalman: unused)
             elif kind == 'timing':
                 rig.est.set_timing(change[1] * 1e-3, 0.5, 0.5)
         except SwitchRefused:

@@ -517,6 +517,7 @@ class Observer(ModalObserver):
         y = self._valid_y(y)
         u = self._valid_u(u)
         self._zoh_step(y, u, self.dt if tau is None else float(tau))
+        self._y_held, self._hold_left = None, 0.0      # y is used up: no earlier hold survives
 
     def _zoh_step(self, y, u, tau):
         """Integrate the continuous observer over `tau`, `y` and `u` held (the one zoh path)."""
