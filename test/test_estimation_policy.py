@@ -1,0 +1,255 @@
+"""
+Estimation policy in the ROS-free streaming estimator (issue 11.3, issue 13 ``observer.publish``).
+
+Status rules, staleness, the time-jump reset, ``configure`` and the two
+publishing modes, driven with injected time: no middleware.
+"""
+
+from beam_observer.estimator import (
+    Estimate, NS, STATUSES, StreamingEstimator, WALL_STALE_MIN)
+from beam_observer.model.analysis import paper_initial_error
+from beam_observer.model.beam import BeamParameters
+from beam_observer.model.errors import ParameterError
+from beam_observer.model.modal import build_system
+from beam_observer.model.observer import build_observer, ModalObserver, ObserverInterface
+from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from hypothesis import given, HealthCheck, settings, strategies as st
+import numpy as np
+import pytest
+
+DT_NS = 1_000_000
+SINE = [InputSignal('sine', 0, 1.0, 3.0)]
+SYSTEM = build_system(BeamParameters(), 8)
+OBSERVERS = {m: build_observer(SYSTEM, m, DT_NS / NS, [6.0] * 5, [1e-3], 0.1)
+             for m in ('sampled', 'zoh', 'kalman')}
+
+
+def _samples(n):
+    plant = ModalPlant(SYSTEM, DT_NS / NS, paper_initial_error(SYSTEM))
+    out = []
+    for k in range(n):
+        u = input_vector(SINE, SYSTEM.n_inputs, plant.time)
+        out.append((k * DT_NS, plant.output(), u))
+        plant.step(u)
+    return out
+
+
+SAMPLES = _samples(60)
+
+
+def _estimator(method='sampled', **rules):
+    est = StreamingEstimator(OBSERVERS[method])        # resets the observer
+    est.configure(**rules)
+    return est
+
+
+def test_every_method_implements_the_written_interface():
+    """The protocol holds for all three, through one base; the node's probe is gone."""
+    for obs in OBSERVERS.values():
+        assert isinstance(obs, ObserverInterface) and isinstance(obs, ModalObserver)
+    OBSERVERS['kalman'].set_gains([6.0] * 5)              # validated, unused: no error
+    with pytest.raises(ParameterError):
+        OBSERVERS['kalman'].set_gains([6.0] * 4)
+    import beam_observer.observer_node as node_module
+    import inspect
+    assert 'hasattr' not in inspect.getsource(node_module)
+
+
+def test_status_rules():
+    """Nothing before a sample; corrected; predicted; open_loop or held when stale."""
+    est = _estimator(sensor_timeout=0.01)
+    assert est.tick(0, 0.0).estimate is None                 # nothing folded in yet
+    stamp, y, u = SAMPLES[0]
+    est.add_input(stamp, u, stamp)
+    est.add_output(stamp, y, stamp, 0.0)
+    tick = est.tick(stamp, 0.0)
+    assert tick.estimate.status == 'corrected' and tick.estimate.stamp_ns == stamp
+    assert [s for s, _ in tick.innovations] == [stamp]
+    np.testing.assert_array_equal(tick.innovations[0][1], y - SYSTEM.c1 @ np.zeros(8))
+    assert est.tick(stamp + DT_NS, 0.001).estimate is None   # fresh, nothing new: silent
+    # stale (clock): open-loop prediction at now, or the held estimate at its stamp
+    now = stamp + 20 * DT_NS
+    tick = est.tick(now, 0.02)
+    assert tick.estimate.status == 'open_loop' and tick.estimate.stamp_ns == now
+    assert ('stale', tick.events[-1][1]) == tick.events[-1]
+    xi, eta = est.predict(now)
+    np.testing.assert_array_equal(tick.estimate.xi, xi)
+    est.configure(stale_behavior='hold')
+    tick = est.tick(now + DT_NS, 0.021)
+    assert tick.estimate.status == 'held' and tick.estimate.stamp_ns == stamp
+    # outputs flowing again, predicted to the current time
+    est.configure(predict_to_current_time=True)
+    _, y, u = SAMPLES[1]
+    est.add_input(stamp + 21 * DT_NS, u, now)
+    est.add_output(stamp + 21 * DT_NS, y, now + 2 * DT_NS, 0.022)
+    tick = est.tick(now + 2 * DT_NS, 0.022)
+    assert tick.estimate.status == 'predicted' and tick.estimate.stamp_ns == now + 2 * DT_NS
+    assert ('flowing', 'outputs flowing again') in tick.events
+    assert set(STATUSES) == {'corrected', 'predicted', 'open_loop', 'held'}
+
+
+def test_waiting_for_inputs_longer_than_the_sensor_timeout_publishes_the_stale_estimate():
+    est = _estimator(sensor_timeout=0.005, input_wait=1.0)
+    for stamp, y, u in SAMPLES[:2]:
+        est.add_input(stamp, u, stamp)
+        est.add_output(stamp, y, stamp, stamp / NS)
+        est.tick(stamp, stamp / NS)
+    stamp, y, _ = SAMPLES[2]
+    est.add_output(stamp, y, stamp, stamp / NS)            # its input never comes
+    assert est.tick(stamp + 3 * DT_NS, stamp / NS).estimate is None
+    tick = est.tick(stamp + 10 * DT_NS, stamp / NS + 0.003)
+    assert tick.estimate.status == 'open_loop' and est.waiting_for_inputs(stamp + 10 * DT_NS)
+
+
+def test_stopped_clock_goes_stale_on_the_wall_clock_after_the_floor():
+    """The clock stops: stale after WALL_STALE_MIN of wall time, not after sensor_timeout."""
+    est = _estimator(sensor_timeout=0.1)
+    stamp, y, u = SAMPLES[0]
+    est.add_input(stamp, u, stamp)
+    est.add_output(stamp, y, stamp, 100.0)
+    est.tick(stamp, 100.0)
+    # a healthy stream stalled 0.3 s by the scheduler, or slowed by sim time: not stale
+    assert not est.stale(stamp, 100.0 + 0.3)
+    assert est.stale(stamp, 100.0 + WALL_STALE_MIN + 1e-3)
+    est.configure(wall_timeout=0.2)
+    assert est.stale(stamp, 100.0 + 0.25)
+    assert not est.stale(stamp, 100.0 + 0.15)
+
+
+def test_clock_jumping_back_resets_and_says_so():
+    est = _estimator()
+    for stamp, y, u in SAMPLES[:5]:
+        est.add_input(stamp, u, stamp)
+        est.add_output(stamp, y, stamp, 0.0)
+        est.tick(stamp, 0.0)
+    assert est.processed == 5
+    tick = est.tick(DT_NS, 1.0)
+    kinds = [k for k, _ in tick.events]
+    assert kinds[0] == 'time_jump' and est.reset_count == 1 and est.processed == 0
+    assert 'estimate reset' in est.last_reset and est.last_reset_wall == 1.0
+    np.testing.assert_array_equal(est.observer.state, np.zeros(16))
+    # a sample stamped before the jump point is accepted again after the reset
+    stamp, y, u = SAMPLES[0]
+    est.add_input(stamp, u, DT_NS)
+    est.add_output(stamp, y, DT_NS, 1.0)
+    assert est.tick(2 * DT_NS, 1.001).estimate.status == 'corrected'
+
+
+def test_configure_is_all_or_nothing():
+    est = _estimator(reorder_window=0.002)
+    for bad in ({'publish': 'fast'}, {'stale_behavior': 'guess'}, {'max_future': -1.0},
+                {'reorder_window': float('nan')}, {'wall_timeout': float('inf')}):
+        with pytest.raises(ParameterError):
+            est.configure(**{'reorder_window': 0.004, 'publish': 'sample', **bad})
+        assert est.reorder_window_ns == 2_000_000 and est.publish == 'timer'
+
+
+def _run(est, arrivals, ticks, collect):
+    """Replay `arrivals` (time, order, kind, stamp, value) and `ticks`; collect estimates."""
+    events = sorted([(t, 0, o, kind, stamp, v) for t, o, kind, stamp, v in arrivals]
+                    + [(t, 1, 0, 'tick', None, None) for t in ticks], key=lambda e: e[:3])
+    for t, _, _, kind, stamp, value in events:
+        if kind == 'tick':
+            tick = est.tick(t, t / NS)
+        elif kind == 'y':
+            est.add_output(stamp, value, t, t / NS)
+            tick = est.take_arrivals(t, t / NS)
+        else:
+            est.add_input(stamp, value, t)
+            tick = est.take_arrivals(t, t / NS)
+        if tick is not None and tick.estimate is not None \
+                and tick.estimate.status == 'corrected':
+            e = tick.estimate
+            collect[e.stamp_ns] = (e.xi.copy(), e.eta.copy())
+    return collect
+
+
+def _in_order(method, n, publish='timer', window_ns=0):
+    est = _estimator(method, reorder_window=window_ns / NS, publish=publish)
+    arrivals = []
+    for k, (stamp, y, u) in enumerate(SAMPLES[:n]):
+        arrivals += [(stamp, 2 * k, 'u', stamp, u), (stamp, 2 * k + 1, 'y', stamp, y)]
+    ticks = [s + window_ns for s, _, _ in SAMPLES[:n]] + [SAMPLES[n - 1][0] + window_ns + NS]
+    got = _run(est, arrivals, ticks, {})
+    return est.observer.state, got
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(method=st.sampled_from(['sampled', 'zoh', 'kalman']),
+       n=st.integers(5, 40),
+       delays=st.lists(st.tuples(st.integers(0, 8 * DT_NS), st.integers(0, 8 * DT_NS)),
+                       min_size=40, max_size=40),
+       order=st.randoms(use_true_random=False),
+       tick_ms=st.integers(1, 6))
+def test_any_interleaving_within_the_window_gives_the_in_order_result_bit_for_bit(
+        method, n, delays, order, tick_ms):
+    """Outputs and inputs late by up to the window, any order and tick period: same bits."""
+    window = 8 * DT_NS
+    ref_state, ref = _in_order(method, n)
+    est = _estimator(method, reorder_window=window / NS)
+    keys = list(range(2 * n))
+    order.shuffle(keys)                                   # ties at one instant: any order
+    arrivals = []
+    for k, (stamp, y, u) in enumerate(SAMPLES[:n]):
+        dy, du = delays[k]
+        arrivals += [(stamp + du, keys[2 * k], 'u', stamp, u),
+                     (stamp + dy, keys[2 * k + 1], 'y', stamp, y)]
+    end = SAMPLES[n - 1][0] + window + NS
+    got = _run(est, arrivals, range(0, end + 1, tick_ms * DT_NS), {})
+    assert est.processed == n and est.input_gaps == 0
+    np.testing.assert_array_equal(est.observer.state, ref_state)
+    assert got and set(got) <= set(ref)
+    for stamp, (xi, eta) in got.items():
+        np.testing.assert_array_equal(xi, ref[stamp][0])
+        np.testing.assert_array_equal(eta, ref[stamp][1])
+
+
+@pytest.mark.parametrize('method', ['sampled', 'zoh', 'kalman'])
+def test_publish_sample_gives_the_timer_estimates_at_once(method):
+    """``publish: sample``: every stamp, the timer's estimate (exactly), at its arrival."""
+    window = 2 * DT_NS
+    timer_state, timer = _in_order(method, 50, 'timer', window)
+    est = _estimator(method, reorder_window=window / NS, publish='sample')
+    published = {}
+    for stamp, y, u in SAMPLES[:50]:
+        est.add_input(stamp, u, stamp)
+        assert est.take_arrivals(stamp, stamp / NS) is None      # no output queued
+        est.add_output(stamp, y, stamp, stamp / NS)
+        tick = est.take_arrivals(stamp, stamp / NS)               # on arrival, no window
+        assert tick.estimate.stamp_ns == stamp and tick.estimate.status == 'corrected'
+        published[stamp] = (tick.estimate.xi.copy(), tick.estimate.eta.copy())
+        tick = est.tick(stamp + DT_NS // 2, stamp / NS)           # the timer: nothing more
+        assert tick.estimate is None
+    assert set(published) == set(timer) and len(published) == 50
+    for stamp, (xi, eta) in published.items():
+        np.testing.assert_array_equal(xi, timer[stamp][0])
+        np.testing.assert_array_equal(eta, timer[stamp][1])
+    np.testing.assert_array_equal(est.observer.state, timer_state)
+
+
+def test_publish_sample_waits_the_window_only_after_a_gap_or_for_inputs():
+    """Out of order (0, 2, 1): 2 waits (a gap that 1 may fill), then both go at once."""
+    est = _estimator(reorder_window=0.005, publish='sample')
+    (t0, y0, u0), (t1, y1, u1), (t2, y2, u2) = SAMPLES[:3]
+    for stamp, u in ((t0, u0), (t1, u1), (t2, u2)):
+        est.add_input(stamp, u, t2)
+    est.add_output(t0, y0, t2, 0.0)
+    assert [s for s, _ in est.take_arrivals(t2, 0.0).innovations] == [t0]
+    est.add_output(t2, y2, t2, 0.0)
+    assert est.take_arrivals(t2, 0.0) is None and est.queue_lengths['outputs'] == 1  # a gap
+    est.add_output(t1, y1, t2, 0.0)
+    tick = est.take_arrivals(t2, 0.0)
+    assert [s for s, _ in tick.innovations] == [t1, t2] and tick.estimate.stamp_ns == t2
+    _, ref = _in_order('sampled', 3)
+    np.testing.assert_array_equal(tick.estimate.xi, ref[t2][0])
+    # an output the inputs do not cover waits for them, then goes on the input's arrival
+    t3, y3, u3 = SAMPLES[3]
+    est.add_output(t3, y3, t3, 0.0)
+    assert est.take_arrivals(t3, 0.0) is None
+    est.add_input(t3, u3, t3)
+    assert est.take_arrivals(t3, 0.0).estimate.stamp_ns == t3
+
+
+def test_estimate_is_a_plain_record():
+    e = Estimate(1, np.zeros(2), np.ones(2), 'held')
+    assert e.stamp_ns == 1 and e.status == 'held'
