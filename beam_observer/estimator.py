@@ -481,6 +481,7 @@ class StreamingEstimator:
         self._inputs = []
         self.time_ns = None              # time of the estimate
         self.last_output_ns = None       # stamp of the last folded-in output
+        self.spacing_ns = 0              # between the last two folded-in outputs (0: unknown)
         self.last_arrival_ns = None      # clock time the last output arrived
         self.last_arrival_wall = None    # wall time (s) the last output arrived
         self.u_held = self._zero_u.copy()
@@ -653,7 +654,8 @@ class StreamingEstimator:
 
         With `in_order_ns` (``publish: sample``) an output is taken only if it
         follows the last one folded in by at most that many ns (the next
-        sample, not one after a gap that a late sample may still fill).
+        sample, not one after a gap that a late sample may still fill); 0:
+        any spacing is in order.
 
         Every sample takes the same two calls, ``fold_in`` then (at the next
         sample) ``propagate``, whatever the batching: the result does not
@@ -666,7 +668,7 @@ class StreamingEstimator:
         outputs = self._outputs
         while outputs and outputs[0][0] <= cutoff:
             head, _, _, arrived = outputs[0]
-            if in_order_ns is not None and self.last_output_ns is not None \
+            if in_order_ns and self.last_output_ns is not None \
                     and head - self.last_output_ns > in_order_ns:
                 break
             if not self._covered(head, arrived, now_ns):
@@ -678,6 +680,8 @@ class StreamingEstimator:
             self._advance_inputs_to(stamp)
             done.append((stamp, obs.innovation(y)))
             obs.fold_in(y)
+            if self.last_output_ns is not None:
+                self.spacing_ns = stamp - self.last_output_ns
             self.last_output_ns = stamp
             self.processed += 1
             self.folded_since_switch += 1
@@ -690,7 +694,8 @@ class StreamingEstimator:
         Called after each `add_output` and `add_input`.  An output is folded
         in at once, without waiting for the reorder window, when it is stamped
         by `now_ns`, the inputs cover its stamp and it is the next sample (at
-        most 1.5 nominal periods after the last one folded in, or the first);
+        most 1.5 times the last spacing of the samples after the last one
+        folded in, or one of the first two);
         one after a gap waits for the window (a late sample may still fill
         the gap), like one the inputs do not cover yet (up to
         ``input_wait``), and is then taken by `tick`.
@@ -703,7 +708,7 @@ class StreamingEstimator:
         """
         if self.publish != 'sample' or not self._outputs:
             return None
-        done = self._fold_due(now_ns, now_ns, int(1.5 * self.observer.dt * NS))
+        done = self._fold_due(now_ns, now_ns, 3 * self.spacing_ns // 2)
         if not done:
             return None
         events = self._fault_events(now_ns)

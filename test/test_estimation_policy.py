@@ -228,26 +228,34 @@ def test_publish_sample_gives_the_timer_estimates_at_once(method):
 
 
 def test_publish_sample_waits_the_window_only_after_a_gap_or_for_inputs():
-    """Out of order (0, 2, 1): 2 waits (a gap that 1 may fill), then both go at once."""
+    """Out of order (0, 1, 3, 2): 3 waits (a gap that 2 may fill), then both go at once."""
     est = _estimator(reorder_window=0.005, publish='sample')
-    (t0, y0, u0), (t1, y1, u1), (t2, y2, u2) = SAMPLES[:3]
-    for stamp, u in ((t0, u0), (t1, u1), (t2, u2)):
-        est.add_input(stamp, u, t2)
-    est.add_output(t0, y0, t2, 0.0)
-    assert [s for s, _ in est.take_arrivals(t2, 0.0).innovations] == [t0]
-    est.add_output(t2, y2, t2, 0.0)
-    assert est.take_arrivals(t2, 0.0) is None and est.queue_lengths['outputs'] == 1  # a gap
-    est.add_output(t1, y1, t2, 0.0)
-    tick = est.take_arrivals(t2, 0.0)
-    assert [s for s, _ in tick.innovations] == [t1, t2] and tick.estimate.stamp_ns == t2
-    _, ref = _in_order('sampled', 3)
-    np.testing.assert_array_equal(tick.estimate.xi, ref[t2][0])
-    # an output the inputs do not cover waits for them, then goes on the input's arrival
-    t3, y3, u3 = SAMPLES[3]
+    (t0, y0, u0), (t1, y1, u1), (t2, y2, u2), (t3, y3, u3) = SAMPLES[:4]
+    for stamp, u in ((t0, u0), (t1, u1), (t2, u2), (t3, u3)):
+        est.add_input(stamp, u, t3)
+    for stamp, y in ((t0, y0), (t1, y1)):
+        est.add_output(stamp, y, t3, 0.0)
+        assert [s for s, _ in est.take_arrivals(t3, 0.0).innovations] == [stamp]
     est.add_output(t3, y3, t3, 0.0)
-    assert est.take_arrivals(t3, 0.0) is None
-    est.add_input(t3, u3, t3)
-    assert est.take_arrivals(t3, 0.0).estimate.stamp_ns == t3
+    assert est.take_arrivals(t3, 0.0) is None and est.queue_lengths['outputs'] == 1  # a gap
+    est.add_output(t2, y2, t3, 0.0)
+    tick = est.take_arrivals(t3, 0.0)
+    assert [s for s, _ in tick.innovations] == [t2, t3] and tick.estimate.stamp_ns == t3
+    _, ref = _in_order('sampled', 4)
+    np.testing.assert_array_equal(tick.estimate.xi, ref[t3][0])
+    # after a gap with nothing to fill it, the timer takes it once the window has passed
+    t5, y5, _ = SAMPLES[5]
+    est.add_input(t5, u3, t5)
+    est.add_output(t5, y5, t5, 0.0)
+    assert est.take_arrivals(t5, 0.0) is None
+    assert est.tick(t5 + 4 * DT_NS, 0.0).estimate is None
+    assert est.tick(t5 + 5 * DT_NS, 0.0).estimate.stamp_ns == t5
+    # an output the inputs do not cover waits for them, then goes on the input's arrival
+    t6, y6, u6 = SAMPLES[6]
+    est.add_output(t6, y6, t6, 0.0)
+    assert est.take_arrivals(t6, 0.0) is None
+    est.add_input(t6, u6, t6)
+    assert est.take_arrivals(t6, 0.0).estimate.stamp_ns == t6
 
 
 def test_estimate_is_a_plain_record():
