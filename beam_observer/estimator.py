@@ -657,11 +657,12 @@ class StreamingEstimator:
         sample, not one after a gap that a late sample may still fill); 0:
         any spacing is in order.
 
-        Every sample takes the same two calls, ``fold_in`` then (at the next
-        sample) ``propagate``, whatever the batching: the result does not
-        depend on when samples arrive, bit for bit (the fused
-        `ModalObserver.step` would give a round-off difference depending on
-        which samples happen to be folded in together).
+        Every sample takes the same calls, ``fold_in`` then (at the next
+        sample) ``propagate``, whatever the batching, and nothing here
+        settles a pending correction (`ModalObserver.estimate`): the result
+        does not depend on when samples arrive, bit for bit, and a nominal
+        sample followed by the next one a period later, the input held,
+        runs the fused step (correction and flow in one product).
         """
         done = []
         obs = self.observer
@@ -678,8 +679,7 @@ class StreamingEstimator:
                 self.skipped_duplicates += 1     # queued twice before either was processed
                 continue
             self._advance_inputs_to(stamp)
-            done.append((stamp, obs.innovation(y)))
-            obs.fold_in(y)
+            done.append((stamp, obs.fold_in(y)))
             if self.last_output_ns is not None:
                 self.spacing_ns = stamp - self.last_output_ns
             self.last_output_ns = stamp
@@ -758,7 +758,7 @@ class StreamingEstimator:
                 xi, eta = self.predict(now_ns)
                 estimate = Estimate(now_ns, xi, eta, 'open_loop')
             else:
-                estimate = Estimate(self.time_ns, obs.xi, obs.eta, 'held')
+                estimate = Estimate(self.time_ns, *obs.estimate(), 'held')
         else:
             estimate = None
         return Tick(estimate, done, events)
@@ -768,8 +768,7 @@ class StreamingEstimator:
         if self.predict_to_current_time:
             xi, eta = self.predict(now_ns)
             return Estimate(now_ns, xi, eta, 'predicted')
-        obs = self.observer
-        return Estimate(self.time_ns, obs.xi, obs.eta, 'corrected')
+        return Estimate(self.time_ns, *self.observer.estimate(), 'corrected')
 
     def _fault_events(self, now_ns):
         events = []
@@ -861,7 +860,8 @@ class StreamingEstimator:
 
     def _check_finite(self, now_ns):
         obs = self.observer
-        if math.isfinite(np.dot(obs.xi, obs.xi) + np.dot(obs.eta, obs.eta)):
+        xi, eta = obs.estimate()
+        if math.isfinite(np.dot(xi, xi) + np.dot(eta, eta)):
             return
         obs.reset()
         self.nonfinite_resets += 1
@@ -892,7 +892,8 @@ class StreamingEstimator:
         """
         obs = self.observer
         if self.time_ns is None or t_ns <= self.time_ns:
-            return obs.xi.copy(), obs.eta.copy()
+            xi, eta = obs.estimate()
+            return xi.copy(), eta.copy()
         return obs.predict((t_ns - self.time_ns) / NS, self.u_held)
 
     def waiting_since(self):

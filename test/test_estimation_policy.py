@@ -261,3 +261,40 @@ def test_publish_sample_waits_the_window_only_after_a_gap_or_for_inputs():
 def test_estimate_is_a_plain_record():
     e = Estimate(1, np.zeros(2), np.ones(2), 'held')
     assert e.stamp_ns == 1 and e.status == 'held'
+
+
+def _stream_state(method, fusable=True, n=40):
+    obs = OBSERVERS[method]
+    est = StreamingEstimator(obs)
+    obs._fusable = fusable
+    published = []
+    try:
+        for stamp, y, u in SAMPLES[:n]:
+            est.add_input(stamp, u, stamp)
+            est.add_output(stamp, y, stamp, 0.0)
+            published.append(est.tick(stamp, 0.0).estimate.xi.copy())
+        return est.observer.state, published
+    finally:
+        obs._fusable = True
+
+
+@pytest.mark.parametrize('method', ['sampled', 'kalman'])
+def test_the_estimator_runs_the_fused_step_the_benchmark_times(method):
+    """Nominal samples, input held: bit for bit ``step`` (the benchmark's call), not the split."""
+    got, published = _stream_state(method)
+    fused = build_observer(SYSTEM, method, DT_NS / NS, [6.0] * 5, [1e-3], 0.1)
+    split = build_observer(SYSTEM, method, DT_NS / NS, [6.0] * 5, [1e-3], 0.1)
+    for k, (_, y, u) in enumerate(SAMPLES[:40]):
+        split.correct(y)
+        # the published corrected estimate at t_k is the split path's, to round-off
+        np.testing.assert_allclose(published[k], split.xi, rtol=0,
+                                   atol=1e-13 * np.abs(split.xi).max())
+        split.propagate(DT_NS / NS, u)
+        if k < 39:
+            fused.step(y, u)
+    fused.correct(SAMPLES[39][1])
+    np.testing.assert_array_equal(got, fused.state)
+    # control: the split path through the estimator differs from it in the last bits
+    split_got, _ = _stream_state(method, fusable=False)
+    assert not np.array_equal(split_got, fused.state)
+    np.testing.assert_allclose(split_got, got, rtol=0, atol=1e-13 * np.abs(got).max())

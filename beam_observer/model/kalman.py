@@ -288,11 +288,11 @@ class KalmanObserver(ModalObserver):
         return kalman_design(self.system, float(weight), self.measurement_sigma,
                              self.process_sigma)[3]
 
-    def _inject(self, k, d):
+    def _inject(self, k, d, xi, eta):
         dz = np.dot(k, d)
         n = self.system.n_modes
-        self._xi += dz[:n]
-        self._eta += dz[n:]
+        xi += dz[:n]
+        eta += dz[n:]
 
     @property
     def dwell(self):

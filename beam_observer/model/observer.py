@@ -62,7 +62,7 @@ import numpy as np
 METHODS = ('sampled', 'zoh')
 # What `beam_observer.estimator.StreamingEstimator` calls on every method (`ObserverInterface`).
 OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'set_gains',
-                      'xi', 'eta', 'state', 'dwell', 'method', 'dt', 'system')
+                      'estimate', 'xi', 'eta', 'state', 'dwell', 'method', 'dt', 'system')
 # An injection step whose r x r system is worse conditioned than this is refused.
 MAX_INJECTION_CONDITION = 1e12
 
@@ -152,8 +152,11 @@ class ObserverInterface(Protocol):
     def innovation(self, y: np.ndarray) -> np.ndarray:
         """``y - C1 xibar``, the output prediction error."""
 
-    def fold_in(self, y: np.ndarray) -> None:
-        """Use the sample `y` taken at the estimate time."""
+    def fold_in(self, y: np.ndarray) -> np.ndarray:
+        """Use the sample `y` taken at the estimate time; return its innovation."""
+
+    def estimate(self) -> Tuple[np.ndarray, np.ndarray]:
+        """``(xibar, etabar)`` with every sample folded in so far (may be views)."""
 
     def propagate(self, tau: float, u: Optional[np.ndarray] = None) -> None:
         """Advance the estimate by `tau` s with the input `u` held."""
@@ -178,6 +181,17 @@ class ModalObserver:
     step matrix ``_fused`` (`ModalFlow.step_matrix`), and says how a gain
     enters the state (`_inject`) and how it is designed for another step
     length (`_design_gain`).
+
+    The fused step in the estimator's path: ``fold_in(y)`` of a method that
+    corrects (``sampled``, ``kalman``) computes the innovation ``d = y - C1
+    xibar`` and keeps the correction ``K d`` pending; a ``propagate(dt, u)``
+    that follows (the next sample one nominal period later, the input held)
+    applies correction and flow as one fused product (`_step_nominal`, what
+    the benchmark times, the same arithmetic as `step`).  Any other use
+    settles the correction first (``xi``, ``eta``, `correct`, `step`, a
+    propagation of another length, new gains), so every caller sees the
+    corrected estimate; `estimate`, `state` and `predict` give it without
+    settling (into a scratch buffer, computed once per sample).
 
     Parameters
     ----------
@@ -215,15 +229,24 @@ class ModalObserver:
         self._buf = np.zeros(system.n_outputs + system.n_inputs)
         self._buf_y = self._buf[:system.n_outputs]
         self._buf_u = self._buf[system.n_outputs:]
+        self._fusable = True      # fold_in defers the correction for a fused propagate
+        self._pending = False     # a correction K d (d in _buf_y) is pending
+        self._w_est = np.zeros(n, dtype=complex)   # the corrected estimate while pending
+        self._est_fresh = False
 
     # -- what a method provides -------------------------------------------------
     def _design_gain(self, weight):
         """The correction gain for samples `weight` s apart."""
         raise NotImplementedError
 
-    def _inject(self, k, d):
-        """Add the correction of gain `k` for the innovation `d` to the estimate."""
+    def _inject(self, k, d, xi, eta):
+        """Add the correction of gain `k` for the innovation `d` to ``(xi, eta)``."""
         raise NotImplementedError
+
+    def _settle(self):
+        """Apply a pending correction to the estimate."""
+        self._pending = False
+        self._inject(self._k, self._buf_y, self._xi, self._eta)
 
     def set_gains(self, gains):
         """Apply new gains ``gamma_s`` where the method uses them."""
@@ -231,6 +254,8 @@ class ModalObserver:
 
     def _set_nominal(self, k, fused):
         """Install the nominal gain and fused step matrix; empty the gain cache."""
+        if getattr(self, '_pending', False):
+            self._settle()                 # a sample folded in keeps the gain it came with
         self._k, self._fused = k, fused
         self._gains.clear()
         self._gains.put(self.dt, k)
@@ -242,31 +267,56 @@ class ModalObserver:
         n = self.system.n_modes
         if z0.shape != (2 * n,) or not np.all(np.isfinite(z0)):
             raise ValueError(f'initial_state must be {2 * n} finite values')
+        self._pending = False
         self._xi[:] = z0[:n]
         self._eta[:] = z0[n:]
 
     @property
     def xi(self):
         """``xibar`` (length N): a writable view of the estimate; assigning copies in."""
+        if self._pending:
+            self._settle()
         return self._xi
 
     @xi.setter
     def xi(self, value):
+        if self._pending:
+            self._settle()
         self._xi[:] = value
 
     @property
     def eta(self):
         """``etabar`` (length N): a writable view of the estimate; assigning copies in."""
+        if self._pending:
+            self._settle()
         return self._eta
 
     @eta.setter
     def eta(self, value):
+        if self._pending:
+            self._settle()
         self._eta[:] = value
+
+    def estimate(self):
+        """
+        ``(xibar, etabar)`` with every sample folded in, the state left as it is.
+
+        Views of the estimate, or (a correction pending) of a scratch buffer
+        computed once per sample: use them before the next update.
+        """
+        if not self._pending:
+            return self._xi, self._eta
+        w = self._w_est
+        if not self._est_fresh:
+            w[:] = self._w
+            self._inject(self._k, self._buf_y, w.real, w.imag)
+            self._est_fresh = True
+        return w.real, w.imag
 
     @property
     def state(self):
         """``zbar = (xibar, etabar)`` as a new array of length 2N."""
-        return np.concatenate([self._xi, self._eta])
+        return np.concatenate(self.estimate())
 
     # -- validation ---------------------------------------------------------------
     # On the hot path: a sum of squares is finite exactly when every entry is
@@ -291,7 +341,7 @@ class ModalObserver:
     # -- updates ------------------------------------------------------------------
     def innovation(self, y):
         """``y - C1 xibar``, the output prediction error."""
-        return np.asarray(y, dtype=float) - np.dot(self._c1, self._xi)
+        return np.asarray(y, dtype=float) - np.dot(self._c1, self.xi)
 
     def correct(self, y, weight=None):
         """
@@ -314,26 +364,76 @@ class ModalObserver:
             if not (np.isfinite(weight) and weight > 0):
                 raise ValueError(f'weight must be finite and > 0, got {weight!r}')
             k = self._gains(weight)
-        self._inject(k, y - np.dot(self._c1, self._xi))
+        xi = self.xi
+        self._inject(k, y - np.dot(self._c1, xi), xi, self._eta)
 
     def fold_in(self, y):
-        """Use the sample `y` taken now (the correction of `correct`)."""
-        self.correct(y)
+        """
+        Use the sample `y` taken now (the correction of `correct`); return ``y - C1 xibar``.
+
+        The correction is kept pending for a fused `propagate` (class notes).
+        """
+        if self._pending:
+            self._settle()
+        if not self._fusable:
+            d = self.innovation(y)
+            self.correct(y)
+            return d
+        y = np.asarray(y, dtype=float)
+        d = self._buf_y
+        if y.shape != self._y_shape:
+            self._valid_y(y)
+        np.subtract(y, np.dot(self._c1, self._xi), out=d)
+        if not math.isfinite(np.dot(d, d)):
+            self._valid_y(y)       # raise with the culprit named; nothing is pending
+        self._pending = True
+        self._est_fresh = False
+        return d.copy()
 
     def predict(self, tau, u=None):
         """Return the open-loop prediction ``(xibar, etabar)`` `tau` ahead; the state is kept."""
-        return predict_open_loop(self._w, self.system, tau, self._valid_u(u))
+        u = self._valid_u(u)
+        xi, eta = self.estimate()
+        return predict_open_loop(xi + 1j * eta if self._pending else self._w, self.system, tau,
+                                 u)
 
     def _check_tau(self, tau):
         if not (math.isfinite(tau) and tau > 0):
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
 
     def propagate(self, tau, u=None):
-        """Advance by `tau` with `u` held: the exact flow of ``A`` (open loop)."""
+        """
+        Advance by `tau` with `u` held: the exact flow of ``A`` (open loop).
+
+        With a correction pending (`fold_in`) and ``tau == dt``: correction
+        and flow in one fused product (`_step_nominal`).
+        """
         if tau == 0:
             return
         self._check_tau(tau)
+        if self._pending:
+            if tau == self.dt:
+                self._fused_propagate(u)
+                return
+            self._settle()
         self._flow(tau, self._valid_u(u))
+
+    def _fused_propagate(self, u):
+        """The second half of `_step_nominal`: ``d`` is in ``_buf_y`` (`fold_in`)."""
+        buf = self._buf
+        if u is None:
+            self._buf_u.fill(0.0)
+        else:
+            u = np.asarray(u, dtype=float)
+            if u.shape != self._u_shape:
+                self._valid_u(u)
+            self._buf_u[:] = u
+            if not math.isfinite(np.dot(self._buf_u, self._buf_u)):
+                self._valid_u(u)   # raise; the correction stays pending, the estimate as is
+        w = self._w
+        np.multiply(w, self.flow.phase, out=w)
+        self._w_flat += np.dot(self._fused, buf)
+        self._pending = False
 
     def _flow(self, tau, u):
         """The exact flow over `tau` > 0 (`u` validated), through the step-length cache."""
@@ -358,6 +458,8 @@ class ModalObserver:
         Both vectors are validated through one sum of squares of ``[d; u]``
         before the estimate is touched.
         """
+        if self._pending:
+            self._settle()
         y = np.asarray(y, dtype=float)
         buf = self._buf
         if y.shape != self._y_shape:
@@ -387,7 +489,7 @@ class ModalObserver:
         tau = float(tau)
         if not (math.isfinite(tau) and tau >= 0):
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
-        self.correct(y)
+        self.correct(y)             # (settles a pending correction first)
         self.propagate(tau, u)
 
 
@@ -429,6 +531,7 @@ class Observer(ModalObserver):
             raise ParameterError('observer.method', method, ' or '.join(METHODS))
         super().__init__(system, dt, initial_state)
         self.method = method
+        self._fusable = method == 'sampled'
         self._y_held = None       # zoh: the sample folded in last
         self._hold_left = 0.0     # zoh: seconds the held sample still covers
         self.set_gains(gains)
@@ -464,8 +567,8 @@ class Observer(ModalObserver):
     def _design_gain(self, weight):
         return injection_matrix(self.system.c1, self.gamma, weight)
 
-    def _inject(self, k, d):
-        self._xi += np.dot(k, d)
+    def _inject(self, k, d, xi, eta):
+        xi += np.dot(k, d)
 
     def reset(self, initial_state=None):
         """Return the estimate to `initial_state` (default: the one given at construction)."""
@@ -483,8 +586,8 @@ class Observer(ModalObserver):
         if self.method == 'zoh':
             self._y_held = self._valid_y(y).copy()
             self._hold_left = self.dt
-        else:
-            self.correct(y)
+            return self.innovation(self._y_held)
+        return super().fold_in(y)
 
     def propagate(self, tau, u=None):
         """
@@ -494,6 +597,9 @@ class Observer(ModalObserver):
         that sample injected, over the part of `tau` the hold still covers
         (one nominal period from the sample), then open loop.
         """
+        if self._y_held is None:
+            super().propagate(tau, u)
+            return
         if tau == 0:
             return
         self._check_tau(tau)
