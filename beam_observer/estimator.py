@@ -43,6 +43,24 @@ Rules (see README, "Observer node"):
   accepted switches contracts the error.
 - A state that is not finite (or whose squared norm overflows) is reset to
   the initial guess and counted (``nonfinite_resets``).
+
+The publishing policy is here too, so that the node only translates (`tick`
+returns an `Estimate` to publish with its status, the innovations and the
+events to log; `configure` sets every timing rule at once):
+
+- Statuses (`STATUSES`): ``corrected`` (the estimate at the stamp of the
+  last output folded in), ``predicted`` (``predict_to_current_time``),
+  ``open_loop`` / ``held`` (stale, or an output has waited for the inputs
+  longer than the sensor timeout: the open-loop prediction at now, or the
+  last estimate; ``stale_behavior``).  Nothing before the first output.
+- Stale: no output for ``sensor_timeout`` of the clock, or for
+  ``max(sensor_timeout, WALL_STALE_MIN)`` of wall time (a clock that
+  stopped; see `WALL_STALE_MIN` for why the floor).
+- The clock going back (simulation restarted, bag looped) resets everything
+  but the counters (`time_jumped_back`).
+- ``publish: sample``: `take_arrivals` (after each arrival) folds in the
+  next sample at once, without the reorder window, when the inputs cover it
+  (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
 """
 
 import heapq
@@ -90,10 +108,12 @@ def make_observer(system, settings, initial_state=None):
     Parameters
     ----------
     system : ModalSystem
+        The model.
     settings : beam_observer.settings.Settings
         ``observer.method``, ``observer.rate``, ``observer.gains`` and the
         ``observer.kalman.*`` noise model are read.
     initial_state : ndarray, shape (2N,), optional
+        The initial guess; zero by default.
 
     Returns
     -------
@@ -169,14 +189,14 @@ def check_timing(reorder_window, max_future, input_wait, sensor_timeout=None):
 
 
 def settings_timing(settings):
-    """The `StreamingEstimator.configure` arguments that `settings` gives (observer.*)."""
-    return dict(reorder_window=settings['observer.reorder_window'],
-                max_future=settings['observer.max_future'],
-                input_wait=settings['observer.input_wait'],
-                sensor_timeout=settings['observer.sensor_timeout'],
-                predict_to_current_time=settings['observer.predict_to_current_time'],
-                stale_behavior=settings['observer.stale_behavior'],
-                publish=settings['observer.publish'])
+    """Return the `StreamingEstimator.configure` arguments that `settings` gives."""
+    return {'reorder_window': settings['observer.reorder_window'],
+            'max_future': settings['observer.max_future'],
+            'input_wait': settings['observer.input_wait'],
+            'sensor_timeout': settings['observer.sensor_timeout'],
+            'predict_to_current_time': settings['observer.predict_to_current_time'],
+            'stale_behavior': settings['observer.stale_behavior'],
+            'publish': settings['observer.publish']}
 
 
 class LogThrottle:
@@ -448,7 +468,11 @@ class StreamingEstimator:
         Parameters
         ----------
         system : ModalSystem
-        new, old : beam_observer.settings.Settings
+            The model the new observer is built for.
+        new : beam_observer.settings.Settings
+            The settings to apply.
+        old : beam_observer.settings.Settings
+            The settings in force.
 
         Raises
         ------
@@ -716,7 +740,7 @@ class StreamingEstimator:
 
     def tick(self, now_ns, wall_s=None):
         """
-        The fixed-rate update: fold in what is due and say what to publish and log.
+        Run the fixed-rate update: fold in what is due, say what to publish and log.
 
         Rules (README, "Observer node"): the clock going back (`now_ns`
         before the last tick: simulation restarted, bag looped) resets the
@@ -764,7 +788,7 @@ class StreamingEstimator:
         return Tick(estimate, done, events)
 
     def _estimate_now(self, now_ns):
-        """The estimate after outputs were folded in: corrected, or predicted to now."""
+        """Return the estimate after outputs were folded in: corrected, or predicted to now."""
         if self.predict_to_current_time:
             xi, eta = self.predict(now_ns)
             return Estimate(now_ns, xi, eta, 'predicted')
@@ -785,7 +809,7 @@ class StreamingEstimator:
         return events
 
     def stale_action(self):
-        """What is published while stale: ``open-loop prediction`` or ``held estimate``."""
+        """Name what is published while stale: ``open-loop prediction`` or ``held estimate``."""
         return 'open-loop prediction' if self.stale_behavior == 'predict' else 'held estimate'
 
     def update_stale(self, now_ns, wall_s=None):

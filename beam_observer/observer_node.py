@@ -14,11 +14,18 @@ estimate at the stamp of the last sample folded in), ``predicted`` (with
 ``open_loop`` (stale sensors: open-loop prediction at the current time) or
 ``held`` (stale sensors with ``observer.stale_behavior: hold``).
 
-The node is a thin translation: stamp handling, staleness, method switches
-(and their dwell), queue bounds, the non-finite reset and the status rules
-are in `beam_observer.estimator`.  Repeated log lines (refusals, stale,
-outputs flowing again, drops, resets) are throttled to one per 5 s per kind,
-with the number suppressed.
+With ``observer.publish: sample`` each sample that arrives in order (and
+whose input has arrived) is folded in and its ``corrected`` estimate
+published from the subscription callback; the timer still drives
+predictions and staleness (`StreamingEstimator.take_arrivals`).
+
+The node is a thin translation: stamp handling, the status rules,
+staleness, the time-jump reset, method switches (and their dwell), queue
+bounds and the non-finite reset are in `beam_observer.estimator`
+(`StreamingEstimator.tick` says what to publish and log), the observer
+(built by `beam_observer.estimator.make_observer`) in `beam_observer.model`.
+Repeated log lines (refusals, stale, outputs flowing again, drops, resets)
+are throttled to one per 5 s per kind, with the number suppressed.
 """
 
 import time
@@ -141,7 +148,7 @@ class ObserverNode(Node):
 
     @property
     def reset_count(self):
-        """Resets after the clock jumped back."""
+        """Count the resets after the clock jumped back."""
         return self.estimator.reset_count
 
     # -- intake ----------------------------------------------------------------

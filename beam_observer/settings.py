@@ -400,6 +400,7 @@ class Settings:
         return build_system(beam, n_modes or self.values['plant.modes'],
                             self.values['output_model'])
 
+
 # -- plant workstream (issues 9.5, 10.3, 10.7): actuator limits, commands, catch-up -----
 # A separate block, in the old positional form, for the integrator to reconcile
 # with the restructured schema.  `check_plant_inputs` is the cross-check that

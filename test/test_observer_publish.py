@@ -78,7 +78,7 @@ def test_publish_sample_gives_the_timer_estimates_through_the_node(ros_context):
 
 
 def _latency(context, publish, seconds, rate=200.0):
-    """A probe publishes samples stamped at their publish time; ms until their estimate."""
+    """Publish samples stamped at their publish time from a probe; ms until their estimate."""
     overrides = {'modes': 8, 'observer.publish': publish}
     samples = _samples(int(seconds * rate) + 10)
     with Pipeline(context, overrides, sim_time=False, nodes=('observer',),

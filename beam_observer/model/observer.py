@@ -236,7 +236,7 @@ class ModalObserver:
 
     # -- what a method provides -------------------------------------------------
     def _design_gain(self, weight):
-        """The correction gain for samples `weight` s apart."""
+        """Return the correction gain for samples `weight` s apart."""
         raise NotImplementedError
 
     def _inject(self, k, d, xi, eta):
@@ -419,7 +419,7 @@ class ModalObserver:
         self._flow(tau, self._valid_u(u))
 
     def _fused_propagate(self, u):
-        """The second half of `_step_nominal`: ``d`` is in ``_buf_y`` (`fold_in`)."""
+        """Run the second half of `_step_nominal`: ``d`` is in ``_buf_y`` (`fold_in`)."""
         buf = self._buf
         if u is None:
             self._buf_u.fill(0.0)
@@ -436,7 +436,7 @@ class ModalObserver:
         self._pending = False
 
     def _flow(self, tau, u):
-        """The exact flow over `tau` > 0 (`u` validated), through the step-length cache."""
+        """Apply the exact flow over `tau` > 0 (`u` validated) through the step-length cache."""
         flow = self.flow if tau == self.dt else self._flows.get(tau)
         if flow is None:
             # A step length seen for the first time (stamps that jitter give a
@@ -652,6 +652,7 @@ def build_observer(system, method, dt, gains, measurement_sigma=None, process_si
     Parameters
     ----------
     system : ModalSystem
+        The model.
     method : str
         ``sampled``, ``zoh`` (`Observer`) or ``kalman``
         (`beam_observer.model.kalman.KalmanObserver`).
