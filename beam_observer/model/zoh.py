@@ -40,6 +40,7 @@ agree to 4e-13 (N = 6), 1.3e-11 (N = 16) and 1.2e-9 (N = 40, tau up to
 ``expm``'s own error, of order ``eps ||M tau||``.
 """
 
+from beam_observer.model.flow import StepCache
 from beam_observer.model.secular import error_modes
 import numpy as np
 from scipy.linalg import expm
@@ -114,7 +115,7 @@ class ZohFlow:
         self.system = system
         self.gamma = np.asarray(gamma, dtype=float)
         self.expm_calls = 0
-        self._fallback = {}
+        self._fallback = StepCache(self._build_van_loan)     # the one step-length cache
         modes = error_modes(system, self.gamma)
         self.reason = modes.reason
         if not self.reason:
@@ -151,14 +152,12 @@ class ZohFlow:
         if not np.all(np.isfinite(back)) or not miss <= RECONSTRUCTION_LIMIT:
             self.reason = f'V V^-1 differs from I by {miss:.1e}'
 
+    def _build_van_loan(self, tau):
+        self.expm_calls += 1
+        return van_loan(self.system, self.gamma, tau)
+
     def _van_loan(self, tau):
-        mats = self._fallback.get(tau)
-        if mats is None:
-            if len(self._fallback) > 64:
-                self._fallback.clear()
-            self.expm_calls += 1
-            mats = self._fallback[tau] = van_loan(self.system, self.gamma, tau)
-        return mats
+        return self._fallback(tau)
 
     def matrices(self, tau):
         """
