@@ -618,7 +618,10 @@ class Observer(ModalObserver):
     def step(self, y, u=None, tau=None):
         """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
         if self.method == 'sampled':
-            super().step(y, u, tau)
+            if tau is None or tau == self.dt:
+                self._step_nominal(y, u)       # the hot path: no further call level
+            else:
+                super().step(y, u, tau)
             return
         y = self._valid_y(y)
         u = self._valid_u(u)
