@@ -77,44 +77,66 @@ def test_publish_sample_gives_the_timer_estimates_through_the_node(ros_context):
     assert worst <= 1e-12 * max(np.max(np.abs(timer[s][0])) for s in common), worst
 
 
-def _latency(context, publish, seconds, rate=200.0):
-    """Publish samples stamped at their publish time from a probe; ms until their estimate."""
-    overrides = {'modes': 8, 'observer.publish': publish}
+def _latency(context, seconds, rate=200.0):
+    """
+    Publish samples stamped at their publish time to a timer and a sample node side by side.
+
+    Both observer nodes spin in one executor under the same load and get the
+    same samples (the publishing order alternates); returns, per mode, the
+    ms from each sample's publish to the arrival of its estimate.
+    """
+    from beam_observer.observer_node import ObserverNode
+    from beam_observer.testing import parameters
     samples = _samples(int(seconds * rate) + 10)
-    with Pipeline(context, overrides, sim_time=False, nodes=('observer',),
-                  namespace=f'lat{publish}') as pipe:
-        obs = pipe.observer
-        outputs = pipe.probe.create_publisher(JointState, 'outputs', 10)
-        inputs = pipe.probe.create_publisher(JointState, 'inputs', 10)
-        lags = pipe.record('estimate', JointState, transform=lambda m: (
-            time.time_ns() - stamp_to_ns(m.header.stamp)) if m.header.frame_id == 'corrected'
-            else None)
-        assert pipe.spin_until(lambda: outputs.get_subscription_count() > 0, 5)
-        k = iter(range(len(samples)))
+    with Pipeline(context, {'modes': 8, 'observer.publish': 'timer'}, sim_time=False,
+                  nodes=('observer',), namespace='lattimer') as pipe:
+        second = ObserverNode(context=context, namespace='latsample',
+                              parameter_overrides=parameters(
+                                  {'modes': 8, 'observer.publish': 'sample',
+                                   'use_sim_time': False}))
+        pipe.executor.add_node(second)
+        try:
+            nodes = {'timer': pipe.observer, 'sample': second}
+            pubs, lags = {}, {}
+            for mode, ns in (('timer', 'lattimer'), ('sample', 'latsample')):
+                pubs[mode] = (pipe.probe.create_publisher(JointState, f'/{ns}/inputs', 10),
+                              pipe.probe.create_publisher(JointState, f'/{ns}/outputs', 10))
+                lags[mode] = pipe.record(f'/{ns}/estimate', JointState, transform=lambda m: (
+                    time.time_ns() - stamp_to_ns(m.header.stamp))
+                    if m.header.frame_id == 'corrected' else None)
+            assert pipe.spin_until(lambda: all(p[1].get_subscription_count() > 0
+                                               for p in pubs.values()), 5)
+            obs = pipe.observer
+            k = iter(range(len(samples)))
 
-        def send():
-            _, y, u = samples[next(k)]
-            stamp = time.time_ns()
-            inputs.publish(joint_state(stamp, obs.input_names, effort=u))
-            outputs.publish(joint_state(stamp, obs.output_names, y))
+            def send():
+                i = next(k)
+                _, y, u = samples[i]
+                for mode in (('timer', 'sample') if i % 2 else ('sample', 'timer')):
+                    stamp = time.time_ns()
+                    pubs[mode][0].publish(joint_state(stamp, obs.input_names, effort=u))
+                    pubs[mode][1].publish(joint_state(stamp, obs.output_names, y))
 
-        timer = pipe.probe.create_timer(1.0 / rate, send)
-        pipe.spin_until(lambda: False, seconds)
-        pipe.probe.destroy_timer(timer)
-        got = np.array([x for x in lags.messages if x is not None]) / 1e6
-        print(publish, 'processed', obs.estimator.processed, 'rejected', obs.rejected,
-              'input gaps', obs.estimator.input_gaps)
-    return got
+            timer = pipe.probe.create_timer(1.0 / rate, send)
+            pipe.spin_until(lambda: False, seconds)
+            pipe.probe.destroy_timer(timer)
+            for mode, node in nodes.items():
+                print(mode, 'processed', node.estimator.processed, 'rejected', node.rejected)
+            return {mode: np.array([x for x in rec.messages if x is not None]) / 1e6
+                    for mode, rec in lags.items()}
+        finally:
+            pipe.executor.remove_node(second)
+            second.destroy_node()
 
 
 def test_publish_sample_has_lower_latency(ros_context):
-    """p50 and p99 from a sample's publish to its estimate's arrival, both modes."""
-    timer = _latency(ros_context, 'timer', 3.0)
-    sample = _latency(ros_context, 'sample', 3.0)
-    t50, t99 = np.percentile(timer, [50, 99])
-    s50, s99 = np.percentile(sample, [50, 99])
+    """p50 and p99 from a sample's publish to its estimate's arrival, both modes side by side."""
+    lat = _latency(ros_context, 3.0)
+    t50, t99 = np.percentile(lat['timer'], [50, 99])
+    s50, s99 = np.percentile(lat['sample'], [50, 99])
     print(f'latency publish -> estimate, N = 8, samples at 200 Hz, observer.rate 1 kHz, '
-          f'reorder_window 2 ms, 3 s each: timer p50 {t50:.3f} ms p99 {t99:.3f} ms '
-          f'({timer.size} estimates); sample p50 {s50:.3f} ms p99 {s99:.3f} ms ({sample.size})')
-    assert timer.size > 300 and sample.size > 300
+          f'reorder_window 2 ms, 3 s, side by side: timer p50 {t50:.3f} ms p99 {t99:.3f} ms '
+          f'({lat["timer"].size} estimates); sample p50 {s50:.3f} ms p99 {s99:.3f} ms '
+          f'({lat["sample"].size})')
+    assert lat['timer'].size > 300 and lat['sample'].size > 300
     assert s50 < t50
