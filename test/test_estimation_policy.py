@@ -11,7 +11,8 @@ from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
-from beam_observer.model.observer import build_observer, ModalObserver, ObserverInterface
+from beam_observer.model.observer import (
+    build_observer, ModalObserver, OBSERVER_INTERFACE, ObserverInterface)
 from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
@@ -47,6 +48,8 @@ def test_every_method_implements_the_written_interface():
     """The protocol holds for all three, through one base; the node's probe is gone."""
     for obs in OBSERVERS.values():
         assert isinstance(obs, ObserverInterface) and isinstance(obs, ModalObserver)
+        assert all(hasattr(obs, name) for name in OBSERVER_INTERFACE)
+    assert not isinstance(object(), ObserverInterface)
     OBSERVERS['kalman'].set_gains([6.0] * 5)              # validated, unused: no error
     with pytest.raises(ParameterError):
         OBSERVERS['kalman'].set_gains([6.0] * 4)
