@@ -229,6 +229,10 @@ SCHEMA = (
     Param('observer.stale_behavior', 'predict', str,
           'when stale: predict (open loop, flagged) or hold the last estimate',
           ('predict', 'hold'), runtime=True),
+    Param('observer.publish', 'timer', str,
+          'timer: fold in and publish at observer.rate; sample: fold in each in-order sample '
+          'on arrival and publish its corrected estimate at once (the timer still drives '
+          'predictions and staleness)', ('timer', 'sample'), runtime=True),
     Param('plant.rate', 1000.0, float, 'plant sample rate', **_RATE),
     Param('plant.publish_clock', False, bool, 'drive /clock (simulated time)'),
     Param('plant.real_time_factor', 1.0, float,

@@ -100,7 +100,8 @@ def test_runtime_sets_are_the_former_hand_written_ones():
         'observer.gains', 'observer.method', 'observer.predict_to_current_time',
         'observer.max_future', 'observer.sensor_timeout', 'observer.stale_behavior',
         'observer.reorder_window', 'observer.input_wait', 'diagnostics.period', 'marker.rate',
-        'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma'}
+        'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma',
+        'observer.publish'}
     assert runtime_names('monitor') == {'monitor.log_period', 'diagnostics.period'}
     assert 'observer.rate' not in runtime_names('observer')      # 10.8
 
