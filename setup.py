@@ -31,9 +31,9 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'plant_node = beam_observer.plant_node:main',
-            'observer_node = beam_observer.observer_node:main',
-            'monitor_node = beam_observer.monitor_node:main',
+            'plant_node = beam_observer.runner:plant_node',
+            'observer_node = beam_observer.runner:observer_node',
+            'monitor_node = beam_observer.runner:monitor_node',
             'beam-observer = beam_observer.cli:main',
         ],
     },

@@ -105,6 +105,14 @@ SCHEMA = (
     Param('marker.points', 64, int, 'points along the beam in the deflection marker'),
     Param('diagnostics.period', 1.0, float, 'seconds between /diagnostics messages (wall time)'),
 )
+# The executor the node executables spin with (beam_observer.runner), read
+# once at start.  (A separate block, to be merged into the schema above.)
+EXECUTOR_SCHEMA = (
+    Param('executor', 'events', str,
+          'events: rclpy.experimental.EventsExecutor (C++); single: SingleThreadedExecutor. '
+          'Read once at start', ('events', 'single')),
+)
+SCHEMA = SCHEMA + EXECUTOR_SCHEMA
 BY_NAME = {p.name: p for p in SCHEMA}
 
 
@@ -328,3 +336,4 @@ class Settings:
                     f'true, or sensors that see every mode: {c.message}')
             raise ParameterError(c.name, '-', c.message)
         return system, report
+
