@@ -76,7 +76,7 @@ class StopSignals:
         self.requested = threading.Event()
         self.done = threading.Event()
         self._lock = threading.Lock()
-        self._phase = 'starting'    # starting | spinning | stopping
+        self._phase = 'importing'   # importing | starting | spinning | stopping
         self._wake = None
         self._closed = False
         self._previous_mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
@@ -90,7 +90,7 @@ class StopSignals:
 
     def _handler(self, signo, frame):
         with self._lock:
-            starting = self._phase == 'starting'
+            starting = self._phase in ('importing', 'starting')
         if starting:
             self._record(signo)
             raise KeyboardInterrupt
@@ -116,6 +116,10 @@ class StopSignals:
         if not self._record(signo):
             return              # a second signal during shutdown: ignored
         with self._lock:
+            if self._phase == 'importing':
+                # Nothing to clean up yet, and an exception raised inside a C
+                # extension's import comes out as an ImportError: just go.
+                _quiet_exit()
             if self._phase == 'starting':
                 import _thread
                 _thread.interrupt_main(signal.SIGINT)
@@ -132,6 +136,12 @@ class StopSignals:
                 sys.stderr.flush()
             finally:
                 os._exit(0)
+
+    def starting(self):
+        """Enter the start-up phase (rclpy and the node): a signal now interrupts."""
+        with self._lock:
+            if self._phase == 'importing':
+                self._phase = 'starting'
 
     def spinning(self, wake):
         """
@@ -181,6 +191,14 @@ class StopSignals:
 _STOP = None
 
 
+def _quiet_exit():
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(0)
+
+
 def _entry(module, prog):
     """Block the stop signals, then import the node module and run its ``main``."""
     global _STOP
@@ -188,7 +206,7 @@ def _entry(module, prog):
     try:
         import importlib
         main = importlib.import_module(module).main
-    except KeyboardInterrupt:
+    except BaseException:      # noqa: B902
         if _STOP.requested.is_set():
             _STOP.stopping()
             _STOP.close()
@@ -330,21 +348,18 @@ def run(node_class, prog, args=None):
         invalid parameters.
 
     """
-    global _STOP
     own = _STOP is None
     stop = StopSignals(prog) if own else _STOP
     held = {}
     try:
         status = _start_and_spin(node_class, prog, args, stop, held)
-    except KeyboardInterrupt:
-        # Interrupted during the imports or while the node was being built.
+    except BaseException:      # noqa: B902
+        # Interrupted while the node was being built: a KeyboardInterrupt,
+        # or whatever error it became inside a C extension.
         if not stop.requested.is_set():
             _cleanup(stop, held, own)
             raise
         status = 0
-    except BaseException:
-        _cleanup(stop, held, own)
-        raise
     _cleanup(stop, held, own)
     return status
 
@@ -366,6 +381,7 @@ def _cleanup(stop, held, own):
 
 
 def _start_and_spin(node_class, prog, args, stop, held):
+    stop.starting()
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions

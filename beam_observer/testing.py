@@ -38,7 +38,6 @@ import time
 
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 DOMAIN_ENV = 'ROS_DOMAIN_ID'
@@ -173,18 +172,24 @@ class Pipeline:
         Extra overrides for one node.
     remap : dict, optional
         Per node, ``{'plant': {'outputs': 'outputs_raw'}}``: topic remappings.
+    executor : {'events', 'single'}, optional
+        The executor (`beam_observer.runner.make_executor`); by default the
+        ``executor`` parameter's value in `overrides`, else its default.
 
     """
 
     def __init__(self, context, overrides=None, namespace='beam', sim_time=True,
                  nodes=('plant', 'observer', 'monitor'), plant=None, observer=None,
-                 monitor=None, remap=None):
+                 monitor=None, remap=None, executor=None):
         from beam_observer.monitor_node import MonitorNode
         from beam_observer.observer_node import ObserverNode
         from beam_observer.plant_node import PlantNode
+        from beam_observer.runner import make_executor
+        from beam_observer.settings import BY_NAME
         self.context = context
-        self.executor = SingleThreadedExecutor(context=context)
         common = dict(overrides or {})
+        common['executor'] = executor or common.get('executor', BY_NAME['executor'].default)
+        self.executor = make_executor(common['executor'], context)
         common['use_sim_time'] = sim_time
         extra = {'plant': dict(plant or {}), 'observer': dict(observer or {}),
                  'monitor': dict(monitor or {})}
