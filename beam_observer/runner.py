@@ -33,15 +33,13 @@ Executors (the ``executor`` parameter, read once at start)
 ``events`` (default): rclpy's C++ ``rclpy.experimental.EventsExecutor``.
 In rclpy 7.1.6 its ``spin()``, ``spin_once()`` without a timeout and
 ``spin_until_future_complete()`` without a timeout dispatch no callback at
-all (no timer, no subscription) and do not return on SIGINT; with a timeout
-they work.  `spin` therefore drives it through
-``spin_until_future_complete(future, timeout_sec=...)``, and a stop request
-completes that future.  Constructing it also installs asio's own SIGINT and
-SIGTERM handlers (and destroying it resets them to the default action),
-which the blocked mask makes harmless in the executables; `make_executor`
-puts Python's handlers back for in-process use.  It cannot serve guard
-conditions created on a node (``node.create_guard_condition``; it raises
-``Guard conditions not supported``); these nodes create none.
+all (no timer, no subscription) and do not return on SIGINT (its SIGINT
+handling is Python's ``KeyboardInterrupt``, raised only when the main
+thread gets back to Python); with a timeout they work.  `spin` therefore
+drives it through ``spin_until_future_complete(future, timeout_sec=...)``,
+and a stop request completes that future.  It cannot serve guard conditions
+created on a node (``node.create_guard_condition``; it raises ``Guard
+conditions not supported``); these nodes create none.
 
 ``single``: rclpy's ``SingleThreadedExecutor``.
 """
@@ -263,7 +261,8 @@ def make_executor(kind, context=None):
     from rclpy.experimental import EventsExecutor
     saved = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     executor = EventsExecutor(context=context)
-    _restore_python_handlers(saved)     # asio replaced them
+    # Later EventsExecutors take SIGINT/SIGTERM with asio; keep Python's.
+    _restore_python_handlers(saved)
     return executor
 
 

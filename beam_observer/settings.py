@@ -336,4 +336,3 @@ class Settings:
                     f'true, or sensors that see every mode: {c.message}')
             raise ParameterError(c.name, '-', c.message)
         return system, report
-
