@@ -69,19 +69,26 @@ def _run(module: str) -> Optional[int]:
     return main()
 
 
+def _node(name: str) -> Optional[int]:
+    """One BLAS thread, then `beam_observer.runner`'s entry point (signals blocked first)."""
+    blas.limit()
+    from beam_observer import runner
+    return getattr(runner, name)()
+
+
 def plant_node() -> Optional[int]:
-    """``plant_node``: `beam_observer.plant_node.main`."""
-    return _run('beam_observer.plant_node')
+    """``plant_node``: `beam_observer.plant_node.main` through `beam_observer.runner`."""
+    return _node('plant_node')
 
 
 def observer_node() -> Optional[int]:
-    """``observer_node``: `beam_observer.observer_node.main`."""
-    return _run('beam_observer.observer_node')
+    """``observer_node``: `beam_observer.observer_node.main` through `beam_observer.runner`."""
+    return _node('observer_node')
 
 
 def monitor_node() -> Optional[int]:
-    """``monitor_node``: `beam_observer.monitor_node.main`."""
-    return _run('beam_observer.monitor_node')
+    """``monitor_node``: `beam_observer.monitor_node.main` through `beam_observer.runner`."""
+    return _node('monitor_node')
 
 
 def cli() -> Optional[int]:

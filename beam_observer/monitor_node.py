@@ -308,6 +308,10 @@ class SingleSource:
 class MonitorNode(Node):
     """The monitor node (see the module docstring)."""
 
+    # Its callbacks take the message info (publication sequence numbers): the
+    # events executor of rclpy 7.1.6 cannot serve them (runner.effective_executor).
+    NEEDS_MESSAGE_INFO = True
+
     def __init__(self, **kwargs):
         super().__init__('monitor_node', **kwargs)
         self.settings = declare_settings(self, 'monitor')

@@ -277,6 +277,10 @@ SCHEMA = (
           high=10_000, owners=_BEAM),
     Param('diagnostics.period', 1.0, float, 'time between /diagnostics messages (wall time)',
           runtime=True, rebuilds='the diagnostics timer', **_PERIOD),
+    Param('executor', 'events', str,
+          'what spins the node (beam_observer.runner), read once at start: events: '
+          'rclpy.experimental.EventsExecutor (C++); single: SingleThreadedExecutor',
+          ('events', 'single')),
 )
 BY_NAME = {p.name: p for p in SCHEMA}
 

@@ -44,7 +44,7 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Seque
 from beam_observer.entry import find_executable
 import pytest
 import rclpy
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -182,6 +182,9 @@ class Pipeline:
         Extra overrides for one node.
     remap : dict, optional
         Per node, ``{'plant': {'outputs': 'outputs_raw'}}``: topic remappings.
+    executor : {'events', 'single'}, optional
+        The executor (`beam_observer.runner.make_executor`); by default the
+        ``executor`` parameter's value in `overrides`, else its default.
 
     """
 
@@ -191,13 +194,16 @@ class Pipeline:
                  plant: Optional[Mapping[str, Any]] = None,
                  observer: Optional[Mapping[str, Any]] = None,
                  monitor: Optional[Mapping[str, Any]] = None,
-                 remap: Optional[Mapping[str, Mapping[str, str]]] = None) -> None:
+                 remap: Optional[Mapping[str, Mapping[str, str]]] = None,
+                 executor: Optional[str] = None) -> None:
         from beam_observer.monitor_node import MonitorNode
         from beam_observer.observer_node import ObserverNode
         from beam_observer.plant_node import PlantNode
+        from beam_observer.runner import effective_executor, make_executor
+        from beam_observer.settings import param
         self.context = context
-        self.executor = SingleThreadedExecutor(context=context)
         common = dict(overrides or {})
+        common['executor'] = executor or common.get('executor', param('executor').default)
         common['use_sim_time'] = sim_time
         extra = {'plant': dict(plant or {}), 'observer': dict(observer or {}),
                  'monitor': dict(monitor or {})}
@@ -212,6 +218,10 @@ class Pipeline:
                                  cli_args=['--ros-args', *rules] if rules else None,
                                  parameter_overrides=parameters({**common, **extra[name]}))
             self.nodes[name] = node
+        # (events falls back to single for nodes it cannot serve: runner.effective_executor)
+        self.executor_kind = effective_executor(common['executor'], self.nodes.values())
+        self.executor = make_executor(self.executor_kind, context)
+        for node in self.nodes.values():
             self.executor.add_node(node)
         self.probe = rclpy.create_node('test_probe', namespace=namespace, context=context)
         self.executor.add_node(self.probe)

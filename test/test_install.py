@@ -68,8 +68,10 @@ def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, 
     node.create_subscription(JointState, '/beam/error', lambda m: stamped.append(
         (stamp_to_ns(m.header.stamp) / 1e9,
          float(np.sum(np.square(m.position)) + np.sum(np.square(m.velocity))))), reliable)
+    # the matched plant (plant.modes = modes): the error falls to round-off; the
+    # config's 100-mode plant would stop at its spillover floor (test_spillover_pipeline)
     procs = [NodeProcess(os.path.join(lib, name),
-                         ['-r', '__ns:=/beam', '--params-file', CONFIG],
+                         ['-r', '__ns:=/beam', '--params-file', CONFIG, '-p', 'plant.modes:=16'],
                          env, str(tmp_path / f'{name}.log'))
              for name in EXECUTABLES]
     try:
