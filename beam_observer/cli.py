@@ -1,6 +1,8 @@
 """
 Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover``.
 
+Recorded data: ``beam-observer replay | record | play`` (rosbag2 bags).
+
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
 ``/**`` block, then an ``observer_node`` block if any); flags override it.
 Errors in the configuration print one line and exit with status 2.
@@ -501,6 +503,150 @@ def cmd_noise(args):
     return 0
 
 
+# -- recorded data: replay, record, play --------------------------------------------
+def _topic_map(items, allowed):
+    """``KEY=TOPIC`` items (``outputs=/beam/outputs``) as a dict, keys checked."""
+    from beam_observer.bag import BagError
+    out = {}
+    for item in items or ():
+        key, sep, topic = item.partition('=')
+        if not sep or key not in allowed or not topic:
+            raise BagError(f'--topics {item}: expected KEY=TOPIC with KEY one of '
+                           f'{", ".join(allowed)}')
+        out[key] = topic
+    return out
+
+
+def _bag_command(func):
+    """Run a bag command: a `BagError` or `ParameterError` is one line and exit 2."""
+    from beam_observer.bag import BagError
+
+    def wrapped(args):
+        try:
+            return func(args)
+        except (BagError, ParameterError) as err:
+            print(f'beam-observer: error: {err}', file=sys.stderr)
+            return 2
+    wrapped.__doc__ = func.__doc__
+    return wrapped
+
+
+@_bag_command
+def cmd_replay(args):
+    """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
+    from beam_observer.bag import (DEFAULT_TOPICS, rejection_line, replay, write_bag,
+                                   write_csv)
+    st = _settings(args, **{'modes': args.modes, 'observer.method': args.method})
+    if args.gains is not None:
+        gains = args.gains if len(args.gains) > 1 else args.gains * st.n_outputs
+        st = Settings({**st.values, 'observer.gains': list(gains)})
+    topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
+    for path in (args.csv, args.bag):
+        if path and os.path.exists(path):
+            raise ParameterError('--csv/--bag', path, 'a path that does not exist yet '
+                                 '(nothing is overwritten)')
+    res = replay(args.bag_in, st, topics, clock=args.clock,
+                 progress=Progress(f'replay {args.bag_in}', args.quiet),
+                 truth=not args.no_truth)
+    speed = res.bag_seconds / res.wall_seconds if res.wall_seconds > 0 else float('inf')
+    print(f'{res.outputs} outputs, {res.inputs} inputs, {res.truths} true_state over '
+          f'{res.bag_seconds:.3f} s of bag in {res.wall_seconds:.2f} s ({speed:.0f}x real '
+          f'time): {len(res.stamps)} estimates, method {st["observer.method"]}, N = '
+          f'{st["modes"]}, gains {st.gains.tolist()}, clock {args.clock}')
+    print(rejection_line(res))
+    last = next((m for m in reversed(res.measures) if m is not None), None)
+    if last is not None:
+        print(f'last estimate: error_norm_sq {last[0]:.6e}, state_error_sq {last[1]:.6e}, '
+              f'deflection_error {last[2]:.3e} m')
+    elif res.truths == 0:
+        print('no true_state in the bag: no error measures (compare the innovation)')
+    if not res.stamps:
+        print(f'beam-observer: error: no estimate computed: none of the {res.outputs} outputs '
+              f'on {topics["outputs"]} could be used ({rejection_line(res)}; do --config and '
+              '--modes fit the bag?); nothing written', file=sys.stderr)
+        return 2
+    namespace = topics['outputs'].rsplit('/', 1)[0] or '/'
+    if args.csv:
+        write_csv(args.csv, res)
+        print(f'wrote {args.csv}')
+    if args.bag:
+        write_bag(args.bag, res, namespace, f'{st["observer.method"]} gains '
+                  f'{st.gains.tolist()} N {st["modes"]}')
+        print(f'wrote {args.bag}')
+    return 0
+
+
+@_bag_command
+def cmd_record(args):
+    """Record the package's topics (or --topics) into a rosbag2 bag (MCAP)."""
+    from beam_observer.bag import RECORD_TOPICS, record
+    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
+        raise ParameterError('--duration', args.duration, 'seconds > 0')
+    topics = RECORD_TOPICS
+    if args.topics:
+        topics = {}
+        for item in args.topics:
+            topic, _, msgtype = item.partition(':')
+            known = RECORD_TOPICS.get(topic.rsplit('/', 1)[-1])
+            if not (msgtype or known):
+                raise ParameterError('--topics', item, 'TOPIC:pkg/msg/Type for a topic that '
+                                     "is not one of the package's")
+            topics[topic] = msgtype or known
+    counts = record(args.bag_out, topics, args.namespace, args.duration,
+                    use_sim_time=args.use_sim_time)
+    print(f'wrote {args.bag_out}: ' + ', '.join(f'{t} {n}' for t, n in counts.items()))
+    return 0
+
+
+@_bag_command
+def cmd_play(args):
+    """Publish a bag's messages at their recorded times (and /clock with --clock)."""
+    from beam_observer.bag import play
+    sent = play(args.bag_in, args.rate, args.clock, topics=args.topics)
+    print(f'published {sent} messages')
+    return 0
+
+
+def _bag_parsers(sub, common):
+    """Add the parser entries of replay, record and play."""
+    p = sub.add_parser('replay', help="run the observer node's estimator on a rosbag2 bag")
+    common(p)
+    p.add_argument('bag_in', metavar='BAG', help='rosbag2 directory (mcap or sqlite3) or '
+                   '.mcap file')
+    p.add_argument('--modes', type=int, help='N (default: from the config)')
+    p.add_argument('--method', choices=('sampled', 'zoh', 'kalman'),
+                   help='observer.method (default: from the config)')
+    p.add_argument('--gains', type=float, nargs='+',
+                   help='observer.gains (one value: every output)')
+    p.add_argument('--clock', choices=('stamp', 'receive'), default='stamp',
+                   help='"now" of the estimator: the stamps (every sample in time: default) '
+                   "or the bag's receive times on a tick grid at observer.rate")
+    p.add_argument('--topics', nargs='+', metavar='KEY=TOPIC',
+                   help='outputs=/beam/outputs inputs=/beam/inputs true_state=/beam/true_state')
+    p.add_argument('--no-truth', action='store_true', help='ignore true_state')
+    p.add_argument('--csv', help='write the estimates (and error measures) as CSV')
+    p.add_argument('--bag', help='write a rosbag2 bag (MCAP) with estimate and the measures')
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser('record', help="record the package's topics into a rosbag2 bag")
+    p.add_argument('bag_out', metavar='BAG', help='bag directory to create')
+    p.add_argument('--duration', type=float, help='seconds (default: until Ctrl-C)')
+    p.add_argument('--namespace', default='/beam', help='of the relative topic names')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC[:TYPE]',
+                   help='topics (default: outputs inputs true_state estimate innovation '
+                   'error_norm_sq state_error_sq deflection_error commands)')
+    p.add_argument('--use-sim-time', action='store_true',
+                   help='receive times from /clock')
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser('play', help="publish a bag's topics (ros2 bag play)")
+    p.add_argument('bag_in', metavar='BAG')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
+    p.add_argument('--clock', action='store_true', help='publish /clock with the bag time')
+    p.add_argument('--topics', nargs='+', help='only these topics')
+    p.set_defaults(func=cmd_play)
+
+
 def build_parser():
     """Build the argparse parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(prog='beam-observer', description=__doc__.split('\n')[0])
@@ -609,6 +755,7 @@ def build_parser():
     p.add_argument('--csv', help='write the table')
     p.add_argument('--plot', help='write a PNG')
     p.set_defaults(func=cmd_noise)
+    _bag_parsers(sub, common)
     return parser
 
 
