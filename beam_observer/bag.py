@@ -709,7 +709,7 @@ def _resolve(topic, namespace):
     return topic if topic.startswith('/') else f'{namespace.rstrip("/")}/{topic}'
 
 
-def record(path, topics=None, namespace='/beam', duration=None, context=None, spin=None,
+def record(path, topics=None, namespace='/beam', duration=None, context=None, executor=None,
            use_sim_time=False, stop=None, log=print, discover=1.0):
     """
     Subscribe `topics` (serialised, no decoding) and write them to a rosbag2 bag.
@@ -727,8 +727,9 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, sp
         Wall seconds to record (None: until `stop` or Ctrl-C).
     context : rclpy.Context, optional
         An initialised context (a new one otherwise).
-    spin : callable, optional
-        ``spin(executor)`` for one step; the default spins the recorder alone.
+    executor : rclpy.executors.Executor, optional
+        Spin the recorder in this executor (beside other nodes, e.g. a
+        `beam_observer.testing.Pipeline`); a new one by default.
     use_sim_time : bool
         Receive times from ``/clock`` instead of the system clock.
     stop : callable, optional
@@ -759,7 +760,9 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, sp
     node = rclpy.create_node('beam_bag_recorder', context=context,
                              parameter_overrides=[Parameter('use_sim_time',
                                                             value=use_sim_time)])
-    executor = SingleThreadedExecutor(context=context)
+    own_executor = executor is None
+    if own_executor:
+        executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     writer = Writer(staged.target, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
     writer.open()
@@ -799,7 +802,7 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, sp
                     break
                 if stop is not None and stop():
                     break
-                (spin or (lambda ex: ex.spin_once(timeout_sec=0.05)))(executor)
+                executor.spin_once(timeout_sec=0.05)
         except KeyboardInterrupt:
             pass
         writer.close()
@@ -810,7 +813,8 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, sp
             staged.abort()
         executor.remove_node(node)
         node.destroy_node()
-        executor.shutdown()
+        if own_executor:
+            executor.shutdown()
         if own:
             context.try_shutdown()
     return counts
