@@ -1,0 +1,100 @@
+"""Record from a live pipeline, replay it offline (determinism); play a bag into ROS."""
+
+import threading
+
+from bag_helpers import plant_samples, write_plant_bag
+from beam_observer import bag
+from beam_observer.testing import Pipeline, spin_until
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+TOPICS = {'outputs': bag.JOINT_STATE, 'inputs': bag.JOINT_STATE,
+          'true_state': bag.JOINT_STATE, 'estimate': bag.JOINT_STATE}
+
+
+def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, tmp_path):
+    """Same method and gains: the replay reproduces every published estimate, same stamps."""
+    path = str(tmp_path / 'live')
+    overrides = {'modes': 16, 'observer.method': 'sampled', 'observer.gains': [6.0] * 5,
+                 'qos.samples': 'reliable'}       # a lossless recording (see docs/replay.md)
+    with Pipeline(ros_context, overrides, nodes=('plant', 'observer')) as pipe:
+        counts = bag.record(path, TOPICS, '/beam', duration=4.0, context=ros_context,
+                            executor=pipe.executor, use_sim_time=True, log=lambda _: None)
+        obs = pipe.observer
+        node_counters = {'rejected': sum(obs.rejected.values()),
+                         'input_gaps': obs.estimator.input_gaps,
+                         'dropped': sum(obs.estimator.dropped.values()),
+                         'processed': obs.estimator.processed}
+        settings = obs.settings
+        hashes = {str(i.topic_type_hash) for i in
+                  pipe.probe.get_publishers_info_by_topic('/beam/outputs')}
+    assert counts['/beam/outputs'] > 500 and counts['/beam/estimate'] > 300, counts
+    # the recorded type hash is the one the publishers announce
+    with bag.open_bag(path) as reader:
+        digest = {c.topic: c.digest for c in reader.connections}
+        est_conn = [c for c in reader.connections if c.topic == '/beam/estimate']
+        published = [bag.decode_joint_state(raw) for _, _, raw in
+                     reader.messages(connections=est_conn)]
+    assert digest['/beam/outputs'] in hashes or not hashes, (digest, hashes)
+    res = bag.replay(path, settings)
+    by_stamp = dict(zip(res.stamps, res.states))
+    corrected = [m for m in published if m.frame_id == 'corrected']
+    assert len(corrected) > 300
+    n = settings['modes']
+    worst, missing = 0.0, 0
+    for m in corrected:
+        state = by_stamp.get(m.stamp_ns)
+        if state is None:
+            missing += 1
+            continue
+        ref = np.concatenate([m.position, m.velocity])
+        worst = max(worst, float(np.max(np.abs(state - ref)) / np.max(np.abs(ref))))
+    print(f'node counters {node_counters}; replay {bag.rejection_line(res)}; '
+          f'{len(corrected)} published estimates compared, worst relative difference '
+          f'{worst:.3g}, {missing} at stamps the replay has not')
+    assert len(state) == 2 * n
+    if node_counters['rejected'] == node_counters['input_gaps'] == 0 \
+            and node_counters['dropped'] == 0:
+        assert missing == 0 and worst < 1e-12, (missing, worst)
+    assert res.measures[-1] is not None and res.measures[-1][0] < res.measures[0][0]
+
+
+def test_play_publishes_the_stamps_and_clock(ros_context, tmp_path):
+    from beam_observer.settings import load_parameter_file, Settings
+    import os
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          'config', 'beam.yaml')
+    st = Settings({**load_parameter_file(config), 'modes': 6})
+    path = write_plant_bag(str(tmp_path / 'p'), st, 0.3)
+    stamps = [t for t, *_ in plant_samples(st, 0.3)]
+    node = rclpy.create_node('play_probe', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    got, clocks = [], []
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, '/beam/outputs',
+                             lambda m: got.append(m.header.stamp.sec * 10**9
+                                                  + m.header.stamp.nanosec), qos)
+    node.create_subscription(Clock, '/clock', lambda m: clocks.append(
+        m.clock.sec * 10**9 + m.clock.nanosec), 100)
+    sent = []
+    thread = threading.Thread(target=lambda: sent.append(bag.play(
+        path, rate=2.0, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0)))
+    thread.start()
+    try:
+        spin_until(executor, lambda: len(got) >= len(stamps) and not thread.is_alive()
+                   and clocks and clocks[-1] >= stamps[-1], 20)
+    finally:
+        thread.join(20)
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    assert sent == [3 * len(stamps)]
+    assert got == stamps
+    assert clocks and clocks == sorted(clocks)
+    # /clock runs on the bag's (receive) time: from the first to the last message
+    assert stamps[0] <= clocks[0] and clocks[-1] >= stamps[-1]
