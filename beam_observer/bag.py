@@ -355,6 +355,7 @@ class ReplayResult:
     stamps: list = field(default_factory=list)           # ns, one per estimate
     states: list = field(default_factory=list)           # (xibar, etabar) concatenated
     innovations: list = field(default_factory=list)      # y - C1 xibar before each fold
+    innovation_stamps: list = field(default_factory=list)   # ns, one per innovation
     measures: list = field(default_factory=list)         # (e_N^2, state_err^2, defl) or None
     rejected: dict = field(default_factory=dict)          # (topic, reason) -> count
     messages: int = 0
@@ -488,7 +489,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True)
         def record(done):
             if not done:
                 return
-            for _, innovation in done:
+            for stamp, innovation in done:
+                res.innovation_stamps.append(stamp)
                 res.innovations.append(innovation)
             stamp = est.time_ns
             state = np.concatenate([est.observer.xi, est.observer.eta])

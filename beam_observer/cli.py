@@ -531,40 +531,65 @@ def _bag_command(func):
     return wrapped
 
 
-@_bag_command
-def cmd_replay(args):
-    """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
-    from beam_observer.bag import (DEFAULT_TOPICS, rejection_line, replay, write_bag,
-                                   write_csv)
+def _replay_settings(args, gains=None):
     st = _settings(args, **{'modes': args.modes, 'observer.method': args.method})
-    if args.gains is not None:
-        gains = args.gains if len(args.gains) > 1 else args.gains * st.n_outputs
+    gains = args.gains if gains is None else gains
+    if gains is not None:
+        gains = gains if len(gains) > 1 else list(gains) * st.n_outputs
         st = Settings({**st.values, 'observer.gains': list(gains)})
-    topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
-    for path in (args.csv, args.bag):
-        if path and os.path.exists(path):
-            raise ParameterError('--csv/--bag', path, 'a path that does not exist yet '
-                                 '(nothing is overwritten)')
-    res = replay(args.bag_in, st, topics, clock=args.clock,
-                 progress=Progress(f'replay {args.bag_in}', args.quiet),
-                 truth=not args.no_truth)
+    return st
+
+
+def _replay_summary(args, res, st):
     speed = res.bag_seconds / res.wall_seconds if res.wall_seconds > 0 else float('inf')
     print(f'{res.outputs} outputs, {res.inputs} inputs, {res.truths} true_state over '
           f'{res.bag_seconds:.3f} s of bag in {res.wall_seconds:.2f} s ({speed:.0f}x real '
           f'time): {len(res.stamps)} estimates, method {st["observer.method"]}, N = '
           f'{st["modes"]}, gains {st.gains.tolist()}, clock {args.clock}')
-    print(rejection_line(res))
+    print(rejection_line_of(res))
     last = next((m for m in reversed(res.measures) if m is not None), None)
     if last is not None:
         print(f'last estimate: error_norm_sq {last[0]:.6e}, state_error_sq {last[1]:.6e}, '
               f'deflection_error {last[2]:.3e} m')
     elif res.truths == 0:
         print('no true_state in the bag: no error measures (compare the innovation)')
-    if not res.stamps:
-        print(f'beam-observer: error: no estimate computed: none of the {res.outputs} outputs '
-              f'on {topics["outputs"]} could be used ({rejection_line(res)}; do --config and '
-              '--modes fit the bag?); nothing written', file=sys.stderr)
-        return 2
+
+
+def rejection_line_of(res):
+    """Return the rejection counters of a replay as one line (`bag.rejection_line`)."""
+    from beam_observer.bag import rejection_line
+    return rejection_line(res)
+
+
+@_bag_command
+def cmd_replay(args):
+    """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
+    from beam_observer.bag import DEFAULT_TOPICS, replay, write_bag, write_csv
+    topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
+    for path in (args.csv, args.bag, args.plot):
+        if path and os.path.exists(path):
+            raise ParameterError('--csv/--bag/--plot', path, 'a path that does not exist yet '
+                                 '(nothing is overwritten)')
+    if args.sweep:
+        if args.csv or args.bag or args.gains:
+            raise ParameterError('--sweep', args.sweep, 'with --plot only (not --csv, --bag, '
+                                 '--gains)')
+        if not args.plot:
+            raise ParameterError('--sweep', args.sweep, 'needs --plot PNG')
+    runs = []
+    for gamma in args.sweep or [None]:
+        st = _replay_settings(args, None if gamma is None else [gamma])
+        res = replay(args.bag_in, st, topics, clock=args.clock,
+                     progress=Progress(f'replay {args.bag_in}' + (
+                         '' if gamma is None else f' gamma={gamma:g}'), args.quiet),
+                     truth=not args.no_truth)
+        _replay_summary(args, res, st)
+        if not res.stamps:
+            print(f'beam-observer: error: no estimate computed: none of the {res.outputs} '
+                  f'outputs on {topics["outputs"]} could be used ({rejection_line_of(res)}; do '
+                  '--config and --modes fit the bag?); nothing written', file=sys.stderr)
+            return 2
+        runs.append((st, res))
     namespace = topics['outputs'].rsplit('/', 1)[0] or '/'
     if args.csv:
         write_csv(args.csv, res)
@@ -573,7 +598,54 @@ def cmd_replay(args):
         write_bag(args.bag, res, namespace, f'{st["observer.method"]} gains '
                   f'{st.gains.tolist()} N {st["modes"]}')
         print(f'wrote {args.bag}')
+    if args.plot:
+        plot_replay(args.plot, runs, args.bag_in)
+        print(f'wrote {args.plot}')
     return 0
+
+
+def plot_replay(path, runs, title):
+    """
+    The error measures (or, without a truth, the innovation) of replays against time.
+
+    Parameters
+    ----------
+    path : str
+        PNG to write.
+    runs : list of (Settings, ReplayResult)
+        One line per run (e.g. one per gain).
+    title : str
+        The bag.
+
+    """
+    from beam_observer.figures import pyplot
+    plt = pyplot()
+    truth = all(any(m is not None for m in res.measures) for _, res in runs)
+    keys = (('error_norm_sq', '||e_N||^2'), ('state_error_sq', 'state_error_sq'),
+            ('deflection_error', 'deflection_error (m)')) if truth else \
+        (('innovation', '|y - C1 xibar|^2 (innovation)'),)
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.8 * len(keys), 4.0), squeeze=False)
+    for st, res in runs:
+        label = (f'{st["observer.method"]}, gains '
+                 + ('/'.join(f'{g:g}' for g in sorted(set(st.gains.tolist())))))
+        if truth:
+            pairs = [(t, m) for t, m in zip(res.stamps, res.measures) if m is not None]
+            t = np.array([p[0] for p in pairs]) / 1e9
+            vals = np.array([p[1] for p in pairs])
+        else:
+            t = np.array(res.innovation_stamps) / 1e9
+            vals = np.array([[float(np.dot(v, v))] for v in res.innovations])
+        for k, ax in enumerate(axes[0]):
+            ax.semilogy(t - t[0], vals[:, k], label=label)
+    for ax, (_, name) in zip(axes[0], keys):
+        ax.set_xlabel('t - t_0 (s, stamps)')
+        ax.set_title(name)
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f'replay of {title}')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 @_bag_command
@@ -602,7 +674,10 @@ def cmd_record(args):
 def cmd_play(args):
     """Publish a bag's messages at their recorded times (and /clock with --clock)."""
     from beam_observer.bag import play
-    sent = play(args.bag_in, args.rate, args.clock, topics=args.topics)
+    if not (np.isfinite(args.delay) and args.delay >= 0):
+        raise ParameterError('--delay', args.delay, 'seconds >= 0')
+    sent = play(args.bag_in, args.rate, args.clock, topics=args.topics,
+                start_wait=args.delay)
     print(f'published {sent} messages')
     return 0
 
@@ -626,6 +701,10 @@ def _bag_parsers(sub, common):
     p.add_argument('--no-truth', action='store_true', help='ignore true_state')
     p.add_argument('--csv', help='write the estimates (and error measures) as CSV')
     p.add_argument('--bag', help='write a rosbag2 bag (MCAP) with estimate and the measures')
+    p.add_argument('--sweep', type=float, nargs='+', metavar='GAMMA',
+                   help='one replay per uniform gain, all on one --plot')
+    p.add_argument('--plot', help='PNG: the error measures (or the innovation, without '
+                   'true_state) against time')
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser('record', help="record the package's topics into a rosbag2 bag")
@@ -644,6 +723,9 @@ def _bag_parsers(sub, common):
     p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
     p.add_argument('--clock', action='store_true', help='publish /clock with the bag time')
     p.add_argument('--topics', nargs='+', help='only these topics')
+    p.add_argument('--delay', type=float, default=1.0,
+                   help='seconds to wait for subscribers to match before the first message '
+                   '(ros2 bag play --delay; default 1)')
     p.set_defaults(func=cmd_play)
 
 
