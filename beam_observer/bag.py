@@ -186,7 +186,10 @@ class JointStateDecoder:
             else:
                 stamp, frame, names, start, end, arrays = _parse(buf)
                 self._key = (len(buf), flen, start, end, buf[start:end], names, arrays)
-            pos, vel, eff = (np.frombuffer(buf, '<f8', n, off) if n else _EMPTY
+            # the slice is a new bytes object, so the view is 8-byte aligned: a CDR
+            # array sits at 4 mod 8 in the message, and copying an unaligned view
+            # (read_vector copies) costs 7x more
+            pos, vel, eff = (np.frombuffer(buf[off:off + 8 * n], '<f8') if n else _EMPTY
                              for off, n in arrays)
         except struct.error as err:
             raise MalformedMessage(f'truncated ({err})') from None
