@@ -94,7 +94,7 @@ class MalformedMessage(ValueError):
         super().__init__(f'malformed: {detail}')
 
 
-@dataclass
+@dataclass(slots=True)
 class JointStateSample:
     """A decoded ``sensor_msgs/JointState`` (the fields `read_vector` reads)."""
 

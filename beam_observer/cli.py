@@ -606,7 +606,7 @@ def cmd_replay(args):
 
 def plot_replay(path, runs, title):
     """
-    The error measures (or, without a truth, the innovation) of replays against time.
+    Plot the error measures (or, without a truth, the innovation) of replays against time.
 
     Parameters
     ----------

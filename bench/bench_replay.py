@@ -52,14 +52,15 @@ def node_cost(samples, context):
     step = {'k': 0}
 
     def run():
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for _, u, y, _, _ in samples:
             step['k'] += 1
             stamp = t0 + step['k'] * 1_000_000
             node.on_inputs(in_w.fill(stamp, u))
             node.on_outputs(out_w.fill(stamp, y))
             node.on_timer()
-        return (time.perf_counter() - start) / len(samples)
+        return ((time.perf_counter() - start) / len(samples),
+                (time.process_time() - cpu) / len(samples))
     try:
         yield run
     finally:
@@ -87,30 +88,36 @@ def main(argv=None):
     context = rclpy.Context()
     context.init(domain_id=random.randint(101, 160))
     times = {'replay': [], 'replay_no_truth': [], 'node': []}
+    cpu = {k: [] for k in times}
     gen = node_cost(samples, context)
     node_run = next(gen)
     try:
         for _ in range(args.rounds):
-            res = bag.replay(path, st)
-            times['replay'].append(res.wall_seconds / res.outputs)
-            res2 = bag.replay(path, st, truth=False)
-            times['replay_no_truth'].append(res2.wall_seconds / res2.outputs)
-            times['node'].append(node_run())
+            for key, truth in (('replay', True), ('replay_no_truth', False)):
+                c0 = time.process_time()
+                res = bag.replay(path, st, truth=truth)
+                cpu[key].append((time.process_time() - c0) / res.outputs)
+                times[key].append(res.wall_seconds / res.outputs)
+            wall, c = node_run()
+            times['node'].append(wall)
+            cpu['node'].append(c)
     finally:
         gen.close()
         context.try_shutdown()
         shutil.rmtree(tmp, ignore_errors=True)
     med = {k: float(np.median(v)) for k, v in times.items()}
+    mcpu = {k: float(np.median(v)) for k, v in cpu.items()}
     load = os.getloadavg()[0]
-    print(f'| case (N = {MODES}, 1 kHz bag of {args.seconds:g} s) | per output sample | '
-          'real time factor | vs the node\'s callbacks |')
-    print('| --- | --- | --- | --- |')
+    print(f'| case (N = {MODES}, 1 kHz bag of {args.seconds:g} s) | wall per output sample | '
+          'real time factor (wall) | CPU per output sample | real time factor (CPU) | '
+          'node / this (CPU) |')
+    print('| --- | --- | --- | --- | --- | --- |')
     for key, label in (('replay', 'replay, outputs + inputs + true_state (3 measures)'),
                        ('replay_no_truth', 'replay, outputs + inputs (--no-truth)'),
                        ('node', 'observer node callbacks (inputs + outputs + timer)')):
-        us = med[key] * 1e6
-        print(f'| {label} | {us:.1f} us | {1e-3 / med[key]:.0f}x | '
-              f'{med["node"] / med[key]:.2f}x |')
+        print(f'| {label} | {med[key] * 1e6:.1f} us | {1e-3 / med[key]:.0f}x | '
+              f'{mcpu[key] * 1e6:.1f} us | {1e-3 / mcpu[key]:.0f}x | '
+              f'{mcpu["node"] / mcpu[key]:.2f}x |')
     print(f'\nload average (1 min) {load:.2f} on {os.cpu_count()} cores; medians of '
           f'{args.rounds} alternating rounds')
     return 0

@@ -43,8 +43,8 @@ def test_replay_equals_the_observer_stepped_directly(plant_bag, settings, clock)
     assert worst < 1e-12, worst
     # the error measures are those of model.spillover against the plant's state
     from beam_observer.model.spillover import ErrorMeasures
-    truth = {t: np.concatenate([xi, eta]) for t, _, _, xi, eta in plant_samples(settings,
-                                                                               SECONDS)}
+    samples = plant_samples(settings, SECONDS)
+    truth = {t: np.concatenate([xi, eta]) for t, _, _, xi, eta in samples}
     em = ErrorMeasures(settings.system().spectrum)
     for i in (0, len(res.stamps) // 2, len(res.stamps) - 1):
         m = em(truth[res.stamps[i]], res.states[i])
@@ -229,8 +229,8 @@ def test_wrong_type_topic_is_one_line_and_exit_2(tmp_path, capsys):
                            'std_msgs/msg/Float64, expected sensor_msgs/msg/JointState')
 
 
-def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(tmp_path, settings,
-                                                                         capsys):
+def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
+        tmp_path, settings, capsys):
     from rosbags.rosbag2 import StoragePlugin, Writer
     system = settings.system()
     path = tmp_path / 'some_bad'
