@@ -336,6 +336,126 @@ def iter_messages(reader, connections, path):
                        f'{_cut(err)}); nothing written') from None
 
 
+def _mcap_files(path):
+    """The MCAP files of a bag that `mcap_messages` can scan, else None (use rosbags)."""
+    p = Path(path)
+    if p.is_file():
+        return [p] if p.suffix == '.mcap' else None
+    import yaml
+    try:
+        with open(p / 'metadata.yaml') as fh:
+            info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+        if info.get('storage_identifier') != 'mcap' or info.get('compression_mode'):
+            return None
+        files = [p / f for f in info['relative_file_paths']]
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return None
+    return files if all(f.suffix == '.mcap' and f.is_file() for f in files) else None
+
+
+_MAGIC = b'\x89MCAP0\r\n'
+_REC = struct.Struct('<BQ')
+_MSG = struct.Struct('<HIQ')
+
+
+def _decompressor(name):
+    if name == '':
+        return lambda data, size: data
+    if name == 'zstd':
+        try:
+            from compression import zstd
+        except ImportError:
+            from backports import zstd
+        return lambda data, size: zstd.decompress(data)
+    if name == 'lz4':
+        import lz4.frame
+        return lambda data, size: lz4.frame.decompress(data)
+    raise BagError(f'MCAP chunk compression {name!r} is not supported')
+
+
+def _string(buf, off):
+    (n,) = _U32.unpack_from(buf, off)
+    return bytes(buf[off + 4:off + 4 + n]).decode('utf-8', 'replace'), off + 4 + n
+
+
+def mcap_messages(files, topics):
+    """
+    Yield ``(topic, log_time_ns, raw)`` of the messages on `topics`, in file order.
+
+    A direct scan of the MCAP records (message records inside chunks or not),
+    about 4x cheaper per message than rosbags' reader.  The order is the
+    order written, which for a recorder is the order received.
+
+    Raises
+    ------
+    BagError
+        A record that runs past the end of the file (cut short), or no data
+        end record.
+
+    """
+    topics = set(topics)
+    for path in files:
+        wanted = {}
+
+        def channel(buf, off):
+            cid = struct.unpack_from('<H', buf, off)[0]
+            topic, _ = _string(buf, off + 4)
+            if topic in topics:
+                wanted[cid] = topic
+
+        with open(path, 'rb') as fh:
+            if fh.read(8) != _MAGIC:
+                raise BagError(f'{path}: not an MCAP file')
+            while True:
+                head = fh.read(9)
+                if len(head) < 9:
+                    raise BagError(f'{path}: cut short (no data end record); nothing written')
+                op, length = _REC.unpack(head)
+                if op in (0x0F, 0x02):          # data end, footer: the data section is over
+                    break
+                if op not in (0x04, 0x05, 0x06):
+                    fh.seek(length, 1)
+                    continue
+                body = fh.read(length)
+                if len(body) < length:
+                    raise BagError(f'{path}: cut short inside a record; nothing written')
+                if op == 0x04:
+                    channel(body, 0)
+                    continue
+                if op == 0x05:
+                    cid, _, log_time = _MSG.unpack_from(body, 0)
+                    if cid in wanted:
+                        yield wanted[cid], log_time, body[22:]
+                    continue
+                size = struct.unpack_from('<Q', body, 16)[0]
+                comp, off = _string(body, 28)
+                (n,) = struct.unpack_from('<Q', body, off)
+                data = _decompressor(comp)(body[off + 8:off + 8 + n], size)
+                off, end = 0, len(data)
+                while off < end:
+                    op, length = _REC.unpack_from(data, off)
+                    start, off = off + 9, off + 9 + length
+                    if off > end:
+                        raise BagError(f'{path}: a chunk is damaged; nothing written')
+                    if op == 0x05:
+                        cid, _, log_time = _MSG.unpack_from(data, start)
+                        if cid in wanted:
+                            yield wanted[cid], log_time, data[start + 22:off]
+                    elif op == 0x04:
+                        channel(data, start)
+
+
+def _guard(stream, path):
+    """Re-raise what a damaged file raises part-way as one `BagError`."""
+    try:
+        yield from stream
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f'{path}: the bag is damaged part-way ({type(err).__name__}: '
+                       f'{_cut(err)}); nothing written') from None
+
+
 # -- replay ---------------------------------------------------------------------------
 def make_observer(system, settings):
     """Build the observer ``observer.method`` names, as the observer node does."""
@@ -428,7 +548,8 @@ class _Truth:
             out[i] = (float(e2[k]), float(s2[k]), float(dw[k]))
 
 
-def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True):
+def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
+           fast=True):
     """
     Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
 
@@ -446,6 +567,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True)
         ``progress(fraction)``.
     truth : bool
         Read ``true_state`` (if the bag has it) and compute the error measures.
+    fast : bool
+        Scan MCAP files directly (`mcap_messages`); False: rosbags' reader
+        (always for sqlite3 and compressed bags).
 
     Returns
     -------
@@ -478,7 +602,6 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True)
                  'inputs': connections_of(reader, names['inputs'], required=False),
                  'true_state': (connections_of(reader, names['true_state'], required=False)
                                 if truth else [])}
-        kinds = {c.id: k for k, cs in conns.items() for c in cs}
         total = sum(c.msgcount for cs in conns.values() for c in cs) or 1
         tracker = _Truth(settings, system.n_modes) if conns['true_state'] else None
         decoders = {k: JointStateDecoder() for k in conns}
@@ -539,8 +662,14 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True)
                 reject(kind, err)
 
         selected = [c for cs in conns.values() for c in cs]
-        for conn, recv_ns, raw in iter_messages(reader, selected, bag):
-            kind = kinds[conn.id]
+        kind_of = {c.topic: k for k, cs in conns.items() for c in cs}
+        files = _mcap_files(bag) if fast else None
+        if files is not None:
+            stream = mcap_messages(files, kind_of)
+        else:
+            stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
+        for topic, recv_ns, raw in _guard(stream, bag):
+            kind = kind_of[topic]
             res.messages += 1
             if res.messages % every == 0 and progress is not None:
                 progress(res.messages / total)
