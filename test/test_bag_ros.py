@@ -4,6 +4,7 @@ import threading
 
 from bag_helpers import plant_samples, write_plant_bag
 from beam_observer import bag
+from beam_observer.messages import joint_state
 from beam_observer.testing import Pipeline, spin_until
 import numpy as np
 import rclpy
@@ -22,9 +23,24 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
     overrides = {'modes': 16, 'observer.method': 'sampled', 'observer.gains': [6.0] * 5,
                  'qos.samples': 'reliable'}       # a lossless recording (see docs/replay.md)
     with Pipeline(ros_context, overrides, nodes=('plant', 'observer')) as pipe:
+        # three bad outputs among the good ones: the node and the replay must count the same
+        bad = pipe.probe.create_publisher(
+            JointState, 'outputs', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        loops = {'n': 0}
+
+        def inject():
+            loops['n'] += 1
+            if loops['n'] in (20, 30, 40):
+                now = pipe.observer.get_clock().now().nanoseconds
+                names = ['wrong'] + list(pipe.observer.output_names[1:])
+                bad.publish(joint_state(now, names, np.zeros(len(names))))
+            return False
+
         counts = bag.record(path, TOPICS, '/beam', duration=4.0, context=ros_context,
-                            executor=pipe.executor, use_sim_time=True, log=lambda _: None)
+                            executor=pipe.executor, use_sim_time=True, log=lambda _: None,
+                            stop=inject)
         obs = pipe.observer
+        node_rejected = dict(obs.rejected)
         node_counters = {'rejected': sum(obs.rejected.values()),
                          'input_gaps': obs.estimator.input_gaps,
                          'dropped': sum(obs.estimator.dropped.values()),
@@ -39,7 +55,7 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
         est_conn = [c for c in reader.connections if c.topic == '/beam/estimate']
         published = [bag.decode_joint_state(raw) for _, _, raw in
                      reader.messages(connections=est_conn)]
-    assert digest['/beam/outputs'] in hashes or not hashes, (digest, hashes)
+    assert hashes == {digest['/beam/outputs']}, (digest, hashes)
     res = bag.replay(path, settings)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [m for m in published if m.frame_id == 'corrected']
@@ -57,8 +73,10 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
           f'{len(corrected)} published estimates compared, worst relative difference '
           f'{worst:.3g}, {missing} at stamps the replay has not')
     assert len(state) == 2 * n
-    if node_counters['rejected'] == node_counters['input_gaps'] == 0 \
-            and node_counters['dropped'] == 0:
+    # the node's rejection counters, reproduced from the bag
+    assert node_rejected == {('outputs', 'wrong_names'): 3}
+    assert res.rejected == node_rejected
+    if node_counters['input_gaps'] == node_counters['dropped'] == 0:
         assert missing == 0 and worst < 1e-12, (missing, worst)
     assert res.measures[-1] is not None and res.measures[-1][0] < res.measures[0][0]
 
