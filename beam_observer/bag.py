@@ -479,6 +479,7 @@ class ReplayResult:
     states: list = field(default_factory=list)           # (xibar, etabar) concatenated
     innovations: list = field(default_factory=list)      # y - C1 xibar before each fold
     innovation_stamps: list = field(default_factory=list)   # ns, one per innovation
+    last_innovations: list = field(default_factory=list)    # per estimate: of its last output
     measures: list = field(default_factory=list)         # (e_N^2, state_err^2, defl) or None
     rejected: dict = field(default_factory=dict)          # (topic, reason) -> count
     messages: int = 0
@@ -618,6 +619,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
             for stamp, innovation in done:
                 res.innovation_stamps.append(stamp)
                 res.innovations.append(innovation)
+            res.last_innovations.append(done[-1][1])
             stamp = est.time_ns
             state = np.concatenate([est.observer.xi, est.observer.eta])
             res.stamps.append(stamp)
@@ -763,10 +765,13 @@ def write_csv(path, res):
             truth = any(m is not None for m in res.measures)
             w.writerow(['stamp_ns', 't'] + [f'xibar.{n}' for n in res.mode_names]
                        + [f'etabar.{n}' for n in res.mode_names]
+                       + [f'innovation.{n}' for n in res.output_names]
                        + (['error_norm_sq', 'state_error_sq', 'deflection_error']
                           if truth else []))
-            for stamp, state, m in zip(res.stamps, res.states, res.measures):
-                row = [stamp, f'{stamp / NS:.9f}'] + [repr(float(v)) for v in state]
+            for stamp, state, innov, m in zip(res.stamps, res.states, res.last_innovations,
+                                              res.measures):
+                row = [stamp, f'{stamp / NS:.9f}'] + [repr(float(v)) for v in state] \
+                    + [repr(float(v)) for v in innov]
                 if truth:
                     row += [''] * 3 if m is None else [repr(float(v)) for v in m]
                 w.writerow(row)
@@ -781,7 +786,9 @@ def write_bag(path, res, namespace='/beam', method=''):
     Write `res` as a rosbag2 bag (MCAP, metadata version 8) at directory `path`.
 
     Topics: ``NS/estimate`` (JointState, xibar in ``position``, etabar in
-    ``velocity``, frame ``corrected``, as the node publishes it), and with a
+    ``velocity``, frame ``corrected``, as the node publishes it),
+    ``NS/innovation`` (the innovation of the estimate's last output, in
+    ``position``, as the node publishes it), and with a
     truth ``NS/error_norm_sq``, ``NS/state_error_sq``, ``NS/deflection_error``
     (std_msgs/Float64), all at the estimate's stamp (receive time = stamp).
     """
@@ -797,6 +804,8 @@ def write_bag(path, res, namespace='/beam', method=''):
         qos = [default_qos()]
         est = writer.add_connection(f'{ns}/estimate', JOINT_STATE, typestore=ts,
                                     offered_qos_profiles=qos)
+        innov = writer.add_connection(f'{ns}/innovation', JOINT_STATE, typestore=ts,
+                                      offered_qos_profiles=qos)
         truth = any(m is not None for m in res.measures)
         meas = [writer.add_connection(f'{ns}/{name}', FLOAT64, typestore=ts,
                                       offered_qos_profiles=qos)
@@ -804,9 +813,11 @@ def write_bag(path, res, namespace='/beam', method=''):
             if truth else []
         if method:
             writer.set_custom_data('beam_observer.replay', method)
-        for stamp, state, m in zip(res.stamps, res.states, res.measures):
+        for stamp, state, y_err, m in zip(res.stamps, res.states, res.last_innovations,
+                                          res.measures):
             writer.write(est, stamp, encode_joint_state(stamp, res.mode_names, state[:n],
                                                         state[n:], frame_id='corrected'))
+            writer.write(innov, stamp, encode_joint_state(stamp, res.output_names, y_err))
             if m is not None:
                 for conn, value in zip(meas, m):
                     writer.write(conn, stamp, encode_float64(value))

@@ -168,13 +168,17 @@ def test_replay_cli_writes_csv_and_bag(tmp_path, plant_bag, capsys):
     with open(out_csv) as fh:
         rows = list(csv.reader(fh))
     assert rows[0][2] == 'xibar.mode_1' and rows[0][-1] == 'deflection_error'
+    assert rows[0][18] == 'innovation.body_displacement'
+    # the first innovation is the first output itself (the estimate starts at zero)
+    y0 = next(plant_samples(Settings({**load_parameter_file(CONFIG), 'modes': 8}), 0.01))[2]
+    assert [float(v) for v in rows[1][18:23]] == list(y0)
     assert len(rows) == 1001
     with bag.open_bag(str(out_bag)) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
         conn = [c for c in reader.connections if c.topic == '/beam/estimate']
         first = next(iter(reader.messages(connections=conn)))
     assert topics['/beam/estimate'] == 1000
-    assert topics['/beam/error_norm_sq'] == 1000
+    assert topics['/beam/error_norm_sq'] == topics['/beam/innovation'] == 1000
     s = bag.decode_joint_state(first[2])
     assert s.frame_id == 'corrected' and s.name[0] == 'mode_1' and len(s.velocity) == 8
     assert [float(v) for v in rows[1][2:10]] == list(s.position)
