@@ -337,7 +337,7 @@ def iter_messages(reader, connections, path):
 
 
 def _mcap_files(path):
-    """The MCAP files of a bag that `mcap_messages` can scan, else None (use rosbags)."""
+    """Return the MCAP files of a bag that `mcap_messages` can scan, else None (rosbags)."""
     p = Path(path)
     if p.is_file():
         return [p] if p.suffix == '.mcap' else None
