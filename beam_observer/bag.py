@@ -359,18 +359,15 @@ _MSG = struct.Struct('<HIQ')
 
 
 def _decompressor(name):
-    if name == '':
-        return lambda data, size: data
-    if name == 'zstd':
-        try:
-            from compression import zstd
-        except ImportError:
-            from backports import zstd
-        return lambda data, size: zstd.decompress(data)
-    if name == 'lz4':
-        import lz4.frame
-        return lambda data, size: lz4.frame.decompress(data)
-    raise BagError(f'MCAP chunk compression {name!r} is not supported')
+    """Chunk decompression, rosbags' own (zstd, lz4: its dependencies)."""
+    try:
+        from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+    except ImportError:          # an internal of rosbags: without it, uncompressed only
+        DECOMPRESSORS = {'': lambda data, size: data}
+    try:
+        return DECOMPRESSORS[name]
+    except KeyError:
+        raise BagError(f'MCAP chunk compression {name!r} is not supported') from None
 
 
 def _string(buf, off):

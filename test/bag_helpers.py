@@ -21,12 +21,15 @@ def plant_samples(settings, seconds, dt=1e-3, t0_ns=1_000 * NS):
 
 
 def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=True,
-                    storage='mcap', latency_ns=50_000):
+                    storage='mcap', latency_ns=50_000, compress=False):
     """Write a bag as `record` writes it: inputs, outputs (and true_state) per sample."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     system = settings.system()
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     writer = Writer(path, version=METADATA_VERSION, storage_plugin=plugin)
+    if compress:                 # zstd chunks (what ros2 bag record's MCAP presets write)
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     writer.open()
     ts = typestore()
     c_in = writer.add_connection(f'{namespace}/inputs', JOINT_STATE, typestore=ts)

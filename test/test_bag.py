@@ -288,13 +288,16 @@ def test_outputs_that_do_not_fit_the_config_exit_2(tmp_path, capsys):
 
 
 def test_direct_mcap_scan_and_sqlite3_read_the_same(tmp_path, plant_bag, settings):
-    """The fast MCAP scan, rosbags' MCAP reader and a sqlite3 bag of the same samples agree."""
+    """The fast MCAP scan (plain and zstd chunks), rosbags' reader and sqlite3 agree."""
     fast = bag.replay(plant_bag, settings, fast=True)
     slow = bag.replay(plant_bag, settings, fast=False)
     db = write_plant_bag(str(tmp_path / 'db'), settings, SECONDS, storage='sqlite3')
     assert os.path.exists(os.path.join(db, 'db.db3'))
     lite = bag.replay(db, settings)
-    assert fast.stamps == slow.stamps == lite.stamps and len(fast.stamps) == 1000
-    for other in (slow, lite):
+    packed = bag.replay(write_plant_bag(str(tmp_path / 'zstd'), settings, SECONDS,
+                                        compress=True), settings)
+    assert fast.stamps == slow.stamps == lite.stamps == packed.stamps
+    assert len(fast.stamps) == 1000
+    for other in (slow, lite, packed):
         assert all(np.array_equal(a, b) for a, b in zip(fast.states, other.states))
         assert other.measures == fast.measures
