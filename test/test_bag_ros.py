@@ -116,3 +116,36 @@ def test_play_publishes_the_stamps_and_clock(ros_context, tmp_path):
     assert clocks and clocks == sorted(clocks)
     # /clock runs on the bag's (receive) time: from the first to the last message
     assert stamps[0] <= clocks[0] and clocks[-1] >= stamps[-1]
+
+
+def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_context,
+                                                                         tmp_path):
+    """``play --clock`` into the live observer (sim time): what it publishes is the replay's."""
+    from beam_observer.settings import load_parameter_file, Settings
+    import os
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          'config', 'beam.yaml')
+    st = Settings({**load_parameter_file(config), 'modes': 8, 'observer.gains': [6.0] * 5})
+    path = write_plant_bag(str(tmp_path / 'p'), st, 1.0)
+    with Pipeline(ros_context, {'modes': 8, 'observer.gains': [6.0] * 5},
+                  nodes=('observer',)) as pipe:
+        published = pipe.record('estimate', JointState, transform=lambda m: (
+            m.header.frame_id, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+            np.concatenate([m.position, m.velocity])))
+        thread = threading.Thread(target=lambda: bag.play(
+            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
+        thread.start()
+        try:
+            pipe.spin_until(lambda: not thread.is_alive(), 30)
+            pipe.spin_until(lambda: False, 0.5)
+        finally:
+            thread.join(30)
+        counters = (dict(pipe.observer.rejected), pipe.observer.estimator.input_gaps)
+    res = bag.replay(path, st)
+    by_stamp = dict(zip(res.stamps, res.states))
+    corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
+    assert len(corrected) > 500, (len(published), counters)
+    assert counters == ({}, 0)
+    assert all(t in by_stamp for t, _ in corrected)
+    worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
+    assert worst < 1e-12, worst
