@@ -10,8 +10,9 @@ observer node's own callbacks per sample, in this process and the same run
 publish the estimate and the innovation to a subscriber in this process; no
 executor, so rclpy's wake-up, take and deserialisation costs, several times
 larger, are not counted for the node).  Rounds alternate between the cases;
-medians are reported.  Run: ``python bench/bench_replay.py [--seconds S]``;
-it prints a markdown table for bench/RESULTS.md.
+medians are reported, CPU time (``time.process_time``) beside wall time
+because this machine is shared.  Run alone: ``python bench/bench_replay.py
+[--seconds S] [--quick]`` (prints the section), or with ``bench/run.py``.
 """
 
 import argparse
@@ -25,6 +26,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, os.path.join(ROOT, 'test'))
+sys.path.insert(0, HERE)
 
 MODES = 16
 
@@ -68,22 +70,26 @@ def node_cost(samples, context):
         probe.destroy_node()
 
 
-def main(argv=None):
-    """Print the table."""
-    parser = argparse.ArgumentParser()
-    parser.add_argument('--seconds', type=float, default=10.0, help='bag length')
-    parser.add_argument('--rounds', type=int, default=3)
-    args = parser.parse_args(argv)
+NAME = 'replay'
+TITLE = "7. Replay of a bag: `beam-observer replay` against the node's per-sample cost (N = 16)"
+
+
+def run(quick=False, seconds=None, rounds=None):
+    """Time row 7 and return its `harness.Section` (`quick`: a 0.5 s bag, one round)."""
     import numpy as np
     import rclpy
     from bag_helpers import plant_samples, write_plant_bag
     from beam_observer import bag
     from beam_observer.settings import load_parameter_file, Settings
+    from harness import Cell, Goal, Section, Table
+    start = time.perf_counter()
+    seconds = seconds or (0.5 if quick else 10.0)
+    rounds = rounds or (1 if quick else 5)
     st = Settings({**load_parameter_file(os.path.join(ROOT, 'config', 'beam.yaml')),
                    'modes': MODES})
     tmp = tempfile.mkdtemp(prefix='bench_replay_')
-    path = write_plant_bag(os.path.join(tmp, 'plant'), st, args.seconds)
-    samples = list(plant_samples(st, min(args.seconds, 5.0)))
+    path = write_plant_bag(os.path.join(tmp, 'plant'), st, seconds)
+    samples = list(plant_samples(st, min(seconds, 5.0)))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
     context.init(domain_id=random.randint(101, 160))
@@ -92,7 +98,7 @@ def main(argv=None):
     gen = node_cost(samples, context)
     node_run = next(gen)
     try:
-        for _ in range(args.rounds):
+        for _ in range(rounds):
             for key, truth in (('replay', True), ('replay_no_truth', False)):
                 c0 = time.process_time()
                 res = bag.replay(path, st, truth=truth)
@@ -107,19 +113,34 @@ def main(argv=None):
         shutil.rmtree(tmp, ignore_errors=True)
     med = {k: float(np.median(v)) for k, v in times.items()}
     mcpu = {k: float(np.median(v)) for k, v in cpu.items()}
-    load = os.getloadavg()[0]
-    print(f'| case (N = {MODES}, 1 kHz bag of {args.seconds:g} s) | wall per output sample | '
-          'real time factor (wall) | CPU per output sample | real time factor (CPU) | '
-          'node / this (CPU) |')
-    print('| --- | --- | --- | --- | --- | --- |')
+    table = Table([f'case (N = {MODES}, 1 kHz bag of {seconds:g} s)', 'wall per output sample',
+                   'real time factor (wall)', 'CPU per output sample',
+                   'real time factor (CPU)', 'node / this (CPU)'])
     for key, label in (('replay', 'replay, outputs + inputs + true_state (3 measures)'),
                        ('replay_no_truth', 'replay, outputs + inputs (--no-truth)'),
                        ('node', 'observer node callbacks (inputs + outputs + timer)')):
-        print(f'| {label} | {med[key] * 1e6:.1f} us | {1e-3 / med[key]:.0f}x | '
-              f'{mcpu[key] * 1e6:.1f} us | {1e-3 / mcpu[key]:.0f}x | '
-              f'{mcpu["node"] / mcpu[key]:.2f}x |')
-    print(f'\nload average (1 min) {load:.2f} on {os.cpu_count()} cores; medians of '
-          f'{args.rounds} alternating rounds')
+        table.add(label, Cell.time(med[key]), Cell.ratio(1e-3 / med[key]),
+                  Cell.time(mcpu[key]), Cell.ratio(1e-3 / mcpu[key]),
+                  Cell.ratio(mcpu['node'] / mcpu[key]))
+    goals = [] if quick else [Goal(
+        'at least 100x real time at N = 16 (replay with the three measures, CPU time)',
+        1e-3 / mcpu['replay'] >= 100,
+        f'{1e-3 / mcpu["replay"]:.0f}x ({1e-3 / mcpu["replay_no_truth"]:.0f}x without '
+        f'true_state); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.')]
+    notes = [__doc__.split('\n\n', 1)[1].strip()]
+    return Section(NAME, TITLE, [table], goals, notes, time.perf_counter() - start)
+
+
+def main(argv=None):
+    """Print the section."""
+    parser = argparse.ArgumentParser()
+    parser.add_argument('--seconds', type=float, default=10.0, help='bag length')
+    parser.add_argument('--rounds', type=int, default=5)
+    parser.add_argument('--quick', action='store_true')
+    args = parser.parse_args(argv)
+    sys.path.insert(0, HERE)
+    print(run(args.quick, None if args.quick else args.seconds,
+              None if args.quick else args.rounds).markdown())
     return 0
 
 

@@ -23,13 +23,14 @@ import bench_observer_step
 import bench_offline_error
 import bench_pipeline_scaling
 import bench_profiles
+import bench_replay
 import bench_ros_hotpath
 import bench_spectrum
 import bench_zoh_jitter
 import harness
 
 BENCHMARKS = (bench_observer_step, bench_offline_error, bench_spectrum, bench_profiles,
-              bench_ros_hotpath, bench_pipeline_scaling, bench_zoh_jitter)
+              bench_ros_hotpath, bench_pipeline_scaling, bench_zoh_jitter, bench_replay)
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_OUTPUT = os.path.join(HERE, 'RESULTS.md')
 PREAMBLE = (
