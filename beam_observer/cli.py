@@ -545,7 +545,7 @@ def _replay_summary(args, res, st):
     print(f'{res.outputs} outputs, {res.inputs} inputs, {res.truths} true_state over '
           f'{res.bag_seconds:.3f} s of bag in {res.wall_seconds:.2f} s ({speed:.0f}x real '
           f'time): {len(res.stamps)} estimates, method {st["observer.method"]}, N = '
-          f'{st["modes"]}, gains {st.gains.tolist()}, clock {args.clock}')
+          f'{st["modes"]}, {_observer_label(st)}, clock {args.clock}')
     print(rejection_line_of(res))
     last = next((m for m in reversed(res.measures) if m is not None), None)
     if last is not None:
@@ -553,6 +553,13 @@ def _replay_summary(args, res, st):
               f'deflection_error {last[2]:.3e} m')
     elif res.truths == 0:
         print('no true_state in the bag: no error measures (compare the innovation)')
+
+
+def _observer_label(st):
+    if st['observer.method'] == 'kalman':
+        return (f'measurement_sigma {st["observer.kalman.measurement_sigma"]}, '
+                f'process_sigma {st["observer.kalman.process_sigma"]:g}')
+    return f'gains {st.gains.tolist()}'
 
 
 def rejection_line_of(res):

@@ -301,3 +301,16 @@ def test_direct_mcap_scan_and_sqlite3_read_the_same(tmp_path, plant_bag, setting
     for other in (slow, lite, packed):
         assert all(np.array_equal(a, b) for a, b in zip(fast.states, other.states))
         assert other.measures == fast.measures
+
+
+def test_record_and_play_arguments_are_checked_before_ros(tmp_path, plant_bag, capsys):
+    rc, _, err = run_cli(capsys, 'record', str(tmp_path / 'r'), '--topics', 'foo')
+    assert rc == 2 and 'TOPIC:pkg/msg/Type' in err and not (tmp_path / 'r').exists()
+    rc, _, err = run_cli(capsys, 'record', str(tmp_path / 'r'), '--duration', '-1')
+    assert rc == 2 and '--duration' in err
+    rc, _, err = run_cli(capsys, 'play', plant_bag, '--rate', '0')
+    assert rc == 2 and '--rate 0.0: expected a number > 0' in err
+    rc, _, err = run_cli(capsys, 'play', str(tmp_path / 'none'))
+    assert rc == 2 and 'no such bag' in err
+    rc, _, err = run_cli(capsys, 'replay', plant_bag, '--sweep', '1', '6')
+    assert rc == 2 and 'needs --plot' in err
