@@ -36,7 +36,7 @@ in the tests) because rosbags' generic deserialiser costs ~20 us a message.
 from collections import deque
 import contextlib
 from dataclasses import dataclass, field
-import heapq
+import bisect
 import importlib
 import math
 import os
@@ -641,8 +641,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
 
         first = last = None
         every = max(1, total // 50)
-        # stamp clock: a bounded heap restores stamp order; outputs after inputs at one stamp
-        heap, seq = [], 0
+        # stamp clock: a bounded sort buffer restores stamp order; inputs first at one stamp
+        buf, seq, newest = deque(), 0, -1
         queued = deque()            # stamps of outputs queued in the estimator
         reorder = est.reorder_window_ns
         tick_ns = int(round(NS / settings['observer.rate']))
@@ -687,20 +687,26 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                     next_tick += tick_ns
                 handle(kind, sample, recv_ns)
                 continue
+            stamp = sample.stamp_ns
             seq += 1
-            heapq.heappush(heap, (sample.stamp_ns, 0 if kind != 'outputs' else 1, seq, kind,
-                                  sample))
-            newest = sample.stamp_ns
-            while heap and heap[0][0] < newest - SORT_WINDOW:
-                stamp, _, _, k, s = heapq.heappop(heap)
-                release(stamp)
-                handle(k, s, stamp)
-                release(stamp)
-        while heap:
-            stamp, _, _, k, s = heapq.heappop(heap)
-            release(stamp)
-            handle(k, s, stamp)
-            release(stamp)
+            item = (stamp, 1 if kind == 'outputs' else 0, seq, kind, sample)
+            if not buf or item > buf[-1]:
+                buf.append(item)           # in stamp order already: the usual case
+            else:
+                bisect.insort(buf, item)    # out of order: sorted in (rare)
+            newest = max(newest, stamp)
+            while buf[0][0] < newest - SORT_WINDOW:
+                t, _, _, k, s = buf.popleft()
+                if queued and queued[0] + reorder <= t:
+                    release(t)
+                handle(k, s, t)
+                if not reorder:
+                    release(t)
+        while buf:
+            t, _, _, k, s = buf.popleft()
+            release(t)
+            handle(k, s, t)
+            release(t)
         end = (max([est.time_ns or 0, *(queued or [0])]) if clock == 'stamp'
                else (next_tick or 0))
         flush = end + reorder + est.input_wait_ns + est.max_future_ns + NS

@@ -21,8 +21,13 @@ def plant_samples(settings, seconds, dt=1e-3, t0_ns=1_000 * NS):
 
 
 def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=True,
-                    storage='mcap', latency_ns=50_000, compress=False):
-    """Write a bag as `record` writes it: inputs, outputs (and true_state) per sample."""
+                    storage='mcap', latency_ns=50_000, compress=False, shuffle_block=0):
+    """
+    Write a bag as `record` writes it: inputs, outputs (and true_state) per sample.
+
+    ``shuffle_block > 1``: the samples arrive out of stamp order, shuffled
+    within blocks of that many samples (receive times still increasing).
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
     system = settings.system()
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
@@ -36,8 +41,15 @@ def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=T
     c_out = writer.add_connection(f'{namespace}/outputs', JOINT_STATE, typestore=ts)
     c_true = writer.add_connection(f'{namespace}/true_state', JOINT_STATE, typestore=ts) \
         if truth else None
-    for stamp, u, y, xi, eta in plant_samples(settings, seconds, dt):
-        recv = stamp + latency_ns
+    samples = list(plant_samples(settings, seconds, dt))
+    if shuffle_block > 1:
+        rng = np.random.default_rng(1)
+        for start in range(0, len(samples), shuffle_block):
+            block = samples[start:start + shuffle_block]
+            samples[start:start + shuffle_block] = [block[i] for i in
+                                                    rng.permutation(len(block))]
+    for k, (stamp, u, y, xi, eta) in enumerate(samples):
+        recv = samples[0][0] + k * int(round(dt * NS)) + latency_ns
         writer.write(c_in, recv, encode_joint_state(stamp, system.input_names, effort=u))
         writer.write(c_out, recv + 1000,
                      encode_joint_state(stamp, system.output_names, position=y))

@@ -53,6 +53,15 @@ def test_replay_equals_the_observer_stepped_directly(plant_bag, settings, clock)
     assert res.measures[-1][0] < 0.01 * res.measures[0][0]      # the observer converges
 
 
+def test_replay_restores_stamp_order(tmp_path, settings):
+    """Samples received out of stamp order (blocks of 25 ms shuffled) replay in stamp order."""
+    path = write_plant_bag(str(tmp_path / 'shuffled'), settings, SECONDS, shuffle_block=25)
+    res = bag.replay(path, settings)
+    ref = dict(offline_estimates(settings, SECONDS))
+    assert res.stamps == sorted(ref) and not res.rejected
+    assert max(rel(s, ref[t]) for t, s in zip(res.stamps, res.states)) < 1e-12
+
+
 def test_joint_state_codec_matches_rosbags():
     ts = bag.typestore()
     for frame in ('', 'a', 'corrected', 'predicted!'):
