@@ -33,10 +33,10 @@ JointState messages are decoded and encoded here (`decode_joint_state`,
 in the tests) because rosbags' generic deserialiser costs ~20 us a message.
 """
 
+import bisect
 from collections import deque
 import contextlib
 from dataclasses import dataclass, field
-import bisect
 import importlib
 import math
 import os

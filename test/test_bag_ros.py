@@ -144,7 +144,9 @@ def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_con
     res = bag.replay(path, st)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
-    assert len(corrected) > 500, (len(published), counters)
+    # one estimate per timer tick that folded samples in: fewer than the samples when the
+    # executor takes several /clock messages before a tick (a loaded machine)
+    assert len(corrected) > 100, (len(published), counters)
     assert counters == ({}, 0)
     assert all(t in by_stamp for t, _ in corrected)
     worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
