@@ -518,7 +518,7 @@ def _topic_map(items, allowed):
 
 
 def _bag_command(func):
-    """Run a bag command: a `BagError` or `ParameterError` is one line and exit 2."""
+    """Run a bag command: a `BagError`, `ParameterError` or `OSError` is one line, exit 2."""
     from beam_observer.bag import BagError
 
     def wrapped(args):
@@ -526,6 +526,10 @@ def _bag_command(func):
             return func(args)
         except (BagError, ParameterError) as err:
             print(f'beam-observer: error: {err}', file=sys.stderr)
+            return 2
+        except OSError as err:         # a file that cannot be written (nothing half written)
+            print(f'beam-observer: error: {err.strerror or err}: '
+                  f'{err.filename or ""}', file=sys.stderr)
             return 2
     wrapped.__doc__ = func.__doc__
     return wrapped
