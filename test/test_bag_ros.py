@@ -78,7 +78,11 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
     assert res.rejected == node_rejected
     if node_counters['input_gaps'] == node_counters['dropped'] == 0:
         assert missing == 0 and worst < 1e-12, (missing, worst)
-    assert res.measures[-1] is not None and res.measures[-1][0] < res.measures[0][0]
+    # error measures wherever true_state of the same stamp was recorded (the recording may
+    # stop between an output and its true_state)
+    measured = [m for m in res.measures if m is not None]
+    assert len(measured) >= len(res.measures) - 2
+    assert measured[-1][0] < measured[0][0]
 
 
 def test_play_publishes_the_stamps_and_clock(ros_context, tmp_path):
