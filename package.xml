@@ -33,6 +33,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- the command line's and the demo's plots -->
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rosbags (beam-observer replay/record/play): no rosdep key exists (rosdistro rosdep/python.yaml has none); pip install rosbags, see requirements.txt -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

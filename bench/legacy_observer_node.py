@@ -104,14 +104,17 @@ class LegacyObserverNode(ObserverNode):
     def on_timer(self):
         """Fold in due samples, publish the estimate and the innovation."""
         now = self._now_ns()
-        if self._last_now_ns is not None and now < self._last_now_ns:
-            self._time_jumped_back(now)
-        self._last_now_ns = now
-        self.rate.tick()
-        done = self.estimator.advance(now)
         est = self.estimator
+        # (the clock and staleness bookkeeping of that commit's node now lives in
+        # the estimator; the same rules, called the same way per tick)
+        last = getattr(self, '_legacy_last_now_ns', None)
+        if last is not None and now < last:
+            est.time_jumped_back(now)
+        self._legacy_last_now_ns = now
+        self.rate.tick()
+        done = est.advance(now)
         st = self.settings
-        stale = self._stale(now)
+        stale, _ = est.update_stale(now, time.monotonic())
         if done:
             stamp, innovation = done[-1]
             self.pub_innovation.publish(joint_state(stamp, self.output_names, innovation))
@@ -121,7 +124,7 @@ class LegacyObserverNode(ObserverNode):
             else:
                 obs = est.observer
                 self._publish_estimate(est.time_ns, obs.xi, obs.eta, 'corrected')
-        elif (stale or self._waiting_for_inputs(now)) and est.time_ns is not None:
+        elif (stale or est.waiting_for_inputs(now)) and est.time_ns is not None:
             if st['observer.stale_behavior'] == 'predict':
                 xi, eta = est.predict(now)
                 self._publish_estimate(now, xi, eta, 'open_loop')

@@ -39,6 +39,10 @@ NOT_IMPORTED = {
 NOT_DECLARED = {
     'pyinstrument': 'the profiles of `make bench` only (no rosdep key; the quick bench '
                     'smoke test never profiles, bench_profiles.py runs without it)',
+    'rosbags': 'beam-observer replay/record/play: no rosdep key exists (rosdistro has none); '
+               'pip install rosbags (requirements.txt)',
+    'mcap': 'the bag tests only (the independent MCAP reader and writer); no rosdep key',
+    'mcap_ros2': 'the bag tests only (mcap-ros2-support); no rosdep key',
 }
 
 #: Run by a user (exec_depend); the rest is test code (test_depend is enough).

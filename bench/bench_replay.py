@@ -1,0 +1,148 @@
+"""
+Replay speed: ``beam-observer replay`` against the live node's per-sample cost (N = 16).
+
+A synthetic bag (`test/bag_helpers.write_plant_bag`: the modal plant at
+1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
+replayed with `beam_observer.bag.replay` (clock ``stamp``, with and without
+the error measures); its cost per output sample is compared with the
+observer node's own callbacks per sample, in this process and the same run
+(``on_inputs`` + ``on_outputs`` + ``on_timer``: validate, queue, fold in,
+publish the estimate and the innovation to a subscriber in this process; no
+executor, so rclpy's wake-up, take and deserialisation costs, several times
+larger, are not counted for the node).  Rounds alternate between the cases;
+medians are reported, CPU time (``time.process_time``) beside wall time
+because this machine is shared.  Run alone: ``python bench/bench_replay.py
+[--seconds S] [--quick]`` (prints the section), or with ``bench/run.py``.
+"""
+
+import argparse
+import os
+import random
+import shutil
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, os.path.join(ROOT, 'test'))
+sys.path.insert(0, HERE)
+
+MODES = 16
+
+
+def node_cost(samples, context):
+    """Median seconds per sample through the observer node's callbacks (in-process)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from beam_observer.messages import JointStateWriter
+    from beam_observer.observer_node import ObserverNode
+    node = ObserverNode(context=context, parameter_overrides=[
+        Parameter('modes', value=MODES), Parameter('observer.reorder_window', value=0.0)])
+    probe = rclpy.create_node('bench_replay_probe', context=context)
+    for topic in ('estimate', 'innovation'):
+        probe.create_subscription(JointState, topic, lambda _m: None, qos_profile_sensor_data)
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and not (node.pub_estimate.get_subscription_count()
+                                               and node.pub_innovation.get_subscription_count()):
+        time.sleep(0.02)
+    out_w = JointStateWriter(node.output_names)
+    in_w = JointStateWriter(node.input_names, ('effort',))
+    t0 = time.time_ns() - 3600 * 10**9
+    step = {'k': 0}
+
+    def run():
+        start, cpu = time.perf_counter(), time.process_time()
+        for _, u, y, _, _ in samples:
+            step['k'] += 1
+            stamp = t0 + step['k'] * 1_000_000
+            node.on_inputs(in_w.fill(stamp, u))
+            node.on_outputs(out_w.fill(stamp, y))
+            node.on_timer()
+        return ((time.perf_counter() - start) / len(samples),
+                (time.process_time() - cpu) / len(samples))
+    try:
+        yield run
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+
+
+NAME = 'replay'
+TITLE = "7. Replay of a bag: `beam-observer replay` against the node's per-sample cost (N = 16)"
+
+
+def run(quick=False, seconds=None, rounds=None):
+    """Time row 7 and return its `harness.Section` (`quick`: a 0.5 s bag, one round)."""
+    import numpy as np
+    import rclpy
+    from bag_helpers import plant_samples, write_plant_bag
+    from beam_observer import bag
+    from beam_observer.settings import load_parameter_file, Settings
+    from harness import Cell, Goal, Section, Table
+    start = time.perf_counter()
+    seconds = seconds or (0.5 if quick else 10.0)
+    rounds = rounds or (1 if quick else 5)
+    st = Settings({**load_parameter_file(os.path.join(ROOT, 'config', 'beam.yaml')),
+                   'modes': MODES})
+    tmp = tempfile.mkdtemp(prefix='bench_replay_')
+    path = write_plant_bag(os.path.join(tmp, 'plant'), st, seconds)
+    samples = list(plant_samples(st, min(seconds, 5.0)))
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    context = rclpy.Context()
+    context.init(domain_id=random.randint(101, 160))
+    times = {'replay': [], 'replay_no_truth': [], 'node': []}
+    cpu = {k: [] for k in times}
+    gen = node_cost(samples, context)
+    node_run = next(gen)
+    try:
+        for _ in range(rounds):
+            for key, truth in (('replay', True), ('replay_no_truth', False)):
+                c0 = time.process_time()
+                res = bag.replay(path, st, truth=truth)
+                cpu[key].append((time.process_time() - c0) / res.outputs)
+                times[key].append(res.wall_seconds / res.outputs)
+            wall, c = node_run()
+            times['node'].append(wall)
+            cpu['node'].append(c)
+    finally:
+        gen.close()
+        context.try_shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    mcpu = {k: float(np.median(v)) for k, v in cpu.items()}
+    table = Table([f'case (N = {MODES}, 1 kHz bag of {seconds:g} s)', 'wall per output sample',
+                   'real time factor (wall)', 'CPU per output sample',
+                   'real time factor (CPU)', 'node / this (CPU)'])
+    for key, label in (('replay', 'replay, outputs + inputs + true_state (3 measures)'),
+                       ('replay_no_truth', 'replay, outputs + inputs (--no-truth)'),
+                       ('node', 'observer node callbacks (inputs + outputs + timer)')):
+        table.add(label, Cell.time(med[key]), Cell.ratio(1e-3 / med[key]),
+                  Cell.time(mcpu[key]), Cell.ratio(1e-3 / mcpu[key]),
+                  Cell.ratio(mcpu['node'] / mcpu[key]))
+    goals = [] if quick else [Goal(
+        'at least 100x real time at N = 16 (replay with the three measures, CPU time)',
+        1e-3 / mcpu['replay'] >= 100,
+        f'{1e-3 / mcpu["replay"]:.0f}x ({1e-3 / mcpu["replay_no_truth"]:.0f}x without '
+        f'true_state); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.')]
+    notes = [__doc__.split('\n\n', 1)[1].strip()]
+    return Section(NAME, TITLE, [table], goals, notes, time.perf_counter() - start)
+
+
+def main(argv=None):
+    """Print the section."""
+    parser = argparse.ArgumentParser()
+    parser.add_argument('--seconds', type=float, default=10.0, help='bag length')
+    parser.add_argument('--rounds', type=int, default=5)
+    parser.add_argument('--quick', action='store_true')
+    args = parser.parse_args(argv)
+    sys.path.insert(0, HERE)
+    print(run(args.quick, None if args.quick else args.seconds,
+              None if args.quick else args.rounds).markdown())
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
