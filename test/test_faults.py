@@ -62,8 +62,14 @@ class Watch:
         self.executor.shutdown()
 
 
+# The fault tests judge re-convergence by orders of magnitude fallen, so they run
+# the matched plant (plant.modes = modes: the error falls to round-off); the
+# config's 100-mode plant stops at its spillover floor (test_spillover_pipeline).
+MATCHED = ['-p', 'plant.modes:=16']
+
+
 def _start(name, namespace, args, tmp_path, env=None, tag=''):
-    ros_args = ['-r', f'__ns:=/{namespace}', '--params-file', CONFIG, *args]
+    ros_args = ['-r', f'__ns:=/{namespace}', '--params-file', CONFIG, *MATCHED, *args]
     return NodeProcess(node_executable(name), ros_args, env,
                        str(tmp_path / f'{namespace}_{name}{tag}.log'))
 
@@ -239,7 +245,7 @@ def test_four_pipelines_at_1khz_at_once(context, tmp_path):
     for ns in spaces:
         procs += [_start('monitor_node', ns, [], tmp_path), _start('observer_node', ns, [],
                                                                    tmp_path),
-                  _start('plant_node', ns, ['-p', 'plant.modes:=16'], tmp_path)]   # matched
+                  _start('plant_node', ns, [], tmp_path)]
     try:
         start = time.monotonic()
         done = {}
@@ -315,7 +321,7 @@ def test_link_cut_between_two_hosts(two_hosts, ros_environment, tmp_path):
         return subprocess.Popen(['ip', 'netns', 'exec', NETNS[i], *argv], env=env_for(i),
                                 stdout=open(tmp_path / log, 'w'), stderr=subprocess.STDOUT)
 
-    args = ['--ros-args', '-r', '__ns:=/beam', '--params-file', CONFIG]
+    args = ['--ros-args', '-r', '__ns:=/beam', '--params-file', CONFIG, *MATCHED]
     record = tmp_path / 'probe.jsonl'
     procs = [in_ns(1, [node_executable('observer_node'), *args], 'observer.log'),
              in_ns(1, [node_executable('monitor_node'), *args], 'monitor.log'),
