@@ -217,7 +217,10 @@ class SingleSource:
     resuming : bool
         One publisher is left after mixing: messages are dropped until
         `CLEAN_RUN` in a row have consecutive numbers (the subscription's
-        queue may still hold the other publisher's).
+        queue may still hold the other publisher's), and no message whose
+        source timestamp is older than the last moment several publishers
+        were seen is admitted (a block of the other's queued messages would
+        otherwise pass as a clean run: seen under load).
     held : int
         Messages dropped (held, mixed or resuming).
     received : int
@@ -238,6 +241,11 @@ class SingleSource:
         self._jumps_in_hold = 0
         self._clean = 0
         self._last_jump = -math.inf
+        # after mixing: messages published (source timestamp, system clock) before
+        # the last moment several publishers were seen may still be queued from
+        # the one that left; they are not admitted
+        self._resume_after_ns = None
+        self._several_seen_ns = None
         self.mixed = False
         self.resuming = False
         self.held = 0
@@ -278,12 +286,20 @@ class SingleSource:
         if count <= 1:
             if self.mixed:      # the queue may still hold the other's messages
                 self.mixed, self.resuming = False, True
+                self._resume_after_ns = self._several_seen_ns
             self.hold_until = None
+            source_ns = (info or {}).get('source_timestamp')
+            if (self._resume_after_ns is not None and source_ns
+                    and source_ns < self._resume_after_ns):
+                self.held += 1      # published while both streams ran: never matched
+                self._clean = 0
+                return False
             if self.resuming and self._clean < CLEAN_RUN:
                 self.held += 1
                 return False
             self.resuming = False
             return True
+        self._several_seen_ns = time.time_ns()
         if joined or (jump and not self._holding(wall)):
             self.hold_until, self._jumps_in_hold = wall + self.hold, 0
         if jump:
