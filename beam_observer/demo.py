@@ -131,17 +131,18 @@ def main(argv=None):
         start = time.monotonic()
         while True:
             executor.spin_once(timeout_sec=0.05)
-            if series:
+            if series and state_sq:
                 t, e2 = series[-1]
-                while t >= next_report:
+                if t >= next_report:
                     e0 = series[0][1]
                     fallen = math.log10(e0 / e2) if e2 > 0 else math.inf
                     # the k-th state_error_sq and the k-th error are of the same match
                     k = min(len(series), len(state_sq)) - 1
-                    whole = f'{state_sq[k]:10.3e}' if k >= 0 else '       nan'
                     print(f't = {t:5.1f} s   ||e||^2 = {e2:10.3e}   orders fallen {fallen:5.1f}'
-                          f'   state_error_sq = {whole}', flush=True)
-                    next_report += 1.0
+                          f'   state_error_sq = {state_sq[k]:10.3e}', flush=True)
+                    # one line per simulated second; a first match later than 1 s (the
+                    # reliable input stream repaired at start-up) prints once, not per second
+                    next_report = math.floor(t) + 1.0
                 if t >= args.t_end:
                     break
             if time.monotonic() - start > args.timeout or any(p.poll() is not None for p in procs):
