@@ -146,8 +146,12 @@ def test_observer_killed_and_restarted(context, tmp_path):
         # a fresh observer starts from zero: the error jumps to ~||z||^2, then falls
         assert watch.spin(lambda: _fell(watch.since(restarted), 3), 60), \
             watch.since(restarted)[-3:]
+        # the first matched error after the restart is above the one at the kill (a fresh
+        # observer); how far above depends on how long the monitor holds a new publisher
+        # beside the dead one and on the new observer's wait for its inputs (1.1e-2 vs
+        # 1.7e-7 in one run, 5.8e-5 vs 5.7e-6 in a loaded CI run)
         first = watch.since(restarted)[0][1]
-        assert first > 100 * at_kill, (first, at_kill)
+        assert first > at_kill, (first, at_kill)
         print(f'observer restart: ||e||^2 {at_kill:.2e} at the kill, {first:.2e} after the '
               f'restart, then {min(e for _, e in watch.since(restarted)):.2e}')
     finally:
