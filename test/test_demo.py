@@ -42,7 +42,9 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
                      r'[\d.e+-]+', summary), summary
     span, wall = map(float, re.search(r'simulated ([\d.]+) s in ([\d.]+) s wall', summary)
                      .groups())
-    assert times[-1] - times[0] <= span <= 4.5 and wall > 0
+    # the lines print t to 0.1 s (t = 2.54 reads 2.5), and the first line is at or after
+    # the first match: the span is at least the printed one less a rounding step each end
+    assert times[-1] - times[0] - 0.1 <= span <= 4.5 and wall > 0, summary
     assert re.search(r'observer rate: [\d.]+ Hz achieved \(sim time\), [\d.]+ Hz wall, '
                      r'1000(\.0)? Hz requested', summary), summary
     assert 'processes stopped with exit codes [0, 0, 0]' in summary
