@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo paper test soak colcon-test bench lint clean
+.PHONY: demo paper test test-core soak colcon-test bench lint clean
 
 $(STAMP): requirements.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +18,7 @@ $(STAMP): requirements.txt setup.py
 # The three nodes as separate processes over DDS, 20 s of simulated time;
 # writes demo_error.png.  (The offline paper experiment: `make paper`.)
 demo: $(STAMP)
-	$(PY) -m beam_observer.demo --config config/beam.yaml --t-end 20 --plot demo_error.png
+	$(PY) -m beam_observer.ros.demo --config config/beam.yaml --t-end 20 --plot demo_error.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
 paper: $(STAMP)
@@ -30,6 +30,24 @@ paper: $(STAMP)
 # (colcon test too); -m 'not slow' here says so again.
 test: $(STAMP)
 	$(PY) -m pytest -q -m 'not slow'
+
+# The tests outside test/ros/ in a second virtual environment with no ROS at
+# all: requirements.txt less every ros-jazzy-* package (and colcon), then this
+# package.  Fails if rclpy can be imported there.  CI runs it after make test.
+CORE_VENV := .venv-core
+CORE_PY := $(CORE_VENV)/bin/python
+CORE_STAMP := $(CORE_VENV)/.installed
+
+$(CORE_STAMP): requirements.txt setup.py
+	$(PYTHON) -m venv $(CORE_VENV)
+	grep -v -e '^ros-jazzy-' -e '^colcon' requirements.txt > $(CORE_VENV)/requirements.txt
+	$(CORE_VENV)/bin/pip install --quiet --disable-pip-version-check -r $(CORE_VENV)/requirements.txt
+	$(CORE_VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps -e .
+	touch $@
+
+test-core: $(CORE_STAMP)
+	@$(CORE_PY) -c "import importlib.util as u, sys; sys.exit('rclpy is installed in $(CORE_VENV)' if u.find_spec('rclpy') else 0)"
+	$(CORE_PY) -m pytest -q -m 'not slow' --ignore=test/ros test
 
 # The long runs: 10^6 observer steps, four pipelines at once (CI runs them too).
 soak: $(STAMP)
@@ -52,4 +70,4 @@ lint: $(STAMP)
 	$(PY) -m pytest -q -m linter
 
 clean:
-	rm -rf build install log .pytest_cache demo_error.png paper_error.png
+	rm -rf build install log .pytest_cache $(CORE_VENV) demo_error.png paper_error.png

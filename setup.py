@@ -9,7 +9,8 @@ package_name = 'beam_observer'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    # the package and its layers (core, config, studies, ros): colcon build installs these
+    packages=find_packages(include=['beam_observer', 'beam_observer.*']),
     data_files=[
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),

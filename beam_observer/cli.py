@@ -15,13 +15,13 @@ import os
 import sys
 import time
 
-from beam_observer.figures import plot_simulation
-from beam_observer.model.analysis import exact_error, sampled_error, simulate_observer
-from beam_observer.model.atlas import slowest_eigenvalue
-from beam_observer.model.checks import check_system
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
-from beam_observer.settings import load_parameter_file, Settings
+from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.core.checks import check_system
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
+from beam_observer.studies.analysis import exact_error, sampled_error, simulate_observer
+from beam_observer.studies.atlas import slowest_eigenvalue
+from beam_observer.studies.figures import plot_simulation
 import numpy as np
 import yaml
 
@@ -181,8 +181,9 @@ def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=Non
 
 def cmd_simulate_plant(args):
     """Plant of --plant-modes modes and the observer side by side: the three error measures."""
-    from beam_observer.model.observer import Observer
-    from beam_observer.model.spillover import build_plant, simulate_spillover
+    from beam_observer.core.observer import Observer
+    from beam_observer.core.projection import build_plant
+    from beam_observer.studies.spillover import simulate_spillover
     if args.method not in ('sampled', 'zoh'):
         raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
     if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
@@ -228,7 +229,7 @@ def cmd_simulate_plant(args):
 # -- spillover ---------------------------------------------------------------
 def cmd_spillover(args):
     """Print the steady floors of the three error measures per (N, gamma), input and case."""
-    from beam_observer.model.spillover import SENSITIVITY_CASES, spillover_study
+    from beam_observer.studies.spillover import SENSITIVITY_CASES, spillover_study
     if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
             and args.t_end > 0):
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
@@ -271,7 +272,7 @@ def cmd_spillover(args):
 
 def plot_spillover(path, rows, st):
     """Floors against gamma, one line per (N, input): ||e_N||^2, state_error_sq, deflection."""
-    from beam_observer.figures import pyplot
+    from beam_observer.studies.figures import pyplot
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     nominal = [r for r in rows if r['case'] == 'nominal']
@@ -348,8 +349,8 @@ def cmd_decay(args):
 
 def cmd_atlas(args, st):
     """Decay-rate atlas: N = 1..N_max x gamma grid, both methods and output models."""
-    from beam_observer.figures import plot_atlas, plot_atlas_fit
-    from beam_observer.model.atlas import decay_atlas, fit_power_law, log_grid
+    from beam_observer.studies.figures import plot_atlas, plot_atlas_fit
+    from beam_observer.studies.atlas import decay_atlas, fit_power_law, log_grid
     if args.modes_max < 1:
         raise ParameterError('--modes-max', args.modes_max, 'an integer >= 1')
     dt = float(args.dt) if isinstance(args.dt, _DtArg) else 1.0 / st['observer.rate']
@@ -397,7 +398,7 @@ def cmd_atlas(args, st):
 # -- tune --------------------------------------------------------------------
 def cmd_tune(args):
     """Per-output gains that maximise the decay rate; print and write a YAML snippet."""
-    from beam_observer.model.design import tune_gains, yaml_snippet
+    from beam_observer.studies.design import tune_gains, yaml_snippet
     st = _settings(args, modes=args.modes)
     dt = None
     if args.method == 'sampled':
@@ -435,7 +436,7 @@ def cmd_tune(args):
 
 def _plot_tune(path, st, system, method, dt, result):
     """Rate against uniform gamma for this N (and the paper's N = 6, 16, 40 when smaller)."""
-    from beam_observer.figures import plot_gain_sweep
+    from beam_observer.studies.figures import plot_gain_sweep
     gammas = np.geomspace(1e-4, 1e5, 91)
     curves = []
     full = st.system(max(max(PAPER_MODES), system.n_modes))
@@ -454,10 +455,10 @@ def _plot_tune(path, st, system, method, dt, result):
 # -- noise -------------------------------------------------------------------
 def cmd_noise(args):
     """Luenberger (gamma = 6, best uniform, tuned) against the Kalman filter under noise."""
-    from beam_observer.figures import plot_noise
-    from beam_observer.model.design import tune_gains
-    from beam_observer.model.kalman import KalmanObserver, noise_parameters
-    from beam_observer.model.noise_study import compare, luenberger
+    from beam_observer.studies.figures import plot_noise
+    from beam_observer.studies.design import tune_gains
+    from beam_observer.core.kalman import KalmanObserver, noise_parameters
+    from beam_observer.studies.noise_study import compare, luenberger
     st = _settings(args)
     dt = 1.0 / st['observer.rate']
     full = st.system(max(args.modes))
@@ -506,7 +507,7 @@ def cmd_noise(args):
 # -- recorded data: replay, record, play --------------------------------------------
 def _topic_map(items, allowed):
     """``KEY=TOPIC`` items (``outputs=/beam/outputs``) as a dict, keys checked."""
-    from beam_observer.bag import BagError
+    from beam_observer.ros.bag import BagError
     out = {}
     for item in items or ():
         key, sep, topic = item.partition('=')
@@ -519,7 +520,7 @@ def _topic_map(items, allowed):
 
 def _bag_command(func):
     """Run a bag command: a `BagError`, `ParameterError` or `OSError` is one line, exit 2."""
-    from beam_observer.bag import BagError
+    from beam_observer.ros.bag import BagError
 
     def wrapped(args):
         try:
@@ -568,14 +569,14 @@ def _observer_label(st):
 
 def rejection_line_of(res):
     """Return the rejection counters of a replay as one line (`bag.rejection_line`)."""
-    from beam_observer.bag import rejection_line
+    from beam_observer.ros.bag import rejection_line
     return rejection_line(res)
 
 
 @_bag_command
 def cmd_replay(args):
     """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
-    from beam_observer.bag import DEFAULT_TOPICS, replay, write_bag, write_csv
+    from beam_observer.ros.bag import DEFAULT_TOPICS, replay, write_bag, write_csv
     topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
     for path in (args.csv, args.bag, args.plot):
         if path and os.path.exists(path):
@@ -629,7 +630,7 @@ def plot_replay(path, runs, title):
         The bag.
 
     """
-    from beam_observer.figures import pyplot
+    from beam_observer.studies.figures import pyplot
     plt = pyplot()
     truth = all(any(m is not None for m in res.measures) for _, res in runs)
     keys = (('error_norm_sq', '||e_N||^2'), ('state_error_sq', 'state_error_sq'),
@@ -662,7 +663,7 @@ def plot_replay(path, runs, title):
 @_bag_command
 def cmd_record(args):
     """Record the package's topics (or --topics) into a rosbag2 bag (MCAP)."""
-    from beam_observer.bag import RECORD_TOPICS, record
+    from beam_observer.ros.bag import RECORD_TOPICS, record
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise ParameterError('--duration', args.duration, 'seconds > 0')
     topics = RECORD_TOPICS
@@ -684,7 +685,7 @@ def cmd_record(args):
 @_bag_command
 def cmd_play(args):
     """Publish a bag's messages at their recorded times (and /clock with --clock)."""
-    from beam_observer.bag import play
+    from beam_observer.ros.bag import play
     if not (np.isfinite(args.delay) and args.delay >= 0):
         raise ParameterError('--delay', args.delay, 'seconds >= 0')
     sent = play(args.bag_in, args.rate, args.clock, topics=args.topics,

@@ -70,24 +70,24 @@ def _run(module: str) -> Optional[int]:
 
 
 def _node(name: str) -> Optional[int]:
-    """One BLAS thread, then `beam_observer.runner`'s entry point (signals blocked first)."""
+    """One BLAS thread, then `beam_observer.ros.runner`'s entry point (signals blocked first)."""
     blas.limit()
-    from beam_observer import runner
+    from beam_observer.ros import runner
     return getattr(runner, name)()
 
 
 def plant_node() -> Optional[int]:
-    """``plant_node``: `beam_observer.plant_node.main` through `beam_observer.runner`."""
+    """``plant_node``: `beam_observer.ros.plant_node.main` through `ros.runner`."""
     return _node('plant_node')
 
 
 def observer_node() -> Optional[int]:
-    """``observer_node``: `beam_observer.observer_node.main` through `beam_observer.runner`."""
+    """``observer_node``: `beam_observer.ros.observer_node.main` through `ros.runner`."""
     return _node('observer_node')
 
 
 def monitor_node() -> Optional[int]:
-    """``monitor_node``: `beam_observer.monitor_node.main` through `beam_observer.runner`."""
+    """``monitor_node``: `beam_observer.ros.monitor_node.main` through `ros.runner`."""
     return _node('monitor_node')
 
 

@@ -183,7 +183,7 @@ class Pipeline:
     remap : dict, optional
         Per node, ``{'plant': {'outputs': 'outputs_raw'}}``: topic remappings.
     executor : {'events', 'single'}, optional
-        The executor (`beam_observer.runner.make_executor`); by default the
+        The executor (`beam_observer.ros.runner.make_executor`); by default the
         ``executor`` parameter's value in `overrides`, else its default.
 
     """
@@ -196,11 +196,11 @@ class Pipeline:
                  monitor: Optional[Mapping[str, Any]] = None,
                  remap: Optional[Mapping[str, Mapping[str, str]]] = None,
                  executor: Optional[str] = None) -> None:
-        from beam_observer.monitor_node import MonitorNode
-        from beam_observer.observer_node import ObserverNode
-        from beam_observer.plant_node import PlantNode
-        from beam_observer.runner import effective_executor, make_executor
-        from beam_observer.settings import param
+        from beam_observer.ros.monitor_node import MonitorNode
+        from beam_observer.ros.observer_node import ObserverNode
+        from beam_observer.ros.plant_node import PlantNode
+        from beam_observer.ros.runner import effective_executor, make_executor
+        from beam_observer.config.settings import param
         self.context = context
         common = dict(overrides or {})
         common['executor'] = executor or common.get('executor', param('executor').default)

@@ -24,13 +24,13 @@ sample per call, so each call does the work of one real update:
 import math
 import time
 
-from beam_observer.model.atlas import sampled_error_map
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.flow import ModalFlow
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import injection_matrix, Observer
-from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.flow import ModalFlow
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import injection_matrix, Observer
+from beam_observer.core.paper import PAPER_GAMMA, paper_initial_error
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.studies.atlas import sampled_error_map
 from harness import Cell, Deadline, Goal, interleave, Section, Table
 from legacy_observer import LegacyObserver
 import numpy as np

@@ -5,7 +5,7 @@ The paper's experiment: ``N = 40``, ``Delta_j(0) = delta_j(0) = 1 / (j
 omega_j)``, ``gamma_s = 6`` on every output, the continuous error system
 ``e' = (A - F C) e``.
 
-- ours: `beam_observer.model.analysis.exact_error` as shipped: the closed
+- ours: `beam_observer.studies.analysis.exact_error` as shipped: the closed
   form ``V exp(Lambda t_k) V^-1 e(0)`` at every output time, from eigenvalues
   polished on the ``r x r`` secular determinant (``method='auto'``, which
   resolves to ``modal`` here; the run reports which was used);
@@ -31,10 +31,10 @@ arithmetic).
 import math
 import time
 
-from beam_observer.model.analysis import exact_error
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.modal import build_system
-from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.modal import build_system
+from beam_observer.core.paper import PAPER_GAMMA, paper_initial_error
+from beam_observer.studies.analysis import exact_error
 from harness import Cell, Goal, Section, Table, timed
 import mpmath
 import numpy as np

@@ -102,7 +102,7 @@ def in_process(rounds=5, samples=1000):
     """CPU per `PlantNode._sample` (publish the sample, step the plant), no executor."""
     import numpy as np
     import rclpy
-    from beam_observer.plant_node import PlantNode
+    from beam_observer.ros.plant_node import PlantNode
     from beam_observer.testing import parameters
     ctx = rclpy.Context()
     ctx.init(domain_id=int(os.environ['ROS_DOMAIN_ID']))

@@ -10,11 +10,11 @@ frame, trimmed to its top lines.
 
 import time
 
-from beam_observer.model.analysis import exact_error
-from beam_observer.model.beam import BeamParameters, solve_spectrum
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import Observer
-from beam_observer.model.paper import PAPER_GAMMA, paper_initial_error
+from beam_observer.core.beam import BeamParameters, solve_spectrum
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import Observer
+from beam_observer.core.paper import PAPER_GAMMA, paper_initial_error
+from beam_observer.studies.analysis import exact_error
 import bench_observer_step
 import bench_spectrum
 from harness import Section

@@ -3,7 +3,7 @@ Replay speed: ``beam-observer replay`` against the live node's per-sample cost (
 
 A synthetic bag (`test/bag_helpers.write_plant_bag`: the modal plant at
 1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
-replayed with `beam_observer.bag.replay` (clock ``stamp``, with and without
+replayed with `beam_observer.ros.bag.replay` (clock ``stamp``, with and without
 the error measures); its cost per output sample is compared with the
 observer node's own callbacks per sample, in this process and the same run
 (``on_inputs`` + ``on_outputs`` + ``on_timer``: validate, queue, fold in,
@@ -37,8 +37,8 @@ def node_cost(samples, context):
     from rclpy.parameter import Parameter
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
-    from beam_observer.messages import JointStateWriter
-    from beam_observer.observer_node import ObserverNode
+    from beam_observer.ros.messages import JointStateWriter
+    from beam_observer.ros.observer_node import ObserverNode
     node = ObserverNode(context=context, parameter_overrides=[
         Parameter('modes', value=MODES), Parameter('observer.reorder_window', value=0.0)])
     probe = rclpy.create_node('bench_replay_probe', context=context)
@@ -79,8 +79,8 @@ def run(quick=False, seconds=None, rounds=None):
     import numpy as np
     import rclpy
     from bag_helpers import plant_samples, write_plant_bag
-    from beam_observer import bag
-    from beam_observer.settings import load_parameter_file, Settings
+    from beam_observer.ros import bag
+    from beam_observer.config.settings import load_parameter_file, Settings
     from harness import Cell, Goal, Section, Table
     start = time.perf_counter()
     seconds = seconds or (0.5 if quick else 10.0)

@@ -123,8 +123,8 @@ def callback_cost(quick):
     """
     import rclpy
     from rclpy.parameter import Parameter
-    from beam_observer.messages import JointStateWriter
-    from beam_observer.observer_node import ObserverNode
+    from beam_observer.ros.messages import JointStateWriter
+    from beam_observer.ros.observer_node import ObserverNode
     from legacy_observer_node import LegacyObserverNode
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()

@@ -1,11 +1,11 @@
 """
 Row 3: the spectral problem, 500 modes, vs the finite-element model.
 
-- ours: `beam_observer.model.beam.solve_spectrum` for 500 modes (roots of the
+- ours: `beam_observer.core.beam.solve_spectrum` for 500 modes (roots of the
   derived frequency condition, bracketed by interlacing; shapes normalised
   by quadrature), timed whole;
 - baseline: the independent Hermite-cubic finite-element model of
-  `beam_observer.model.fem` (it shares no code with the spectral solver), with
+  `beam_observer.core.fem` (it shares no code with the spectral solver), with
   the element count doubled until its first 50 frequencies stop improving or
   the next refinement would exceed the time budget.
 
@@ -20,8 +20,8 @@ the rate of the method (``h^4``, a factor 16 per doubling).
 import math
 import time
 
-from beam_observer.model.beam import BeamParameters, solve_spectrum
-from beam_observer.model.fem import fem_frequencies
+from beam_observer.core.beam import BeamParameters, solve_spectrum
+from beam_observer.core.fem import fem_frequencies
 from harness import Cell, Goal, Section, Table, timed
 import mpmath
 import numpy as np
@@ -36,7 +36,7 @@ def frequency_condition_mp(params):
     Return ``f(n, delta)``, the derived frequency condition in mpmath.
 
     ``D(mu) + 2 EI mu^3 / (kappa - omega^2 m)`` at ``mu = n pi / l + delta``
-    (see `beam_observer.model.beam`), at the current mpmath precision.
+    (see `beam_observer.core.beam`), at the current mpmath precision.
 
     Parameters
     ----------

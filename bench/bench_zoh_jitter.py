@@ -8,18 +8,18 @@ one ``Observer.step(y, u, tau)`` per call with ``method: zoh``:
 - jittered (ours): ``tau = h + U(-20, 20) us``, a new step length every
   sample, through the eigendecomposition of ``A - F C`` (`ZohFlow.advance`);
 - jittered, before: the same steps, each with the Van Loan ``expm`` that
-  every new ``tau`` cost before (`beam_observer.model.zoh.van_loan`).
+  every new ``tau`` cost before (`beam_observer.core.zoh.van_loan`).
 
 The three run through the same samples and must end at the same estimate.
 """
 
 import time
 
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import Observer
-from beam_observer.model.paper import PAPER_GAMMA
-from beam_observer.model.zoh import van_loan
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import Observer
+from beam_observer.core.paper import PAPER_GAMMA
+from beam_observer.core.zoh import van_loan
 from bench_observer_step import Cycle, samples
 from harness import Cell, Goal, interleave, Section, Table
 import numpy as np

@@ -9,7 +9,7 @@ machine load.  The code below is that commit's ``Observer.step`` path
 nominal step is left out.
 """
 
-from beam_observer.model.observer import injection_matrix
+from beam_observer.core.observer import injection_matrix
 import numpy as np
 
 

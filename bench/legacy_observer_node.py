@@ -7,7 +7,7 @@ below overrides exactly the callbacks that the optimisation changed
 (``on_outputs``, ``on_inputs``, ``on_timer``, ``_publish_estimate``,
 ``_now_ns``) with that commit's code, and the helpers it called
 (``read_vector``, ``joint_state`` and ``to_array`` of
-``beam_observer.messages``) are copied here unchanged: a new JointState and
+``beam_observer.ros.messages``) are copied here unchanged: a new JointState and
 a new name list per message, two numpy reductions per validation, and the
 clock read through ``Clock.now()``.  Its four publishers are recreated with
 rclpy's default QoS event handlers, as they were then.  Everything else (the estimator, the
@@ -17,10 +17,10 @@ model observer, diagnostics) is shared with the current node.
 from array import array
 import time
 
-from beam_observer.estimator import SampleRejected
-from beam_observer.messages import ns_to_stamp, SampleError, stamp_to_ns
-from beam_observer.observer_node import ObserverNode
-from beam_observer.params import result_qos
+from beam_observer.core.estimator import SampleRejected
+from beam_observer.ros.messages import ns_to_stamp, SampleError, stamp_to_ns
+from beam_observer.ros.observer_node import ObserverNode
+from beam_observer.ros.params import result_qos
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from sensor_msgs.msg import JointState

@@ -41,8 +41,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
-from beam_observer.messages import JointStateWriter  # noqa: E402
-from beam_observer.settings import Settings  # noqa: E402
+from beam_observer.config.settings import Settings  # noqa: E402
+from beam_observer.ros.messages import JointStateWriter  # noqa: E402
 from harness import cpu_seconds, machine_busy  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
@@ -59,7 +59,7 @@ class Relay:
     """The bare relay: one ``outputs`` sample in, one estimate-sized JointState out."""
 
     def __init__(self, node, modes, settings):
-        from beam_observer.params import result_qos, sample_qos
+        from beam_observer.ros.params import result_qos, sample_qos
         self.node = node
         self.taken = 0
         n = modes
@@ -134,7 +134,7 @@ def run_dut(args):
         if args.kind == 'legacy':
             from legacy_observer_node import LegacyObserverNode as cls
         else:
-            from beam_observer.observer_node import ObserverNode as cls
+            from beam_observer.ros.observer_node import ObserverNode as cls
         for name in ('on_outputs', 'on_inputs', 'on_timer'):
             setattr(cls, name, CallbackClock.wrap(getattr(cls, name)))
         node = cls(namespace=args.namespace, parameter_overrides=overrides)
@@ -158,7 +158,7 @@ def run_dut(args):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:          # noqa: B902
-        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
+        # a take interrupted by the SIGINT shutdown (see beam_observer/ros/runner.py)
         if rclpy.ok():
             raise
     record()
@@ -204,7 +204,7 @@ def run_sink(args):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:          # noqa: B902
-        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
+        # a take interrupted by the SIGINT shutdown (see beam_observer/ros/runner.py)
         if rclpy.ok():
             raise
     np.savez(args.out, stamp=np.array(stamps, dtype=np.int64),
@@ -217,7 +217,7 @@ def run_sink(args):
 
 def run_source(args):
     """Publish the rate ladder; write stamps, segments and CPU times."""
-    from beam_observer.params import sample_qos
+    from beam_observer.ros.params import sample_qos
     rclpy.init()
     node = rclpy.create_node('bench_source', namespace=args.namespace)
     settings = Settings({'modes': 1})

@@ -5,13 +5,13 @@ import json
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.atlas import (
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import injection_matrix
+from beam_observer.studies.atlas import (
     decay_atlas, fit_power_law, log_grid, mode_dampings, sampled_error_map, slowest_eigenvalue)
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.modal import build_system
-from beam_observer.model.noise_study import decay_rate as noise_decay_rate, error_map, luenberger
-from beam_observer.model.observer import injection_matrix
+from beam_observer.studies.noise_study import decay_rate as noise_decay_rate, error_map, luenberger
 import numpy as np
 import pytest
 from scipy.linalg import expm

@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 from beam_observer.cli import main
-from beam_observer.settings import load_parameter_file, SCHEMA, Settings
+from beam_observer.config.settings import load_parameter_file, SCHEMA, Settings
 import numpy as np
 import pytest
 import yaml

@@ -5,15 +5,15 @@ Status rules, staleness, the time-jump reset, ``configure`` and the two
 publishing modes, driven with injected time: no middleware.
 """
 
-from beam_observer.estimator import (
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.estimator import (
     Estimate, NS, STATUSES, StreamingEstimator, WALL_STALE_MIN)
-from beam_observer.model.analysis import paper_initial_error
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import (
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import (
     build_observer, ModalObserver, OBSERVER_INTERFACE, ObserverInterface)
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.studies.analysis import paper_initial_error
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
@@ -53,9 +53,9 @@ def test_every_method_implements_the_written_interface():
     OBSERVERS['kalman'].set_gains([6.0] * 5)              # validated, unused: no error
     with pytest.raises(ParameterError):
         OBSERVERS['kalman'].set_gains([6.0] * 4)
-    import beam_observer.observer_node as node_module
-    import inspect
-    assert 'hasattr' not in inspect.getsource(node_module)
+    import importlib.util                 # the node's source, not the node: no rclpy here
+    with open(importlib.util.find_spec('beam_observer.ros.observer_node').origin) as fh:
+        assert 'hasattr' not in fh.read()
 
 
 def test_status_rules():

@@ -1,11 +1,11 @@
 """Stamp-ordered streaming around the observer (no ROS: injected time)."""
 
-from beam_observer.estimator import NS, SampleRejected, StreamingEstimator
-from beam_observer.model.analysis import paper_initial_error
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import Observer
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.estimator import NS, SampleRejected, StreamingEstimator
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import Observer
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.studies.analysis import paper_initial_error
 import numpy as np
 import pytest
 
@@ -194,7 +194,7 @@ def test_inputs_without_outputs_keep_the_queues_bounded(system):
 
 
 def test_every_queue_is_bounded_by_count_and_age(system):
-    from beam_observer.estimator import OK, queue_status, WARN
+    from beam_observer.core.estimator import OK, queue_status, WARN
     est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), max_future=0.5,
                              queue_limit=50, queue_age=0.05, sensor_timeout=10.0)
     for k in range(100):                     # outputs up to 100 ms ahead: wait until due

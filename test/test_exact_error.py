@@ -7,11 +7,11 @@ exp(Lambda t) V^-1 e(0)`` from mpmath's own eigendecomposition: no secular
 equation, no Newton, no double-precision rounding.
 """
 
-from beam_observer.model.analysis import error_modes, exact_error, paper_initial_error
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.modal import build_system
-from beam_observer.model.zoh import held_input_matrix, van_loan, ZohFlow
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.modal import build_system
+from beam_observer.core.zoh import held_input_matrix, van_loan, ZohFlow
+from beam_observer.studies.analysis import error_modes, exact_error, paper_initial_error
 import mpmath
 import numpy as np
 import pytest

@@ -4,10 +4,10 @@ import ast
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.fem import build_fem_system
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
-from beam_observer.model.spillover import build_plant
-from beam_observer.settings import Settings
+from beam_observer.config.settings import Settings
+from beam_observer.core.fem import build_fem_system
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.projection import build_plant
 import numpy as np
 import pytest
 
@@ -36,7 +36,7 @@ def test_fem_shares_no_code_with_the_spectral_solver():
     tree = ast.parse(open(os.path.join(ROOT, 'beam_observer', 'model', 'fem.py')).read())
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert imported <= {'dataclasses', 'beam_observer.model.errors', 'numpy', 'scipy.linalg'}
+    assert imported <= {'dataclasses', 'beam_observer.core.errors', 'numpy', 'scipy.linalg'}
 
 
 def test_fem_and_modal_plants_agree():

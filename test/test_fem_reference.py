@@ -1,5 +1,5 @@
 """
-Tests of the finite-element beam (`beam_observer.model.fem`) against closed forms only.
+Tests of the finite-element beam (`beam_observer.core.fem`) against closed forms only.
 
 Closed forms used (derivations sketched here):
 
@@ -23,7 +23,7 @@ Closed forms used (derivations sketched here):
   ``1 / omega_1**2 <= rho l**4 / (90 EI) + m / k``, with ``k = kappa + 3 EI l / (a b)**2``.
 """
 
-from beam_observer.model.fem import fem_frequencies, fem_mode_shapes
+from beam_observer.core.fem import fem_frequencies, fem_mode_shapes
 import numpy as np
 import pytest
 import scipy.integrate

@@ -3,17 +3,17 @@
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.analysis import paper_initial_error
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.design import tune_gains
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.kalman import discrete_model, kalman_design, KalmanObserver
-from beam_observer.model.modal import build_system
-from beam_observer.model.noise_study import (
+from beam_observer.config.settings import Settings
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.kalman import discrete_model, kalman_design, KalmanObserver
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import METHODS, Observer
+from beam_observer.core.plant import ModalPlant
+from beam_observer.studies.analysis import paper_initial_error
+from beam_observer.studies.design import tune_gains
+from beam_observer.studies.noise_study import (
     compare, error_map, luenberger, mean_square_std, steady_covariance)
-from beam_observer.model.observer import METHODS, Observer
-from beam_observer.model.plant import ModalPlant
-from beam_observer.settings import Settings
 import numpy as np
 import pytest
 

@@ -1,15 +1,15 @@
 """Observer: Theorem 1 (Lyapunov), first-order consistency, convergence, the zoh floor."""
 
-from beam_observer.model.analysis import (
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.checks import sampling_check
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import Observer, zoh_matrices
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.zoh import van_loan, ZohFlow
+from beam_observer.studies.analysis import (
     exact_error, paper_initial_error, sampled_error, simulate_observer)
-from beam_observer.model.atlas import sampled_error_map, slowest_eigenvalue
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.checks import sampling_check
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import Observer, zoh_matrices
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
-from beam_observer.model.zoh import van_loan, ZohFlow
+from beam_observer.studies.atlas import sampled_error_map, slowest_eigenvalue
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
@@ -353,7 +353,7 @@ def test_zoh_flow_matches_van_loan(n_modes):
 
 def test_zoh_jittered_steps_need_no_matrix_exponential(sys16, monkeypatch):
     """A zoh observer fed a new step length every sample never calls expm (9.6)."""
-    import beam_observer.model.zoh as zoh
+    import beam_observer.core.zoh as zoh
     calls = []
     real = zoh.expm
     monkeypatch.setattr(zoh, 'expm', lambda m: calls.append(1) or real(m))

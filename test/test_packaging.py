@@ -38,7 +38,7 @@ def _python(code, env):
 def test_import_beam_observer_leaves_the_environment_alone():
     """The package and its ROS-free modules set no variable (it did: the three BLAS ones)."""
     code = ('import json, os; before = dict(os.environ); '
-            'import beam_observer, beam_observer.settings, beam_observer.model.observer; '
+            'import beam_observer, beam_observer.config.settings, beam_observer.core.observer; '
             'print(json.dumps({k: v for k, v in os.environ.items() if before.get(k) != v}))')
     assert _python(code, _clean_env()) == {}
 
@@ -61,9 +61,9 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
     code = ('import json, os, sys, types\n'
             'from beam_observer import entry\n'
             'seen = {}\n'
-            'for script, module in (("plant_node", "beam_observer.plant_node"),\n'
-            '                       ("observer_node", "beam_observer.observer_node"),\n'
-            '                       ("monitor_node", "beam_observer.monitor_node"),\n'
+            'for script, module in (("plant_node", "beam_observer.ros.plant_node"),\n'
+            '                       ("observer_node", "beam_observer.ros.observer_node"),\n'
+            '                       ("monitor_node", "beam_observer.ros.monitor_node"),\n'
             '                       ("cli", "beam_observer.cli")):\n'
             '    fake = types.ModuleType(module)\n'
             '    fake.main = lambda s=script: seen.setdefault(s, [\n'

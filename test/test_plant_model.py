@@ -1,9 +1,9 @@
 """The simulated plant: plant.modes, plant.beam.* overrides and their refusals (issue 12)."""
 
-from beam_observer.model.analysis import paper_initial_error
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
-from beam_observer.settings import Settings
+from beam_observer.config.settings import Settings
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.studies.analysis import paper_initial_error
 import numpy as np
 import pytest
 

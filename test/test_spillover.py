@@ -1,9 +1,9 @@
 """Projection of the truth on the observer's modes and the three error measures (issue 12)."""
 
-from beam_observer.model.spillover import (
+from beam_observer.config.settings import Settings
+from beam_observer.core.projection import (
     deflection_error, deflection_grid, error_norm_sq, ErrorMeasures, paper_start, Projection,
     state_error_sq)
-from beam_observer.settings import Settings
 import numpy as np
 import pytest
 import scipy.integrate

@@ -4,8 +4,8 @@ import csv
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.spillover import floor, input_signals, settling
-from beam_observer.settings import Settings
+from beam_observer.config.settings import Settings
+from beam_observer.studies.spillover import floor, input_signals, settling
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

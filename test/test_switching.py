@@ -6,15 +6,15 @@ Everything here runs on the core (no ROS): an exact matched plant
 error ``e = z - zbar`` is known exactly.
 """
 
-from beam_observer.estimator import (
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.estimator import (
     ERROR, fault_status, OK, StreamingEstimator, SwitchRefused)
-from beam_observer.model.analysis import paper_initial_error
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.errors import ParameterError
-from beam_observer.model.kalman import KalmanObserver
-from beam_observer.model.modal import build_system
-from beam_observer.model.observer import injection_matrix, Observer, zoh_matrices
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.kalman import KalmanObserver
+from beam_observer.core.modal import build_system
+from beam_observer.core.observer import injection_matrix, Observer, zoh_matrices
+from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.studies.analysis import paper_initial_error
 from hypothesis import example, given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest

@@ -3,11 +3,11 @@
 import os
 
 from beam_observer.cli import main
-from beam_observer.model.atlas import slowest_eigenvalue
-from beam_observer.model.beam import BeamParameters
-from beam_observer.model.design import best_uniform_gamma, tune_gains, yaml_snippet
-from beam_observer.model.modal import build_system, ModalSystem
-from beam_observer.settings import load_parameter_file, Settings
+from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.core.beam import BeamParameters
+from beam_observer.core.modal import build_system, ModalSystem
+from beam_observer.studies.atlas import slowest_eigenvalue
+from beam_observer.studies.design import best_uniform_gamma, tune_gains, yaml_snippet
 import numpy as np
 import pytest
 from scipy.optimize import brentq

@@ -1,0 +1,1 @@
+"""The parameter schema and settings: ROS-free, built on the core only."""

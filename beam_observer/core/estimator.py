@@ -1,0 +1,956 @@
+"""
+Stamp-ordered processing of streamed samples around an `Observer`.
+
+The observer node delivers samples as they arrive; this class folds them into
+the observer in stamp order, never arrival order, so the estimate does not
+depend on transport latency.  It knows nothing of ROS: stamps are integer
+nanoseconds and ``now`` is passed in, as robot_localization's filter core
+takes injected time, so it is tested without any middleware.
+
+Rules (see README, "Observer node"):
+
+- Outputs ``y`` and inputs ``u`` wait in queues until ``now - reorder_window``
+  has passed their stamp, so samples that arrive late by less than the window
+  are still used in order.
+- The input holds from its stamp until the next input (zero-order hold).
+- An output is folded in only once the input stream covers its stamp (an
+  input stamped at or after it has arrived), so the estimate is never
+  propagated with a stale input; after ``input_wait`` it proceeds with the
+  held input and counts an input gap.  Without any input stream it does not
+  wait.
+- An output stamped at or before the last folded-in output is dropped
+  (``old`` or ``duplicate``): there is no rewind.
+- An output stamped more than ``max_future`` after ``now`` is rejected
+  (``future``); one within it waits until due.
+- Between samples the estimate is propagated exactly through the observer's
+  interface (`beam_observer.core.observer.OBSERVER_INTERFACE`): the
+  estimator calls ``fold_in(y)`` and ``propagate(tau, u)`` whatever the
+  method; what the method does with them (correct, or hold ``y`` for one
+  nominal period: ``zoh``) is the observer's business.  `predict` gives the
+  open-loop prediction at any later time without changing the state.
+- While stale (no output has arrived for ``sensor_timeout``, `stale`), due
+  inputs are consumed by open-loop propagation, so no backlog builds up; an
+  output that comes back stamped before the estimate time is ``old``.
+- Every queue is bounded by count (``queue_limit``: the oldest stamp goes)
+  and by age (an entry that has waited longer than ``queue_age``, or than
+  the longest legitimate wait ``reorder_window + max_future + input_wait +
+  1 s`` if that is longer, goes); what is dropped is counted in ``dropped``
+  (per queue).
+- A method switch (`switch`) builds nothing itself: it takes a fresh observer
+  and copies the state over, nothing else.  It is refused while the running
+  observer has folded in fewer than its ``dwell`` samples (the Kalman filter:
+  see `beam_observer.core.kalman.dwell_samples`), so that any sequence of
+  accepted switches contracts the error.
+- A state that is not finite (or whose squared norm overflows) is reset to
+  the initial guess and counted (``nonfinite_resets``).
+
+The publishing policy is here too, so that the node only translates (`tick`
+returns an `Estimate` to publish with its status, the innovations and the
+events to log; `configure` sets every timing rule at once):
+
+- Statuses (`STATUSES`): ``corrected`` (the estimate at the stamp of the
+  last output folded in), ``predicted`` (``predict_to_current_time``),
+  ``open_loop`` / ``held`` (stale, or an output has waited for the inputs
+  longer than the sensor timeout: the open-loop prediction at now, or the
+  last estimate; ``stale_behavior``).  Nothing before the first output.
+- Stale: no output for ``sensor_timeout`` of the clock, or for
+  ``max(sensor_timeout, WALL_STALE_MIN)`` of wall time (a clock that
+  stopped; see `WALL_STALE_MIN` for why the floor).
+- The clock going back (simulation restarted, bag looped) resets everything
+  but the counters (`time_jumped_back`).
+- ``publish: sample``: `take_arrivals` (after each arrival) folds in the
+  next sample at once, without the reorder window, when the inputs cover it
+  (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
+"""
+
+import heapq
+import itertools
+import math
+import time
+from typing import List, NamedTuple, Optional, Tuple
+
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.observer import build_observer
+import numpy as np
+
+NS = 1_000_000_000
+QUEUE_LIMIT = 100_000        # entries per queue (outputs, inputs)
+QUEUE_AGE = 10.0             # s: entries queued longer than this (at least) are dropped
+
+# Status levels, numerically those of diagnostic_msgs/DiagnosticStatus.
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+# What a published estimate is (its header.frame_id): see `StreamingEstimator.tick`.
+STATUSES = ('corrected', 'predicted', 'open_loop', 'held')
+PUBLISH_MODES = ('timer', 'sample')      # observer.publish
+STALE_BEHAVIORS = ('predict', 'hold')    # observer.stale_behavior
+# The wall-clock staleness test (`StreamingEstimator.stale`) fires after
+# max(sensor_timeout, WALL_STALE_MIN) s of wall time without an output.  It is
+# there only for a clock that stopped (simulated time paused, the /clock
+# publisher gone): the ROS clock then does not advance, so the clock test never
+# fires and old samples would pass for fresh.  It must not fire on a healthy
+# stream, whose wall spacing is the clock spacing divided by the real-time
+# factor of a simulation (plant.real_time_factor < 1 stretches it) plus the
+# scheduling stalls of a loaded machine (tens to hundreds of ms on two shared
+# cores); with the default sensor_timeout of 0.1 s those would flip the status
+# for nothing.  Half a second keeps a stopped clock detected within a second.
+WALL_STALE_MIN = 0.5
+
+# Changing these settings builds a new model observer (the state carries over,
+# nothing else; refused while the running one has not run its dwell: `switch`).
+REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
+
+
+def make_observer(system, settings, initial_state=None):
+    """
+    Build the model observer that ``observer.method`` names, from `settings`.
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The model.
+    settings : beam_observer.config.settings.Settings
+        ``observer.method``, ``observer.rate``, ``observer.gains`` and the
+        ``observer.kalman.*`` noise model are read.
+    initial_state : ndarray, shape (2N,), optional
+        The initial guess; zero by default.
+
+    Returns
+    -------
+    ObserverInterface
+        See `beam_observer.core.observer.build_observer`.
+
+    """
+    return build_observer(system, settings['observer.method'], 1.0 / settings['observer.rate'],
+                          settings.gains, settings['observer.kalman.measurement_sigma'],
+                          settings['observer.kalman.process_sigma'], initial_state)
+
+
+class Estimate(NamedTuple):
+    """An estimate to publish: ``(xibar, etabar)`` at `stamp_ns`, and what it is (`STATUSES`)."""
+
+    stamp_ns: int
+    xi: np.ndarray
+    eta: np.ndarray
+    status: str
+
+
+class Tick(NamedTuple):
+    """
+    What one update gives the node to publish and to log.
+
+    ``estimate`` is None when nothing is due; ``innovations`` lists
+    ``(stamp_ns, y - C1 xibar)`` for every output folded in, in stamp order;
+    ``events`` lists ``(kind, text)`` for the log: ``time_jump``, ``stale``,
+    ``flowing``, ``nonfinite``, ``dropped``.  The arrays may be views of the
+    observer's state: use them before the next call.
+    """
+
+    estimate: Optional[Estimate]
+    innovations: List[Tuple[int, np.ndarray]]
+    events: List[Tuple[str, str]]
+
+
+class SampleRejected(ValueError):
+    """A sample that is not used, with a short ``reason`` for counting and a ``detail``."""
+
+    def __init__(self, reason, detail):
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f'{reason}: {detail}')
+
+
+class SwitchRefused(ParameterError):
+    """A method change that would come before the running method has run its dwell."""
+
+
+def _seconds_to_ns(name, value):
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= 1e6):
+        raise ParameterError(name, value, 'a finite number of seconds in [0, 1e6]')
+    return int(round(value * NS))
+
+
+def check_timing(reorder_window, max_future, input_wait, sensor_timeout=None):
+    """
+    Return the timing rules in nanoseconds after checking them (`StreamingEstimator.set_timing`).
+
+    Raises
+    ------
+    ParameterError
+        A value that is not a finite number of seconds in ``[0, 1e6]``.
+
+    """
+    return (_seconds_to_ns('observer.reorder_window', reorder_window),
+            _seconds_to_ns('observer.max_future', max_future),
+            _seconds_to_ns('observer.input_wait', input_wait),
+            None if sensor_timeout is None
+            else _seconds_to_ns('observer.sensor_timeout', sensor_timeout))
+
+
+def settings_timing(settings):
+    """Return the `StreamingEstimator.configure` arguments that `settings` gives."""
+    return {'reorder_window': settings['observer.reorder_window'],
+            'max_future': settings['observer.max_future'],
+            'input_wait': settings['observer.input_wait'],
+            'sensor_timeout': settings['observer.sensor_timeout'],
+            'predict_to_current_time': settings['observer.predict_to_current_time'],
+            'stale_behavior': settings['observer.stale_behavior'],
+            'publish': settings['observer.publish']}
+
+
+class LogThrottle:
+    """
+    Allow one log line per `period` seconds and kind; count the suppressed ones.
+
+    Parameters
+    ----------
+    period : float
+        Seconds between two lines of the same kind.
+    clock : callable
+        Returns seconds (monotonic wall time by default).
+
+    """
+
+    def __init__(self, period=5.0, clock=time.monotonic):
+        self.period, self.clock = period, clock
+        self._last = {}
+        self.suppressed = {}
+
+    def __call__(self, kind):
+        """
+        Return None if a line of `kind` must be suppressed now, else the count suppressed since.
+
+        The caller logs when the result is not None, mentioning the count if it
+        is positive.
+        """
+        now = self.clock()
+        last = self._last.get(kind)
+        if last is not None and now - last < self.period:
+            self.suppressed[kind] = self.suppressed.get(kind, 0) + 1
+            return None
+        self._last[kind] = now
+        return self.suppressed.pop(kind, 0)
+
+
+def rate_status(achieved, requested, ticks):
+    """
+    Level and message of an update rate measured over the last period.
+
+    Parameters
+    ----------
+    achieved : float
+        Updates per second of the node's clock (nan when the clock did not
+        advance).
+    requested : float
+        The configured rate (Hz).
+    ticks : int
+        Updates counted in the period.
+
+    Returns
+    -------
+    (int, str)
+        STALE when nothing ran or the rate is unknown (a clock that stopped
+        says nothing about the rate), WARN below 90 % of `requested`, else OK.
+
+    """
+    if ticks == 0:
+        return STALE, ('no update in the last period: the clock did not advance (/clock '
+                       'stopped?); nothing is published')
+    if not math.isfinite(achieved):
+        return STALE, f'rate not measured yet ({ticks} updates so far)'
+    text = f'{achieved:.1f} Hz of {requested:g} Hz requested'
+    return (WARN if achieved < 0.9 * requested else OK), text
+
+
+def estimate_status(stale, action, publish_age, fresh_within):
+    """
+    Level and message of the estimate stream.
+
+    Parameters
+    ----------
+    stale : bool
+        No output sample has arrived for the sensor timeout (`StreamingEstimator.stale`).
+    action : str
+        What the node publishes while stale (``open-loop prediction`` or
+        ``held estimate``).
+    publish_age : float or None
+        Wall seconds since the last estimate was published (None: never).
+    fresh_within : float
+        Wall seconds within which an estimate must have been published for
+        the stream to count as live.
+
+    Returns
+    -------
+    (int, str)
+        WARN and what is really published when stale or when nothing has
+        been published within `fresh_within` (a stopped clock stops the
+        update timer: then nothing is published, whatever the stale
+        behaviour says), else OK.
+
+    """
+    if publish_age is None or publish_age > fresh_within:
+        since = 'yet' if publish_age is None else f'for {publish_age:.1f} s'
+        why = ('stale: no output samples' if stale else 'no estimate due')
+        return WARN, (f'{why}; nothing published {since} (no output sample folded in yet, '
+                      'or the clock does not advance)')
+    if stale:
+        return WARN, f'stale: no output samples, publishing the {action}'
+    return OK, 'outputs flowing'
+
+
+def fault_status(nonfinite_resets, since_last, recent=10.0):
+    """
+    Level and message of the non-finite resets: ERROR within `recent` s of the last one.
+
+    Parameters
+    ----------
+    nonfinite_resets : int
+        `StreamingEstimator.nonfinite_resets`.
+    since_last : float or None
+        Seconds since the last reset (None: never).
+    recent : float
+        Seconds the ERROR is shown after a reset.
+
+    """
+    if not nonfinite_resets:
+        return OK, 'estimate finite'
+    text = (f'{nonfinite_resets} non-finite estimates reset to the initial guess, the last '
+            f'{since_last:.1f} s ago')
+    return (ERROR if since_last is not None and since_last < recent else WARN), text
+
+
+def queue_status(lengths, dropped, limit, age_s):
+    """Level and message of the sample queues: WARN once anything was dropped."""
+    text = ', '.join(f'{k} {n}' for k, n in lengths.items()) + ' queued'
+    if any(dropped.values()):
+        return WARN, (text + '; dropped ' + ', '.join(f'{k} {n}' for k, n in dropped.items())
+                      + f' (bounds: {limit} entries, {age_s:g} s)')
+    return OK, text
+
+
+class StreamingEstimator:
+    """
+    Feed an observer from streams of stamped samples.
+
+    Parameters
+    ----------
+    observer : Observer or KalmanObserver
+        The model observer (its ``dt`` is the nominal step ``h``); anything
+        with the interface of `beam_observer.core.observer.OBSERVER_INTERFACE`.
+    reorder_window : float
+        Seconds a sample waits before it is folded in (``>= 0``).
+    max_future : float
+        Seconds ahead of ``now`` beyond which a sample is rejected.
+    input_wait : float
+        Seconds (from its arrival) an output waits for the input stream to
+        cover its stamp (``0``: never wait).
+    sensor_timeout : float
+        Seconds without an arriving output after which the estimator is
+        stale (`stale`).
+    queue_limit : int
+        Most entries in each queue.
+    queue_age : float
+        Entries queued for more than this many seconds (or the longest
+        legitimate wait, if longer) are dropped.
+
+    """
+
+    def __init__(self, observer, reorder_window=0.0, max_future=0.5, input_wait=0.5,
+                 sensor_timeout=0.1, queue_limit=QUEUE_LIMIT, queue_age=QUEUE_AGE):
+        self.observer = observer
+        self.predict_to_current_time = False
+        self.stale_behavior = 'predict'
+        self.publish = 'timer'
+        self.wall_timeout = None          # None: max(sensor_timeout, WALL_STALE_MIN)
+        self.set_timing(reorder_window, max_future, input_wait, sensor_timeout)
+        self.queue_limit = int(queue_limit)
+        self.queue_age_ns = _seconds_to_ns('queue_age', queue_age)
+        self._seq = itertools.count()
+        n_inputs = observer.system.n_inputs
+        self._zero_u = np.zeros(n_inputs)
+        self.nonfinite_resets = 0         # the state became non-finite and was reset
+        self.last_nonfinite_ns = None
+        self.dropped = {'outputs': 0, 'inputs': 0}   # queue overflow or age
+        self.reset_count = 0              # resets because the clock jumped back
+        self.last_reset = ''
+        self.last_reset_wall = None       # wall time (s) of the last such reset
+        self.stale_since = None           # clock time the estimator became stale
+        self._last_now_ns = None
+        self._seen_nonfinite = 0
+        self._seen_dropped = 0
+        self.reset()
+
+    @classmethod
+    def from_settings(cls, observer, settings):
+        """Build one with the timing and publishing rules of `settings` (`configure`)."""
+        est = cls(observer)
+        est.configure(**settings_timing(settings))
+        return est
+
+    def configure(self, reorder_window=None, max_future=None, input_wait=None,
+                  sensor_timeout=None, predict_to_current_time=None, stale_behavior=None,
+                  publish=None, wall_timeout=None):
+        """
+        Set the timing and publishing rules, all or nothing (None: unchanged).
+
+        Parameters
+        ----------
+        reorder_window, max_future, input_wait, sensor_timeout : float
+            Seconds (see the class parameters).
+        predict_to_current_time : bool
+            Publish the estimate predicted to ``now`` (``predicted``) instead
+            of the one at the last sample stamp (``corrected``).
+        stale_behavior : {'predict', 'hold'}
+            While stale: the open-loop prediction at ``now`` (``open_loop``)
+            or the last estimate at its stamp (``held``).
+        publish : {'timer', 'sample'}
+            ``timer``: samples are folded in and the estimate published by
+            `tick` only.  ``sample``: `take_arrivals` folds in each sample
+            that is in order as soon as it arrives (`take_arrivals`); `tick`
+            still drives the rest.
+        wall_timeout : float
+            Seconds of wall time without an output after which `stale` says
+            so (a clock that stopped); ``max(sensor_timeout,
+            WALL_STALE_MIN)`` by default (see `WALL_STALE_MIN` for why).
+
+        Raises
+        ------
+        ParameterError
+            A value out of range; nothing is changed.
+
+        """
+        timing = self.check_configuration(reorder_window, max_future, input_wait,
+                                          sensor_timeout, stale_behavior=stale_behavior,
+                                          publish=publish, wall_timeout=wall_timeout)
+        self.reorder_window_ns, self.max_future_ns, self.input_wait_ns = timing[:3]
+        if timing[3] is not None:
+            self.sensor_timeout_ns = timing[3]
+        if predict_to_current_time is not None:
+            self.predict_to_current_time = bool(predict_to_current_time)
+        if stale_behavior is not None:
+            self.stale_behavior = stale_behavior
+        if publish is not None:
+            self.publish = publish
+        if wall_timeout is not None:
+            self.wall_timeout = float(wall_timeout)
+
+    def check_configuration(self, reorder_window=None, max_future=None, input_wait=None,
+                            sensor_timeout=None, predict_to_current_time=None,
+                            stale_behavior=None, publish=None, wall_timeout=None):
+        """
+        Raise `ParameterError` if `configure` would refuse these values; change nothing.
+
+        Returns
+        -------
+        tuple
+            The timing rules in ns (`check_timing`).
+
+        """
+        timing = check_timing(
+            self.reorder_window_ns / NS if reorder_window is None else reorder_window,
+            self.max_future_ns / NS if max_future is None else max_future,
+            self.input_wait_ns / NS if input_wait is None else input_wait,
+            sensor_timeout)
+        if stale_behavior is not None and stale_behavior not in STALE_BEHAVIORS:
+            raise ParameterError('observer.stale_behavior', stale_behavior,
+                                 ' or '.join(STALE_BEHAVIORS))
+        if publish is not None and publish not in PUBLISH_MODES:
+            raise ParameterError('observer.publish', publish, ' or '.join(PUBLISH_MODES))
+        if wall_timeout is not None:
+            _seconds_to_ns('observer.wall_timeout', wall_timeout)
+        return timing
+
+    def apply_observer_settings(self, system, new, old):
+        """
+        Apply changed observer settings: a new observer (`REBUILD`) or new gains.
+
+        Parameters
+        ----------
+        system : ModalSystem
+            The model the new observer is built for.
+        new : beam_observer.config.settings.Settings
+            The settings to apply.
+        old : beam_observer.config.settings.Settings
+            The settings in force.
+
+        Raises
+        ------
+        SwitchRefused, ParameterError
+            Nothing is changed.
+
+        """
+        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
+        if changed:
+            self.switch(make_observer(system, new), changed[0], new.values.get(changed[0]))
+        elif list(new.gains) != list(old.gains):
+            self.observer.set_gains(new.gains)     # validates before changing anything
+
+    def set_timing(self, reorder_window, max_future, input_wait, sensor_timeout=None):
+        """
+        Set the timing rules (seconds), all or nothing (`configure` with these four).
+
+        Raises
+        ------
+        ParameterError
+            A value that is not a finite number of seconds in ``[0, 1e6]``.
+
+        """
+        self.configure(reorder_window, max_future, input_wait, sensor_timeout)
+
+    def reset(self):
+        """Forget all samples and return the observer to its initial guess."""
+        self.observer.reset()
+        self._outputs = []
+        self._inputs = []
+        self.time_ns = None              # time of the estimate
+        self.last_output_ns = None       # stamp of the last folded-in output
+        self.spacing_ns = 0              # between the last two folded-in outputs (0: unknown)
+        self.last_arrival_ns = None      # clock time the last output arrived
+        self.last_arrival_wall = None    # wall time (s) the last output arrived
+        self.u_held = self._zero_u.copy()
+        self.processed = 0
+        self.skipped_duplicates = 0
+        self.latest_input_ns = None      # newest input stamp received
+        self.input_gaps = 0              # outputs folded in without input coverage
+        self.folded_since_switch = 0     # samples the current observer has folded in
+        self.open_loop_inputs = 0        # inputs consumed open loop while stale
+
+    # -- method switches -----------------------------------------------------
+    def switch(self, observer, name='observer.method', value=None):
+        """
+        Replace the observer by `observer` (fresh), copying the state and nothing else.
+
+        Parameters
+        ----------
+        observer : Observer or KalmanObserver
+            A newly built observer, of any method.
+        name, value
+            The parameter (and its new value) that asked for the switch, for
+            the refusal.
+
+        Raises
+        ------
+        SwitchRefused
+            The running observer has folded in fewer samples than its
+            ``dwell``: switching now could expand the error (the refusal says
+            how long to wait).  Nothing is changed.
+
+        """
+        old = self.observer
+        wait = old.dwell - self.folded_since_switch
+        if wait > 0:
+            raise SwitchRefused(
+                name, observer.method if value is None else value,
+                f'a change only after the running {old.method} observer has folded in '
+                f'{old.dwell} samples (its error map needs that many to contract the error '
+                f'by half; it has folded in {self.folded_since_switch}): try again in {wait} '
+                f'samples ({wait * old.dt:.3g} s at the nominal rate)')
+        observer.xi[:] = old.xi
+        observer.eta[:] = old.eta
+        self.observer = observer
+        self.folded_since_switch = 0
+
+    # -- intake ------------------------------------------------------------
+    def add_output(self, stamp_ns, y, now_ns, wall_s=None):
+        """
+        Queue an output sample ``y`` stamped `stamp_ns`.
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Sample time (ns).
+        y : ndarray, shape (r,)
+            Finite values (checked by the caller).
+        now_ns : int
+            Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic), for `stale`.
+
+        Raises
+        ------
+        SampleRejected
+            ``future``, ``old`` or ``duplicate``; nothing is queued.
+
+        """
+        self._check_stamp(stamp_ns, now_ns)
+        if self.last_output_ns is not None and stamp_ns <= self.last_output_ns:
+            kind = 'duplicate' if stamp_ns == self.last_output_ns else 'old'
+            raise SampleRejected(kind, f'stamp {stamp_ns / NS:.9f} s is not after the last '
+                                 f'processed sample {self.last_output_ns / NS:.9f} s')
+        if self.time_ns is not None and stamp_ns < self.time_ns:
+            raise SampleRejected('old', f'stamp {stamp_ns / NS:.9f} s is before the estimate '
+                                 f'time {self.time_ns / NS:.9f} s (propagated open loop '
+                                 'while stale)')
+        self._push(self._outputs, 'outputs',
+                   (stamp_ns, next(self._seq), np.array(y, dtype=float), now_ns))
+        self.last_arrival_ns = now_ns
+        if wall_s is not None:
+            self.last_arrival_wall = wall_s
+
+    def add_input(self, stamp_ns, u, now_ns):
+        """
+        Queue an input ``u`` that holds from `stamp_ns` to the next input.
+
+        An input older than the estimate time can no longer be applied in the
+        past; it is applied from the estimate time on and reported as ``late``.
+
+        Raises
+        ------
+        SampleRejected
+            ``future`` (nothing queued) or ``late`` (applied from now on).
+
+        """
+        self._check_stamp(stamp_ns, now_ns)
+        u = np.array(u, dtype=float)
+        if self.latest_input_ns is None or stamp_ns > self.latest_input_ns:
+            self.latest_input_ns = stamp_ns
+        if self.time_ns is not None and stamp_ns < self.time_ns:
+            if not self._inputs:
+                self.u_held = u
+            raise SampleRejected('late', f'input stamped {stamp_ns / NS:.9f} s arrived after '
+                                 f'the estimate reached {self.time_ns / NS:.9f} s')
+        self._push(self._inputs, 'inputs', (stamp_ns, next(self._seq), u, now_ns))
+
+    def _push(self, queue, name, entry):
+        if len(queue) >= self.queue_limit:
+            heapq.heappop(queue)                 # the oldest stamp goes
+            self.dropped[name] += 1
+        heapq.heappush(queue, entry)
+
+    def _check_stamp(self, stamp_ns, now_ns):
+        if stamp_ns > now_ns + self.max_future_ns:
+            raise SampleRejected('future', f'stamp {stamp_ns / NS:.9f} s is more than '
+                                 f'{self.max_future_ns / NS:g} s after now ({now_ns / NS:.9f} s)')
+
+    @property
+    def pending(self):
+        """Return the number of queued samples (outputs and inputs)."""
+        return len(self._outputs) + len(self._inputs)
+
+    @property
+    def queue_lengths(self):
+        """Return ``{'outputs': n, 'inputs': n}``, the length of each queue."""
+        return {'outputs': len(self._outputs), 'inputs': len(self._inputs)}
+
+    # -- processing ----------------------------------------------------------
+    def advance(self, now_ns, wall_s=None):
+        """
+        Fold in every queued sample due by ``now - reorder_window``, in stamp order.
+
+        While stale (`stale`), due inputs are consumed by open-loop
+        propagation, so that no backlog waits for outputs that do not come.
+
+        Parameters
+        ----------
+        now_ns : int
+            Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic), for `stale`.
+
+        Returns
+        -------
+        list of (int, ndarray)
+            ``(stamp_ns, innovation)`` for each output folded in, where the
+            innovation is ``y - C1 xibar`` before the correction.
+
+        """
+        self._drop_aged(now_ns)
+        cutoff = now_ns - self.reorder_window_ns
+        done = self._fold_due(cutoff, now_ns)
+        if self._inputs and self._inputs[0][0] <= cutoff and self.stale(now_ns, wall_s):
+            self._consume_inputs_open_loop(cutoff)
+        self._check_finite(now_ns)
+        return done
+
+    def _covered(self, stamp, arrived, now_ns):
+        """Whether the output at `stamp` may be folded in now (inputs cover it, or waited)."""
+        if self.latest_input_ns is None or self.latest_input_ns >= stamp:
+            return True
+        if now_ns - arrived < self.input_wait_ns:
+            return False                 # wait for the inputs up to this stamp
+        self.input_gaps += 1
+        return True
+
+    def _fold_due(self, cutoff, now_ns, in_order_ns=None):
+        """
+        Fold in the queued outputs stamped by `cutoff`, in stamp order.
+
+        With `in_order_ns` (``publish: sample``) an output is taken only if it
+        follows the last one folded in by at most that many ns (the next
+        sample, not one after a gap that a late sample may still fill); 0:
+        any spacing is in order.
+
+        Every sample takes the same calls, ``fold_in`` then (at the next
+        sample) ``propagate``, whatever the batching, and nothing here
+        settles a pending correction (`ModalObserver.estimate`): the result
+        does not depend on when samples arrive, bit for bit, and a nominal
+        sample followed by the next one a period later, the input held,
+        runs the fused step (correction and flow in one product).
+        """
+        done = []
+        obs = self.observer
+        outputs = self._outputs
+        while outputs and outputs[0][0] <= cutoff:
+            head, _, _, arrived = outputs[0]
+            if in_order_ns and self.last_output_ns is not None \
+                    and head - self.last_output_ns > in_order_ns:
+                break
+            if not self._covered(head, arrived, now_ns):
+                break
+            stamp, _, y, _ = heapq.heappop(outputs)
+            if self.last_output_ns is not None and stamp <= self.last_output_ns:
+                self.skipped_duplicates += 1     # queued twice before either was processed
+                continue
+            self._advance_inputs_to(stamp)
+            done.append((stamp, obs.fold_in(y)))
+            if self.last_output_ns is not None:
+                self.spacing_ns = stamp - self.last_output_ns
+            self.last_output_ns = stamp
+            self.processed += 1
+            self.folded_since_switch += 1
+        return done
+
+    def take_arrivals(self, now_ns, wall_s=None):
+        """
+        ``publish: sample``: fold in the outputs that are in order now and say what to publish.
+
+        Called after each `add_output` and `add_input`.  An output is folded
+        in at once, without waiting for the reorder window, when it is stamped
+        by `now_ns`, the inputs cover its stamp and it is the next sample (at
+        most 1.5 times the last spacing of the samples after the last one
+        folded in, or one of the first two);
+        one after a gap waits for the window (a late sample may still fill
+        the gap), like one the inputs do not cover yet (up to
+        ``input_wait``), and is then taken by `tick`.
+
+        Returns
+        -------
+        Tick or None
+            None when nothing was folded in (or ``publish`` is ``timer``).
+
+        """
+        if self.publish != 'sample' or not self._outputs:
+            return None
+        done = self._fold_due(now_ns, now_ns, 3 * self.spacing_ns // 2)
+        if not done:
+            return None
+        events = self._fault_events(now_ns)
+        return Tick(self._estimate_now(now_ns), done, events)
+
+    def tick(self, now_ns, wall_s=None):
+        """
+        Run the fixed-rate update: fold in what is due, say what to publish and log.
+
+        Rules (README, "Observer node"): the clock going back (`now_ns`
+        before the last tick: simulation restarted, bag looped) resets the
+        estimator (event ``time_jump``).  When outputs were folded in, the
+        estimate is published: ``corrected`` at the last stamp folded in, or
+        ``predicted`` to `now_ns` with ``predict_to_current_time``.
+        Otherwise, when stale (`stale`) or when an output has waited for the
+        inputs longer than the sensor timeout, and some output was folded in
+        before: ``open_loop`` (the open-loop prediction at `now_ns`,
+        ``stale_behavior: predict``) or ``held`` (the last estimate at its
+        stamp, ``hold``).  Else nothing is published.
+
+        Parameters
+        ----------
+        now_ns : int
+            Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic), for `stale`.
+
+        Returns
+        -------
+        Tick
+
+        """
+        events = []
+        if self._last_now_ns is not None and now_ns < self._last_now_ns:
+            events.append(('time_jump', self.time_jumped_back(now_ns, wall_s)))
+        self._last_now_ns = now_ns
+        done = self.advance(now_ns, wall_s)
+        events += self._fault_events(now_ns)
+        stale, change = self.update_stale(now_ns, wall_s)
+        if change:
+            events.append(change)
+        if done:
+            estimate = self._estimate_now(now_ns)
+        elif (stale or self.waiting_for_inputs(now_ns)) and self.time_ns is not None:
+            obs = self.observer
+            if self.stale_behavior == 'predict':
+                xi, eta = self.predict(now_ns)
+                estimate = Estimate(now_ns, xi, eta, 'open_loop')
+            else:
+                estimate = Estimate(self.time_ns, *obs.estimate(), 'held')
+        else:
+            estimate = None
+        return Tick(estimate, done, events)
+
+    def _estimate_now(self, now_ns):
+        """Return the estimate after outputs were folded in: corrected, or predicted to now."""
+        if self.predict_to_current_time:
+            xi, eta = self.predict(now_ns)
+            return Estimate(now_ns, xi, eta, 'predicted')
+        return Estimate(self.time_ns, *self.observer.estimate(), 'corrected')
+
+    def _fault_events(self, now_ns):
+        events = []
+        if self.nonfinite_resets != self._seen_nonfinite:
+            self._seen_nonfinite = self.nonfinite_resets
+            events.append(('nonfinite', 'the estimate became non-finite: reset to the initial '
+                           f'guess ({self.nonfinite_resets} such resets)'))
+        dropped = sum(self.dropped.values())
+        if dropped != self._seen_dropped:
+            self._seen_dropped = dropped
+            events.append(('dropped', f'queue bound reached: dropped {self.dropped} so far '
+                           f'(queues {self.queue_lengths}, limit {self.queue_limit} entries, '
+                           f'{self.queue_age_ns / NS:g} s)'))
+        return events
+
+    def stale_action(self):
+        """Name what is published while stale: ``open-loop prediction`` or ``held estimate``."""
+        return 'open-loop prediction' if self.stale_behavior == 'predict' else 'held estimate'
+
+    def update_stale(self, now_ns, wall_s=None):
+        """
+        Return ``(stale, event)``: `stale` now, and ``(kind, text)`` if that changed, else None.
+
+        ``stale`` is logged only once some output was folded in (before that
+        nothing is published anyway); ``flowing`` when outputs come back.
+        """
+        stale = self.stale(now_ns, wall_s)
+        event = None
+        if stale and self.stale_since is None:
+            self.stale_since = now_ns
+            if self.time_ns is not None:
+                event = ('stale', f'no output sample for more than '
+                         f'{self.sensor_timeout_ns / NS:g} s: stale, publishing the '
+                         + self.stale_action())
+        elif not stale and self.stale_since is not None:
+            self.stale_since = None
+            event = ('flowing', 'outputs flowing again')
+        return stale, event
+
+    def waiting_for_inputs(self, now_ns):
+        """Whether an output has waited for the inputs longer than the sensor timeout."""
+        since = self.waiting_since()
+        return since is not None and now_ns - since > self.sensor_timeout_ns
+
+    def time_jumped_back(self, now_ns, wall_s=None):
+        """
+        Reset after the clock went back to `now_ns`; return the log line.
+
+        Counted in ``reset_count``; ``last_reset`` keeps a short account.
+        """
+        last = self._last_now_ns if self._last_now_ns is not None else now_ns
+        self.reset_count += 1
+        self.last_reset_wall = time.monotonic() if wall_s is None else wall_s
+        self.last_reset = (f'time jumped back from {last / NS:.3f} s to {now_ns / NS:.3f} s: '
+                           'estimate reset')
+        self.reset()
+        self._last_now_ns = None
+        return (f'time jumped back from {last / NS:.6f} s to {now_ns / NS:.6f} s '
+                '(simulation restarted or bag looped): estimate reset to the initial guess')
+
+    @property
+    def last_now_ns(self):
+        """Clock time of the last `tick` (None before the first and after a reset)."""
+        return self._last_now_ns
+
+    def _consume_inputs_open_loop(self, cutoff):
+        """Apply the inputs due by `cutoff` (not past a queued output) open loop."""
+        if self._outputs:
+            cutoff = min(cutoff, self._outputs[0][0])
+        while self._inputs and self._inputs[0][0] <= cutoff:
+            # (the second smallest stamp of a heap is at index 1 or 2)
+            if self.time_ns is None and (len(self._inputs) < 2
+                                         or min(self._inputs[1:3])[0] > cutoff):
+                break     # before any output: the newest due input stays for the first one
+            t_u, _, u, _ = heapq.heappop(self._inputs)
+            if self.time_ns is not None:
+                self._propagate_to(max(t_u, self.time_ns))
+            self.u_held = u
+            self.open_loop_inputs += 1
+
+    def _drop_aged(self, now_ns):
+        """Drop queue heads (oldest stamps) that have waited too long (by arrival)."""
+        longest = max(self.queue_age_ns, self.reorder_window_ns + self.max_future_ns
+                      + self.input_wait_ns + NS)
+        for queue, name in ((self._outputs, 'outputs'), (self._inputs, 'inputs')):
+            while queue and now_ns - queue[0][3] > longest:
+                heapq.heappop(queue)
+                self.dropped[name] += 1
+
+    def _check_finite(self, now_ns):
+        obs = self.observer
+        xi, eta = obs.estimate()
+        if math.isfinite(np.dot(xi, xi) + np.dot(eta, eta)):
+            return
+        obs.reset()
+        self.nonfinite_resets += 1
+        self.last_nonfinite_ns = now_ns
+
+    def _advance_inputs_to(self, stamp):
+        """Propagate the estimate to `stamp`, switching inputs at their stamps."""
+        if self.time_ns is None:
+            self.time_ns = stamp
+        while self._inputs and self._inputs[0][0] <= stamp:
+            t_u, _, u, _ = heapq.heappop(self._inputs)
+            self._propagate_to(max(t_u, self.time_ns))
+            self.u_held = u
+        self._propagate_to(stamp)
+
+    def _propagate_to(self, t_ns):
+        if t_ns > self.time_ns:
+            self.observer.propagate((t_ns - self.time_ns) / NS, self.u_held)
+            self.time_ns = t_ns
+
+    def predict(self, t_ns):
+        """
+        Open-loop prediction ``(xibar, etabar)`` at `t_ns`, leaving the state untouched.
+
+        Uses the input in force now; queued inputs before `t_ns` are not
+        applied (the prediction is the estimate the observer would reach if
+        no further sample arrived).
+        """
+        obs = self.observer
+        if self.time_ns is None or t_ns <= self.time_ns:
+            xi, eta = obs.estimate()
+            return xi.copy(), eta.copy()
+        return obs.predict((t_ns - self.time_ns) / NS, self.u_held)
+
+    def waiting_since(self):
+        """Arrival time (ns) of the oldest output held back for inputs, or None."""
+        if not self._outputs or self.latest_input_ns is None:
+            return None
+        head, _, _, arrived = self._outputs[0]
+        return arrived if self.latest_input_ns < head else None
+
+    def stale(self, now_ns, wall_s=None, timeout=None):
+        """
+        Tell whether no output has arrived for longer than the sensor timeout.
+
+        Parameters
+        ----------
+        now_ns : int
+            Current clock time (ns).
+        wall_s : float, optional
+            Current wall time (s, monotonic): also stale when no output has
+            arrived for ``max(timeout, WALL_STALE_MIN)`` of wall time (or
+            ``wall_timeout``, `configure`): a clock that stopped does not
+            make old samples fresh (see `WALL_STALE_MIN` for the floor).
+        timeout : float, optional
+            Seconds; ``sensor_timeout`` by default.
+
+        """
+        timeout_ns = self.sensor_timeout_ns if timeout is None else timeout * NS
+        if self.last_arrival_ns is None:
+            return True
+        if now_ns - self.last_arrival_ns > timeout_ns:
+            return True
+        if wall_s is not None and self.last_arrival_wall is not None:
+            wall_timeout = (max(timeout_ns / NS, WALL_STALE_MIN) if self.wall_timeout is None
+                            else self.wall_timeout)
+            return wall_s - self.last_arrival_wall > wall_timeout
+        return False

@@ -1,0 +1,683 @@
+"""
+The Luenberger-type observer ``observer`` run on sampled data.
+
+Continuous form (equation ``observer``)::
+
+    zbar' = (A - F C) zbar + B u + F y,    F = C^T Gamma   (``obsmatr``)
+
+Two discretisations, both exact between samples (``method``):
+
+``sampled`` (default)
+    The output injection by an implicit step of length ``h``, then the exact
+    flow of ``A`` over the step with the input held::
+
+        xibar <- xibar + h C1^T (I + h Gamma C1 C1^T)^{-1} Gamma (y - C1 xibar)
+        zbar  <- exp(A h) zbar + (zero-order-hold response to u)
+
+    so that the error obeys ``e_{k+1} = exp(A h) (I + h C^T Gamma C)^{-1}
+    e_k``: a contraction for every ``h > 0`` and ``gamma > 0`` (the discrete
+    twin of Theorem 1), first-order consistent with ``observer``; on
+    noise-free data ``|e|^2`` falls to round-off.  Cost O(r N) per step: the
+    ``r x r`` solve is precomputed.
+``zoh``
+    The continuous observer integrated exactly with ``y`` and ``u`` held
+    over the step (matrix exponential of the Van Loan block
+    ``[[A - F C, B, F], [0, 0, 0]]``).  This is what ``observer`` becomes
+    when ``y`` is known only at samples; it has an error floor of order
+    ``h``.  Cost O(N^2) per step.
+
+Both (and `beam_observer.core.kalman.KalmanObserver`) offer the interface
+the streaming estimator drives, whatever the method, written down as the
+protocol `ObserverInterface` (names in `OBSERVER_INTERFACE`) and implemented
+once for all three by the base `ModalObserver` (the estimate, validation,
+the exact flow through one step-length cache, the correction, the fused
+nominal step); `build_observer` makes one from plain arguments:
+``reset``, ``innovation(y)``, ``fold_in(y)`` (``sampled``, ``kalman``: the
+correction; ``zoh``: hold ``y``), ``propagate(tau, u)`` (between samples:
+the exact flow of ``A``; ``zoh``: the continuous observer with the held
+output, for at most one nominal period after the sample, then open loop),
+``predict(tau, u)`` (the open-loop prediction, state untouched),
+``set_gains`` (validated by every method, used where it applies: not by
+``kalman``), and ``dwell``: the number of samples a method
+must fold in before a switch away from it is safe (0 for ``sampled`` and
+``zoh``, whose error maps are non-expansive in the Euclidean modal norm).
+
+The estimate is stored as one complex vector ``w = xibar + i etabar`` (the
+attributes ``xi`` and ``eta`` are views of its real and imaginary parts), so
+that the exact flow is a single vectorised product per step
+(`ModalFlow.advance`).  A ``sampled`` step is then a handful of numpy calls
+whatever ``N``: validation, ``C1 xibar``, ``K (y - C1 xibar)``, the rotation
+and the input response, with nothing allocated but the small results.
+"""
+
+import math
+from typing import Optional, Protocol, runtime_checkable, Tuple
+
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.flow import advance_once, FlowCache, StepCache
+from beam_observer.core.modal import validate_gains
+from beam_observer.core.zoh import zoh_matrices, ZohFlow  # noqa: F401 (zoh_matrices re-exported)
+import numpy as np
+
+METHODS = ('sampled', 'zoh')
+# What `core.estimator.StreamingEstimator` calls on every method (`ObserverInterface`).
+OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'set_gains',
+                      'estimate', 'xi', 'eta', 'state', 'dwell', 'method', 'dt', 'system')
+# An injection step whose r x r system is worse conditioned than this is refused.
+MAX_INJECTION_CONDITION = 1e12
+
+
+def predict_open_loop(w, system, tau, u):
+    """
+    Return ``(xibar, etabar)`` advanced by the exact flow of ``A`` over `tau`, `w` untouched.
+
+    Parameters
+    ----------
+    w : ndarray of complex128, shape (N,)
+        ``xibar + i etabar``.
+    system : ModalSystem
+        The model.
+    tau : float
+        Step (s); ``<= 0`` returns the state as it is.
+    u : ndarray, shape (k + 1,), optional
+        Input held over the step.
+
+    """
+    w = np.array(w, dtype=complex)
+    if tau > 0:
+        advance_once(w, system.omega, system.b1, tau, u)
+    return w.real.copy(), w.imag.copy()
+
+
+def injection_matrix(c1, gamma, weight):
+    """
+    ``K = h C1^T (I + h Gamma C1 C1^T)^{-1} Gamma``, shape (N, r).
+
+    The implicit (backward-Euler) step of ``xi' = -C1^T Gamma C1 xi`` written
+    with the Woodbury identity: ``(I + h C1^T Gamma C1)^{-1} = I - K C1``.
+    """
+    r = c1.shape[0]
+    m = np.eye(r) + weight * gamma[:, None] * (c1 @ c1.T)
+    return weight * c1.T @ np.linalg.solve(m, np.diag(gamma))
+
+
+def check_injection(c1, gamma, weight):
+    """
+    Return `injection_matrix` after checking what the gains do, else raise `ParameterError`.
+
+    Refused: gains whose ``r x r`` system ``I + h Gamma C1 C1^T`` is not finite
+    or has a condition number above `MAX_INJECTION_CONDITION` (its solve
+    would lose every digit), and an injection matrix that is not finite.
+    """
+    with np.errstate(over='ignore', invalid='ignore'):
+        m = np.eye(c1.shape[0]) + weight * gamma[:, None] * (c1 @ c1.T)
+        cond = np.linalg.cond(m) if np.all(np.isfinite(m)) else np.inf
+        if not cond <= MAX_INJECTION_CONDITION:
+            raise ParameterError(
+                'observer.gains', gamma.tolist(),
+                f'gains whose injection step is well conditioned: cond(I + h Gamma C1 C1^T) '
+                f'= {cond:.3g} > {MAX_INJECTION_CONDITION:g} at h = {weight:g} s')
+        k = injection_matrix(c1, gamma, weight)
+    if not np.all(np.isfinite(k)):
+        raise ParameterError('observer.gains', gamma.tolist(),
+                             'gains whose injection matrix h C1^T (I + h Gamma C1 C1^T)^-1 '
+                             'Gamma is finite')
+    return k
+
+
+@runtime_checkable
+class ObserverInterface(Protocol):
+    """
+    What `beam_observer.core.estimator.StreamingEstimator` calls, whatever the method.
+
+    Implemented by `Observer` (``sampled``, ``zoh``) and
+    `beam_observer.core.kalman.KalmanObserver` through their common base
+    `ModalObserver`; the names are listed in `OBSERVER_INTERFACE`.
+    """
+
+    method: str
+    dt: float
+    system: object
+    dwell: int
+    xi: np.ndarray
+    eta: np.ndarray
+
+    @property
+    def state(self) -> np.ndarray:
+        """``zbar = (xibar, etabar)``, a new array of length 2N."""
+
+    def reset(self, initial_state: Optional[np.ndarray] = None) -> None:
+        """Return the estimate to `initial_state` (default: the initial guess)."""
+
+    def innovation(self, y: np.ndarray) -> np.ndarray:
+        """``y - C1 xibar``, the output prediction error."""
+
+    def fold_in(self, y: np.ndarray) -> np.ndarray:
+        """Use the sample `y` taken at the estimate time; return its innovation."""
+
+    def estimate(self) -> Tuple[np.ndarray, np.ndarray]:
+        """``(xibar, etabar)`` with every sample folded in so far (may be views)."""
+
+    def propagate(self, tau: float, u: Optional[np.ndarray] = None) -> None:
+        """Advance the estimate by `tau` s with the input `u` held."""
+
+    def predict(self, tau: float, u: Optional[np.ndarray] = None
+                ) -> Tuple[np.ndarray, np.ndarray]:
+        """Open-loop prediction ``(xibar, etabar)`` `tau` s ahead; the state is kept."""
+
+    def set_gains(self, gains) -> None:
+        """Apply new gains ``gamma_s`` where the method uses them (validated either way)."""
+
+
+class ModalObserver:
+    """
+    What the three observers share: the estimate, validation, the exact flow, the steps.
+
+    The estimate is one complex vector ``w = xibar + i etabar`` (`xi` and
+    `eta` are views of its parts); the exact flow of ``A`` between samples
+    (`propagate`) goes through one step-length cache (`FlowCache`), the
+    correction gain for a step length other than ``dt`` through another
+    (`StepCache`).  A subclass sets the nominal gain ``_k`` and the fused
+    step matrix ``_fused`` (`ModalFlow.step_matrix`), and says how a gain
+    enters the state (`_inject`) and how it is designed for another step
+    length (`_design_gain`).
+
+    The fused step in the estimator's path: ``fold_in(y)`` of a method that
+    corrects (``sampled``, ``kalman``) computes the innovation ``d = y - C1
+    xibar`` and keeps the correction ``K d`` pending; a ``propagate(dt, u)``
+    that follows (the next sample one nominal period later, the input held)
+    applies correction and flow as one fused product (`_step_nominal`, what
+    the benchmark times, the same arithmetic as `step`).  Any other use
+    settles the correction first (``xi``, ``eta``, `correct`, `step`, a
+    propagation of another length, new gains), so every caller sees the
+    corrected estimate; `estimate`, `state` and `predict` give it without
+    settling (into a scratch buffer, computed once per sample).
+
+    Parameters
+    ----------
+    system : ModalSystem
+    dt : float
+        Nominal step ``h`` (s): the sample period.
+    initial_state : ndarray, shape (2N,), optional
+        ``zbar(0) = (xibar, etabar)``; zero by default.
+
+    """
+
+    method = ''
+    dwell = 0       # samples to fold in before a switch away is safe (see the module docstring)
+
+    def __init__(self, system, dt, initial_state=None):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ParameterError('observer.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
+        self.system = system
+        self.dt = float(dt)
+        self._flows = FlowCache(system.omega, system.b1)
+        self.flow = self._flows(self.dt)
+        self._gains = StepCache(self._design_gain)
+        self._c1 = system.c1
+        self._y_shape = (system.n_outputs,)
+        self._u_shape = (system.n_inputs,)
+        n = system.n_modes
+        self._initial = np.zeros(2 * n) if initial_state is None \
+            else np.array(initial_state, dtype=float)
+        if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
+            raise ValueError(f'initial_state must be {2 * n} finite values')
+        self._w = np.zeros(n, dtype=complex)
+        self._xi, self._eta = self._w.real, self._w.imag
+        self._w_flat = self._w.view(np.float64)
+        # scratch [y - C1 xibar; u] of the fused step
+        self._buf = np.zeros(system.n_outputs + system.n_inputs)
+        self._buf_y = self._buf[:system.n_outputs]
+        self._buf_u = self._buf[system.n_outputs:]
+        self._fusable = True      # fold_in defers the correction for a fused propagate
+        self._pending = False     # a correction K d (d in _buf_y) is pending
+        self._w_est = np.zeros(n, dtype=complex)   # the corrected estimate while pending
+        self._est_fresh = False
+
+    # -- what a method provides -------------------------------------------------
+    def _design_gain(self, weight):
+        """Return the correction gain for samples `weight` s apart."""
+        raise NotImplementedError
+
+    def _inject(self, k, d, xi, eta):
+        """Add the correction of gain `k` for the innovation `d` to ``(xi, eta)``."""
+        raise NotImplementedError
+
+    def _settle(self):
+        """Apply a pending correction to the estimate."""
+        self._pending = False
+        self._inject(self._k, self._buf_y, self._xi, self._eta)
+
+    def set_gains(self, gains):
+        """Apply new gains ``gamma_s`` where the method uses them."""
+        raise NotImplementedError
+
+    def _set_nominal(self, k, fused):
+        """Install the nominal gain and fused step matrix; empty the gain cache."""
+        if getattr(self, '_pending', False):
+            self._settle()                 # a sample folded in keeps the gain it came with
+        self._k, self._fused = k, fused
+        self._gains.clear()
+        self._gains.put(self.dt, k)
+
+    # -- the estimate -------------------------------------------------------------
+    def reset(self, initial_state=None):
+        """Return the estimate to `initial_state` (default: the one given at construction)."""
+        z0 = self._initial if initial_state is None else np.asarray(initial_state, dtype=float)
+        n = self.system.n_modes
+        if z0.shape != (2 * n,) or not np.all(np.isfinite(z0)):
+            raise ValueError(f'initial_state must be {2 * n} finite values')
+        self._pending = False
+        self._xi[:] = z0[:n]
+        self._eta[:] = z0[n:]
+
+    @property
+    def xi(self):
+        """``xibar`` (length N): a writable view of the estimate; assigning copies in."""
+        if self._pending:
+            self._settle()
+        return self._xi
+
+    @xi.setter
+    def xi(self, value):
+        if self._pending:
+            self._settle()
+        self._xi[:] = value
+
+    @property
+    def eta(self):
+        """``etabar`` (length N): a writable view of the estimate; assigning copies in."""
+        if self._pending:
+            self._settle()
+        return self._eta
+
+    @eta.setter
+    def eta(self, value):
+        if self._pending:
+            self._settle()
+        self._eta[:] = value
+
+    def estimate(self):
+        """
+        ``(xibar, etabar)`` with every sample folded in, the state left as it is.
+
+        Views of the estimate, or (a correction pending) of a scratch buffer
+        computed once per sample: use them before the next update.
+        """
+        if not self._pending:
+            return self._xi, self._eta
+        w = self._w_est
+        if not self._est_fresh:
+            w[:] = self._w
+            self._inject(self._k, self._buf_y, w.real, w.imag)
+            self._est_fresh = True
+        return w.real, w.imag
+
+    @property
+    def state(self):
+        """``zbar = (xibar, etabar)`` as a new array of length 2N."""
+        return np.concatenate(self.estimate())
+
+    # -- validation ---------------------------------------------------------------
+    # On the hot path: a sum of squares is finite exactly when every entry is
+    # (squares cannot cancel), one call instead of two; only if it is not (a
+    # non-finite entry, or an overflow of the sum) is the full check run.
+    def _valid_y(self, y):
+        y = np.asarray(y, dtype=float)
+        if y.shape != self._y_shape or not math.isfinite(np.dot(y, y)):
+            if y.shape != self._y_shape or not np.all(np.isfinite(y)):
+                raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
+        return y
+
+    def _valid_u(self, u):
+        if u is None:
+            return None
+        u = np.asarray(u, dtype=float)
+        if u.shape != self._u_shape or not math.isfinite(np.dot(u, u)):
+            if u.shape != self._u_shape or not np.all(np.isfinite(u)):
+                raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
+        return u
+
+    # -- updates ------------------------------------------------------------------
+    def innovation(self, y):
+        """``y - C1 xibar``, the output prediction error."""
+        return np.asarray(y, dtype=float) - np.dot(self._c1, self.xi)
+
+    def correct(self, y, weight=None):
+        """
+        Fold in the sample `y` taken now with the method's gain.
+
+        Parameters
+        ----------
+        y : ndarray, shape (r,)
+            The sample.
+        weight : float, optional
+            The sample spacing ``h`` (s) the gain is designed for; the
+            nominal ``dt`` by default (other values are designed once and
+            cached).
+
+        """
+        y = self._valid_y(y)
+        if weight is None or weight == self.dt:
+            k = self._k
+        else:
+            if not (np.isfinite(weight) and weight > 0):
+                raise ValueError(f'weight must be finite and > 0, got {weight!r}')
+            k = self._gains(weight)
+        xi = self.xi
+        self._inject(k, y - np.dot(self._c1, xi), xi, self._eta)
+
+    def fold_in(self, y):
+        """
+        Use the sample `y` taken now (the correction of `correct`); return ``y - C1 xibar``.
+
+        The correction is kept pending for a fused `propagate` (class notes).
+        """
+        if self._pending:
+            self._settle()
+        if not self._fusable:
+            d = self.innovation(y)
+            self.correct(y)
+            return d
+        y = np.asarray(y, dtype=float)
+        d = self._buf_y
+        if y.shape != self._y_shape:
+            self._valid_y(y)
+        np.subtract(y, np.dot(self._c1, self._xi), out=d)
+        if not math.isfinite(np.dot(d, d)):
+            self._valid_y(y)       # raise with the culprit named; nothing is pending
+        self._pending = True
+        self._est_fresh = False
+        return d.copy()
+
+    def predict(self, tau, u=None):
+        """Return the open-loop prediction ``(xibar, etabar)`` `tau` ahead; the state is kept."""
+        u = self._valid_u(u)
+        xi, eta = self.estimate()
+        return predict_open_loop(xi + 1j * eta if self._pending else self._w, self.system, tau,
+                                 u)
+
+    def _check_tau(self, tau):
+        if not (math.isfinite(tau) and tau > 0):
+            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
+
+    def propagate(self, tau, u=None):
+        """
+        Advance by `tau` with `u` held: the exact flow of ``A`` (open loop).
+
+        With a correction pending (`fold_in`) and ``tau == dt``: correction
+        and flow in one fused product (`_step_nominal`).
+        """
+        if tau == 0:
+            return
+        self._check_tau(tau)
+        if self._pending:
+            if tau == self.dt:
+                self._fused_propagate(u)
+                return
+            self._settle()
+        self._flow(tau, self._valid_u(u))
+
+    def _fused_propagate(self, u):
+        """Run the second half of `_step_nominal`: ``d`` is in ``_buf_y`` (`fold_in`)."""
+        buf = self._buf
+        if u is None:
+            self._buf_u.fill(0.0)
+        else:
+            u = np.asarray(u, dtype=float)
+            if u.shape != self._u_shape:
+                self._valid_u(u)
+            self._buf_u[:] = u
+            if not math.isfinite(np.dot(self._buf_u, self._buf_u)):
+                self._valid_u(u)   # raise; the correction stays pending, the estimate as is
+        w = self._w
+        np.multiply(w, self.flow.phase, out=w)
+        self._w_flat += np.dot(self._fused, buf)
+        self._pending = False
+
+    def _flow(self, tau, u):
+        """Apply the exact flow over `tau` > 0 (`u` validated) through the step-length cache."""
+        flow = self.flow if tau == self.dt else self._flows.get(tau)
+        if flow is None:
+            # A step length seen for the first time (stamps that jitter give a
+            # new one per sample) is applied without building a ModalFlow; one
+            # that comes back is cached.
+            if not self._flows.seen_before(tau):
+                advance_once(self._w, self.system.omega, self.system.b1, tau, u)
+                return
+            flow = self._flows(tau)
+        flow.advance(self._w, u)
+
+    def _step_nominal(self, y, u):
+        """
+        ``correct(y)`` then ``propagate(dt, u)``, fused (the hot path).
+
+        With ``d = y - C1 xibar`` and the rotation ``R = exp(A dt)`` the step
+        is ``w <- R w + [R K, input response] [d; u]``: one product with a
+        precomputed ``2N x (r + k + 1)`` matrix (`ModalFlow.step_matrix`).
+        Both vectors are validated through one sum of squares of ``[d; u]``
+        before the estimate is touched.
+        """
+        if self._pending:
+            self._settle()
+        y = np.asarray(y, dtype=float)
+        buf = self._buf
+        if y.shape != self._y_shape:
+            self._valid_y(y)
+        np.subtract(y, np.dot(self._c1, self._xi), out=self._buf_y)
+        if u is None:
+            self._buf_u.fill(0.0)
+        else:
+            u = np.asarray(u, dtype=float)
+            if u.shape != self._u_shape:
+                self._valid_u(u)
+            self._buf_u[:] = u
+        if not math.isfinite(np.dot(buf, buf)):
+            self._valid_y(y)       # raise with the culprit named; the estimate is untouched
+            self._valid_u(u)
+        w = self._w
+        np.multiply(w, self.flow.phase, out=w)
+        self._w_flat += np.dot(self._fused, buf)
+
+    def step(self, y, u=None, tau=None):
+        """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
+        if tau is None or tau == self.dt:
+            self._step_nominal(y, u)
+            return
+        y = self._valid_y(y)
+        u = self._valid_u(u)
+        tau = float(tau)
+        if not (math.isfinite(tau) and tau >= 0):
+            raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
+        self.correct(y)             # (settles a pending correction first)
+        self.propagate(tau, u)
+
+
+class Observer(ModalObserver):
+    """
+    Sampled-data Luenberger observer for a `ModalSystem`.
+
+    Parameters
+    ----------
+    system : ModalSystem
+    gains : sequence of float
+        ``gamma_s > 0``, one per output.
+    dt : float
+        Nominal step ``h`` (s): the sample period.
+    method : {'sampled', 'zoh'}
+    initial_state : ndarray, shape (2N,), optional
+        ``zbar(0) = (xibar, etabar)``; zero by default.
+
+    Notes
+    -----
+    ``step(y, u)`` consumes the sample ``y`` taken at the current estimate
+    time and the input ``u`` held from then on, and advances the estimate by
+    ``dt``.  For irregular sample times use ``propagate(tau, u)`` to move the
+    estimate to the next sample time and ``correct(y)`` to fold it in
+    (``sampled``), or ``step(y, u, tau)``.
+
+    The estimator's interface (see the module docstring) is ``fold_in(y)``
+    then ``propagate(tau, u)`` for every method: ``zoh`` holds the sample
+    folded in and injects it over at most one nominal period ``dt`` of the
+    propagation that follows; past that it propagates open loop (an output
+    gap is not covered by a stale sample).
+
+    """
+
+    dwell = 0       # sampled and zoh maps are non-expansive: a switch away is always safe
+
+    def __init__(self, system, gains, dt, method='sampled', initial_state=None):
+        if method not in METHODS:
+            raise ParameterError('observer.method', method, ' or '.join(METHODS))
+        super().__init__(system, dt, initial_state)
+        self.method = method
+        self._fusable = method == 'sampled'
+        self._y_held = None       # zoh: the sample folded in last
+        self._hold_left = 0.0     # zoh: seconds the held sample still covers
+        self.set_gains(gains)
+        self.reset()
+
+    # -- configuration --------------------------------------------------
+    def set_gains(self, gains):
+        """
+        Validate and apply new gains ``gamma_s`` (all-or-nothing).
+
+        Raises
+        ------
+        ParameterError
+            If `gains` is not ``r`` finite positive numbers, or what they do is
+            not usable: an ill-conditioned or non-finite injection step
+            (`check_injection`) or non-finite ``zoh`` or fused step matrices;
+            the old gains stay.
+
+        """
+        gamma = validate_gains(gains, self.system.n_outputs)
+        k = check_injection(self.system.c1, gamma, self.dt)
+        with np.errstate(over='ignore', invalid='ignore'):
+            flow = ZohFlow(self.system, gamma) if self.method == 'zoh' else None
+            zoh = flow.matrices(self.dt) if flow is not None else None
+            fused = self.flow.step_matrix(k)
+        if not np.all(np.isfinite(fused)) or (
+                zoh is not None and not all(np.all(np.isfinite(x)) for x in zoh)):
+            raise ParameterError('observer.gains', gamma.tolist(),
+                                 f'gains whose {self.method} step matrices are finite')
+        self.gamma, self._zoh, self._zoh_flow = gamma, zoh, flow
+        self._set_nominal(k, fused)
+
+    def _design_gain(self, weight):
+        return injection_matrix(self.system.c1, self.gamma, weight)
+
+    def _inject(self, k, d, xi, eta):
+        xi += np.dot(k, d)
+
+    def reset(self, initial_state=None):
+        """Return the estimate to `initial_state` (default: the one given at construction)."""
+        super().reset(initial_state)
+        self._y_held, self._hold_left = None, 0.0
+
+    # -- updates ----------------------------------------------------------
+    def fold_in(self, y):
+        """
+        Use the sample `y` taken now: ``sampled`` corrects, ``zoh`` holds it.
+
+        ``zoh`` injects the held sample continuously over the next nominal
+        period of `propagate` (and no longer: see the class notes).
+        """
+        if self.method == 'zoh':
+            self._y_held = self._valid_y(y).copy()
+            self._hold_left = self.dt
+            return self.innovation(self._y_held)
+        return super().fold_in(y)
+
+    def propagate(self, tau, u=None):
+        """
+        Advance by `tau` with `u` held: the exact flow of ``A`` (open loop).
+
+        ``zoh`` with a sample held by `fold_in`: the continuous observer with
+        that sample injected, over the part of `tau` the hold still covers
+        (one nominal period from the sample), then open loop.
+        """
+        if self._y_held is None:
+            super().propagate(tau, u)
+            return
+        if tau == 0:
+            return
+        self._check_tau(tau)
+        u = self._valid_u(u)
+        if self._y_held is not None:
+            held = min(tau, self._hold_left)
+            self._zoh_step(self._y_held, u, held)
+            self._hold_left -= held
+            if self._hold_left < 0.5e-9:        # stamps are whole nanoseconds
+                self._y_held = None
+            tau -= held
+            if tau <= 0.0:
+                return
+        self._flow(tau, u)
+
+    def step(self, y, u=None, tau=None):
+        """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
+        if self.method == 'sampled':
+            if tau is None or tau == self.dt:
+                self._step_nominal(y, u)       # the hot path: no further call level
+            else:
+                super().step(y, u, tau)
+            return
+        y = self._valid_y(y)
+        u = self._valid_u(u)
+        self._zoh_step(y, u, self.dt if tau is None else float(tau))
+        self._y_held, self._hold_left = None, 0.0      # y is used up: no earlier hold survives
+
+    def _zoh_step(self, y, u, tau):
+        """Integrate the continuous observer over `tau`, `y` and `u` held (the one zoh path)."""
+        if tau == self.dt:
+            phi, gam_u, gam_y = self._zoh
+            z = np.dot(phi, self.state)
+            z += np.dot(gam_y, y)
+            if u is not None:
+                z += np.dot(gam_u, u)
+        else:
+            # Any other step length (jittered stamps): O(N^2) from the
+            # eigendecomposition of A - F C, no matrix exponential (core/zoh.py).
+            if not (np.isfinite(tau) and tau > 0):
+                raise ValueError(f'tau must be finite and > 0, got {tau!r}')
+            z = self._zoh_flow.advance(self.state, y, u, tau)
+        n = self.system.n_modes
+        self._xi[:] = z[:n]
+        self._eta[:] = z[n:]
+
+
+def build_observer(system, method, dt, gains, measurement_sigma=None, process_sigma=None,
+                   initial_state=None):
+    """
+    Build the observer that `method` names (``sampled``, ``zoh`` or ``kalman``).
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The model.
+    method : str
+        ``sampled``, ``zoh`` (`Observer`) or ``kalman``
+        (`beam_observer.core.kalman.KalmanObserver`).
+    dt : float
+        Nominal sample step (s).
+    gains : sequence of float
+        ``gamma_s`` (``sampled``, ``zoh``; validated but unused by ``kalman``).
+    measurement_sigma, process_sigma
+        The Kalman filter's noise model (``kalman`` only).
+    initial_state : ndarray, shape (2N,), optional
+        The initial guess; zero by default.
+
+    Returns
+    -------
+    ObserverInterface
+        For ``kalman`` its ``dwell`` is computed here (seconds at N = 40),
+        not on first use: a switch away from it can then be refused at once.
+
+    """
+    if method == 'kalman':
+        from beam_observer.core.kalman import KalmanObserver
+        kf = KalmanObserver(system, dt, measurement_sigma, process_sigma, initial_state)
+        kf.dwell            # computed now, not in a parameter callback that switches away
+        return kf
+    return Observer(system, gains, dt, method, initial_state)

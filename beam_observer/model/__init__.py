@@ -1,1 +1,0 @@
-"""Mathematical core of beam_observer: numpy and scipy only, never ROS."""

@@ -1,0 +1,228 @@
+"""
+``make demo``: the three nodes as separate processes, as the launch file starts them.
+
+Runs ``plant_node``, ``observer_node`` and ``monitor_node`` in namespace
+``/beam`` with ``--params-file config/beam.yaml``, on simulated time driven by
+the plant (``/clock`` at ``--rtf`` times real time), on a private
+``ROS_DOMAIN_ID``.  Prints one line per simulated second (t, ||e||^2, orders
+of magnitude fallen, state_error_sq), then a summary with the floor reached
+and the observer's achieved rate, writes
+``demo_error.png`` and stops every process it started.
+
+The executables are found as ``ros2 run`` finds them
+(`beam_observer.entry.find_executable`): a sourced workspace's
+``install/beam_observer/lib/beam_observer/`` first, then the virtual
+environment of ``make demo``.
+"""
+
+import argparse
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
+from beam_observer.entry import find_executable
+from beam_observer.ros.messages import stamp_to_ns
+
+EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser(prog='beam-observer demo', description=__doc__.split('\n')[1])
+    p.add_argument('--config', default=os.path.join(ROOT, 'config', 'beam.yaml'))
+    p.add_argument('--t-end', type=float, default=20.0, help='simulated seconds')
+    p.add_argument('--rtf', type=float, default=1.0, help='real-time factor of the plant')
+    p.add_argument('--plot', default='demo_error.png')
+    p.add_argument('--timeout', type=float, default=180.0, help='wall seconds before giving up')
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    """Run the demo; return 0 on success, 1 if the pipeline did not deliver."""
+    args = _parse(argv)
+    domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
+    logdir = tempfile.mkdtemp(prefix='beam_observer_demo_')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                           'ROS_LOG_DIR')})
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    ros_args = ['-r', '__ns:=/beam', '--params-file', args.config,
+                '-p', 'use_sim_time:=true']
+    extra = {'plant_node': ['-p', 'plant.publish_clock:=true',
+                            '-p', f'plant.real_time_factor:={args.rtf}']}
+    print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; starting '
+          + ', '.join(EXECUTABLES) + f' (sim time at {args.rtf:g}x real time)', flush=True)
+    try:
+        exes = {name: find_executable(name) for name in EXECUTABLES}  # as `ros2 run` does
+    except FileNotFoundError as exc:
+        print(f'demo: {exc}; `make demo` installs the package', file=sys.stderr)
+        return 1
+    procs, logs = [], []
+
+    def launch(name):
+        log = open(os.path.join(logdir, f'{name}.log'), 'w')
+        logs.append(log)
+        procs.append(subprocess.Popen([exes[name], '--ros-args', *ros_args,
+                                       *extra.get(name, [])],
+                                      env=env, stdout=log, stderr=subprocess.STDOUT))
+
+    # The plant drives simulated time from the moment it starts, so it starts last,
+    # once the observer and the monitor are up and this listener sees the error topic
+    # (on a loaded machine the nodes take seconds to start: the first simulated
+    # seconds would otherwise pass before anyone listens).
+    for name in EXECUTABLES:
+        if name != 'plant_node':
+            launch(name)
+    rclpy.init()
+    node = rclpy.create_node('demo_listener', namespace='/beam',
+                             parameter_overrides=[Parameter('use_sim_time', value=True)])
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    series = []
+    diag = {}
+    state_sq = []          # state_error_sq, published beside error at the same stamps
+
+    def on_error(msg):
+        e2 = float(np.sum(np.square(msg.position)) + np.sum(np.square(msg.velocity)))
+        series.append((stamp_to_ns(msg.header.stamp) / 1e9, e2))
+
+    def on_diag(msg):
+        for st in msg.status:
+            diag[st.name] = {kv.key: kv.value for kv in st.values}
+
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, 'error', on_error, reliable)
+    node.create_subscription(Float64, 'state_error_sq', lambda m: state_sq.append(m.data),
+                             reliable)
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
+
+    def ready():
+        return (node.count_subscribers('outputs') >= 1 and node.count_subscribers('true_state')
+                >= 1 and node.count_publishers('estimate') >= 1
+                and node.count_publishers('error') >= 1)
+
+    start = time.monotonic()
+    next_report = 1.0
+    status = 0
+    n_end = 0
+    try:
+        while not ready():
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - start > args.timeout or any(p.poll() is not None for p in procs):
+                print('demo: observer and monitor did not start; see the logs in ' + logdir,
+                      file=sys.stderr)
+                return 1
+        launch('plant_node')
+        start = time.monotonic()
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            if series and state_sq:
+                t, e2 = series[-1]
+                if t >= next_report:
+                    e0 = series[0][1]
+                    fallen = math.log10(e0 / e2) if e2 > 0 else math.inf
+                    # the k-th state_error_sq and the k-th error are of the same match
+                    k = min(len(series), len(state_sq)) - 1
+                    print(f't = {t:5.1f} s   ||e||^2 = {e2:10.3e}   orders fallen {fallen:5.1f}'
+                          f'   state_error_sq = {state_sq[k]:10.3e}', flush=True)
+                    # one line per simulated second; a first match later than 1 s (the
+                    # reliable input stream repaired at start-up) prints once, not per second
+                    next_report = math.floor(t) + 1.0
+                if t >= args.t_end:
+                    break
+            if time.monotonic() - start > args.timeout or any(p.poll() is not None for p in procs):
+                print('demo: pipeline stopped delivering; see the logs in ' + logdir,
+                      file=sys.stderr)
+                status = 1
+                break
+        wall = time.monotonic() - start
+        # The summary covers the same interval as `wall`; the drain below is only
+        # there to receive one more diagnostics report.
+        n_end = len(series)
+        end = time.monotonic() + 2.5          # one more diagnostics period
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for log in logs:
+            log.close()
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    codes = [p.returncode for p in procs]
+    if n_end == 0:
+        print('demo: no error samples received', file=sys.stderr)
+        return 1
+    t = np.array([s[0] for s in series[:n_end]])
+    e = np.array([s[1] for s in series[:n_end]])
+    span = t[-1] - t[0]
+    obs = next((v for k, v in diag.items() if k.endswith('observer_node: rate')), {})
+    print('--- summary ---')
+    print(f'simulated {span:.2f} s in {wall:.1f} s wall; {len(e)} matched estimates')
+    print(f'||e||^2: {e[0]:.3e} -> {e[-1]:.3e}, {math.log10(e[0] / e[-1]):.1f} orders of '
+          'magnitude')
+    _print_floor(e, np.array(state_sq[:n_end]), diag)
+    if obs:
+        print(f'observer rate: {float(obs["achieved_hz"]):.1f} Hz achieved (sim time), '
+              f'{float(obs["achieved_wall_hz"]):.1f} Hz wall, {obs["requested_hz"]} Hz '
+              f'requested; {obs["samples_processed"]} samples processed')
+    print(f'processes stopped with exit codes {codes}')
+    _plot(args.plot, t, e)
+    print(f'wrote {args.plot}')
+    return status if all(c == 0 for c in codes) else 1
+
+
+def _print_floor(e, state_sq, diag):
+    """Say what floor the error reached: median of the last third, and why it is there."""
+    from beam_observer.studies.spillover import floor
+    mon = next((v for k, v in diag.items() if k.endswith('monitor_node: error')), {})
+    share = mon.get('share_beyond_mode_n', 'nan')
+    print(f'floor (median of the last third): ||e||^2 = {floor(e):.3e} '
+          f'({math.log10(e[0] / floor(e)):.1f} orders below the start), state_error_sq = '
+          + (f'{floor(state_sq):.3e}' if state_sq.size else 'nan')
+          + f'; share of state_error_sq beyond mode N: {share}')
+    print('(the plant has more modes than the observer: the error stops at the spillover '
+          'floor, see docs/spillover.md; plant.modes = modes gives the matched case, which '
+          'falls to round-off)')
+
+
+def _plot(path, t, e):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    ax.semilogy(t, e)
+    ax.set_xlabel('t (s, simulated)')
+    ax.set_ylabel('||z - zbar||^2')
+    ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')
+    ax.grid(True, which='both', alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,690 @@
+"""
+``monitor_node``: the squared estimation error ``||z - zbar||^2`` at matched stamps.
+
+Subscribes ``true_state`` (from the plant) and ``estimate`` (from the
+observer), pairs messages with equal stamps, and publishes at each match:
+
+``error_norm_sq`` (std_msgs/Float64)
+    ``||e_N||^2`` over the observer's ``N`` modes, in the units of the modal
+    state squared (kg m^2/s^2).
+``error`` (sensor_msgs/JointState)
+    ``Delta_j`` in ``position``, ``delta_j`` in ``velocity``, same stamp.
+``state_error_sq`` (std_msgs/Float64)
+    The whole error in the energy norm: ``||e_N||^2`` plus the truth's modes
+    beyond ``N`` (where the estimate is zero), so always ``>=
+    error_norm_sq``.
+``deflection_error`` (std_msgs/Float64)
+    RMS over `GRID_POINTS` equally spaced points of ``[0, l]`` of ``w(x, t) -
+    wbar(x, t)`` (m), from the truth's modes and the estimate's.
+
+These follow `beam_observer.core.projection` (`error_norm_sq`,
+`state_error_sq`, `deflection_error`).  ``true_state`` carries the first
+``M`` modes of the observer's beam, ``mode_1 .. mode_M`` with ``N <= M <=
+max(N, plant.modes)`` (the plant node publishes ``M = plant.modes``); a
+message with other names is rejected (``wrong_names``).  It logs
+``||e||^2`` and ``state_error_sq`` once per ``monitor.log_period`` and
+reports in ``/diagnostics`` how many orders of magnitude ``||e||^2`` has
+fallen since the first match, the last ``state_error_sq`` and
+``deflection_error``, and the share of ``state_error_sq`` beyond mode ``N``
+(the spillover floor that no observer of ``N`` modes can remove).
+A message that `read_vector` refuses is counted per topic and reason, and
+the last one is echoed in the ``error`` status and logged as a WARN at most
+once per 5 s per reason, cut short (see `beam_observer.ros.messages.cut`).
+
+Matching
+    Each side waits in a `MatchingBuffer` for its partner, bounded by count
+    (`KEEP` messages) and by stamps (`KEEP_TIME` seconds behind the newest
+    on that side).  A match discards the older entries of both sides (the
+    plant and the observer publish in stamp order, so they can never match:
+    counted as ``skipped``); a message older than the other side's newest
+    stamp with no partner can never match either (counted as ``late``, not
+    kept).  What the bounds evict is counted as ``dropped`` with a WARN at
+    most once per 5 s.  The ``buffers`` status reports each buffer's length.
+
+Freshness
+    ``||e||^2`` is fresh while a match happened within `STALE_AFTER` seconds
+    in the node clock (simulated time under ``use_sim_time``) and in wall
+    time.  Otherwise the ``error`` status is STALE (level 3) and says why:
+    no true state, no estimate, a stream that lags the other by more than
+    the buffer holds (it can never match), or stamps that never coincide.
+
+One source per topic
+    Two observers in one namespace publish on one ``estimate`` topic; their
+    estimates must not be mixed into one error.  rclpy 7.1's message info
+    has no publisher GID, but every publisher numbers its messages
+    (``publication_sequence_number``).  While more than one publisher is
+    matched, a publisher joining or a jump in the numbers (back, or forward
+    by more than `MAX_GAP`) starts a hold of `HOLD` seconds in which the
+    topic's messages are not used, and two jumps within one hold show two
+    interleaved streams.  Matching then pauses (the topic's messages are
+    dropped and counted, the buffers cleared, one ERROR logged) and the
+    ``publishers`` status is ERROR, naming the publishers with their GIDs.
+    It resumes when one publisher is left and `CLEAN_RUN` messages in a row
+    show no jump (what the other sent may still be queued), or when one
+    stream has run alone for `QUIET` seconds while the others stay matched
+    but silent (a killed observer stays matched until its DDS lease runs
+    out); orders fallen are then counted from the next match.  One jump (an
+    observer restarted while the dead one is still matched) only costs the
+    messages of one hold.  Not caught: a second stream whose numbers run
+    less than `MAX_GAP` ahead of the first lets its first message through
+    before the jump back is seen.  The same guard protects ``true_state``.
+"""
+
+from collections import OrderedDict
+import math
+import time
+
+from beam_observer.core.estimator import NS
+from beam_observer.core.projection import deflection_grid, GRID_POINTS
+from beam_observer.ros import diagnostics
+from beam_observer.ros.messages import (
+    cut, describe_names, JointStateWriter, read_vector, SampleError, stamp_to_ns)
+from beam_observer.ros.params import (
+    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
+from beam_observer.ros.runner import run
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+# Unmatched messages kept per side: at most KEEP (about 2 s at 1 kHz), and
+# none more than KEEP_TIME seconds of stamps behind the newest on that side.
+KEEP = 2048
+KEEP_TIME = 2.0
+# ||e||^2 is stale when no stamp has matched for this long (s, node clock or wall).
+STALE_AFTER = 1.0
+# Seconds (wall) that a topic is held after a publisher joined or its
+# sequence numbers jumped while several publishers are matched.
+HOLD = 0.5
+# Seconds (wall) between two WARN lines of one kind.
+LOG_EVERY = 5.0
+# A sequence number this far ahead of the last one (a burst of losses is
+# shorter) counts as a jump to another stream, like one that goes back.
+MAX_GAP = 100
+# After mixing, matching resumes once one publisher is left and this many
+# messages in a row have run without a jump.
+CLEAN_RUN = 20
+# ... or, with several publishers still matched, once no jump has been seen
+# for this long (s, wall) and the last CLEAN_RUN messages ran clean.
+QUIET = 2.0
+_SEQUENCE_UNSUPPORTED = 2 ** 63     # rmw reports an unsupported number as UINT64_MAX
+
+
+class MatchingBuffer:
+    """
+    Messages of one side waiting for the other side's message of the same stamp.
+
+    Parameters
+    ----------
+    topic : str
+        ``true_state`` or ``estimate`` (for reports).
+    keep : int
+        Most messages kept.
+    keep_ns : int
+        Most nanoseconds of stamps kept behind the newest stamp received.
+
+    Attributes
+    ----------
+    newest : int or None
+        Newest stamp received on this side (ns).
+    dropped : int
+        Messages evicted by the bounds.
+    skipped : int
+        Messages discarded because a later stamp matched (they cannot match).
+    late : int
+        Messages that arrived after the other side had passed their stamp.
+    received_wall : float or None
+        ``time.monotonic()`` of the last message received.
+    received_node : int or None
+        The node clock (ns) at the last message received.
+
+    """
+
+    def __init__(self, topic, keep=KEEP, keep_ns=int(KEEP_TIME * NS)):
+        self.topic = topic
+        self.keep = keep
+        self.keep_ns = keep_ns
+        self.store = OrderedDict()
+        self.newest = None
+        self.dropped = self.skipped = self.late = 0
+        self.received_wall = None
+        self.received_node = None
+
+    def __len__(self):
+        return len(self.store)
+
+    def clear(self):
+        """Forget every kept message and the newest stamp (counters stay)."""
+        self.store.clear()
+        self.newest = None
+
+    def receive(self, stamp, now_ns):
+        """Note a message stamped `stamp` (ns) as received at node time `now_ns`."""
+        self.received_wall = time.monotonic()
+        self.received_node = now_ns
+        if self.newest is None or stamp > self.newest:
+            self.newest = stamp
+
+    def put(self, stamp, value):
+        """Keep `value` under `stamp`; evict beyond the bounds; return how many were evicted."""
+        self.store[stamp] = value
+        evicted = 0
+        horizon = (self.newest if self.newest is not None else stamp) - self.keep_ns
+        while self.store and (len(self.store) > self.keep
+                              or next(iter(self.store)) < horizon):
+            self.store.popitem(last=False)
+            evicted += 1
+        self.dropped += evicted
+        return evicted
+
+    def skip_older(self, stamp):
+        """Discard every kept message stamped before `stamp`."""
+        while self.store and next(iter(self.store)) < stamp:
+            self.store.popitem(last=False)
+            self.skipped += 1
+
+    def span(self):
+        """Seconds of stamps the buffer holds when full (the smaller bound, at the seen rate)."""
+        if len(self.store) < 2:
+            return self.keep_ns / NS
+        stamps = list(self.store)
+        per = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
+        return min(self.keep_ns, per * self.keep) / NS if per > 0 else self.keep_ns / NS
+
+
+class SingleSource:
+    """
+    Admit the messages of one topic only while they come from one publisher.
+
+    Parameters
+    ----------
+    topic : str
+        The topic, for reports.
+    subscription : rclpy.subscription.Subscription
+        Its subscription (``get_publisher_count`` is asked at every message).
+    hold : float
+        Wall seconds a topic is held after a publisher joined or its
+        sequence numbers jumped while several publishers were matched.
+
+    Attributes
+    ----------
+    mixed : bool
+        Two interleaved streams were seen: everything is dropped until at
+        most one publisher is matched, or one stream has run alone for
+        `QUIET` seconds.
+    resuming : bool
+        One publisher is left after mixing: messages are dropped until
+        `CLEAN_RUN` in a row have consecutive numbers (the subscription's
+        queue may still hold the other publisher's), and no message whose
+        source timestamp is older than the last moment several publishers
+        were seen is admitted (a block of the other's queued messages would
+        otherwise pass as a clean run: seen under load).
+    held : int
+        Messages dropped (held, mixed or resuming).
+    received : int
+        Messages offered to `admit`.
+    episodes : int
+        How many times mixing was detected.
+    publishers : int
+        Publishers matched at the last message.
+
+    """
+
+    def __init__(self, topic, subscription, hold=HOLD):
+        self.topic = topic
+        self.subscription = subscription
+        self.hold = hold
+        self.last_sequence = None
+        self.hold_until = None
+        self._jumps_in_hold = 0
+        self._clean = 0
+        self._last_jump = -math.inf
+        # after mixing: messages published (source timestamp, system clock) before
+        # the last moment several publishers were seen may still be queued from
+        # the one that left; they are not admitted
+        self._resume_after_ns = None
+        self._several_seen_ns = None
+        self.mixed = False
+        self.resuming = False
+        self.held = 0
+        self.received = 0
+        self.episodes = 0
+        self.publishers = 0
+
+    def admit(self, info):
+        """
+        Decide whether a message with message info `info` may be used.
+
+        Parameters
+        ----------
+        info : dict or None
+            The message info rclpy passes to a two-argument callback.
+
+        Returns
+        -------
+        bool
+            True to use the message.
+
+        """
+        count = self.subscription.get_publisher_count()
+        joined, self.publishers = count > self.publishers, count
+        sequence = (info or {}).get('publication_sequence_number')
+        if sequence is not None and sequence >= _SEQUENCE_UNSUPPORTED:
+            sequence = None
+        # a number going back, or forward by more than MAX_GAP: another stream
+        jump = (sequence is not None and self.last_sequence is not None
+                and not 0 < sequence - self.last_sequence <= MAX_GAP)
+        self.received += 1
+        self._clean = 0 if jump else self._clean + 1
+        if sequence is not None:
+            self.last_sequence = sequence
+        wall = time.monotonic()
+        if jump:
+            self._last_jump = wall
+        if count <= 1:
+            if self.mixed:      # the queue may still hold the other's messages
+                self.mixed, self.resuming = False, True
+                self._resume_after_ns = self._several_seen_ns
+            self.hold_until = None
+            source_ns = (info or {}).get('source_timestamp')
+            if (self._resume_after_ns is not None and source_ns
+                    and source_ns < self._resume_after_ns):
+                self.held += 1      # published while both streams ran: never matched
+                self._clean = 0
+                return False
+            if self.resuming and self._clean < CLEAN_RUN:
+                self.held += 1
+                return False
+            self.resuming = False
+            return True
+        self._several_seen_ns = time.time_ns()
+        if joined or (jump and not self._holding(wall)):
+            self.hold_until, self._jumps_in_hold = wall + self.hold, 0
+        if jump:
+            self._jumps_in_hold += 1
+        # two jumps within one hold: two interleaved streams (one jump is a
+        # restart); without numbers the streams cannot be told apart at all
+        if sequence is None or (jump and self._jumps_in_hold >= 2):
+            if not self.mixed:
+                self.episodes += 1
+            self.mixed = True
+        elif self.mixed and self._clean >= CLEAN_RUN and wall - self._last_jump >= QUIET:
+            self.mixed = False      # one stream again: the others are matched but silent
+        if self.mixed or self._holding(wall):
+            self.held += 1
+            return False
+        return True
+
+    def _holding(self, wall):
+        return self.hold_until is not None and wall < self.hold_until
+
+
+class MonitorNode(Node):
+    """The monitor node (see the module docstring)."""
+
+    # Its callbacks take the message info (publication sequence numbers): the
+    # events executor of rclpy 7.1.6 cannot serve them (runner.effective_executor).
+    NEEDS_MESSAGE_INFO = True
+
+    def __init__(self, **kwargs):
+        super().__init__('monitor_node', **kwargs)
+        self.settings = declare_settings(self, 'monitor')
+        self.n_modes = self.settings['modes']
+        self.mode_names = [f'mode_{j + 1}' for j in range(self.n_modes)]
+        # the truth: up to plant.modes modes of the observer's beam
+        self.n_truth_max = max(self.n_modes, self.settings['plant.modes'])
+        self.truth_names = [f'mode_{j + 1}' for j in range(self.n_truth_max)]
+        self._truth_names = {}          # M -> names, built on first use
+        # w(x_i) = sum_j xi_j W_j(x_i) / omega_j on the deflection grid, shape (M, p)
+        self.grid = deflection_grid(self.settings.system(self.n_truth_max).spectrum,
+                                    GRID_POINTS)
+        self.last_state = None          # state_error_sq at the last match
+        self.last_deflection = None     # deflection_error at the last match (m)
+        self.truth_modes = None         # M of the last true_state used
+        self._error_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        self.true = MatchingBuffer('true_state')
+        self.estimates = MatchingBuffer('estimate')
+        self.first = None
+        self.first_stamp = None
+        self.last = None
+        self.last_stamp = None
+        self.last_match_node = None     # node clock (ns) at the last match
+        self.last_match_wall = None     # time.monotonic() at the last match
+        self.started_wall = time.monotonic()
+        self.matches = 0
+        self.rejected = {}
+        self.last_reject = ''
+        self.restarts = 0
+        self._next_log_ns = None
+        self._last_warn = {}
+        self._reported_drops = 0
+        qos = sample_qos(self.settings)
+        sub_true = self.create_subscription(JointState, 'true_state', self.on_true, qos)
+        sub_est = self.create_subscription(JointState, 'estimate', self.on_estimate, qos)
+        self.sources = {'true_state': SingleSource('true_state', sub_true),
+                        'estimate': SingleSource('estimate', sub_est)}
+        self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings))
+        self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings))
+        self.pub_state = create_publisher(self, Float64, 'state_error_sq',
+                                          result_qos(self.settings))
+        self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
+                                               result_qos(self.settings))
+        self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
+                                            self.publish_diagnostics,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        set_parameters_callback(self, lambda: self.settings, self._apply)
+
+    def _apply(self, new):
+        if new['diagnostics.period'] != self.settings['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
+        self.settings = new
+
+    @property
+    def last_true_stamp(self):
+        """Newest ``true_state`` stamp received since the last restart (ns), or None."""
+        return self.true.newest
+
+    def _warn(self, kind, text):
+        """Log `text` as a WARN at most once per `LOG_EVERY` wall seconds per `kind`."""
+        wall = time.monotonic()
+        if wall - self._last_warn.get(kind, -math.inf) >= LOG_EVERY:
+            self._last_warn[kind] = wall
+            self.get_logger().warning(cut(text, 400))
+
+    def _names_of(self, msg, topic):
+        """Return the names a message on `topic` must carry: N, or for the truth its own M."""
+        if topic == 'estimate':
+            return self.mode_names
+        m = len(msg.name)
+        names = self._truth_names.get(m)
+        if names is None:
+            if not self.n_modes <= m <= self.n_truth_max:
+                raise SampleError('wrong_names', f'expected mode_1 .. mode_M with '
+                                  f'{self.n_modes} <= M <= {self.n_truth_max} (plant.modes), '
+                                  f'got {describe_names(msg.name)}')
+            names = self._truth_names[m] = self.truth_names[:m]
+        return names
+
+    def _read(self, msg, topic):
+        try:
+            names = self._names_of(msg, topic)
+            xi = read_vector(msg, 'position', names)
+            eta = read_vector(msg, 'velocity', names)
+        except SampleError as err:
+            key = (topic, err.reason)
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            self.last_reject = f'{topic}: {err}'
+            self._warn(key, f'rejected a message on {topic}: {err}')
+            return None
+        return stamp_to_ns(msg.header.stamp), xi, eta
+
+    def _admit(self, topic, info):
+        source = self.sources[topic]
+        was_mixed = source.mixed
+        ok = source.admit(info)
+        if source.mixed and not was_mixed:
+            # what is waiting may be mixed already; orders fallen restart afterwards
+            (self.estimates if topic == 'estimate' else self.true).clear()
+            self.first = self.first_stamp = None
+            self.get_logger().error(cut(
+                f'{source.publishers} publishers on {topic} send interleaved messages '
+                f'({self.publisher_names(topic)}): matching paused, their messages are not '
+                'mixed into one error', 600))
+        elif was_mixed and not source.mixed:
+            left = ('one publisher left' if source.publishers <= 1 else
+                    f'one stream for {QUIET:g} s ({source.publishers} publishers matched)')
+            self.get_logger().warning(
+                f'{left} on {topic}: matching resumes once {CLEAN_RUN} messages in a row run '
+                'clean; orders fallen are counted from the next match')
+        return ok
+
+    def publisher_names(self, topic):
+        """Name the publishers matched on `topic`: ``/ns/node (gid 01.0f...)``, comma separated."""
+        resolved = self.sources[topic].subscription.topic_name
+        infos = self.get_publishers_info_by_topic(resolved)
+        return cut(', '.join(
+            f'{i.node_namespace.rstrip("/")}/{i.node_name} (gid {bytes(i.endpoint_gid).hex()})'
+            for i in infos) or 'none', 600)
+
+    def on_true(self, msg, info):
+        """Store the true state; match a waiting estimate."""
+        if not self._admit('true_state', info):
+            return
+        got = self._read(msg, 'true_state')
+        if got is None:
+            return
+        stamp, xi, eta = got
+        if self.true.newest is not None and stamp < self.true.newest - NS:
+            self._restart(stamp)
+        self._arrive(stamp, (xi, eta), self.true, self.estimates)
+
+    def on_estimate(self, msg, info):
+        """Match the estimate with the true state of the same stamp."""
+        if not self._admit('estimate', info):
+            return
+        got = self._read(msg, 'estimate')
+        if got is None:
+            return
+        stamp, xi, eta = got
+        if self.estimates.newest is not None and stamp < self.estimates.newest - NS:
+            self.estimates.clear()        # the observer reset: its old stamps cannot match
+        self._arrive(stamp, (xi, eta), self.estimates, self.true)
+
+    def _arrive(self, stamp, value, mine, other):
+        now = self.get_clock().now().nanoseconds
+        mine.receive(stamp, now)
+        partner = other.store.pop(stamp, None)
+        if partner is not None:
+            mine.skip_older(stamp)
+            other.skip_older(stamp)
+            true, est = (value, partner) if mine is self.true else (partner, value)
+            self._match(stamp, true, est, now)
+        elif other.newest is not None and stamp <= other.newest:
+            mine.late += 1             # its partner is gone or never came: it cannot match
+        elif mine.put(stamp, value):
+            self._warn(('dropped', mine.topic),
+                       f'{mine.topic} buffer full ({len(mine)} kept, bounds {mine.keep} '
+                       f'messages and {mine.keep_ns / NS:g} s): {mine.dropped} dropped unmatched')
+
+    def _restart(self, stamp):
+        """True-state stamps went back (plant restarted): start matching afresh."""
+        self.restarts += 1
+        self.get_logger().warning(
+            f'true_state stamps jumped back from {self.true.newest / NS:.3f} s to '
+            f'{stamp / NS:.3f} s (plant restarted?): matching restarts, orders fallen are '
+            'counted from the next match')
+        self.true.clear()
+        self.estimates.clear()
+        self.first = self.first_stamp = self.last = self.last_stamp = None
+        self.last_state = self.last_deflection = self.truth_modes = None
+        self.last_match_node = self.last_match_wall = None
+        self._next_log_ns = None
+
+    def _match(self, stamp, true, est, now):
+        n = self.n_modes
+        xi, eta = true
+        delta = xi[:n] - est[0]
+        small_delta = eta[:n] - est[1]
+        e2 = float(delta @ delta + small_delta @ small_delta)
+        m = xi.size
+        tail_xi, tail_eta = xi[n:], eta[n:]
+        state = e2 + float(tail_xi @ tail_xi + tail_eta @ tail_eta)
+        w = delta @ self.grid[:n]
+        if m > n:
+            w += tail_xi @ self.grid[n:m]
+        deflection = float(np.sqrt(w @ w / w.size))
+        self.last_state, self.last_deflection, self.truth_modes = state, deflection, m
+        self.matches += 1
+        self.last_match_node = now
+        self.last_match_wall = time.monotonic()
+        if self.first is None:
+            self.first, self.first_stamp = e2, stamp
+        self.last, self.last_stamp = e2, stamp
+        self.pub_norm.publish(Float64(data=e2))
+        self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
+        self.pub_state.publish(Float64(data=state))
+        self.pub_deflection.publish(Float64(data=deflection))
+        period_ns = int(self.settings['monitor.log_period'] * NS)
+        if self._next_log_ns is None or stamp >= self._next_log_ns:
+            self._next_log_ns = stamp + period_ns
+            self.get_logger().info(f't = {stamp / NS:9.3f} s  ||e||^2 = {e2:.3e}  '
+                                   f'orders fallen {self.orders_fallen():5.1f}  '
+                                   f'state_error_sq = {state:.3e}  '
+                                   f'deflection_error = {deflection:.3e} m')
+
+    def share_beyond_n(self):
+        """Return the share of the last ``state_error_sq`` beyond mode ``N`` (nan before)."""
+        if self.last_state is None or self.last is None:
+            return math.nan
+        if self.last_state <= 0:
+            return 0.0
+        return max(0.0, self.last_state - self.last) / self.last_state
+
+    def orders_fallen(self):
+        """Return ``log10(||e(first)||^2 / ||e(last)||^2)`` (nan before two matches)."""
+        if self.first is None or self.last is None or self.last <= 0 or self.first <= 0:
+            return math.nan if self.first is None else math.inf
+        return math.log10(self.first / self.last)
+
+    def match_age(self):
+        """
+        Return how long ago the last match was, ``(node clock s, wall s)``.
+
+        Both are inf before the first match (since a restart).  A node clock
+        that went back counts as age 0 there (the wall age still counts).
+        """
+        if self.last_match_wall is None:
+            return math.inf, math.inf
+        node = max(0, self.get_clock().now().nanoseconds - self.last_match_node) / NS
+        return node, time.monotonic() - self.last_match_wall
+
+    def is_fresh(self):
+        """Whether ``||e||^2`` is fresh: a match within `STALE_AFTER` in node and wall time."""
+        node, wall = self.match_age()
+        return node <= STALE_AFTER and wall <= STALE_AFTER
+
+    def why_stale(self):
+        """Say why nothing has matched lately (the message of a STALE ``error`` status)."""
+        wall, now = time.monotonic(), self.get_clock().now().nanoseconds
+        for topic, source in self.sources.items():
+            if source.mixed:
+                return (f'matching paused: {source.publishers} publishers send interleaved '
+                        f'messages on {topic}')
+        for buf in (self.true, self.estimates):
+            since = wall - (buf.received_wall or self.started_wall)
+            if buf.received_node is not None:
+                since = max(since, (now - buf.received_node) / NS)
+            if since > STALE_AFTER:
+                seen = 'nothing received' if buf.received_wall is None else (
+                    f'nothing received for {since:.1f} s')
+                return f'no usable {buf.topic}: {seen}'
+        if self.true.newest is None or self.estimates.newest is None:
+            return 'waiting for both true_state and estimate'
+        lag = (self.true.newest - self.estimates.newest) / NS
+        for behind, ahead, gap in ((self.estimates, self.true, lag),
+                                   (self.true, self.estimates, -lag)):
+            if gap > 0 and (gap > ahead.span() or behind.late):
+                return (f'{behind.topic} lags {ahead.topic} by {gap:.3f} s, more than the '
+                        f'{ahead.topic} buffer keeps ({ahead.span():.3f} s, at most '
+                        f'{ahead.keep} messages): it can never match ({behind.late} '
+                        f'{behind.topic} messages too late)')
+        return 'true_state and estimate arrive but their stamps never coincide'
+
+    def publish_diagnostics(self):
+        """Publish `diagnostic_statuses` on ``/diagnostics``."""
+        self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(),
+                                                self.diagnostic_statuses()))
+
+    def diagnostic_statuses(self):
+        """
+        Return the statuses ``error``, ``buffers`` and ``publishers``.
+
+        ``error`` is OK while ``||e||^2`` is fresh (WARN if messages were
+        rejected) and STALE otherwise, saying why; ``buffers`` is WARN when
+        unmatched messages were dropped since the last report; ``publishers``
+        is WARN with several publishers on a topic, ERROR once their
+        messages interleave (matching paused).
+        """
+        name = self.get_fully_qualified_name()
+        total = sum(self.rejected.values())
+        node_age, wall_age = self.match_age()
+        lag = (None if self.true.newest is None or self.estimates.newest is None
+               else f'{(self.true.newest - self.estimates.newest) / NS:.6f}')
+        values = {'matches': self.matches, 'error_norm_sq': self.last,
+                  'first_error_norm_sq': self.first,
+                  'orders_fallen': f'{self.orders_fallen():.2f}',
+                  'last_stamp': f'{(self.last_stamp or 0) / NS:.6f}',
+                  'age_node_s': f'{node_age:.3f}', 'age_wall_s': f'{wall_age:.3f}',
+                  'stale_after_s': STALE_AFTER, 'estimate_lag_s': lag,
+                  'plant_restarts': self.restarts, 'rejected': total,
+                  'state_error_sq': self.last_state, 'deflection_error_m': self.last_deflection,
+                  'share_beyond_mode_n': f'{self.share_beyond_n():.6g}',
+                  'observer_modes': self.n_modes, 'truth_modes': self.truth_modes}
+        values.update({f'rejected.{t}.{r}': n for (t, r), n in sorted(self.rejected.items())})
+        if total:
+            values['last_rejected'] = self.last_reject
+        if self.is_fresh():
+            level = diagnostics.WARN if total else diagnostics.OK
+            message = (f'||e||^2 = {self.last:.3e}, {self.orders_fallen():.1f} orders of '
+                       f'magnitude below the first match; state_error_sq = '
+                       f'{self.last_state:.3e} ({100 * self.share_beyond_n():.3g} % beyond mode '
+                       f'{self.n_modes}), deflection_error = {self.last_deflection:.3e} m')
+        else:
+            level = diagnostics.STALE
+            message = ('stale: ' + ('no matched stamps yet' if self.last is None else
+                                    f'no match for {node_age:.1f} s (node clock), '
+                                    f'{wall_age:.1f} s (wall); last ||e||^2 = {self.last:.3e}')
+                       + '; ' + self.why_stale())
+        if total:
+            message += f'; {total} messages rejected, last: {self.last_reject}'
+        return [diagnostics.status(name, 'error', level, message, values),
+                self._buffers_status(name), self._publishers_status(name)]
+
+    def _buffers_status(self, name):
+        bufs = (self.true, self.estimates)
+        values = {}
+        for b in bufs:
+            values.update({f'{b.topic}.length': len(b), f'{b.topic}.dropped': b.dropped,
+                           f'{b.topic}.skipped': b.skipped, f'{b.topic}.late': b.late})
+        values.update({'keep': KEEP, 'keep_time_s': KEEP_TIME})
+        dropped = sum(b.dropped for b in bufs)
+        new = dropped - self._reported_drops
+        self._reported_drops = dropped
+        message = (', '.join(f'{b.topic} {len(b)} kept' for b in bufs)
+                   + f' (at most {KEEP} and {KEEP_TIME:g} s each)')
+        if new:
+            message += f'; {new} unmatched messages dropped since the last report'
+        return diagnostics.status(name, 'buffers', diagnostics.WARN if new else diagnostics.OK,
+                                  message, values)
+
+    def _publishers_status(self, name):
+        level, parts, values = diagnostics.OK, [], {}
+        for topic, source in self.sources.items():
+            count = source.subscription.get_publisher_count()
+            values.update({f'{topic}.publishers': count, f'{topic}.held': source.held,
+                           f'{topic}.mixing_detected': source.episodes})
+            if count > 1:
+                names = self.publisher_names(topic)
+                values[f'{topic}.names'] = names
+                if source.mixed:
+                    level = diagnostics.ERROR
+                    parts.append(f'{count} publishers send interleaved messages on {topic}, '
+                                 f'matching paused: {names}')
+                else:
+                    level = max(level, diagnostics.WARN)
+                    parts.append(f'{count} publishers on {topic} (one stream so far): {names}')
+        return diagnostics.status(name, 'publishers', level,
+                                  '; '.join(parts) or 'one publisher (or none) per topic',
+                                  values)
+
+
+def main(args=None):
+    """Run ``monitor_node`` (``ros2 run beam_observer monitor_node``)."""
+    return run(MonitorNode, 'monitor_node', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

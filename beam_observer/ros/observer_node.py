@@ -1,0 +1,325 @@
+"""
+``observer_node``: the Luenberger observer as a ROS 2 node.
+
+Subscribes ``outputs`` and ``inputs`` (sensor_msgs/JointState), folds the
+samples into the model observer in stamp order at ``observer.rate``, and
+publishes ``estimate`` (xibar in ``position``, etabar in ``velocity``),
+``innovation`` (``y - C1 xibar`` before each correction), ``deflection``
+(visualization_msgs/Marker) and ``/diagnostics``.  All mathematics is in
+`beam_observer.core`; stamp handling in `beam_observer.core.estimator`.
+
+``estimate`` carries its status in ``header.frame_id``: ``corrected`` (the
+estimate at the stamp of the last sample folded in), ``predicted`` (with
+``observer.predict_to_current_time``: propagated to the current time),
+``open_loop`` (stale sensors: open-loop prediction at the current time) or
+``held`` (stale sensors with ``observer.stale_behavior: hold``).
+
+With ``observer.publish: sample`` each sample that arrives in order (and
+whose input has arrived) is folded in and its ``corrected`` estimate
+published from the subscription callback; the timer still drives
+predictions and staleness (`StreamingEstimator.take_arrivals`).
+
+The node is a thin translation: stamp handling, the status rules,
+staleness, the time-jump reset, method switches (and their dwell), queue
+bounds and the non-finite reset are in `beam_observer.core.estimator`
+(`StreamingEstimator.tick` says what to publish and log), the observer
+(built by `beam_observer.core.estimator.make_observer`) in `beam_observer.core`.
+Repeated log lines (refusals, stale, outputs flowing again, drops, resets)
+are throttled to one per 5 s per kind, with the number suppressed.
+"""
+
+import time
+
+from beam_observer.core.estimator import (
+    estimate_status, fault_status, LogThrottle, make_observer, queue_status, rate_status,
+    SampleRejected, settings_timing, StreamingEstimator)
+from beam_observer.core.estimator import NS, REBUILD, STALE as CORE_STALE  # noqa: F401 (REBUILD)
+from beam_observer.ros import diagnostics
+from beam_observer.ros.markers import DeflectionMarker
+from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
+from beam_observer.ros.params import (
+    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
+from beam_observer.ros.runner import run
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
+from rclpy.duration import Duration
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker
+
+# Changing one of REBUILD builds a new model observer (the state carries over,
+# nothing else; refused while the running one has not run its dwell):
+# StreamingEstimator.apply_observer_settings.  make_observer (re-exported
+# here for old callers) is in the core, beam_observer.core.estimator.
+
+
+# Core status levels (beam_observer.core.estimator) to diagnostic_msgs levels.
+LEVELS = {0: diagnostics.OK, 1: diagnostics.WARN, 2: diagnostics.ERROR,
+          CORE_STALE: DiagnosticStatus.STALE[0]}
+
+
+def clock_reader(clock):
+    """
+    Return a function that reads `clock` as integer nanoseconds.
+
+    ``Clock.now()`` builds a ``Time`` (about 1.8 us); the clock's handle
+    gives the same reading (simulated time included) in about 0.4 us.  The
+    handle is rclpy's own object, so fall back to ``now()`` if it changes.
+    """
+    get_now = getattr(getattr(clock, 'handle', None), 'get_now', None)
+    if get_now is None or not isinstance(getattr(get_now(), 'nanoseconds', None), int):
+        return lambda: clock.now().nanoseconds
+    return lambda: get_now().nanoseconds
+
+
+class ObserverNode(Node):
+    """The observer node (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('observer_node', **kwargs)
+        self.settings = declare_settings(self, 'observer')
+        st = self.settings
+        self.system, report = st.checked_system(dt=1.0 / st['observer.rate'])
+        self.get_logger().info(
+            f'{self.system.n_modes} modes, outputs {list(self.system.output_names)}, '
+            f'method {st["observer.method"]}, {st["observer.rate"]:g} Hz, gains '
+            f'{st.gains.tolist()}; checks:\n' + report.to_text())
+        self.report = report
+        self.estimator = StreamingEstimator.from_settings(make_observer(self.system, st), st)
+        self.output_names = list(self.system.output_names)
+        self.input_names = list(self.system.input_names)
+        self.mode_names = list(self.system.mode_names)
+        # Built once, filled in place per publish (no per-message allocation).
+        self._estimate_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        self._innovation_msg = JointStateWriter(self.output_names)
+        self._now_ns = clock_reader(self.get_clock())
+        self.rejected = {}
+        self.last_reject_reason = ''
+        self._throttle = LogThrottle(5.0)
+        self.rate = diagnostics.RateMeter()
+        self.last_publish_wall = None       # wall time of the last estimate published
+        self.last_publish_status = None
+
+        qos = sample_qos(st)
+        self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
+        self.create_subscription(JointState, 'inputs', self.on_inputs,
+                                 sample_qos(st, 'qos.inputs'))
+        self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st))
+        self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st))
+        self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
+        self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
+                                       (0.9, 0.4, 0.1, 1.0))
+        self._next_marker_ns = 0
+        self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
+        self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
+        # Simulated time restarted or a bag looped: /clock jumps back.
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),
+            post_callback=self._on_time_jump)
+
+    # -- parameters ----------------------------------------------------------
+    def apply_settings(self, new):
+        """Apply validated run-time changes atomically (build first, then swap)."""
+        old = self.settings
+        est = self.estimator
+        timing = settings_timing(new)
+        est.check_configuration(**timing)      # raises before anything changed
+        est.apply_observer_settings(self.system, new, old)
+        est.configure(**timing)
+        if new['diagnostics.period'] != old['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
+        self.settings = new
+        self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
+                               f'method {new["observer.method"]}')
+
+    # -- state kept in the estimator ------------------------------------------------
+    @property
+    def stale_since(self):
+        """Clock time (ns) the estimator became stale, or None (`StreamingEstimator`)."""
+        return self.estimator.stale_since
+
+    @property
+    def reset_count(self):
+        """Count the resets after the clock jumped back."""
+        return self.estimator.reset_count
+
+    # -- intake ----------------------------------------------------------------
+    def _log(self, kind, text, level='warning'):
+        """Log `text` at most once per 5 s per `kind`, saying how many were suppressed."""
+        suppressed = self._throttle(kind)
+        if suppressed is None:
+            return
+        if suppressed:
+            text += f' ({suppressed} more suppressed in the last 5 s)'
+        logger = self.get_logger()      # one call site per severity (rclpy requires it)
+        if level == 'error':
+            logger.error(text)
+        elif level == 'info':
+            logger.info(text)
+        else:
+            logger.warning(text)
+
+    def _reject(self, topic, err):
+        reason = err.reason
+        detail = getattr(err, 'detail', None)
+        if detail is None:        # the message names the reason first: do not repeat it
+            detail = str(err)
+            detail = detail[len(reason) + 2:] if detail.startswith(f'{reason}: ') else detail
+        self.rejected[(topic, reason)] = self.rejected.get((topic, reason), 0) + 1
+        self.last_reject_reason = f'{topic}: {reason}: {detail}'
+        self._log(('rejected', topic, reason),
+                  f'rejected a message on {topic}: {reason}: {detail}')
+
+    def on_outputs(self, msg):
+        """Validate and queue an output sample."""
+        try:
+            y = read_vector(msg, 'position', self.output_names)
+            now, wall = self._now_ns(), time.monotonic()
+            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, now, wall)
+        except (SampleError, SampleRejected) as err:
+            self._reject('outputs', err)
+            return
+        if self.estimator.publish == 'sample':
+            self._publish(self.estimator.take_arrivals(now, wall))
+
+    def on_inputs(self, msg):
+        """Validate and queue an input sample (zero-order hold from its stamp)."""
+        try:
+            u = read_vector(msg, 'effort', self.input_names)
+            now = self._now_ns()
+            self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, now)
+        except (SampleError, SampleRejected) as err:
+            self._reject('inputs', err)
+            return
+        if self.estimator.publish == 'sample' and self.estimator.pending:
+            self._publish(self.estimator.take_arrivals(now, time.monotonic()))
+
+    # -- the fixed-rate update ---------------------------------------------------
+    def on_timer(self):
+        """Run the estimator's update (`StreamingEstimator.tick`) and publish what it says."""
+        self.rate.tick()
+        self._publish(self.estimator.tick(self._now_ns(), time.monotonic()))
+
+    _LEVELS = {'time_jump': 'warning', 'stale': 'warning', 'flowing': 'info',
+               'nonfinite': 'error', 'dropped': 'warning'}
+
+    def _publish(self, tick):
+        """Log the events of `tick` and publish its innovation and estimate."""
+        if tick is None:
+            return
+        for kind, text in tick.events:
+            if kind == 'time_jump':
+                self.get_logger().warning(text)       # never throttled
+            else:
+                self._log(kind, text, self._LEVELS.get(kind, 'warning'))
+        if tick.innovations:
+            stamp, innovation = tick.innovations[-1]
+            # Unsubscribed topics are skipped (their QoS is volatile: no one
+            # could ever receive those messages); a publish costs tens of us.
+            if self.pub_innovation.get_subscription_count():
+                self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
+        estimate = tick.estimate
+        if estimate is not None:
+            self._publish_estimate(*estimate)
+
+    def _publish_estimate(self, stamp_ns, xi, eta, status):
+        self.last_publish_wall = time.monotonic()
+        self.last_publish_status = status
+        if self.pub_estimate.get_subscription_count():
+            self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta,
+                                                              frame_id=status))
+        rate = self.settings['marker.rate']
+        if rate > 0 and stamp_ns >= self._next_marker_ns:
+            self._next_marker_ns = stamp_ns + int(NS / rate)
+            if self.pub_marker.get_subscription_count():
+                self.pub_marker.publish(self.marker.fill(self.get_clock().now().to_msg(), xi))
+
+    def _stale(self, now):
+        stale, event = self.estimator.update_stale(now, time.monotonic())
+        if event is not None:
+            self._log(event[0], event[1], self._LEVELS[event[0]])
+        return stale
+
+    def _on_time_jump(self, jump):
+        if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
+            return          # ROS time switched on or off, not a jump within it
+        if jump.delta.nanoseconds < 0 and self.estimator.last_now_ns is not None:
+            self.get_logger().warning(
+                self.estimator.time_jumped_back(self._now_ns(), time.monotonic()))
+
+    # -- diagnostics ---------------------------------------------------------------
+    def publish_diagnostics(self):
+        """Publish rate, staleness, queues, faults, rejected messages and the check report."""
+        name = self.get_fully_qualified_name()
+        now = self._now_ns()
+        wall = time.monotonic()
+        st = self.settings
+        requested = st['observer.rate']
+        ticks = self.rate.count
+        rate, wall_rate = self.rate.take(now / NS)
+        est = self.estimator
+        statuses = []
+        level, message = rate_status(rate, requested, ticks)
+        statuses.append(diagnostics.status(
+            name, 'rate', LEVELS[level], message,
+            {'requested_hz': requested, 'achieved_hz': f'{rate:.3f}',
+             'achieved_wall_hz': f'{wall_rate:.3f}', 'samples_processed': est.processed,
+             'pending': est.pending, 'method': st['observer.method']}))
+        stale = self._stale(now)
+        age = None if self.last_publish_wall is None else wall - self.last_publish_wall
+        level, message = estimate_status(stale, est.stale_action(), age,
+                                         max(1.0, 2 * st['observer.sensor_timeout']))
+        recent_reset = est.last_reset_wall is not None and wall - est.last_reset_wall < 10.0
+        if est.reset_count:
+            message += f'; {est.reset_count} resets, last: {est.last_reset}'
+        if recent_reset:
+            level = max(level, 1)
+        statuses.append(diagnostics.status(
+            name, 'inputs', LEVELS[level],
+            message, {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}',
+                      'stale': stale, 'resets': est.reset_count,
+                      'last_published': self.last_publish_status or 'nothing',
+                      'open_loop_inputs': est.open_loop_inputs}))
+        since = (None if est.last_nonfinite_ns is None
+                 else (now - est.last_nonfinite_ns) / NS)
+        level, message = fault_status(est.nonfinite_resets, since)
+        statuses.append(diagnostics.status(name, 'estimate', LEVELS[level], message,
+                                           {'nonfinite_resets': est.nonfinite_resets}))
+        lengths = est.queue_lengths
+        level, message = queue_status(lengths, est.dropped, est.queue_limit,
+                                      est.queue_age_ns / NS)
+        statuses.append(diagnostics.status(
+            name, 'queues', LEVELS[level], message,
+            {**{f'{k}_queued': n for k, n in lengths.items()},
+             **{f'{k}_dropped': n for k, n in est.dropped.items()}}))
+        total = sum(self.rejected.values())
+        values = {f'{t}.{r}': n for (t, r), n in sorted(self.rejected.items())}
+        values['duplicates_skipped'] = est.skipped_duplicates
+        values['input_gaps'] = est.input_gaps
+        message = f'{total} messages rejected' + (
+            f'; last: {self.last_reject_reason}' if total else '')
+        if est.input_gaps:
+            message += (f'; {est.input_gaps} outputs used without inputs up to their stamp '
+                        f'(waited observer.input_wait)')
+        statuses.append(diagnostics.status(
+            name, 'rejected', diagnostics.WARN if total or est.input_gaps else diagnostics.OK,
+            message, values))
+        worst = max((c.level for c in self.report.checks), key=['ok', 'warn', 'error'].index)
+        statuses.append(diagnostics.status(
+            name, 'checks', {'ok': diagnostics.OK, 'warn': diagnostics.WARN}.get(
+                worst, diagnostics.ERROR),
+            '; '.join(f'{c.name}: {c.level}' for c in self.report.checks),
+            {c.name: c.message for c in self.report.checks}))
+        self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
+
+
+def main(args=None):
+    """Run ``observer_node`` (``ros2 run beam_observer observer_node``)."""
+    return run(ObserverNode, 'observer_node', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

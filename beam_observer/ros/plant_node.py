@@ -1,0 +1,419 @@
+"""
+``plant_node``: the beam simulated exactly, publishing what sensors would see.
+
+At ``plant.rate`` it publishes, all stamped with the sample time ``t_k``:
+``outputs`` (y in ``position``), ``inputs`` (u in ``effort``, held until the
+next sample), ``true_state`` (xi in ``position``, eta in ``velocity``) and,
+at ``marker.rate``, the true deflection on ``deflection``
+(visualization_msgs/Marker).
+
+The plant (`beam_observer.core.projection.build_plant`).  It is richer than
+the observer's model: ``plant.modes`` modes (default 100, at least
+``modes``) of its own beam (``beam.*`` with the ``plant.beam.*`` overrides),
+or, with ``plant.model: fem``, an independent finite-element beam of
+``plant.fem.elements`` Hermite-cubic elements (``output_model: physical``
+only), advanced exactly with the input held over each step.  The outputs
+come from the plant's own field.  ``true_state`` speaks the observer's
+language: the plant's deflection and velocity projected on the first
+``plant.modes`` modes of the beam the observer assumes (``beam.*``), in its
+energy inner product, names ``mode_1 .. mode_<plant.modes>``; for the
+matched modal plant (``plant.modes = modes``, no override) it is the plant's
+state itself, and the estimation error falls to round-off.  The deflection
+marker shows that projected truth.  Impossible combinations (``plant.modes <
+modes``, ``fem`` with ``paper`` outputs, a plant sensor outside the beam,
+...) exit at start with status 2 and one line naming the parameter
+(`Settings.check_plant`); through the parameter service they are refused
+naming the parameter too (every ``plant.modes``, ``plant.model``,
+``plant.fem.*`` and ``plant.beam.*`` change is structural: refused at run
+time).
+
+Input.  The input is the sum of two parts, clipped per input to the
+actuator limits ``plant.input_limits`` (the body force in N, each piezo
+moment in N m):
+
+- the signal generator ``plant.input.*`` (a disturbance: a shaker driven by
+  a signal generator), off with ``plant.input.kind: command``;
+- the latest valid command on ``commands`` (std_msgs/Float64MultiArray, one
+  value per input, the ros2_control convention): zero until the first one,
+  then held until the next one, whether or not its publisher still exists
+  (``ros2 topic pub --once`` works), or until ``plant.command_timeout``
+  seconds of plant time have passed since it arrived (0 = no timeout); then
+  the command part is zero again until a new command arrives.  A command
+  that has timed out never comes back.
+
+They add so that a controller (publishing commands at the sample rate) and a
+disturbance from the generator can act together, as on a real rig where the
+controller's and the disturbance's signals are summed before one amplifier.
+A command of the wrong length or with a non-finite value is rejected and
+the previous command is held; a finite command beyond the limits is clipped
+(the actuator saturates, as a real amplifier would; refusing it would leave
+the previous, possibly opposite command in force), counted and warned about
+at most once per 5 s.  The generator's amplitude must be within the limit of
+its channel (refused at start and at run time otherwise).
+
+Time.  With ``plant.publish_clock: true`` the plant owns simulated time: it
+publishes ``/clock`` at ``t_k`` before each sample, at
+``plant.real_time_factor`` simulated seconds per wall second (all nodes then
+run with ``use_sim_time: true``); if it cannot keep that pace, simulated
+time simply runs slower (every node follows ``/clock``).  Otherwise its
+samples follow the node clock, stamped ``t_0 + k h`` exactly, one per timer
+tick: a plant that cannot keep up falls behind the clock and stays behind
+(it never crowds out other nodes to catch up), unless
+``plant.max_catch_up`` > 1 lets a late tick publish up to that many samples
+due since, so that a short stall is caught up.  Either way the
+``lag`` status in /diagnostics reports how far simulated time is behind the
+schedule and the steps per wall second achieved against those requested; a
+lag beyond `LAG_WARN` seconds is warned about once, and its recovery logged.
+"""
+
+import time
+
+from beam_observer.config.settings import inherits, input_limits
+from beam_observer.core.estimator import NS
+from beam_observer.core.plant import input_vector, MeasurementNoise
+from beam_observer.core.projection import build_plant
+from beam_observer.ros import diagnostics
+from beam_observer.ros.markers import DeflectionMarker
+from beam_observer.ros.messages import JointStateWriter, ns_to_stamp
+from beam_observer.ros.params import (
+    create_publisher, declare_settings, sample_qos, set_parameters_callback)
+from beam_observer.ros.runner import run
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker
+
+# Lag (s of simulated time behind the schedule) beyond which the plant warns once.
+LAG_WARN = 1.0
+# Warnings about rejected or clipped commands: at most one per this many wall seconds.
+LOG_THROTTLE = 5.0
+STALE = DiagnosticStatus.STALE[0]
+
+
+class PlantNode(Node):
+    """The plant simulator node (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('plant_node', **kwargs)
+        self.settings = declare_settings(self, 'plant')
+        st = self.settings
+        st.check_plant()            # ParameterError naming the parameter: exit 2
+        self.dt_ns = int(round(NS / st['plant.rate']))
+        dt = self.dt_ns / NS
+        # the plant (modal or finite elements) and its projection on the observer's modes
+        self.setup = build_plant(st, dt, st['plant.initial_condition'])
+        self.plant = self.setup.plant
+        self.system = self.plant.system
+        self.projection = self.setup.projection
+        sigma = st['plant.noise.sigma']
+        if any(s > 0 for s in sigma):
+            self.plant.noise = MeasurementNoise(sigma, self.system.n_outputs,
+                                                st['plant.noise.seed'])
+        self.signals = [st.input_signal()]
+        self.limits = input_limits(st)
+        self._limit_list = self.limits.tolist()
+        self.command = None             # the command in force (None: none, or timed out)
+        self.command_time = None        # plant time (s) at which it arrived
+        self.rejected_commands = 0
+        self.clipped_commands = 0       # commands beyond the limits on their own
+        self.saturated_steps = 0        # samples whose input (generator + command) was clipped
+        self.timed_out_commands = 0
+        self._last_log_wall = {}
+        self.lag = 0.0                  # s of simulated time behind the schedule
+        self.behind = False             # lag beyond LAG_WARN (warned once, until recovered)
+        self.max_lag = 0.0
+        self._wall0 = None              # monotonic wall time of the first tick
+        self.output_names = list(self.system.output_names)
+        self.input_names = list(self.system.input_names)
+        # true_state: the first plant.modes modes of the observer's beam
+        self.mode_names = list(self.setup.observer_system.mode_names)
+        # Built once, filled in place per sample (no per-message allocation).
+        self._inputs_msg = JointStateWriter(self.input_names, ('effort',))
+        self._outputs_msg = JointStateWriter(self.output_names)
+        self._true_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        self._n_true = len(self.mode_names)
+        self.step_index = 0
+        self.t0_ns = None
+        self.rate = diagnostics.RateMeter()
+
+        qos = sample_qos(st)
+        self.pub_outputs = create_publisher(self, JointState, 'outputs', qos)
+        self.pub_inputs = create_publisher(self, JointState, 'inputs',
+                                           sample_qos(st, 'qos.inputs'))
+        self.pub_true = create_publisher(self, JointState, 'true_state', qos)
+        self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
+        self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
+                                                     self.on_command, 10)
+        self.marker = DeflectionMarker(self.setup.observer_system, st['marker.points'], 'true',
+                                       (0.1, 0.5, 0.9, 1.0))
+        self._next_marker_ns = 0
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if st['plant.publish_clock']:
+            self.pub_clock = create_publisher(
+                self, ClockMsg, '/clock',
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.t0_ns = 0
+            period = dt / st['plant.real_time_factor']
+            # A steady timer: under use_sim_time a sim-time timer would wait for
+            # the very clock this node is meant to publish.
+            self.timer = self.create_timer(period, self.on_timer, clock=steady)
+        else:
+            self.pub_clock = None
+            self.timer = self.create_timer(dt, self.on_timer)
+        self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
+                                            clock=steady)
+        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
+        self.get_logger().info(
+            f'plant at {st["plant.rate"]:g} Hz: {self.describe_plant()}; input '
+            f'{st["plant.input.kind"]} on {self.input_names[st["plant.input.channel"]]}, '
+            f'initial condition {st["plant.initial_condition"]}, actuator limits '
+            f'{self.limits.tolist()}'
+            + (f', publishing /clock at {st["plant.real_time_factor"]:g}x real time'
+               if st['plant.publish_clock'] else ''))
+
+    def describe_plant(self):
+        """Say which plant runs: model, modes or elements, overrides, projection."""
+        st = self.settings
+        if st['plant.model'] == 'fem':
+            what = (f'finite-element beam ({self.system.beam.n_elements} elements, '
+                    f'{self.system.n_modes} modes)')
+        else:
+            what = f'{self.system.n_modes} exact modes'
+        overrides = [name for name in st.values if name.startswith('plant.beam.')
+                     and not inherits(st[name])]
+        if overrides:
+            what += ' with ' + ', '.join(overrides)
+        if self.projection.matched:
+            what += ', true_state = its state (the beam the observer assumes)'
+        else:
+            what += f', true_state projected on {len(self.mode_names)} modes of beam.*'
+        return f'{what} (the observer models {st["modes"]})'
+
+    def apply_settings(self, new):
+        """Apply validated run-time changes (input signal, limits, timeout, diagnostics period)."""
+        self.signals = [new.input_signal()]
+        self.limits = input_limits(new)
+        self._limit_list = self.limits.tolist()
+        if new['diagnostics.period'] != self.settings['diagnostics.period']:
+            self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
+        self.settings = new
+
+    def _warn(self, reason, text):
+        """Log `text` as a warning at most once per `LOG_THROTTLE` wall seconds per reason."""
+        wall = time.monotonic()
+        if wall - self._last_log_wall.get(reason, -np.inf) >= LOG_THROTTLE:
+            self._last_log_wall[reason] = wall
+            self.get_logger().warning(text)
+
+    def on_command(self, msg):
+        """Take a command vector u (one value per input), held until the next (or timeout)."""
+        u = np.asarray(msg.data, dtype=float)
+        if u.shape != (self.system.n_inputs,) or not np.all(np.isfinite(u)):
+            self.rejected_commands += 1
+            self._warn('rejected', f'rejected command {str(list(msg.data[:8]))[:200]}: '
+                       f'expected {self.system.n_inputs} finite values {self.input_names}; '
+                       f'holding the previous input ({self.rejected_commands} rejected)')
+            return
+        if np.any(np.abs(u) > self.limits):
+            self.clipped_commands += 1
+            self._warn('clipped', f'command {np.array2string(u, precision=4)} beyond '
+                       f'plant.input_limits {self.limits.tolist()}: clipped '
+                       f'({self.clipped_commands} commands clipped)')
+        self.command = u
+        self.command_time = self.plant.time
+
+    def _expire_command(self, t):
+        """Drop the command in force if it is older than ``plant.command_timeout`` at `t`."""
+        timeout = self.settings['plant.command_timeout']
+        # (a tolerance of 1e-6 step: a timeout of k steps holds exactly k samples)
+        if (self.command is not None and timeout > 0
+                and t - self.command_time >= timeout - 1e-6 * self.plant.dt):
+            self.command = None
+            self.timed_out_commands += 1
+            self.get_logger().info(
+                f'no command for {timeout:g} s (plant.command_timeout): the command part of '
+                'the input is zero until the next command')
+
+    def raw_input(self, t):
+        """Return the generator at time `t` (s) plus the command in force, before the limits."""
+        u = input_vector(self.signals, self.system.n_inputs, t)     # a new array
+        if self.command is not None:
+            u += self.command
+        return u
+
+    def _clip(self, u):
+        """Clip `u` in place to the limits; return whether anything was clipped."""
+        # a Python-level test first: on 3 values it is several times faster than np.clip
+        if any(abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
+            np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
+            return True
+        return False
+
+    def current_input(self, t):
+        """Return the input applied at time `t` (s): `raw_input` clipped to the limits."""
+        u = self.raw_input(t)
+        self._clip(u)
+        return u
+
+    def source(self):
+        """Say what drives the input: ``generator``, ``commands`` or both."""
+        commanded = self.command is not None
+        if self.settings['plant.input.kind'] == 'command':
+            return 'commands' if commanded else 'commands (none yet: zero)'
+        return 'generator + commands' if commanded else 'generator'
+
+    def on_timer(self):
+        """Publish the sample at ``t_k`` and advance the plant (see ``plant.max_catch_up``)."""
+        if self._wall0 is None:
+            self._wall0 = time.monotonic()
+        if self.t0_ns is None:
+            self.t0_ns = self.get_clock().now().nanoseconds
+        count = 1
+        catch_up = self.settings['plant.max_catch_up']
+        if self.pub_clock is None and catch_up > 1:
+            # samples due by now (the one at t_k is due from t_k on)
+            due = (self.get_clock().now().nanoseconds - self.t0_ns) // self.dt_ns + 1
+            count = int(min(max(due - self.step_index, 1), catch_up))
+        for _ in range(count):
+            self._sample()
+
+    def _sample(self):
+        """Publish the sample at ``t_k`` and advance the plant to ``t_{k+1}``."""
+        t_ns = self.t0_ns + self.step_index * self.dt_ns
+        stamp = ns_to_stamp(t_ns)
+        if self.pub_clock is not None:
+            self.pub_clock.publish(ClockMsg(clock=stamp))
+        plant = self.plant
+        self._expire_command(plant.time)
+        u = self.raw_input(plant.time)
+        if self._clip(u):
+            self.saturated_steps += 1
+        self.pub_inputs.publish(self._inputs_msg.fill(t_ns, u))
+        self.pub_outputs.publish(self._outputs_msg.fill(t_ns, plant.output()))
+        if self.projection.matched:
+            xi, eta = plant.xi, plant.eta
+        else:
+            z = self.projection(plant.state)
+            xi, eta = z[:self._n_true], z[self._n_true:]
+        self.pub_true.publish(self._true_msg.fill(t_ns, xi, eta))
+        rate = self.settings['marker.rate']
+        if rate > 0 and t_ns >= self._next_marker_ns:
+            self._next_marker_ns = t_ns + int(NS / rate)
+            self.pub_marker.publish(self.marker.fill(stamp, xi))
+        plant.step(u)
+        self.step_index += 1
+        self.rate.tick()
+
+    def update_lag(self):
+        """
+        Measure how far simulated time is behind its schedule; warn once past `LAG_WARN`.
+
+        Without ``plant.publish_clock`` the schedule is the node clock (the
+        sample ``t_k`` is due at ``t_k``); with it, ``plant.real_time_factor``
+        times the wall time since the first sample.
+
+        Returns
+        -------
+        lag : float
+            Simulated seconds behind the schedule (0 when on time).
+        wall : float
+            Wall seconds since the first sample.
+
+        """
+        if self._wall0 is None:
+            return 0.0, 0.0
+        wall = time.monotonic() - self._wall0
+        sim_next = self.step_index * self.dt_ns / NS       # time of the next sample
+        if self.pub_clock is None:
+            schedule = (self.get_clock().now().nanoseconds - self.t0_ns) / NS
+        else:
+            schedule = wall * self.settings['plant.real_time_factor']
+        self.lag = max(0.0, schedule - sim_next)
+        self.max_lag = max(self.max_lag, self.lag)
+        if self.lag > LAG_WARN and not self.behind:
+            self.behind = True
+            self.get_logger().warning(
+                f'the plant is {self.lag:.2f} s behind {self._schedule_name()} '
+                f'({self.step_index / wall if wall > 0 else float("nan"):.0f} steps per wall '
+                f'second of {self._wanted_wall_rate():g} requested): lower plant.rate or '
+                'plant.real_time_factor, or run on simulated time (plant.publish_clock)')
+        elif self.behind and self.lag < 0.5 * LAG_WARN:
+            self.behind = False
+            self.get_logger().info(
+                f'the plant has caught up with {self._schedule_name()} '
+                f'(lag {self.lag:.3f} s, at most {self.max_lag:.2f} s)')
+        return self.lag, wall
+
+    def _schedule_name(self):
+        if self.pub_clock is None:
+            return 'the clock'
+        return f'{self.settings["plant.real_time_factor"]:g}x real time'
+
+    def _wanted_wall_rate(self):
+        st = self.settings
+        return st['plant.rate'] * (st['plant.real_time_factor'] if st['plant.publish_clock']
+                                   else 1.0)
+
+    def publish_diagnostics(self):
+        """Publish the achieved rate, the lag behind the schedule and the input source."""
+        name = self.get_fully_qualified_name()
+        st = self.settings
+        t_sim = (self.step_index * self.dt_ns) / NS
+        rate, wall_rate = self.rate.take(t_sim)
+        wanted_wall = self._wanted_wall_rate()
+        level = diagnostics.WARN if np.isfinite(wall_rate) and wall_rate < 0.9 * wanted_wall \
+            else diagnostics.OK
+        lag, wall = self.update_lag()
+        mean_rate = self.step_index / wall if wall > 0 else float('nan')
+        if self._wall0 is None:
+            lag_level, lag_text = STALE, 'no sample yet'
+        else:
+            lag_level = diagnostics.WARN if lag > LAG_WARN else diagnostics.OK
+            lag_text = (f'simulated time {lag:.3f} s behind {self._schedule_name()}; '
+                        f'{mean_rate:.1f} steps per wall second of {wanted_wall:g} requested')
+        source = self.source()
+        cmd = self.command
+        cmd_level = diagnostics.WARN if (self.rejected_commands or self.clipped_commands) \
+            else diagnostics.OK
+        statuses = [
+            diagnostics.status(name, 'rate', level,
+                               f'{wall_rate:.1f} samples per wall second of {wanted_wall:g} '
+                               'requested',
+                               {'requested_hz': st['plant.rate'], 'achieved_wall_hz':
+                                f'{wall_rate:.3f}', 'sim_time': f'{t_sim:.6f}',
+                                'steps': self.step_index, 'energy': f'{self.plant.energy():.6g}'}),
+            diagnostics.status(name, 'lag', lag_level, lag_text,
+                               {'lag_s': f'{lag:.6f}', 'max_lag_s': f'{self.max_lag:.6f}',
+                                'sim_time_s': f'{t_sim:.6f}', 'wall_time_s': f'{wall:.6f}',
+                                'steps_per_wall_s': f'{mean_rate:.3f}',
+                                'requested_steps_per_wall_s': f'{wanted_wall:g}',
+                                'behind': self.behind}),
+            diagnostics.status(
+                name, 'commands', cmd_level,
+                f'input from {source}; {self.rejected_commands} commands rejected, '
+                f'{self.clipped_commands} clipped to plant.input_limits, '
+                f'{self.saturated_steps} samples saturated, {self.timed_out_commands} timed out',
+                {'source': source, 'rejected': self.rejected_commands,
+                 'clipped': self.clipped_commands, 'saturated_samples': self.saturated_steps,
+                 'timed_out': self.timed_out_commands,
+                 'command': 'none' if cmd is None else str(cmd.tolist())[:200],
+                 'command_age_s': 'none' if cmd is None
+                 else f'{self.plant.time - self.command_time:.6f}',
+                 'limits': str(self.limits.tolist())[:200]}),
+        ]
+        self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
+
+
+def main(args=None):
+    """Run ``plant_node`` (``ros2 run beam_observer plant_node``)."""
+    return run(PlantNode, 'plant_node', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,178 @@
+"""Colcon install layout, and the installed executables as separate processes."""
+
+import os
+
+from beam_observer.ros.messages import stamp_to_ns
+from beam_observer.testing import colcon_build, installed_env, node_executable, NodeProcess
+from beam_observer.testing import spin_until
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
+CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
+EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
+
+
+@pytest.fixture(scope='module')
+def install_prefix(tmp_path_factory):
+    """Build the package once with colcon in a temporary workspace."""
+    return colcon_build(ROOT, str(tmp_path_factory.mktemp('ws')))
+
+
+def test_colcon_install_layout(install_prefix):
+    """``ros2 run`` looks in lib/<pkg>; the ament index marker and share files exist."""
+    for name in EXECUTABLES:
+        path = os.path.join(install_prefix, 'lib', 'beam_observer', name)
+        assert os.access(path, os.X_OK), path
+    share = os.path.join(install_prefix, 'share')
+    assert os.path.exists(os.path.join(share, 'ament_index', 'resource_index', 'packages',
+                                       'beam_observer'))
+    for rel in ('package.xml', 'config/beam.yaml', 'launch/beam_observer.launch.py'):
+        assert os.path.exists(os.path.join(share, 'beam_observer', rel)), rel
+
+
+def test_node_executable_finds_the_workspace_install_first(install_prefix, monkeypatch):
+    """With the workspace on AMENT_PREFIX_PATH (as after setup.bash), its lib/ wins."""
+    monkeypatch.setenv('AMENT_PREFIX_PATH', install_prefix)
+    for name in EXECUTABLES:
+        assert node_executable(name) == os.path.join(install_prefix, 'lib', 'beam_observer',
+                                                     name)
+
+
+def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, tmp_path):
+    """
+    Run the three installed executables with --params-file config/beam.yaml in /beam.
+
+    The test's own subscribers see ``error_norm_sq`` fall by orders of magnitude.
+    Judged over 8 s of *sample time* (stamps of ``error``), so a loaded machine that
+    runs the real-time plant slower than 1 kHz only makes the test take longer.  The
+    model predicts a fall of about 5e-9 over any 8 s after the first second; 1e-3 is
+    asked, which still holds if a loaded observer loses two samples in three.
+    """
+    env = installed_env(install_prefix)
+    lib = os.path.join(install_prefix, 'lib', 'beam_observer')
+    context = rclpy.Context()
+    context.init(domain_id=ros_environment)
+    node = rclpy.create_node('install_probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    norms, stamped = [], []
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(Float64, '/beam/error_norm_sq', lambda m: norms.append(m.data),
+                             reliable)
+    node.create_subscription(JointState, '/beam/error', lambda m: stamped.append(
+        (stamp_to_ns(m.header.stamp) / 1e9,
+         float(np.sum(np.square(m.position)) + np.sum(np.square(m.velocity))))), reliable)
+    # the matched plant (plant.modes = modes): the error falls to round-off; the
+    # config's 100-mode plant would stop at its spillover floor (test_spillover_pipeline)
+    procs = [NodeProcess(os.path.join(lib, name),
+                         ['-r', '__ns:=/beam', '--params-file', CONFIG, '-p', 'plant.modes:=16'],
+                         env, str(tmp_path / f'{name}.log'))
+             for name in EXECUTABLES]
+    try:
+        got = spin_until(executor, lambda: len(stamped) > 0 and len(norms) > 0, 30)
+        assert got, 'no error topics; logs:\n' + '\n'.join(p.output()[-2000:] for p in procs)
+        t_first = stamped[0][0]
+        assert spin_until(executor, lambda: stamped[-1][0] - t_first > 8.0, 90), \
+            f'sample time advanced only {stamped[-1][0] - t_first:.2f} s'
+        assert stamped[-1][1] < 1e-3 * stamped[0][1], (stamped[0], stamped[-1], len(stamped))
+        e = np.array(norms)
+        assert e[-1] < 1e-3 * e[0], (e[0], e[-1], len(e))
+        for p in procs:
+            assert p.proc.poll() is None, p.output()
+    finally:
+        codes = [p.stop() for p in procs]
+        node.destroy_node()
+        executor.shutdown()
+        context.try_shutdown()
+    assert codes == [0, 0, 0], [p.output()[-1500:] for p in procs]
+
+
+def test_installed_node_refuses_bad_parameters(install_prefix, ros_environment, tmp_path):
+    """An invalid parameter: exit status 2 and one line naming it, no traceback."""
+    env = installed_env(install_prefix)
+    exe = os.path.join(install_prefix, 'lib', 'beam_observer', 'observer_node')
+    for args, name in ((['-p', 'observer.gains:=[6.0, -1.0, 6.0, 6.0, 6.0]'], 'observer.gains'),
+                       (['-p', 'beam.sensor_positions:=[0.075, 2.5]'], 'beam.sensor_positions'),
+                       (['-p', 'observer.method:=euler'], 'observer.method'),
+                       (['-p', 'modes:=0'], 'modes')):
+        p = NodeProcess(exe, ['--params-file', CONFIG, *args], env,
+                        str(tmp_path / 'bad.log'))
+        p.proc.wait(60)
+        out = p.output()
+        p.stop()
+        assert p.proc.returncode == 2, out
+        lines = [line for line in out.strip().splitlines() if line]
+        assert len(lines) == 1 and name in lines[0] and 'Traceback' not in out, out
+
+
+class _Recorded:
+    """Stand-in for a launch action or substitution: records its arguments."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def _fake_launch_modules():
+    """``launch`` and ``launch_ros`` are not on PyPI: record what the file builds."""
+    import types
+    kinds = {'launch': {'LaunchDescription': type('LaunchDescription', (_Recorded,), {})},
+             'launch.actions': {'DeclareLaunchArgument':
+                                type('DeclareLaunchArgument', (_Recorded,), {})},
+             'launch.substitutions': {'LaunchConfiguration':
+                                      type('LaunchConfiguration', (_Recorded,), {})},
+             'launch_ros': {},
+             'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})}}
+    modules = {}
+    for name, attrs in kinds.items():
+        module = types.ModuleType(name)
+        module.__dict__.update(attrs)
+        modules[name] = module
+    return modules
+
+
+def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
+    """
+    The installed launch file, evaluated against recording stand-ins for launch/launch_ros.
+
+    Checks what a Jazzy ``ros2 launch`` would get: the three installed executables under
+    /beam, the installed params file, use_sim_time on every node, and under sim time a
+    plant that publishes /clock (otherwise every node would wait for a clock nobody drives).
+    """
+    import importlib.util
+    import sys
+    for name, module in _fake_launch_modules().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    monkeypatch.setenv('AMENT_PREFIX_PATH', install_prefix)
+    path = os.path.join(install_prefix, 'share', 'beam_observer', 'launch',
+                        'beam_observer.launch.py')
+    spec = importlib.util.spec_from_file_location('beam_observer_launch', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    (actions,) = description.args
+    arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
+                 for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
+    nodes = [a.kwargs for a in actions if type(a).__name__ == 'Node']
+    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock'}
+    assert arguments['use_sim_time']['default_value'] == 'false'
+    params_file = arguments['params_file']['default_value']
+    assert params_file == os.path.join(install_prefix, 'share', 'beam_observer', 'config',
+                                       'beam.yaml') and os.path.exists(params_file)
+    # publish_clock defaults to the value of use_sim_time
+    assert arguments['publish_clock']['default_value'].args == ('use_sim_time',)
+    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES)
+    for node in nodes:
+        assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
+        assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
+                                      node['executable']), os.X_OK)
+        file_param, overrides = node['parameters']
+        assert file_param.args == ('params_file',)
+        assert overrides['use_sim_time'].args == ('use_sim_time',)
+        if node['executable'] == 'plant_node':
+            assert overrides['plant.publish_clock'].args == ('publish_clock',)

@@ -1,0 +1,178 @@
+"""
+observer_node: honest status when the clock stops, throttled logs, refusal text (9.9, 10.6).
+
+The node is fed by a test publisher that also drives /clock (simulated
+time), as in test_bad_input.py.
+"""
+
+import time
+
+from beam_observer.core.estimator import LogThrottle
+from beam_observer.ros.messages import joint_state, ns_to_stamp
+from beam_observer.testing import Pipeline
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+NS = 1_000_000_000
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+STALE = DiagnosticStatus.STALE
+
+
+class RecordingLogger:
+    """Stands in for the node's logger: keeps (severity, text)."""
+
+    def __init__(self):
+        self.lines = []
+
+    def _add(self, level):
+        return lambda text, *a, **k: self.lines.append((level, text))
+
+    def __getattr__(self, name):
+        if name in ('info', 'warning', 'warn', 'error', 'debug', 'fatal'):
+            return self._add(name)
+        raise AttributeError(name)
+
+
+class Feeder:
+    def __init__(self, pipe):
+        self.pipe = pipe
+        self.obs = pipe.observer
+        probe = pipe.probe
+        self.clock = probe.create_publisher(Clock, '/clock', 10)
+        self.outputs = probe.create_publisher(JointState, 'outputs', RELIABLE)
+        self.diag = []
+        probe.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 100)
+        assert pipe.spin_until(lambda: self.outputs.get_subscription_count() > 0, 5)
+        self.now = 1 * NS
+
+    def tick(self, t_ns):
+        self.now = t_ns
+        self.clock.publish(Clock(clock=ns_to_stamp(t_ns)))
+        assert self.pipe.spin_until(lambda: self.obs.get_clock().now().nanoseconds >= t_ns, 5)
+        self.pipe.spin_until(lambda: False, 0.01)
+
+    def send(self, t_ns, y=None):
+        before = self.obs.estimator.processed + self.obs.estimator.pending + sum(
+            self.obs.rejected.values())
+        self.outputs.publish(joint_state(t_ns, self.obs.output_names,
+                                         np.zeros(5) if y is None else y))
+        assert self.pipe.spin_until(
+            lambda: self.obs.estimator.processed + self.obs.estimator.pending
+            + sum(self.obs.rejected.values()) > before, 5)
+
+    def stream(self, n=30):
+        for _ in range(n):
+            t = self.now + 1_000_000
+            self.tick(t)
+            self.send(t)
+        self.tick(self.now + 1_000_000)
+
+    def publish_diagnostics(self):
+        """Publish the node's diagnostics now; return the index of that message in `diag`."""
+        n = len(self.diag)
+        self.obs.publish_diagnostics()
+        assert self.pipe.spin_until(lambda: any(
+            s.name.endswith('observer_node: rate') for d in self.diag[n:] for s in d.status), 5)
+        return next(i for i in range(n, len(self.diag))
+                    if any(s.name.endswith('observer_node: rate') for s in self.diag[i].status))
+
+    def statuses(self, index):
+        return {s.name.rsplit(': ', 1)[-1]: s for s in self.diag[index].status}
+
+
+_COUNTER = iter(range(10 ** 6))
+
+
+@pytest.fixture
+def fed(ros_context):
+    overrides = {'modes': 8, 'qos.samples': 'reliable', 'observer.reorder_window': 0.0,
+                 'observer.max_future': 0.1, 'observer.sensor_timeout': 0.05}
+    with Pipeline(ros_context, overrides, nodes=('observer',),
+                  namespace=f'obsfault_{next(_COUNTER)}') as pipe:
+        yield Feeder(pipe)
+
+
+def test_stopped_clock_is_reported_stale_not_ok(fed):
+    """/clock stops: nothing is published, and the rate and estimate statuses say so."""
+    fed.stream()
+    fed.publish_diagnostics()                      # the rate meter starts a period here
+    fed.pipe.spin_until(lambda: False, 1.3)        # no /clock: no timer tick at all
+    fed.diag.clear()
+    got = fed.statuses(fed.publish_diagnostics())
+    assert got['rate'].level == STALE and 'nan' not in got['rate'].message, got['rate']
+    assert got['inputs'].level == DiagnosticStatus.WARN
+    assert 'nothing published' in got['inputs'].message, got['inputs'].message
+    assert 'publishing the open-loop' not in got['inputs'].message
+    # the clock runs again and outputs come: fresh, OK
+    fed.stream()
+    fed.publish_diagnostics()
+    fed.stream(5)
+    fed.diag.clear()
+    got = fed.statuses(fed.publish_diagnostics())
+    assert got['inputs'].level == DiagnosticStatus.OK, got['inputs'].message
+    assert got['estimate'].level == DiagnosticStatus.OK
+    assert got['queues'].level == DiagnosticStatus.OK and 'inputs 0' in got['queues'].message
+
+
+def test_stale_and_flowing_logs_are_throttled_and_refusals_name_the_reason_once(fed):
+    log = fed.obs._logger = RecordingLogger()
+    start = time.monotonic()
+    fed.stream()
+    for _ in range(5):                              # stale, then flowing again, five times
+        fed.tick(fed.now + 80_000_000)
+        assert fed.obs.stale_since is not None
+        fed.stream(2)
+        assert fed.obs.stale_since is None
+    assert time.monotonic() - start < 5.0           # all within one throttle period
+    stale = [t for _, t in log.lines if 'stale' in t]
+    flowing = [t for _, t in log.lines if 'outputs flowing again' in t]
+    assert len(stale) == 1 and len(flowing) == 1, log.lines
+    fed.send(fed.now + 2 * NS)                      # beyond observer.max_future
+    refused = [t for _, t in log.lines if t.startswith('rejected a message')]
+    assert refused and 'future: stamp' in refused[0] and 'future: future' not in refused[0]
+    assert 'future: future' not in fed.obs.last_reject_reason
+
+
+def test_log_throttle_counts_what_it_suppresses():
+    now = [0.0]
+    throttle = LogThrottle(5.0, clock=lambda: now[0])
+    assert throttle('stale') == 0
+    for t in (1.0, 2.0, 4.9):
+        now[0] = t
+        assert throttle('stale') is None
+    assert throttle('flowing') == 0                 # per kind
+    now[0] = 5.1
+    assert throttle('stale') == 3                   # the next line says how many were dropped
+    assert throttle('stale') is None
+
+
+def test_non_finite_estimate_is_reset_logged_once_and_an_error(fed):
+    log = fed.obs._logger = RecordingLogger()
+    fed.stream()
+    fed.obs.estimator.observer.xi[2] = np.inf          # however it got there
+    fed.stream(3)
+    fed.obs.estimator.observer.xi[2] = np.nan
+    fed.stream(3)
+    assert fed.obs.estimator.nonfinite_resets == 2
+    assert np.all(np.isfinite(fed.obs.estimator.observer.state))
+    errors = [t for level, t in log.lines if level == 'error']
+    assert len(errors) == 1 and 'non-finite' in errors[0], log.lines
+    got = fed.statuses(fed.publish_diagnostics())
+    assert got['estimate'].level == DiagnosticStatus.ERROR
+    assert '2 non-finite' in got['estimate'].message
+
+
+def test_method_switch_before_the_kalman_dwell_is_refused(fed):
+    from rclpy.parameter import Parameter
+    fed.stream()
+    res = fed.obs.set_parameters([Parameter('observer.method', value='kalman')])[0]
+    assert res.successful, res.reason
+    fed.stream(3)
+    res = fed.obs.set_parameters([Parameter('observer.method', value='sampled')])[0]
+    assert not res.successful and 'try again in' in res.reason, res.reason
+    assert fed.obs.estimator.observer.method == 'kalman'
+    assert fed.obs.get_parameter('observer.method').value == 'kalman'

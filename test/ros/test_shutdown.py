@@ -1,0 +1,156 @@
+"""
+SIGINT and SIGTERM end the node executables quietly, with status 0, in time.
+
+Each test starts the installed console scripts (``.venv/bin/plant_node`` ...)
+as separate processes on the session's ROS domain, under both executors,
+and checks what a terminal running ``ros2 launch`` sees on Ctrl-C: the exit
+status, the absence of a traceback and the time from the signal to the
+exit.  Two SIGINTs in quick succession are what a terminal plus launch
+send; SIGINT during start-up lands while Python is still importing.
+"""
+
+import os
+import signal
+import time
+
+from beam_observer.ros.runner import EXECUTORS
+from beam_observer.testing import Process, venv_executable
+import pytest
+
+CONFIG = os.path.join(os.path.dirname(__file__), '..', '..', 'config', 'beam.yaml')
+# The brief's bound, plus the time to notice the exit on a loaded machine.
+STOP_WITHIN = 2.0
+QUIET_FAILURES = ('Traceback', 'KeyboardInterrupt', 'exiting without cleanup',
+                  'rcl_trigger_guard_condition', 'Exception')
+
+
+def _env(ros_environment):
+    return dict(os.environ, PYTHONUNBUFFERED='1')
+
+
+def start(name, executor, namespace, env, *params):
+    ros_args = ['-r', f'__ns:=/{namespace}', '--params-file', CONFIG,
+                '-p', f'executor:={executor}']
+    for p in params:
+        ros_args += ['-p', p]
+    return Process([venv_executable(name), '--ros-args', *ros_args], env)
+
+
+def wait_for(proc, text, timeout=60.0):
+    """Wait until `text` is in the process's output; False on exit or timeout."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if text in proc.output():
+            return True
+        if proc.proc.poll() is not None:
+            return False
+        time.sleep(0.05)
+    return False
+
+
+def send(proc, signals, gap=0.02):
+    """Send `signals` (with `gap` s between them); return the time of the first."""
+    t0 = time.monotonic()
+    for i, signo in enumerate(signals):
+        if i:
+            time.sleep(gap)
+        proc.proc.send_signal(signo)
+    return t0
+
+
+def assert_quiet_stop(proc, t0, what):
+    """Exit status 0 within `STOP_WITHIN` s of `t0`, nothing alarming in the output."""
+    rc = proc.wait(15.0)
+    took = time.monotonic() - t0
+    out = proc.output()
+    assert rc == 0, f'{what}: exit status {rc}\n{out[-3000:]}'
+    found = [s for s in QUIET_FAILURES if s in out]
+    assert not found, f'{what}: {found} in the output\n{out[-3000:]}'
+    assert took < STOP_WITHIN, f'{what}: exited {took:.2f} s after the signal'
+    return took
+
+
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_stop_in_each_state(executor, ros_environment):
+    """Running, stale and waiting-for-data nodes; SIGINT twice, SIGTERM."""
+    env = _env(ros_environment)
+    ns = f'stop_{executor}'
+    plant = start('plant_node', executor, ns, env)
+    observer = start('observer_node', executor, ns, env, 'observer.sensor_timeout:=0.2')
+    monitor = start('monitor_node', executor, ns, env)
+    lonely = start('observer_node', executor, ns + '_alone', env)      # waits for data
+    procs = (plant, observer, monitor, lonely)
+    try:
+        assert wait_for(plant, 'plant at '), plant.output()[-2000:]
+        assert wait_for(monitor, 'monitor'), monitor.output()[-2000:]
+        assert wait_for(lonely, 'checks'), lonely.output()[-2000:]
+        assert wait_for(observer, 'checks'), observer.output()[-2000:]
+        time.sleep(2.0)
+        # running: the monitor gets its error from a live pipeline
+        took = {'monitor running, SIGINT x2': assert_quiet_stop(
+            monitor, send(monitor, (signal.SIGINT, signal.SIGINT)), 'monitor')}
+        # waiting for data: an observer with no plant
+        took['observer waiting, SIGTERM'] = assert_quiet_stop(
+            lonely, send(lonely, (signal.SIGTERM,)), 'waiting observer')
+        # the plant ends (SIGTERM, as launch escalates); the observer goes stale
+        took['plant running, SIGTERM'] = assert_quiet_stop(
+            plant, send(plant, (signal.SIGTERM,)), 'plant')
+        assert wait_for(observer, 'stale', 10), observer.output()[-2000:]
+        took['observer stale, SIGINT x2'] = assert_quiet_stop(
+            observer, send(observer, (signal.SIGINT, signal.SIGINT), gap=0.1), 'stale observer')
+        print(executor, {k: round(v, 2) for k, v in took.items()})
+    finally:
+        for p in procs:
+            p.kill()
+
+
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_sigint_during_start_up(executor, ros_environment):
+    """A signal while Python is still importing (before the node exists) ends quietly."""
+    env = _env(ros_environment)
+    procs = {name: start(name, executor, f'early_{executor}', env)
+             for name in ('plant_node', 'observer_node', 'monitor_node')}
+    try:
+        time.sleep(0.3)
+        for name, proc in procs.items():
+            signo = signal.SIGTERM if name == 'monitor_node' else signal.SIGINT
+            t0 = send(proc, (signo, signal.SIGINT))
+            assert_quiet_stop(proc, t0, name)
+            out = proc.output()
+            # it really was during start-up: the node never logged its first line
+            assert 'checks' not in out and 'plant at ' not in out, out[-2000:]
+    finally:
+        for p in procs.values():
+            p.kill()
+
+
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_sim_time_without_clock_stops(executor, ros_environment):
+    """
+    ``use_sim_time`` with no ``/clock``: no ROS-time timer ever fires; SIGINT still ends it.
+
+    (The launch-file case ``use_sim_time:=true publish_clock:=false``.)
+    """
+    env = _env(ros_environment)
+    ns = f'noclock_{executor}'
+    observer = start('observer_node', executor, ns, env, 'use_sim_time:=true')
+    monitor = start('monitor_node', executor, ns, env, 'use_sim_time:=true')
+    try:
+        assert wait_for(observer, 'checks'), observer.output()[-2000:]
+        time.sleep(1.5)     # the monitor logs nothing until it has an error to show
+        assert_quiet_stop(observer, send(observer, (signal.SIGINT, signal.SIGINT), 0.005),
+                          'observer')
+        assert_quiet_stop(monitor, send(monitor, (signal.SIGINT,)), 'monitor')
+    finally:
+        observer.kill()
+        monitor.kill()
+
+
+def test_invalid_executor_is_refused(ros_environment):
+    """``executor:=threads`` exits with status 2 and a line that names the parameter."""
+    proc = start('observer_node', 'threads', 'bad_executor', _env(ros_environment))
+    try:
+        assert proc.wait(60) == 2
+        assert 'executor' in proc.output() and 'Traceback' not in proc.output()
+    finally:
+        proc.kill()
