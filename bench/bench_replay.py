@@ -1,7 +1,7 @@
 """
 Replay speed: ``beam-observer replay`` against the live node's per-sample cost (N = 16).
 
-A synthetic bag (`test/bag_helpers.write_plant_bag`: the modal plant at
+A synthetic bag (`test/ros/bag_helpers.write_plant_bag`: the modal plant at
 1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
 replayed with `beam_observer.ros.bag.replay` (clock ``stamp``, with and without
 the error measures); its cost per output sample is compared with the
@@ -25,7 +25,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path.insert(0, os.path.join(ROOT, 'test'))
+sys.path.insert(0, os.path.join(ROOT, 'test', 'ros'))
 sys.path.insert(0, HERE)
 
 MODES = 16

@@ -33,7 +33,7 @@ def _relative(y, ref):
 
 
 def test_fem_shares_no_code_with_the_spectral_solver():
-    tree = ast.parse(open(os.path.join(ROOT, 'beam_observer', 'model', 'fem.py')).read())
+    tree = ast.parse(open(os.path.join(ROOT, 'beam_observer', 'core', 'fem.py')).read())
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert imported <= {'dataclasses', 'beam_observer.core.errors', 'numpy', 'scipy.linalg'}

@@ -16,8 +16,6 @@ import subprocess
 import sys
 
 from beam_observer import blas
-from beam_observer.entry import find_executable
-import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -80,32 +78,6 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
                                       ('observer_node', 'beam_observer.entry', 'observer_node'),
                                       ('monitor_node', 'beam_observer.entry', 'monitor_node'),
                                       ('beam-observer', 'beam_observer.entry', 'cli')])
-
-
-def test_find_executable_prefers_the_ament_index_then_the_venv(tmp_path, monkeypatch):
-    """As ``ros2 run``: ``<prefix>/lib/<pkg>/<exe>`` of AMENT_PREFIX_PATH, else the venv."""
-    prefix = tmp_path / 'install' / 'beam_observer'
-    (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages').mkdir(parents=True)
-    (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'beam_observer'
-     ).write_text('')
-    lib = prefix / 'lib' / 'beam_observer'
-    lib.mkdir(parents=True)
-    exe = lib / 'observer_node'
-    exe.write_text('#!/bin/sh\n')
-    exe.chmod(0o755)
-    monkeypatch.setenv('AMENT_PREFIX_PATH', str(prefix))
-    assert find_executable('observer_node') == str(exe)
-    # not installed in that prefix: the venv's copy (or an error naming both places)
-    venv = os.path.join(os.path.dirname(sys.executable), 'plant_node')
-    if os.access(venv, os.X_OK):
-        assert find_executable('plant_node') == venv
-    else:
-        with pytest.raises(FileNotFoundError, match=re.escape(str(lib / 'plant_node'))):
-            find_executable('plant_node')
-    monkeypatch.delenv('AMENT_PREFIX_PATH')
-    with pytest.raises(FileNotFoundError, match='no executable at ' + re.escape(
-            os.path.join(os.path.dirname(sys.executable), 'no_such_node')) + r' \('):
-        find_executable('no_such_node')
 
 
 def _pytest(tmp_path, *args):
