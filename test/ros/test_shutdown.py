@@ -6,7 +6,8 @@ as separate processes on the session's ROS domain, under both executors,
 and checks what a terminal running ``ros2 launch`` sees on Ctrl-C: the exit
 status, the absence of a traceback and the time from the signal to the
 exit.  Two SIGINTs in quick succession are what a terminal plus launch
-send; SIGINT during start-up lands while Python is still importing.
+send; SIGINT during start-up lands while Python is still importing (once
+the entry point has blocked the stop signals: ``SigBlk`` in ``/proc``).
 """
 
 import os
@@ -45,6 +46,30 @@ def wait_for(proc, text, timeout=60.0):
         if proc.proc.poll() is not None:
             return False
         time.sleep(0.05)
+    return False
+
+
+def signals_blocked(pid, timeout=30.0):
+    """
+    Wait until process `pid` blocks SIGINT and SIGTERM (``SigBlk`` in ``/proc/PID/status``).
+
+    The entry point blocks them first thing (`beam_observer.ros.runner`); before
+    that, during the interpreter's own start-up, a signal kills any Python
+    program, and on a loaded machine that window can last longer than a fixed
+    sleep.  Returns False on a timeout.
+    """
+    want = (1 << (signal.SIGINT - 1)) | (1 << (signal.SIGTERM - 1))
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with open(f'/proc/{pid}/status') as f:
+                blocked = next(int(line.split()[1], 16) for line in f
+                               if line.startswith('SigBlk:'))
+        except (OSError, StopIteration):
+            return False
+        if blocked & want == want:
+            return True
+        time.sleep(0.002)
     return False
 
 
@@ -111,11 +136,14 @@ def test_sigint_during_start_up(executor, ros_environment):
     procs = {name: start(name, executor, f'early_{executor}', env)
              for name in ('plant_node', 'observer_node', 'monitor_node')}
     try:
-        time.sleep(0.3)
+        sent = {}
         for name, proc in procs.items():
+            # in the imports: the entry point has blocked the signals, the node does not exist
+            assert signals_blocked(proc.proc.pid), f'{name}: never blocked SIGINT/SIGTERM'
             signo = signal.SIGTERM if name == 'monitor_node' else signal.SIGINT
-            t0 = send(proc, (signo, signal.SIGINT))
-            assert_quiet_stop(proc, t0, name)
+            sent[name] = send(proc, (signo, signal.SIGINT))
+        for name, proc in procs.items():
+            assert_quiet_stop(proc, sent[name], name)
             out = proc.output()
             # it really was during start-up: the node never logged its first line
             assert 'checks' not in out and 'plant at ' not in out, out[-2000:]
