@@ -1,6 +1,6 @@
 """Bad input to the nodes: rejected, counted, reported; nothing corrupted; nodes keep running."""
 
-from beam_observer.messages import joint_state, ns_to_stamp
+from beam_observer.messages import joint_state
 from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.errors import ParameterError
@@ -10,13 +10,12 @@ from beam_observer.observer_node import ObserverNode
 from beam_observer.plant_node import PlantNode
 from beam_observer.testing import parameters, Pipeline
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
+from observer_feeder import feeding
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -24,46 +23,10 @@ NS = 1_000_000_000
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
-class Feeder:
-    """Drive an observer-only pipeline: publish /clock and samples from a test publisher."""
-
-    def __init__(self, pipe):
-        self.pipe = pipe
-        self.obs = pipe.observer
-        probe = pipe.probe
-        self.clock = probe.create_publisher(Clock, '/clock', 10)
-        self.outputs = probe.create_publisher(JointState, 'outputs', RELIABLE)
-        self.inputs = probe.create_publisher(JointState, 'inputs', RELIABLE)
-        self.diag = []
-        probe.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 100)
-        assert pipe.spin_until(lambda: self.outputs.get_subscription_count() > 0, 5)
-        self.now = 1 * NS
-
-    def tick(self, t_ns):
-        self.now = t_ns
-        self.clock.publish(Clock(clock=ns_to_stamp(t_ns)))
-        assert self.pipe.spin_until(lambda: self.obs.get_clock().now().nanoseconds >= t_ns, 5)
-        self.pipe.spin_until(lambda: False, 0.01)
-
-    def send(self, msg, topic='outputs'):
-        seen = self.obs.estimator.pending + self.obs.estimator.processed + sum(
-            self.obs.rejected.values())
-        (self.outputs if topic == 'outputs' else self.inputs).publish(msg)
-        assert self.pipe.spin_until(lambda: self.obs.estimator.pending
-                                    + self.obs.estimator.processed
-                                    + sum(self.obs.rejected.values()) > seen, 5)
-
-
-_COUNTER = iter(range(10 ** 6))
-
-
 @pytest.fixture
 def fed(ros_context):
-    overrides = {'modes': 8, 'qos.samples': 'reliable', 'observer.reorder_window': 0.0,
-                 'observer.max_future': 0.1, 'observer.sensor_timeout': 0.05}
-    with Pipeline(ros_context, overrides, nodes=('observer',),
-                  namespace=f'bad_{next(_COUNTER)}') as pipe:
-        yield Feeder(pipe)
+    with feeding(ros_context, 'bad') as feeder:
+        yield feeder
 
 
 def _good_stream(feeder, n=50):

@@ -8,17 +8,12 @@ time), as in test_bad_input.py.
 import time
 
 from beam_observer.estimator import LogThrottle
-from beam_observer.messages import joint_state, ns_to_stamp
-from beam_observer.testing import Pipeline
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
+from observer_feeder import feeding
 import pytest
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 
 NS = 1_000_000_000
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 STALE = DiagnosticStatus.STALE
 
 
@@ -37,63 +32,10 @@ class RecordingLogger:
         raise AttributeError(name)
 
 
-class Feeder:
-    def __init__(self, pipe):
-        self.pipe = pipe
-        self.obs = pipe.observer
-        probe = pipe.probe
-        self.clock = probe.create_publisher(Clock, '/clock', 10)
-        self.outputs = probe.create_publisher(JointState, 'outputs', RELIABLE)
-        self.diag = []
-        probe.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 100)
-        assert pipe.spin_until(lambda: self.outputs.get_subscription_count() > 0, 5)
-        self.now = 1 * NS
-
-    def tick(self, t_ns):
-        self.now = t_ns
-        self.clock.publish(Clock(clock=ns_to_stamp(t_ns)))
-        assert self.pipe.spin_until(lambda: self.obs.get_clock().now().nanoseconds >= t_ns, 5)
-        self.pipe.spin_until(lambda: False, 0.01)
-
-    def send(self, t_ns, y=None):
-        before = self.obs.estimator.processed + self.obs.estimator.pending + sum(
-            self.obs.rejected.values())
-        self.outputs.publish(joint_state(t_ns, self.obs.output_names,
-                                         np.zeros(5) if y is None else y))
-        assert self.pipe.spin_until(
-            lambda: self.obs.estimator.processed + self.obs.estimator.pending
-            + sum(self.obs.rejected.values()) > before, 5)
-
-    def stream(self, n=30):
-        for _ in range(n):
-            t = self.now + 1_000_000
-            self.tick(t)
-            self.send(t)
-        self.tick(self.now + 1_000_000)
-
-    def publish_diagnostics(self):
-        """Publish the node's diagnostics now; return the index of that message in `diag`."""
-        n = len(self.diag)
-        self.obs.publish_diagnostics()
-        assert self.pipe.spin_until(lambda: any(
-            s.name.endswith('observer_node: rate') for d in self.diag[n:] for s in d.status), 5)
-        return next(i for i in range(n, len(self.diag))
-                    if any(s.name.endswith('observer_node: rate') for s in self.diag[i].status))
-
-    def statuses(self, index):
-        return {s.name.rsplit(': ', 1)[-1]: s for s in self.diag[index].status}
-
-
-_COUNTER = iter(range(10 ** 6))
-
-
 @pytest.fixture
 def fed(ros_context):
-    overrides = {'modes': 8, 'qos.samples': 'reliable', 'observer.reorder_window': 0.0,
-                 'observer.max_future': 0.1, 'observer.sensor_timeout': 0.05}
-    with Pipeline(ros_context, overrides, nodes=('observer',),
-                  namespace=f'obsfault_{next(_COUNTER)}') as pipe:
-        yield Feeder(pipe)
+    with feeding(ros_context, 'obsfault') as feeder:
+        yield feeder
 
 
 def test_stopped_clock_is_reported_stale_not_ok(fed):
@@ -131,7 +73,7 @@ def test_stale_and_flowing_logs_are_throttled_and_refusals_name_the_reason_once(
     stale = [t for _, t in log.lines if 'stale' in t]
     flowing = [t for _, t in log.lines if 'outputs flowing again' in t]
     assert len(stale) == 1 and len(flowing) == 1, log.lines
-    fed.send(fed.now + 2 * NS)                      # beyond observer.max_future
+    fed.send_sample(fed.now + 2 * NS)                      # beyond observer.max_future
     refused = [t for _, t in log.lines if t.startswith('rejected a message')]
     assert refused and 'future: stamp' in refused[0] and 'future: future' not in refused[0]
     assert 'future: future' not in fed.obs.last_reject_reason

@@ -271,31 +271,21 @@ class ModalObserver:
         self._xi[:] = z0[:n]
         self._eta[:] = z0[n:]
 
-    @property
-    def xi(self):
-        """``xibar`` (length N): a writable view of the estimate; assigning copies in."""
+    def _settled(self):
+        """Return ``(xi, eta)``, the estimate's own buffers, with a pending correction applied."""
         if self._pending:
             self._settle()
-        return self._xi
+        return self._xi, self._eta
 
-    @xi.setter
-    def xi(self, value):
-        if self._pending:
-            self._settle()
-        self._xi[:] = value
+    def _assign(self, half, value):
+        self._settled()[half][:] = value
 
-    @property
-    def eta(self):
-        """``etabar`` (length N): a writable view of the estimate; assigning copies in."""
-        if self._pending:
-            self._settle()
-        return self._eta
-
-    @eta.setter
-    def eta(self, value):
-        if self._pending:
-            self._settle()
-        self._eta[:] = value
+    xi = property(lambda self: self._settled()[0], lambda self, v: self._assign(0, v),
+                  doc='``xibar`` (length N): a writable view of the estimate; assigning '
+                      'copies in.')
+    eta = property(lambda self: self._settled()[1], lambda self, v: self._assign(1, v),
+                   doc='``etabar`` (length N): a writable view of the estimate; assigning '
+                       'copies in.')
 
     def estimate(self):
         """
@@ -420,6 +410,17 @@ class ModalObserver:
 
     def _fused_propagate(self, u):
         """Run the second half of `_step_nominal`: ``d`` is in ``_buf_y`` (`fold_in`)."""
+        self._advance_fused(u)     # a bad u raises: the correction stays pending
+        self._pending = False
+
+    def _advance_fused(self, u, y=None):
+        """
+        ``w <- R w + [R K, input response] [d; u]``, ``d`` already in ``_buf_y``.
+
+        `u` and `d` are validated through one sum of squares of ``[d; u]``
+        before the estimate is touched; `y` (the sample `d` came from, None
+        if it was checked already) is named when it is the culprit.
+        """
         buf = self._buf
         if u is None:
             self._buf_u.fill(0.0)
@@ -428,12 +429,13 @@ class ModalObserver:
             if u.shape != self._u_shape:
                 self._valid_u(u)
             self._buf_u[:] = u
-            if not math.isfinite(np.dot(self._buf_u, self._buf_u)):
-                self._valid_u(u)   # raise; the correction stays pending, the estimate as is
+        if not math.isfinite(np.dot(buf, buf)):
+            if y is not None:
+                self._valid_y(y)   # raise with the culprit named; the estimate is untouched
+            self._valid_u(u)
         w = self._w
         np.multiply(w, self.flow.phase, out=w)
         self._w_flat += np.dot(self._fused, buf)
-        self._pending = False
 
     def _flow(self, tau, u):
         """Apply the exact flow over `tau` > 0 (`u` validated) through the step-length cache."""
@@ -461,23 +463,10 @@ class ModalObserver:
         if self._pending:
             self._settle()
         y = np.asarray(y, dtype=float)
-        buf = self._buf
         if y.shape != self._y_shape:
             self._valid_y(y)
         np.subtract(y, np.dot(self._c1, self._xi), out=self._buf_y)
-        if u is None:
-            self._buf_u.fill(0.0)
-        else:
-            u = np.asarray(u, dtype=float)
-            if u.shape != self._u_shape:
-                self._valid_u(u)
-            self._buf_u[:] = u
-        if not math.isfinite(np.dot(buf, buf)):
-            self._valid_y(y)       # raise with the culprit named; the estimate is untouched
-            self._valid_u(u)
-        w = self._w
-        np.multiply(w, self.flow.phase, out=w)
-        self._w_flat += np.dot(self._fused, buf)
+        self._advance_fused(u, y)
 
     def step(self, y, u=None, tau=None):
         """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
