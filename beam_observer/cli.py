@@ -179,18 +179,23 @@ def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=Non
     return st
 
 
-def cmd_simulate_plant(args):
-    """Plant of --plant-modes modes and the observer side by side: the three error measures."""
-    from beam_observer.model.observer import Observer
-    from beam_observer.model.spillover import build_plant, simulate_spillover
-    if args.method not in ('sampled', 'zoh'):
-        raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
+def _check_run(args):
+    """Refuse ``--dt``/``--t-end`` that are not positive seconds and ``--gains`` not all > 0."""
     if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
             and args.t_end > 0):
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
     for g in args.gains:
         if not (np.isfinite(g) and g > 0):
             raise ParameterError('--gains', args.gains, 'every gain > 0')
+
+
+def cmd_simulate_plant(args):
+    """Plant of --plant-modes modes and the observer side by side: the three error measures."""
+    from beam_observer.model.observer import Observer
+    from beam_observer.model.spillover import build_plant, simulate_spillover
+    if args.method not in ('sampled', 'zoh'):
+        raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
+    _check_run(args)
     st = _spillover_settings(args, args.plant_modes, args.modes, args.output_model,
                              args.plant_model, args.plant_set)
     n_steps = int(round(args.t_end / args.dt))
@@ -229,12 +234,7 @@ def cmd_simulate_plant(args):
 def cmd_spillover(args):
     """Print the steady floors of the three error measures per (N, gamma), input and case."""
     from beam_observer.model.spillover import SENSITIVITY_CASES, spillover_study
-    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
-            and args.t_end > 0):
-        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
-    for g in args.gains:
-        if not (np.isfinite(g) and g > 0):
-            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    _check_run(args)
     if min(args.modes) < 1:
         raise ParameterError('--modes', args.modes, 'integers >= 1')
     st = _spillover_settings(args, args.plant_modes, max(args.modes), args.output_model,

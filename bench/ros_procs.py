@@ -120,6 +120,31 @@ def parse_params(items):
     return out
 
 
+def _start(name, namespace):
+    """Initialise rclpy and return a plain node `name` in `namespace`."""
+    rclpy.init()
+    return rclpy.create_node(name, namespace=namespace)
+
+
+def _done(node):
+    """Destroy `node`, shut rclpy down; return the exit status 0."""
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def _until_sigint(spin):
+    """Run `spin` until SIGINT (or the context's shutdown) stops it."""
+    try:
+        spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:          # noqa: B902
+        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
+        if rclpy.ok():
+            raise
+
+
 def run_dut(args):
     """Spin the node under test until SIGINT; write its counters."""
     rclpy.init()
@@ -153,14 +178,7 @@ def run_dut(args):
         from pyinstrument import Profiler
         profiler = Profiler(interval=0.0005)
         profiler.start()
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:          # noqa: B902
-        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
-        if rclpy.ok():
-            raise
+    _until_sigint(executor.spin)
     record()
     if profiler is not None:
         profiler.stop()
@@ -168,15 +186,12 @@ def run_dut(args):
             fh.write(profiler.output_text(unicode=False, color=False, show_all=True))
     with open(args.out, 'w') as fh:
         json.dump({'pid': os.getpid(), 'rows': rows}, fh)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+    return _done(node)
 
 
 def run_sink(args):
     """Record every estimate until SIGINT."""
-    rclpy.init()
-    node = rclpy.create_node('bench_sink', namespace=args.namespace)
+    node = _start('bench_sink', args.namespace)
     stamps, received, corrected = [], [], []
     clock = time.time_ns
 
@@ -192,8 +207,9 @@ def run_sink(args):
                    history=HistoryPolicy.KEEP_LAST))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    ready = False
-    try:
+
+    def spin():
+        ready = False
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
             if not ready and sub.get_publisher_count() > 0:
@@ -201,25 +217,18 @@ def run_sink(args):
                 open(args.ready, 'w').close()
             if ready:
                 executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:          # noqa: B902
-        # a take interrupted by the SIGINT shutdown (see beam_observer/runner.py)
-        if rclpy.ok():
-            raise
+
+    _until_sigint(spin)
     np.savez(args.out, stamp=np.array(stamps, dtype=np.int64),
              received=np.array(received, dtype=np.int64),
              corrected=np.array(corrected, dtype=bool))
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+    return _done(node)
 
 
 def run_source(args):
     """Publish the rate ladder; write stamps, segments and CPU times."""
     from beam_observer.params import sample_qos
-    rclpy.init()
-    node = rclpy.create_node('bench_source', namespace=args.namespace)
+    node = _start('bench_source', args.namespace)
     settings = Settings({'modes': 1})
     system_names = (['body_displacement'] + [f'curvature_{i + 1}' for i in range(4)],
                     ['body_force', 'piezo_1', 'piezo_2'])
@@ -277,9 +286,7 @@ def run_source(args):
     with open(args.out, 'w') as fh:
         json.dump({'segments': segments, 'pids': pids}, fh)
     np.save(args.out + '.stamps.npy', np.array(sent, dtype=np.int64))
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+    return _done(node)
 
 
 def main(argv=None):

@@ -5,37 +5,27 @@ Status rules, staleness, the time-jump reset, ``configure`` and the two
 publishing modes, driven with injected time: no middleware.
 """
 
+from bag_helpers import plant_samples
 from beam_observer.estimator import (
     Estimate, NS, STATUSES, StreamingEstimator, WALL_STALE_MIN)
-from beam_observer.model.analysis import paper_initial_error
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.modal import build_system
 from beam_observer.model.observer import (
     build_observer, ModalObserver, OBSERVER_INTERFACE, ObserverInterface)
-from beam_observer.model.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.settings import Settings
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
 DT_NS = 1_000_000
-SINE = [InputSignal('sine', 0, 1.0, 3.0)]
 SYSTEM = build_system(BeamParameters(), 8)
 OBSERVERS = {m: build_observer(SYSTEM, m, DT_NS / NS, [6.0] * 5, [1e-3], 0.1)
              for m in ('sampled', 'zoh', 'kalman')}
-
-
-def _samples(n):
-    plant = ModalPlant(SYSTEM, DT_NS / NS, paper_initial_error(SYSTEM))
-    out = []
-    for k in range(n):
-        u = input_vector(SINE, SYSTEM.n_inputs, plant.time)
-        out.append((k * DT_NS, plant.output(), u))
-        plant.step(u)
-    return out
-
-
-SAMPLES = _samples(60)
+# (t_k, y_k, u_k) of the modal plant of SYSTEM under a 3 Hz sine on the body force
+SAMPLES = [(stamp, y, u) for stamp, u, y, _, _ in plant_samples(
+    Settings({'modes': 8, 'plant.input.kind': 'sine', 'plant.input.amplitude': 1.0,
+              'plant.input.frequency': 3.0}), 60 * DT_NS / NS, DT_NS / NS, t0_ns=0)]
 
 
 def _estimator(method='sampled', **rules):

@@ -36,7 +36,8 @@ def test_fem_shares_no_code_with_the_spectral_solver():
     tree = ast.parse(open(os.path.join(ROOT, 'beam_observer', 'model', 'fem.py')).read())
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert imported <= {'dataclasses', 'beam_observer.model.errors', 'numpy', 'scipy.linalg'}
+    assert imported <= {'dataclasses', 'beam_observer.model.errors', 'beam_observer.model.sizes',
+                        'numpy', 'scipy.linalg'}
 
 
 def test_fem_and_modal_plants_agree():

@@ -8,6 +8,7 @@ next one or ``plant.command_timeout``, also after its publisher is gone
 that cannot keep up reports its lag in /diagnostics.
 """
 
+import contextlib
 import time
 
 from beam_observer.model.errors import ParameterError
@@ -37,6 +38,20 @@ def _inputs(pipe):
                              np.array(m.effort)))
 
 
+@contextlib.contextmanager
+def _command_publisher(pipe, name):
+    """Yield ``(node, publisher)``: a node `name` of its own, its ``commands`` pub matched."""
+    node = rclpy.create_node(name, namespace=pipe.probe.get_namespace(), context=pipe.context)
+    pipe.executor.add_node(node)
+    try:
+        pub = node.create_publisher(Float64MultiArray, 'commands', PUB_QOS)
+        assert pipe.spin_until(lambda: pub.get_subscription_count() > 0, 10)
+        yield node, pub
+    finally:
+        pipe.executor.remove_node(node)
+        node.destroy_node()
+
+
 def _publish_once(pipe, data, linger=0.0):
     """
     Publish one command from a node of its own, then destroy that publisher and node.
@@ -44,17 +59,11 @@ def _publish_once(pipe, data, linger=0.0):
     What ``ros2 topic pub --once`` does: wait for the subscription, publish
     once (reliable), keep alive for `linger` wall seconds, exit.
     """
-    node = rclpy.create_node('one_shot_pub', namespace=pipe.probe.get_namespace(),
-                             context=pipe.context)
-    pipe.executor.add_node(node)
-    pub = node.create_publisher(Float64MultiArray, 'commands', PUB_QOS)
-    assert pipe.spin_until(lambda: pub.get_subscription_count() > 0, 10)
-    pub.publish(Float64MultiArray(data=list(data)))
-    if linger:
-        pipe.spin_until(lambda: False, linger)
-    node.destroy_publisher(pub)
-    pipe.executor.remove_node(node)
-    node.destroy_node()
+    with _command_publisher(pipe, 'one_shot_pub') as (node, pub):
+        pub.publish(Float64MultiArray(data=list(data)))
+        if linger:
+            pipe.spin_until(lambda: False, linger)
+        node.destroy_publisher(pub)
     # the message was sent before the publisher went: the plant must take it
     assert pipe.spin_until(lambda: pipe.plant.command is not None
                            and np.array_equal(pipe.plant.command, data), 10)
@@ -210,16 +219,11 @@ def test_command_outlives_a_keep_alive_publisher_and_a_new_one_revives_nothing(r
         inputs = _inputs(pipe)
         # a third publisher appears and stays silent: the latest command (3) holds, the
         # earlier one (1) never comes back
-        node = rclpy.create_node('silent_pub', namespace='alive', context=ros_context)
-        pipe.executor.add_node(node)
-        pub = node.create_publisher(Float64MultiArray, 'commands', PUB_QOS)
-        assert pipe.spin_until(lambda: pub.get_subscription_count() > 0, 10)
-        _run_for(pipe, 0.5)
-        u = np.array([m[1] for m in inputs.messages])
-        assert len(u) > 300
-        np.testing.assert_array_equal(u[:, 0], 3.0)
-        pipe.executor.remove_node(node)
-        node.destroy_node()
+        with _command_publisher(pipe, 'silent_pub'):
+            _run_for(pipe, 0.5)
+            u = np.array([m[1] for m in inputs.messages])
+            assert len(u) > 300
+            np.testing.assert_array_equal(u[:, 0], 3.0)
 
 
 def test_command_timeout_returns_to_zero_and_the_old_command_never_comes_back(ros_context):
@@ -233,26 +237,21 @@ def test_command_timeout_returns_to_zero_and_the_old_command_never_comes_back(ro
         _run_for(pipe, 0.5)
         assert plant.command is None and plant.timed_out_commands == 1
         # a new publisher matches: nothing revives the timed-out command
-        node = rclpy.create_node('late_pub', namespace='tmo', context=ros_context)
-        pipe.executor.add_node(node)
-        pub = node.create_publisher(Float64MultiArray, 'commands', PUB_QOS)
-        assert pipe.spin_until(lambda: pub.get_subscription_count() > 0, 10)
-        _run_for(pipe, 0.3)
-        u = np.array([m[1] for m in inputs.messages])
-        # exactly 0.2 s of samples at 1 kHz carried the command, all else is zero
-        assert (u[:, 0] == 1.5).sum() == 200
-        assert np.all((u[:, 0] == 1.5) | (u[:, 0] == 0.0)) and np.all(u[:, 1:] == 0.0)
-        on = np.flatnonzero(u[:, 0] == 1.5)
-        assert on[-1] - on[0] == 199
-        assert np.all(u[on[-1] + 1:, 0] == 0.0) and len(u) - on[-1] > 250
-        # the new publisher's command takes effect (and times out in turn)
-        pub.publish(Float64MultiArray(data=[0.0, 0.1, 0.0]))
-        assert pipe.spin_until(lambda: plant.command is not None, 10)
-        np.testing.assert_array_equal(plant.current_input(plant.plant.time), [0.0, 0.1, 0.0])
-        _run_for(pipe, 0.3)
-        assert plant.command is None and plant.timed_out_commands == 2
-        pipe.executor.remove_node(node)
-        node.destroy_node()
+        with _command_publisher(pipe, 'late_pub') as (_, pub):
+            _run_for(pipe, 0.3)
+            u = np.array([m[1] for m in inputs.messages])
+            # exactly 0.2 s of samples at 1 kHz carried the command, all else is zero
+            assert (u[:, 0] == 1.5).sum() == 200
+            assert np.all((u[:, 0] == 1.5) | (u[:, 0] == 0.0)) and np.all(u[:, 1:] == 0.0)
+            on = np.flatnonzero(u[:, 0] == 1.5)
+            assert on[-1] - on[0] == 199
+            assert np.all(u[on[-1] + 1:, 0] == 0.0) and len(u) - on[-1] > 250
+            # the new publisher's command takes effect (and times out in turn)
+            pub.publish(Float64MultiArray(data=[0.0, 0.1, 0.0]))
+            assert pipe.spin_until(lambda: plant.command is not None, 10)
+            np.testing.assert_array_equal(plant.current_input(plant.plant.time), [0.0, 0.1, 0.0])
+            _run_for(pipe, 0.3)
+            assert plant.command is None and plant.timed_out_commands == 2
 
 
 def test_commands_add_to_the_generator_and_the_sum_is_clipped(ros_context):

@@ -294,9 +294,35 @@ def quadrature_nodes(params, mu_max, order=16, per_half_wave=1.0):
         Nodes and weights (m).
 
     """
+    return composite_gauss((0.0, params.body_position, params.length), mu_max, order,
+                           per_half_wave)
+
+
+def composite_gauss(breakpoints, mu_max, order=16, per_half_wave=1.0):
+    """
+    Composite Gauss-Legendre nodes and weights, one set of panels between each two breakpoints.
+
+    Parameters
+    ----------
+    breakpoints : sequence of float
+        Increasing points (m); each segment between two is integrated apart.
+    mu_max : float
+        Fastest wavenumber (1/m): panels are about half its wavelength long
+        (shorter by the factor `per_half_wave`), at least two per segment.
+    order : int
+        Gauss-Legendre points per panel.
+    per_half_wave : float
+        Panels per half wavelength.
+
+    Returns
+    -------
+    x, w : ndarray
+        Nodes and weights (m).
+
+    """
     g, gw = np.polynomial.legendre.leggauss(order)
     xs, ws = [], []
-    for a, b in ((0.0, params.body_position), (params.body_position, params.length)):
+    for a, b in zip(breakpoints[:-1], breakpoints[1:]):
         panels = int(np.ceil(per_half_wave * mu_max * (b - a) / np.pi)) + 2
         edges = np.linspace(a, b, panels + 1)
         half = 0.5 * np.diff(edges)[:, None]

@@ -42,6 +42,7 @@ advances it exactly with the input held over each step.
 from dataclasses import dataclass
 
 from beam_observer.model.errors import ParameterError
+from beam_observer.model.sizes import ModalShape
 import numpy as np
 import scipy.linalg
 
@@ -217,7 +218,7 @@ def _beam_args(params):
 
 
 @dataclass(frozen=True)
-class FemSystem:
+class FemSystem(ModalShape):
     """
     The finite-element beam in its own modal coordinates (duck-types `ModalSystem`).
 
@@ -243,21 +244,6 @@ class FemSystem:
     output_names: tuple = ()
     input_names: tuple = ()
     output_model: str = 'physical'
-
-    @property
-    def n_modes(self):
-        """Return the number of finite-element modes ``M``."""
-        return self.omega.size
-
-    @property
-    def n_outputs(self):
-        """``r``."""
-        return self.c1.shape[0]
-
-    @property
-    def n_inputs(self):
-        """``k + 1``."""
-        return self.b1.shape[1]
 
     def mode_values(self, points, derivative=0):
         """``d^k phi_j / dx^k`` at `points`, shape ``(M, p)`` (the finite-element field)."""

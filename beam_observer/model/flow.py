@@ -189,10 +189,8 @@ class FlowCache(StepCache):
 
     Parameters
     ----------
-    omega : ndarray, shape (N,)
-        Modal frequencies (rad/s).
-    b1 : ndarray, shape (N, k + 1)
-        Input matrix ``B1``.
+    omega, b1 : ndarray
+        As in `ModalFlow`.
     limit : int
         Most step lengths kept.
 
@@ -216,12 +214,8 @@ def advance_once(w, omega, b1, tau, u=None):
     ----------
     w : ndarray of complex128, shape (N,)
         Modified in place.
-    omega : ndarray, shape (N,)
-        Modal frequencies (rad/s).
-    b1 : ndarray, shape (N, k + 1)
-        Input matrix ``B1``.
-    tau : float
-        Step length (s), ``>= 0``.
+    omega, b1, tau
+        As in `ModalFlow`.
     u : ndarray, shape (k + 1,), optional
         Input held over the step; ``None`` means zero.
 

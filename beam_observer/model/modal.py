@@ -16,11 +16,12 @@ from dataclasses import dataclass
 from beam_observer.model.beam import solve_spectrum
 from beam_observer.model.coefficients import input_matrix, input_names, output_matrix, output_names
 from beam_observer.model.errors import ParameterError
+from beam_observer.model.sizes import ModalShape
 import numpy as np
 
 
 @dataclass(frozen=True)
-class ModalSystem:
+class ModalSystem(ModalShape):
     """
     Truncated modal model of the beam.
 
@@ -47,21 +48,6 @@ class ModalSystem:
     output_names: tuple = ()
     input_names: tuple = ()
     spectrum: object = None
-
-    @property
-    def n_modes(self):
-        """``N``."""
-        return self.omega.size
-
-    @property
-    def n_outputs(self):
-        """``r``."""
-        return self.c1.shape[0]
-
-    @property
-    def n_inputs(self):
-        """``k + 1``."""
-        return self.b1.shape[1]
 
     @property
     def mode_names(self):

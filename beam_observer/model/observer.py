@@ -89,6 +89,15 @@ def predict_open_loop(w, system, tau, u):
     return w.real.copy(), w.imag.copy()
 
 
+def _finite_vector(v, shape, name):
+    """Return `v` as floats; raise naming `name` unless it has `shape` and finite entries."""
+    v = np.asarray(v, dtype=float)
+    if v.shape != shape or not math.isfinite(np.dot(v, v)):
+        if v.shape != shape or not np.all(np.isfinite(v)):
+            raise ValueError(f'{name} must be {shape[0]} finite values, got {v!r}')
+    return v
+
+
 def injection_matrix(c1, gamma, weight):
     """
     ``K = h C1^T (I + h Gamma C1 C1^T)^{-1} Gamma``, shape (N, r).
@@ -313,20 +322,10 @@ class ModalObserver:
     # (squares cannot cancel), one call instead of two; only if it is not (a
     # non-finite entry, or an overflow of the sum) is the full check run.
     def _valid_y(self, y):
-        y = np.asarray(y, dtype=float)
-        if y.shape != self._y_shape or not math.isfinite(np.dot(y, y)):
-            if y.shape != self._y_shape or not np.all(np.isfinite(y)):
-                raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
-        return y
+        return _finite_vector(y, self._y_shape, 'y')
 
     def _valid_u(self, u):
-        if u is None:
-            return None
-        u = np.asarray(u, dtype=float)
-        if u.shape != self._u_shape or not math.isfinite(np.dot(u, u)):
-            if u.shape != self._u_shape or not np.all(np.isfinite(u)):
-                raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
-        return u
+        return None if u is None else _finite_vector(u, self._u_shape, 'u')
 
     # -- updates ------------------------------------------------------------------
     def innovation(self, y):

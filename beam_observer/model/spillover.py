@@ -54,16 +54,8 @@ def paper_start(omega, n_nonzero=None):
 
 def _gauss(breakpoints, mu_max, order=QUADRATURE_ORDER):
     """Composite Gauss-Legendre nodes and weights, panels about half a wavelength of `mu_max`."""
-    g, gw = np.polynomial.legendre.leggauss(order)
-    xs, ws = [], []
-    for a, b in zip(breakpoints[:-1], breakpoints[1:]):
-        panels = int(np.ceil(mu_max * (b - a) / np.pi)) + 2
-        edges = np.linspace(a, b, panels + 1)
-        half = 0.5 * np.diff(edges)[:, None]
-        mid = 0.5 * (edges[1:] + edges[:-1])[:, None]
-        xs.append((mid + half * g).ravel())
-        ws.append((half * gw).ravel())
-    return np.concatenate(xs), np.concatenate(ws)
+    from beam_observer.model.beam import composite_gauss
+    return composite_gauss(breakpoints, mu_max, order)
 
 
 class Projection:
