@@ -451,27 +451,26 @@ class MonitorNode(Node):
 
     def on_true(self, msg, info):
         """Store the true state; match a waiting estimate."""
-        if not self._admit('true_state', info):
-            return
-        got = self._read(msg, 'true_state')
-        if got is None:
-            return
-        stamp, xi, eta = got
-        if self.true.newest is not None and stamp < self.true.newest - NS:
-            self._restart(stamp)
-        self._arrive(stamp, (xi, eta), self.true, self.estimates)
+        self._receive(msg, info, 'true_state', self.true, self.estimates)
 
     def on_estimate(self, msg, info):
         """Match the estimate with the true state of the same stamp."""
-        if not self._admit('estimate', info):
+        self._receive(msg, info, 'estimate', self.estimates, self.true)
+
+    def _receive(self, msg, info, topic, mine, other):
+        """Admit and read a message on `topic`, file it in `mine`, match it against `other`."""
+        if not self._admit(topic, info):
             return
-        got = self._read(msg, 'estimate')
+        got = self._read(msg, topic)
         if got is None:
             return
         stamp, xi, eta = got
-        if self.estimates.newest is not None and stamp < self.estimates.newest - NS:
-            self.estimates.clear()        # the observer reset: its old stamps cannot match
-        self._arrive(stamp, (xi, eta), self.estimates, self.true)
+        if mine.newest is not None and stamp < mine.newest - NS:
+            if mine is self.true:
+                self._restart(stamp)
+            else:
+                mine.clear()          # the observer reset: its old stamps cannot match
+        self._arrive(stamp, (xi, eta), mine, other)
 
     def _arrive(self, stamp, value, mine, other):
         now = self.get_clock().now().nanoseconds

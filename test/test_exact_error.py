@@ -25,17 +25,20 @@ NORM_TIMES = (0.1, 1.0, 10.0, 60.0)
 
 
 def _generator(system, gains):
-    """Return ``A - F C`` in mpmath from ``omega``, ``C1``, ``gamma`` (call inside ``workdps``)."""
+    """
+    Return ``A - F C`` in mpmath from ``omega``, ``C1``, ``gamma`` (call inside ``workdps``).
+
+    The blocks ``[[-C1^T Gamma C1, Omega], [-Omega, 0]]`` (equations ``linsys``
+    and ``obsmatr``), formed by mpmath products of the exact double values.
+    """
     n = system.n_modes
-    omega = [mpmath.mpf(float(w)) for w in system.omega]
-    c1 = [[mpmath.mpf(float(v)) for v in row] for row in system.c1]
-    gam = [mpmath.mpf(float(g)) for g in gains]
+    omega = mpmath.diag([mpmath.mpf(float(w)) for w in system.omega])
+    c1 = mpmath.matrix(system.c1.tolist())
+    gamma = mpmath.diag([mpmath.mpf(float(g)) for g in gains])
     m = mpmath.zeros(2 * n, 2 * n)
-    for i in range(n):
-        m[i, n + i] = omega[i]
-        m[n + i, i] = -omega[i]
-        for j in range(n):
-            m[i, j] -= mpmath.fsum(gam[s] * c1[s][i] * c1[s][j] for s in range(len(gam)))
+    m[0:n, 0:n] = -(c1.T * gamma * c1)
+    m[0:n, n:2 * n] = omega
+    m[n:2 * n, 0:n] = -omega
     return m
 
 
