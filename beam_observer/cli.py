@@ -19,12 +19,16 @@ from beam_observer.figures import plot_simulation
 from beam_observer.model.analysis import exact_error, sampled_error, simulate_observer
 from beam_observer.model.atlas import slowest_eigenvalue
 from beam_observer.model.checks import check_system
-from beam_observer.model.errors import ParameterError
+from beam_observer.model.errors import ParameterError, translated
 from beam_observer.model.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
 from beam_observer.settings import load_parameter_file, Settings
 import numpy as np
 import yaml
 
+# The model's argument names as the flags that set them (`main`; a command whose
+# flag differs translates first, e.g. ``modes`` of the atlas as ``--modes-max``).
+MODEL_FLAGS = {'dt': '--dt', 'gains': '--gains', 'method': '--method', 'methods': '--method',
+               'spec': '--gains-grid', 'modes': '--modes', 'n_modes': '--modes'}
 DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                               'config', 'beam.yaml')
 
@@ -355,11 +359,13 @@ def cmd_atlas(args, st):
     dt = float(args.dt) if isinstance(args.dt, _DtArg) else 1.0 / st['observer.rate']
     if not (np.isfinite(dt) and dt > 0):
         raise ParameterError('--dt', dt, 'a step > 0 s')
-    gammas = log_grid(args.gains_grid)
+    with translated({'spec': '--gains-grid'}):
+        gammas = log_grid(args.gains_grid)
     modes = range(1, args.modes_max + 1)
-    atlas = decay_atlas(st.beam, modes, gammas, dt, tuple(args.output_models),
-                        progress=Progress(f'atlas N=1..{args.modes_max} x {gammas.size} gains',
-                                          args.quiet))
+    with translated({'modes': '--modes-max'}):
+        atlas = decay_atlas(st.beam, modes, gammas, dt, tuple(args.output_models),
+                            progress=Progress(f'atlas N=1..{args.modes_max} x {gammas.size} '
+                                              'gains', args.quiet))
     fits = {}
     for a, model in enumerate(atlas.output_models):
         for b, method in enumerate(atlas.methods):
@@ -861,7 +867,8 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        with translated(MODEL_FLAGS):        # what the model names by argument, by flag
+            return args.func(args)
     except ParameterError as err:
         print(f'beam-observer: error: {err}', file=sys.stderr)
         return 2

@@ -378,6 +378,7 @@ class MonitorNode(Node):
         set_parameters_callback(self, lambda: self.settings, self._apply)
 
     def _apply(self, new):
+        """Apply validated changes (diagnostics period), after they are set (post-set)."""
         if new['diagnostics.period'] != self.settings['diagnostics.period']:
             self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
         self.settings = new

@@ -114,26 +114,56 @@ class ObserverNode(Node):
         self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
-        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
+        set_parameters_callback(self, lambda: self.settings, prepare=self.prepare_settings)
         # Simulated time restarted or a bag looped: /clock jumps back.
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),
             post_callback=self._on_time_jump)
 
     # -- parameters ----------------------------------------------------------
-    def apply_settings(self, new):
-        """Apply validated run-time changes atomically (build first, then swap)."""
+    def prepare_settings(self, new):
+        """
+        Check run-time changes and build what they need; return the call that applies them.
+
+        Run in the on-set callback (`set_parameters_callback`): a refusal
+        (`ParameterError`, `SwitchRefused`) changes nothing; the returned
+        call swaps everything in at once after the parameters are set.
+        """
+        import copy
+
+        from beam_observer.model.errors import translated
+        from beam_observer.settings import OBSERVER_ARGUMENTS
         old = self.settings
         est = self.estimator
-        timing = settings_timing(new)
-        est.check_configuration(**timing)      # raises before anything changed
-        est.apply_observer_settings(self.system, new, old)
-        est.configure(**timing)
-        if new['diagnostics.period'] != old['diagnostics.period']:
-            self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
-        self.settings = new
-        self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
-                               f'method {new["observer.method"]}')
+        with translated(OBSERVER_ARGUMENTS):             # the core's names as keys
+            timing = settings_timing(new)
+            est.check_configuration(**timing)  # raises before anything changed
+        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
+        if changed:
+            name = changed[0]
+            with translated(OBSERVER_ARGUMENTS):
+                observer = make_observer(self.system, new)
+            # the estimator's own refusal (the dwell), tried on a shallow copy: no swap
+            copy.copy(est).switch(observer, name, new.values.get(name))
+
+            def observer_change():
+                est.switch(observer, name, new.values.get(name))
+        elif list(new.gains) != list(old.gains):
+            with translated(OBSERVER_ARGUMENTS):
+                observer_change = est.observer.prepare_gains(new.gains)
+        else:
+            def observer_change():
+                pass
+
+        def apply():
+            observer_change()
+            est.configure(**timing)
+            if new['diagnostics.period'] != old['diagnostics.period']:
+                self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
+            self.settings = new
+            self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
+                                   f'method {new["observer.method"]}')
+        return apply
 
     # -- state kept in the estimator ------------------------------------------------
     @property

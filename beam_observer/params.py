@@ -267,9 +267,9 @@ def candidate_settings(settings: Settings, params, mutable=None) -> Settings:
     return new
 
 
-def set_parameters_callback(node, get_settings, apply, mutable=None):
+def set_parameters_callback(node, get_settings, apply=None, mutable=None, prepare=None):
     """
-    Install an on-set-parameters callback that validates and applies atomically.
+    Validate parameter changes in the on-set callback; apply them in the post-set callback.
 
     Parameters
     ----------
@@ -277,29 +277,46 @@ def set_parameters_callback(node, get_settings, apply, mutable=None):
         The node.
     get_settings : callable
         Returns the `Settings` in force.
-    apply : callable
-        Called with the new `Settings` when the change is valid; it must
-        either apply everything or raise `ParameterError` having changed
-        nothing.
+    apply : callable, optional
+        Called with the new `Settings` once the change is set (the post-set
+        callback); it must not fail.  Give either `apply` or `prepare`.
     mutable : set of str, optional
         Parameters that may change at run time (default: from the schema).
+    prepare : callable, optional
+        Called with the new `Settings` in the on-set callback: it checks and
+        builds everything the change needs, raising `ParameterError` having
+        changed nothing, and returns the call (no arguments, cannot fail)
+        that applies it, which the post-set callback runs.
 
     Notes
     -----
+    The on-set callback only validates (rclpy may still refuse the change
+    after it: another on-set callback); the node changes only in the
+    post-set callback, after the parameter itself is set, so the node and
+    its parameters never disagree.
+
     A refusal always names a parameter of the request: when building the
     new state fails on a value the request did not change (the Kalman
     filter's Riccati equation depends on both noise levels), the refusal
     names the changed one and says what else was involved.
 
     """
-    def callback(params):
+    if (apply is None) == (prepare is None):
+        raise TypeError('set_parameters_callback: give apply or prepare')
+    if prepare is None:
+        def prepare(new):
+            return lambda: apply(new)
+    pending = []                   # the call that applies what the on-set callback checked
+
+    def on_set(params):
+        pending.clear()
         held = _held_back(node, params)
         if not held.successful:
             return held
         try:
             new = candidate_settings(get_settings(), params, mutable)
             try:
-                apply(new)
+                pending.append(prepare(new))
             except ParameterError as err:
                 raise _as_request_error(err, params, new) from None
         except ParameterError as err:
@@ -307,7 +324,12 @@ def set_parameters_callback(node, get_settings, apply, mutable=None):
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
-    node.add_on_set_parameters_callback(callback)
+    def post_set(params):
+        if pending:
+            pending.pop()()
+
+    node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(post_set)
 
 
 def _as_request_error(err, params, new):

@@ -168,7 +168,7 @@ class PlantNode(Node):
             self.timer = self.create_timer(dt, self.on_timer)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=steady)
-        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
+        set_parameters_callback(self, lambda: self.settings, prepare=self.prepare_settings)
         self.get_logger().info(
             f'plant at {st["plant.rate"]:g} Hz: {self.describe_plant()}; input '
             f'{st["plant.input.kind"]} on {self.input_names[st["plant.input.channel"]]}, '
@@ -195,14 +195,25 @@ class PlantNode(Node):
             what += f', true_state projected on {len(self.mode_names)} modes of beam.*'
         return f'{what} (the observer models {st["modes"]})'
 
-    def apply_settings(self, new):
-        """Apply validated run-time changes (input signal, limits, timeout, diagnostics period)."""
-        self.signals = [new.input_signal()]
-        self.limits = input_limits(new)
-        self._limit_list = self.limits.tolist()
-        if new['diagnostics.period'] != self.settings['diagnostics.period']:
-            self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
-        self.settings = new
+    def prepare_settings(self, new):
+        """
+        Build the input signal and limits of validated changes; return the call that applies them.
+
+        Run in the on-set callback (`set_parameters_callback`), so that a
+        refusal changes nothing; the returned call (input signal, limits,
+        timeout, diagnostics period) runs after the parameters are set.
+        """
+        signals = [new.input_signal()]
+        limits = input_limits(new)
+
+        def apply():
+            self.signals = signals
+            self.limits = limits
+            self._limit_list = limits.tolist()
+            if new['diagnostics.period'] != self.settings['diagnostics.period']:
+                self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
+            self.settings = new
+        return apply
 
     def _warn(self, reason, text):
         """Log `text` as a warning at most once per `LOG_THROTTLE` wall seconds per reason."""

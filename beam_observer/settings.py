@@ -21,7 +21,7 @@ import sys
 
 from beam_observer.model.beam import BeamParameters
 from beam_observer.model.checks import check_system, ERROR
-from beam_observer.model.errors import ParameterError
+from beam_observer.model.errors import ParameterError, translated
 from beam_observer.model.modal import build_system, validate_gains
 from beam_observer.model.observer import METHODS
 from beam_observer.model.plant import InputSignal, SIGNAL_KINDS
@@ -35,6 +35,23 @@ OBSERVER_METHODS = METHODS + ('kalman',)
 PLANT, OBSERVER, MONITOR = 'plant', 'observer', 'monitor'
 NODES = (PLANT, OBSERVER, MONITOR)
 _KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string', FLOATS: 'float[]'}
+
+
+# The argument names of the observer model (`beam_observer.model.observer.build_observer`,
+# `beam_observer.model.kalman`) and of the streaming estimator's rules
+# (`beam_observer.estimator.StreamingEstimator.configure`) as parameter keys: a
+# refusal is translated to the key the user set (`beam_observer.model.errors.translated`).
+OBSERVER_ARGUMENTS = {
+    'gains': 'observer.gains',
+    'method': 'observer.method',
+    'measurement_sigma': 'observer.kalman.measurement_sigma',
+    'sigma_v': 'observer.kalman.measurement_sigma',
+    'process_sigma': 'observer.kalman.process_sigma',
+    'sigma_w': 'observer.kalman.process_sigma',
+    **{name: f'observer.{name}' for name in (
+        'reorder_window', 'max_future', 'input_wait', 'sensor_timeout', 'stale_behavior',
+        'publish', 'wall_timeout', 'predict_to_current_time')},
+}
 
 
 def _default_owners(name):
@@ -452,15 +469,19 @@ class Settings:
 
     def _check(self):
         v = self.values
-        self.beam = BeamParameters(
-            length=v['beam.length'], body_position=v['beam.body_position'],
-            linear_density=v['beam.linear_density'], bending_stiffness=v['beam.bending_stiffness'],
-            body_mass=v['beam.body_mass'], spring_stiffness=v['beam.spring_stiffness'],
-            sensor_positions=tuple(v['beam.sensor_positions']),
-            patch_starts=tuple(v['beam.patch_starts']), patch_ends=tuple(v['beam.patch_ends']))
+        with translated(lambda field: f'beam.{field}'):
+            self.beam = BeamParameters(
+                length=v['beam.length'], body_position=v['beam.body_position'],
+                linear_density=v['beam.linear_density'],
+                bending_stiffness=v['beam.bending_stiffness'],
+                body_mass=v['beam.body_mass'], spring_stiffness=v['beam.spring_stiffness'],
+                sensor_positions=tuple(v['beam.sensor_positions']),
+                patch_starts=tuple(v['beam.patch_starts']),
+                patch_ends=tuple(v['beam.patch_ends']))
         # Ranges were checked by coerce; what follows needs more than one parameter.
         if self._owns('observer.gains'):
-            validate_gains(v['observer.gains'], self.n_outputs)
+            with translated(OBSERVER_ARGUMENTS):
+                validate_gains(v['observer.gains'], self.n_outputs)
         if self._owns('plant.noise.sigma') and len(v['plant.noise.sigma']) not in (
                 1, self.n_outputs):
             raise ParameterError('plant.noise.sigma', v['plant.noise.sigma'],
@@ -502,11 +523,12 @@ class Settings:
     def input_signal(self):
         """Return the plant's `InputSignal` from ``plant.input.*``."""
         v = self.values
-        return InputSignal(kind=v['plant.input.kind'], channel=v['plant.input.channel'],
-                           amplitude=v['plant.input.amplitude'],
-                           frequency=v['plant.input.frequency'],
-                           frequency_end=v['plant.input.frequency_end'],
-                           duration=v['plant.input.duration'])
+        with translated(lambda field: f'plant.input.{field}'):
+            return InputSignal(kind=v['plant.input.kind'], channel=v['plant.input.channel'],
+                               amplitude=v['plant.input.amplitude'],
+                               frequency=v['plant.input.frequency'],
+                               frequency_end=v['plant.input.frequency_end'],
+                               duration=v['plant.input.duration'])
 
     def system(self, n_modes=None):
         """Build the `ModalSystem` (``modes`` modes unless `n_modes` is given)."""
@@ -567,11 +589,8 @@ class Settings:
             raise ParameterError('plant.beam.length', fields['length'],
                                  f'the observer\'s beam.length = {v["beam.length"]:g} m '
                                  '(NaN: the same)')
-        try:
+        with translated(lambda field: f'plant.beam.{field}'):
             return BeamParameters(**fields)
-        except ParameterError as err:
-            name = err.name if err.name.startswith('plant.') else f'plant.{err.name}'
-            raise ParameterError(name, err.value, err.allowed) from None
 
     def check_plant(self):
         """

@@ -105,3 +105,33 @@ def test_node_specific_block_overrides_wildcard(tmp_path):
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'modes': 8}},
                                     '/beam/observer_node': {'ros__parameters': {'modes': 12}}}))
     assert load_parameter_file(str(path))['modes'] == 12
+
+
+def test_model_refusals_name_the_argument_and_the_cli_the_flag(capsys):
+    """Issue 11.4: the model raises in its own argument names; the CLI says the flag."""
+    from beam_observer.model.atlas import decay_atlas, log_grid, slowest_eigenvalue
+    from beam_observer.model.beam import BeamParameters
+    from beam_observer.model.design import tune_gains
+    from beam_observer.model.errors import ParameterError
+    from beam_observer.model.observer import Observer
+    from beam_observer.model.plant import InputSignal, ModalPlant
+    system = Settings({'modes': 4}).system()
+    for call, name in [(lambda: log_grid('1:x:3'), 'spec'),
+                       (lambda: slowest_eigenvalue(system, [6.0] * 5, 'sampled', 0.0), 'dt'),
+                       (lambda: slowest_eigenvalue(system, [6.0] * 5, 'rk4', 1e-3), 'method'),
+                       (lambda: decay_atlas(BeamParameters(), [0], [6.0], 1e-3), 'modes'),
+                       (lambda: tune_gains(system, 'sampled', 0.0), 'dt'),
+                       (lambda: Observer(system, [6.0] * 5, 0.0), 'dt'),
+                       (lambda: Observer(system, [6.0] * 4, 1e-3), 'gains'),
+                       (lambda: ModalPlant(system, -1.0), 'dt'),
+                       (lambda: InputSignal('nope'), 'kind')]:
+        with pytest.raises(ParameterError) as err:
+            call()
+        assert err.value.name == name, err.value
+        assert not any(s in str(err.value) for s in ('--', 'observer.', 'plant.')), err.value
+    for argv, flag in [(['decay', '--atlas', '--gains-grid', '1:x:3', '--modes-max', '2'],
+                        "--gains-grid = '1:x:3'"),
+                       (['decay', '--modes', '-1', '--gains', '6'], '--modes = -1')]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f'beam-observer: error: {flag}: expected') and '\n' not in err, err

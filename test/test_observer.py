@@ -254,7 +254,7 @@ def test_decay_rate_matches_the_exact_time_domain_slope(sys40, n_modes, gamma):
 
 def test_gains_are_validated_and_kept_on_refusal(sys16):
     obs = Observer(sys16, [6.0] * 5, 1e-3)
-    with pytest.raises(ParameterError, match='observer.gains'):
+    with pytest.raises(ParameterError, match='^gains = '):      # its own argument's name
         obs.set_gains([6.0, -1.0, 6.0, 6.0, 6.0])
     with pytest.raises(ParameterError, match='5 values'):
         obs.set_gains([6.0] * 4)

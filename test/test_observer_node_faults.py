@@ -118,3 +118,40 @@ def test_method_switch_before_the_kalman_dwell_is_refused(fed):
     assert not res.successful and 'try again in' in res.reason, res.reason
     assert fed.obs.estimator.observer.method == 'kalman'
     assert fed.obs.get_parameter('observer.method').value == 'kalman'
+
+
+def test_a_change_refused_after_the_validation_changes_nothing(ros_context):
+    """Validated in the on-set callback, applied in the post-set one: a later refusal keeps all."""
+    from beam_observer.observer_node import ObserverNode
+    from beam_observer.testing import parameters
+    from rcl_interfaces.msg import SetParametersResult
+    node = ObserverNode(context=ros_context, namespace='postset',
+                        parameter_overrides=parameters({'modes': 6}))
+    try:
+        est = node.estimator
+        gamma = est.observer.gamma.copy()
+        period = node.diag_timer.timer_period_ns
+        # rclpy runs the on-set callbacks in list order: this one comes after the node's own
+        node._on_set_parameters_callbacks.append(
+            lambda params: SetParametersResult(successful=False, reason='a later refusal'))
+        change = parameters({'observer.gains': [3.0] * 5, 'diagnostics.period': 0.5,
+                             'observer.reorder_window': 0.02})
+        res = node.set_parameters_atomically(change)
+        assert not res.successful and res.reason == 'a later refusal', res.reason
+        np.testing.assert_array_equal(est.observer.gamma, gamma)
+        assert node.settings.gains.tolist() == gamma.tolist() == list(
+            node.get_parameter('observer.gains').value)
+        assert node.diag_timer.timer_period_ns == period
+        assert est.reorder_window_ns == int(round(node.settings['observer.reorder_window'] * NS))
+        res = node.set_parameters([parameters({'observer.method': 'kalman'})[0]])[0]
+        assert not res.successful and est.observer.method == 'sampled'
+        node._on_set_parameters_callbacks.pop()
+        # nothing refuses: the node and its parameters agree on the new values
+        res = node.set_parameters_atomically(change)
+        assert res.successful, res.reason
+        np.testing.assert_array_equal(est.observer.gamma, [3.0] * 5)
+        assert node.settings.gains.tolist() == [3.0] * 5
+        assert node.diag_timer.timer_period_ns == 500_000_000
+        assert est.reorder_window_ns == 20_000_000
+    finally:
+        node.destroy_node()

@@ -351,3 +351,29 @@ def test_sim_time_plant_reports_the_real_time_factor_it_misses(ros_context):
         assert float(values['steps_per_wall_s']) == pytest.approx(sim / DT / wall, rel=0.05)
         assert plant.behind
         print(f'sim time at 1000x: {latest().message}')
+
+
+def test_a_change_refused_after_the_validation_changes_nothing(ros_context):
+    """Validated in the on-set callback, applied in the post-set one: a later refusal keeps all."""
+    from rcl_interfaces.msg import SetParametersResult
+    node = PlantNode(context=ros_context, namespace='postset',
+                     parameter_overrides=parameters({'modes': 6}))
+    try:
+        signals, limits = node.signals, node.limits.copy()
+        # rclpy runs the on-set callbacks in list order: this one comes after the node's own
+        node._on_set_parameters_callbacks.append(
+            lambda params: SetParametersResult(successful=False, reason='a later refusal'))
+        change = parameters({'plant.input.kind': 'sine', 'plant.input.amplitude': 2.0,
+                             'plant.input_limits': [10.0, 1.0, 1.0]})
+        res = node.set_parameters_atomically(change)
+        assert not res.successful and res.reason == 'a later refusal', res.reason
+        assert node.signals == signals and node.settings['plant.input.amplitude'] != 2.0
+        np.testing.assert_array_equal(node.limits, limits)
+        node._on_set_parameters_callbacks.pop()
+        res = node.set_parameters_atomically(change)
+        assert res.successful, res.reason
+        assert node.signals[0].kind == 'sine' and node.signals[0].amplitude == 2.0
+        np.testing.assert_array_equal(node.limits, [10.0, 1.0, 1.0])
+        assert node.settings['plant.input.amplitude'] == 2.0
+    finally:
+        node.destroy_node()

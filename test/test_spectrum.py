@@ -6,6 +6,7 @@ from beam_observer.model.checks import check_system
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.fem import fem_frequencies, fem_mode_shapes
 from beam_observer.model.modal import build_system, ModalSystem
+from beam_observer.settings import Settings
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
@@ -210,19 +211,27 @@ def test_random_beams_match_finite_elements_and_interlace(p):
     assert np.all(np.abs(count - np.arange(1, 14)) <= 1)
 
 
-def test_invalid_beams_are_rejected_with_the_parameter_name():
-    with pytest.raises(ParameterError, match='beam.body_position'):
-        BeamParameters(body_position=2.0)
-    with pytest.raises(ParameterError, match='beam.sensor_positions'):
-        BeamParameters(sensor_positions=(0.1, 1.9))
-    with pytest.raises(ParameterError, match='beam.sensor_positions'):
-        BeamParameters(sensor_positions=(0.1, 1.378))
-    with pytest.raises(ParameterError, match='patch'):
-        BeamParameters(patch_starts=(1.3,), patch_ends=(1.4,))
-    with pytest.raises(ParameterError, match='beam.linear_density'):
-        BeamParameters(linear_density=-1.0)
-    with pytest.raises(ParameterError, match='modes'):
+def test_invalid_beams_are_rejected_with_the_field_name_and_the_settings_with_the_key():
+    """The model names its own field; the settings layer the key the user set (issue 11.4)."""
+    for fields, name in [({'body_position': 2.0}, 'body_position'),
+                         ({'sensor_positions': (0.1, 1.9)}, 'sensor_positions'),
+                         ({'sensor_positions': (0.1, 1.378)}, 'sensor_positions'),
+                         ({'patch_starts': (1.3,), 'patch_ends': (1.4,)},
+                          'patch_starts/patch_ends'),
+                         ({'linear_density': -1.0}, 'linear_density')]:
+        with pytest.raises(ParameterError) as err:
+            BeamParameters(**fields)
+        assert err.value.name == name and str(err.value).startswith(f'{name} = ')
+        values = {f'beam.{k}': list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
+        with pytest.raises(ParameterError) as err:
+            Settings(values)
+        assert err.value.name == f'beam.{name}', err.value
+        with pytest.raises(ParameterError) as err:
+            Settings({f'plant.{k}': v for k, v in values.items()}).plant_beam()
+        assert err.value.name == f'plant.beam.{name}', err.value
+    with pytest.raises(ParameterError) as err:
         solve_spectrum(DEFAULT, 0)
+    assert err.value.name == 'n_modes'
 
 
 @pytest.mark.parametrize('m, kappa, frac', [(3.2e-240, 0.0, 0.5), (3.9e-271, 1.0, 0.75),

@@ -244,7 +244,7 @@ def test_gains_whose_injection_is_unusable_are_refused(sys16, gains):
     """Finite positive gains that overflow or make the injection solve meaningless."""
     with pytest.raises(ParameterError) as err:
         Observer(sys16, gains, H)
-    assert 'observer.gains' in str(err.value)
+    assert err.value.name == 'gains'                 # the model's argument, not the key
     assert 'conditioned' in str(err.value) or 'finite' in str(err.value)
     obs = Observer(sys16, [6.0] * 5, H, 'zoh')
     with pytest.raises(ParameterError):

@@ -248,9 +248,9 @@ def slowest_eigenvalue(system, gains, method='exact', dt=None):
     if method == 'exact':
         return _continuous(system, gamma)
     if method != 'sampled':
-        raise ParameterError('--method', method, ' or '.join(METHODS))
+        raise ParameterError('method', method, ' or '.join(METHODS))
     if dt is None or not (np.isfinite(dt) and dt > 0):
-        raise ParameterError('--dt', dt, 'a step > 0 s')
+        raise ParameterError('dt', dt, 'a step > 0 s')
     return _sampled(system, gamma, float(dt))
 
 
@@ -345,9 +345,9 @@ def log_grid(spec):
         else:
             values = np.asarray(spec, dtype=float).reshape(-1)
     except ValueError:
-        raise ParameterError('--gains-grid', spec, 'LO:HI:COUNT or numbers > 0') from None
+        raise ParameterError('spec', spec, 'LO:HI:COUNT or numbers > 0') from None
     if values.size == 0 or not np.all(np.isfinite(values)) or np.any(values <= 0):
-        raise ParameterError('--gains-grid', spec, 'LO:HI:COUNT or numbers > 0')
+        raise ParameterError('spec', spec, 'LO:HI:COUNT or numbers > 0')
     return np.unique(values)
 
 
@@ -382,13 +382,13 @@ def decay_atlas(params, modes, gammas, dt, output_models=('paper', 'physical'),
     import time
     modes = np.asarray(sorted({int(n) for n in modes}))
     if modes.size == 0 or modes[0] < 1:
-        raise ParameterError('--modes-max', list(modes), 'N >= 1')
+        raise ParameterError('modes', list(modes), 'N >= 1')
     gammas = np.asarray(gammas, dtype=float)
     for m in methods:
         if m not in METHODS:
-            raise ParameterError('--method', m, ' or '.join(METHODS))
+            raise ParameterError('methods', m, ' or '.join(METHODS))
     if 'sampled' in methods and not (np.isfinite(dt) and dt > 0):
-        raise ParameterError('--dt', dt, 'a step > 0 s')
+        raise ParameterError('dt', dt, 'a step > 0 s')
     shape = (len(output_models), len(methods), modes.size, gammas.size)
     rate, dense = np.empty(shape), np.empty(shape)
     mode = np.zeros(shape, int)

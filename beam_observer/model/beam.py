@@ -109,11 +109,11 @@ class BeamParameters:
         """
         def positive(name, value):
             if not np.isfinite(value) or value <= 0:
-                raise ParameterError(f'beam.{name}', value, 'a finite number > 0')
+                raise ParameterError(name, value, 'a finite number > 0')
 
         def nonnegative(name, value):
             if not np.isfinite(value) or value < 0:
-                raise ParameterError(f'beam.{name}', value, 'a finite number >= 0')
+                raise ParameterError(name, value, 'a finite number >= 0')
 
         positive('length', self.length)
         positive('linear_density', self.linear_density)
@@ -122,23 +122,23 @@ class BeamParameters:
         nonnegative('spring_stiffness', self.spring_stiffness)
         l, l0 = self.length, self.body_position
         if not (np.isfinite(l0) and 0 < l0 < l):
-            raise ParameterError('beam.body_position', l0, f'0 < l0 < l = {l:g} m')
+            raise ParameterError('body_position', l0, f'0 < l0 < l = {l:g} m')
         tol = 1e-9 * l
         for i, x in enumerate(self.sensor_positions):
             if not (np.isfinite(x) and tol < x < l - tol) or abs(x - l0) <= tol:
                 raise ParameterError(
-                    'beam.sensor_positions', list(self.sensor_positions),
+                    'sensor_positions', list(self.sensor_positions),
                     f'every position inside (0, {l:g}) m and not at l0 = {l0:g} m '
                     f'(entry {i} is {x:g})')
         if len(self.patch_starts) != len(self.patch_ends):
             raise ParameterError(
-                'beam.patch_ends', list(self.patch_ends),
-                f'as many entries as beam.patch_starts ({len(self.patch_starts)})')
+                'patch_ends', list(self.patch_ends),
+                f'as many entries as patch_starts ({len(self.patch_starts)})')
         for i, (a, e) in enumerate(zip(self.patch_starts, self.patch_ends)):
             ok = np.isfinite(a) and np.isfinite(e) and tol < a < e < l - tol
             if not ok or a - tol <= l0 <= e + tol:
                 raise ParameterError(
-                    'beam.patch_starts/patch_ends', [a, e],
+                    'patch_starts/patch_ends', [a, e],
                     f'0 < a_p < e_p < {l:g} m with l0 = {l0:g} m outside [a_p, e_p] '
                     f'(patch {i})')
 
@@ -446,7 +446,7 @@ def wavenumbers(params, n_modes):
     """
     p = params
     if int(n_modes) != n_modes or n_modes < 1:
-        raise ParameterError('modes', n_modes, 'an integer >= 1')
+        raise ParameterError('n_modes', n_modes, 'an integer >= 1')
     n_modes = int(n_modes)
     p = _without_negligible_body(p)
     if p.body_mass == 0 and p.spring_stiffness == 0:

@@ -154,7 +154,7 @@ def tune_gains(system, method='exact', dt=None, starts=8, seed=0, bounds=None,
 
     """
     if method == 'sampled' and (dt is None or not dt > 0):
-        raise ParameterError('--dt', dt, 'a step > 0 s')
+        raise ParameterError('dt', dt, 'a step > 0 s')
     r = system.n_outputs
     g_uniform, rate_uniform = best_uniform_gamma(system, method, dt)
     scale = np.sum(system.c1 ** 2, axis=1)

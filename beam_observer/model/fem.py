@@ -94,9 +94,9 @@ class FiniteElementBeam:
                  body_mass, spring_stiffness, n_elements=200, points=()):
         l, l0 = float(length), float(body_position)
         if not 0.0 < l0 < l:
-            raise ParameterError('beam.body_position', l0, f'0 < l0 < l = {l:g} m')
+            raise ParameterError('body_position', l0, f'0 < l0 < l = {l:g} m')
         if int(n_elements) < 2:
-            raise ParameterError('plant.fem.elements', n_elements, 'an integer >= 2')
+            raise ParameterError('n_elements', n_elements, 'an integer >= 2')
         self.length, self.body_position = l, l0
         self.linear_density = float(linear_density)
         self.bending_stiffness = float(bending_stiffness)

@@ -58,7 +58,7 @@ def noise_parameters(measurement_sigma, process_sigma, n_outputs):
         Body-force noise (N).
 
     """
-    name = 'observer.kalman.measurement_sigma'
+    name = 'measurement_sigma'
     try:
         sv = np.array(measurement_sigma, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -70,10 +70,9 @@ def noise_parameters(measurement_sigma, process_sigma, n_outputs):
     try:
         sw = float(process_sigma)
     except (TypeError, ValueError):
-        raise ParameterError('observer.kalman.process_sigma', process_sigma,
-                             'a number > 0 (N)') from None
+        raise ParameterError('process_sigma', process_sigma, 'a number > 0 (N)') from None
     if not (np.isfinite(sw) and sw > 0):
-        raise ParameterError('observer.kalman.process_sigma', process_sigma,
+        raise ParameterError('process_sigma', process_sigma,
                              'a finite number > 0 (N); with no process noise the steady-state '
                              'gain is zero')
     return np.broadcast_to(sv, (n_outputs,)).copy(), sw
@@ -148,11 +147,11 @@ def kalman_design(system, tau, sigma_v, sigma_w):
     try:
         p = solve_discrete_are(phi.T, c.T, q, r)
     except (np.linalg.LinAlgError, ValueError) as err:
-        raise ParameterError('observer.kalman.process_sigma', sigma_w,
+        raise ParameterError('sigma_w', sigma_w,
                              f'a noise model with a stabilising Riccati solution ({err})'
                              ) from None
     if not np.all(np.isfinite(p)):
-        raise ParameterError('observer.kalman.process_sigma', sigma_w,
+        raise ParameterError('sigma_w', sigma_w,
                              'a noise model with a finite Riccati solution')
     p = 0.5 * (p + p.T)
     s = c @ p @ c.T + r
@@ -269,9 +268,9 @@ class KalmanObserver(ModalObserver):
         self._set_nominal(k, fused)
         self._dwell = None
 
-    def set_gains(self, gains):
+    def prepare_gains(self, gains):
         """
-        Validate the Luenberger gains ``gamma_s``; the filter does not use them.
+        Validate the Luenberger gains ``gamma_s``; the filter does not use them (nothing to apply).
 
         They matter only after a switch to ``sampled`` or ``zoh`` (which
         builds a new observer from the settings).
@@ -283,6 +282,7 @@ class KalmanObserver(ModalObserver):
 
         """
         validate_gains(gains, self.system.n_outputs)
+        return _unchanged
 
     def _design_gain(self, weight):
         return kalman_design(self.system, float(weight), self.measurement_sigma,
@@ -325,3 +325,7 @@ class KalmanObserver(ModalObserver):
 
         """
         super().correct(y, weight)
+
+
+def _unchanged():
+    """Apply nothing (`KalmanObserver.prepare_gains`)."""

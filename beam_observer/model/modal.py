@@ -105,13 +105,13 @@ def validate_gains(gains, n_outputs):
     try:
         gamma = np.array(gains, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        raise ParameterError('observer.gains', gains, f'{n_outputs} numbers > 0') from None
+        raise ParameterError('gains', gains, f'{n_outputs} numbers > 0') from None
     if gamma.size != n_outputs:
-        raise ParameterError('observer.gains', gamma.tolist(),
+        raise ParameterError('gains', gamma.tolist(),
                              f'{n_outputs} value{"s" * (n_outputs != 1)}, one per output '
                              f'(got {gamma.size})')
     if not np.all(np.isfinite(gamma)) or np.any(gamma <= 0):
-        raise ParameterError('observer.gains', gamma.tolist(), 'every gain finite and > 0')
+        raise ParameterError('gains', gamma.tolist(), 'every gain finite and > 0')
     return gamma
 
 

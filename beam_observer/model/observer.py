@@ -51,7 +51,7 @@ and the input response, with nothing allocated but the small results.
 """
 
 import math
-from typing import Optional, Protocol, runtime_checkable, Tuple
+from typing import Callable, Optional, Protocol, runtime_checkable, Tuple
 
 from beam_observer.model.errors import ParameterError
 from beam_observer.model.flow import advance_once, FlowCache, StepCache
@@ -62,7 +62,8 @@ import numpy as np
 METHODS = ('sampled', 'zoh')
 # What `beam_observer.estimator.StreamingEstimator` calls on every method (`ObserverInterface`).
 OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'set_gains',
-                      'estimate', 'xi', 'eta', 'state', 'dwell', 'method', 'dt', 'system')
+                      'prepare_gains', 'estimate', 'xi', 'eta', 'state', 'dwell', 'method', 'dt',
+                      'system')
 # An injection step whose r x r system is worse conditioned than this is refused.
 MAX_INJECTION_CONDITION = 1e12
 
@@ -123,12 +124,12 @@ def check_injection(c1, gamma, weight):
         cond = np.linalg.cond(m) if np.all(np.isfinite(m)) else np.inf
         if not cond <= MAX_INJECTION_CONDITION:
             raise ParameterError(
-                'observer.gains', gamma.tolist(),
+                'gains', gamma.tolist(),
                 f'gains whose injection step is well conditioned: cond(I + h Gamma C1 C1^T) '
                 f'= {cond:.3g} > {MAX_INJECTION_CONDITION:g} at h = {weight:g} s')
         k = injection_matrix(c1, gamma, weight)
     if not np.all(np.isfinite(k)):
-        raise ParameterError('observer.gains', gamma.tolist(),
+        raise ParameterError('gains', gamma.tolist(),
                              'gains whose injection matrix h C1^T (I + h Gamma C1 C1^T)^-1 '
                              'Gamma is finite')
     return k
@@ -177,6 +178,9 @@ class ObserverInterface(Protocol):
     def set_gains(self, gains) -> None:
         """Apply new gains ``gamma_s`` where the method uses them (validated either way)."""
 
+    def prepare_gains(self, gains) -> Callable[[], None]:
+        """Validate `gains`, changing nothing; return the call that applies them (cannot fail)."""
+
 
 class ModalObserver:
     """
@@ -217,7 +221,7 @@ class ModalObserver:
 
     def __init__(self, system, dt, initial_state=None):
         if not (np.isfinite(dt) and dt > 0):
-            raise ParameterError('observer.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
+            raise ParameterError('dt', dt, 'a finite step > 0 s')
         self.system = system
         self.dt = float(dt)
         self._flows = FlowCache(system.omega, system.b1)
@@ -258,7 +262,26 @@ class ModalObserver:
         self._inject(self._k, self._buf_y, self._xi, self._eta)
 
     def set_gains(self, gains):
-        """Apply new gains ``gamma_s`` where the method uses them."""
+        """Validate and apply new gains ``gamma_s`` where the method uses them (all-or-nothing)."""
+        self.prepare_gains(gains)()
+
+    def prepare_gains(self, gains):
+        """
+        Validate `gains` and build what they change, changing nothing yet.
+
+        Returns
+        -------
+        callable
+            Without arguments: installs what was built; it cannot fail (a
+            parameter change applied after its validation, see
+            `beam_observer.params.set_parameters_callback`).
+
+        Raises
+        ------
+        ParameterError
+            Gains the method refuses.
+
+        """
         raise NotImplementedError
 
     def _set_nominal(self, k, fused):
@@ -516,7 +539,7 @@ class Observer(ModalObserver):
 
     def __init__(self, system, gains, dt, method='sampled', initial_state=None):
         if method not in METHODS:
-            raise ParameterError('observer.method', method, ' or '.join(METHODS))
+            raise ParameterError('method', method, ' or '.join(METHODS))
         super().__init__(system, dt, initial_state)
         self.method = method
         self._fusable = method == 'sampled'
@@ -526,9 +549,9 @@ class Observer(ModalObserver):
         self.reset()
 
     # -- configuration --------------------------------------------------
-    def set_gains(self, gains):
+    def prepare_gains(self, gains):
         """
-        Validate and apply new gains ``gamma_s`` (all-or-nothing).
+        Validate gains ``gamma_s`` and build their matrices; return the call that installs them.
 
         Raises
         ------
@@ -547,10 +570,13 @@ class Observer(ModalObserver):
             fused = self.flow.step_matrix(k)
         if not np.all(np.isfinite(fused)) or (
                 zoh is not None and not all(np.all(np.isfinite(x)) for x in zoh)):
-            raise ParameterError('observer.gains', gamma.tolist(),
+            raise ParameterError('gains', gamma.tolist(),
                                  f'gains whose {self.method} step matrices are finite')
-        self.gamma, self._zoh, self._zoh_flow = gamma, zoh, flow
-        self._set_nominal(k, fused)
+
+        def install():
+            self.gamma, self._zoh, self._zoh_flow = gamma, zoh, flow
+            self._set_nominal(k, fused)
+        return install
 
     def _design_gain(self, weight):
         return injection_matrix(self.system.c1, self.gamma, weight)

@@ -55,13 +55,13 @@ class InputSignal:
 
     def __post_init__(self):
         if self.kind not in SIGNAL_KINDS:
-            raise ParameterError('plant.input.kind', self.kind, ' | '.join(SIGNAL_KINDS))
+            raise ParameterError('kind', self.kind, ' | '.join(SIGNAL_KINDS))
         for name in ('amplitude', 'frequency', 'frequency_end', 'duration',
                      'start_time', 'phase'):
             if not np.isfinite(getattr(self, name)):
-                raise ParameterError(f'plant.input.{name}', getattr(self, name), 'a finite number')
+                raise ParameterError(name, getattr(self, name), 'a finite number')
         if self.kind == 'chirp' and self.duration <= 0:
-            raise ParameterError('plant.input.duration', self.duration, 'a number > 0 s')
+            raise ParameterError('duration', self.duration, 'a number > 0 s')
 
     def __call__(self, t):
         """Value at time `t` (s)."""
@@ -82,7 +82,7 @@ def input_vector(signals, n_inputs, t):
     u = np.zeros(n_inputs)
     for s in signals:
         if not 0 <= s.channel < n_inputs:
-            raise ParameterError('plant.input.channel', s.channel, f'0..{n_inputs - 1}')
+            raise ParameterError('channel', s.channel, f'0..{n_inputs - 1}')
         u[s.channel] += s(t)
     return u
 
@@ -104,7 +104,7 @@ class MeasurementNoise:
     def __init__(self, sigma, n_outputs, seed=None):
         sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (n_outputs,)).copy()
         if not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
-            raise ParameterError('plant.noise.sigma', sigma.tolist(), 'finite values >= 0')
+            raise ParameterError('sigma', sigma.tolist(), 'finite values >= 0')
         self.sigma = sigma
         self.rng = np.random.default_rng(seed)
 
@@ -139,7 +139,7 @@ class ModalPlant:
 
     def __init__(self, system, dt, initial_state=None, noise=None):
         if not (np.isfinite(dt) and dt > 0):
-            raise ParameterError('plant.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
+            raise ParameterError('dt', dt, 'a finite step > 0 s')
         self.system = system
         self.dt = float(dt)
         self.flow = ModalFlow(system.omega, system.b1, self.dt)
