@@ -15,16 +15,20 @@ import os
 import sys
 import time
 
-from beam_observer.config.settings import load_parameter_file, Settings
-from beam_observer.core.checks import check_system
-from beam_observer.core.errors import ParameterError
-from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
+from beam_observer.studies.figures import plot_simulation
 from beam_observer.studies.analysis import exact_error, sampled_error, simulate_observer
 from beam_observer.studies.atlas import slowest_eigenvalue
-from beam_observer.studies.figures import plot_simulation
+from beam_observer.core.checks import check_system
+from beam_observer.core.errors import ParameterError, translated
+from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
+from beam_observer.config.settings import load_parameter_file, Settings
 import numpy as np
 import yaml
 
+# The model's argument names as the flags that set them (`main`; a command whose
+# flag differs translates first, e.g. ``modes`` of the atlas as ``--modes-max``).
+MODEL_FLAGS = {'dt': '--dt', 'gains': '--gains', 'method': '--method', 'methods': '--method',
+               'spec': '--gains-grid', 'modes': '--modes', 'n_modes': '--modes'}
 DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                               'config', 'beam.yaml')
 
@@ -179,6 +183,16 @@ def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=Non
     return st
 
 
+def _check_run(args):
+    """Refuse ``--dt``/``--t-end`` that are not positive seconds and ``--gains`` not all > 0."""
+    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
+            and args.t_end > 0):
+        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
+    for g in args.gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ParameterError('--gains', args.gains, 'every gain > 0')
+
+
 def cmd_simulate_plant(args):
     """Plant of --plant-modes modes and the observer side by side: the three error measures."""
     from beam_observer.core.observer import Observer
@@ -186,12 +200,7 @@ def cmd_simulate_plant(args):
     from beam_observer.studies.spillover import simulate_spillover
     if args.method not in ('sampled', 'zoh'):
         raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
-    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
-            and args.t_end > 0):
-        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
-    for g in args.gains:
-        if not (np.isfinite(g) and g > 0):
-            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    _check_run(args)
     st = _spillover_settings(args, args.plant_modes, args.modes, args.output_model,
                              args.plant_model, args.plant_set)
     n_steps = int(round(args.t_end / args.dt))
@@ -230,12 +239,7 @@ def cmd_simulate_plant(args):
 def cmd_spillover(args):
     """Print the steady floors of the three error measures per (N, gamma), input and case."""
     from beam_observer.studies.spillover import SENSITIVITY_CASES, spillover_study
-    if not (np.isfinite(args.dt) and args.dt > 0 and np.isfinite(args.t_end)
-            and args.t_end > 0):
-        raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
-    for g in args.gains:
-        if not (np.isfinite(g) and g > 0):
-            raise ParameterError('--gains', args.gains, 'every gain > 0')
+    _check_run(args)
     if min(args.modes) < 1:
         raise ParameterError('--modes', args.modes, 'integers >= 1')
     st = _spillover_settings(args, args.plant_modes, max(args.modes), args.output_model,
@@ -356,11 +360,13 @@ def cmd_atlas(args, st):
     dt = float(args.dt) if isinstance(args.dt, _DtArg) else 1.0 / st['observer.rate']
     if not (np.isfinite(dt) and dt > 0):
         raise ParameterError('--dt', dt, 'a step > 0 s')
-    gammas = log_grid(args.gains_grid)
+    with translated({'spec': '--gains-grid'}):
+        gammas = log_grid(args.gains_grid)
     modes = range(1, args.modes_max + 1)
-    atlas = decay_atlas(st.beam, modes, gammas, dt, tuple(args.output_models),
-                        progress=Progress(f'atlas N=1..{args.modes_max} x {gammas.size} gains',
-                                          args.quiet))
+    with translated({'modes': '--modes-max'}):
+        atlas = decay_atlas(st.beam, modes, gammas, dt, tuple(args.output_models),
+                            progress=Progress(f'atlas N=1..{args.modes_max} x {gammas.size} '
+                                              'gains', args.quiet))
     fits = {}
     for a, model in enumerate(atlas.output_models):
         for b, method in enumerate(atlas.methods):
@@ -862,7 +868,8 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        with translated(MODEL_FLAGS):        # what the model names by argument, by flag
+            return args.func(args)
     except ParameterError as err:
         print(f'beam-observer: error: {err}', file=sys.stderr)
         return 2

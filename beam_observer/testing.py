@@ -387,7 +387,7 @@ class NodeProcess(Process):
     Parameters
     ----------
     executable : str
-        Path, e.g. ``<prefix>/lib/beam_observer/observer_node``.
+        Path, e.g. ``<prefix>/lib/beam_observer/ros/observer_node``.
     ros_args : list of str
         After ``--ros-args``, e.g. ``['--params-file', 'config/beam.yaml']``.
     env : dict

@@ -25,6 +25,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+sys.path.insert(0, os.path.join(ROOT, 'test'))
 sys.path.insert(0, os.path.join(ROOT, 'test', 'ros'))
 sys.path.insert(0, HERE)
 

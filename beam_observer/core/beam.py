@@ -109,11 +109,11 @@ class BeamParameters:
         """
         def positive(name, value):
             if not np.isfinite(value) or value <= 0:
-                raise ParameterError(f'beam.{name}', value, 'a finite number > 0')
+                raise ParameterError(name, value, 'a finite number > 0')
 
         def nonnegative(name, value):
             if not np.isfinite(value) or value < 0:
-                raise ParameterError(f'beam.{name}', value, 'a finite number >= 0')
+                raise ParameterError(name, value, 'a finite number >= 0')
 
         positive('length', self.length)
         positive('linear_density', self.linear_density)
@@ -122,23 +122,23 @@ class BeamParameters:
         nonnegative('spring_stiffness', self.spring_stiffness)
         l, l0 = self.length, self.body_position
         if not (np.isfinite(l0) and 0 < l0 < l):
-            raise ParameterError('beam.body_position', l0, f'0 < l0 < l = {l:g} m')
+            raise ParameterError('body_position', l0, f'0 < l0 < l = {l:g} m')
         tol = 1e-9 * l
         for i, x in enumerate(self.sensor_positions):
             if not (np.isfinite(x) and tol < x < l - tol) or abs(x - l0) <= tol:
                 raise ParameterError(
-                    'beam.sensor_positions', list(self.sensor_positions),
+                    'sensor_positions', list(self.sensor_positions),
                     f'every position inside (0, {l:g}) m and not at l0 = {l0:g} m '
                     f'(entry {i} is {x:g})')
         if len(self.patch_starts) != len(self.patch_ends):
             raise ParameterError(
-                'beam.patch_ends', list(self.patch_ends),
-                f'as many entries as beam.patch_starts ({len(self.patch_starts)})')
+                'patch_ends', list(self.patch_ends),
+                f'as many entries as patch_starts ({len(self.patch_starts)})')
         for i, (a, e) in enumerate(zip(self.patch_starts, self.patch_ends)):
             ok = np.isfinite(a) and np.isfinite(e) and tol < a < e < l - tol
             if not ok or a - tol <= l0 <= e + tol:
                 raise ParameterError(
-                    'beam.patch_starts/patch_ends', [a, e],
+                    'patch_starts/patch_ends', [a, e],
                     f'0 < a_p < e_p < {l:g} m with l0 = {l0:g} m outside [a_p, e_p] '
                     f'(patch {i})')
 
@@ -294,9 +294,35 @@ def quadrature_nodes(params, mu_max, order=16, per_half_wave=1.0):
         Nodes and weights (m).
 
     """
+    return composite_gauss((0.0, params.body_position, params.length), mu_max, order,
+                           per_half_wave)
+
+
+def composite_gauss(breakpoints, mu_max, order=16, per_half_wave=1.0):
+    """
+    Composite Gauss-Legendre nodes and weights, one set of panels between each two breakpoints.
+
+    Parameters
+    ----------
+    breakpoints : sequence of float
+        Increasing points (m); each segment between two is integrated apart.
+    mu_max : float
+        Fastest wavenumber (1/m): panels are about half its wavelength long
+        (shorter by the factor `per_half_wave`), at least two per segment.
+    order : int
+        Gauss-Legendre points per panel.
+    per_half_wave : float
+        Panels per half wavelength.
+
+    Returns
+    -------
+    x, w : ndarray
+        Nodes and weights (m).
+
+    """
     g, gw = np.polynomial.legendre.leggauss(order)
     xs, ws = [], []
-    for a, b in ((0.0, params.body_position), (params.body_position, params.length)):
+    for a, b in zip(breakpoints[:-1], breakpoints[1:]):
         panels = int(np.ceil(per_half_wave * mu_max * (b - a) / np.pi)) + 2
         edges = np.linspace(a, b, panels + 1)
         half = 0.5 * np.diff(edges)[:, None]
@@ -420,7 +446,7 @@ def wavenumbers(params, n_modes):
     """
     p = params
     if int(n_modes) != n_modes or n_modes < 1:
-        raise ParameterError('modes', n_modes, 'an integer >= 1')
+        raise ParameterError('n_modes', n_modes, 'an integer >= 1')
     n_modes = int(n_modes)
     p = _without_negligible_body(p)
     if p.body_mass == 0 and p.spring_stiffness == 0:

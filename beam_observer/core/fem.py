@@ -42,6 +42,7 @@ advances it exactly with the input held over each step.
 from dataclasses import dataclass
 
 from beam_observer.core.errors import ParameterError
+from beam_observer.core.sizes import ModalShape
 import numpy as np
 import scipy.linalg
 
@@ -93,9 +94,9 @@ class FiniteElementBeam:
                  body_mass, spring_stiffness, n_elements=200, points=()):
         l, l0 = float(length), float(body_position)
         if not 0.0 < l0 < l:
-            raise ParameterError('beam.body_position', l0, f'0 < l0 < l = {l:g} m')
+            raise ParameterError('body_position', l0, f'0 < l0 < l = {l:g} m')
         if int(n_elements) < 2:
-            raise ParameterError('plant.fem.elements', n_elements, 'an integer >= 2')
+            raise ParameterError('n_elements', n_elements, 'an integer >= 2')
         self.length, self.body_position = l, l0
         self.linear_density = float(linear_density)
         self.bending_stiffness = float(bending_stiffness)
@@ -217,7 +218,7 @@ def _beam_args(params):
 
 
 @dataclass(frozen=True)
-class FemSystem:
+class FemSystem(ModalShape):
     """
     The finite-element beam in its own modal coordinates (duck-types `ModalSystem`).
 
@@ -243,21 +244,6 @@ class FemSystem:
     output_names: tuple = ()
     input_names: tuple = ()
     output_model: str = 'physical'
-
-    @property
-    def n_modes(self):
-        """Return the number of finite-element modes ``M``."""
-        return self.omega.size
-
-    @property
-    def n_outputs(self):
-        """``r``."""
-        return self.c1.shape[0]
-
-    @property
-    def n_inputs(self):
-        """``k + 1``."""
-        return self.b1.shape[1]
 
     def mode_values(self, points, derivative=0):
         """``d^k phi_j / dx^k`` at `points`, shape ``(M, p)`` (the finite-element field)."""

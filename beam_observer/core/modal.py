@@ -16,11 +16,12 @@ from dataclasses import dataclass
 from beam_observer.core.beam import solve_spectrum
 from beam_observer.core.coefficients import input_matrix, input_names, output_matrix, output_names
 from beam_observer.core.errors import ParameterError
+from beam_observer.core.sizes import ModalShape
 import numpy as np
 
 
 @dataclass(frozen=True)
-class ModalSystem:
+class ModalSystem(ModalShape):
     """
     Truncated modal model of the beam.
 
@@ -47,21 +48,6 @@ class ModalSystem:
     output_names: tuple = ()
     input_names: tuple = ()
     spectrum: object = None
-
-    @property
-    def n_modes(self):
-        """``N``."""
-        return self.omega.size
-
-    @property
-    def n_outputs(self):
-        """``r``."""
-        return self.c1.shape[0]
-
-    @property
-    def n_inputs(self):
-        """``k + 1``."""
-        return self.b1.shape[1]
 
     @property
     def mode_names(self):
@@ -119,13 +105,13 @@ def validate_gains(gains, n_outputs):
     try:
         gamma = np.array(gains, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        raise ParameterError('observer.gains', gains, f'{n_outputs} numbers > 0') from None
+        raise ParameterError('gains', gains, f'{n_outputs} numbers > 0') from None
     if gamma.size != n_outputs:
-        raise ParameterError('observer.gains', gamma.tolist(),
+        raise ParameterError('gains', gamma.tolist(),
                              f'{n_outputs} value{"s" * (n_outputs != 1)}, one per output '
                              f'(got {gamma.size})')
     if not np.all(np.isfinite(gamma)) or np.any(gamma <= 0):
-        raise ParameterError('observer.gains', gamma.tolist(), 'every gain finite and > 0')
+        raise ParameterError('gains', gamma.tolist(), 'every gain finite and > 0')
     return gamma
 
 

@@ -51,7 +51,7 @@ and the input response, with nothing allocated but the small results.
 """
 
 import math
-from typing import Optional, Protocol, runtime_checkable, Tuple
+from typing import Callable, Optional, Protocol, runtime_checkable, Tuple
 
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.flow import advance_once, FlowCache, StepCache
@@ -62,7 +62,8 @@ import numpy as np
 METHODS = ('sampled', 'zoh')
 # What `core.estimator.StreamingEstimator` calls on every method (`ObserverInterface`).
 OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 'set_gains',
-                      'estimate', 'xi', 'eta', 'state', 'dwell', 'method', 'dt', 'system')
+                      'prepare_gains', 'estimate', 'xi', 'eta', 'state', 'dwell', 'method', 'dt',
+                      'system')
 # An injection step whose r x r system is worse conditioned than this is refused.
 MAX_INJECTION_CONDITION = 1e12
 
@@ -87,6 +88,15 @@ def predict_open_loop(w, system, tau, u):
     if tau > 0:
         advance_once(w, system.omega, system.b1, tau, u)
     return w.real.copy(), w.imag.copy()
+
+
+def _finite_vector(v, shape, name):
+    """Return `v` as floats; raise naming `name` unless it has `shape` and finite entries."""
+    v = np.asarray(v, dtype=float)
+    if v.shape != shape or not math.isfinite(np.dot(v, v)):
+        if v.shape != shape or not np.all(np.isfinite(v)):
+            raise ValueError(f'{name} must be {shape[0]} finite values, got {v!r}')
+    return v
 
 
 def injection_matrix(c1, gamma, weight):
@@ -114,12 +124,12 @@ def check_injection(c1, gamma, weight):
         cond = np.linalg.cond(m) if np.all(np.isfinite(m)) else np.inf
         if not cond <= MAX_INJECTION_CONDITION:
             raise ParameterError(
-                'observer.gains', gamma.tolist(),
+                'gains', gamma.tolist(),
                 f'gains whose injection step is well conditioned: cond(I + h Gamma C1 C1^T) '
                 f'= {cond:.3g} > {MAX_INJECTION_CONDITION:g} at h = {weight:g} s')
         k = injection_matrix(c1, gamma, weight)
     if not np.all(np.isfinite(k)):
-        raise ParameterError('observer.gains', gamma.tolist(),
+        raise ParameterError('gains', gamma.tolist(),
                              'gains whose injection matrix h C1^T (I + h Gamma C1 C1^T)^-1 '
                              'Gamma is finite')
     return k
@@ -168,6 +178,9 @@ class ObserverInterface(Protocol):
     def set_gains(self, gains) -> None:
         """Apply new gains ``gamma_s`` where the method uses them (validated either way)."""
 
+    def prepare_gains(self, gains) -> Callable[[], None]:
+        """Validate `gains`, changing nothing; return the call that applies them (cannot fail)."""
+
 
 class ModalObserver:
     """
@@ -208,7 +221,7 @@ class ModalObserver:
 
     def __init__(self, system, dt, initial_state=None):
         if not (np.isfinite(dt) and dt > 0):
-            raise ParameterError('observer.rate', 1.0 / dt if dt else dt, 'a finite rate > 0 Hz')
+            raise ParameterError('dt', dt, 'a finite step > 0 s')
         self.system = system
         self.dt = float(dt)
         self._flows = FlowCache(system.omega, system.b1)
@@ -249,7 +262,26 @@ class ModalObserver:
         self._inject(self._k, self._buf_y, self._xi, self._eta)
 
     def set_gains(self, gains):
-        """Apply new gains ``gamma_s`` where the method uses them."""
+        """Validate and apply new gains ``gamma_s`` where the method uses them (all-or-nothing)."""
+        self.prepare_gains(gains)()
+
+    def prepare_gains(self, gains):
+        """
+        Validate `gains` and build what they change, changing nothing yet.
+
+        Returns
+        -------
+        callable
+            Without arguments: installs what was built; it cannot fail (a
+            parameter change applied after its validation, see
+            `beam_observer.ros.params.set_parameters_callback`).
+
+        Raises
+        ------
+        ParameterError
+            Gains the method refuses.
+
+        """
         raise NotImplementedError
 
     def _set_nominal(self, k, fused):
@@ -271,31 +303,21 @@ class ModalObserver:
         self._xi[:] = z0[:n]
         self._eta[:] = z0[n:]
 
-    @property
-    def xi(self):
-        """``xibar`` (length N): a writable view of the estimate; assigning copies in."""
+    def _settled(self):
+        """Return ``(xi, eta)``, the estimate's own buffers, with a pending correction applied."""
         if self._pending:
             self._settle()
-        return self._xi
+        return self._xi, self._eta
 
-    @xi.setter
-    def xi(self, value):
-        if self._pending:
-            self._settle()
-        self._xi[:] = value
+    def _assign(self, half, value):
+        self._settled()[half][:] = value
 
-    @property
-    def eta(self):
-        """``etabar`` (length N): a writable view of the estimate; assigning copies in."""
-        if self._pending:
-            self._settle()
-        return self._eta
-
-    @eta.setter
-    def eta(self, value):
-        if self._pending:
-            self._settle()
-        self._eta[:] = value
+    xi = property(lambda self: self._settled()[0], lambda self, v: self._assign(0, v),
+                  doc='``xibar`` (length N): a writable view of the estimate; assigning '
+                      'copies in.')
+    eta = property(lambda self: self._settled()[1], lambda self, v: self._assign(1, v),
+                   doc='``etabar`` (length N): a writable view of the estimate; assigning '
+                       'copies in.')
 
     def estimate(self):
         """
@@ -323,20 +345,10 @@ class ModalObserver:
     # (squares cannot cancel), one call instead of two; only if it is not (a
     # non-finite entry, or an overflow of the sum) is the full check run.
     def _valid_y(self, y):
-        y = np.asarray(y, dtype=float)
-        if y.shape != self._y_shape or not math.isfinite(np.dot(y, y)):
-            if y.shape != self._y_shape or not np.all(np.isfinite(y)):
-                raise ValueError(f'y must be {self.system.n_outputs} finite values, got {y!r}')
-        return y
+        return _finite_vector(y, self._y_shape, 'y')
 
     def _valid_u(self, u):
-        if u is None:
-            return None
-        u = np.asarray(u, dtype=float)
-        if u.shape != self._u_shape or not math.isfinite(np.dot(u, u)):
-            if u.shape != self._u_shape or not np.all(np.isfinite(u)):
-                raise ValueError(f'u must be {self.system.n_inputs} finite values, got {u!r}')
-        return u
+        return None if u is None else _finite_vector(u, self._u_shape, 'u')
 
     # -- updates ------------------------------------------------------------------
     def innovation(self, y):
@@ -420,6 +432,17 @@ class ModalObserver:
 
     def _fused_propagate(self, u):
         """Run the second half of `_step_nominal`: ``d`` is in ``_buf_y`` (`fold_in`)."""
+        self._advance_fused(u)     # a bad u raises: the correction stays pending
+        self._pending = False
+
+    def _advance_fused(self, u, y=None):
+        """
+        ``w <- R w + [R K, input response] [d; u]``, ``d`` already in ``_buf_y``.
+
+        `u` and `d` are validated through one sum of squares of ``[d; u]``
+        before the estimate is touched; `y` (the sample `d` came from, None
+        if it was checked already) is named when it is the culprit.
+        """
         buf = self._buf
         if u is None:
             self._buf_u.fill(0.0)
@@ -428,12 +451,13 @@ class ModalObserver:
             if u.shape != self._u_shape:
                 self._valid_u(u)
             self._buf_u[:] = u
-            if not math.isfinite(np.dot(self._buf_u, self._buf_u)):
-                self._valid_u(u)   # raise; the correction stays pending, the estimate as is
+        if not math.isfinite(np.dot(buf, buf)):
+            if y is not None:
+                self._valid_y(y)   # raise with the culprit named; the estimate is untouched
+            self._valid_u(u)
         w = self._w
         np.multiply(w, self.flow.phase, out=w)
         self._w_flat += np.dot(self._fused, buf)
-        self._pending = False
 
     def _flow(self, tau, u):
         """Apply the exact flow over `tau` > 0 (`u` validated) through the step-length cache."""
@@ -461,23 +485,10 @@ class ModalObserver:
         if self._pending:
             self._settle()
         y = np.asarray(y, dtype=float)
-        buf = self._buf
         if y.shape != self._y_shape:
             self._valid_y(y)
         np.subtract(y, np.dot(self._c1, self._xi), out=self._buf_y)
-        if u is None:
-            self._buf_u.fill(0.0)
-        else:
-            u = np.asarray(u, dtype=float)
-            if u.shape != self._u_shape:
-                self._valid_u(u)
-            self._buf_u[:] = u
-        if not math.isfinite(np.dot(buf, buf)):
-            self._valid_y(y)       # raise with the culprit named; the estimate is untouched
-            self._valid_u(u)
-        w = self._w
-        np.multiply(w, self.flow.phase, out=w)
-        self._w_flat += np.dot(self._fused, buf)
+        self._advance_fused(u, y)
 
     def step(self, y, u=None, tau=None):
         """Fold in `y` (taken now) and advance by `tau` (default ``dt``) with `u` held."""
@@ -528,7 +539,7 @@ class Observer(ModalObserver):
 
     def __init__(self, system, gains, dt, method='sampled', initial_state=None):
         if method not in METHODS:
-            raise ParameterError('observer.method', method, ' or '.join(METHODS))
+            raise ParameterError('method', method, ' or '.join(METHODS))
         super().__init__(system, dt, initial_state)
         self.method = method
         self._fusable = method == 'sampled'
@@ -538,9 +549,9 @@ class Observer(ModalObserver):
         self.reset()
 
     # -- configuration --------------------------------------------------
-    def set_gains(self, gains):
+    def prepare_gains(self, gains):
         """
-        Validate and apply new gains ``gamma_s`` (all-or-nothing).
+        Validate gains ``gamma_s`` and build their matrices; return the call that installs them.
 
         Raises
         ------
@@ -559,10 +570,13 @@ class Observer(ModalObserver):
             fused = self.flow.step_matrix(k)
         if not np.all(np.isfinite(fused)) or (
                 zoh is not None and not all(np.all(np.isfinite(x)) for x in zoh)):
-            raise ParameterError('observer.gains', gamma.tolist(),
+            raise ParameterError('gains', gamma.tolist(),
                                  f'gains whose {self.method} step matrices are finite')
-        self.gamma, self._zoh, self._zoh_flow = gamma, zoh, flow
-        self._set_nominal(k, fused)
+
+        def install():
+            self.gamma, self._zoh, self._zoh_flow = gamma, zoh, flow
+            self._set_nominal(k, fused)
+        return install
 
     def _design_gain(self, weight):
         return injection_matrix(self.system.c1, self.gamma, weight)

@@ -1,23 +1,8 @@
 """Synthetic rosbag2 bags for the bag tests and the replay benchmark (no ROS needed)."""
 
-from beam_observer.core.plant import input_vector, ModalPlant
 from beam_observer.ros.bag import encode_joint_state, JOINT_STATE, METADATA_VERSION, typestore
-from beam_observer.studies.analysis import paper_initial_error
 import numpy as np
-
-NS = 1_000_000_000
-
-
-def plant_samples(settings, seconds, dt=1e-3, t0_ns=1_000 * NS):
-    """Yield ``(stamp_ns, u, y, xi, eta)`` of the modal plant (``modes`` modes) every `dt`."""
-    system = settings.system()
-    plant = ModalPlant(system, dt, paper_initial_error(system))
-    signals = [settings.input_signal()]
-    for k in range(int(round(seconds / dt))):
-        u = input_vector(signals, system.n_inputs, plant.time)
-        yield t0_ns + k * int(round(dt * NS)), u, plant.output(), plant.xi.copy(), \
-            plant.eta.copy()
-        plant.step(u)
+from plant_samples import NS, plant_samples  # noqa: F401  (test/, ROS-free; re-exported)
 
 
 def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=True,
