@@ -15,13 +15,13 @@ import os
 import sys
 import time
 
-from beam_observer.studies.figures import plot_simulation
-from beam_observer.studies.analysis import exact_error, sampled_error, simulate_observer
-from beam_observer.studies.atlas import slowest_eigenvalue
+from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.core.checks import check_system
 from beam_observer.core.errors import ParameterError, translated
 from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
-from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.studies.analysis import exact_error, sampled_error, simulate_observer
+from beam_observer.studies.atlas import slowest_eigenvalue
+from beam_observer.studies.figures import plot_simulation
 import numpy as np
 import yaml
 

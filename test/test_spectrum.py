@@ -1,12 +1,12 @@
 """Spectral problem: limits, finite-element cross-check, roots, orthogonality."""
 
+from beam_observer.config.settings import Settings
 from beam_observer.core.beam import (
     BeamParameters, frequency_function, quadrature_nodes, solve_spectrum, wavenumbers)
 from beam_observer.core.checks import check_system
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.fem import fem_frequencies, fem_mode_shapes
 from beam_observer.core.modal import build_system, ModalSystem
-from beam_observer.config.settings import Settings
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest

@@ -1,13 +1,13 @@
 """Bad input to the nodes: rejected, counted, reported; nothing corrupted; nodes keep running."""
 
-from beam_observer.ros.messages import joint_state
-from beam_observer.studies.analysis import paper_initial_error
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.modal import build_system
 from beam_observer.core.plant import ModalPlant
+from beam_observer.ros.messages import joint_state
 from beam_observer.ros.observer_node import ObserverNode
 from beam_observer.ros.plant_node import PlantNode
+from beam_observer.studies.analysis import paper_initial_error
 from beam_observer.testing import parameters, Pipeline
 from builtin_interfaces.msg import Time
 from hypothesis import given, HealthCheck, settings, strategies as st
