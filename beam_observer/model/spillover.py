@@ -245,7 +245,8 @@ class PlantSetup:
     def restart(self):
         """Put a new plant at the initial state (same system, step and projection)."""
         from beam_observer.model.plant import ModalPlant
-        self.plant = ModalPlant(self.plant.system, self.plant.dt, self.initial_state)
+        self.plant = ModalPlant(self.plant.system, self.plant.dt, self.initial_state,
+                                damping_ratio=self.plant.damping_ratio)
 
     def true_state(self):
         """``true_state``: the plant's fields on the observer's modes, ``(xi, eta)``."""
@@ -260,7 +261,10 @@ def build_plant(settings, dt, initial='paper'):
     ----------
     settings : Settings
         ``plant.modes``, ``plant.model``, ``plant.fem.elements``,
-        ``plant.beam.*`` and the observer's ``beam.*``, ``output_model``.
+        ``plant.beam.*`` and the observer's ``beam.*``, ``output_model``;
+        ``plant.damping_ratio`` (modal damping ``2 zeta omega_j`` on every
+        plant mode, the finite-element plant's own modes included; 0 when
+        the settings have no such entry).
     dt : float
         Plant step (s).
     initial : {'paper', 'zero'}
@@ -283,7 +287,8 @@ def build_plant(settings, dt, initial='paper'):
         plant_system = settings.plant_system()
     observer_system = settings.system(n_plant)
     z0 = paper_start(plant_system.omega, n_plant) if initial == 'paper' else None
-    plant = ModalPlant(plant_system, dt, z0)
+    zeta = settings.values.get('plant.damping_ratio', 0.0)
+    plant = ModalPlant(plant_system, dt, z0, damping_ratio=zeta)
     return PlantSetup(plant, Projection(observer_system.spectrum, plant_system),
                       observer_system, ErrorMeasures(observer_system.spectrum), z0)
 
