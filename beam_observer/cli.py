@@ -1,5 +1,5 @@
 """
-Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover``.
+Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover | control``.
 
 Recorded data: ``beam-observer replay | record | play`` (rosbag2 bags).
 
@@ -740,6 +740,74 @@ def _bag_parsers(sub, common):
     p.set_defaults(func=cmd_play)
 
 
+# -- control (issue 14) ------------------------------------------------------
+# ControlDesignError names the model's arguments; the CLI says which flag that is.
+_CONTROL_FLAGS = (('mode_weights', '--mode-weights'), ('input_weights', '--input-weights'),
+                  ('damping_ratio', '--damping-ratio'), ('gains', '--gains'),
+                  ('dt', '--dt'))
+
+
+def cmd_control(args):
+    """Design the LQR on N modes and print the closed-loop check against NP plant modes."""
+    from beam_observer.model.control import (
+        closed_loop_check, ControlDesignError, DEFAULT_MODE_WEIGHTS, default_input_weights,
+        design_lqr)
+    from beam_observer.settings import input_limits
+    if args.modes < 1 or args.plant_modes < args.modes:
+        raise ParameterError('--modes/--plant-modes', [args.modes, args.plant_modes],
+                             '1 <= N <= NP')
+    st = _settings(args, **{'modes': args.modes})
+    dt = args.dt if args.dt is not None else 1.0 / st['observer.rate']
+    gains = args.gains if args.gains is not None else list(st.gains)
+    if len(gains) == 1:
+        gains = gains * st.n_outputs
+    mw = args.mode_weights if args.mode_weights is not None else list(DEFAULT_MODE_WEIGHTS)
+    iw = args.input_weights if args.input_weights is not None else \
+        default_input_weights(st.n_inputs, input_limits(st).tolist())
+    try:
+        observer_system = st.system(args.modes)
+        plant_system = st.plant_system(args.plant_modes)
+        k = design_lqr(observer_system, dt, mw, iw)
+        report = closed_loop_check(observer_system, plant_system, gains, k, dt,
+                                   damping_ratio=args.damping_ratio, delay=args.delay)
+    except ControlDesignError as err:
+        text = str(err)
+        for name, flag in _CONTROL_FLAGS:
+            if text.startswith(name):
+                text = flag + text[len(name):]
+                break
+        print(f'beam-observer: error: {text}', file=sys.stderr)
+        return 2
+    print(f'LQR: mode weights {np.array2string(np.asarray(mw, float), precision=4)} (1/J), '
+          f'input weights {np.array2string(np.asarray(iw, float), precision=4)}; '
+          f'|K| per input {np.array2string(np.abs(k).max(axis=1), precision=4)}')
+    print(report.summary(table=not args.brief))
+    return 0
+
+
+def _control_parser(sub, common):
+    p = sub.add_parser('control', help='LQR on the observer model and the closed-loop '
+                       'spillover check')
+    common(p)
+    p.add_argument('--modes', type=int, required=True, help='N (observer and design)')
+    p.add_argument('--plant-modes', type=int, default=100, help='NP >= N (default 100)')
+    p.add_argument('--gains', type=float, nargs='+',
+                   help='observer gamma_s (one value: every output; default observer.gains)')
+    p.add_argument('--dt', type=float, help='sample period (s; default 1 / observer.rate)')
+    p.add_argument('--mode-weights', type=float, nargs='+',
+                   help='weights on the modal energies (1/J): one value for every mode, or '
+                   'the first modes (the rest 0); default 10 10 10 10')
+    p.add_argument('--input-weights', type=float, nargs='+',
+                   help='weights on the inputs (1/N^2, 1/(N m)^2); default Bryson at the '
+                   'limits, patches x 1e4')
+    p.add_argument('--damping-ratio', type=float, default=0.0,
+                   help='plant modal damping ratio zeta (default 0: lossless)')
+    p.add_argument('--delay', type=int, choices=(0, 1), default=1,
+                   help='samples between estimate and applied command (1: the ROS loop)')
+    p.add_argument('--brief', action='store_true', help='no per-mode table')
+    p.set_defaults(func=cmd_control)
+
+
 def build_parser():
     """Build the argparse parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(prog='beam-observer', description=__doc__.split('\n')[0])
@@ -849,6 +917,7 @@ def build_parser():
     p.add_argument('--plot', help='write a PNG')
     p.set_defaults(func=cmd_noise)
     _bag_parsers(sub, common)
+    _control_parser(sub, common)
     return parser
 
 

@@ -24,10 +24,10 @@ sum E_j``, as `beam_observer.model.plant.ModalPlant.energy` says).
     ``C1``, optional modal damping ``zeta``), the ``N``-mode observer as the
     observer node runs it and the controller, as one linear one-step map of
     ``x_k = (z_k, zbar_k[, u_k])``.  Its eigenvalues ``lambda`` give the
-    decay rates ``log|lambda| / dt``; each plant mode is matched to the two
-    closed-loop eigenvalues in which it participates most (participation
-    factors of the left and right eigenvectors) and judged against its
-    open-loop rate ``-zeta omega_j``: damped, unchanged or destabilised.
+    decay rates ``log|lambda| / dt``; each plant mode gets the slowest
+    eigenvalue that shows in its free response (from the left and right
+    eigenvectors, `mode_visibility`) and is judged against its open-loop
+    rate ``-zeta omega_j``: damped, unchanged or destabilised.
 
 Timing of the sampled loop (``delay``).  At ``t_k`` the plant publishes
 ``y_k = C1 z_k`` and the input ``u_k`` it holds over ``[t_k, t_k+1)``; the
@@ -57,6 +57,49 @@ VERDICTS = ('damped', 'unchanged', 'destabilised')
 # eigenvalue rounding (reported per mode as `rate_uncertainty`).
 RATE_TOLERANCE = 5e-5
 METHODS = ('sampled', 'zoh')
+# An eigenvalue decides a plant mode's verdict when it shows in the mode's free
+# response with at least this fraction of the largest amplitude (`mode_visibility`):
+# a component 1e-3 in amplitude is 1e-6 of the mode's energy.  A growing
+# eigenvalue always counts for the mode it shows in most.
+VISIBLE = 1e-3
+
+
+# The default design (docs/control.md, "Default weights").  Modes 1-4 (3 to 52
+# Hz, what a disturbance at the body excites most) weighted on their energy,
+# 10 / J each, the other modes left alone (weight 0: a mode the controller does
+# not act on cannot be driven unstable through its own estimate).  Inputs by
+# Bryson's rule, r_i = rho_i / u_max_i^2 at the actuator limits (44.5 N shaker,
+# 0.34 N m patch pair: settings.py, "the plant's actuators"), rho = 1 for the
+# body force and 1e4 for the patches: a patch's modal coefficient W_j'(e_p) -
+# W_j'(a_p) grows with the mode (the slope of W_j), so patch commands feed the
+# residual modes most (spillover), and the shaker alone meets the goals.
+DEFAULT_MODE_WEIGHTS = (10.0, 10.0, 10.0, 10.0)
+DEFAULT_INPUT_RHO = (1.0, 1e4)
+DEFAULT_LIMITS = (44.5, 0.34)
+
+
+def default_input_weights(n_inputs=3, limits=DEFAULT_LIMITS, rho=DEFAULT_INPUT_RHO):
+    """
+    Bryson's rule ``r_i = rho_i / u_max_i^2``: body force first, then every patch.
+
+    Parameters
+    ----------
+    n_inputs : int
+        ``k + 1``.
+    limits : sequence of float
+        ``u_max``: the body force (N), then one value per patch or one for all (N m).
+    rho : sequence of float
+        The same for the relative weights.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_inputs,)
+
+    """
+    def spread(values):
+        values = list(values)
+        return np.array((values + values[-1:] * n_inputs)[:n_inputs], dtype=float)
+    return spread(rho) / spread(limits) ** 2
 
 
 class ControlDesignError(ValueError):
@@ -89,6 +132,17 @@ def _weights(name, value, n, allow_zero):
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
         raise ControlDesignError(f'{name}[{i}] = {float(w[i])!r}: expected each {what}')
+    return w
+
+
+def _pad(mode_weights, n):
+    """Pad a list shorter than `n` with zeros: it weights the first modes, the rest get 0."""
+    try:
+        w = np.array(mode_weights, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return mode_weights
+    if 1 < w.size < n:
+        w = np.concatenate([w, np.zeros(n - w.size)])
     return w
 
 
@@ -142,6 +196,13 @@ def damped_discretise(system, dt, damping_ratio=0.0):
     return phi, np.vstack([flow.input_xi, flow.input_eta])
 
 
+def _modes_of(system, index):
+    """Return `system` restricted to the modes `index` (0-based)."""
+    from beam_observer.model.modal import ModalSystem
+    return ModalSystem(system.omega[index], system.b1[index], system.c1[:, index],
+                       system.output_model, system.output_names, system.input_names)
+
+
 def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
     """
     Discrete LQR gain ``K`` on the observer's ``N``-mode model at the sample period.
@@ -160,10 +221,14 @@ def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
     dt : float
         Sample period (s), finite and ``> 0``.
     mode_weights : float or sequence of float
-        ``w_j`` per mode (one value: every mode), in 1/J, finite and ``>= 0``.
+        ``w_j`` per mode, in 1/J, finite and ``>= 0``, at least one ``> 0``:
+        one value weights every mode, a list of ``2 .. N`` values the first
+        modes (the rest get 0); `DEFAULT_MODE_WEIGHTS`.  A mode of weight 0 is left out of the design:
+        its columns of ``K`` are zero.
     input_weights : float or sequence of float
         ``r_i`` per input (body force in 1/N^2, then each patch in
-        1/(N m)^2; one value: every input), finite and ``> 0``.
+        1/(N m)^2; one value: every input), finite and ``> 0``;
+        `default_input_weights`.
 
     Returns
     -------
@@ -181,27 +246,39 @@ def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
     """
     dt = _positive_dt(dt)
     n, m = system.n_modes, system.n_inputs
-    w = _weights('mode_weights', mode_weights, n, allow_zero=True)
+    w = _pad(mode_weights, n)
+    w = _weights('mode_weights', w, n, allow_zero=True)
     r = _weights('input_weights', input_weights, m, allow_zero=False)
-    phi, gam = discretise(system, dt)
-    q = np.diag(np.concatenate([w, w]) / 2.0)
+    if not np.any(w > 0):
+        raise ControlDesignError('mode_weights: expected at least one weight > 0')
+    # Modes of weight 0 are left out of the Riccati equation: their columns of
+    # K are zero, the controller leaves them alone (and a lossless mode nobody
+    # weights has no stabilising Riccati solution to ask for).
+    on = np.flatnonzero(w > 0)
+    sub = system.truncated(n) if on.size == n else _modes_of(system, on)
+    phi, gam = discretise(sub, dt)
+    q = np.diag(np.concatenate([w[on], w[on]]) / 2.0)
     rm = np.diag(r)
     try:
         p = scipy.linalg.solve_discrete_are(phi, gam, q, rm)
     except (np.linalg.LinAlgError, ValueError) as err:
-        reach = np.linalg.norm(system.b1, axis=1)
+        reach = np.linalg.norm(sub.b1, axis=1)
         weak = int(np.argmin(reach))
         raise ControlDesignError(
             f'no LQR design for these mode_weights at dt = {dt:g} s ({str(err)[:120]}); '
-            f'the input reaches mode_{weak + 1} least (|B1 row| = {reach[weak]:.2g})') from None
-    k = np.linalg.solve(rm + gam.T @ p @ gam, gam.T @ p @ phi)
-    if not np.all(np.isfinite(k)):
+            f'the input reaches mode_{on[weak] + 1} least (|B1 row| = {reach[weak]:.2g})'
+        ) from None
+    k_on = np.linalg.solve(rm + gam.T @ p @ gam, gam.T @ p @ phi)
+    if not np.all(np.isfinite(k_on)):
         raise ControlDesignError('the LQR gain is not finite: scale mode_weights and '
                                  'input_weights closer to each other')
-    rho = float(np.max(np.abs(np.linalg.eigvals(phi - gam @ k))))
-    if w.min() > 0 and not rho < 1.0:
-        raise ControlDesignError(f'the LQR design does not stabilise the {n}-mode model at '
+    rho = float(np.max(np.abs(np.linalg.eigvals(phi - gam @ k_on))))
+    if not rho < 1.0:
+        raise ControlDesignError(f'the LQR design does not stabilise the weighted modes at '
                                  f'dt = {dt:g} s (spectral radius {rho:.12g})')
+    k = np.zeros((m, 2 * n))
+    k[:, on] = k_on[:, :on.size]
+    k[:, n + on] = k_on[:, on.size:]
     return k
 
 
@@ -217,11 +294,12 @@ class ModeVerdict:
     verdict : str
         ``damped``, ``unchanged`` or ``destabilised`` (`VERDICTS`).
     open_loop_rate, closed_loop_rate : float
-        Decay rates (1/s, ``< 0`` decays): ``-zeta omega_j`` and the slower
-        of the two closed-loop eigenvalues matched to the mode.
+        Decay rates (1/s, ``< 0`` decays): ``-zeta omega_j`` and the slowest
+        closed-loop eigenvalue that shows in the mode's free response
+        (`mode_visibility`, `VISIBLE`).
     participation : float
-        The mode's participation factor in those eigenvalues (1: purely
-        this mode; small: the match is loose).
+        How much that eigenvalue shows in the mode, relative to the one
+        that shows most (1: it is the mode's own).
     rate_uncertainty : float
         First-order rounding bound of `closed_loop_rate` (1/s).
 
@@ -284,6 +362,12 @@ class ClosedLoopReport:
     def modes_with(self, verdict):
         """Plant mode indices (1-based) with `verdict`."""
         return [v.mode for v in self.per_mode if v.verdict == verdict]
+
+    @property
+    def less_damped(self):
+        """Plant modes decaying more slowly than in open loop by more than `tolerance`."""
+        return [v.mode for v in self.per_mode
+                if v.closed_loop_rate > v.open_loop_rate + self.tolerance]
 
     @property
     def growing(self):
@@ -395,6 +479,36 @@ def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='samp
     return big
 
 
+def mode_visibility(left, right, n_plant):
+    """
+    How much each eigenvalue shows in the free response of each plant mode.
+
+    For plant mode ``j`` started alone (``xi_j`` or ``eta_j`` = 1, everything
+    else, the observer included, at zero: the observer does not know the
+    start), the response is ``sum_e a_e lambda_e^k r_e`` with ``a_e = l_e^H
+    x_0 / l_e^H r_e``; ``vis[e, j] = max_s |l_e[s]| |r_e[j]| / |l_e^H r_e|``
+    over the two start states ``s``, ``|r_e[j]|`` the norm of ``r_e`` over
+    ``(xi_j, eta_j)``.  Exact zero for an eigenvalue the mode cannot see
+    (an open-loop observer eigenvalue).
+
+    Parameters
+    ----------
+    left, right : ndarray, shape (n, n)
+        Left and right eigenvectors as `scipy.linalg.eig` returns them.
+    n_plant : int
+        ``NP``; the plant's states come first, ``(xi, eta)``.
+
+    Returns
+    -------
+    ndarray, shape (n, NP)
+
+    """
+    dots = np.abs(np.sum(left.conj() * right, axis=0))
+    lp = np.maximum(np.abs(left[:n_plant]), np.abs(left[n_plant:2 * n_plant]))
+    rp = np.hypot(np.abs(right[:n_plant]), np.abs(right[n_plant:2 * n_plant]))
+    return (lp * rp / np.where(dots > 0, dots, np.inf)[None, :]).T
+
+
 def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampled', delay=1,
                       damping_ratio=0.0, tolerance=RATE_TOLERANCE) -> ClosedLoopReport:
     """
@@ -428,8 +542,9 @@ def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampl
     ClosedLoopReport
         Per plant mode ``j``: ``damped`` if its closed-loop rate is below
         ``-zeta omega_j - tolerance``, ``destabilised`` if above
-        ``-zeta omega_j + tolerance`` (the controller takes damping away;
-        on the lossless plant the mode grows), else ``unchanged``.
+        ``tolerance`` (it grows), else ``unchanged`` (on a damped plant this
+        includes a mode left decaying more slowly than in open loop: see
+        `ClosedLoopReport.less_damped`).
 
     Raises
     ------
@@ -446,30 +561,32 @@ def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampl
     with np.errstate(divide='ignore'):
         rates = np.log(np.abs(lam)) / dt
     abscissa = float(np.max(rates))
-    # participation factors p[e, s] = |l_es r_es| / |l_e . r_e| (each row sums to >= 1)
-    dots = np.abs(np.sum(left.conj() * right, axis=0))
-    part = (np.abs(left.conj() * right) / np.where(dots > 0, dots, np.inf)).T
     npl = plant_system.n_modes
-    mode_part = part[:, :npl] + part[:, npl:2 * npl]       # (n_eig, NP)
-    # every plant mode takes two eigenvalues (a pair): an assignment on duplicated columns
-    from scipy.optimize import linear_sum_assignment
-    rows, cols = linear_sum_assignment(-np.hstack([mode_part, mode_part]))
+    vis = mode_visibility(left, right, npl)                 # (n_eig, NP)
+    dots = np.abs(np.sum(left.conj() * right, axis=0))
     norm = float(np.linalg.norm(big, 2))
     eps = np.finfo(float).eps
-    cond = 1.0 / np.where(dots > 0, dots, 1e-300)          # eigenvectors have unit norm
     with np.errstate(divide='ignore', invalid='ignore'):
-        unc = eps * norm * cond / np.where(np.abs(lam) > 0, np.abs(lam), np.inf) / dt
+        # first-order eigenvalue error eps ||M|| / |l^H r| (unit vectors), as a rate
+        unc = eps * norm / np.where(dots > 0, dots, 1e-300) \
+            / np.where(np.abs(lam) > 0, np.abs(lam), np.inf) / dt
+    top = vis.max(axis=0)
+    shows = vis >= VISIBLE * np.where(top > 0, top, np.inf)[None, :]
+    # a growing eigenvalue always counts for the plant mode it shows in most
+    for e in np.flatnonzero(rates > tolerance):
+        shows[e, int(np.argmax(vis[e]))] = True
     omega = np.asarray(plant_system.omega, dtype=float)
     zeta = float(damping_ratio)
     per_mode = []
     for j in range(npl):
-        picked = rows[(cols == j) | (cols == j + npl)]
+        picked = np.flatnonzero(shows[:, j])
         e = picked[np.argmax(rates[picked])]
         ol = -zeta * omega[j]
         cl = float(rates[e])
         verdict = ('damped' if cl < ol - tolerance else
-                   'destabilised' if cl > ol + tolerance else 'unchanged')
-        per_mode.append(ModeVerdict(j + 1, verdict, ol, cl, float(mode_part[e, j]),
+                   'destabilised' if cl > max(ol, 0.0) + tolerance else 'unchanged')
+        per_mode.append(ModeVerdict(j + 1, verdict, ol, cl,
+                                    float(vis[e, j] / top[j]) if top[j] > 0 else 0.0,
                                     float(unc[e])))
     return ClosedLoopReport(abscissa, abscissa <= tolerance, per_mode, float(tolerance), dt,
                             observer_system.n_modes, npl, int(delay), zeta, method, lam)
@@ -571,3 +688,146 @@ def simulate_closed_loop(plant, observer, K, n_steps, delay=1, disturbance=None,
         observer.propagate(plant.dt, u)
         plant.step(u)
     return t, energy, outs, modes, clipped
+
+
+# -- the offline study: energy decay and disturbance rejection (docs/control.md) ----------
+def body_displacement(system, xi):
+    """``w(l0) = sum_j W_j(l0) xi_j / omega_j`` (m), with ``W_j(l0) = b_j0`` (`B1` column 0)."""
+    return np.dot(np.asarray(xi) / system.omega, system.b1[:, 0])
+
+
+def _free_and_forced(plant_system, observer_system, gains, K, dt, limits, zeta, times,
+                     sine, sine_seconds, record_modes):
+    """One controller: free vibration (energies of `record_modes` at `times`) and the sine."""
+    from beam_observer.model.observer import Observer
+    from beam_observer.model.plant import ModalPlant
+    from beam_observer.model.spillover import paper_start
+    steps = int(round(max(times) / dt))
+    plant = ModalPlant(plant_system, dt, paper_start(plant_system.omega), damping_ratio=zeta)
+    obs = Observer(observer_system, gains, dt)
+    t, energy, _, modes, clipped = simulate_closed_loop(plant, obs, K, steps, limits=limits,
+                                                        record=record_modes)
+    at = [int(round(x / dt)) for x in times]
+    free = {'energy_modes': [float(modes[i].sum()) for i in at],
+            'energy_total': [float(energy[i]) for i in at], 'clipped_free': clipped,
+            't': t, 'modes_energy': modes.sum(axis=1)}
+    plant = ModalPlant(plant_system, dt, None, damping_ratio=zeta)
+    obs = Observer(observer_system, gains, dt)
+    n = int(round(sine_seconds / dt))
+    w = np.empty(n)
+    command = np.zeros(observer_system.n_inputs)
+    peak = np.zeros(observer_system.n_inputs)
+    clipped = 0
+    for k in range(n):
+        w[k] = body_displacement(plant_system, plant.xi)
+        obs.fold_in(plant.output())
+        c = -K @ obs.state
+        u = command.copy()
+        u[sine.channel] += sine(plant.time)
+        peak = np.maximum(peak, np.abs(command))
+        if np.any(np.abs(u) > limits):
+            clipped += 1
+            u = np.clip(u, -limits, limits)
+        obs.propagate(dt, u)
+        plant.step(u)
+        command = c
+    free.update(rms=float(np.sqrt(np.mean(w ** 2))), peak_command=peak.tolist(),
+                clipped_sine=clipped, w=w)
+    return free
+
+
+def control_study(settings, modes=(6, 16, 40), plant_modes=100, mode_weights=None,
+                  input_weights=None, damping_ratio=0.0, times=(0.0, 1.0, 2.0),
+                  sine_seconds=10.0, record_modes=(0, 1, 2, 3)):
+    """
+    Energy-decay and disturbance-rejection table, open vs closed loop, per ``N``.
+
+    Free vibration from the paper's start (`beam_observer.model.spillover.paper_start`
+    on every plant mode, the observer at zero): the energy of plant modes
+    `record_modes` (default 1-4) at `times`.  Forced: ``plant.input`` (the
+    default 2 Hz, 1 N sine on the body force) from rest, RMS of the body
+    displacement ``w(l0)`` over `sine_seconds`.  Open loop: ``K = 0``.  The
+    loop is `simulate_closed_loop` (the classes, one-sample delay, inputs
+    clipped at ``plant.input_limits``), the prediction `closed_loop_check`.
+
+    Parameters
+    ----------
+    settings : Settings
+        The beam, ``observer.gains``, ``observer.rate``, ``plant.input*``.
+    modes : sequence of int
+        Observer sizes ``N``.
+    plant_modes : int
+        ``NP``.
+    mode_weights, input_weights
+        As `design_lqr`; default `DEFAULT_MODE_WEIGHTS` and
+        `default_input_weights` at the plant's limits.
+    damping_ratio : float
+        The plant's ``zeta``.
+    times : sequence of float
+        s, where the free energies are reported.
+    sine_seconds : float
+        s, length of the forced run.
+    record_modes : sequence of int
+        0-based plant modes whose energy is summed.
+
+    Returns
+    -------
+    list of dict
+        One row per ``N``: ``modes``, the check (``abscissa``, ``growing``,
+        ``destabilised``, ``rates``: the closed-loop rates of the recorded
+        modes), ``open``/``closed`` (``energy_modes`` at `times`, ``rms``,
+        ``peak_command``, clipped counts, the time series), ``K``.
+
+    """
+    from beam_observer.model.plant import input_vector  # noqa: F401 (the plant's own signal)
+    from beam_observer.settings import input_limits
+    dt = 1.0 / settings['observer.rate']
+    limits = input_limits(settings)
+    plant_system = settings.plant_system(plant_modes)
+    sine = settings.input_signal()
+    mw = DEFAULT_MODE_WEIGHTS if mode_weights is None else mode_weights
+    iw = default_input_weights(plant_system.n_inputs, limits.tolist()) \
+        if input_weights is None else input_weights
+    rows = []
+    for n in modes:
+        observer_system = settings.system(n)
+        k = design_lqr(observer_system, dt, mw, iw)
+        report = closed_loop_check(observer_system, plant_system, settings.gains, k, dt,
+                                   damping_ratio=damping_ratio)
+        row = {'modes': n, 'plant_modes': plant_modes, 'dt': dt, 'zeta': damping_ratio,
+               'abscissa': report.spectral_abscissa, 'stable': report.stable,
+               'growing': report.growing, 'destabilised': report.modes_with('destabilised'),
+               'rates': [report.per_mode[j].closed_loop_rate for j in record_modes], 'K': k,
+               'report': report}
+        for label, gain in (('open', np.zeros_like(k)), ('closed', k)):
+            row[label] = _free_and_forced(plant_system, observer_system, settings.gains, gain,
+                                          dt, limits, damping_ratio, times, sine,
+                                          sine_seconds, record_modes)
+        rows.append(row)
+    return rows
+
+
+def minimum_damping(observer_system, plant_system, gains, K, dt, high=0.05, steps=12):
+    """
+    Smallest plant damping ratio ``zeta`` at which no closed-loop mode grows (bisection).
+
+    Returns ``0.0`` if the lossless loop is already stable and ``inf`` if
+    even `high` is not enough; otherwise an upper bound within a factor
+    ``(high / 1e-7) ** (1 / 2 ** steps)`` (geometric bisection on ``[1e-7,
+    high]``).
+    """
+    def grows(zeta):
+        return bool(closed_loop_check(observer_system, plant_system, gains, K, dt,
+                                      damping_ratio=zeta).growing)
+    if not grows(0.0):
+        return 0.0
+    if grows(high):
+        return float('inf')
+    lo, hi = 1e-7, high
+    for _ in range(steps):
+        mid = np.sqrt(lo * hi)
+        if grows(mid):
+            lo = mid
+        else:
+            hi = mid
+    return float(hi)
