@@ -123,7 +123,8 @@ def test_simulation_follows_the_checked_rate(n, npl, steps, window):
 
 @pytest.mark.parametrize('call, text', [
     (lambda s: design_lqr(s, 0.0, 1.0, 1.0), 'dt = 0.0'),
-    (lambda s: design_lqr(s, DT, [1.0, 2.0], 1.0), 'mode_weights'),
+    (lambda s: design_lqr(s, DT, [1.0] * 5, 1.0), 'mode_weights'),
+    (lambda s: design_lqr(s, DT, 0.0, 1.0), 'mode_weights'),
     (lambda s: design_lqr(s, DT, -1.0, 1.0), 'mode_weights[0] = -1.0'),
     (lambda s: design_lqr(s, DT, 1.0, [1.0, 0.0, 1.0]), 'input_weights[1] = 0.0'),
     (lambda s: design_lqr(s, DT, 1.0, 'x'), 'input_weights'),

@@ -442,7 +442,7 @@ def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='samp
         raise ControlDesignError(f'gains: expected {observer_system.n_outputs} finite numbers '
                                  f'> 0, got {str(gains)[:80]}')
     phi_p, gam_p = damped_discretise(plant_system, dt, zeta)
-    cp = plant_system.c_matrix()                          # y_k = Cp z_k
+    cp = np.hstack([plant_system.c1, np.zeros_like(plant_system.c1)])   # y_k = Cp z_k
     c = observer_system.c_matrix()
     if method == 'sampled':
         # zbar_{k|k} = (I - Kc C) zbar_k + Kc y_k, then zbar_{k+1} = R zbar_{k|k} + G u_k
