@@ -9,7 +9,7 @@ plant is an independent beam.
 import dataclasses
 
 from beam_observer.model.control import (
-    closed_loop_check, control_study, DEFAULT_MODE_WEIGHTS, default_input_weights, design_lqr,
+    closed_loop_check, control_study, default_input_weights, DEFAULT_MODE_WEIGHTS, design_lqr,
     minimum_damping, simulate_closed_loop)
 from beam_observer.model.fem import build_fem_system
 from beam_observer.model.observer import Observer

@@ -223,8 +223,8 @@ def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
     mode_weights : float or sequence of float
         ``w_j`` per mode, in 1/J, finite and ``>= 0``, at least one ``> 0``:
         one value weights every mode, a list of ``2 .. N`` values the first
-        modes (the rest get 0); `DEFAULT_MODE_WEIGHTS`.  A mode of weight 0 is left out of the design:
-        its columns of ``K`` are zero.
+        modes (the rest get 0); `DEFAULT_MODE_WEIGHTS`.  A mode of weight 0
+        is left out of the design: its columns of ``K`` are zero.
     input_weights : float or sequence of float
         ``r_i`` per input (body force in 1/N^2, then each patch in
         1/(N m)^2; one value: every input), finite and ``> 0``;
