@@ -765,6 +765,8 @@ def cmd_control(args):
     iw = args.input_weights if args.input_weights is not None else \
         default_input_weights(st.n_inputs, input_limits(st).tolist())
     try:
+        if args.study:
+            return _control_study(args, st, mw, iw)
         observer_system = st.system(args.modes)
         plant_system = st.plant_system(args.plant_modes)
         k = design_lqr(observer_system, dt, mw, iw)
@@ -782,6 +784,32 @@ def cmd_control(args):
           f'input weights {np.array2string(np.asarray(iw, float), precision=4)}; '
           f'|K| per input {np.array2string(np.abs(k).max(axis=1), precision=4)}')
     print(report.summary(table=not args.brief))
+    return 0
+
+
+def _control_study(args, st, mw, iw):
+    """``--study``: the energy-decay and disturbance table (docs/control.md)."""
+    from beam_observer.model.control import (control_study, minimum_damping,
+                                             plot_control_study, study_table)
+    if args.dt is not None or args.gains is not None:
+        raise ParameterError('--study', '--dt/--gains', 'observer.rate and observer.gains '
+                             'from the config (the study runs the loop at them)')
+    modes = sorted({*args.study_modes, args.modes})
+    rows = control_study(st, modes, args.plant_modes, mw, iw, args.damping_ratio)
+    for r in rows:
+        if r['growing']:
+            r['zeta_min'] = minimum_damping(st.system(r['modes']),
+                                            st.plant_system(args.plant_modes), st.gains,
+                                            r['K'], r['dt'], steps=8)
+    print(f'plant {args.plant_modes} modes, zeta = {args.damping_ratio:g}, observer '
+          f'{st["observer.method"]} at {st["observer.rate"]:g} Hz, gains {st.gains.tolist()}; '
+          f'free vibration from the paper start; sine: {st["plant.input.amplitude"]:g} on '
+          f'input {st["plant.input.channel"]} at {st["plant.input.frequency"]:g} Hz')
+    print('\n'.join(study_table(rows)))
+    if args.plot:
+        plot_control_study(args.plot, rows, f'LQR on the observer, {args.plant_modes}-mode '
+                           f'plant, zeta = {args.damping_ratio:g}')
+        print(f'wrote {args.plot}')
     return 0
 
 
@@ -805,6 +833,12 @@ def _control_parser(sub, common):
     p.add_argument('--delay', type=int, choices=(0, 1), default=1,
                    help='samples between estimate and applied command (1: the ROS loop)')
     p.add_argument('--brief', action='store_true', help='no per-mode table')
+    p.add_argument('--study', action='store_true',
+                   help='the energy-decay table: free vibration and the plant.input sine, '
+                   'open vs closed, for --study-modes and --modes')
+    p.add_argument('--study-modes', type=int, nargs='+', default=[6, 16, 40],
+                   help='N values of --study')
+    p.add_argument('--plot', help='--study: write a PNG')
     p.set_defaults(func=cmd_control)
 
 

@@ -794,8 +794,11 @@ def control_study(settings, modes=(6, 16, 40), plant_modes=100, mode_weights=Non
         k = design_lqr(observer_system, dt, mw, iw)
         report = closed_loop_check(observer_system, plant_system, settings.gains, k, dt,
                                    damping_ratio=damping_ratio)
+        own = [v for v in report.per_mode if v.participation == 1.0
+               and v.closed_loop_rate >= report.spectral_abscissa - 1e-12]
         row = {'modes': n, 'plant_modes': plant_modes, 'dt': dt, 'zeta': damping_ratio,
                'abscissa': report.spectral_abscissa, 'stable': report.stable,
+               'fastest': own[0].mode if own else None,
                'growing': report.growing, 'destabilised': report.modes_with('destabilised'),
                'rates': [report.per_mode[j].closed_loop_rate for j in record_modes], 'K': k,
                'report': report}
@@ -831,3 +834,75 @@ def minimum_damping(observer_system, plant_system, gains, K, dt, high=0.05, step
         else:
             hi = mid
     return float(hi)
+
+
+def study_table(rows, times=(0.0, 1.0, 2.0)):
+    """
+    The energy-decay table of `control_study` rows as Markdown lines.
+
+    Columns: ``N``, the check (spectral abscissa, growing plant modes, the
+    smallest damping ratio that stops the growth when present in the row),
+    the energy of plant modes 1-4 at `times` open and closed, the decay
+    factor at the last time, the RMS body displacement under the sine open
+    and closed and their ratio, the peak commands.
+    """
+    head = ('| N | zeta | abscissa 1/s | growing modes | zeta_min | '
+            + ' | '.join(f'E1-4 open {t:g} s' for t in times) + ' | '
+            + ' | '.join(f'E1-4 closed {t:g} s' for t in times)
+            + ' | fall | RMS w(l0) open (m) | closed (m) | ratio | peak command (N, N m) |')
+    lines = [head, '|' + '---|' * (head.count('|') - 1)]
+    for r in rows:
+        o, c = r['open'], r['closed']
+        growing = r['growing']
+        grow_text = f'{len(growing)} (fastest: mode_{r["fastest"]})' if growing and \
+            r.get('fastest') else str(len(growing))
+        zmin = r.get('zeta_min')
+        ztext = '-' if zmin is None else f'{zmin:.2g}'
+        lines.append(
+            f'| {r["modes"]} | {r["zeta"]:g} | {r["abscissa"]:.4g} | {grow_text} | {ztext} | '
+            + ' | '.join(f'{x:.3g}' for x in o['energy_modes']) + ' | '
+            + ' | '.join(f'{x:.3g}' for x in c['energy_modes'])
+            + f' | {c["energy_modes"][0] / c["energy_modes"][-1]:.3g}x'
+            + f' | {o["rms"]:.3g} | {c["rms"]:.3g} | {o["rms"] / c["rms"]:.3g}x | '
+            + ', '.join(f'{x:.3g}' for x in c['peak_command']) + ' |')
+    return lines
+
+
+def plot_control_study(path, rows, title=''):
+    """
+    Plot `control_study` rows: modes 1-4 energy against time, the body under the sine.
+
+    Left: ``E_1 + .. + E_4`` (J, log) open (dashed) and closed (solid) per
+    ``N``.  Right: ``w(l0)`` (mm) under the sine, open and closed, for each ``N``.
+    """
+    from beam_observer.figures import pyplot
+    plt = pyplot()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.6))
+    for i, r in enumerate(rows):
+        color = f'C{i}'
+        for label, style in (('open', '--'), ('closed', '-')):
+            d = r[label]
+            if label == 'open' and i > 0:
+                continue
+            ax1.semilogy(d['t'], d['modes_energy'], style, color='k' if label == 'open' else
+                         color, label='open loop' if label == 'open' else f'closed, N = '
+                         f'{r["modes"]}')
+            ts = np.arange(d['w'].size) * r['dt']
+            if label == 'open' or d['rms'] < r['open']['rms']:
+                ax2.plot(ts, 1e3 * d['w'], style, color='k' if label == 'open' else color,
+                         lw=0.8, label='open loop' if label == 'open' else
+                         f'closed, N = {r["modes"]} (RMS / {r["open"]["rms"] / d["rms"]:.3g})')
+    ax1.set_xlabel('t (s)')
+    ax1.set_ylabel('energy of plant modes 1-4 (J)')
+    ax1.set_title('free vibration from the paper start')
+    ax1.grid(True, which='both', alpha=0.3)
+    ax1.legend(fontsize=8)
+    ax2.set_xlabel('t (s)')
+    ax2.set_ylabel('body displacement w(l0) (mm)')
+    ax2.set_title('sine on the body force (a loop worse than open is left out)')
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
