@@ -1,4 +1,4 @@
-"""``beam-observer control``: the check's table, the study, one-line errors with exit 2 (issue 14)."""
+"""``beam-observer control``: the check's table, the study, one-line errors, exit 2 (issue 14)."""
 
 import os
 

@@ -838,7 +838,7 @@ def minimum_damping(observer_system, plant_system, gains, K, dt, high=0.05, step
 
 def study_table(rows, times=(0.0, 1.0, 2.0)):
     """
-    The energy-decay table of `control_study` rows as Markdown lines.
+    Format `control_study` rows as the energy-decay table (Markdown lines).
 
     Columns: ``N``, the check (spectral abscissa, growing plant modes, the
     smallest damping ratio that stops the growth when present in the row),
