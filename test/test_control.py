@@ -24,7 +24,7 @@ def mode_weights(n, first=4, weight=1e3, rest=1e-3):
 
 
 def riccati_by_iteration(phi, gam, q, r, steps=200000):
-    """Return the LQR gain by value iteration of the Riccati difference equation (no scipy solver)."""
+    """Return the LQR gain by value iteration of the Riccati difference equation (no scipy)."""
     p = q.copy()
     for _ in range(steps):
         k = np.linalg.solve(r + gam.T @ p @ gam, gam.T @ p @ phi)
@@ -103,22 +103,26 @@ def test_open_loop_leaves_every_plant_mode_unchanged():
     assert [v.mode for v in report.per_mode] == list(range(1, 101))
 
 
+@pytest.mark.parametrize('method', ['sampled', 'zoh'])
 @pytest.mark.parametrize('n, npl, steps, window', [(6, 6, 20000, 5000), (6, 7, 300, 100)])
-def test_simulation_follows_the_checked_rate(n, npl, steps, window):
+def test_simulation_follows_the_checked_rate(n, npl, steps, window, method):
     """
     Plant, observer and controller stepped as classes: energy rate = 2 x the abscissa.
 
-    (6, 6): matched, decays; (6, 7): one residual mode, spillover makes it grow.
+    (6, 6): matched, decays (``sampled``); (6, 7): one residual mode, spillover
+    makes it grow.
     """
     obs, pl = ST.system(n), ST.system(npl)
     k = design_lqr(obs, DT, mode_weights(n), INPUT_WEIGHTS)
-    report = closed_loop_check(obs, pl, ST.gains, k, DT, delay=1)
+    report = closed_loop_check(obs, pl, ST.gains, k, DT, method=method, delay=1)
     plant = ModalPlant(pl, DT, paper_start(pl.omega))
-    observer = Observer(obs, ST.gains, DT)
+    observer = Observer(obs, ST.gains, DT, method=method)
     t, energy, _, _, _ = simulate_closed_loop(plant, observer, k, steps, delay=1)
     rate = np.log(energy[-1] / energy[-1 - window]) / (t[-1] - t[-1 - window]) / 2
     assert rate == pytest.approx(report.spectral_abscissa, rel=0.05)
-    assert report.stable == (npl == n)
+    # zoh publishes the estimate before y_k acts (it is injected over the next
+    # step): one more sample of lag, and the matched loop grows at 0.034 1/s
+    assert report.stable == (npl == n and method == 'sampled')
 
 
 @pytest.mark.parametrize('call, text', [

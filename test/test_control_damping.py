@@ -1,4 +1,4 @@
-"""Plant structural damping ``plant.damping_ratio`` (issue 14): known limits, zeta = 0 unchanged."""
+"""Plant structural damping ``plant.damping_ratio`` (issue 14): known limits, zeta = 0 kept."""
 
 from beam_observer.model.control import closed_loop_check, damped_discretise, discretise
 from beam_observer.model.plant import ModalPlant
@@ -42,7 +42,7 @@ def test_single_mode_energy_decays_at_twice_zeta_omega(zeta):
 
 
 def test_damped_step_is_the_matrix_exponential():
-    """Check the closed form of DampedFlow against expm of the 2x2 generator and its Van Loan block."""
+    """Check the closed form of DampedFlow against expm of the generator and the Van Loan block."""
     system = ST.system(5)
     zeta, dt = 0.02, 1e-3
     phi, gam = damped_discretise(system, dt, zeta)

@@ -36,7 +36,10 @@ factorisation so that every degree of freedom has a comparable size.
 element modes), ``q'' + Omega^2 q = B1 u``, with ``xi = Omega q``, ``eta =
 q'`` and physical outputs ``y = C1 xi`` (``w(l0)`` in m, ``w''(l_s)`` in 1/m,
 from the finite-element field): `beam_observer.model.plant.ModalPlant`
-advances it exactly with the input held over each step.
+advances it exactly with the input held over each step.  Structural damping
+(``plant.damping_ratio`` zeta) is modal, ``2 zeta omega_k`` on each
+finite-element mode (`beam_observer.model.plant.DampedFlow`), not Rayleigh:
+no ``alpha M + beta K`` is assembled here.
 """
 
 from dataclasses import dataclass
