@@ -8,8 +8,10 @@ from beam_observer.model.observer import injection_matrix, Observer
 from beam_observer.model.plant import ModalPlant
 from beam_observer.model.spillover import paper_start
 from beam_observer.settings import Settings
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 ST = Settings()
 DT = 1e-3
@@ -144,3 +146,35 @@ def test_bad_arguments_are_refused_in_the_functions_own_names(call, text):
     assert text in str(err.value)
     assert '\n' not in str(err.value) and '--' not in str(err.value)
     assert isinstance(err.value, ValueError)
+
+
+@given(n=st.integers(1, 6), r=st.integers(1, 3), m=st.integers(1, 3),
+       seed=st.integers(0, 2 ** 31 - 1), gamma=st.floats(0.1, 50.0),
+       dt=st.floats(1e-4, 2e-2), delay=st.sampled_from([0, 1]))
+@settings(max_examples=40)
+def test_random_matched_loops_split_into_controller_and_observer(n, r, m, seed, gamma, dt,
+                                                                 delay):
+    """
+    Any beam-like modal system: the matched loop's eigenvalues are the separation's.
+
+    With a one-sample delay the controller part is ``[[Phi, Gamma], [-K, 0]]``
+    on ``(z, u)``: eig(closed loop) = eig(that, or Phi - Gamma K without the
+    delay) union eig(observer error map), matched one to one.
+    """
+    rng = np.random.default_rng(seed)
+    omega = np.sort(rng.uniform(5.0, 300.0, n))
+    system = ModalSystem(omega, rng.normal(size=(n, m)), rng.normal(size=(r, n)))
+    k = rng.normal(scale=0.5, size=(m, 2 * n))
+    gains = np.full(r, gamma)
+    got = closed_loop_matrix(system, system, gains, k, dt, delay=delay)
+    phi, gam = discretise(system, dt)
+    kin = np.vstack([injection_matrix(system.c1, gains, dt), np.zeros((n, r))])
+    error_map = phi @ (np.eye(2 * n) - kin @ system.c_matrix())
+    if delay:
+        feedback = np.block([[phi, gam], [-k, np.zeros((m, m))]])
+    else:
+        feedback = phi - gam @ k
+    ref = np.concatenate([np.linalg.eigvals(feedback), np.linalg.eigvals(error_map)])
+    lam = np.linalg.eigvals(got)
+    rows, cols = linear_sum_assignment(np.abs(lam[:, None] - ref[None, :]))
+    assert np.max(np.abs(lam[rows] - ref[cols])) < 1e-6 * max(1.0, np.max(np.abs(ref)))
