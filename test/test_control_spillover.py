@@ -63,6 +63,7 @@ def test_default_n16_on_the_lossless_beam_grows_at_the_checked_rate():
            if v.closed_loop_rate >= report.spectral_abscissa - 1e-12 and v.participation == 1]
     assert [v.mode for v in own] == [31]
     assert all(v.verdict == 'damped' for v in report.per_mode[:2])
+    assert 'UNSTABLE, 46 modes grow, fastest mode_31 at +0.1346 1/s' in report.one_line()
     plant = ModalPlant(PLANT, DT, paper_start(PLANT.omega))
     t, energy, _, modes, _ = simulate_closed_loop(
         plant, Observer(ST.system(16), ST.gains, DT), k, 60000, record=(0, 1, 2, 3, 30))
@@ -76,6 +77,7 @@ def test_default_n16_on_a_lightly_damped_beam_destabilises_nothing():
     report = closed_loop_check(ST.system(16), PLANT, ST.gains, k, DT, damping_ratio=0.002)
     assert report.stable and report.growing == [] and report.modes_with('destabilised') == []
     assert report.modes_with('damped')[:4] == [1, 2, 3, 4]
+    assert 'stable, slowest decay rate 0.8845 1/s' in report.one_line()
     zeta_min = minimum_damping(ST.system(16), PLANT, ST.gains, k, DT, steps=6)
     assert 0 < zeta_min < 1e-4
     plant = ModalPlant(PLANT, DT, paper_start(PLANT.omega), damping_ratio=0.002)

@@ -374,6 +374,25 @@ class ClosedLoopReport:
         """Plant modes whose closed-loop rate is above `tolerance` (they grow)."""
         return [v.mode for v in self.per_mode if v.closed_loop_rate > self.tolerance]
 
+    def one_line(self):
+        """
+        Return the findings in one line (a node's start-up log, a refusal).
+
+        E.g. ``closed loop vs 100 plant modes (zeta 0): UNSTABLE, 46 modes grow,
+        fastest mode_31 at +0.135 1/s; 41 damped, 13 unchanged, 46 destabilised``.
+        """
+        counts = ', '.join(f'{len(self.modes_with(v))} {v}' for v in VERDICTS)
+        head = (f'closed loop vs {self.plant_modes} plant modes (N = {self.n_modes}, '
+                f'zeta {self.damping_ratio:g}, delay {self.delay}): ')
+        if self.stable:
+            return (head + f'stable, slowest decay rate {-self.spectral_abscissa:.4g} 1/s; '
+                    + counts)
+        own = [v for v in self.per_mode if v.participation == 1.0
+               and v.closed_loop_rate >= self.spectral_abscissa - 1e-12]
+        fastest = f', fastest mode_{own[0].mode}' if own else ''
+        return (head + f'UNSTABLE, {len(self.growing)} modes grow{fastest} at '
+                f'{self.spectral_abscissa:+.4g} 1/s; ' + counts)
+
     def summary(self, table=True):
         """
         Human-readable findings: the abscissa, the verdict counts, a table per mode.
