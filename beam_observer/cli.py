@@ -810,6 +810,15 @@ def _control_study(args, st, mw, iw):
         plot_control_study(args.plot, rows, f'LQR on the observer, {args.plant_modes}-mode '
                            f'plant, zeta = {args.damping_ratio:g}')
         print(f'wrote {args.plot}')
+    if args.long_plot:
+        from beam_observer.model.control import plot_long_run
+        runs = plot_long_run(args.long_plot, st, args.modes, args.plant_modes,
+                             (0.0, args.damping_ratio or 0.002), 60.0, mw, iw)
+        for zeta, run in runs.items():
+            print(f'60 s, N = {args.modes}, zeta = {zeta:g}: modes 1-4 {run["low"][0]:.3g} -> '
+                  f'{run["low"][-1]:.3g} J, modes > N {run["high"][0]:.3g} -> '
+                  f'{run["high"][-1]:.3g} J')
+        print(f'wrote {args.long_plot}')
     return 0
 
 
@@ -839,6 +848,8 @@ def _control_parser(sub, common):
     p.add_argument('--study-modes', type=int, nargs='+', default=[6, 16, 40],
                    help='N values of --study')
     p.add_argument('--plot', help='--study: write a PNG')
+    p.add_argument('--long-plot', help='--study: also a 60 s free run at --modes, lossless '
+                   'and damped (--damping-ratio, else 0.002), energies of modes 1-4 and > N')
     p.set_defaults(func=cmd_control)
 
 

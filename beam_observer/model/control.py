@@ -925,3 +925,58 @@ def plot_control_study(path, rows, title=''):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_long_run(path, settings, modes=16, plant_modes=100, zetas=(0.0, 0.002), seconds=60.0,
+                  mode_weights=None, input_weights=None):
+    """
+    Plot a long free run: energy of plant modes 1-4 and of the modes beyond ``N``.
+
+    One closed loop per damping ratio in `zetas` (default design unless
+    weights are given), from the paper's start; the spillover growth on the
+    lossless plant shows in the modes beyond ``N``.
+
+    Returns
+    -------
+    dict
+        Per zeta: ``t``, ``low`` (modes 1-4) and ``high`` (modes ``> N``), J.
+
+    """
+    from beam_observer.figures import pyplot
+    from beam_observer.model.observer import Observer
+    from beam_observer.model.plant import ModalPlant
+    from beam_observer.model.spillover import paper_start
+    from beam_observer.settings import input_limits
+    dt = 1.0 / settings['observer.rate']
+    plant_system = settings.plant_system(plant_modes)
+    observer_system = settings.system(modes)
+    limits = input_limits(settings)
+    iw = default_input_weights(plant_system.n_inputs, limits.tolist()) \
+        if input_weights is None else input_weights
+    k = design_lqr(observer_system, dt, DEFAULT_MODE_WEIGHTS if mode_weights is None
+                   else mode_weights, iw)
+    out = {}
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.6))
+    every = max(1, int(round(0.01 / dt)))
+    for i, zeta in enumerate(zetas):
+        plant = ModalPlant(plant_system, dt, paper_start(plant_system.omega),
+                           damping_ratio=zeta)
+        t, _, _, energies, _ = simulate_closed_loop(
+            plant, Observer(observer_system, settings.gains, dt), k,
+            int(round(seconds / dt)), limits=limits, record=range(plant_modes))
+        low, high = energies[:, :4].sum(axis=1), energies[:, modes:].sum(axis=1)
+        out[zeta] = {'t': t, 'low': low, 'high': high}
+        ax.semilogy(t[::every], low[::every], '-', color=f'C{i}',
+                    label=f'modes 1-4, zeta = {zeta:g}')
+        ax.semilogy(t[::every], high[::every], '--', color=f'C{i}',
+                    label=f'modes {modes + 1}-{plant_modes}, zeta = {zeta:g}')
+    ax.set_xlabel('t (s)')
+    ax.set_ylabel('energy (J)')
+    ax.set_title(f'closed loop, N = {modes}, {plant_modes}-mode plant: spillover')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return out
