@@ -76,3 +76,17 @@ def test_bad_damping_ratio_is_refused_by_name():
     for bad in (-0.1, 1.0, float('nan'), 'x'):
         with pytest.raises(ParameterError, match='plant.damping_ratio'):
             ModalPlant(ST.system(2), 1e-3, damping_ratio=bad)
+
+
+def test_build_plant_reads_plant_damping_ratio():
+    """``settings['plant.damping_ratio']`` reaches the plant, and a restart keeps it."""
+    st = Settings({'plant.modes': 20, 'modes': 6})
+    st.values['plant.damping_ratio'] = 0.01      # the schema entry is the settings layer's
+    setup = build_plant(st, 1e-3)
+    assert setup.plant.damping_ratio == 0.01
+    e0 = setup.plant.energy()
+    for _ in range(1000):
+        setup.plant.step()
+    assert setup.plant.energy() < 0.99 * e0
+    setup.restart()
+    assert setup.plant.damping_ratio == 0.01 and setup.plant.energy() == pytest.approx(e0)
