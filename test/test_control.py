@@ -127,6 +127,20 @@ def test_simulation_follows_the_checked_rate(n, npl, steps, window, method):
     assert report.stable == (npl == n and method == 'sampled')
 
 
+@pytest.mark.parametrize('npl', [6, 7])
+def test_simulation_without_delay_follows_the_checked_rate(npl):
+    """``delay=0`` (the command applied at its own sample): map and classes agree too."""
+    obs, pl = ST.system(6), ST.system(npl)
+    k = design_lqr(obs, DT, mode_weights(6), INPUT_WEIGHTS)
+    report = closed_loop_check(obs, pl, ST.gains, k, DT, delay=0)
+    plant = ModalPlant(pl, DT, paper_start(pl.omega))
+    steps, window = (3000, 1000) if npl == 6 else (300, 100)
+    t, energy, _, _, _ = simulate_closed_loop(plant, Observer(obs, ST.gains, DT), k, steps,
+                                              delay=0)
+    rate = np.log(energy[-1] / energy[-1 - window]) / (t[-1] - t[-1 - window]) / 2
+    assert rate == pytest.approx(report.spectral_abscissa, rel=0.05)
+
+
 @pytest.mark.parametrize('call, text', [
     (lambda s: design_lqr(s, 0.0, 1.0, 1.0), 'dt = 0.0'),
     (lambda s: design_lqr(s, DT, [1.0] * 5, 1.0), 'mode_weights'),
