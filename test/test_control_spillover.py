@@ -123,3 +123,15 @@ def test_finite_element_plant_agrees_with_the_check():
         assert slope == pytest.approx(on_fem.per_mode[j].closed_loop_rate, rel=0.01)
     assert on_fem.per_mode[4].closed_loop_rate == pytest.approx(on_fem.spectral_abscissa)
     assert 5 in on_fem.less_damped and on_fem.modes_with('destabilised') == []
+
+
+def test_check_catches_a_high_gain_design_n16_on_a_damped_beam():
+    """1e4 /J on modes 1-4 with the patches at Bryson weight: grows at 14.9 1/s at zeta 0.002."""
+    k = design_lqr(ST.system(16), DT, [1e4] * 4, default_input_weights(rho=(1.0, 1.0)))
+    report = closed_loop_check(ST.system(16), PLANT, ST.gains, k, DT, damping_ratio=0.002)
+    assert not report.stable and 10 < report.spectral_abscissa < 20
+    plant = ModalPlant(PLANT, DT, paper_start(PLANT.omega), damping_ratio=0.002)
+    t, energy, _, _, _ = simulate_closed_loop(plant, Observer(ST.system(16), ST.gains, DT), k,
+                                              3000)
+    assert energy[-1] > 1e20 * energy[0]
+    assert late_rate(energy, t, 2.0) == pytest.approx(report.spectral_abscissa, rel=0.02)
