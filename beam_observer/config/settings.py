@@ -515,6 +515,10 @@ class Settings:
         """``k + 1 = 1 + number of piezo patches``."""
         return 1 + len(self.beam.patch_starts)
 
+    def input_limits(self):
+        """Return the actuator limits, one per input (`input_limits`): N, then N m per patch."""
+        return input_limits(self)
+
     @property
     def gains(self):
         """``gamma_s`` as an array."""
