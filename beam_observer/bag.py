@@ -36,7 +36,7 @@ in the tests) because rosbags' generic deserialiser costs ~20 us a message.
 import bisect
 from collections import deque
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import importlib
 import math
 import os
@@ -454,27 +454,43 @@ def _guard(stream, path):
 
 
 # -- replay ---------------------------------------------------------------------------
-@dataclass
 class ReplayResult:
-    """What `replay` computed and counted (see `replay`)."""
+    """
+    What `replay` computed and counted.
 
-    mode_names: list
-    output_names: list
-    stamps: list = field(default_factory=list)           # ns, one per estimate
-    states: list = field(default_factory=list)           # (xibar, etabar) concatenated
-    innovations: list = field(default_factory=list)      # y - C1 xibar before each fold
-    innovation_stamps: list = field(default_factory=list)   # ns, one per innovation
-    last_innovations: list = field(default_factory=list)    # per estimate: of its last output
-    measures: list = field(default_factory=list)         # (e_N^2, state_err^2, defl) or None
-    rejected: dict = field(default_factory=dict)          # (topic, reason) -> count
-    messages: int = 0
-    outputs: int = 0
-    inputs: int = 0
-    truths: int = 0
-    bag_seconds: float = 0.0
-    wall_seconds: float = 0.0
-    counters: dict = field(default_factory=dict)
-    last_reject: str = ''
+    Attributes
+    ----------
+    stamps, states : list
+        One per estimate: its stamp (ns) and ``(xibar, etabar)`` concatenated.
+    innovations, innovation_stamps : list
+        ``y - C1 xibar`` before each fold, and the output's stamp.
+    last_innovations : list
+        Per estimate, the innovation of its last output.
+    measures : list
+        Per estimate ``(e_N^2, state_err^2, deflection)``, or None without a
+        true state of its stamp.
+    rejected : dict
+        ``(topic kind, reason) -> count``; ``last_reject`` the last one's text.
+    messages, outputs, inputs, truths : int
+        Messages read (all, and per kind).
+    bag_seconds, wall_seconds : float
+        The span of receive times, and how long the replay took.
+    counters : dict
+        The estimator's counters at the end.
+    one_pass : bool
+        Whether the bag was regular enough for the one-pass path
+        (`StreamingEstimator.run_at_stamps`), else replayed sample by sample.
+
+    """
+
+    def __init__(self, mode_names, output_names):
+        self.mode_names, self.output_names = list(mode_names), list(output_names)
+        self.stamps, self.states, self.measures, self.last_innovations = [], [], [], []
+        self.innovations, self.innovation_stamps = [], []
+        self.rejected, self.counters, self.last_reject = {}, {}, ''
+        self.messages = self.outputs = self.inputs = self.truths = 0
+        self.bag_seconds = self.wall_seconds = 0.0
+        self.one_pass = False
 
 
 class _Truth:
@@ -523,6 +539,15 @@ class _Truth:
         z = np.array([p[1] for p in self._pending])
         zb = np.array([p[2] for p in self._pending])
         self._pending = []
+        for i, m in zip(idx, self.measures(z, zb)):
+            out[i] = m
+
+    def measures(self, z, zb):
+        """
+        Return ``(e_N^2, state_err^2, deflection)`` per row (`flush`, `match_all`).
+
+        `z`: truths, shape (n, 2M); `zb`: estimates, shape (n, 2N).
+        """
         m, n = self.m, self.n_modes
         d = np.concatenate([z[:, :n] - zb[:, :n], z[:, m:m + n] - zb[:, n:]], axis=1)
         e2 = np.einsum('ij,ij->i', d, d)
@@ -530,8 +555,172 @@ class _Truth:
         s2 = e2 + np.einsum('ij,ij->i', tail, tail)
         diff = z[:, :m] @ self.grid[:m] - zb[:, :n] @ self.grid[:n]
         dw = np.sqrt(np.mean(diff ** 2, axis=1))
-        for k, i in enumerate(idx):
-            out[i] = (float(e2[k]), float(s2[k]), float(dw[k]))
+        return zip(e2.tolist(), s2.tolist(), dw.tolist())
+
+    def match_all(self, stamps, states, truth_stamps, truths, out):
+        """
+        `match` and `flush` for whole arrays at once: the same blocks, so the same values.
+
+        `stamps` (int64, increasing) and `states` (n, 2N) of the estimates,
+        `truth_stamps` (int64, increasing) and `truths` (n_t, 2M); every
+        truth is in the window (the caller checked).
+        """
+        at = np.minimum(np.searchsorted(truth_stamps, stamps), len(truth_stamps) - 1)
+        found = np.flatnonzero(truth_stamps[at] == stamps)
+        for start in range(0, len(found), self.batch):
+            block = found[start:start + self.batch]
+            for i, m in zip(block.tolist(), self.measures(truths[at[block]], states[block])):
+                out[i] = m
+
+
+@dataclass
+class _Batch:
+    """The messages of a bag in receive order, grouped by kind (`_read_batch`)."""
+
+    raws: dict            # kind -> list of serialised messages, in receive order
+    order: dict           # kind -> their positions in the receive order of all messages
+    count: int = 0
+    first: int = None     # receive times (ns) of the first and last message
+    last: int = None
+
+
+def _read_batch(stream, kind_of, total, progress):
+    """Collect ``(topic, receive_ns, raw)`` of `stream` by kind (`_replay_batch`)."""
+    kinds = sorted(set(kind_of.values()))
+    raws = {k: [] for k in kinds}
+    codes = []
+    appends = {t: (raws[k].append, kinds.index(k)) for t, k in kind_of.items()}
+    add_code = codes.append
+    every = max(1, total // 50)
+    first = last = None
+    for topic, recv_ns, raw in stream:
+        append, code = appends[topic]
+        append(raw)
+        add_code(code)
+        if first is None:
+            first = recv_ns
+        last = recv_ns
+        if progress is not None and len(codes) % every == 0:
+            progress(len(codes) / total)
+    codes = np.array(codes, dtype=np.int8)
+    order = {k: np.flatnonzero(codes == i) for i, k in enumerate(kinds)}
+    return _Batch(raws, order, len(codes), first, last)
+
+
+def decode_joint_states(raws):
+    """
+    Decode serialised JointStates that share one layout at once, or return None.
+
+    The first message is parsed (`JointStateDecoder`); every other byte but
+    the stamp and the array values must be the same in all of them (the same
+    frame, names, lengths and padding), which is checked on the whole block.
+
+    Returns
+    -------
+    tuple or None
+        ``(stamps, sample, (position, velocity, effort))``: int64 stamps
+        (ns), the first message as a `JointStateSample`, and each array as an
+        ``(n, len)`` float64 block.  None when the messages differ in layout,
+        are not little-endian CDR or do not parse (then decode them one by
+        one: `decode_joint_state`).
+
+    """
+    if not raws:
+        return None
+    size = len(raws[0])
+    if size < 16 or raws[0][1] != 1 or any(len(r) != size for r in raws):
+        return None
+    try:
+        _, frame, names, _, _, arrays = _parse(raws[0])
+    except (MalformedMessage, struct.error):
+        return None
+    rows = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
+    fixed = np.ones(size, dtype=bool)
+    fixed[4:12] = False
+    for off, n in arrays:
+        fixed[off:off + 8 * n] = False
+    if len(raws) > 1 and np.any(rows[1:, fixed] != rows[0, fixed]):
+        return None
+    stamps = (np.ascontiguousarray(rows[:, 4:8]).view('<i4')[:, 0].astype(np.int64) * NS
+              + np.ascontiguousarray(rows[:, 8:12]).view('<u4')[:, 0])
+    blocks = tuple(np.asarray(np.ascontiguousarray(rows[:, off:off + 8 * n]).view('<f8'), float)
+                   if n else np.zeros((len(raws), 0)) for off, n in arrays)
+    sample = JointStateSample(int(stamps[0]), frame, names, *(b[0] for b in blocks))
+    return stamps, sample, blocks
+
+
+def _fits(sample, block, names):
+    """Whether every message of a block passes `read_vector` (the names, length, values)."""
+    from beam_observer.messages import MAX_ABS
+    return (sample.name == names and block.shape[1] == len(names)
+            and bool(np.all(np.abs(block) <= MAX_ABS)))
+
+
+def _replay_batch(batch, est, res, out_names, in_names, tracker):
+    """
+    Replay a regular bag at once (`StreamingEstimator.run_at_stamps`); False: not regular.
+
+    Regular: every message of a kind has one layout and passes the node's
+    validation, the receive order is stamp order within `SORT_WINDOW` (so
+    the sort buffer of `replay` gives full stamp order), the true states
+    have distinct stamps, and the estimator takes the run (its conditions).
+    Then the result is the per-sample loop's, bit for bit; otherwise nothing
+    is changed and the caller replays sample by sample (which counts what
+    is irregular).
+    """
+    decoded = {k: decode_joint_states(r) for k, r in batch.raws.items() if r}
+    if 'outputs' not in decoded or any(d is None for d in decoded.values()):
+        return False
+    o_stamps, o_sample, o_blocks = decoded['outputs']
+    if not _fits(o_sample, o_blocks[0], out_names):
+        return False
+    empty = (np.zeros(0, dtype=np.int64), None, (None, None, np.zeros((0, len(in_names)))))
+    i_stamps, i_sample, i_blocks = decoded.get('inputs', empty)
+    if i_sample is not None and not _fits(i_sample, i_blocks[2], in_names):
+        return False
+    # stamp order within the sort window, in receive order (all kinds)
+    stamps = np.empty(batch.count, dtype=np.int64)
+    for k, (st, _, _) in decoded.items():
+        stamps[batch.order[k]] = st
+    if len(stamps) > 1 and np.any(
+            stamps[1:] < np.maximum.accumulate(stamps)[:-1] - SORT_WINDOW):
+        return False
+    t_stamps = None
+    if 'true_state' in decoded:
+        t_stamps, t_sample, (t_pos, t_vel, _) = decoded['true_state']
+        t_sort = np.argsort(t_stamps, kind='stable')
+        t_stamps = t_stamps[t_sort]
+        if np.any(np.diff(t_stamps) <= 0):
+            return False
+        try:
+            tracker.add(t_sample)          # the node-side checks of true_state, once
+        except MalformedMessage:
+            return False
+    o_sort = np.argsort(o_stamps, kind='stable')
+    i_sort = np.argsort(i_stamps, kind='stable')
+    out_s = o_stamps[o_sort]
+    if t_stamps is not None:
+        # a true state stays in the window (`_Truth`) until its output is folded in
+        rw = est.reorder_window_ns
+        arrived = np.searchsorted(t_stamps, out_s + rw, 'left' if rw else 'right')
+        if np.any(arrived - np.searchsorted(t_stamps, out_s, 'left') >= tracker.window):
+            return False
+    run = est.run_at_stamps(out_s, o_blocks[0][o_sort], i_stamps[i_sort],
+                            i_blocks[2][i_sort])
+    if run is None:
+        return False
+    res.messages = batch.count
+    res.outputs, res.inputs = len(o_stamps), len(i_stamps)
+    res.truths = 0 if t_stamps is None else len(t_stamps)
+    stamp_list = run.stamps.tolist()
+    res.stamps, res.states = stamp_list, list(run.states)
+    res.innovation_stamps, res.innovations = list(stamp_list), run.innovations
+    res.last_innovations = list(run.innovations)
+    res.measures = [None] * len(stamp_list)
+    if t_stamps is not None:
+        tracker.match_all(run.stamps, run.states, t_stamps,
+                          np.concatenate([t_pos, t_vel], axis=1)[t_sort], res.measures)
+    return True
 
 
 def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
@@ -605,7 +794,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                 res.innovations.append(innovation)
             res.last_innovations.append(done[-1][1])
             stamp = est.time_ns
-            state = np.concatenate([est.observer.xi, est.observer.eta])
+            # estimate(), as the node publishes it: reading .xi would settle the pending
+            # correction and break the fused step the node runs (round-off apart)
+            state = np.concatenate(est.observer.estimate())
             res.stamps.append(stamp)
             res.states.append(state)
             res.measures.append(None)
@@ -654,6 +845,14 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
             stream = mcap_messages(files, kind_of)
         else:
             stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
+        if files is not None and clock == 'stamp':
+            batch = _read_batch(_guard(stream, bag), kind_of, total, progress)
+            res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker)
+            if res.one_pass:
+                first, last = batch.first, batch.last
+                stream = ()                # done: the per-sample loop below has nothing to do
+            else:                          # irregular: sample by sample, from the start
+                stream = mcap_messages(files, kind_of)
         for topic, recv_ns, raw in _guard(stream, bag):
             kind = kind_of[topic]
             res.messages += 1

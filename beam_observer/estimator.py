@@ -151,6 +151,23 @@ class Tick(NamedTuple):
     events: List[Tuple[str, str]]
 
 
+class StampRun(NamedTuple):
+    """
+    What `StreamingEstimator.run_at_stamps` folded in: one row per output, in stamp order.
+
+    ``stamps`` (int64 ns) of the outputs, ``fold_ns`` the clock time each
+    was folded in at (its stamp plus the reorder window), ``innovations``
+    ``y - C1 xibar`` before each correction (arrays of length r), ``states``
+    ``(xibar, etabar)`` after it (shape ``(n, 2N)``, the estimate the node
+    publishes as ``corrected``).
+    """
+
+    stamps: np.ndarray
+    fold_ns: np.ndarray
+    innovations: list
+    states: np.ndarray
+
+
 class SampleRejected(ValueError):
     """A sample that is not used, with a short ``reason`` for counting and a ``detail``."""
 
@@ -738,6 +755,148 @@ class StreamingEstimator:
         events = self._fault_events(now_ns)
         return Tick(self._estimate_now(now_ns), done, events)
 
+    # -- a whole recording at once (replay) -----------------------------------
+    def run_at_stamps(self, out_stamps, ys, in_stamps, us):
+        """
+        Fold in a recording whose samples arrive at their own stamps, in one pass.
+
+        Computes what `add_input` and `add_output` with ``now`` = each
+        sample's stamp (in stamp order, inputs before outputs of the same
+        stamp), and `advance` at ``q + reorder_window`` for each output ``q``
+        (before the first sample stamped at or after that arrives, or after
+        the last one) compute: the same observer calls with the same
+        arguments, in the same order, so the same estimates bit for bit, and
+        the same state and counters afterwards (the inputs stamped after the
+        last output stay queued), without the per-sample queue work.  This is
+        `beam_observer.bag.replay` with ``clock='stamp'``.
+
+        Only a regular run takes this path; for anything else it returns
+        None and changes nothing, and the caller feeds the samples one by
+        one: the estimator not fresh (`reset`), no output, stamps not
+        strictly increasing per stream, a reorder window longer than the
+        sensor timeout (stale between folds), an output the inputs do not
+        cover when it is due (an input wait or gap), a queue that would
+        reach its bound by count or age.
+
+        Parameters
+        ----------
+        out_stamps : array_like of int, shape (n,)
+            Output stamps (ns), increasing.
+        ys : ndarray, shape (n, r)
+            The outputs, finite (validated by the caller, as `add_output`).
+        in_stamps : array_like of int, shape (m,)
+            Input stamps (ns), increasing.
+        us : ndarray, shape (m, k)
+            The inputs, finite.
+
+        Returns
+        -------
+        StampRun or None
+
+        """
+        out = np.asarray(out_stamps, dtype=np.int64)
+        ins = np.asarray(in_stamps, dtype=np.int64)
+        n, m = len(out), len(ins)
+        if (n == 0 or self._outputs or self._inputs or self.time_ns is not None
+                or self.last_output_ns is not None or self.latest_input_ns is not None
+                or np.any(np.diff(out) <= 0) or np.any(np.diff(ins) <= 0)):
+            return None
+        rw = self.reorder_window_ns
+        if rw > self.sensor_timeout_ns:
+            return None
+        limit = self.queue_limit
+        longest = max(self.queue_age_ns, rw + self.max_future_ns + self.input_wait_ns + NS)
+        upto = np.searchsorted(ins, out, 'right')          # inputs stamped at or before q_k
+        k_all = np.arange(n)
+        # samples arrived when output k is folded in: stamped before q_k + rw (rw > 0), or up
+        # to output k itself (rw = 0: folded as soon as it arrives)
+        if rw:
+            in_before = np.searchsorted(ins, out + rw, 'left')
+            folded_before_out = np.searchsorted(out + rw, out, 'right')
+        else:
+            in_before = upto
+            folded_before_out = k_all
+        # coverage (`_covered`): no input yet, or one stamped at or after q_k
+        if m and np.any((in_before > 0) & (ins[np.maximum(in_before - 1, 0)] < out)):
+            return None
+        # queue bounds by count, before each push (`_push`)
+        if n and np.max(k_all - folded_before_out) >= limit:
+            return None
+        if m:
+            folded = (np.searchsorted(out + rw, ins, 'right') if rw
+                      else np.searchsorted(out, ins, 'left'))
+            consumed = np.where(folded > 0, upto[np.maximum(folded - 1, 0)], 0)
+            if np.max(np.arange(m) - consumed) >= limit:
+                return None
+            # by age (`_drop_aged`) at each fold: the oldest queued input, if it has arrived
+            head = np.concatenate([[0], upto[:-1]])
+            there = head < in_before
+            if np.any(there & (out + rw - ins[np.minimum(head, m - 1)] > longest)):
+                return None
+        return self._run_checked(out, np.asarray(ys, dtype=float), ins,
+                                 np.asarray(us, dtype=float), upto)
+
+    def _run_checked(self, out, ys, ins, us, upto):
+        """Make the observer calls of `run_at_stamps` (its conditions hold)."""
+        obs = self.observer
+        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
+        dot, isfinite = np.dot, math.isfinite
+        n, n_modes = len(out), obs.system.n_modes
+        rw = self.reorder_window_ns
+        states = np.empty((n, 2 * n_modes))
+        innovations = []
+        add_innovation = innovations.append
+        outs, in_list, upto_list = out.tolist(), ins.tolist(), upto.tolist()
+        u_rows, y_rows, rows = list(us), list(ys), list(states)
+        u = self.u_held
+        time_ns = None
+        i = 0
+        for k in range(n):
+            q = outs[k]
+            hi = upto_list[k]
+            if time_ns is None:              # the first output: the inputs before it only held
+                time_ns = q
+                if hi:
+                    u, i = u_rows[hi - 1], hi
+            else:
+                while i < hi:                # `_advance_inputs_to`
+                    t_u = in_list[i]
+                    if t_u > time_ns:
+                        propagate((t_u - time_ns) / NS, u)
+                        time_ns = t_u
+                    u = u_rows[i]
+                    i += 1
+                if q > time_ns:
+                    propagate((q - time_ns) / NS, u)
+                    time_ns = q
+            add_innovation(fold_in(y_rows[k]))
+            xi, eta = estimate()
+            row = rows[k]
+            row[:n_modes] = xi
+            row[n_modes:] = eta
+            # `_check_finite`: a sum of squares below 1e300 implies its test passes (both
+            # halves are smaller still); only otherwise is that test itself run
+            if not dot(row, row) < 1e300 and not isfinite(dot(xi, xi) + dot(eta, eta)):
+                obs.reset()
+                self.nonfinite_resets += 1
+                self.last_nonfinite_ns = q + rw
+                xi, eta = estimate()
+                row[:n_modes] = xi
+                row[n_modes:] = eta
+        # the state the per-sample path leaves: inputs after the last output still queued
+        self.time_ns = time_ns
+        self.u_held = u
+        self.last_output_ns = self.last_arrival_ns = outs[-1]
+        if n > 1:
+            self.spacing_ns = outs[-1] - outs[-2]
+        self.processed += n
+        self.folded_since_switch += n
+        if len(in_list):
+            self.latest_input_ns = in_list[-1]
+            self._inputs = [(t, next(self._seq), u_rows[j].copy(), t)
+                            for j, t in enumerate(in_list[i:], i)]
+        return StampRun(out, out + rw, innovations, states)
+
     def tick(self, now_ns, wall_s=None):
         """
         Run the fixed-rate update: fold in what is due, say what to publish and log.
@@ -755,10 +914,8 @@ class StreamingEstimator:
 
         Parameters
         ----------
-        now_ns : int
-            Current clock time (ns).
-        wall_s : float, optional
-            Current wall time (s, monotonic), for `stale`.
+        now_ns, wall_s : int, float
+            As for `advance` (the clock in ns; wall time in s, optional).
 
         Returns
         -------

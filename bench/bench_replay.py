@@ -15,6 +15,8 @@ because this machine is shared.  Run alone: ``python bench/bench_replay.py
 [--seconds S] [--quick]`` (prints the section), or with ``bench/run.py``.
 """
 
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
+
 import argparse
 import os
 import random

@@ -323,3 +323,46 @@ def test_record_and_play_arguments_are_checked_before_ros(tmp_path, plant_bag, c
     assert rc == 2 and 'no such bag' in err
     rc, _, err = run_cli(capsys, 'replay', plant_bag, '--sweep', '1', '6')
     assert rc == 2 and 'needs --plot' in err
+
+
+def _same(a, b):
+    """Every field of two `ReplayResult`s equal, arrays to the bit."""
+    arrays = ('states', 'innovations', 'last_innovations')
+    assert all(len(getattr(a, f)) == len(getattr(b, f)) for f in arrays)
+    assert all(np.array_equal(x, y) for f in arrays for x, y in zip(getattr(a, f),
+                                                                      getattr(b, f)))
+    for f in ('stamps', 'innovation_stamps', 'measures', 'rejected', 'counters', 'messages',
+              'outputs', 'inputs', 'truths', 'bag_seconds', 'last_reject'):
+        assert getattr(a, f) == getattr(b, f), f
+
+
+@pytest.mark.parametrize('shuffle', [0, 25])
+def test_one_pass_replay_equals_the_sample_by_sample_replay(tmp_path, settings, shuffle):
+    """A regular bag takes the one-pass path (`run_at_stamps`): the same result to the bit."""
+    path = write_plant_bag(str(tmp_path / 'p'), settings, SECONDS, shuffle_block=shuffle)
+    fast, slow = bag.replay(path, settings), bag.replay(path, settings, fast=False)
+    assert fast.one_pass and not slow.one_pass
+    _same(fast, slow)
+    no_truth = bag.replay(path, settings, truth=False)
+    assert no_truth.one_pass and no_truth.measures == [None] * 1000
+    assert no_truth.stamps == fast.stamps
+
+
+def test_a_bad_message_sends_the_replay_sample_by_sample(tmp_path, settings):
+    """One non-finite output: the per-sample path, which counts it as the node does."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    system = settings.system()
+    path = tmp_path / 'one_bad'
+    writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    ts = bag.typestore()
+    c_in = writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts)
+    c_out = writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts)
+    for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
+        writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
+        writer.write(c_out, t + 1000, bag.encode_joint_state(
+            t, system.output_names, np.where(k == 50, np.inf, y)))
+    writer.close()
+    fast, slow = bag.replay(path, settings), bag.replay(path, settings, fast=False)
+    assert not fast.one_pass and fast.rejected == {('outputs', 'non_finite'): 1}
+    _same(fast, slow)

@@ -211,3 +211,111 @@ def test_every_queue_is_bounded_by_count_and_age(system):
         est.add_input(k * DT_NS, np.zeros(3), k * DT_NS)
     est.advance(2000 * DT_NS)
     assert est.queue_lengths['inputs'] == 1201 and est.dropped['inputs'] == 799
+
+
+def _per_sample(est, events):
+    """What `bag.replay` does sample by sample: arrivals at their stamps, folds after the window."""
+    rw, queued, folds = est.reorder_window_ns, [], []
+
+    def release(t):
+        while queued and queued[0] + rw <= t:
+            for stamp, d in est.advance(queued.pop(0) + rw):
+                folds.append((stamp, d, np.concatenate(est.observer.estimate())))
+
+    for stamp, rank, value in sorted(events, key=lambda e: (e[0], e[1])):
+        release(stamp)
+        if rank:
+            est.add_output(stamp, value, stamp)
+            queued.append(stamp)
+        else:
+            est.add_input(stamp, value, stamp)
+        if not rw:
+            release(stamp)
+    release(float('inf'))
+    return folds
+
+
+STATE = ('time_ns', 'last_output_ns', 'last_arrival_ns', 'spacing_ns', 'processed',
+         'folded_since_switch', 'latest_input_ns', 'input_gaps', 'skipped_duplicates',
+         'open_loop_inputs', 'nonfinite_resets', 'dropped')
+
+
+@pytest.mark.parametrize('case', ['window 0', 'window 2 ms', 'inputs at 2 kHz', 'late inputs',
+                                  'jitter and gaps', 'inputs after the last output'])
+def test_run_at_stamps_equals_the_per_sample_path(system, case):
+    """The one-pass replay path makes the per-sample path's observer calls: equal to the bit."""
+    samples, _ = _samples(system, 400)
+    rng = np.random.default_rng(3)
+    out_t = [t for t, _, _ in samples]
+    in_t = list(out_t)
+    ys = np.array([y for _, y, _ in samples])
+    us = np.array([u for _, _, u in samples])
+    if case == 'inputs at 2 kHz':
+        in_t = [t + off for t in out_t for off in (-DT_NS // 2, 0)]
+        us = np.repeat(us, 2, axis=0) * np.tile([0.5, 1.0], len(out_t))[:, None]
+    elif case == 'late inputs':            # none before the 10th output: no input to wait for
+        in_t, us = in_t[10:], us[10:]
+    elif case == 'jitter and gaps':
+        out_t = [t + int(rng.integers(-20_000, 20_000)) + (50 * DT_NS if k > 200 else 0)
+                 for k, t in enumerate(out_t)]
+        in_t = list(out_t)
+    elif case == 'inputs after the last output':
+        in_t = in_t + [out_t[-1] + k * DT_NS for k in range(1, 6)]
+        us = np.concatenate([us, us[:5]])
+    window = 0.0 if case == 'window 0' else 0.002
+
+    def fresh():
+        return StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=window)
+
+    ref = fresh()
+    folds = _per_sample(ref, [(t, 1, y) for t, y in zip(out_t, ys)]
+                        + [(t, 0, u) for t, u in zip(in_t, us)])
+    est = fresh()
+    run = est.run_at_stamps(out_t, ys, in_t, us)
+    assert run is not None and len(folds) == len(run.stamps) == len(out_t)
+    for (stamp, d, state), s2, d2, state2 in zip(folds, run.stamps, run.innovations,
+                                                 run.states):
+        assert stamp == s2 and np.array_equal(d, d2) and np.array_equal(state, state2)
+    assert list(run.fold_ns) == [t + ref.reorder_window_ns for t in out_t]
+    for name in STATE:
+        assert getattr(est, name) == getattr(ref, name), name
+    assert np.array_equal(est.u_held, ref.u_held)
+    assert [(e[0], e[3], e[2].tolist()) for e in sorted(est._inputs)] == \
+        [(e[0], e[3], e[2].tolist()) for e in sorted(ref._inputs)]
+    assert not est._outputs and not ref._outputs
+    # and the rest of the stream continues alike
+    for e in (ref, est):
+        e.advance(out_t[-1] + 10 * NS)
+    assert np.array_equal(est.observer.state, ref.observer.state)
+
+
+def test_run_at_stamps_refuses_what_needs_the_per_sample_path(system):
+    """Irregular runs change nothing and return None (the caller then goes sample by sample)."""
+    samples, _ = _samples(system, 50)
+    t = [s for s, _, _ in samples]
+    ys = np.array([y for _, y, _ in samples])
+    us = np.array([u for _, _, u in samples])
+
+    def fresh(**kw):
+        return StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.002,
+                                  **kw)
+
+    every_other = np.array(t[::2])
+    cases = {'duplicate output stamps': (fresh(), t[:1] + t, np.vstack([ys[:1], ys]), t, us),
+             'outputs not covered in time': (fresh(input_wait=0.5), t, ys, t[:-5], us[:-5]),
+             'window beyond the sensor timeout': (
+                 StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=0.2),
+                 t, ys, t, us),
+             'queue bound': (fresh(queue_limit=1), t, ys, t, us),
+             'inputs too old for the queue age': (
+                 fresh(queue_age=0.0), t[10:], ys[10:], [t[0] - 3 * NS] + t,
+                 np.vstack([us[:1], us])),
+             'no outputs': (fresh(), [], ys[:0], t, us),
+             'inputs at 500 Hz, window 2 ms': (fresh(), t, ys, every_other, us[::2])}
+    for name, (est, out_t, y, in_t, u) in cases.items():
+        before = (est.processed, est.time_ns, len(est._inputs))
+        assert est.run_at_stamps(out_t, y, in_t, u) is None, name
+        assert (est.processed, est.time_ns, len(est._inputs)) == before, name
+    used = fresh()
+    used.add_output(t[0], ys[0], t[0])
+    assert used.run_at_stamps(t[1:], ys[1:], t, us) is None     # not fresh
