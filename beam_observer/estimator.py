@@ -708,12 +708,14 @@ class StreamingEstimator:
         done = []
         obs = self.observer
         outputs = self._outputs
+        latest = self.latest_input_ns        # (no input arrives in here)
         while outputs and outputs[0][0] <= cutoff:
             head, _, _, arrived = outputs[0]
             if in_order_ns and self.last_output_ns is not None \
                     and head - self.last_output_ns > in_order_ns:
                 break
-            if not self._covered(head, arrived, now_ns):
+            if not (latest is None or latest >= head) and not self._covered(head, arrived,
+                                                                               now_ns):
                 break
             stamp, _, y, _ = heapq.heappop(outputs)
             if self.last_output_ns is not None and stamp <= self.last_output_ns:
@@ -1032,6 +1034,11 @@ class StreamingEstimator:
 
     def _drop_aged(self, now_ns):
         """Drop queue heads (oldest stamps) that have waited too long (by arrival)."""
+        # (the per-call test: nothing that arrived within queue_age can be too old)
+        recent = now_ns - self.queue_age_ns
+        if not ((self._outputs and self._outputs[0][3] < recent)
+                or (self._inputs and self._inputs[0][3] < recent)):
+            return
         longest = max(self.queue_age_ns, self.reorder_window_ns + self.max_future_ns
                       + self.input_wait_ns + NS)
         for queue, name in ((self._outputs, 'outputs'), (self._inputs, 'inputs')):
@@ -1052,11 +1059,16 @@ class StreamingEstimator:
         """Propagate the estimate to `stamp`, switching inputs at their stamps."""
         if self.time_ns is None:
             self.time_ns = stamp
-        while self._inputs and self._inputs[0][0] <= stamp:
-            t_u, _, u, _ = heapq.heappop(self._inputs)
-            self._propagate_to(max(t_u, self.time_ns))
+        inputs = self._inputs
+        while inputs and inputs[0][0] <= stamp:
+            t_u, _, u, _ = heapq.heappop(inputs)
+            if t_u > self.time_ns:           # (`_propagate_to`, inlined: the hot path)
+                self.observer.propagate((t_u - self.time_ns) / NS, self.u_held)
+                self.time_ns = t_u
             self.u_held = u
-        self._propagate_to(stamp)
+        if stamp > self.time_ns:
+            self.observer.propagate((stamp - self.time_ns) / NS, self.u_held)
+            self.time_ns = stamp
 
     def _propagate_to(self, t_ns):
         if t_ns > self.time_ns:
