@@ -496,8 +496,9 @@ class ReplayResult:
 class _Truth:
     """``true_state`` by stamp (a bounded window); the error measures computed in batches."""
 
-    def __init__(self, settings, n_modes, window=100_000, batch=4096):
-        self.settings, self.n_modes, self.window, self.batch = settings, n_modes, window, batch
+    def __init__(self, settings, system, window=100_000, batch=4096):
+        self.settings, self.system, self.window, self.batch = settings, system, window, batch
+        self.n_modes = system.n_modes
         self.by_stamp = {}
         self.order = deque()
         self.m = None
@@ -515,7 +516,9 @@ class _Truth:
         if self.m is None:
             from beam_observer.model.spillover import deflection_grid
             self.m = m
-            self.grid = deflection_grid(self.settings.system(m).spectrum)
+            # the observer's own spectrum when the truth has its modes (the same beam)
+            self.grid = deflection_grid(self.system.spectrum if m == self.n_modes
+                                        else self.settings.system(m).spectrum)
         elif m != self.m:
             raise MalformedMessage(f'true_state has {m} modes, earlier ones {self.m}')
         self.by_stamp[sample.stamp_ns] = np.concatenate([sample.position, sample.velocity])
@@ -777,7 +780,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                  'true_state': (connections_of(reader, names['true_state'], required=False)
                                 if truth else [])}
         total = sum(c.msgcount for cs in conns.values() for c in cs) or 1
-        tracker = _Truth(settings, system.n_modes) if conns['true_state'] else None
+        tracker = _Truth(settings, system) if conns['true_state'] else None
         decoders = {k: JointStateDecoder() for k in conns}
         rejected = res.rejected
 

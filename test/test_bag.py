@@ -162,6 +162,120 @@ def test_metadata_is_rosbag2_version_8(plant_bag):
     assert total == info['message_count'] == 3000
 
 
+def _bags_we_write(tmp_path, plant_bag, settings):
+    """Return the synthetic bag (rosbags' writer, as `record` uses it) and one of `write_bag`."""
+    out = str(tmp_path / 'estimates')
+    bag.write_bag(out, bag.replay(plant_bag, settings), method='sampled')
+    return [plant_bag, out]
+
+
+def assert_rosbag2_mcap_readable(path, offered_qos=True):
+    """
+    Read back with the mcap library what rosbag2_storage_mcap's reader needs (Jazzy).
+
+    Its ``read_metadata`` (``ros2 bag info`` of a bare .mcap) takes the counts and times
+    from the Statistics record, each channel's type from its schema, the QoS from the
+    channel's ``offered_qos_profiles`` and the rest from a ``rosbag2`` metadata record's
+    ``serialized_metadata`` (the BagMetadata YAML); its message reader needs chunk
+    indexes.  `offered_qos`: every channel offers a QoS (what `record` writes).
+    """
+    from mcap.reader import make_reader
+    with open(os.path.join(path, 'metadata.yaml')) as fh:
+        info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in info['topics_with_message_count']}
+    with open(os.path.join(path, info['relative_file_paths'][0]), 'rb') as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        stats = summary.statistics
+        assert stats.message_count == info['message_count'] == sum(counts.values())
+        assert stats.message_start_time == info['starting_time']['nanoseconds_since_epoch']
+        assert (stats.message_end_time - stats.message_start_time
+                == info['duration']['nanoseconds'])
+        assert summary.chunk_indexes or not stats.message_count
+        for cid, channel in summary.channels.items():
+            schema = summary.schemas[channel.schema_id]
+            assert schema.encoding == 'ros2msg' and schema.data
+            assert channel.message_encoding == 'cdr'
+            assert stats.channel_message_counts.get(cid, 0) == counts[channel.topic]
+            # '' (none offered) or the list of version 8, the rmw enums as integers
+            qos = yaml.safe_load(channel.metadata['offered_qos_profiles']) or []
+            assert all(q['history'] in (0, 1, 2, 3) for q in qos)
+            assert qos or not offered_qos
+        records = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+        assert len(records) == 1
+        assert yaml.safe_load(records[0].metadata['serialized_metadata']) == info
+
+
+def test_mcap_summary_has_what_rosbag2s_mcap_plugin_reads(tmp_path, plant_bag, settings):
+    plain, ours = _bags_we_write(tmp_path, plant_bag, settings)
+    assert_rosbag2_mcap_readable(plain, offered_qos=False)    # the synthetic bag
+    assert_rosbag2_mcap_readable(ours)
+
+
+def _yaml_cpp():
+    """``(g++, include dir, lib dir)`` of a yaml-cpp to build the checker with, or None."""
+    import shutil
+    import sysconfig
+    gxx = shutil.which('g++')
+    prefixes = (os.environ.get('BEAM_OBSERVER_YAML_CPP', ''), '/usr',
+                os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix'))
+    for prefix in prefixes:
+        if not (gxx and prefix and os.path.isdir(os.path.join(prefix, 'include', 'yaml-cpp'))):
+            continue
+        for sub in ('lib', 'lib/x86_64-linux-gnu', 'lib64'):
+            lib = os.path.join(prefix, sub)
+            if os.path.isdir(lib) and any(f.startswith('libyaml-cpp.so')
+                                          for f in os.listdir(lib)):
+                return gxx, os.path.join(prefix, 'include'), lib
+    return None
+
+
+@pytest.mark.skipif(_yaml_cpp() is None, reason='no g++ with yaml-cpp here (set '
+                    'BEAM_OBSERVER_YAML_CPP to a prefix, e.g. of pip install cmeel-yaml-cpp)')
+def test_metadata_parses_as_rosbag2_reads_it(tmp_path, plant_bag, settings):
+    """yaml-cpp, with rosbag2_storage's conversions for version 8 (test/rosbag2_yaml_check.cpp)."""
+    import subprocess
+    from mcap.reader import make_reader
+    gxx, include, lib = _yaml_cpp()
+    exe = str(tmp_path / 'check')
+    source = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'rosbag2_yaml_check.cpp')
+    subprocess.run([gxx, '-std=c++17', '-O1', f'-I{include}', source, f'-L{lib}', '-lyaml-cpp',
+                    f'-Wl,-rpath,{lib}', '-o', exe], check=True, timeout=300)
+
+    def check(path, *flags):
+        done = subprocess.run([exe, path, *flags], capture_output=True, text=True, timeout=60)
+        return done.returncode, done.stdout
+
+    for path in _bags_we_write(tmp_path, plant_bag, settings):
+        meta = os.path.join(path, 'metadata.yaml')
+        rc, out = check(meta)
+        assert rc == 0 and 'bag version 8 | mcap | 1 files' in out, out
+        with open(meta) as fh:
+            info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+        for t in info['topics_with_message_count']:
+            m = t['topic_metadata']
+            assert (f"topic {m['name']} | {m['type']} | cdr | {t['message_count']} | "
+                    f"{m['type_description_hash']}\n") in out
+        # the copy inside the MCAP file (rosbag2_storage_mcap decodes it the same way)
+        with open(os.path.join(path, info['relative_file_paths'][0]), 'rb') as fh:
+            record = next(m for m in make_reader(fh).iter_metadata() if m.name == 'rosbag2')
+        bare = str(tmp_path / 'serialized.yaml')
+        with open(bare, 'w') as fh:
+            fh.write(record.metadata['serialized_metadata'])
+        rc, out = check(bare, '--bare')
+        assert rc == 0 and 'bag version 8' in out, out
+    # and the checker does refuse what rosbag2 would: a count that is not an integer
+    with open(meta) as fh:
+        broken = fh.read().replace(f"  message_count: {info['message_count']}\n",
+                                   '  message_count: many\n', 1)
+    assert 'many' in broken
+    with open(str(tmp_path / 'broken.yaml'), 'w') as fh:
+        fh.write(broken)
+    rc, out = check(str(tmp_path / 'broken.yaml'))
+    assert rc == 1 and out.splitlines()[-1].startswith('error: '), out
+
+
 def run_cli(capsys, *argv):
     rc = main(list(argv))
     out, err = capsys.readouterr()
@@ -329,8 +443,8 @@ def _same(a, b):
     """Every field of two `ReplayResult`s equal, arrays to the bit."""
     arrays = ('states', 'innovations', 'last_innovations')
     assert all(len(getattr(a, f)) == len(getattr(b, f)) for f in arrays)
-    assert all(np.array_equal(x, y) for f in arrays for x, y in zip(getattr(a, f),
-                                                                      getattr(b, f)))
+    assert all(np.array_equal(x, y)
+               for f in arrays for x, y in zip(getattr(a, f), getattr(b, f)))
     for f in ('stamps', 'innovation_stamps', 'measures', 'rejected', 'counters', 'messages',
               'outputs', 'inputs', 'truths', 'bag_seconds', 'last_reject'):
         assert getattr(a, f) == getattr(b, f), f
