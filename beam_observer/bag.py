@@ -356,6 +356,7 @@ def _mcap_files(path):
 _MAGIC = b'\x89MCAP0\r\n'
 _REC = struct.Struct('<BQ')
 _MSG = struct.Struct('<HIQ')
+_U64 = struct.Struct('<Q')
 
 
 def _decompressor(name):
@@ -375,13 +376,21 @@ def _string(buf, off):
     return bytes(buf[off + 4:off + 4 + n]).decode('utf-8', 'replace'), off + 4 + n
 
 
-def mcap_messages(files, topics):
-    """
-    Yield ``(topic, log_time_ns, raw)`` of the messages on `topics`, in file order.
+def _channel(buf, off, topics, wanted):
+    """Note a channel record's id in `wanted` if its topic is one of `topics`."""
+    cid = struct.unpack_from('<H', buf, off)[0]
+    topic, _ = _string(buf, off + 4)
+    if topic in topics:
+        wanted[cid] = topic
 
-    A direct scan of the MCAP records (message records inside chunks or not),
-    about 4x cheaper per message than rosbags' reader.  The order is the
-    order written, which for a recorder is the order received.
+
+def _mcap_blocks(files, topics):
+    """
+    Yield ``(path, wanted, data)``: runs of MCAP records that may hold messages on `topics`.
+
+    `data` is a chunk's records (decompressed) or one message record outside
+    chunks; `wanted` maps the channel ids seen so far on `topics` to the topic,
+    and scanning `data` (`_block_messages`) adds the channels it declares.
 
     Raises
     ------
@@ -393,13 +402,6 @@ def mcap_messages(files, topics):
     topics = set(topics)
     for path in files:
         wanted = {}
-
-        def channel(buf, off):
-            cid = struct.unpack_from('<H', buf, off)[0]
-            topic, _ = _string(buf, off + 4)
-            if topic in topics:
-                wanted[cid] = topic
-
         with open(path, 'rb') as fh:
             if fh.read(8) != _MAGIC:
                 raise BagError(f'{path}: not an MCAP file')
@@ -417,29 +419,235 @@ def mcap_messages(files, topics):
                 if len(body) < length:
                     raise BagError(f'{path}: cut short inside a record; nothing written')
                 if op == 0x04:
-                    channel(body, 0)
-                    continue
-                if op == 0x05:
-                    cid, _, log_time = _MSG.unpack_from(body, 0)
-                    if cid in wanted:
-                        yield wanted[cid], log_time, body[22:]
-                    continue
-                size = struct.unpack_from('<Q', body, 16)[0]
-                comp, off = _string(body, 28)
-                (n,) = struct.unpack_from('<Q', body, off)
-                data = _decompressor(comp)(body[off + 8:off + 8 + n], size)
-                off, end = 0, len(data)
-                while off < end:
-                    op, length = _REC.unpack_from(data, off)
-                    start, off = off + 9, off + 9 + length
-                    if off > end:
-                        raise BagError(f'{path}: a chunk is damaged; nothing written')
-                    if op == 0x05:
-                        cid, _, log_time = _MSG.unpack_from(data, start)
-                        if cid in wanted:
-                            yield wanted[cid], log_time, data[start + 22:off]
-                    elif op == 0x04:
-                        channel(data, start)
+                    _channel(body, 0, topics, wanted)
+                elif op == 0x05:
+                    yield path, wanted, head + body
+                else:
+                    size = struct.unpack_from('<Q', body, 16)[0]
+                    comp, off = _string(body, 28)
+                    (n,) = struct.unpack_from('<Q', body, off)
+                    yield path, wanted, _decompressor(comp)(body[off + 8:off + 8 + n], size)
+
+
+def _block_messages(path, wanted, topics, data, off=0):
+    """Yield ``(topic, log_time_ns, start, stop)`` of the wanted messages in `data` from `off`."""
+    end = len(data)
+    while off < end:
+        op, length = _REC.unpack_from(data, off)
+        start, off = off + 9, off + 9 + length
+        if off > end:
+            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        if op == 0x05:
+            cid, _, log_time = _MSG.unpack_from(data, start)
+            if cid in wanted:
+                yield wanted[cid], log_time, start + 22, off
+        elif op == 0x04:
+            _channel(data, start, topics, wanted)
+
+
+def mcap_messages(files, topics):
+    """
+    Yield ``(topic, log_time_ns, raw)`` of the messages on `topics`, in file order.
+
+    A direct scan of the MCAP records (message records inside chunks or not),
+    about 4x cheaper per message than rosbags' reader.  The order is the
+    order written, which for a recorder is the order received.
+
+    Raises
+    ------
+    BagError
+        A record that runs past the end of the file (cut short), or no data
+        end record.
+
+    """
+    topics = set(topics)
+    for path, wanted, data in _mcap_blocks(files, topics):
+        for topic, log_time, start, stop in _block_messages(path, wanted, topics, data):
+            yield topic, log_time, data[start:stop]
+
+
+_SCAN_MIN = 8         # periods of records a vectorised run must cover (`_periodic_run`)
+
+
+def _strided(arr, start, count, step, size):
+    """Return the `count` rows of `size` bytes of `arr` at ``start + k * step`` (a view)."""
+    return np.lib.stride_tricks.as_strided(arr[start:], shape=(count, size),
+                                           strides=(step, 1), writeable=False)
+
+
+def _ints(arr, start, count, step, size, dtype):
+    """Return the little-endian integers of `size` bytes at ``start + k * step`` in `arr`."""
+    return np.ascontiguousarray(_strided(arr, start, count, step, size)).view(dtype)[:, 0]
+
+
+def _periodic_run(data, arr, off):
+    """
+    Find message records that repeat with a period from `off`, checked at once.
+
+    A recorder writes the same messages in the same order at every sample, so
+    a chunk is a repetition of a few records of fixed lengths.  The first
+    records give the period (up to 4 records of distinct channels); every
+    repetition is then checked on the bytes (opcode, length, channel id) with
+    numpy, and the run ends at the first repetition that differs.
+
+    Returns
+    -------
+    (int, int, list) or None
+        ``(repetitions, period_bytes, [(channel, offset in the period,
+        record length), ...])``, or None when there is no run of at least
+        `_SCAN_MIN` repetitions (then scan record by record).
+
+    """
+    end = len(data)
+    recs, o = [], off
+    while len(recs) < 8 and o + 9 + 22 <= end:
+        op, length = _REC.unpack_from(data, o)
+        if op != 0x05 or length < 22 or o + 9 + length > end:
+            break
+        recs.append((struct.unpack_from('<H', data, o + 9)[0], o - off, length))
+        o += 9 + length
+    for period in range(1, min(4, len(recs) // 2) + 1):
+        first, second = recs[:period], recs[period:2 * period]
+        if [(c, n) for c, _, n in first] != [(c, n) for c, _, n in second] \
+                or len({c for c, _, _ in first}) < period:
+            continue
+        size = sum(9 + n for _, _, n in first)
+        count = (end - off) // size
+        if count < _SCAN_MIN:
+            return None
+        ok = np.ones(count, dtype=bool)
+        for cid, inner, length in first:
+            at = off + inner
+            ok &= (_strided(arr, at, count, size, 1)[:, 0] == 0x05) \
+                & (_ints(arr, at + 1, count, size, 8, '<u8') == length) \
+                & (_ints(arr, at + 9, count, size, 2, '<u2') == cid)
+        good = count if ok.all() else int(np.argmin(ok))
+        return (good, size, first) if good >= _SCAN_MIN else None
+    return None
+
+
+class _Collector:
+    """The wanted messages of a bag by kind, as blocks of equal-length rows (`mcap_batch`)."""
+
+    def __init__(self, kinds):
+        self.kinds = kinds
+        self.blocks = {k: [] for k in kinds}       # (n, length) uint8 arrays, in file order
+        self.loose = {k: [] for k in kinds}        # single messages not yet in a block
+        self.codes, self.loose_codes = [], []
+        self.count = 0
+        self.first = self.last = None
+
+    def one(self, kind, log_time, raw):
+        self.loose[kind].append(raw)
+        self.loose_codes.append(self.kinds.index(kind))
+        self.count += 1
+        if self.first is None:
+            self.first = log_time
+        self.last = log_time
+
+    def _settle(self):
+        for kind, raws in self.loose.items():
+            if raws:
+                size = len(raws[0])
+                if any(len(r) != size for r in raws):
+                    self.blocks[kind].append(None)        # lengths differ: not one layout
+                else:
+                    self.blocks[kind].append(np.frombuffer(b''.join(raws), dtype=np.uint8)
+                                             .reshape(len(raws), size))
+                raws.clear()
+        if self.loose_codes:
+            self.codes.append(np.array(self.loose_codes, dtype=np.int8))
+            self.loose_codes.clear()
+
+    def run(self, arr, count, step, columns, times):
+        """
+        Add `count` repetitions of a run: `columns` ``[(kind, body offset, length)]``.
+
+        The records of a column start every `step` bytes; `times` the receive
+        times of the first and last message.
+        """
+        self._settle()
+        for kind, body, length in columns:
+            self.blocks[kind].append(_strided(arr, body + 22, count, step, length - 22).copy())
+        self.codes.append(np.tile(np.array([self.kinds.index(k) for k, _, _ in columns],
+                                           dtype=np.int8), count))
+        self.count += count * len(columns)
+        if self.first is None:
+            self.first = times[0]
+        self.last = times[1]
+
+    def rows(self, kind):
+        """Return all messages of `kind` as one ``(n, length)`` block, or None (lengths differ)."""
+        self._settle()
+        blocks = self.blocks[kind]
+        if not blocks or any(b is None or b.shape[1] != blocks[0].shape[1] for b in blocks):
+            return None
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+
+
+def mcap_batch(files, kind_of, total, progress=None):
+    """
+    Read the messages of `kind_of`'s topics at once: `_Batch` of blocks by kind.
+
+    The same records as `mcap_messages`, in the same order, but a run of
+    records that repeats (`_periodic_run`) is cut into rows with numpy
+    instead of record by record.
+
+    Raises
+    ------
+    BagError
+        As `mcap_messages`.
+
+    """
+    kinds = sorted(set(kind_of.values()))
+    out = _Collector(kinds)
+    topics = set(kind_of)
+    for path, wanted, data in _mcap_blocks(files, topics):
+        arr = np.frombuffer(data, dtype=np.uint8)
+        off, end = 0, len(data)
+        retry = 0 if len(data) > 4096 else end       # small blocks: record by record
+        while off < end:
+            found = None
+            if off >= retry:
+                found = _periodic_run(data, arr, off)
+                if found is None:
+                    retry = off + 64 * 32             # a few dozen records before trying again
+            if found is not None:
+                count, size, first = found
+                columns = [(kind_of[wanted[cid]], off + inner + 9, length)
+                           for cid, inner, length in first if cid in wanted]
+                if columns:
+                    t0 = _U64.unpack_from(data, columns[0][1] + 6)[0]       # log_time
+                    t1 = _U64.unpack_from(data, columns[-1][1] + (count - 1) * size + 6)[0]
+                    out.run(arr, count, size, columns, (t0, t1))
+                off += count * size
+                continue
+            # record by record up to the next message record that may start a run
+            op, length = _REC.unpack_from(data, off)
+            stop = off + 9 + length
+            if stop > end:
+                raise BagError(f'{path}: a chunk is damaged; nothing written')
+            record = data[off:stop]
+            for topic, log_time, start, fin in _block_messages(path, wanted, topics, record):
+                out.one(kind_of[topic], log_time, record[start:fin])
+            off = stop
+        if progress is not None:
+            progress(min(1.0, out.count / total))
+    rows = {k: out.rows(k) for k in kinds}          # (settles the loose messages)
+    codes = np.concatenate(out.codes) if out.codes else np.zeros(0, dtype=np.int8)
+    return _Batch(rows, {k: np.flatnonzero(codes == i) for i, k in enumerate(kinds)},
+                  out.count, out.first, out.last)
+
+
+def _guard_call(function, path, *args):
+    """Call `function`; what a damaged file raises part-way becomes one `BagError`."""
+    try:
+        return function(*args)
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f'{path}: the bag is damaged part-way ({type(err).__name__}: '
+                       f'{_cut(err)}); nothing written') from None
 
 
 def _guard(stream, path):
@@ -578,45 +786,27 @@ class _Truth:
 
 @dataclass
 class _Batch:
-    """The messages of a bag in receive order, grouped by kind (`_read_batch`)."""
+    """The messages of a bag in receive order, grouped by kind (`mcap_batch`)."""
 
-    raws: dict            # kind -> list of serialised messages, in receive order
+    rows: dict            # kind -> (n, length) uint8 block of its messages, or None (irregular)
     order: dict           # kind -> their positions in the receive order of all messages
     count: int = 0
     first: int = None     # receive times (ns) of the first and last message
     last: int = None
 
 
-def _read_batch(stream, kind_of, total, progress):
-    """Collect ``(topic, receive_ns, raw)`` of `stream` by kind (`_replay_batch`)."""
-    kinds = sorted(set(kind_of.values()))
-    raws = {k: [] for k in kinds}
-    codes = []
-    appends = {t: (raws[k].append, kinds.index(k)) for t, k in kind_of.items()}
-    add_code = codes.append
-    every = max(1, total // 50)
-    first = last = None
-    for topic, recv_ns, raw in stream:
-        append, code = appends[topic]
-        append(raw)
-        add_code(code)
-        if first is None:
-            first = recv_ns
-        last = recv_ns
-        if progress is not None and len(codes) % every == 0:
-            progress(len(codes) / total)
-    codes = np.array(codes, dtype=np.int8)
-    order = {k: np.flatnonzero(codes == i) for i, k in enumerate(kinds)}
-    return _Batch(raws, order, len(codes), first, last)
-
-
-def decode_joint_states(raws):
+def decode_joint_states(rows):
     """
     Decode serialised JointStates that share one layout at once, or return None.
 
     The first message is parsed (`JointStateDecoder`); every other byte but
     the stamp and the array values must be the same in all of them (the same
     frame, names, lengths and padding), which is checked on the whole block.
+
+    Parameters
+    ----------
+    rows : ndarray of uint8, shape (n, length), or list of bytes
+        The messages, one per row (bytes of one length are stacked).
 
     Returns
     -------
@@ -628,26 +818,30 @@ def decode_joint_states(raws):
         one: `decode_joint_state`).
 
     """
-    if not raws:
+    if isinstance(rows, list):
+        if not rows or any(len(r) != len(rows[0]) for r in rows):
+            return None
+        rows = np.frombuffer(b''.join(rows), dtype=np.uint8).reshape(len(rows), -1)
+    if rows is None or not len(rows):
         return None
-    size = len(raws[0])
-    if size < 16 or raws[0][1] != 1 or any(len(r) != size for r in raws):
+    size = rows.shape[1]
+    head = rows[0].tobytes()
+    if size < 16 or head[1] != 1:
         return None
     try:
-        _, frame, names, _, _, arrays = _parse(raws[0])
+        _, frame, names, _, _, arrays = _parse(head)
     except (MalformedMessage, struct.error):
         return None
-    rows = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
     fixed = np.ones(size, dtype=bool)
     fixed[4:12] = False
     for off, n in arrays:
         fixed[off:off + 8 * n] = False
-    if len(raws) > 1 and np.any(rows[1:, fixed] != rows[0, fixed]):
+    if len(rows) > 1 and np.any(rows[1:, fixed] != rows[0, fixed]):
         return None
     stamps = (np.ascontiguousarray(rows[:, 4:8]).view('<i4')[:, 0].astype(np.int64) * NS
               + np.ascontiguousarray(rows[:, 8:12]).view('<u4')[:, 0])
     blocks = tuple(np.asarray(np.ascontiguousarray(rows[:, off:off + 8 * n]).view('<f8'), float)
-                   if n else np.zeros((len(raws), 0)) for off, n in arrays)
+                   if n else np.zeros((len(rows), 0)) for off, n in arrays)
     sample = JointStateSample(int(stamps[0]), frame, names, *(b[0] for b in blocks))
     return stamps, sample, blocks
 
@@ -671,7 +865,8 @@ def _replay_batch(batch, est, res, out_names, in_names, tracker):
     is changed and the caller replays sample by sample (which counts what
     is irregular).
     """
-    decoded = {k: decode_joint_states(r) for k, r in batch.raws.items() if r}
+    decoded = {k: decode_joint_states(batch.rows[k]) for k, at in batch.order.items()
+               if len(at)}
     if 'outputs' not in decoded or any(d is None for d in decoded.values()):
         return False
     o_stamps, o_sample, o_blocks = decoded['outputs']
@@ -849,7 +1044,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
         else:
             stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
         if files is not None and clock == 'stamp':
-            batch = _read_batch(_guard(stream, bag), kind_of, total, progress)
+            batch = _guard_call(mcap_batch, bag, files, kind_of, total, progress)
             res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker)
             if res.one_pass:
                 first, last = batch.first, batch.last

@@ -480,3 +480,32 @@ def test_a_bad_message_sends_the_replay_sample_by_sample(tmp_path, settings):
     fast, slow = bag.replay(path, settings), bag.replay(path, settings, fast=False)
     assert not fast.one_pass and fast.rejected == {('outputs', 'non_finite'): 1}
     _same(fast, slow)
+
+
+def test_the_block_scan_reads_what_the_record_scan_reads(tmp_path, plant_bag, settings):
+    """`mcap_batch` (runs of repeated records cut with numpy) = `mcap_messages`, in order."""
+    kind_of = {'/beam/outputs': 'outputs', '/beam/inputs': 'inputs',
+               '/beam/true_state': 'true_state'}
+    bags = [plant_bag, write_plant_bag(str(tmp_path / 'z'), settings, 0.3, compress=True),
+            write_plant_bag(str(tmp_path / 's'), settings, 0.3, shuffle_block=7),
+            write_with_mcap(str(tmp_path / 'other.mcap'), settings, 0.3)]
+    for path in bags:
+        files = bag._mcap_files(path)
+        ref = list(bag.mcap_messages(files, kind_of))
+        got = bag.mcap_batch(files, kind_of, len(ref))
+        assert got.count == len(ref) and got.first == ref[0][1] and got.last == ref[-1][1]
+        order = np.empty(got.count, dtype=object)
+        for kind, rows in got.rows.items():
+            assert [bytes(r) for r in rows] == [raw for t, _, raw in ref if kind_of[t] == kind]
+            order[got.order[kind]] = kind
+        assert list(order) == [kind_of[t] for t, _, _ in ref]
+    # messages of two lengths on one topic: no single block (replayed sample by sample)
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    writer = Writer(tmp_path / 'two', version=8, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conn = writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=bag.typestore())
+    for k in range(200):
+        writer.write(conn, k, bag.encode_joint_state(k, ['a'] * (1 + (k == 150)), [0.0]))
+    writer.close()
+    got = bag.mcap_batch(bag._mcap_files(tmp_path / 'two'), {'/beam/outputs': 'outputs'}, 200)
+    assert got.count == 200 and got.rows['outputs'] is None
