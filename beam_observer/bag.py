@@ -251,6 +251,51 @@ def encode_joint_state(stamp_ns, names, position=(), velocity=(), effort=(), fra
     return bytes(out)
 
 
+def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=None,
+                        frame_id=''):
+    """
+    Serialise many ``sensor_msgs/JointState`` of one layout at once (`encode_joint_state`).
+
+    Parameters
+    ----------
+    stamps_ns : array_like of int, shape (n,)
+        ``header.stamp`` of each message (ns).
+    names : sequence of str
+        ``name``, the same in all.
+    position, velocity, effort : array_like, shape (n, len), optional
+        The arrays, one row per message (absent: empty).
+    frame_id : str
+        ``header.frame_id``, the same in all.
+
+    Returns
+    -------
+    list of bytes
+        The bytes `encode_joint_state` gives for each message: the first one
+        is encoded by it, the others copy its layout with their own stamp
+        and values.
+
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    n = len(stamps)
+    blocks = [np.zeros((n, 0)) if b is None else np.ascontiguousarray(b, dtype='<f8')
+              for b in (position, velocity, effort)]
+    if not n:
+        return []
+    first = encode_joint_state(int(stamps[0]), names, *(b[0] for b in blocks),
+                               frame_id=frame_id)
+    *_, arrays = _parse(first)
+    rows = np.tile(np.frombuffer(first, dtype=np.uint8), (n, 1))
+    sec, nsec = np.divmod(stamps, NS)
+    rows[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
+    rows[:, 8:12] = nsec.astype('<u4').view(np.uint8).reshape(n, 4)
+    for (off, size), block in zip(arrays, blocks):
+        if size:
+            rows[:, off:off + 8 * size] = block.view(np.uint8).reshape(n, 8 * size)
+    size = rows.shape[1]
+    data = rows.tobytes()
+    return [data[k * size:(k + 1) * size] for k in range(n)]
+
+
 def encode_float64(value):
     """Serialise a ``std_msgs/Float64``."""
     return b'\x00\x01\x00\x00\x00\x00\x00\x00' + struct.pack('<d', value)
@@ -922,7 +967,7 @@ def _replay_batch(batch, est, res, out_names, in_names, tracker):
 
 
 def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
-           fast=True):
+           fast=True, one_pass=True):
     """
     Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
 
@@ -943,6 +988,10 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     fast : bool
         Scan MCAP files directly (`mcap_messages`); False: rosbags' reader
         (always for sqlite3 and compressed bags).
+    one_pass : bool
+        With ``clock='stamp'`` and a direct scan, replay a regular bag in one
+        pass (`StreamingEstimator.run_at_stamps`: the same result, bit for
+        bit, see `ReplayResult.one_pass`); False: always sample by sample.
 
     Returns
     -------
@@ -1043,7 +1092,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
             stream = mcap_messages(files, kind_of)
         else:
             stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
-        if files is not None and clock == 'stamp':
+        if files is not None and clock == 'stamp' and one_pass:
             batch = _guard_call(mcap_batch, bag, files, kind_of, total, progress)
             res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker)
             if res.one_pass:
@@ -1143,25 +1192,39 @@ class _Staged:
 
 
 def write_csv(path, res):
-    """Write the estimates (and innovations, error measures) of `res` to CSV `path`."""
+    """
+    Write the estimates (and innovations, error measures) of `res` to CSV `path`.
+
+    One row per estimate: ``stamp_ns``, ``t`` (s, 9 decimals), the state, the
+    innovation of its last output and the measures (empty without a truth of
+    its stamp), every number as Python's ``repr`` (the shortest text that
+    reads back to the same double), lines ended by CR LF as `csv` writes them.
+    """
     import csv
     staged = _Staged(path)
     try:
         with open(staged.target, 'w', newline='') as fh:
-            w = csv.writer(fh)
             truth = any(m is not None for m in res.measures)
-            w.writerow(['stamp_ns', 't'] + [f'xibar.{n}' for n in res.mode_names]
-                       + [f'etabar.{n}' for n in res.mode_names]
-                       + [f'innovation.{n}' for n in res.output_names]
-                       + (['error_norm_sq', 'state_error_sq', 'deflection_error']
-                          if truth else []))
-            for stamp, state, innov, m in zip(res.stamps, res.states, res.last_innovations,
-                                              res.measures):
-                row = [stamp, f'{stamp / NS:.9f}'] + [repr(float(v)) for v in state] \
-                    + [repr(float(v)) for v in innov]
-                if truth:
-                    row += [''] * 3 if m is None else [repr(float(v)) for v in m]
-                w.writerow(row)
+            csv.writer(fh).writerow(
+                ['stamp_ns', 't'] + [f'xibar.{n}' for n in res.mode_names]
+                + [f'etabar.{n}' for n in res.mode_names]
+                + [f'innovation.{n}' for n in res.output_names]
+                + (['error_norm_sq', 'state_error_sq', 'deflection_error'] if truth else []))
+            for start in range(0, len(res.stamps), 4096):     # in blocks: one write each
+                stop = start + 4096
+                stamps = res.stamps[start:stop]
+                if not stamps:
+                    break
+                values = np.concatenate([np.asarray(res.states[start:stop], dtype=float),
+                                         np.asarray(res.last_innovations[start:stop],
+                                                    dtype=float)], axis=1).tolist()
+                lines = []
+                for stamp, row, m in zip(stamps, values, res.measures[start:stop]):
+                    line = f'{stamp},{stamp / NS:.9f},' + ','.join(map(repr, row))
+                    if truth:
+                        line += ',,,' if m is None else ',' + ','.join(map(repr, m))
+                    lines.append(line)
+                fh.write('\r\n'.join(lines) + '\r\n')
         staged.commit()
     except BaseException:
         staged.abort()
@@ -1200,14 +1263,21 @@ def write_bag(path, res, namespace='/beam', method=''):
             if truth else []
         if method:
             writer.set_custom_data('beam_observer.replay', method)
-        for stamp, state, y_err, m in zip(res.stamps, res.states, res.last_innovations,
-                                          res.measures):
-            writer.write(est, stamp, encode_joint_state(stamp, res.mode_names, state[:n],
-                                                        state[n:], frame_id='corrected'))
-            writer.write(innov, stamp, encode_joint_state(stamp, res.output_names, y_err))
-            if m is not None:
-                for conn, value in zip(meas, m):
-                    writer.write(conn, stamp, encode_float64(value))
+        for start in range(0, len(res.stamps), 4096):     # encoded in blocks
+            stamps = res.stamps[start:start + 4096]
+            states = np.asarray(res.states[start:start + 4096], dtype=float)
+            estimates = encode_joint_states(stamps, res.mode_names, states[:, :n],
+                                            states[:, n:], frame_id='corrected')
+            innovations = encode_joint_states(
+                stamps, res.output_names, np.asarray(res.last_innovations[start:start + 4096],
+                                                     dtype=float))
+            for stamp, raw_est, raw_innov, m in zip(stamps, estimates, innovations,
+                                                    res.measures[start:start + 4096]):
+                writer.write(est, stamp, raw_est)
+                writer.write(innov, stamp, raw_innov)
+                if m is not None:
+                    for conn, value in zip(meas, m):
+                        writer.write(conn, stamp, encode_float64(value))
         writer.close()
         staged.commit()
     except BaseException:

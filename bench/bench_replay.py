@@ -4,15 +4,20 @@ Replay speed: ``beam-observer replay`` against the live node's per-sample cost (
 A synthetic bag (`test/bag_helpers.write_plant_bag`: the modal plant at
 1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
 replayed with `beam_observer.bag.replay` (clock ``stamp``, with and without
-the error measures); its cost per output sample is compared with the
-observer node's own callbacks per sample, in this process and the same run
-(``on_inputs`` + ``on_outputs`` + ``on_timer``: validate, queue, fold in,
-publish the estimate and the innovation to a subscriber in this process; no
-executor, so rclpy's wake-up, take and deserialisation costs, several times
-larger, are not counted for the node).  Rounds alternate between the cases;
-medians are reported, CPU time (``time.process_time``) beside wall time
-because this machine is shared.  Run alone: ``python bench/bench_replay.py
-[--seconds S] [--quick]`` (prints the section), or with ``bench/run.py``.
+the error measures, in one pass, and sample by sample as an irregular bag
+is); its cost per output sample is compared with the observer node's own
+callbacks per sample, in this process and the same run (``on_inputs`` +
+``on_outputs`` + ``on_timer``: validate, queue, fold in, publish the
+estimate and the innovation to a subscriber in this process; no executor,
+so rclpy's wake-up, take and deserialisation costs, several times larger,
+are not counted for the node).  The estimator alone, on decoded samples:
+`StreamingEstimator` driven per sample as the node drives it (``add_input``,
+``add_output``, ``tick``), its one pass (``run_at_stamps``), and the
+observer's own calls (``fold_in``, ``propagate``, ``estimate``: the floor
+of both).  Rounds alternate between the cases; medians are reported, CPU
+time (``time.process_time``) beside wall time because this machine is
+shared.  Run alone: ``python bench/bench_replay.py [--seconds S] [--quick]``
+(prints the section), or with ``bench/run.py``.
 """
 
 import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
@@ -72,6 +77,46 @@ def node_cost(samples, context):
         probe.destroy_node()
 
 
+def estimator_cases(settings, samples):
+    """Return ``{case: run()}``: the estimator's paths on decoded samples (see the docstring)."""
+    import numpy as np
+    from beam_observer.estimator import make_observer, StreamingEstimator
+    system, _ = settings.checked_system(dt=1.0 / settings['observer.rate'])
+    stamps = np.array([s[0] for s in samples], dtype=np.int64)
+    us = np.array([s[1] for s in samples])
+    ys = np.array([s[2] for s in samples])
+
+    def fresh(reorder=None):
+        est = StreamingEstimator.from_settings(make_observer(system, settings), settings)
+        if reorder is not None:
+            est.configure(reorder_window=reorder)
+        return est
+
+    def per_sample():             # as the node's callbacks drive it (reorder window 0)
+        est = fresh(0.0)
+        add_input, add_output, tick = est.add_input, est.add_output, est.tick
+        for t, u, y in zip(stamps.tolist(), us, ys):
+            add_input(t, u, t)
+            add_output(t, y, t)
+            tick(t)
+
+    def one_pass():
+        assert fresh().run_at_stamps(stamps, ys, stamps, us) is not None
+
+    def observer_calls():
+        obs = make_observer(system, settings)
+        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
+        dt = 1.0 / settings['observer.rate']
+        for k, (u, y) in enumerate(zip(us, ys)):
+            if k:
+                propagate(dt, us[k - 1])
+            fold_in(y)
+            estimate()
+
+    return {'estimator': per_sample, 'estimator_one_pass': one_pass,
+            'observer_calls': observer_calls}
+
+
 NAME = 'replay'
 TITLE = "7. Replay of a bag: `beam-observer replay` against the node's per-sample cost (N = 16)"
 
@@ -95,20 +140,29 @@ def run(quick=False, seconds=None, rounds=None):
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
     context.init(domain_id=random.randint(101, 160))
-    times = {'replay': [], 'replay_no_truth': [], 'node': []}
+    cases = estimator_cases(st, samples)
+    times = {k: [] for k in ('replay', 'replay_no_truth', 'replay_per_sample', 'node', *cases)}
     cpu = {k: [] for k in times}
+    passes = set()
     gen = node_cost(samples, context)
     node_run = next(gen)
     try:
         for _ in range(rounds):
-            for key, truth in (('replay', True), ('replay_no_truth', False)):
+            for key, truth, one in (('replay', True, True), ('replay_no_truth', False, True),
+                                    ('replay_per_sample', True, False)):
                 c0 = time.process_time()
-                res = bag.replay(path, st, truth=truth)
+                res = bag.replay(path, st, truth=truth, one_pass=one)
                 cpu[key].append((time.process_time() - c0) / res.outputs)
                 times[key].append(res.wall_seconds / res.outputs)
+                passes.add((key, res.one_pass))
             wall, c = node_run()
             times['node'].append(wall)
             cpu['node'].append(c)
+            for key, case in cases.items():
+                w0, c0 = time.perf_counter(), time.process_time()
+                case()
+                times[key].append((time.perf_counter() - w0) / len(samples))
+                cpu[key].append((time.process_time() - c0) / len(samples))
     finally:
         gen.close()
         context.try_shutdown()
@@ -118,9 +172,17 @@ def run(quick=False, seconds=None, rounds=None):
     table = Table([f'case (N = {MODES}, 1 kHz bag of {seconds:g} s)', 'wall per output sample',
                    'real time factor (wall)', 'CPU per output sample',
                    'real time factor (CPU)', 'node / this (CPU)'])
+    assert passes == {('replay', True), ('replay_no_truth', True),
+                      ('replay_per_sample', False)}, passes
     for key, label in (('replay', 'replay, outputs + inputs + true_state (3 measures)'),
                        ('replay_no_truth', 'replay, outputs + inputs (--no-truth)'),
-                       ('node', 'observer node callbacks (inputs + outputs + timer)')):
+                       ('replay_per_sample', 'replay sample by sample (an irregular bag), '
+                        '3 measures'),
+                       ('node', 'observer node callbacks (inputs + outputs + timer)'),
+                       ('estimator', 'StreamingEstimator per sample, as the node drives it'),
+                       ('estimator_one_pass', 'StreamingEstimator.run_at_stamps (the replay)'),
+                       ('observer_calls', 'observer calls alone (fold_in, propagate, '
+                        'estimate)')):
         table.add(label, Cell.time(med[key]), Cell.ratio(1e-3 / med[key]),
                   Cell.time(mcpu[key]), Cell.ratio(1e-3 / mcpu[key]),
                   Cell.ratio(mcpu['node'] / mcpu[key]))
@@ -128,7 +190,11 @@ def run(quick=False, seconds=None, rounds=None):
         'at least 100x real time at N = 16 (replay with the three measures, CPU time)',
         1e-3 / mcpu['replay'] >= 100,
         f'{1e-3 / mcpu["replay"]:.0f}x ({1e-3 / mcpu["replay_no_truth"]:.0f}x without '
-        f'true_state); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.')]
+        f'true_state; {1e-3 / mcpu["replay_per_sample"]:.0f}x sample by sample); the '
+        f'estimator per sample {mcpu["estimator"] * 1e6:.1f} us as the node drives it, '
+        f'{mcpu["estimator_one_pass"] * 1e6:.1f} us in one pass, the observer\'s calls '
+        f'{mcpu["observer_calls"] * 1e6:.1f} us; load average {os.getloadavg()[0]:.2f} on '
+        f'{os.cpu_count()} cores.')]
     notes = [__doc__.split('\n\n', 1)[1].strip()]
     return Section(NAME, TITLE, [table], goals, notes, time.perf_counter() - start)
 

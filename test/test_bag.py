@@ -82,6 +82,29 @@ def test_joint_state_codec_matches_rosbags():
         bag.decode_joint_state(bag.encode_joint_state(0, ['a'], [1.0])[:-4])
 
 
+def test_block_codec_matches_the_message_codec():
+    """`encode_joint_states` / `decode_joint_states` = one message at a time, byte for byte."""
+    rng = np.random.default_rng(5)
+    stamps = [1_700_000_123_456_789 + k * 1_000_003 for k in range(7)] + [0, 5]
+    for frame in ('', 'corrected'):
+        for names, fields in ((['x', 'yy', 'zzz'], (0, 2)), (['a'] * 5, (1,)), ([], ())):
+            arrays = [rng.normal(size=(len(stamps), len(names))) if f in fields else None
+                      for f in range(3)]
+            raws = bag.encode_joint_states(stamps, names, *arrays, frame_id=frame)
+            assert raws == [bag.encode_joint_state(
+                t, names, *(() if a is None else a[k] for a in arrays), frame_id=frame)
+                for k, t in enumerate(stamps)]
+            got_stamps, sample, blocks = bag.decode_joint_states(raws)
+            assert got_stamps.tolist() == stamps and sample.name == names
+            assert sample.frame_id == frame
+            for a, b in zip(arrays, blocks):
+                assert np.array_equal(b, np.zeros((len(stamps), 0)) if a is None else a)
+    # another frame in one message: not one layout
+    raws = bag.encode_joint_states(stamps, ['x'], np.zeros((len(stamps), 1)), frame_id='a')
+    raws[3] = bag.encode_joint_state(stamps[3], ['x'], [0.0], frame_id='b')
+    assert bag.decode_joint_states(raws) is None
+
+
 def test_the_mcap_library_reads_our_bag(plant_bag, settings):
     """Mcap + mcap-ros2-support (independent of rosbags) decode what we wrote."""
     from mcap.reader import make_reader
