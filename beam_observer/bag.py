@@ -28,9 +28,18 @@ receive time and the estimator is advanced on a grid of ticks at
 input waits and staleness happen as they did for the recorder (whose receive
 times are close to, not equal to, the observer's).
 
+A regular bag (one layout per topic, every message valid, stamp order within
+the sort window, the inputs covering each output in time) is replayed in one
+pass: the MCAP records are read in blocks (`mcap_batch`), the JointStates
+decoded per block (`decode_joint_states`) and folded in by
+`StreamingEstimator.run_at_stamps`, which makes the per-sample path's
+observer calls, so the result is the same to the bit; anything else is
+replayed sample by sample (`ReplayResult.one_pass` says which).
+
 JointState messages are decoded and encoded here (`decode_joint_state`,
-`encode_joint_state`: little-endian CDR, checked against rosbags' own codec
-in the tests) because rosbags' generic deserialiser costs ~20 us a message.
+`encode_joint_state` and their block forms: little-endian CDR, checked
+against rosbags' own codec in the tests) because rosbags' generic
+deserialiser costs ~20 us a message.
 """
 
 import bisect

@@ -61,6 +61,10 @@ events to log; `configure` sets every timing rule at once):
 - ``publish: sample``: `take_arrivals` (after each arrival) folds in the
   next sample at once, without the reorder window, when the inputs cover it
   (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
+
+A recording (`beam_observer.bag.replay`) whose samples arrive at their own
+stamps is folded in by `run_at_stamps` in one pass: the same observer calls
+as sample by sample, without the queues, when its conditions hold.
 """
 
 import heapq
