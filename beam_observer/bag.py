@@ -62,6 +62,9 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 FLOAT64 = 'std_msgs/msg/Float64'
 METADATA_VERSION = 8        # what Jazzy's rosbag2 writes (rosbag2_storage BagMetadata)
 SORT_WINDOW = NS            # stamp order restored within 1 s of stamp time
+# The one-pass replay holds the selected messages in memory: bags whose MCAP files are
+# larger than this are replayed sample by sample (streamed), whatever their shape.
+ONE_PASS_MAX_BYTES = 2 << 30
 DEFAULT_TOPICS = {'outputs': '/beam/outputs', 'inputs': '/beam/inputs',
                   'true_state': '/beam/true_state'}
 # What `record` subscribes by default (relative to --namespace): the package's topics.
@@ -505,14 +508,8 @@ def mcap_messages(files, topics):
 
     A direct scan of the MCAP records (message records inside chunks or not),
     about 4x cheaper per message than rosbags' reader.  The order is the
-    order written, which for a recorder is the order received.
-
-    Raises
-    ------
-    BagError
-        A record that runs past the end of the file (cut short), or no data
-        end record.
-
+    order written, which for a recorder is the order received.  A file cut
+    short or damaged raises `BagError` (`_mcap_blocks`, `_block_messages`).
     """
     topics = set(topics)
     for path, wanted, data in _mcap_blocks(files, topics):
@@ -1000,7 +997,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     one_pass : bool
         With ``clock='stamp'`` and a direct scan, replay a regular bag in one
         pass (`StreamingEstimator.run_at_stamps`: the same result, bit for
-        bit, see `ReplayResult.one_pass`); False: always sample by sample.
+        bit, see `ReplayResult.one_pass`), if its MCAP files hold at most
+        `ONE_PASS_MAX_BYTES` (they are read into memory); False: always
+        sample by sample.
 
     Returns
     -------
@@ -1101,7 +1100,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
             stream = mcap_messages(files, kind_of)
         else:
             stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
-        if files is not None and clock == 'stamp' and one_pass:
+        if files is not None and clock == 'stamp' and one_pass \
+                and sum(f.stat().st_size for f in files) <= ONE_PASS_MAX_BYTES:
             batch = _guard_call(mcap_batch, bag, files, kind_of, total, progress)
             res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker)
             if res.one_pass:

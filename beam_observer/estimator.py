@@ -718,8 +718,8 @@ class StreamingEstimator:
             if in_order_ns and self.last_output_ns is not None \
                     and head - self.last_output_ns > in_order_ns:
                 break
-            if not (latest is None or latest >= head) and not self._covered(head, arrived,
-                                                                               now_ns):
+            if not (latest is None or latest >= head) \
+                    and not self._covered(head, arrived, now_ns):
                 break
             stamp, _, y, _ = heapq.heappop(outputs)
             if self.last_output_ns is not None and stamp <= self.last_output_ns:

@@ -20,8 +20,6 @@ shared.  Run alone: ``python bench/bench_replay.py [--seconds S] [--quick]``
 (prints the section), or with ``bench/run.py``.
 """
 
-import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
-
 import argparse
 import os
 import random
@@ -29,6 +27,8 @@ import shutil
 import sys
 import tempfile
 import time
+
+import beam_observer.blas  # noqa: F401  (before numpy: one BLAS thread)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)

@@ -379,16 +379,21 @@ def test_wrong_type_topic_is_one_line_and_exit_2(tmp_path, capsys):
                            'std_msgs/msg/Float64, expected sensor_msgs/msg/JointState')
 
 
-def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
-        tmp_path, settings, capsys):
+def _beam_writer(path):
+    """Return an open rosbags MCAP writer at `path` and its inputs and outputs connections."""
     from rosbags.rosbag2 import StoragePlugin, Writer
-    system = settings.system()
-    path = tmp_path / 'some_bad'
     writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     ts = bag.typestore()
-    c_in = writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts)
-    c_out = writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts)
+    return (writer, writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts),
+            writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts))
+
+
+def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
+        tmp_path, settings, capsys):
+    system = settings.system()
+    path = tmp_path / 'some_bad'
+    writer, c_in, c_out = _beam_writer(path)
     bad = {10: 'nan', 20: 'names', 30: 'short', 40: 'bytes', 50: 'dup'}
     for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
         writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
@@ -487,14 +492,9 @@ def test_one_pass_replay_equals_the_sample_by_sample_replay(tmp_path, settings, 
 
 def test_a_bad_message_sends_the_replay_sample_by_sample(tmp_path, settings):
     """One non-finite output: the per-sample path, which counts it as the node does."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
     system = settings.system()
     path = tmp_path / 'one_bad'
-    writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    ts = bag.typestore()
-    c_in = writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts)
-    c_out = writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts)
+    writer, c_in, c_out = _beam_writer(path)
     for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
         writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
         writer.write(c_out, t + 1000, bag.encode_joint_state(
@@ -523,12 +523,17 @@ def test_the_block_scan_reads_what_the_record_scan_reads(tmp_path, plant_bag, se
             order[got.order[kind]] = kind
         assert list(order) == [kind_of[t] for t, _, _ in ref]
     # messages of two lengths on one topic: no single block (replayed sample by sample)
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    writer = Writer(tmp_path / 'two', version=8, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    conn = writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=bag.typestore())
+    writer, _, conn = _beam_writer(tmp_path / 'two')
     for k in range(200):
         writer.write(conn, k, bag.encode_joint_state(k, ['a'] * (1 + (k == 150)), [0.0]))
     writer.close()
     got = bag.mcap_batch(bag._mcap_files(tmp_path / 'two'), {'/beam/outputs': 'outputs'}, 200)
     assert got.count == 200 and got.rows['outputs'] is None
+
+
+def test_a_bag_too_large_for_memory_is_streamed(plant_bag, settings, monkeypatch):
+    monkeypatch.setattr(bag, 'ONE_PASS_MAX_BYTES', 1000)
+    streamed = bag.replay(plant_bag, settings)
+    assert not streamed.one_pass and len(streamed.stamps) == 1000
+    monkeypatch.undo()
+    _same(streamed, bag.replay(plant_bag, settings))

@@ -214,7 +214,7 @@ def test_every_queue_is_bounded_by_count_and_age(system):
 
 
 def _per_sample(est, events):
-    """What `bag.replay` does sample by sample: arrivals at their stamps, folds after the window."""
+    """Replay `events` as `bag.replay` does sample by sample (arrivals at their stamps)."""
     rw, queued, folds = est.reorder_window_ns, [], []
 
     def release(t):
