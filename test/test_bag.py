@@ -537,3 +537,16 @@ def test_a_bag_too_large_for_memory_is_streamed(plant_bag, settings, monkeypatch
     assert not streamed.one_pass and len(streamed.stamps) == 1000
     monkeypatch.undo()
     _same(streamed, bag.replay(plant_bag, settings))
+
+
+def test_a_bag_without_inputs_replays_alike_both_ways(tmp_path, settings):
+    """No input stream: outputs do not wait, the input held is zero (one pass = per sample)."""
+    system = settings.system()
+    writer, _, c_out = _beam_writer(tmp_path / 'no_inputs')
+    for t, _, y, _, _ in plant_samples(settings, 0.3):
+        writer.write(c_out, t + 1000, bag.encode_joint_state(t, system.output_names, y))
+    writer.close()
+    fast = bag.replay(tmp_path / 'no_inputs', settings)
+    slow = bag.replay(tmp_path / 'no_inputs', settings, one_pass=False)
+    assert fast.one_pass and fast.inputs == 0 and len(fast.stamps) == 300
+    _same(fast, slow)
