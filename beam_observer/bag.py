@@ -904,7 +904,7 @@ def _fits(sample, block, names):
             and bool(np.all(np.abs(block) <= MAX_ABS)))
 
 
-def _replay_batch(batch, est, res, out_names, in_names, tracker):
+def _replay_batch(batch, est, res, out_names, in_names, tracker, progress=None):
     """
     Replay a regular bag at once (`StreamingEstimator.run_at_stamps`); False: not regular.
 
@@ -955,7 +955,8 @@ def _replay_batch(batch, est, res, out_names, in_names, tracker):
         if np.any(arrived - np.searchsorted(t_stamps, out_s, 'left') >= tracker.window):
             return False
     run = est.run_at_stamps(out_s, o_blocks[0][o_sort], i_stamps[i_sort],
-                            i_blocks[2][i_sort])
+                            i_blocks[2][i_sort],
+                            None if progress is None else lambda f: progress(0.2 + 0.8 * f))
     if run is None:
         return False
     res.messages = batch.count
@@ -1102,8 +1103,11 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
             stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
         if files is not None and clock == 'stamp' and one_pass \
                 and sum(f.stat().st_size for f in files) <= ONE_PASS_MAX_BYTES:
-            batch = _guard_call(mcap_batch, bag, files, kind_of, total, progress)
-            res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker)
+            # progress: reading the first fifth, folding in the rest
+            batch = _guard_call(mcap_batch, bag, files, kind_of, total,
+                                None if progress is None else lambda f: progress(0.2 * f))
+            res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker,
+                                         progress)
             if res.one_pass:
                 first, last = batch.first, batch.last
                 stream = ()                # done: the per-sample loop below has nothing to do

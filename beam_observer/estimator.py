@@ -762,7 +762,7 @@ class StreamingEstimator:
         return Tick(self._estimate_now(now_ns), done, events)
 
     # -- a whole recording at once (replay) -----------------------------------
-    def run_at_stamps(self, out_stamps, ys, in_stamps, us):
+    def run_at_stamps(self, out_stamps, ys, in_stamps, us, progress=None):
         """
         Fold in a recording whose samples arrive at their own stamps, in one pass.
 
@@ -794,6 +794,8 @@ class StreamingEstimator:
             Input stamps (ns), increasing.
         us : ndarray, shape (m, k)
             The inputs, finite.
+        progress : callable, optional
+            ``progress(fraction)`` of the outputs folded in, 50 times a run.
 
         Returns
         -------
@@ -840,9 +842,9 @@ class StreamingEstimator:
             if np.any(there & (out + rw - ins[np.minimum(head, m - 1)] > longest)):
                 return None
         return self._run_checked(out, np.asarray(ys, dtype=float), ins,
-                                 np.asarray(us, dtype=float), upto)
+                                 np.asarray(us, dtype=float), upto, progress)
 
-    def _run_checked(self, out, ys, ins, us, upto):
+    def _run_checked(self, out, ys, ins, us, upto, progress=None):
         """Make the observer calls of `run_at_stamps` (its conditions hold)."""
         obs = self.observer
         fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
@@ -857,7 +859,12 @@ class StreamingEstimator:
         u = self.u_held
         time_ns = None
         i = 0
+        every = max(1, n // 50)
+        mark = every if progress is not None else n
         for k in range(n):
+            if k == mark:
+                progress(k / n)
+                mark += every
             q = outs[k]
             hi = upto_list[k]
             if time_ns is None:              # the first output: the inputs before it only held

@@ -482,9 +482,12 @@ def _same(a, b):
 def test_one_pass_replay_equals_the_sample_by_sample_replay(tmp_path, settings, shuffle):
     """A regular bag takes the one-pass path (`run_at_stamps`): the same result to the bit."""
     path = write_plant_bag(str(tmp_path / 'p'), settings, SECONDS, shuffle_block=shuffle)
-    fast, slow = bag.replay(path, settings), bag.replay(path, settings, fast=False)
+    seen = []
+    fast = bag.replay(path, settings, progress=seen.append)
+    slow = bag.replay(path, settings, fast=False)
     assert fast.one_pass and not slow.one_pass
     _same(fast, slow)
+    assert seen == sorted(seen) and 0 < seen[0] <= 0.2 < seen[-1] <= 1 and len(seen) > 40
     no_truth = bag.replay(path, settings, truth=False)
     assert no_truth.one_pass and no_truth.measures == [None] * 1000
     assert no_truth.stamps == fast.stamps
