@@ -2,7 +2,7 @@
 
 import threading
 
-from bag_helpers import plant_samples, write_plant_bag
+from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant_bag
 from beam_observer import bag
 from beam_observer.messages import joint_state
 from beam_observer.testing import Pipeline, spin_until
@@ -12,7 +12,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from test_bag import assert_rosbag2_mcap_readable
 
 TOPICS = {'outputs': bag.JOINT_STATE, 'inputs': bag.JOINT_STATE,
           'true_state': bag.JOINT_STATE, 'estimate': bag.JOINT_STATE}
@@ -57,7 +56,7 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
         published = [bag.decode_joint_state(raw) for _, _, raw in
                      reader.messages(connections=est_conn)]
     assert hashes == {digest['/beam/outputs']}, (digest, hashes)
-    assert_rosbag2_mcap_readable(path)      # what rosbag2_storage_mcap reads (test_bag.py)
+    assert_rosbag2_mcap_readable(path)      # what rosbag2_storage_mcap reads (bag_helpers)
     res = bag.replay(path, settings)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [m for m in published if m.frame_id == 'corrected']
