@@ -61,6 +61,10 @@ events to log; `configure` sets every timing rule at once):
 - ``publish: sample``: `take_arrivals` (after each arrival) folds in the
   next sample at once, without the reorder window, when the inputs cover it
   (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
+
+A recording (`beam_observer.ros.bag.replay`) whose samples arrive at their own
+stamps is folded in by `run_at_stamps` in one pass: the same observer calls
+as sample by sample, without the queues, when its conditions hold.
 """
 
 import heapq
@@ -151,6 +155,23 @@ class Tick(NamedTuple):
     events: List[Tuple[str, str]]
 
 
+class StampRun(NamedTuple):
+    """
+    What `StreamingEstimator.run_at_stamps` folded in: one row per output, in stamp order.
+
+    ``stamps`` (int64 ns) of the outputs, ``fold_ns`` the clock time each
+    was folded in at (its stamp plus the reorder window), ``innovations``
+    ``y - C1 xibar`` before each correction (arrays of length r), ``states``
+    ``(xibar, etabar)`` after it (shape ``(n, 2N)``, the estimate the node
+    publishes as ``corrected``).
+    """
+
+    stamps: np.ndarray
+    fold_ns: np.ndarray
+    innovations: list
+    states: np.ndarray
+
+
 class SampleRejected(ValueError):
     """A sample that is not used, with a short ``reason`` for counting and a ``detail``."""
 
@@ -181,11 +202,11 @@ def check_timing(reorder_window, max_future, input_wait, sensor_timeout=None):
         A value that is not a finite number of seconds in ``[0, 1e6]``.
 
     """
-    return (_seconds_to_ns('observer.reorder_window', reorder_window),
-            _seconds_to_ns('observer.max_future', max_future),
-            _seconds_to_ns('observer.input_wait', input_wait),
+    return (_seconds_to_ns('reorder_window', reorder_window),
+            _seconds_to_ns('max_future', max_future),
+            _seconds_to_ns('input_wait', input_wait),
             None if sensor_timeout is None
-            else _seconds_to_ns('observer.sensor_timeout', sensor_timeout))
+            else _seconds_to_ns('sensor_timeout', sensor_timeout))
 
 
 def settings_timing(settings):
@@ -453,12 +474,12 @@ class StreamingEstimator:
             self.input_wait_ns / NS if input_wait is None else input_wait,
             sensor_timeout)
         if stale_behavior is not None and stale_behavior not in STALE_BEHAVIORS:
-            raise ParameterError('observer.stale_behavior', stale_behavior,
+            raise ParameterError('stale_behavior', stale_behavior,
                                  ' or '.join(STALE_BEHAVIORS))
         if publish is not None and publish not in PUBLISH_MODES:
-            raise ParameterError('observer.publish', publish, ' or '.join(PUBLISH_MODES))
+            raise ParameterError('publish', publish, ' or '.join(PUBLISH_MODES))
         if wall_timeout is not None:
-            _seconds_to_ns('observer.wall_timeout', wall_timeout)
+            _seconds_to_ns('wall_timeout', wall_timeout)
         return timing
 
     def apply_observer_settings(self, system, new, old):
@@ -691,12 +712,14 @@ class StreamingEstimator:
         done = []
         obs = self.observer
         outputs = self._outputs
+        latest = self.latest_input_ns        # (no input arrives in here)
         while outputs and outputs[0][0] <= cutoff:
             head, _, _, arrived = outputs[0]
             if in_order_ns and self.last_output_ns is not None \
                     and head - self.last_output_ns > in_order_ns:
                 break
-            if not self._covered(head, arrived, now_ns):
+            if not (latest is None or latest >= head) \
+                    and not self._covered(head, arrived, now_ns):
                 break
             stamp, _, y, _ = heapq.heappop(outputs)
             if self.last_output_ns is not None and stamp <= self.last_output_ns:
@@ -738,6 +761,155 @@ class StreamingEstimator:
         events = self._fault_events(now_ns)
         return Tick(self._estimate_now(now_ns), done, events)
 
+    # -- a whole recording at once (replay) -----------------------------------
+    def run_at_stamps(self, out_stamps, ys, in_stamps, us, progress=None):
+        """
+        Fold in a recording whose samples arrive at their own stamps, in one pass.
+
+        Computes what `add_input` and `add_output` with ``now`` = each
+        sample's stamp (in stamp order, inputs before outputs of the same
+        stamp), and `advance` at ``q + reorder_window`` for each output ``q``
+        (before the first sample stamped at or after that arrives, or after
+        the last one) compute: the same observer calls with the same
+        arguments, in the same order, so the same estimates bit for bit, and
+        the same state and counters afterwards (the inputs stamped after the
+        last output stay queued), without the per-sample queue work.  This is
+        `beam_observer.ros.bag.replay` with ``clock='stamp'``.
+
+        Only a regular run takes this path; for anything else it returns
+        None and changes nothing, and the caller feeds the samples one by
+        one: the estimator not fresh (`reset`), no output, stamps not
+        strictly increasing per stream, a reorder window longer than the
+        sensor timeout (stale between folds), an output the inputs do not
+        cover when it is due (an input wait or gap), a queue that would
+        reach its bound by count or age.
+
+        Parameters
+        ----------
+        out_stamps : array_like of int, shape (n,)
+            Output stamps (ns), increasing.
+        ys : ndarray, shape (n, r)
+            The outputs, finite (validated by the caller, as `add_output`).
+        in_stamps : array_like of int, shape (m,)
+            Input stamps (ns), increasing.
+        us : ndarray, shape (m, k)
+            The inputs, finite.
+        progress : callable, optional
+            ``progress(fraction)`` of the outputs folded in, 50 times a run.
+
+        Returns
+        -------
+        StampRun or None
+
+        """
+        out = np.asarray(out_stamps, dtype=np.int64)
+        ins = np.asarray(in_stamps, dtype=np.int64)
+        n, m = len(out), len(ins)
+        if (n == 0 or self._outputs or self._inputs or self.time_ns is not None
+                or self.last_output_ns is not None or self.latest_input_ns is not None
+                or np.any(np.diff(out) <= 0) or np.any(np.diff(ins) <= 0)):
+            return None
+        rw = self.reorder_window_ns
+        if rw > self.sensor_timeout_ns:
+            return None
+        limit = self.queue_limit
+        longest = max(self.queue_age_ns, rw + self.max_future_ns + self.input_wait_ns + NS)
+        upto = np.searchsorted(ins, out, 'right')          # inputs stamped at or before q_k
+        k_all = np.arange(n)
+        # samples arrived when output k is folded in: stamped before q_k + rw (rw > 0), or up
+        # to output k itself (rw = 0: folded as soon as it arrives)
+        if rw:
+            in_before = np.searchsorted(ins, out + rw, 'left')
+            folded_before_out = np.searchsorted(out + rw, out, 'right')
+        else:
+            in_before = upto
+            folded_before_out = k_all
+        # coverage (`_covered`): no input yet, or one stamped at or after q_k
+        if m and np.any((in_before > 0) & (ins[np.maximum(in_before - 1, 0)] < out)):
+            return None
+        # queue bounds by count, before each push (`_push`)
+        if n and np.max(k_all - folded_before_out) >= limit:
+            return None
+        if m:
+            folded = (np.searchsorted(out + rw, ins, 'right') if rw
+                      else np.searchsorted(out, ins, 'left'))
+            consumed = np.where(folded > 0, upto[np.maximum(folded - 1, 0)], 0)
+            if np.max(np.arange(m) - consumed) >= limit:
+                return None
+            # by age (`_drop_aged`) at each fold: the oldest queued input, if it has arrived
+            head = np.concatenate([[0], upto[:-1]])
+            there = head < in_before
+            if np.any(there & (out + rw - ins[np.minimum(head, m - 1)] > longest)):
+                return None
+        return self._run_checked(out, np.asarray(ys, dtype=float), ins,
+                                 np.asarray(us, dtype=float), upto, progress)
+
+    def _run_checked(self, out, ys, ins, us, upto, progress=None):
+        """Make the observer calls of `run_at_stamps` (its conditions hold)."""
+        obs = self.observer
+        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
+        dot, isfinite = np.dot, math.isfinite
+        n, n_modes = len(out), obs.system.n_modes
+        rw = self.reorder_window_ns
+        states = np.empty((n, 2 * n_modes))
+        innovations = []
+        add_innovation = innovations.append
+        outs, in_list, upto_list = out.tolist(), ins.tolist(), upto.tolist()
+        u_rows, y_rows, rows = list(us), list(ys), list(states)
+        u = self.u_held
+        time_ns = None
+        i = 0
+        every = max(1, n // 50)
+        mark = every if progress is not None else n
+        for k in range(n):
+            if k == mark:
+                progress(k / n)
+                mark += every
+            q = outs[k]
+            hi = upto_list[k]
+            if time_ns is None:              # the first output: the inputs before it only held
+                time_ns = q
+                if hi:
+                    u, i = u_rows[hi - 1], hi
+            else:
+                while i < hi:                # `_advance_inputs_to`
+                    t_u = in_list[i]
+                    if t_u > time_ns:
+                        propagate((t_u - time_ns) / NS, u)
+                        time_ns = t_u
+                    u = u_rows[i]
+                    i += 1
+                if q > time_ns:
+                    propagate((q - time_ns) / NS, u)
+                    time_ns = q
+            add_innovation(fold_in(y_rows[k]))
+            xi, eta = estimate()
+            row = rows[k]
+            row[:n_modes] = xi
+            row[n_modes:] = eta
+            # `_check_finite`: a sum of squares below 1e300 implies its test passes (both
+            # halves are smaller still); only otherwise is that test itself run
+            if not dot(row, row) < 1e300 and not isfinite(dot(xi, xi) + dot(eta, eta)):
+                obs.reset()
+                self.nonfinite_resets += 1
+                self.last_nonfinite_ns = q + rw
+                xi, eta = estimate()
+                row[:n_modes] = xi
+                row[n_modes:] = eta
+        # the state the per-sample path leaves: inputs after the last output still queued
+        self.time_ns = time_ns
+        self.u_held = u
+        self.last_output_ns = self.last_arrival_ns = outs[-1]
+        if n > 1:
+            self.spacing_ns = outs[-1] - outs[-2]
+        self.processed += n
+        self.folded_since_switch += n
+        if len(in_list):
+            self.latest_input_ns = in_list[-1]
+            self._inputs = [(t, next(self._seq), u_rows[j].copy(), t)
+                            for j, t in enumerate(in_list[i:], i)]
+        return StampRun(out, out + rw, innovations, states)
+
     def tick(self, now_ns, wall_s=None):
         """
         Run the fixed-rate update: fold in what is due, say what to publish and log.
@@ -755,10 +927,8 @@ class StreamingEstimator:
 
         Parameters
         ----------
-        now_ns : int
-            Current clock time (ns).
-        wall_s : float, optional
-            Current wall time (s, monotonic), for `stale`.
+        now_ns, wall_s : int, float
+            As for `advance` (the clock in ns; wall time in s, optional).
 
         Returns
         -------
@@ -875,6 +1045,11 @@ class StreamingEstimator:
 
     def _drop_aged(self, now_ns):
         """Drop queue heads (oldest stamps) that have waited too long (by arrival)."""
+        # (the per-call test: nothing that arrived within queue_age can be too old)
+        recent = now_ns - self.queue_age_ns
+        if not ((self._outputs and self._outputs[0][3] < recent)
+                or (self._inputs and self._inputs[0][3] < recent)):
+            return
         longest = max(self.queue_age_ns, self.reorder_window_ns + self.max_future_ns
                       + self.input_wait_ns + NS)
         for queue, name in ((self._outputs, 'outputs'), (self._inputs, 'inputs')):
@@ -895,11 +1070,16 @@ class StreamingEstimator:
         """Propagate the estimate to `stamp`, switching inputs at their stamps."""
         if self.time_ns is None:
             self.time_ns = stamp
-        while self._inputs and self._inputs[0][0] <= stamp:
-            t_u, _, u, _ = heapq.heappop(self._inputs)
-            self._propagate_to(max(t_u, self.time_ns))
+        inputs = self._inputs
+        while inputs and inputs[0][0] <= stamp:
+            t_u, _, u, _ = heapq.heappop(inputs)
+            if t_u > self.time_ns:           # (`_propagate_to`, inlined: the hot path)
+                self.observer.propagate((t_u - self.time_ns) / NS, self.u_held)
+                self.time_ns = t_u
             self.u_held = u
-        self._propagate_to(stamp)
+        if stamp > self.time_ns:
+            self.observer.propagate((stamp - self.time_ns) / NS, self.u_held)
+            self.time_ns = stamp
 
     def _propagate_to(self, t_ns):
         if t_ns > self.time_ns:

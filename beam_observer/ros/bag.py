@@ -28,15 +28,24 @@ receive time and the estimator is advanced on a grid of ticks at
 input waits and staleness happen as they did for the recorder (whose receive
 times are close to, not equal to, the observer's).
 
+A regular bag (one layout per topic, every message valid, stamp order within
+the sort window, the inputs covering each output in time) is replayed in one
+pass: the MCAP records are read in blocks (`mcap_batch`), the JointStates
+decoded per block (`decode_joint_states`) and folded in by
+`StreamingEstimator.run_at_stamps`, which makes the per-sample path's
+observer calls, so the result is the same to the bit; anything else is
+replayed sample by sample (`ReplayResult.one_pass` says which).
+
 JointState messages are decoded and encoded here (`decode_joint_state`,
-`encode_joint_state`: little-endian CDR, checked against rosbags' own codec
-in the tests) because rosbags' generic deserialiser costs ~20 us a message.
+`encode_joint_state` and their block forms: little-endian CDR, checked
+against rosbags' own codec in the tests) because rosbags' generic
+deserialiser costs ~20 us a message.
 """
 
 import bisect
 from collections import deque
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import importlib
 import math
 import os
@@ -53,6 +62,9 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 FLOAT64 = 'std_msgs/msg/Float64'
 METADATA_VERSION = 8        # what Jazzy's rosbag2 writes (rosbag2_storage BagMetadata)
 SORT_WINDOW = NS            # stamp order restored within 1 s of stamp time
+# The one-pass replay holds the selected messages in memory: bags whose MCAP files are
+# larger than this are replayed sample by sample (streamed), whatever their shape.
+ONE_PASS_MAX_BYTES = 2 << 30
 DEFAULT_TOPICS = {'outputs': '/beam/outputs', 'inputs': '/beam/inputs',
                   'true_state': '/beam/true_state'}
 # What `record` subscribes by default (relative to --namespace): the package's topics.
@@ -251,6 +263,51 @@ def encode_joint_state(stamp_ns, names, position=(), velocity=(), effort=(), fra
     return bytes(out)
 
 
+def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=None,
+                        frame_id=''):
+    """
+    Serialise many ``sensor_msgs/JointState`` of one layout at once (`encode_joint_state`).
+
+    Parameters
+    ----------
+    stamps_ns : array_like of int, shape (n,)
+        ``header.stamp`` of each message (ns).
+    names : sequence of str
+        ``name``, the same in all.
+    position, velocity, effort : array_like, shape (n, len), optional
+        The arrays, one row per message (absent: empty).
+    frame_id : str
+        ``header.frame_id``, the same in all.
+
+    Returns
+    -------
+    list of bytes
+        The bytes `encode_joint_state` gives for each message: the first one
+        is encoded by it, the others copy its layout with their own stamp
+        and values.
+
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    n = len(stamps)
+    blocks = [np.zeros((n, 0)) if b is None else np.ascontiguousarray(b, dtype='<f8')
+              for b in (position, velocity, effort)]
+    if not n:
+        return []
+    first = encode_joint_state(int(stamps[0]), names, *(b[0] for b in blocks),
+                               frame_id=frame_id)
+    *_, arrays = _parse(first)
+    rows = np.tile(np.frombuffer(first, dtype=np.uint8), (n, 1))
+    sec, nsec = np.divmod(stamps, NS)
+    rows[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
+    rows[:, 8:12] = nsec.astype('<u4').view(np.uint8).reshape(n, 4)
+    for (off, size), block in zip(arrays, blocks):
+        if size:
+            rows[:, off:off + 8 * size] = block.view(np.uint8).reshape(n, 8 * size)
+    size = rows.shape[1]
+    data = rows.tobytes()
+    return [data[k * size:(k + 1) * size] for k in range(n)]
+
+
 def encode_float64(value):
     """Serialise a ``std_msgs/Float64``."""
     return b'\x00\x01\x00\x00\x00\x00\x00\x00' + struct.pack('<d', value)
@@ -356,6 +413,7 @@ def _mcap_files(path):
 _MAGIC = b'\x89MCAP0\r\n'
 _REC = struct.Struct('<BQ')
 _MSG = struct.Struct('<HIQ')
+_U64 = struct.Struct('<Q')
 
 
 def _decompressor(name):
@@ -375,13 +433,21 @@ def _string(buf, off):
     return bytes(buf[off + 4:off + 4 + n]).decode('utf-8', 'replace'), off + 4 + n
 
 
-def mcap_messages(files, topics):
-    """
-    Yield ``(topic, log_time_ns, raw)`` of the messages on `topics`, in file order.
+def _channel(buf, off, topics, wanted):
+    """Note a channel record's id in `wanted` if its topic is one of `topics`."""
+    cid = struct.unpack_from('<H', buf, off)[0]
+    topic, _ = _string(buf, off + 4)
+    if topic in topics:
+        wanted[cid] = topic
 
-    A direct scan of the MCAP records (message records inside chunks or not),
-    about 4x cheaper per message than rosbags' reader.  The order is the
-    order written, which for a recorder is the order received.
+
+def _mcap_blocks(files, topics):
+    """
+    Yield ``(path, wanted, data)``: runs of MCAP records that may hold messages on `topics`.
+
+    `data` is a chunk's records (decompressed) or one message record outside
+    chunks; `wanted` maps the channel ids seen so far on `topics` to the topic,
+    and scanning `data` (`_block_messages`) adds the channels it declares.
 
     Raises
     ------
@@ -393,13 +459,6 @@ def mcap_messages(files, topics):
     topics = set(topics)
     for path in files:
         wanted = {}
-
-        def channel(buf, off):
-            cid = struct.unpack_from('<H', buf, off)[0]
-            topic, _ = _string(buf, off + 4)
-            if topic in topics:
-                wanted[cid] = topic
-
         with open(path, 'rb') as fh:
             if fh.read(8) != _MAGIC:
                 raise BagError(f'{path}: not an MCAP file')
@@ -417,29 +476,229 @@ def mcap_messages(files, topics):
                 if len(body) < length:
                     raise BagError(f'{path}: cut short inside a record; nothing written')
                 if op == 0x04:
-                    channel(body, 0)
-                    continue
-                if op == 0x05:
-                    cid, _, log_time = _MSG.unpack_from(body, 0)
-                    if cid in wanted:
-                        yield wanted[cid], log_time, body[22:]
-                    continue
-                size = struct.unpack_from('<Q', body, 16)[0]
-                comp, off = _string(body, 28)
-                (n,) = struct.unpack_from('<Q', body, off)
-                data = _decompressor(comp)(body[off + 8:off + 8 + n], size)
-                off, end = 0, len(data)
-                while off < end:
-                    op, length = _REC.unpack_from(data, off)
-                    start, off = off + 9, off + 9 + length
-                    if off > end:
-                        raise BagError(f'{path}: a chunk is damaged; nothing written')
-                    if op == 0x05:
-                        cid, _, log_time = _MSG.unpack_from(data, start)
-                        if cid in wanted:
-                            yield wanted[cid], log_time, data[start + 22:off]
-                    elif op == 0x04:
-                        channel(data, start)
+                    _channel(body, 0, topics, wanted)
+                elif op == 0x05:
+                    yield path, wanted, head + body
+                else:
+                    size = struct.unpack_from('<Q', body, 16)[0]
+                    comp, off = _string(body, 28)
+                    (n,) = struct.unpack_from('<Q', body, off)
+                    yield path, wanted, _decompressor(comp)(body[off + 8:off + 8 + n], size)
+
+
+def _block_messages(path, wanted, topics, data, off=0):
+    """Yield ``(topic, log_time_ns, start, stop)`` of the wanted messages in `data` from `off`."""
+    end = len(data)
+    while off < end:
+        op, length = _REC.unpack_from(data, off)
+        start, off = off + 9, off + 9 + length
+        if off > end:
+            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        if op == 0x05:
+            cid, _, log_time = _MSG.unpack_from(data, start)
+            if cid in wanted:
+                yield wanted[cid], log_time, start + 22, off
+        elif op == 0x04:
+            _channel(data, start, topics, wanted)
+
+
+def mcap_messages(files, topics):
+    """
+    Yield ``(topic, log_time_ns, raw)`` of the messages on `topics`, in file order.
+
+    A direct scan of the MCAP records (message records inside chunks or not),
+    about 4x cheaper per message than rosbags' reader.  The order is the
+    order written, which for a recorder is the order received.  A file cut
+    short or damaged raises `BagError` (`_mcap_blocks`, `_block_messages`).
+    """
+    topics = set(topics)
+    for path, wanted, data in _mcap_blocks(files, topics):
+        for topic, log_time, start, stop in _block_messages(path, wanted, topics, data):
+            yield topic, log_time, data[start:stop]
+
+
+_SCAN_MIN = 8         # periods of records a vectorised run must cover (`_periodic_run`)
+
+
+def _strided(arr, start, count, step, size):
+    """Return the `count` rows of `size` bytes of `arr` at ``start + k * step`` (a view)."""
+    return np.lib.stride_tricks.as_strided(arr[start:], shape=(count, size),
+                                           strides=(step, 1), writeable=False)
+
+
+def _ints(arr, start, count, step, size, dtype):
+    """Return the little-endian integers of `size` bytes at ``start + k * step`` in `arr`."""
+    return np.ascontiguousarray(_strided(arr, start, count, step, size)).view(dtype)[:, 0]
+
+
+def _periodic_run(data, arr, off):
+    """
+    Find message records that repeat with a period from `off`, checked at once.
+
+    A recorder writes the same messages in the same order at every sample, so
+    a chunk is a repetition of a few records of fixed lengths.  The first
+    records give the period (up to 4 records of distinct channels); every
+    repetition is then checked on the bytes (opcode, length, channel id) with
+    numpy, and the run ends at the first repetition that differs.
+
+    Returns
+    -------
+    (int, int, list) or None
+        ``(repetitions, period_bytes, [(channel, offset in the period,
+        record length), ...])``, or None when there is no run of at least
+        `_SCAN_MIN` repetitions (then scan record by record).
+
+    """
+    end = len(data)
+    recs, o = [], off
+    while len(recs) < 8 and o + 9 + 22 <= end:
+        op, length = _REC.unpack_from(data, o)
+        if op != 0x05 or length < 22 or o + 9 + length > end:
+            break
+        recs.append((struct.unpack_from('<H', data, o + 9)[0], o - off, length))
+        o += 9 + length
+    for period in range(1, min(4, len(recs) // 2) + 1):
+        first, second = recs[:period], recs[period:2 * period]
+        if [(c, n) for c, _, n in first] != [(c, n) for c, _, n in second] \
+                or len({c for c, _, _ in first}) < period:
+            continue
+        size = sum(9 + n for _, _, n in first)
+        count = (end - off) // size
+        if count < _SCAN_MIN:
+            return None
+        ok = np.ones(count, dtype=bool)
+        for cid, inner, length in first:
+            at = off + inner
+            ok &= (_strided(arr, at, count, size, 1)[:, 0] == 0x05) \
+                & (_ints(arr, at + 1, count, size, 8, '<u8') == length) \
+                & (_ints(arr, at + 9, count, size, 2, '<u2') == cid)
+        good = count if ok.all() else int(np.argmin(ok))
+        return (good, size, first) if good >= _SCAN_MIN else None
+    return None
+
+
+class _Collector:
+    """The wanted messages of a bag by kind, as blocks of equal-length rows (`mcap_batch`)."""
+
+    def __init__(self, kinds):
+        self.kinds = kinds
+        self.blocks = {k: [] for k in kinds}       # (n, length) uint8 arrays, in file order
+        self.loose = {k: [] for k in kinds}        # single messages not yet in a block
+        self.codes, self.loose_codes = [], []
+        self.count = 0
+        self.first = self.last = None
+
+    def one(self, kind, log_time, raw):
+        self.loose[kind].append(raw)
+        self.loose_codes.append(self.kinds.index(kind))
+        self.count += 1
+        if self.first is None:
+            self.first = log_time
+        self.last = log_time
+
+    def _settle(self):
+        for kind, raws in self.loose.items():
+            if raws:
+                size = len(raws[0])
+                if any(len(r) != size for r in raws):
+                    self.blocks[kind].append(None)        # lengths differ: not one layout
+                else:
+                    self.blocks[kind].append(np.frombuffer(b''.join(raws), dtype=np.uint8)
+                                             .reshape(len(raws), size))
+                raws.clear()
+        if self.loose_codes:
+            self.codes.append(np.array(self.loose_codes, dtype=np.int8))
+            self.loose_codes.clear()
+
+    def run(self, arr, count, step, columns, times):
+        """
+        Add `count` repetitions of a run: `columns` ``[(kind, body offset, length)]``.
+
+        The records of a column start every `step` bytes; `times` the receive
+        times of the first and last message.
+        """
+        self._settle()
+        for kind, body, length in columns:
+            self.blocks[kind].append(_strided(arr, body + 22, count, step, length - 22).copy())
+        self.codes.append(np.tile(np.array([self.kinds.index(k) for k, _, _ in columns],
+                                           dtype=np.int8), count))
+        self.count += count * len(columns)
+        if self.first is None:
+            self.first = times[0]
+        self.last = times[1]
+
+    def rows(self, kind):
+        """Return all messages of `kind` as one ``(n, length)`` block, or None (lengths differ)."""
+        self._settle()
+        blocks = self.blocks[kind]
+        if not blocks or any(b is None or b.shape[1] != blocks[0].shape[1] for b in blocks):
+            return None
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+
+
+def mcap_batch(files, kind_of, total, progress=None):
+    """
+    Read the messages of `kind_of`'s topics at once: `_Batch` of blocks by kind.
+
+    The same records as `mcap_messages`, in the same order, but a run of
+    records that repeats (`_periodic_run`) is cut into rows with numpy
+    instead of record by record.
+
+    Raises
+    ------
+    BagError
+        As `mcap_messages`.
+
+    """
+    kinds = sorted(set(kind_of.values()))
+    out = _Collector(kinds)
+    topics = set(kind_of)
+    for path, wanted, data in _mcap_blocks(files, topics):
+        arr = np.frombuffer(data, dtype=np.uint8)
+        off, end = 0, len(data)
+        retry = 0 if len(data) > 4096 else end       # small blocks: record by record
+        while off < end:
+            found = None
+            if off >= retry:
+                found = _periodic_run(data, arr, off)
+                if found is None:
+                    retry = off + 64 * 32             # a few dozen records before trying again
+            if found is not None:
+                count, size, first = found
+                columns = [(kind_of[wanted[cid]], off + inner + 9, length)
+                           for cid, inner, length in first if cid in wanted]
+                if columns:
+                    t0 = _U64.unpack_from(data, columns[0][1] + 6)[0]       # log_time
+                    t1 = _U64.unpack_from(data, columns[-1][1] + (count - 1) * size + 6)[0]
+                    out.run(arr, count, size, columns, (t0, t1))
+                off += count * size
+                continue
+            # record by record up to the next message record that may start a run
+            op, length = _REC.unpack_from(data, off)
+            stop = off + 9 + length
+            if stop > end:
+                raise BagError(f'{path}: a chunk is damaged; nothing written')
+            record = data[off:stop]
+            for topic, log_time, start, fin in _block_messages(path, wanted, topics, record):
+                out.one(kind_of[topic], log_time, record[start:fin])
+            off = stop
+        if progress is not None:
+            progress(min(1.0, out.count / total))
+    rows = {k: out.rows(k) for k in kinds}          # (settles the loose messages)
+    codes = np.concatenate(out.codes) if out.codes else np.zeros(0, dtype=np.int8)
+    return _Batch(rows, {k: np.flatnonzero(codes == i) for i, k in enumerate(kinds)},
+                  out.count, out.first, out.last)
+
+
+def _guard_call(function, path, *args):
+    """Call `function`; what a damaged file raises part-way becomes one `BagError`."""
+    try:
+        return function(*args)
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f'{path}: the bag is damaged part-way ({type(err).__name__}: '
+                       f'{_cut(err)}); nothing written') from None
 
 
 def _guard(stream, path):
@@ -454,34 +713,51 @@ def _guard(stream, path):
 
 
 # -- replay ---------------------------------------------------------------------------
-@dataclass
 class ReplayResult:
-    """What `replay` computed and counted (see `replay`)."""
+    """
+    What `replay` computed and counted.
 
-    mode_names: list
-    output_names: list
-    stamps: list = field(default_factory=list)           # ns, one per estimate
-    states: list = field(default_factory=list)           # (xibar, etabar) concatenated
-    innovations: list = field(default_factory=list)      # y - C1 xibar before each fold
-    innovation_stamps: list = field(default_factory=list)   # ns, one per innovation
-    last_innovations: list = field(default_factory=list)    # per estimate: of its last output
-    measures: list = field(default_factory=list)         # (e_N^2, state_err^2, defl) or None
-    rejected: dict = field(default_factory=dict)          # (topic, reason) -> count
-    messages: int = 0
-    outputs: int = 0
-    inputs: int = 0
-    truths: int = 0
-    bag_seconds: float = 0.0
-    wall_seconds: float = 0.0
-    counters: dict = field(default_factory=dict)
-    last_reject: str = ''
+    Attributes
+    ----------
+    stamps, states : list
+        One per estimate: its stamp (ns) and ``(xibar, etabar)`` concatenated.
+    innovations, innovation_stamps : list
+        ``y - C1 xibar`` before each fold, and the output's stamp.
+    last_innovations : list
+        Per estimate, the innovation of its last output.
+    measures : list
+        Per estimate ``(e_N^2, state_err^2, deflection)``, or None without a
+        true state of its stamp.
+    rejected : dict
+        ``(topic kind, reason) -> count``; ``last_reject`` the last one's text.
+    messages, outputs, inputs, truths : int
+        Messages read (all, and per kind).
+    bag_seconds, wall_seconds : float
+        The span of receive times, and how long the replay took.
+    counters : dict
+        The estimator's counters at the end.
+    one_pass : bool
+        Whether the bag was regular enough for the one-pass path
+        (`StreamingEstimator.run_at_stamps`), else replayed sample by sample.
+
+    """
+
+    def __init__(self, mode_names, output_names):
+        self.mode_names, self.output_names = list(mode_names), list(output_names)
+        self.stamps, self.states, self.measures, self.last_innovations = [], [], [], []
+        self.innovations, self.innovation_stamps = [], []
+        self.rejected, self.counters, self.last_reject = {}, {}, ''
+        self.messages = self.outputs = self.inputs = self.truths = 0
+        self.bag_seconds = self.wall_seconds = 0.0
+        self.one_pass = False
 
 
 class _Truth:
     """``true_state`` by stamp (a bounded window); the error measures computed in batches."""
 
-    def __init__(self, settings, n_modes, window=100_000, batch=4096):
-        self.settings, self.n_modes, self.window, self.batch = settings, n_modes, window, batch
+    def __init__(self, settings, system, window=100_000, batch=4096):
+        self.settings, self.system, self.window, self.batch = settings, system, window, batch
+        self.n_modes = system.n_modes
         self.by_stamp = {}
         self.order = deque()
         self.m = None
@@ -499,7 +775,9 @@ class _Truth:
         if self.m is None:
             from beam_observer.core.projection import deflection_grid
             self.m = m
-            self.grid = deflection_grid(self.settings.system(m).spectrum)
+            # the observer's own spectrum when the truth has its modes (the same beam)
+            self.grid = deflection_grid(self.system.spectrum if m == self.n_modes
+                                        else self.settings.system(m).spectrum)
         elif m != self.m:
             raise MalformedMessage(f'true_state has {m} modes, earlier ones {self.m}')
         self.by_stamp[sample.stamp_ns] = np.concatenate([sample.position, sample.velocity])
@@ -523,6 +801,15 @@ class _Truth:
         z = np.array([p[1] for p in self._pending])
         zb = np.array([p[2] for p in self._pending])
         self._pending = []
+        for i, m in zip(idx, self.measures(z, zb)):
+            out[i] = m
+
+    def measures(self, z, zb):
+        """
+        Return ``(e_N^2, state_err^2, deflection)`` per row (`flush`, `match_all`).
+
+        `z`: truths, shape (n, 2M); `zb`: estimates, shape (n, 2N).
+        """
         m, n = self.m, self.n_modes
         d = np.concatenate([z[:, :n] - zb[:, :n], z[:, m:m + n] - zb[:, n:]], axis=1)
         e2 = np.einsum('ij,ij->i', d, d)
@@ -530,12 +817,164 @@ class _Truth:
         s2 = e2 + np.einsum('ij,ij->i', tail, tail)
         diff = z[:, :m] @ self.grid[:m] - zb[:, :n] @ self.grid[:n]
         dw = np.sqrt(np.mean(diff ** 2, axis=1))
-        for k, i in enumerate(idx):
-            out[i] = (float(e2[k]), float(s2[k]), float(dw[k]))
+        return zip(e2.tolist(), s2.tolist(), dw.tolist())
+
+    def match_all(self, stamps, states, truth_stamps, truths, out):
+        """
+        `match` and `flush` for whole arrays at once: the same blocks, so the same values.
+
+        `stamps` (int64, increasing) and `states` (n, 2N) of the estimates,
+        `truth_stamps` (int64, increasing) and `truths` (n_t, 2M); every
+        truth is in the window (the caller checked).
+        """
+        at = np.minimum(np.searchsorted(truth_stamps, stamps), len(truth_stamps) - 1)
+        found = np.flatnonzero(truth_stamps[at] == stamps)
+        for start in range(0, len(found), self.batch):
+            block = found[start:start + self.batch]
+            for i, m in zip(block.tolist(), self.measures(truths[at[block]], states[block])):
+                out[i] = m
+
+
+@dataclass
+class _Batch:
+    """The messages of a bag in receive order, grouped by kind (`mcap_batch`)."""
+
+    rows: dict            # kind -> (n, length) uint8 block of its messages, or None (irregular)
+    order: dict           # kind -> their positions in the receive order of all messages
+    count: int = 0
+    first: int = None     # receive times (ns) of the first and last message
+    last: int = None
+
+
+def decode_joint_states(rows):
+    """
+    Decode serialised JointStates that share one layout at once, or return None.
+
+    The first message is parsed (`JointStateDecoder`); every other byte but
+    the stamp and the array values must be the same in all of them (the same
+    frame, names, lengths and padding), which is checked on the whole block.
+
+    Parameters
+    ----------
+    rows : ndarray of uint8, shape (n, length), or list of bytes
+        The messages, one per row (bytes of one length are stacked).
+
+    Returns
+    -------
+    tuple or None
+        ``(stamps, sample, (position, velocity, effort))``: int64 stamps
+        (ns), the first message as a `JointStateSample`, and each array as an
+        ``(n, len)`` float64 block.  None when the messages differ in layout,
+        are not little-endian CDR or do not parse (then decode them one by
+        one: `decode_joint_state`).
+
+    """
+    if isinstance(rows, list):
+        if not rows or any(len(r) != len(rows[0]) for r in rows):
+            return None
+        rows = np.frombuffer(b''.join(rows), dtype=np.uint8).reshape(len(rows), -1)
+    if rows is None or not len(rows):
+        return None
+    size = rows.shape[1]
+    head = rows[0].tobytes()
+    if size < 16 or head[1] != 1:
+        return None
+    try:
+        _, frame, names, _, _, arrays = _parse(head)
+    except (MalformedMessage, struct.error):
+        return None
+    fixed = np.ones(size, dtype=bool)
+    fixed[4:12] = False
+    for off, n in arrays:
+        fixed[off:off + 8 * n] = False
+    if len(rows) > 1 and np.any(rows[1:, fixed] != rows[0, fixed]):
+        return None
+    stamps = (np.ascontiguousarray(rows[:, 4:8]).view('<i4')[:, 0].astype(np.int64) * NS
+              + np.ascontiguousarray(rows[:, 8:12]).view('<u4')[:, 0])
+    blocks = tuple(np.asarray(np.ascontiguousarray(rows[:, off:off + 8 * n]).view('<f8'), float)
+                   if n else np.zeros((len(rows), 0)) for off, n in arrays)
+    sample = JointStateSample(int(stamps[0]), frame, names, *(b[0] for b in blocks))
+    return stamps, sample, blocks
+
+
+def _fits(sample, block, names):
+    """Whether every message of a block passes `read_vector` (the names, length, values)."""
+    from beam_observer.ros.messages import MAX_ABS
+    return (sample.name == names and block.shape[1] == len(names)
+            and bool(np.all(np.abs(block) <= MAX_ABS)))
+
+
+def _replay_batch(batch, est, res, out_names, in_names, tracker, progress=None):
+    """
+    Replay a regular bag at once (`StreamingEstimator.run_at_stamps`); False: not regular.
+
+    Regular: every message of a kind has one layout and passes the node's
+    validation, the receive order is stamp order within `SORT_WINDOW` (so
+    the sort buffer of `replay` gives full stamp order), the true states
+    have distinct stamps, and the estimator takes the run (its conditions).
+    Then the result is the per-sample loop's, bit for bit; otherwise nothing
+    is changed and the caller replays sample by sample (which counts what
+    is irregular).
+    """
+    decoded = {k: decode_joint_states(batch.rows[k]) for k, at in batch.order.items()
+               if len(at)}
+    if 'outputs' not in decoded or any(d is None for d in decoded.values()):
+        return False
+    o_stamps, o_sample, o_blocks = decoded['outputs']
+    if not _fits(o_sample, o_blocks[0], out_names):
+        return False
+    empty = (np.zeros(0, dtype=np.int64), None, (None, None, np.zeros((0, len(in_names)))))
+    i_stamps, i_sample, i_blocks = decoded.get('inputs', empty)
+    if i_sample is not None and not _fits(i_sample, i_blocks[2], in_names):
+        return False
+    # stamp order within the sort window, in receive order (all kinds)
+    stamps = np.empty(batch.count, dtype=np.int64)
+    for k, (st, _, _) in decoded.items():
+        stamps[batch.order[k]] = st
+    if len(stamps) > 1 and np.any(
+            stamps[1:] < np.maximum.accumulate(stamps)[:-1] - SORT_WINDOW):
+        return False
+    t_stamps = None
+    if 'true_state' in decoded:
+        t_stamps, t_sample, (t_pos, t_vel, _) = decoded['true_state']
+        t_sort = np.argsort(t_stamps, kind='stable')
+        t_stamps = t_stamps[t_sort]
+        if np.any(np.diff(t_stamps) <= 0):
+            return False
+        try:
+            tracker.add(t_sample)          # the node-side checks of true_state, once
+        except MalformedMessage:
+            return False
+    o_sort = np.argsort(o_stamps, kind='stable')
+    i_sort = np.argsort(i_stamps, kind='stable')
+    out_s = o_stamps[o_sort]
+    if t_stamps is not None:
+        # a true state stays in the window (`_Truth`) until its output is folded in
+        rw = est.reorder_window_ns
+        arrived = np.searchsorted(t_stamps, out_s + rw, 'left' if rw else 'right')
+        if np.any(arrived - np.searchsorted(t_stamps, out_s, 'left') >= tracker.window):
+            return False
+    run = est.run_at_stamps(out_s, o_blocks[0][o_sort], i_stamps[i_sort],
+                            i_blocks[2][i_sort],
+                            None if progress is None else lambda f: progress(0.2 + 0.8 * f))
+    if run is None:
+        return False
+    res.messages = batch.count
+    res.outputs, res.inputs = len(o_stamps), len(i_stamps)
+    res.truths = 0 if t_stamps is None else len(t_stamps)
+    stamp_list = run.stamps.tolist()
+    res.stamps, res.states = stamp_list, list(run.states)
+    res.innovation_stamps, res.innovations = list(stamp_list), run.innovations
+    res.last_innovations = list(run.innovations)
+    res.measures = [None] * len(stamp_list)
+    if t_stamps is not None:
+        tracker.match_all(run.stamps, run.states, t_stamps,
+                          np.concatenate([t_pos, t_vel], axis=1)[t_sort], res.measures)
+    return True
 
 
 def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
-           fast=True):
+           fast=True, one_pass=True):
     """
     Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
 
@@ -556,6 +995,12 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     fast : bool
         Scan MCAP files directly (`mcap_messages`); False: rosbags' reader
         (always for sqlite3 and compressed bags).
+    one_pass : bool
+        With ``clock='stamp'`` and a direct scan, replay a regular bag in one
+        pass (`StreamingEstimator.run_at_stamps`: the same result, bit for
+        bit, see `ReplayResult.one_pass`), if its MCAP files hold at most
+        `ONE_PASS_MAX_BYTES` (they are read into memory); False: always
+        sample by sample.
 
     Returns
     -------
@@ -578,7 +1023,10 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
         raise BagError(f'topics {names}: outputs, inputs and true_state must be different')
     system, _ = settings.checked_system(dt=1.0 / settings['observer.rate'])
     # the observer and the timing rules exactly as the observer node builds them
-    est = StreamingEstimator.from_settings(make_observer(system, settings), settings)
+    from beam_observer.config.settings import OBSERVER_ARGUMENTS
+    from beam_observer.core.errors import translated
+    with translated(OBSERVER_ARGUMENTS):                 # the core's names as keys
+        est = StreamingEstimator.from_settings(make_observer(system, settings), settings)
     out_names, in_names = list(system.output_names), list(system.input_names)
     res = ReplayResult(list(system.mode_names), out_names)
     t_start = time.perf_counter()
@@ -588,7 +1036,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                  'true_state': (connections_of(reader, names['true_state'], required=False)
                                 if truth else [])}
         total = sum(c.msgcount for cs in conns.values() for c in cs) or 1
-        tracker = _Truth(settings, system.n_modes) if conns['true_state'] else None
+        tracker = _Truth(settings, system) if conns['true_state'] else None
         decoders = {k: JointStateDecoder() for k in conns}
         rejected = res.rejected
 
@@ -605,7 +1053,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                 res.innovations.append(innovation)
             res.last_innovations.append(done[-1][1])
             stamp = est.time_ns
-            state = np.concatenate([est.observer.xi, est.observer.eta])
+            # estimate(), as the node publishes it: reading .xi would settle the pending
+            # correction and break the fused step the node runs (round-off apart)
+            state = np.concatenate(est.observer.estimate())
             res.stamps.append(stamp)
             res.states.append(state)
             res.measures.append(None)
@@ -654,6 +1104,18 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
             stream = mcap_messages(files, kind_of)
         else:
             stream = ((c.topic, t, raw) for c, t, raw in iter_messages(reader, selected, bag))
+        if files is not None and clock == 'stamp' and one_pass \
+                and sum(f.stat().st_size for f in files) <= ONE_PASS_MAX_BYTES:
+            # progress: reading the first fifth, folding in the rest
+            batch = _guard_call(mcap_batch, bag, files, kind_of, total,
+                                None if progress is None else lambda f: progress(0.2 * f))
+            res.one_pass = _replay_batch(batch, est, res, out_names, in_names, tracker,
+                                         progress)
+            if res.one_pass:
+                first, last = batch.first, batch.last
+                stream = ()                # done: the per-sample loop below has nothing to do
+            else:                          # irregular: sample by sample, from the start
+                stream = mcap_messages(files, kind_of)
         for topic, recv_ns, raw in _guard(stream, bag):
             kind = kind_of[topic]
             res.messages += 1
@@ -746,25 +1208,39 @@ class _Staged:
 
 
 def write_csv(path, res):
-    """Write the estimates (and innovations, error measures) of `res` to CSV `path`."""
+    """
+    Write the estimates (and innovations, error measures) of `res` to CSV `path`.
+
+    One row per estimate: ``stamp_ns``, ``t`` (s, 9 decimals), the state, the
+    innovation of its last output and the measures (empty without a truth of
+    its stamp), every number as Python's ``repr`` (the shortest text that
+    reads back to the same double), lines ended by CR LF as `csv` writes them.
+    """
     import csv
     staged = _Staged(path)
     try:
         with open(staged.target, 'w', newline='') as fh:
-            w = csv.writer(fh)
             truth = any(m is not None for m in res.measures)
-            w.writerow(['stamp_ns', 't'] + [f'xibar.{n}' for n in res.mode_names]
-                       + [f'etabar.{n}' for n in res.mode_names]
-                       + [f'innovation.{n}' for n in res.output_names]
-                       + (['error_norm_sq', 'state_error_sq', 'deflection_error']
-                          if truth else []))
-            for stamp, state, innov, m in zip(res.stamps, res.states, res.last_innovations,
-                                              res.measures):
-                row = [stamp, f'{stamp / NS:.9f}'] + [repr(float(v)) for v in state] \
-                    + [repr(float(v)) for v in innov]
-                if truth:
-                    row += [''] * 3 if m is None else [repr(float(v)) for v in m]
-                w.writerow(row)
+            csv.writer(fh).writerow(
+                ['stamp_ns', 't'] + [f'xibar.{n}' for n in res.mode_names]
+                + [f'etabar.{n}' for n in res.mode_names]
+                + [f'innovation.{n}' for n in res.output_names]
+                + (['error_norm_sq', 'state_error_sq', 'deflection_error'] if truth else []))
+            for start in range(0, len(res.stamps), 4096):     # in blocks: one write each
+                stop = start + 4096
+                stamps = res.stamps[start:stop]
+                if not stamps:
+                    break
+                values = np.concatenate([np.asarray(res.states[start:stop], dtype=float),
+                                         np.asarray(res.last_innovations[start:stop],
+                                                    dtype=float)], axis=1).tolist()
+                lines = []
+                for stamp, row, m in zip(stamps, values, res.measures[start:stop]):
+                    line = f'{stamp},{stamp / NS:.9f},' + ','.join(map(repr, row))
+                    if truth:
+                        line += ',,,' if m is None else ',' + ','.join(map(repr, m))
+                    lines.append(line)
+                fh.write('\r\n'.join(lines) + '\r\n')
         staged.commit()
     except BaseException:
         staged.abort()
@@ -803,14 +1279,21 @@ def write_bag(path, res, namespace='/beam', method=''):
             if truth else []
         if method:
             writer.set_custom_data('beam_observer.replay', method)
-        for stamp, state, y_err, m in zip(res.stamps, res.states, res.last_innovations,
-                                          res.measures):
-            writer.write(est, stamp, encode_joint_state(stamp, res.mode_names, state[:n],
-                                                        state[n:], frame_id='corrected'))
-            writer.write(innov, stamp, encode_joint_state(stamp, res.output_names, y_err))
-            if m is not None:
-                for conn, value in zip(meas, m):
-                    writer.write(conn, stamp, encode_float64(value))
+        for start in range(0, len(res.stamps), 4096):     # encoded in blocks
+            stamps = res.stamps[start:start + 4096]
+            states = np.asarray(res.states[start:start + 4096], dtype=float)
+            estimates = encode_joint_states(stamps, res.mode_names, states[:, :n],
+                                            states[:, n:], frame_id='corrected')
+            innovations = encode_joint_states(
+                stamps, res.output_names, np.asarray(res.last_innovations[start:start + 4096],
+                                                     dtype=float))
+            for stamp, raw_est, raw_innov, m in zip(stamps, estimates, innovations,
+                                                    res.measures[start:start + 4096]):
+                writer.write(est, stamp, raw_est)
+                writer.write(innov, stamp, raw_innov)
+                if m is not None:
+                    for conn, value in zip(meas, m):
+                        writer.write(conn, stamp, encode_float64(value))
         writer.close()
         staged.commit()
     except BaseException:

@@ -85,7 +85,10 @@ class ObserverNode(Node):
             f'method {st["observer.method"]}, {st["observer.rate"]:g} Hz, gains '
             f'{st.gains.tolist()}; checks:\n' + report.to_text())
         self.report = report
-        self.estimator = StreamingEstimator.from_settings(make_observer(self.system, st), st)
+        from beam_observer.config.settings import OBSERVER_ARGUMENTS
+        from beam_observer.core.errors import translated
+        with translated(OBSERVER_ARGUMENTS):             # the core's names as keys
+            self.estimator = StreamingEstimator.from_settings(make_observer(self.system, st), st)
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)

@@ -4,7 +4,8 @@ import csv
 import os
 import shutil
 
-from bag_helpers import offline_estimates, plant_samples, write_plant_bag
+from bag_helpers import (assert_rosbag2_mcap_readable, offline_estimates, plant_samples,
+                         write_plant_bag)
 from beam_observer.cli import main
 from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.ros import bag
@@ -80,6 +81,29 @@ def test_joint_state_codec_matches_rosbags():
                     assert list(got) == list(want)
     with pytest.raises(bag.MalformedMessage):
         bag.decode_joint_state(bag.encode_joint_state(0, ['a'], [1.0])[:-4])
+
+
+def test_block_codec_matches_the_message_codec():
+    """`encode_joint_states` / `decode_joint_states` = one message at a time, byte for byte."""
+    rng = np.random.default_rng(5)
+    stamps = [1_700_000_123_456_789 + k * 1_000_003 for k in range(7)] + [0, 5]
+    for frame in ('', 'corrected'):
+        for names, fields in ((['x', 'yy', 'zzz'], (0, 2)), (['a'] * 5, (1,)), ([], ())):
+            arrays = [rng.normal(size=(len(stamps), len(names))) if f in fields else None
+                      for f in range(3)]
+            raws = bag.encode_joint_states(stamps, names, *arrays, frame_id=frame)
+            assert raws == [bag.encode_joint_state(
+                t, names, *(() if a is None else a[k] for a in arrays), frame_id=frame)
+                for k, t in enumerate(stamps)]
+            got_stamps, sample, blocks = bag.decode_joint_states(raws)
+            assert got_stamps.tolist() == stamps and sample.name == names
+            assert sample.frame_id == frame
+            for a, b in zip(arrays, blocks):
+                assert np.array_equal(b, np.zeros((len(stamps), 0)) if a is None else a)
+    # another frame in one message: not one layout
+    raws = bag.encode_joint_states(stamps, ['x'], np.zeros((len(stamps), 1)), frame_id='a')
+    raws[3] = bag.encode_joint_state(stamps[3], ['x'], [0.0], frame_id='b')
+    assert bag.decode_joint_states(raws) is None
 
 
 def test_the_mcap_library_reads_our_bag(plant_bag, settings):
@@ -162,6 +186,82 @@ def test_metadata_is_rosbag2_version_8(plant_bag):
     assert total == info['message_count'] == 3000
 
 
+def _bags_we_write(tmp_path, plant_bag, settings):
+    """Return the synthetic bag (rosbags' writer, as `record` uses it) and one of `write_bag`."""
+    out = str(tmp_path / 'estimates')
+    bag.write_bag(out, bag.replay(plant_bag, settings), method='sampled')
+    return [plant_bag, out]
+
+
+def test_mcap_summary_has_what_rosbag2s_mcap_plugin_reads(tmp_path, plant_bag, settings):
+    plain, ours = _bags_we_write(tmp_path, plant_bag, settings)
+    assert_rosbag2_mcap_readable(plain, offered_qos=False)    # the synthetic bag
+    assert_rosbag2_mcap_readable(ours)
+
+
+def _yaml_cpp():
+    """``(g++, include dir, lib dir)`` of a yaml-cpp to build the checker with, or None."""
+    import shutil
+    import sysconfig
+    gxx = shutil.which('g++')
+    prefixes = (os.environ.get('BEAM_OBSERVER_YAML_CPP', ''), '/usr',
+                os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix'))
+    for prefix in prefixes:
+        if not (gxx and prefix and os.path.isdir(os.path.join(prefix, 'include', 'yaml-cpp'))):
+            continue
+        for sub in ('lib', 'lib/x86_64-linux-gnu', 'lib64'):
+            lib = os.path.join(prefix, sub)
+            if os.path.isdir(lib) and any(f.startswith('libyaml-cpp.so')
+                                          for f in os.listdir(lib)):
+                return gxx, os.path.join(prefix, 'include'), lib
+    return None
+
+
+@pytest.mark.skipif(_yaml_cpp() is None, reason='no g++ with yaml-cpp here (set '
+                    'BEAM_OBSERVER_YAML_CPP to a prefix, e.g. of pip install cmeel-yaml-cpp)')
+def test_metadata_parses_as_rosbag2_reads_it(tmp_path, plant_bag, settings):
+    """yaml-cpp, with rosbag2_storage's conversions for version 8 (rosbag2_yaml_check.cpp)."""
+    import subprocess
+    from mcap.reader import make_reader
+    gxx, include, lib = _yaml_cpp()
+    exe = str(tmp_path / 'check')
+    source = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'rosbag2_yaml_check.cpp')
+    subprocess.run([gxx, '-std=c++17', '-O1', f'-I{include}', source, f'-L{lib}', '-lyaml-cpp',
+                    f'-Wl,-rpath,{lib}', '-o', exe], check=True, timeout=300)
+
+    def check(path, *flags):
+        done = subprocess.run([exe, path, *flags], capture_output=True, text=True, timeout=60)
+        return done.returncode, done.stdout
+
+    for path in _bags_we_write(tmp_path, plant_bag, settings):
+        meta = os.path.join(path, 'metadata.yaml')
+        rc, out = check(meta)
+        assert rc == 0 and 'bag version 8 | mcap | 1 files' in out, out
+        with open(meta) as fh:
+            info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+        for t in info['topics_with_message_count']:
+            m = t['topic_metadata']
+            assert (f"topic {m['name']} | {m['type']} | cdr | {t['message_count']} | "
+                    f"{m['type_description_hash']}\n") in out
+        # the copy inside the MCAP file (rosbag2_storage_mcap decodes it the same way)
+        with open(os.path.join(path, info['relative_file_paths'][0]), 'rb') as fh:
+            record = next(m for m in make_reader(fh).iter_metadata() if m.name == 'rosbag2')
+        bare = str(tmp_path / 'serialized.yaml')
+        with open(bare, 'w') as fh:
+            fh.write(record.metadata['serialized_metadata'])
+        rc, out = check(bare, '--bare')
+        assert rc == 0 and 'bag version 8' in out, out
+    # and the checker does refuse what rosbag2 would: a count that is not an integer
+    with open(meta) as fh:
+        broken = fh.read().replace(f"  message_count: {info['message_count']}\n",
+                                   '  message_count: many\n', 1)
+    assert 'many' in broken
+    with open(str(tmp_path / 'broken.yaml'), 'w') as fh:
+        fh.write(broken)
+    rc, out = check(str(tmp_path / 'broken.yaml'))
+    assert rc == 1 and out.splitlines()[-1].startswith('error: '), out
+
+
 def run_cli(capsys, *argv):
     rc = main(list(argv))
     out, err = capsys.readouterr()
@@ -242,16 +342,21 @@ def test_wrong_type_topic_is_one_line_and_exit_2(tmp_path, capsys):
                            'std_msgs/msg/Float64, expected sensor_msgs/msg/JointState')
 
 
-def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
-        tmp_path, settings, capsys):
+def _beam_writer(path):
+    """Return an open rosbags MCAP writer at `path` and its inputs and outputs connections."""
     from rosbags.rosbag2 import StoragePlugin, Writer
-    system = settings.system()
-    path = tmp_path / 'some_bad'
     writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     ts = bag.typestore()
-    c_in = writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts)
-    c_out = writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts)
+    return (writer, writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts),
+            writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts))
+
+
+def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
+        tmp_path, settings, capsys):
+    system = settings.system()
+    path = tmp_path / 'some_bad'
+    writer, c_in, c_out = _beam_writer(path)
     bad = {10: 'nan', 20: 'names', 30: 'short', 40: 'bytes', 50: 'dup'}
     for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
         writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
@@ -323,3 +428,91 @@ def test_record_and_play_arguments_are_checked_before_ros(tmp_path, plant_bag, c
     assert rc == 2 and 'no such bag' in err
     rc, _, err = run_cli(capsys, 'replay', plant_bag, '--sweep', '1', '6')
     assert rc == 2 and 'needs --plot' in err
+
+
+def _same(a, b):
+    """Every field of two `ReplayResult`s equal, arrays to the bit."""
+    arrays = ('states', 'innovations', 'last_innovations')
+    assert all(len(getattr(a, f)) == len(getattr(b, f)) for f in arrays)
+    assert all(np.array_equal(x, y)
+               for f in arrays for x, y in zip(getattr(a, f), getattr(b, f)))
+    for f in ('stamps', 'innovation_stamps', 'measures', 'rejected', 'counters', 'messages',
+              'outputs', 'inputs', 'truths', 'bag_seconds', 'last_reject'):
+        assert getattr(a, f) == getattr(b, f), f
+
+
+@pytest.mark.parametrize('shuffle', [0, 25])
+def test_one_pass_replay_equals_the_sample_by_sample_replay(tmp_path, settings, shuffle):
+    """A regular bag takes the one-pass path (`run_at_stamps`): the same result to the bit."""
+    path = write_plant_bag(str(tmp_path / 'p'), settings, SECONDS, shuffle_block=shuffle)
+    seen = []
+    fast = bag.replay(path, settings, progress=seen.append)
+    slow = bag.replay(path, settings, fast=False)
+    assert fast.one_pass and not slow.one_pass
+    _same(fast, slow)
+    assert seen == sorted(seen) and 0 < seen[0] <= 0.2 < seen[-1] <= 1 and len(seen) > 40
+    no_truth = bag.replay(path, settings, truth=False)
+    assert no_truth.one_pass and no_truth.measures == [None] * 1000
+    assert no_truth.stamps == fast.stamps
+
+
+def test_a_bad_message_sends_the_replay_sample_by_sample(tmp_path, settings):
+    """One non-finite output: the per-sample path, which counts it as the node does."""
+    system = settings.system()
+    path = tmp_path / 'one_bad'
+    writer, c_in, c_out = _beam_writer(path)
+    for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
+        writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
+        writer.write(c_out, t + 1000, bag.encode_joint_state(
+            t, system.output_names, np.where(k == 50, np.inf, y)))
+    writer.close()
+    fast, slow = bag.replay(path, settings), bag.replay(path, settings, fast=False)
+    assert not fast.one_pass and fast.rejected == {('outputs', 'non_finite'): 1}
+    _same(fast, slow)
+
+
+def test_the_block_scan_reads_what_the_record_scan_reads(tmp_path, plant_bag, settings):
+    """`mcap_batch` (runs of repeated records cut with numpy) = `mcap_messages`, in order."""
+    kind_of = {'/beam/outputs': 'outputs', '/beam/inputs': 'inputs',
+               '/beam/true_state': 'true_state'}
+    bags = [plant_bag, write_plant_bag(str(tmp_path / 'z'), settings, 0.3, compress=True),
+            write_plant_bag(str(tmp_path / 's'), settings, 0.3, shuffle_block=7),
+            write_with_mcap(str(tmp_path / 'other.mcap'), settings, 0.3)]
+    for path in bags:
+        files = bag._mcap_files(path)
+        ref = list(bag.mcap_messages(files, kind_of))
+        got = bag.mcap_batch(files, kind_of, len(ref))
+        assert got.count == len(ref) and got.first == ref[0][1] and got.last == ref[-1][1]
+        order = np.empty(got.count, dtype=object)
+        for kind, rows in got.rows.items():
+            assert [bytes(r) for r in rows] == [raw for t, _, raw in ref if kind_of[t] == kind]
+            order[got.order[kind]] = kind
+        assert list(order) == [kind_of[t] for t, _, _ in ref]
+    # messages of two lengths on one topic: no single block (replayed sample by sample)
+    writer, _, conn = _beam_writer(tmp_path / 'two')
+    for k in range(200):
+        writer.write(conn, k, bag.encode_joint_state(k, ['a'] * (1 + (k == 150)), [0.0]))
+    writer.close()
+    got = bag.mcap_batch(bag._mcap_files(tmp_path / 'two'), {'/beam/outputs': 'outputs'}, 200)
+    assert got.count == 200 and got.rows['outputs'] is None
+
+
+def test_a_bag_too_large_for_memory_is_streamed(plant_bag, settings, monkeypatch):
+    monkeypatch.setattr(bag, 'ONE_PASS_MAX_BYTES', 1000)
+    streamed = bag.replay(plant_bag, settings)
+    assert not streamed.one_pass and len(streamed.stamps) == 1000
+    monkeypatch.undo()
+    _same(streamed, bag.replay(plant_bag, settings))
+
+
+def test_a_bag_without_inputs_replays_alike_both_ways(tmp_path, settings):
+    """No input stream: outputs do not wait, the input held is zero (one pass = per sample)."""
+    system = settings.system()
+    writer, _, c_out = _beam_writer(tmp_path / 'no_inputs')
+    for t, _, y, _, _ in plant_samples(settings, 0.3):
+        writer.write(c_out, t + 1000, bag.encode_joint_state(t, system.output_names, y))
+    writer.close()
+    fast = bag.replay(tmp_path / 'no_inputs', settings)
+    slow = bag.replay(tmp_path / 'no_inputs', settings, one_pass=False)
+    assert fast.one_pass and fast.inputs == 0 and len(fast.stamps) == 300
+    _same(fast, slow)

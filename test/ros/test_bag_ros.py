@@ -2,7 +2,7 @@
 
 import threading
 
-from bag_helpers import plant_samples, write_plant_bag
+from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant_bag
 from beam_observer.ros import bag
 from beam_observer.ros.messages import joint_state
 from beam_observer.testing import Pipeline, spin_until
@@ -56,6 +56,7 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
         published = [bag.decode_joint_state(raw) for _, _, raw in
                      reader.messages(connections=est_conn)]
     assert hashes == {digest['/beam/outputs']}, (digest, hashes)
+    assert_rosbag2_mcap_readable(path)      # what rosbag2_storage_mcap reads (bag_helpers)
     res = bag.replay(path, settings)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [m for m in published if m.frame_id == 'corrected']
