@@ -81,7 +81,7 @@ from beam_observer.messages import (
 from beam_observer.model.spillover import deflection_grid, GRID_POINTS
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
-from beam_observer.runner import run
+from beam_observer.runner import message_info_callback, run
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -324,10 +324,6 @@ class SingleSource:
 class MonitorNode(Node):
     """The monitor node (see the module docstring)."""
 
-    # Its callbacks take the message info (publication sequence numbers): the
-    # events executor of rclpy 7.1.6 cannot serve them (runner.effective_executor).
-    NEEDS_MESSAGE_INFO = True
-
     def __init__(self, **kwargs):
         super().__init__('monitor_node', **kwargs)
         self.settings = declare_settings(self, 'monitor')
@@ -361,8 +357,11 @@ class MonitorNode(Node):
         self._last_warn = {}
         self._reported_drops = 0
         qos = sample_qos(self.settings)
-        sub_true = self.create_subscription(JointState, 'true_state', self.on_true, qos)
-        sub_est = self.create_subscription(JointState, 'estimate', self.on_estimate, qos)
+        # (msg, info) callbacks that the events executor can call too
+        sub_true = self.create_subscription(JointState, 'true_state',
+                                            message_info_callback(self.on_true), qos)
+        sub_est = self.create_subscription(JointState, 'estimate',
+                                           message_info_callback(self.on_estimate), qos)
         self.sources = {'true_state': SingleSource('true_state', sub_true),
                         'estimate': SingleSource('estimate', sub_est)}
         self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings))
@@ -523,10 +522,17 @@ class MonitorNode(Node):
         if self.first is None:
             self.first, self.first_stamp = e2, stamp
         self.last, self.last_stamp = e2, stamp
-        self.pub_norm.publish(Float64(data=e2))
-        self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
-        self.pub_state.publish(Float64(data=state))
-        self.pub_deflection.publish(Float64(data=deflection))
+        # Unsubscribed topics are skipped, as in the observer: their QoS is
+        # volatile, so no one could ever receive those messages, and a
+        # publish costs tens of us (the error JointState most).
+        if self.pub_norm.get_subscription_count():
+            self.pub_norm.publish(Float64(data=e2))
+        if self.pub_error.get_subscription_count():
+            self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
+        if self.pub_state.get_subscription_count():
+            self.pub_state.publish(Float64(data=state))
+        if self.pub_deflection.get_subscription_count():
+            self.pub_deflection.publish(Float64(data=deflection))
         period_ns = int(self.settings['monitor.log_period'] * NS)
         if self._next_log_ns is None or stamp >= self._next_log_ns:
             self._next_log_ns = stamp + period_ns

@@ -305,7 +305,8 @@ class PlantNode(Node):
         rate = self.settings['marker.rate']
         if rate > 0 and t_ns >= self._next_marker_ns:
             self._next_marker_ns = t_ns + int(NS / rate)
-            self.pub_marker.publish(self.marker.fill(stamp, xi))
+            if self.pub_marker.get_subscription_count():    # volatile: no one would get it
+                self.pub_marker.publish(self.marker.fill(stamp, xi))
         plant.step(u)
         self.step_index += 1
         self.rate.tick()

@@ -39,11 +39,19 @@ thread gets back to Python); with a timeout they work.  `spin` therefore
 drives it through ``spin_until_future_complete(future, timeout_sec=...)``,
 and a stop request completes that future.  It cannot serve guard conditions
 created on a node (``node.create_guard_condition``; it raises ``Guard
-conditions not supported``); these nodes create none.
+conditions not supported``); these nodes create none.  It calls a
+subscription callback that takes the message info with one argument, the
+``(msg, info)`` tuple (``callback(msg_info)`` in its
+``HandleSubscriptionReady``), where rclpy's own executors call
+``callback(msg, info)``: a plain two-argument callback then raises a
+``TypeError`` that surfaces as ``SystemError: null argument to internal
+routine``.  `message_info_callback` makes a callback that both executors
+can call (the monitor's).
 
 ``single``: rclpy's ``SingleThreadedExecutor``.
 """
 
+import inspect
 import os
 import signal
 import sys
@@ -266,16 +274,56 @@ def make_executor(kind, context=None):
     return executor
 
 
+_MSG_INFO_SIGNATURE = inspect.Signature([
+    inspect.Parameter('msg', inspect.Parameter.POSITIONAL_OR_KEYWORD),
+    inspect.Parameter('info', inspect.Parameter.POSITIONAL_OR_KEYWORD)])
+
+
+def message_info_callback(func):
+    """
+    Make a ``(msg, info)`` subscription callback that both executors can call.
+
+    rclpy decides from the callback's signature whether to pass the message
+    info: the returned function declares ``(msg, info)``, so rclpy takes
+    each message with its info.  ``SingleThreadedExecutor`` then calls it
+    with two arguments, rclpy 7.1.6's ``EventsExecutor`` with one, the
+    ``(msg, info)`` tuple (see the module docstring); both reach
+    ``func(msg, info)``.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(msg, info)``; `info` is rclpy's message info dict
+        (``source_timestamp``, ``publication_sequence_number``, ...).
+
+    Returns
+    -------
+    callable
+        The callback to pass to ``create_subscription``.
+
+    """
+    def callback(*args):
+        if len(args) == 1:          # EventsExecutor: one (msg, info) tuple
+            return func(*args[0])
+        return func(*args)
+    callback.__signature__ = _MSG_INFO_SIGNATURE
+    callback.__wrapped_callback__ = func
+    return callback
+
+
 def effective_executor(kind, nodes):
     """
     Return the executor kind that can serve `nodes`: `kind`, or ``single`` where ``events`` cannot.
 
     rclpy 7.1.6's ``EventsExecutor`` fails (``SystemError: null argument to
     internal routine``) on a subscription whose callback takes the message
-    info as a second argument; a node that needs one says so with a true
-    ``NEEDS_MESSAGE_INFO`` (the monitor: publication sequence numbers tell
-    two publishers on one topic apart).  For such nodes only, ``events``
-    falls back to ``single``.
+    info as a plain second argument; a node with such a callback says so
+    with a true ``NEEDS_MESSAGE_INFO``, and for such nodes only ``events``
+    falls back to ``single``.  The package's nodes wrap theirs with
+    `message_info_callback` and set no such flag.  ``events`` also falls
+    back to ``single`` for nodes that share the executor with a plant
+    publishing ``/clock`` faster than real time (the harness's `Pipeline`):
+    their sim-time timers would skip periods (`_fast_clock`).
 
     Parameters
     ----------
@@ -290,9 +338,28 @@ def effective_executor(kind, nodes):
         ``kind``, or ``'single'`` for the fallback.
 
     """
-    if kind == 'events' and any(getattr(n, 'NEEDS_MESSAGE_INFO', False) for n in nodes):
+    if kind == 'events' and any(getattr(n, 'NEEDS_MESSAGE_INFO', False) or _fast_clock(n)
+                                for n in nodes):
         return 'single'
     return kind
+
+
+def _fast_clock(node):
+    """
+    Return True for a plant that publishes ``/clock`` faster than real time.
+
+    The events executor takes every queued message of a subscription before
+    it runs a timer, so at 50x real time the sim-time timers of the nodes
+    in the same executor as such a plant see ``/clock`` jump by several
+    periods and skip them (measured: 2501 observer ticks for 5000 simulated
+    ms, against 5003 with ``single``); ``single`` runs a ready timer between
+    two ``/clock`` messages.
+    """
+    settings = getattr(node, 'settings', None)
+    try:
+        return bool(settings['plant.publish_clock']) and settings['plant.real_time_factor'] > 1
+    except (KeyError, TypeError):
+        return False
 
 
 def is_events(executor):
@@ -424,8 +491,8 @@ def _start_and_spin(node_class, prog, args, stop, held):
     kind = effective_executor(node.settings['executor'], [node])
     if kind != node.settings['executor']:
         node.get_logger().info(
-            f'executor: {kind} (the events executor of rclpy 7.1.6 cannot pass message info '
-            'to subscription callbacks, which this node needs)')
+            f'executor: {kind} (the events executor of rclpy 7.1.6 cannot serve this node: '
+            'a plain (msg, info) callback, or /clock published faster than real time)')
     held['executor'] = executor = make_executor(kind, node.context)
     executor.add_node(node)
     try:

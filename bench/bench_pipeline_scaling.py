@@ -102,9 +102,13 @@ def _rate(records, t0, t1):
     return (upto[-1][1] - before[-1][1]) / (upto[-1][0] - before[-1][0])
 
 
-def measure(modes, window, warmup=1.0):
+def measure(modes, window, warmup=1.0, executor=None):
     """
     Run the pipeline with `modes` modes; return rates and CPU per node.
+
+    The plant simulates ``max(100, modes)`` modes (``plant.modes`` must be
+    at least ``modes``); `executor` (``events`` or ``single``) is passed to
+    the three nodes as their ``executor`` parameter (their default if None).
 
     Returns
     -------
@@ -119,7 +123,10 @@ def measure(modes, window, warmup=1.0):
     env = environment(work)
     domain = int(env['ROS_DOMAIN_ID'])
     ros_args = ['-r', '__ns:=/beam', '-p', f'modes:={modes}',
+                '-p', f'plant.modes:={max(100, modes)}',
                 '-p', 'diagnostics.period:=0.5', '-p', 'use_sim_time:=false']
+    if executor is not None:
+        ros_args += ['-p', f'executor:={executor}']
     procs = {}
     listener = Listener(domain)
     try:
@@ -140,7 +147,8 @@ def measure(modes, window, warmup=1.0):
         cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
         busy1, me1 = machine_busy(), time.process_time()
         ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
-        out = {'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0)}
+        out = {'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0),
+               'load': os.getloadavg()[0]}
         for n in NODES:
             rec = listener.records[n]
             hz = [r[2] for r in rec if t0 <= r[0] <= t1 and math.isfinite(r[2])]

@@ -4,7 +4,8 @@ The processes of the ROS benchmarks (rows 4 and 5), one role per process.
 ``python bench/ros_procs.py ROLE ...`` where ROLE is
 
 ``dut``
-    The node under test in a `SingleThreadedExecutor`: ``observer`` (the
+    The node under test in a `SingleThreadedExecutor` (``--executor
+    events``: rclpy's ``EventsExecutor``): ``observer`` (the
     current ``ObserverNode``), ``legacy`` (the node with the callbacks of
     commit 238f165, `legacy_observer_node`) or ``relay`` (a bare rclpy node
     that takes each ``outputs`` sample and publishes one JointState the size
@@ -146,7 +147,8 @@ def run_dut(args):
                      CallbackClock.seconds))
 
     node.create_timer(STATS_PERIOD, record)
-    executor = SingleThreadedExecutor()
+    from beam_observer.runner import make_executor, spin_for
+    executor = make_executor(args.executor)
     executor.add_node(node)
     profiler = None
     if args.profile:
@@ -154,7 +156,8 @@ def run_dut(args):
         profiler = Profiler(interval=0.0005)
         profiler.start()
     try:
-        executor.spin()
+        while rclpy.ok():
+            spin_for(executor, 0.5)     # the events executor needs timed spins
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:          # noqa: B902
@@ -289,6 +292,7 @@ def main(argv=None):
     dut = sub.add_parser('dut')
     dut.add_argument('--kind', choices=('observer', 'legacy', 'relay'), required=True)
     dut.add_argument('--modes', type=int, default=40)
+    dut.add_argument('--executor', choices=('single', 'events'), default='single')
     dut.add_argument('--param', action='append', help='name=value (YAML)')
     dut.add_argument('--namespace', default='beam')
     dut.add_argument('--out', required=True)

@@ -36,7 +36,7 @@ def environment(workdir):
 
 
 def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=0.4,
-                profile=None):
+                profile=None, executor='single'):
     """
     Run one DUT with a sink and a source through a rate ladder.
 
@@ -58,6 +58,8 @@ def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=
         Seconds between segments (the DUT drains its queue).
     profile : str, optional
         Profile the DUT with pyinstrument; the call tree goes to this file.
+    executor : {'single', 'events'}
+        The DUT's executor (`beam_observer.runner.make_executor`).
 
     Returns
     -------
@@ -72,7 +74,7 @@ def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=
     env = environment(work)
     py = sys.executable
     dut_args = [py, PROCS, 'dut', '--kind', kind, '--modes', str(modes),
-                '--out', os.path.join(work, 'dut.json')]
+                '--out', os.path.join(work, 'dut.json'), '--executor', executor]
     for p in params:
         dut_args += ['--param', p]
     if profile:

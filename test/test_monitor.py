@@ -120,6 +120,8 @@ def _info(seq):
 def test_a_second_publisher_on_estimate_pauses_matching_and_is_named(lone_monitor):
     """Two JointState publishers on estimate (DDS, real sequence numbers): never mixed."""
     pipe, mon = lone_monitor, lone_monitor.monitor
+    # the default executor serves the monitor's (msg, info) callbacks (no fallback)
+    assert pipe.executor_kind == 'events'
     _set_clock(pipe, 5 * NS)
     ns = pipe.probe.get_namespace()
     import rclpy
@@ -232,6 +234,8 @@ def test_two_observers_in_one_namespace_are_not_mixed(ros_context):
         error = _status(mon.diagnostic_statuses(), 'error')
         assert error.level == STALE and 'matching paused' in error.message, error.message
         pipe.executor.remove_node(second)
+        # the events executor drops a removed node's callbacks at its next spin
+        pipe.spin_until(lambda: False, 0.1)
         second.destroy_node()
         assert pipe.spin_until(lambda: mon.matches > matched + 200, 60)
         assert not source.mixed

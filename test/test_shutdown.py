@@ -154,3 +154,21 @@ def test_invalid_executor_is_refused(ros_environment):
         assert 'executor' in proc.output() and 'Traceback' not in proc.output()
     finally:
         proc.kill()
+
+
+def test_message_info_callback_takes_both_call_forms():
+    """The events executor passes one (msg, info) tuple, the single one two arguments."""
+    import inspect
+
+    from beam_observer.runner import message_info_callback
+    seen = []
+    callback = message_info_callback(lambda msg, info: seen.append((msg, info)))
+    # rclpy reads the signature: two parameters means "pass the message info"
+    params = inspect.signature(callback).parameters
+    assert list(params) == ['msg', 'info']
+    with pytest.raises(TypeError):
+        inspect.signature(callback).bind(object())
+    callback('m1', {'publication_sequence_number': 1})      # SingleThreadedExecutor
+    callback(('m2', {'publication_sequence_number': 2}))    # EventsExecutor (rclpy 7.1.6)
+    assert seen == [('m1', {'publication_sequence_number': 1}),
+                    ('m2', {'publication_sequence_number': 2})]
