@@ -81,7 +81,7 @@ from beam_observer.messages import (
 from beam_observer.model.spillover import deflection_grid, GRID_POINTS
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
-from beam_observer.runner import message_info_callback, run
+from beam_observer.runner import message_info_callback, run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -371,6 +371,8 @@ class MonitorNode(Node):
         self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
                                                result_qos(self.settings))
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        self._subscribed = [Subscribed(p) for p in (self.pub_norm, self.pub_error,
+                                                     self.pub_state, self.pub_deflection)]
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -525,13 +527,14 @@ class MonitorNode(Node):
         # Unsubscribed topics are skipped, as in the observer: their QoS is
         # volatile, so no one could ever receive those messages, and a
         # publish costs tens of us (the error JointState most).
-        if self.pub_norm.get_subscription_count():
+        norm, error, state_sq, defl = self._subscribed
+        if norm():
             self.pub_norm.publish(Float64(data=e2))
-        if self.pub_error.get_subscription_count():
+        if error():
             self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
-        if self.pub_state.get_subscription_count():
+        if state_sq():
             self.pub_state.publish(Float64(data=state))
-        if self.pub_deflection.get_subscription_count():
+        if defl():
             self.pub_deflection.publish(Float64(data=deflection))
         period_ns = int(self.settings['monitor.log_period'] * NS)
         if self._next_log_ns is None or stamp >= self._next_log_ns:

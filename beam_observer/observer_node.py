@@ -39,7 +39,7 @@ from beam_observer.markers import DeflectionMarker
 from beam_observer.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
-from beam_observer.runner import run
+from beam_observer.runner import run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
@@ -108,6 +108,9 @@ class ObserverNode(Node):
         self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st))
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        # subscriber checks for skipping unsubscribed publishes (cheap: runner.Subscribed)
+        self._estimate_subscribed = Subscribed(self.pub_estimate)
+        self._innovation_subscribed = Subscribed(self.pub_innovation)
         self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
                                        (0.9, 0.4, 0.1, 1.0))
         self._next_marker_ns = 0
@@ -219,7 +222,7 @@ class ObserverNode(Node):
             stamp, innovation = tick.innovations[-1]
             # Unsubscribed topics are skipped (their QoS is volatile: no one
             # could ever receive those messages); a publish costs tens of us.
-            if self.pub_innovation.get_subscription_count():
+            if self._innovation_subscribed():
                 self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
         estimate = tick.estimate
         if estimate is not None:
@@ -228,7 +231,7 @@ class ObserverNode(Node):
     def _publish_estimate(self, stamp_ns, xi, eta, status):
         self.last_publish_wall = time.monotonic()
         self.last_publish_status = status
-        if self.pub_estimate.get_subscription_count():
+        if self._estimate_subscribed():
             self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta,
                                                               frame_id=status))
         rate = self.settings['marker.rate']
