@@ -371,8 +371,8 @@ class MonitorNode(Node):
         self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
                                                result_qos(self.settings))
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        self._subscribed = [Subscribed(p) for p in (self.pub_norm, self.pub_error,
-                                                     self.pub_state, self.pub_deflection)]
+        self._subscribed = [Subscribed(p) for p in (
+            self.pub_norm, self.pub_error, self.pub_state, self.pub_deflection)]
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
