@@ -172,3 +172,23 @@ def test_message_info_callback_takes_both_call_forms():
     callback(('m2', {'publication_sequence_number': 2}))    # EventsExecutor (rclpy 7.1.6)
     assert seen == [('m1', {'publication_sequence_number': 1}),
                     ('m2', {'publication_sequence_number': 2})]
+
+
+def test_events_falls_back_to_single_only_beside_a_fast_clock_plant():
+    """Sim-time timers beside a plant publishing /clock faster than real time need single."""
+    from types import SimpleNamespace
+
+    from beam_observer.runner import effective_executor
+    from beam_observer.settings import Settings
+
+    def node(**values):
+        return SimpleNamespace(settings=Settings(values))
+    fast = node(**{'plant.publish_clock': True, 'plant.real_time_factor': 50.0})
+    real_time = node(**{'plant.publish_clock': True, 'plant.real_time_factor': 1.0})
+    wall = node(**{'plant.publish_clock': False, 'plant.real_time_factor': 50.0})
+    other = node()
+    assert effective_executor('events', [other, fast]) == 'single'
+    assert effective_executor('events', [other, real_time]) == 'events'
+    assert effective_executor('events', [wall, other]) == 'events'
+    assert effective_executor('single', [other]) == 'single'
+    assert effective_executor('events', [SimpleNamespace()]) == 'events'   # no settings
