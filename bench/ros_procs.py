@@ -4,7 +4,8 @@ The processes of the ROS benchmarks (rows 4 and 5), one role per process.
 ``python bench/ros_procs.py ROLE ...`` where ROLE is
 
 ``dut``
-    The node under test in a `SingleThreadedExecutor`: ``observer`` (the
+    The node under test in a `SingleThreadedExecutor` (``--executor
+    events``: rclpy's ``EventsExecutor``): ``observer`` (the
     current ``ObserverNode``), ``legacy`` (the node with the callbacks of
     commit 238f165, `legacy_observer_node`) or ``relay`` (a bare rclpy node
     that takes each ``outputs`` sample and publishes one JointState the size
@@ -171,14 +172,20 @@ def run_dut(args):
                      CallbackClock.seconds))
 
     node.create_timer(STATS_PERIOD, record)
-    executor = SingleThreadedExecutor()
+    from beam_observer.ros.runner import make_executor, spin_for
+    executor = make_executor(args.executor)
     executor.add_node(node)
     profiler = None
     if args.profile:
         from pyinstrument import Profiler
         profiler = Profiler(interval=0.0005)
         profiler.start()
-    _until_sigint(executor.spin)
+
+    def spin():
+        while rclpy.ok():
+            spin_for(executor, 0.5)     # the events executor needs timed spins
+
+    _until_sigint(spin)
     record()
     if profiler is not None:
         profiler.stop()
@@ -296,6 +303,7 @@ def main(argv=None):
     dut = sub.add_parser('dut')
     dut.add_argument('--kind', choices=('observer', 'legacy', 'relay'), required=True)
     dut.add_argument('--modes', type=int, default=40)
+    dut.add_argument('--executor', choices=('single', 'events'), default='single')
     dut.add_argument('--param', action='append', help='name=value (YAML)')
     dut.add_argument('--namespace', default='beam')
     dut.add_argument('--out', required=True)

@@ -182,3 +182,41 @@ def test_invalid_executor_is_refused(ros_environment):
         assert 'executor' in proc.output() and 'Traceback' not in proc.output()
     finally:
         proc.kill()
+
+
+def test_message_info_callback_takes_both_call_forms():
+    """The events executor passes one (msg, info) tuple, the single one two arguments."""
+    import inspect
+
+    from beam_observer.ros.runner import message_info_callback
+    seen = []
+    callback = message_info_callback(lambda msg, info: seen.append((msg, info)))
+    # rclpy reads the signature: two parameters means "pass the message info"
+    params = inspect.signature(callback).parameters
+    assert list(params) == ['msg', 'info']
+    with pytest.raises(TypeError):
+        inspect.signature(callback).bind(object())
+    callback('m1', {'publication_sequence_number': 1})      # SingleThreadedExecutor
+    callback(('m2', {'publication_sequence_number': 2}))    # EventsExecutor (rclpy 7.1.6)
+    assert seen == [('m1', {'publication_sequence_number': 1}),
+                    ('m2', {'publication_sequence_number': 2})]
+
+
+def test_events_falls_back_to_single_only_beside_a_fast_clock_plant():
+    """Sim-time timers beside a plant publishing /clock faster than real time need single."""
+    from types import SimpleNamespace
+
+    from beam_observer.ros.runner import effective_executor
+    from beam_observer.config.settings import Settings
+
+    def node(**values):
+        return SimpleNamespace(settings=Settings(values))
+    fast = node(**{'plant.publish_clock': True, 'plant.real_time_factor': 50.0})
+    real_time = node(**{'plant.publish_clock': True, 'plant.real_time_factor': 1.0})
+    wall = node(**{'plant.publish_clock': False, 'plant.real_time_factor': 50.0})
+    other = node()
+    assert effective_executor('events', [other, fast]) == 'single'
+    assert effective_executor('events', [other, real_time]) == 'events'
+    assert effective_executor('events', [wall, other]) == 'events'
+    assert effective_executor('single', [other]) == 'single'
+    assert effective_executor('events', [SimpleNamespace()]) == 'events'   # no settings
