@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo paper test soak colcon-test bench lint clean
+.PHONY: demo demo-control paper test soak colcon-test bench lint clean
 
 $(STAMP): requirements.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,13 @@ $(STAMP): requirements.txt setup.py
 # writes demo_error.png.  (The offline paper experiment: `make paper`.)
 demo: $(STAMP)
 	$(PY) -m beam_observer.demo --config config/beam.yaml --t-end 20 --plot demo_error.png
+
+# Closing the loop: the four nodes (controller_node too), free vibration from the
+# paper's start, 10 s without and 10 s with the controller; prints the beam's
+# vibration energy each second and writes demo_control.png.
+demo-control: $(STAMP)
+	$(PY) -m beam_observer.demo --control --config config/beam.yaml --t-end 10 \
+	    --plot demo_control.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
 paper: $(STAMP)
@@ -52,4 +59,4 @@ lint: $(STAMP)
 	$(PY) -m pytest -q -m linter
 
 clean:
-	rm -rf build install log .pytest_cache demo_error.png paper_error.png
+	rm -rf build install log .pytest_cache demo_error.png demo_control.png paper_error.png

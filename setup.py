@@ -37,6 +37,7 @@ setup(
             'plant_node = beam_observer.entry:plant_node',
             'observer_node = beam_observer.entry:observer_node',
             'monitor_node = beam_observer.entry:monitor_node',
+            'controller_node = beam_observer.entry:controller_node',
             'beam-observer = beam_observer.entry:cli',
         ],
     },

@@ -13,6 +13,16 @@ The executables are found as ``ros2 run`` finds them
 (`beam_observer.entry.find_executable`): a sourced workspace's
 ``install/beam_observer/lib/beam_observer/`` first, then the virtual
 environment of ``make demo``.
+
+``make demo-control`` (``--control``): the four nodes, the controller
+included, from the paper's start in free vibration (``plant.input.kind:
+command``: no disturbance, only the controller's commands), twice: first
+without the controller (open loop), then with it.  Each run prints the
+beam's vibration energy ``E = |z|^2 / 2`` (from ``true_state``: every plant
+mode, in J for the mass-normalised modes) and the energy of plant modes 1-4
+once per simulated second, then both side by side, the controller's
+diagnostics (commands, clipped, its spillover check) and writes
+``demo_control.png`` with both energies.
 """
 
 import argparse
@@ -40,18 +50,19 @@ def _parse(argv):
     p.add_argument('--rtf', type=float, default=1.0, help='real-time factor of the plant')
     p.add_argument('--plot', default='demo_error.png')
     p.add_argument('--timeout', type=float, default=180.0, help='wall seconds before giving up')
+    p.add_argument('--control', action='store_true',
+                   help='free vibration without, then with controller_node (make demo-control)')
+    p.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                   help='--control: a parameter for every node (e.g. controller.limits:=[20.0])')
     return p.parse_args(argv)
 
 
 def main(argv=None):
     """Run the demo; return 0 on success, 1 if the pipeline did not deliver."""
     args = _parse(argv)
-    domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
-    logdir = tempfile.mkdtemp(prefix='beam_observer_demo_')
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                           'ROS_LOG_DIR')})
+    if args.control:
+        return control_main(args)
+    domain, logdir, env = _environment()
     import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -158,21 +169,10 @@ def main(argv=None):
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for log in logs:
-            log.close()
+        codes = _stop_all(procs, logs)
         node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
-    codes = [p.returncode for p in procs]
     if n_end == 0:
         print('demo: no error samples received', file=sys.stderr)
         return 1
@@ -219,6 +219,215 @@ def _plot(path, t, e):
     ax.set_ylabel('||z - zbar||^2')
     ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')
     ax.grid(True, which='both', alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+CONTROL_EXECUTABLES = ('observer_node', 'monitor_node', 'controller_node', 'plant_node')
+
+
+def _environment():
+    domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
+    logdir = tempfile.mkdtemp(prefix='beam_observer_demo_')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                           'ROS_LOG_DIR')})
+    return domain, logdir, env
+
+
+def _stop_all(procs, logs):
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    for log in logs:
+        log.close()
+    return [p.returncode for p in procs]
+
+
+def _control_run(args, exes, env, logdir, label, with_controller):
+    """
+    One free-vibration run of `args.t_end` simulated seconds; return its record.
+
+    Returns
+    -------
+    dict
+        ``t`` (s), ``energy`` and ``energy_1_4`` (J) per ``true_state``
+        sample, ``codes`` (exit codes), ``diag`` (the last diagnostics per
+        status name), ``wall`` (s), ``ok``.
+
+    """
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import qos_profile_sensor_data
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    names = [n for n in CONTROL_EXECUTABLES if with_controller or n != 'controller_node']
+    params = ['-p', 'plant.input.kind:=command']
+    for item in args.param:
+        params += ['-p', item]
+    ros_args = ['-r', '__ns:=/beam', '--params-file', args.config, '-p', 'use_sim_time:=true',
+                *params]
+    extra = {'plant_node': ['-p', 'plant.publish_clock:=true',
+                            '-p', f'plant.real_time_factor:={args.rtf}']}
+    procs, logs = [], []
+    rclpy.init()
+    node = rclpy.create_node('demo_listener', namespace='/beam',
+                             parameter_overrides=[Parameter('use_sim_time', value=True)])
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    t, energy, low = [], [], []
+    diag = {}
+
+    def on_true(msg):
+        x, v = np.asarray(msg.position), np.asarray(msg.velocity)
+        t.append(stamp_to_ns(msg.header.stamp) / 1e9)
+        energy.append(0.5 * float(x @ x + v @ v))
+        low.append(0.5 * float(x[:4] @ x[:4] + v[:4] @ v[:4]))
+
+    def on_diag(msg):
+        for st in msg.status:
+            diag[st.name] = (st.message, {kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(JointState, 'true_state', on_true, qos_profile_sensor_data)
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
+
+    def launch(name):
+        log = open(os.path.join(logdir, f'{label}_{name}.log'), 'w')
+        logs.append(log)
+        procs.append(subprocess.Popen([exes[name], '--ros-args', *ros_args,
+                                       *extra.get(name, [])],
+                                      env=env, stdout=log, stderr=subprocess.STDOUT))
+
+    def ready():
+        return (node.count_subscribers('outputs') >= 1
+                and node.count_publishers('estimate') >= 1
+                and (not with_controller or node.count_subscribers('estimate') >= 2))
+
+    print(f'--- {label}: ' + ', '.join(names) + f', {args.t_end:g} s of free vibration from '
+          "the paper's start ---", flush=True)
+    start = time.monotonic()
+    ok = True
+    try:
+        for name in names:
+            if name != 'plant_node':
+                launch(name)
+        while not ready():     # the plant (and simulated time) starts when the rest is up
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - start > args.timeout or any(p.poll() is not None
+                                                               for p in procs):
+                print(f'demo: {label}: the nodes did not start; see the logs in {logdir}',
+                      file=sys.stderr)
+                return {'ok': False, 'codes': _stop_all(procs, logs)}
+        launch('plant_node')
+        start = time.monotonic()
+        next_report = 0.0
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            if t and t[-1] >= next_report:
+                print(f'{label}: t = {t[-1]:5.1f} s   E = {energy[-1]:10.4e} J   modes 1-4: '
+                      f'{low[-1]:10.4e} J', flush=True)
+                next_report = math.floor(t[-1]) + 1.0
+            if t and t[-1] >= args.t_end:
+                break
+            if time.monotonic() - start > args.timeout or any(p.poll() is not None
+                                                               for p in procs):
+                print(f'demo: {label}: the pipeline stopped delivering; see the logs in '
+                      + logdir, file=sys.stderr)
+                ok = False
+                break
+        wall = time.monotonic() - start
+        end = time.monotonic() + 2.5          # one more diagnostics period
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        codes = _stop_all(procs, logs)
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    return {'ok': ok, 'codes': codes, 't': np.array(t), 'energy': np.array(energy),
+            'energy_1_4': np.array(low), 'diag': diag, 'wall': wall}
+
+
+def _at(run, second):
+    """Energies at the first sample at or after `second` (NaN if none)."""
+    import numpy as np
+    k = np.searchsorted(run['t'], second)
+    if k >= len(run['t']):
+        return float('nan'), float('nan')
+    return run['energy'][k], run['energy_1_4'][k]
+
+
+def control_main(args):
+    """``--control``: open loop, then closed loop; the energies side by side and a plot."""
+    domain, logdir, env = _environment()
+    if args.plot == 'demo_error.png':
+        args.plot = 'demo_control.png'
+    print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; sim time at {args.rtf:g}x real '
+          'time', flush=True)
+    try:
+        exes = {name: find_executable(name) for name in CONTROL_EXECUTABLES}
+    except FileNotFoundError as exc:
+        print(f'demo: {exc}; `make demo-control` installs the package', file=sys.stderr)
+        return 1
+    runs = {}
+    for label, with_controller in (('open loop', False), ('controlled', True)):
+        runs[label] = run = _control_run(args, exes, env, logdir, label, with_controller)
+        if not run['ok'] or 't' not in run or not len(run['t']):
+            print(f'demo: {label}: no true_state received (exit codes {run["codes"]}); see '
+                  f'the logs in {logdir}', file=sys.stderr)
+            return 1
+    open_, closed = runs['open loop'], runs['controlled']
+    print('--- summary: vibration energy E = |z|^2 / 2 (J), every plant mode and modes 1-4 ---')
+    print('   t (s)   open loop E   controlled E   open 1-4     controlled 1-4')
+    for second in range(0, int(math.floor(args.t_end)) + 1):
+        (eo, lo), (ec, lc) = _at(open_, second), _at(closed, second)
+        print(f'  {second:5d}   {eo:11.4e}   {ec:12.4e}   {lo:10.4e}   {lc:12.4e}')
+    e0, l0 = closed['energy'][0], closed['energy_1_4'][0]
+    for horizon in (2.0, args.t_end):
+        ec, lc = _at(closed, horizon)
+        eo, lo = _at(open_, horizon)
+        if math.isfinite(ec):
+            print(f'after {horizon:g} s: controlled E fell {e0 / ec:.3g}x (modes 1-4: '
+                  f'{l0 / lc:.3g}x); open loop {open_["energy"][0] / eo:.3g}x (modes 1-4: '
+                  f'{open_["energy_1_4"][0] / lo:.3g}x)')
+    for key, (message, values) in sorted(closed['diag'].items()):
+        if 'controller_node' in key:
+            print(f'{key}: {message}')
+    plant = next((m for k, (m, v) in closed['diag'].items()
+                  if k.endswith('plant_node: commands')), None)
+    if plant:
+        print(f'plant: {plant}')
+    codes = open_['codes'] + closed['codes']
+    print(f'processes stopped with exit codes {codes}')
+    _plot_control(args.plot, runs)
+    print(f'wrote {args.plot}')
+    return 0 if all(c == 0 for c in codes) else 1
+
+
+def _plot_control(path, runs):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    for (label, run), color in zip(runs.items(), ('0.45', 'tab:blue')):
+        ax.semilogy(run['t'], run['energy'], color=color, label=f'{label}: every mode')
+        ax.semilogy(run['t'], run['energy_1_4'], color=color, ls='--',
+                    label=f'{label}: modes 1-4')
+    ax.set_xlabel('t (s, simulated)')
+    ax.set_ylabel('vibration energy |z|^2 / 2 (J)')
+    ax.set_title('beam_observer demo-control: free vibration, controller off and on')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

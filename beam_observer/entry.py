@@ -91,6 +91,11 @@ def monitor_node() -> Optional[int]:
     return _node('monitor_node')
 
 
+def controller_node() -> Optional[int]:
+    """``controller_node``: `beam_observer.controller_node.main` through `beam_observer.runner`."""
+    return _node('controller_node')
+
+
 def cli() -> Optional[int]:
     """``beam-observer``: `beam_observer.cli.main`."""
     return _run('beam_observer.cli')

@@ -7,7 +7,9 @@ next sample), ``true_state`` (xi in ``position``, eta in ``velocity``) and,
 at ``marker.rate``, the true deflection on ``deflection``
 (visualization_msgs/Marker).
 
-The plant (`beam_observer.model.spillover.build_plant`).  It is richer than
+The plant (`beam_observer.model.spillover.build_plant`, which reads
+``plant.damping_ratio`` too: structural damping ``2 zeta omega_j`` on every
+plant mode, default 0, the paper's lossless beam).  It is richer than
 the observer's model: ``plant.modes`` modes (default 100, at least
 ``modes``) of its own beam (``beam.*`` with the ``plant.beam.*`` overrides),
 or, with ``plant.model: fem``, an independent finite-element beam of
@@ -189,6 +191,9 @@ class PlantNode(Node):
                      and not inherits(st[name])]
         if overrides:
             what += ' with ' + ', '.join(overrides)
+        zeta = st['plant.damping_ratio']
+        what += (f', modal damping 2 zeta omega_j with zeta = {zeta:g} (plant.damping_ratio)'
+                 if zeta > 0 else ', lossless (plant.damping_ratio 0)')
         if self.projection.matched:
             what += ', true_state = its state (the beam the observer assumes)'
         else:

@@ -228,6 +228,11 @@ def monitor_node():
     return _entry('beam_observer.monitor_node', 'monitor_node')
 
 
+def controller_node():
+    """Console entry point of ``controller_node``."""
+    return _entry('beam_observer.controller_node', 'controller_node')
+
+
 def _restore_python_handlers(saved):
     if threading.current_thread() is threading.main_thread():
         for signo, handler in saved.items():

@@ -15,7 +15,7 @@ checks across parameters) and builds the model objects from it.  No ROS
 import here.
 """
 
-from dataclasses import dataclass, field, KW_ONLY
+from dataclasses import dataclass, field, KW_ONLY, replace
 import math
 import sys
 
@@ -287,7 +287,8 @@ BY_NAME = {p.name: p for p in SCHEMA}
 
 def owned(node: str) -> tuple:
     """Return the `Param` entries that `node` (``plant``, ``observer``, ``monitor``) declares."""
-    return tuple(p for p in SCHEMA if node in p.owners)
+    # (copies another node's parameters read at start are read-only there: `_as_owned`)
+    return tuple(_as_owned(p, node) for p in SCHEMA if node in p.owners)
 
 
 def runtime_names(node: str) -> frozenset:
@@ -477,6 +478,8 @@ class Settings:
             self.input_signal()
         if self._owns('plant.input_limits'):
             check_plant_inputs(self)
+        if self._owns('controller.limits'):
+            check_controller(self)
 
     def _owns(self, name):
         return self.node is None or self.node in param(name).owners
@@ -823,6 +826,154 @@ def update_readme(path: str) -> bool:
         with open(path, 'w', encoding='utf-8') as fh:
             fh.write(new_text)
     return new_text != text
+
+
+# -- the controller (issue 14): controller_node, plant damping ----------------------
+# controller_node (beam_observer.controller_node) reads u = -K zbar off `estimate`;
+# K is the discrete LQR of beam_observer.model.control.design_lqr on the observer's
+# N-mode model at the observer's sample period.  It also reads, at start, the
+# parameters below that other nodes own (`CONTROLLER_READS`): the beam and the
+# observer it designs for, and the plant's actuator limits its own must stay within
+# (the same parameter file feeds every node).  In controller_node those are
+# read-only: a run-time change on the observer or the plant is not seen by it.
+CONTROLLER = 'controller'
+NODES = NODES + (CONTROLLER,)
+CONTROLLER_READS = frozenset(
+    [f'beam.{key}' for key in _BEAM_KEYS]
+    + ['modes', 'output_model', 'observer.rate', 'observer.method', 'observer.gains',
+       'plant.input_limits', 'plant.damping_ratio'])
+# ... and, like every node, these (run-time ones stay run-time in the controller)
+_CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor'))
+# Largest weight of the LQR cost: with weights of at most 1e9 (and at least 1e-9)
+# the Riccati equation's data stay 18 orders apart at most, inside what
+# scipy.linalg.solve_discrete_are solves in double precision.
+WEIGHT_MIN, WEIGHT_MAX = 1e-9, 1e9
+_WEIGHT = {'low': WEIGHT_MIN, 'high': WEIGHT_MAX,
+           'why': '> 0 (the Riccati equation needs every mode in the cost), at most 18 '
+                  'orders apart'}
+CONTROLLER_SCHEMA = (
+    Param('controller.mode_weights', [1e3], FLOATS,
+          'LQR weight q_j on the energy xi_j^2 + eta_j^2 of mode j of the observer (one value: '
+          'every mode); the cost is sum_k zbar_k^T Q zbar_k + u_k^T R u_k',
+          owners=(CONTROLLER,), **_WEIGHT),
+    Param('controller.input_weights', [1.0, 100.0], FLOATS,
+          'LQR weight r_i on u_i^2: body force, then each piezo patch (one value per input, '
+          'or two: the force, then every patch; one: every input)', owners=(CONTROLLER,),
+          **_WEIGHT),
+    Param('controller.limits', [44.5, 0.34], FLOATS,
+          'limits |u_i| the controller clips its commands to (counted): body force, then each '
+          'piezo patch; as plant.input_limits, and each at most that limit',
+          unit='N or N m', low=0.0, high=INPUT_LIMIT_MAX, low_open=True,
+          owners=(CONTROLLER,), runtime=True, rebuilds='the clipping limits',
+          why='within the actuators (plant.input_limits, checked at start and on a change)'),
+    Param('controller.enabled', True, bool,
+          'command u = -K zbar; false: publish zeros once, then nothing', owners=(CONTROLLER,),
+          runtime=True),
+    Param('controller.check_modes', 100, int,
+          'plant modes of the closed-loop spillover check made at start (>= modes); an '
+          'unstable prediction refuses to start', low=1, high=2000, owners=(CONTROLLER,),
+          why='as plant.modes'),
+    Param('controller.estimate_timeout', 0.05, float,
+          'an estimate older than this (its stamp against the clock), or none for this long '
+          '(wall time, at least 1 s), is stale: command zero once, then nothing until fresh',
+          unit='s', low=1e-3, high=10.0, owners=(CONTROLLER,), runtime=True,
+          why='1 sample at 1 kHz .. 10 s'),
+)
+DAMPING_SCHEMA = (
+    Param('plant.damping_ratio', 0.0, float,
+          'structural damping: modal damping 2 zeta omega_j on every plant mode (0: the '
+          "paper's lossless beam)", low=0.0, high=1.0, high_open=True, owners=(PLANT,),
+          why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
+)
+SCHEMA = SCHEMA + CONTROLLER_SCHEMA + DAMPING_SCHEMA
+SCHEMA = tuple(replace(p, owners=p.owners + (CONTROLLER,))
+               if p.name in CONTROLLER_READS | _CONTROLLER_GENERIC else p for p in SCHEMA)
+BY_NAME = {p.name: p for p in SCHEMA}
+_OWNED_COPIES = {}
+
+
+def _as_owned(p, node):
+    """`p` as `node` declares it: one of `CONTROLLER_READS` is read-only in the controller."""
+    if node != CONTROLLER or p.name not in CONTROLLER_READS or not p.runtime:
+        return p
+    copy = _OWNED_COPIES.get(p.name)
+    if copy is None or copy.default != p.default:
+        copy = _OWNED_COPIES[p.name] = replace(p, runtime=False, rebuilds='')
+    return copy
+
+
+def per_input(settings, name):
+    """
+    Return the per-input values of `name`: n_inputs values, two (force, patches) or one.
+
+    Parameters
+    ----------
+    settings : Settings
+        Validated settings.
+    name : str
+        ``controller.limits``, ``controller.input_weights``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(settings.n_inputs,)``.
+
+    """
+    values = list(settings[name])
+    n = settings.n_inputs
+    if len(values) == 1:
+        values = values * n
+    elif len(values) != n:
+        values = (values[:1] + values[1:2] * (n - 1))[:n]
+    return np.array(values, dtype=float)
+
+
+def controller_limits(settings):
+    """Return ``controller.limits`` as one limit per input (N, then N m per patch)."""
+    return per_input(settings, 'controller.limits')
+
+
+def mode_weights(settings):
+    """Return ``controller.mode_weights`` as one weight per observer mode."""
+    w = list(settings['controller.mode_weights'])
+    return np.array(w * settings['modes'] if len(w) == 1 else w, dtype=float)
+
+
+def check_controller(settings):
+    """
+    Cross-check the ``controller.*`` parameters (`Settings` calls it for the controller).
+
+    Raises
+    ------
+    ParameterError
+        ``controller.mode_weights`` not 1 or ``modes`` values;
+        ``controller.input_weights`` or ``controller.limits`` not 1, 2 or
+        ``n_inputs`` values; a limit above the plant's limit of that input
+        (``plant.input_limits`` of the same parameter file); or
+        ``controller.check_modes`` below ``modes``.
+
+    """
+    v = settings.values
+    n_modes, n = v['modes'], settings.n_inputs
+    if len(v['controller.mode_weights']) not in (1, n_modes):
+        raise ParameterError('controller.mode_weights', v['controller.mode_weights'],
+                             f'1 value or {n_modes} (one per mode, modes = {n_modes})')
+    for name in ('controller.input_weights', 'controller.limits'):
+        if len(v[name]) not in {1, 2, n}:
+            raise ParameterError(name, v[name], f'{n} values (the body force, then one per '
+                                 'piezo patch), 2 (the force, then every patch) or 1 (every '
+                                 'input)')
+    mine, plant = controller_limits(settings), input_limits(settings)
+    over = [i for i in range(n) if mine[i] > plant[i]]
+    if over:
+        i = over[0]
+        unit = 'N' if i == 0 else 'N m'
+        raise ParameterError('controller.limits', v['controller.limits'],
+                             f'each limit <= plant.input_limits (input {i}: {mine[i]:g} > '
+                             f'{plant[i]:g} {unit})')
+    if v['controller.check_modes'] < n_modes:
+        raise ParameterError('controller.check_modes', v['controller.check_modes'],
+                             f'an integer >= modes = {n_modes}')
 
 
 if __name__ == '__main__':          # python -m beam_observer.settings [README.md]

@@ -23,8 +23,8 @@ ros_context
 
 Helpers
 -------
-`spin_until`, `Pipeline` (the three nodes in one executor with parameter
-overrides and remappings), `Recorder`, `colcon_build`, `installed_env`,
+`spin_until`, `Pipeline` (the three nodes, or four with the controller, in
+one executor with parameter overrides and remappings), `Recorder`, `colcon_build`, `installed_env`,
 `node_executable` (an installed node executable, found as ``ros2 run``
 finds it: the ament index of a sourced workspace first, then the virtual
 environment), `venv_executable`, `Process` and `NodeProcess` (a command,
@@ -162,7 +162,7 @@ class Recorder:
 
 class Pipeline:
     """
-    Plant, observer and monitor in one executor, with parameter overrides.
+    Plant, observer, monitor (and controller) in one executor, with parameter overrides.
 
     Parameters
     ----------
@@ -170,15 +170,20 @@ class Pipeline:
         From the `ros_context` fixture.
     overrides : dict, optional
         Parameter values for every node (dotted names); per-node extras in
-        `plant`, `observer`, `monitor`.
+        `plant`, `observer`, `monitor`, `controller`.
     namespace : str
         Namespace of the three nodes.
     sim_time : bool
         Run on simulated time driven by the plant (``plant.publish_clock``
         and ``use_sim_time`` on every node).
     nodes : tuple of str
-        Which of ``plant``, ``observer``, ``monitor`` to start.
-    plant, observer, monitor : dict, optional
+        Which of ``plant``, ``observer``, ``monitor``, ``controller`` to
+        start: ``nodes=('plant', 'observer', 'monitor', 'controller')`` closes
+        the loop (``controller_node``: u = -K zbar on ``commands``; its
+        gains from ``controller.*``).  A controller whose design fails the
+        spillover check raises `ParameterError` here, as the executable
+        exits with status 2.
+    plant, observer, monitor, controller : dict, optional
         Extra overrides for one node.
     remap : dict, optional
         Per node, ``{'plant': {'outputs': 'outputs_raw'}}``: topic remappings.
@@ -194,8 +199,10 @@ class Pipeline:
                  plant: Optional[Mapping[str, Any]] = None,
                  observer: Optional[Mapping[str, Any]] = None,
                  monitor: Optional[Mapping[str, Any]] = None,
+                 controller: Optional[Mapping[str, Any]] = None,
                  remap: Optional[Mapping[str, Mapping[str, str]]] = None,
                  executor: Optional[str] = None) -> None:
+        from beam_observer.controller_node import ControllerNode
         from beam_observer.monitor_node import MonitorNode
         from beam_observer.observer_node import ObserverNode
         from beam_observer.plant_node import PlantNode
@@ -206,18 +213,27 @@ class Pipeline:
         common['executor'] = executor or common.get('executor', param('executor').default)
         common['use_sim_time'] = sim_time
         extra = {'plant': dict(plant or {}), 'observer': dict(observer or {}),
-                 'monitor': dict(monitor or {})}
+                 'monitor': dict(monitor or {}), 'controller': dict(controller or {})}
         if sim_time:
             extra['plant'].setdefault('plant.publish_clock', True)
-        classes = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode}
+        classes = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode,
+                   'controller': ControllerNode}
+        unknown = [name for name in nodes if name not in classes]
+        if unknown:
+            raise ValueError(f'Pipeline: nodes {unknown} are not among {tuple(classes)}')
         self.nodes = {}
-        for name in nodes:
-            rules = [arg for old, new in (remap or {}).get(name, {}).items()
-                     for arg in ('-r', f'{old}:={new}')]
-            node = classes[name](context=context, namespace=namespace,
-                                 cli_args=['--ros-args', *rules] if rules else None,
-                                 parameter_overrides=parameters({**common, **extra[name]}))
-            self.nodes[name] = node
+        try:
+            for name in nodes:
+                rules = [arg for old, new in (remap or {}).get(name, {}).items()
+                         for arg in ('-r', f'{old}:={new}')]
+                node = classes[name](context=context, namespace=namespace,
+                                     cli_args=['--ros-args', *rules] if rules else None,
+                                     parameter_overrides=parameters({**common, **extra[name]}))
+                self.nodes[name] = node
+        except BaseException:
+            for node in self.nodes.values():    # the nodes already built: none left behind
+                node.destroy_node()
+            raise
         # (events falls back to single for nodes it cannot serve: runner.effective_executor)
         self.executor_kind = effective_executor(common['executor'], self.nodes.values())
         self.executor = make_executor(self.executor_kind, context)
@@ -240,6 +256,11 @@ class Pipeline:
     def monitor(self):
         """Return the MonitorNode."""
         return self.nodes['monitor']
+
+    @property
+    def controller(self):
+        """Return the ControllerNode."""
+        return self.nodes['controller']
 
     def record(self, topic: str, msg_type: type, qos: Any = 1000,
                transform: Optional[Callable[[Any], Any]] = None) -> Recorder:

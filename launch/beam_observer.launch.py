@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Launch the beam plant, the observer and the monitor in namespace /beam.
+Launch the beam plant, the observer and the monitor (and the controller) in namespace /beam.
 
 Usage (ROS 2 Jazzy)::
 
@@ -21,10 +21,17 @@ Usage (ROS 2 Jazzy)::
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true
     ros2 launch beam_observer beam_observer.launch.py params_file:=/path/to/beam.yaml
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true publish_clock:=false
+    ros2 launch beam_observer beam_observer.launch.py controller:=true
 
 With ``use_sim_time:=true`` the plant publishes ``/clock`` itself (``publish_clock``
 follows ``use_sim_time`` unless given); set ``publish_clock:=false`` when something
 else (a bag, a simulator) owns ``/clock``.
+
+With ``controller:=true`` a fourth node, ``controller_node``, closes the loop:
+it reads ``estimate`` and publishes ``commands`` (u = -K zbar, the
+``controller.*`` parameters of the same file); it refuses to start (exit 2)
+a design whose predicted closed loop with ``controller.check_modes`` plant
+modes is unstable.
 """
 
 import os
@@ -32,22 +39,24 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 PACKAGE = 'beam_observer'
 NAMESPACE = 'beam'
-NODES = ('plant_node', 'observer_node', 'monitor_node')
+NODES = ('plant_node', 'observer_node', 'monitor_node', 'controller_node')
 
 
 def generate_launch_description():
-    """Return the launch description: three arguments and three nodes."""
+    """Return the launch description: four arguments, three nodes and the controller."""
     default_params_file = os.path.join(
         get_package_share_directory(PACKAGE), 'config', 'beam.yaml')
 
     use_sim_time = LaunchConfiguration('use_sim_time')
     params_file = LaunchConfiguration('params_file')
     publish_clock = LaunchConfiguration('publish_clock')
+    controller = LaunchConfiguration('controller')
 
     actions = [
         DeclareLaunchArgument(
@@ -62,12 +71,19 @@ def generate_launch_description():
             'publish_clock',
             default_value=use_sim_time,
             description='The plant drives /clock (default: the value of use_sim_time).'),
+        DeclareLaunchArgument(
+            'controller',
+            default_value='false',
+            description='Also start controller_node: u = -K zbar on commands (true/false).'),
     ]
     for executable in NODES:
         overrides = {'use_sim_time': use_sim_time}
         if executable == 'plant_node':
             # Under sim time somebody must publish /clock: by default the plant.
             overrides['plant.publish_clock'] = publish_clock
+        # controller_node only with controller:=true (IfCondition reads 'true'/'false')
+        condition = {'condition': IfCondition(controller)} \
+            if executable == 'controller_node' else {}
         actions.append(Node(
             package=PACKAGE,
             executable=executable,
@@ -77,5 +93,6 @@ def generate_launch_description():
             # it and loads it as YAML, so 'false'/'true' become booleans.
             parameters=[params_file, overrides],
             output='screen',
+            **condition,
         ))
     return LaunchDescription(actions)

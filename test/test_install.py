@@ -15,7 +15,9 @@ from std_msgs.msg import Float64
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
-EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
+# the three nodes of the estimation pipeline, and every installed node executable
+PIPELINE = ('plant_node', 'observer_node', 'monitor_node')
+EXECUTABLES = PIPELINE + ('controller_node',)
 
 
 @pytest.fixture(scope='module')
@@ -73,7 +75,7 @@ def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, 
     procs = [NodeProcess(os.path.join(lib, name),
                          ['-r', '__ns:=/beam', '--params-file', CONFIG, '-p', 'plant.modes:=16'],
                          env, str(tmp_path / f'{name}.log'))
-             for name in EXECUTABLES]
+             for name in PIPELINE]
     try:
         got = spin_until(executor, lambda: len(stamped) > 0 and len(norms) > 0, 30)
         assert got, 'no error topics; logs:\n' + '\n'.join(p.output()[-2000:] for p in procs)
@@ -126,6 +128,7 @@ def _fake_launch_modules():
                                 type('DeclareLaunchArgument', (_Recorded,), {})},
              'launch.substitutions': {'LaunchConfiguration':
                                       type('LaunchConfiguration', (_Recorded,), {})},
+             'launch.conditions': {'IfCondition': type('IfCondition', (_Recorded,), {})},
              'launch_ros': {},
              'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})}}
     modules = {}
@@ -142,7 +145,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
 
     Checks what a Jazzy ``ros2 launch`` would get: the three installed executables under
     /beam, the installed params file, use_sim_time on every node, and under sim time a
-    plant that publishes /clock (otherwise every node would wait for a clock nobody drives).
+    plant that publishes /clock (otherwise every node would wait for a clock nobody drives);
+    the controller only with ``controller:=true`` (default false).
     """
     import importlib.util
     import sys
@@ -159,7 +163,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
     arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
                  for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
     nodes = [a.kwargs for a in actions if type(a).__name__ == 'Node']
-    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock'}
+    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock', 'controller'}
+    assert arguments['controller']['default_value'] == 'false'
     assert arguments['use_sim_time']['default_value'] == 'false'
     params_file = arguments['params_file']['default_value']
     assert params_file == os.path.join(install_prefix, 'share', 'beam_observer', 'config',
@@ -176,3 +181,9 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
         assert overrides['use_sim_time'].args == ('use_sim_time',)
         if node['executable'] == 'plant_node':
             assert overrides['plant.publish_clock'].args == ('publish_clock',)
+        if node['executable'] == 'controller_node':
+            (condition,) = node['condition'].args
+            assert type(node['condition']).__name__ == 'IfCondition'
+            assert condition.args == ('controller',)
+        else:
+            assert 'condition' not in node

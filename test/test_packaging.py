@@ -64,6 +64,7 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
             'for script, module in (("plant_node", "beam_observer.plant_node"),\n'
             '                       ("observer_node", "beam_observer.observer_node"),\n'
             '                       ("monitor_node", "beam_observer.monitor_node"),\n'
+            '                       ("controller_node", "beam_observer.controller_node"),\n'
             '                       ("cli", "beam_observer.cli")):\n'
             '    fake = types.ModuleType(module)\n'
             '    fake.main = lambda s=script: seen.setdefault(s, [\n'
@@ -73,12 +74,14 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
             'print(json.dumps(seen))\n')
     seen = _python(code, _clean_env())
     assert seen == {s: ['1', False] for s in ('plant_node', 'observer_node', 'monitor_node',
-                                              'cli')}
+                                              'controller_node', 'cli')}
     with open(os.path.join(ROOT, 'setup.py')) as fh:
         scripts = re.findall(r"'([\w-]+) = ([\w.]+):(\w+)'", fh.read())
     assert sorted(scripts) == sorted([('plant_node', 'beam_observer.entry', 'plant_node'),
                                       ('observer_node', 'beam_observer.entry', 'observer_node'),
                                       ('monitor_node', 'beam_observer.entry', 'monitor_node'),
+                                      ('controller_node', 'beam_observer.entry',
+                                       'controller_node'),
                                       ('beam-observer', 'beam_observer.entry', 'cli')])
 
 

@@ -1,0 +1,305 @@
+"""
+``controller_node`` (issue 14): parameters, refusals, the command stream's rules.
+
+The loop rules are tested on a lone controller fed by the test's own
+``estimate`` publisher (wall clock, no plant): what it commands, when it
+stops, what it counts.  The closed loop with the plant is in
+``test_controller_loop.py``.
+"""
+
+import math
+import os
+
+from beam_observer.controller_node import ControllerNode, WALL_STALE
+from beam_observer.messages import joint_state
+from beam_observer.model.errors import ParameterError
+from beam_observer.settings import coerce, runtime_names, Settings
+from beam_observer.testing import node_executable, NodeProcess, parameters, Pipeline
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+N = 6
+# A design the check passes: N = 6 against the matched 6-mode plant (the spillover
+# check against 100 modes is what test_destabilising_design_* is about).
+LONE = {'modes': N, 'controller.check_modes': N, 'controller.mode_weights': [1e3],
+        'controller.input_weights': [1.0, 100.0]}
+Z = np.concatenate([1.0 / np.arange(1, N + 1), 0.5 / np.arange(1, N + 1)])
+
+
+# -- the schema -------------------------------------------------------------------------
+def test_controller_parameters_have_ranges_and_only_its_own_change_at_run_time():
+    assert runtime_names('controller') == {
+        'controller.enabled', 'controller.limits', 'controller.estimate_timeout',
+        'diagnostics.period'}
+    for name, bad in (('controller.mode_weights', [0.0]), ('controller.mode_weights', [2e9]),
+                      ('controller.input_weights', [-1.0]), ('controller.limits', [0.0]),
+                      ('controller.limits', [2e4]), ('controller.check_modes', 0),
+                      ('controller.estimate_timeout', 0.0), ('controller.enabled', 1),
+                      ('plant.damping_ratio', -0.01), ('plant.damping_ratio', 1.0),
+                      ('plant.damping_ratio', math.nan)):
+        with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
+            coerce(name, bad)
+    assert coerce('plant.damping_ratio', 0.02) == 0.02
+
+
+@pytest.mark.parametrize('values, name, words', [
+    ({'controller.limits': [50.0, 0.34]}, 'controller.limits', '44.5'),
+    ({'controller.limits': [10.0, 0.5]}, 'controller.limits', '0.34'),
+    ({'plant.input_limits': [20.0, 0.34]}, 'controller.limits', '20'),
+    ({'controller.mode_weights': [1.0, 2.0]}, 'controller.mode_weights', '16'),
+    ({'controller.input_weights': [1.0, 2.0, 3.0, 4.0]}, 'controller.input_weights', '3 values'),
+    ({'controller.check_modes': 8}, 'controller.check_modes', 'modes = 16'),
+])
+def test_cross_checks_name_the_controller_parameter(values, name, words):
+    with pytest.raises(ParameterError) as err:
+        Settings(values, node='controller')
+    assert err.value.name == name and words in str(err.value), err.value
+    Settings({'controller.limits': [20.0, 0.1]}, node='controller')      # within: fine
+
+
+def _one_line_exit_2(args, name, tmp_path, words=()):
+    exe = node_executable('controller_node')
+    p = NodeProcess(exe, ['--params-file', CONFIG, *args], log_path=str(tmp_path / 'bad.log'))
+    code = p.wait(120)
+    out = p.output()
+    lines = [line for line in out.strip().splitlines() if line]
+    assert code == 2, out
+    assert len(lines) == 1 and name in lines[0] and 'Traceback' not in out, out
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+def test_bad_controller_parameters_exit_2_with_one_line(ros_environment, tmp_path):
+    _one_line_exit_2(['-p', 'controller.limits:=[50.0, 0.34]'], 'controller.limits', tmp_path,
+                     ('plant.input_limits',))
+    _one_line_exit_2(['-p', 'controller.check_modes:=0'], 'controller.check_modes', tmp_path)
+    _one_line_exit_2(['-p', 'controller.mode_weights:=[1.0, -1.0]'], 'controller.mode_weights',
+                     tmp_path)
+
+
+def test_destabilising_design_is_refused_at_start_with_one_line(ros_environment, tmp_path):
+    """
+    A high-gain design on N = 6 against 100 plant modes: the check predicts growth.
+
+    (w = 1e8 per mode: |K| about 1.5e3; the sampled closed loop with the one-sample
+    command delay has a spectral abscissa of about +2.5e3 1/s, ten or so plant modes
+    destabilised.)  The executable exits 2 with one line that says what it found.
+    """
+    line = _one_line_exit_2(['-p', 'modes:=6', '-p', 'controller.mode_weights:=[1e8]',
+                             '-p', 'controller.check_modes:=100'],
+                            'controller.mode_weights', tmp_path,
+                            ('destabilised', 'spectral abscissa', '100 plant modes'))
+    abscissa = float(line.split('spectral abscissa ')[1].split(' ')[0])
+    assert abscissa > 1.0, line
+    # in-process, the same refusal (what Pipeline raises), naming the modes it found
+    from beam_observer.controller_node import ControllerDesign
+    with pytest.raises(ParameterError, match=r'controller\.mode_weights.*\d+ destabilised \('):
+        ControllerDesign(Settings({'modes': 6, 'controller.mode_weights': [1e8]},
+                                  node='controller'))
+    # the low-gain design of the other tests passes on the matched plant
+    design = ControllerDesign(Settings(LONE, node='controller'))
+    assert design.report.stable and design.report.spectral_abscissa < 0
+
+
+# -- the loop, fed by the test ------------------------------------------------------------
+class Feed:
+    """The test's estimate publisher and the controller's command stream."""
+
+    def __init__(self, pipe):
+        self.pipe = pipe
+        self.pub = pipe.probe.create_publisher(JointState, 'estimate', RELIABLE)
+        self.commands = pipe.record('commands', Float64MultiArray, RELIABLE,
+                                    transform=lambda m: np.array(m.data))
+        self.stamped = pipe.record('commands_stamped', JointState, RELIABLE)
+        self.diag = pipe.record('/diagnostics', DiagnosticArray, 100)
+        self.names = [f'mode_{j}' for j in range(1, N + 1)]
+        assert pipe.spin_until(lambda: self.pub.get_subscription_count() > 0
+                               and pipe.controller.pub_commands.get_subscription_count() > 0
+                               and pipe.controller.pub_stamped.get_subscription_count() > 0,
+                               20)
+
+    def send(self, count, z=Z, status='corrected', age=0.0, period=0.004):
+        """Publish `count` estimates stamped `age` s before the probe's clock."""
+        for _ in range(count):
+            now = self.pipe.probe.get_clock().now().nanoseconds
+            self.pub.publish(joint_state(now - int(age * 1e9), self.names, z[:N], z[N:],
+                                         frame_id=status))
+            self.pipe.spin_until(lambda: False, period)
+
+    def settle(self, seconds=0.3):
+        self.pipe.spin_until(lambda: False, seconds)
+
+    def status(self, name):
+        """The controller's last diagnostic status `name` (level, message, values)."""
+        self.pipe.controller.publish_diagnostics()
+        want = f'controller_node: {name}'
+        assert self.pipe.spin_until(lambda: any(s.name.endswith(want) for m in self.diag
+                                                for s in m.status), 10)
+        st = [s for m in self.diag for s in m.status if s.name.endswith(want)][-1]
+        return st.level[0], st.message, {kv.key: kv.value for kv in st.values}
+
+
+def _set(pipe, **values):
+    node = pipe.controller.get_fully_qualified_name()
+    client = pipe.probe.create_client(SetParameters, f'{node}/set_parameters')
+    assert pipe.spin_until(client.service_is_ready, 10)
+    fut = client.call_async(SetParameters.Request(parameters=[
+        p.to_parameter_msg() for p in parameters(
+            {k.replace('__', '.'): v for k, v in values.items()})]))
+    assert pipe.spin_until(fut.done, 10)
+    return fut.result().results[0]
+
+
+def _lone(ros_context, namespace, **extra):
+    return Pipeline(ros_context, {**LONE, **extra}, namespace=namespace, sim_time=False,
+                    nodes=('controller',))
+
+
+def test_commands_are_minus_k_zbar_with_the_estimates_stamps(ros_context):
+    with _lone(ros_context, 'ctl_law') as pipe:
+        feed = Feed(pipe)
+        feed.send(20)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 20 and len(feed.stamped) >= 20, 10)
+        ctl = pipe.controller
+        expected = np.clip(-ctl.gain @ Z, -ctl.limits, ctl.limits)
+        assert np.abs(expected).max() > 1e-3        # a command that says something
+        for u in feed.commands.messages:
+            np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-15)
+        # one command per estimate, stamped with the estimate's stamp
+        assert len(feed.commands) == 20 and ctl.commands == 20
+        stamps = [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+                  for m in feed.stamped.messages]
+        assert len(set(stamps)) == 20 and all(m.header.frame_id == 'command'
+                                              for m in feed.stamped.messages)
+        assert list(feed.stamped[0].name) == ['body_force', 'piezo_1', 'piezo_2']
+        level, message, values = feed.status('estimate')
+        assert values['fresh'] == 'True' and message.startswith('last estimate'), message
+        # fed every 4 ms or more, not at observer.rate: OK only if the spacing were h
+        assert level == 1 and 'the design assumed 1 ms' in message, message
+
+
+def test_disabled_publishes_zeros_once_then_nothing_and_resumes(ros_context):
+    with _lone(ros_context, 'ctl_enabled') as pipe:
+        feed = Feed(pipe)
+        feed.send(10)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 10, 10)
+        r = _set(pipe, controller__enabled=False)
+        assert r.successful, r.reason
+        feed.settle()
+        before = len(feed.commands)
+        feed.send(30)
+        feed.settle()
+        after = feed.commands.messages[before - 1:]
+        # exactly one zero command (the one sent on switching off), then silence
+        assert len(after) == 1 and not np.any(after[0]), after
+        assert pipe.controller.zeros_sent == 1 and pipe.controller.commands == 10
+        level, message, values = feed.status('rate')
+        assert 'disabled' in message and values['commands'] == '10'
+        r = _set(pipe, controller__enabled=True)
+        assert r.successful, r.reason
+        feed.send(10)
+        assert pipe.spin_until(lambda: len(feed.commands) >= before + 10, 10)
+        assert np.all(np.abs(feed.commands[-1]) > 0)
+
+
+def test_clipped_commands_are_counted_and_reported(ros_context):
+    with _lone(ros_context, 'ctl_clip', **{'controller.limits': [1e-6]}) as pipe:
+        feed = Feed(pipe)
+        feed.send(25)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 25, 10)
+        u = np.array(feed.commands.messages)
+        assert np.all(np.abs(u) <= 1e-6) and np.all(np.abs(u).max(axis=1) == 1e-6)
+        assert pipe.controller.clipped == 25
+        level, message, values = feed.status('commands')
+        assert level == 1 and values['clipped'] == '25' and '25 clipped' in message, message
+        # within the limits again (a run-time change): nothing more is clipped
+        r = _set(pipe, controller__limits=[44.5, 0.34])
+        assert r.successful, r.reason
+        small = 1e-4 * Z                            # |K z| within every limit
+        assert np.all(np.abs(pipe.controller.gain @ small) < [44.5, 0.34, 0.34])
+        feed.send(5, z=small)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 30, 10)
+        assert pipe.controller.clipped == 25
+        np.testing.assert_allclose(feed.commands[-1], -pipe.controller.gain @ small)
+
+
+def test_run_time_refusals_give_the_reason_and_keep_the_old_value(ros_context):
+    with _lone(ros_context, 'ctl_refuse') as pipe:
+        r = _set(pipe, controller__limits=[50.0, 0.34])
+        assert not r.successful and 'controller.limits' in r.reason \
+            and 'plant.input_limits' in r.reason, r.reason
+        r = _set(pipe, controller__limits=[-1.0])
+        assert not r.successful and 'controller.limits' in r.reason, r.reason
+        r = _set(pipe, controller__estimate_timeout=100.0)
+        assert not r.successful and 'controller.estimate_timeout' in r.reason, r.reason
+        for name, value in (('controller__mode_weights', [1.0]), ('controller__check_modes', 50),
+                            ('observer__gains', [1.0] * 5), ('plant__input_limits', [1.0])):
+            r = _set(pipe, **{name: value})
+            assert not r.successful, (name, r.reason)
+        np.testing.assert_array_equal(pipe.controller.limits, [44.5, 0.34, 0.34])
+        assert pipe.controller.settings['controller.estimate_timeout'] == 0.05
+
+
+def test_stale_estimates_are_never_commanded(ros_context):
+    with _lone(ros_context, 'ctl_stale') as pipe:
+        feed = Feed(pipe)
+        feed.send(10, age=1.0)                      # stamped 1 s ago: stale on arrival
+        feed.send(10, status='open_loop')           # the observer's sensors are stale
+        feed.send(10, status='held')
+        feed.settle()
+        assert len(feed.commands) == 0 and pipe.controller.commands == 0
+        level, message, values = feed.status('estimate')
+        assert level == 3 and values['fresh'] == 'False' and 'held' in message, message
+        level, message, values = feed.status('rate')
+        assert level == 3 and 'not commanding' in message, message
+
+
+def test_estimate_stream_stopping_commands_zero_once_and_stale_status(ros_context):
+    with _lone(ros_context, 'ctl_stop') as pipe:
+        feed = Feed(pipe)
+        feed.send(15)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 15, 10)
+        assert np.any(feed.commands[-1])
+        # nothing more: stale after controller.estimate_timeout (50 ms) of the clock
+        assert pipe.spin_until(lambda: len(feed.commands) == 16, 5)
+        feed.settle(WALL_STALE + 0.5)
+        assert len(feed.commands) == 16 and not np.any(feed.commands[-1])
+        assert pipe.controller.zeros_sent == 1 and not pipe.controller.active
+        assert feed.stamped[-1].header.frame_id == 'zero: stale'
+        level, message, values = feed.status('estimate')
+        assert level == 3 and 'old' in message, message
+        # fresh again: commands again
+        feed.send(5)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 21, 10)
+        assert np.any(feed.commands[-1])
+
+
+def test_bad_estimates_are_rejected_counted_and_the_node_keeps_running(ros_context):
+    with _lone(ros_context, 'ctl_bad') as pipe:
+        feed = Feed(pipe)
+        bad = Z.copy()
+        bad[0] = np.nan
+        feed.send(3, z=bad)
+        feed.pub.publish(joint_state(pipe.probe.get_clock().now().nanoseconds,
+                                     ['x' * 10 ** 5], [1.0], [1.0], frame_id='corrected'))
+        feed.settle()
+        assert pipe.controller.rejected == 4 and len(feed.commands) == 0
+        level, message, values = feed.status('estimate')
+        assert len(values['last_rejected']) <= 200
+        feed.send(5)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
+
+
+def test_the_node_class_refuses_like_the_executable(ros_context):
+    with pytest.raises(ParameterError, match=r'controller\.limits'):
+        ControllerNode(context=ros_context, namespace='ctl_cls', parameter_overrides=parameters(
+            {**LONE, 'controller.limits': [100.0]}))
