@@ -159,9 +159,11 @@ class ControllerDesign:
         c = self.counts()
         bad = c['destabilised']
         shown = ', '.join(str(j) for j in bad[:8]) + (' ...' if len(bad) > 8 else '')
+        less = ' less damped than in open loop, all decaying:' if bad and self.report.stable \
+            else ''
         return (f'spectral abscissa {self.report.spectral_abscissa:+.4g} 1/s; '
                 f'{len(c["damped"])} modes damped, {len(c["unchanged"])} unchanged, '
-                f'{len(bad)} destabilised' + (f' ({shown})' if bad else ''))
+                f'{len(bad)} destabilised' + (f' ({less} {shown})' if bad else ''))
 
 
 def _summary(report):

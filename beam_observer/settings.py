@@ -852,14 +852,16 @@ _WEIGHT = {'low': WEIGHT_MIN, 'high': WEIGHT_MAX,
            'why': '> 0 (the Riccati equation needs every mode in the cost), at most 18 '
                   'orders apart'}
 CONTROLLER_SCHEMA = (
-    Param('controller.mode_weights', [1e3], FLOATS,
-          'LQR weight q_j on the energy xi_j^2 + eta_j^2 of mode j of the observer (one value: '
-          'every mode); the cost is sum_k zbar_k^T Q zbar_k + u_k^T R u_k',
-          owners=(CONTROLLER,), **_WEIGHT),
-    Param('controller.input_weights', [1.0, 100.0], FLOATS,
-          'LQR weight r_i on u_i^2: body force, then each piezo patch (one value per input, '
-          'or two: the force, then every patch; one: every input)', owners=(CONTROLLER,),
-          **_WEIGHT),
+    Param('controller.mode_weights', [100.0, 100.0, 100.0, 100.0, 1e-3], FLOATS,
+          'LQR weight w_j on the energy E_j = (xi_j^2 + eta_j^2) / 2 of observer mode j, in '
+          '1/J, from mode 1 on; the last value repeats for the remaining modes, values beyond '
+          'modes are not used (default: modes 1-4, the rest lightly); the cost is sum_k sum_j w_j E_j + sum_i r_i u_i^2',
+          unit='1/J', owners=(CONTROLLER,), **_WEIGHT),
+    Param('controller.input_weights', [5.05e-4, 8.65e4], FLOATS,
+          'LQR weight r_i on u_i^2: body force in 1/N^2, then each piezo patch in 1/(N m)^2 '
+          '(one value per input, or two: the force, then every patch; one: every input); '
+          'default 1 / limit^2 for the force and 1e4 / limit^2 for the patches',
+          unit='1/N^2 or 1/(N m)^2', owners=(CONTROLLER,), **_WEIGHT),
     Param('controller.limits', [44.5, 0.34], FLOATS,
           'limits |u_i| the controller clips its commands to (counted): body force, then each '
           'piezo patch; as plant.input_limits, and each at most that limit',
@@ -934,9 +936,11 @@ def controller_limits(settings):
 
 
 def mode_weights(settings):
-    """Return ``controller.mode_weights`` as one weight per observer mode."""
-    w = list(settings['controller.mode_weights'])
-    return np.array(w * settings['modes'] if len(w) == 1 else w, dtype=float)
+    """Return ``controller.mode_weights`` as one weight per observer mode (the last repeated)."""
+    n = settings['modes']
+    w = list(settings['controller.mode_weights'])[:n]
+    w += w[-1:] * (n - len(w))
+    return np.array(w, dtype=float)
 
 
 def check_controller(settings):
@@ -946,7 +950,7 @@ def check_controller(settings):
     Raises
     ------
     ParameterError
-        ``controller.mode_weights`` not 1 or ``modes`` values;
+        ``controller.mode_weights`` empty;
         ``controller.input_weights`` or ``controller.limits`` not 1, 2 or
         ``n_inputs`` values; a limit above the plant's limit of that input
         (``plant.input_limits`` of the same parameter file); or
@@ -955,9 +959,10 @@ def check_controller(settings):
     """
     v = settings.values
     n_modes, n = v['modes'], settings.n_inputs
-    if len(v['controller.mode_weights']) not in (1, n_modes):
+    if not v['controller.mode_weights']:
         raise ParameterError('controller.mode_weights', v['controller.mode_weights'],
-                             f'1 value or {n_modes} (one per mode, modes = {n_modes})')
+                             'at least one value (from mode 1 on; the last one repeats for '
+                             'the remaining modes)')
     for name in ('controller.input_weights', 'controller.limits'):
         if len(v[name]) not in {1, 2, n}:
             raise ParameterError(name, v[name], f'{n} values (the body force, then one per '

@@ -54,7 +54,7 @@ def test_controller_parameters_have_ranges_and_only_its_own_change_at_run_time()
     ({'controller.limits': [50.0, 0.34]}, 'controller.limits', '44.5'),
     ({'controller.limits': [10.0, 0.5]}, 'controller.limits', '0.34'),
     ({'plant.input_limits': [20.0, 0.34]}, 'controller.limits', '20'),
-    ({'controller.mode_weights': [1.0, 2.0]}, 'controller.mode_weights', '16'),
+    ({'controller.mode_weights': []}, 'controller.mode_weights', 'at least one value'),
     ({'controller.input_weights': [1.0, 2.0, 3.0, 4.0]}, 'controller.input_weights', '3 values'),
     ({'controller.check_modes': 8}, 'controller.check_modes', 'modes = 16'),
 ])
@@ -63,6 +63,14 @@ def test_cross_checks_name_the_controller_parameter(values, name, words):
         Settings(values, node='controller')
     assert err.value.name == name and words in str(err.value), err.value
     Settings({'controller.limits': [20.0, 0.1]}, node='controller')      # within: fine
+
+
+def test_fewer_mode_weights_repeat_the_last_one():
+    from beam_observer.settings import mode_weights
+    st = Settings({'controller.mode_weights': [5.0, 1.0, 2.0]}, node='controller')
+    assert mode_weights(st).tolist() == [5.0, 1.0] + [2.0] * 14
+    assert mode_weights(Settings({'modes': 3}, node='controller')).tolist() == [100.0] * 3
+    assert mode_weights(Settings({}, node='controller')).tolist() == [100.0] * 4 + [1e-3] * 12
 
 
 def _one_line_exit_2(args, name, tmp_path, words=()):

@@ -1,0 +1,235 @@
+"""
+The closed loop's delay (issue 14): how far the commands lag the outputs they answer.
+
+Runs ``plant_node``, ``observer_node`` (``observer.publish: sample``) and
+``controller_node`` as three processes at ``--rate`` Hz (plant and
+observer), on simulated time that the plant drives at ``--rtf`` times real
+time (a plant on the wall clock that cannot keep up falls behind the clock,
+and the controller then rightly finds every estimate stale), the generator off (``plant.input.kind: command``: the
+plant's input is the controller's command alone), and records in this
+process:
+
+- ``outputs`` (best effort, as the observer takes them): stamp ``t_k`` and
+  the wall time it arrived here;
+- ``commands_stamped`` (the controller's stamped copy of each command):
+  the stamp of the estimate it answers, u, and its arrival time;
+- ``inputs``: the input ``u_j`` the plant applied over ``[t_j, t_j+1)``.
+
+It reports, per command answering the output ``t_k``:
+
+1. its stamp: equal to an output's stamp (a command answers one output);
+2. the application delay ``(t_j - t_k) / h``: the first plant step whose
+   applied input is that command (clipped to ``plant.input_limits``).  One
+   period is the least the plant's semantics allow (a command arriving
+   after ``y_k`` was published acts from the next sample on); the goal is
+   at most one;
+3. the wall latency from ``y_k`` arriving here to its command arriving
+   here (two hops and two nodes' work), beside the baseline measured in
+   the same run: the wall time between consecutive outputs arriving (the
+   plant's achieved period); below one period, the command is in before the
+   plant's next sample.
+
+Commands superseded before the plant's next step (two in one period) are
+never applied and counted as such.  Usage::
+
+    .venv/bin/python bench/bench_control_delay.py --duration 20
+    .venv/bin/python bench/bench_control_delay.py -p modes:=16 -p plant.modes:=16
+
+The machine is shared (other agents' jobs): say so beside any number.
+"""
+
+import argparse
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
+from beam_observer.entry import find_executable
+from beam_observer.messages import stamp_to_ns
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NODES = ('observer_node', 'controller_node', 'plant_node')
+# A design the spillover check passes on the lossless beam: N = 6 observed and
+# checked against the 6-mode (matched) plant; what is measured is timing.
+DEFAULT_PARAMS = ('modes:=6', 'plant.modes:=6', 'controller.check_modes:=6',
+                  'controller.mode_weights:=[1000.0]')
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    p.add_argument('--config', default=os.path.join(ROOT, 'config', 'beam.yaml'))
+    p.add_argument('--duration', type=float, default=20.0, help='wall seconds recorded')
+    p.add_argument('--rate', type=float, default=1000.0, help='plant.rate = observer.rate, Hz')
+    p.add_argument('--rtf', type=float, default=1.0, help='plant.real_time_factor')
+    p.add_argument('-p', '--param', action='append', default=None, metavar='NAME:=VALUE',
+                   help='a parameter for every node (default: ' + ' '.join(DEFAULT_PARAMS) + ')')
+    return p.parse_args(argv)
+
+
+def _load():
+    try:
+        return os.getloadavg()
+    except OSError:
+        return (float('nan'),) * 3
+
+
+def main(argv=None):
+    """Run the three nodes, record, print the delay distribution; 0 on success."""
+    args = _parse(argv)
+    domain = int(os.environ.get('BEAM_OBSERVER_TEST_DOMAIN') or random.randint(101, 160))
+    logdir = tempfile.mkdtemp(prefix='beam_control_delay_')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                           'ROS_LOG_DIR')})
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    params = list(args.param or DEFAULT_PARAMS)
+    params += ['plant.input.kind:=command', 'observer.publish:=sample',
+               f'plant.rate:={args.rate}', f'observer.rate:={args.rate}',
+               'use_sim_time:=true', 'plant.publish_clock:=true',
+               f'plant.real_time_factor:={args.rtf}']
+    ros_args = ['-r', '__ns:=/beam', '--params-file', args.config]
+    for item in params:
+        ros_args += ['-p', item]
+    h_ns = int(round(1e9 / args.rate))
+    load0 = _load()
+    print(f'bench_control_delay: domain {domain}, logs in {logdir}; load average '
+          f'{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} CPUs (shared '
+          f'machine); parameters {" ".join(params)}', flush=True)
+    rclpy.init()
+    node = rclpy.create_node('delay_probe', namespace='/beam')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    outputs = {}               # stamp -> arrival (ns, monotonic)
+    commands = []              # (stamp, arrival, u, status)
+    inputs = []                # (stamp, u)
+    clock = time.monotonic_ns
+    recording = [False]
+
+    def on_outputs(msg):
+        if recording[0]:
+            outputs[stamp_to_ns(msg.header.stamp)] = clock()
+
+    def on_command(msg):
+        if recording[0]:
+            commands.append((stamp_to_ns(msg.header.stamp), clock(),
+                             np.array(msg.effort), msg.header.frame_id))
+
+    def on_inputs(msg):
+        if recording[0]:
+            inputs.append((stamp_to_ns(msg.header.stamp), np.array(msg.effort)))
+
+    reliable = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, 'outputs', on_outputs, qos_profile_sensor_data)
+    node.create_subscription(JointState, 'commands_stamped', on_command, reliable)
+    node.create_subscription(JointState, 'inputs', on_inputs, reliable)
+    procs, logs = [], []
+    try:
+        for name in NODES:
+            log = open(os.path.join(logdir, f'{name}.log'), 'w')
+            logs.append(log)
+            procs.append(subprocess.Popen([find_executable(name), '--ros-args', *ros_args],
+                                          env=env, stdout=log, stderr=subprocess.STDOUT))
+        deadline = time.monotonic() + 120
+        while node.count_publishers('commands_stamped') < 1 or node.count_publishers(
+                'inputs') < 1 or node.count_subscribers('estimate') < 1:
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                print('bench_control_delay: the nodes did not start; see ' + logdir,
+                      file=sys.stderr)
+                return 1
+        end = time.monotonic() + 3.0              # discovery and the first repairs
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        recording[0] = True
+        cpu0 = time.process_time()
+        end = time.monotonic() + args.duration
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        recording[0] = False
+        cpu = time.process_time() - cpu0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for log in logs:
+            log.close()
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    load1 = _load()
+    report(commands, outputs, inputs, h_ns, args.duration)
+    print(f'(this process: {cpu:.1f} s CPU recording; load average at the end {load1[0]:.1f}; '
+          'the machine is shared with other agents: timings are upper bounds)')
+    return 0
+
+
+def report(commands, outputs, inputs, h_ns, duration):
+    """Print the stamp match, the application delay in periods and the wall latency."""
+    cmd = [c for c in commands if c[3] == 'command']
+    print(f'recorded {duration:g} s: {len(outputs)} outputs, {len(cmd)} commands, '
+          f'{len(inputs)} applied inputs (h = {h_ns / 1e6:g} ms)')
+    if not cmd or not inputs:
+        print('nothing to match')
+        return
+    matched = sum(1 for c in cmd if c[0] in outputs)
+    print(f'1. stamps: {matched} of {len(cmd)} commands carry the stamp of an output '
+          'received here (the others answer outputs this best-effort subscriber lost)')
+    stamps = np.array([s for s, _ in inputs])
+    applied = np.array([u for _, u in inputs])
+    delays, superseded = [], 0
+    for stamp, _, u, _ in cmd:
+        k = np.searchsorted(stamps, stamp)
+        found = None
+        for j in range(k, min(k + 50, len(stamps))):
+            if np.allclose(applied[j], u, rtol=1e-12, atol=1e-300):
+                found = j
+                break
+        if found is None:
+            superseded += 1
+        else:
+            delays.append((stamps[found] - stamp) / h_ns)
+    delays = np.round(np.array(delays)).astype(int)
+    total = len(cmd)
+    bins = (('0', delays <= 0), ('1', delays == 1), ('2', delays == 2), ('3', delays == 3),
+            ('4-10', (delays >= 4) & (delays <= 10)), ('> 10', delays > 10))
+    dist = ', '.join(f'{name}: {int(np.sum(m))} ({100 * np.mean(m) * len(delays) / total:.2f} %)'
+                     for name, m in bins if np.any(m))
+    if delays.size:
+        dist += (f' (median {np.median(delays):g}, p90 {np.percentile(delays, 90):g}, p99 '
+                 f'{np.percentile(delays, 99):g}, max {delays.max()} periods)')
+    within = np.sum(delays <= 1)
+    print(f'2. application delay (t_j - t_k) / h: {dist}; never applied (superseded in the '
+          f'same period or beyond the record): {superseded} ({100 * superseded / total:.2f} %)'
+          f'; at most one period: {within} of {total} ({100 * within / total:.2f} %)')
+    lat = np.array([(arr - outputs[s]) / 1e6 for s, arr, _, _ in cmd if s in outputs])
+    arrivals = np.array([outputs[s] for s in sorted(outputs)])
+    base = np.diff(arrivals) / 1e6
+    if lat.size and base.size:
+        p = [50, 90, 99, 99.9]
+        lq = np.percentile(lat, p)
+        period = float(np.median(base))
+        print('3. wall latency here, y_k arrival -> its command arrival (ms): '
+              + ', '.join(f'p{q:g} {v:.3f}' for q, v in zip(p, lq))
+              + f', max {lat.max():.3f}; baseline: outputs arrive every {period:.3f} ms '
+              f'(median; {1e3 / period:.0f} per wall second); median latency / period '
+              f'{lq[0] / period:.2f}; latency within one achieved period: '
+              f'{100 * np.mean(lat <= period):.2f} %')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""
+The closed loop in the harness (issue 14): plant, observer, monitor and controller.
+
+What a user does to test their gains in pytest: ``Pipeline(..., nodes=('plant',
+'observer', 'monitor', 'controller'))``.  The plant is richer than the
+controller's model (100 modes against N = 16, lightly damped), judged by its
+own ``true_state``; everything is measured in simulated time (stamps), so a
+loaded machine only makes the test slower.
+"""
+
+from beam_observer.testing import Pipeline
+import numpy as np
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+FOUR = ('plant', 'observer', 'monitor', 'controller')
+# Free vibration from the paper's start on a lightly damped 100-mode beam (zeta = 0.002:
+# bare aluminium), the default controller (modes 1-4 weighted), 1/4 real time.
+LOOP = {'modes': 16, 'plant.modes': 100, 'plant.damping_ratio': 0.002,
+        'plant.input.kind': 'command', 'observer.publish': 'sample'}
+HORIZON = 2.0
+
+
+def _energies(ros_context, namespace, nodes, **controller):
+    """Run until true_state reaches HORIZON s; return (t, E, E of modes 1-4, pipeline facts)."""
+    with Pipeline(ros_context, LOOP, namespace=namespace, nodes=nodes,
+                  plant={'plant.real_time_factor': 0.25}, controller=controller) as pipe:
+        rec = pipe.record('true_state', JointState, QoSProfile(
+            depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT), transform=lambda m: (
+                m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
+                0.5 * float(np.dot(m.position, m.position) + np.dot(m.velocity, m.velocity)),
+                0.5 * float(np.dot(m.position[:4], m.position[:4])
+                            + np.dot(m.velocity[:4], m.velocity[:4]))))
+        assert pipe.spin_until(lambda: len(rec) and rec[-1][0] >= HORIZON, 300), \
+            f'sim time reached {rec[-1][0] if len(rec) else None}'
+        facts = {'commands': 0, 'clipped': 0}
+        if 'controller' in pipe.nodes:
+            ctl = pipe.controller
+            facts = {'commands': ctl.commands, 'clipped': ctl.clipped,
+                     'stale_events': ctl.stale_events, 'verdict': ctl.design.verdict()}
+        facts['plant_commands_clipped'] = pipe.plant.clipped_commands
+    t, e, low = (np.array(x) for x in zip(*rec.messages))
+    return t, e, low, facts
+
+
+def _at(t, e, second):
+    return e[np.searchsorted(t, second)]
+
+
+def test_controller_on_makes_the_energy_fall_much_faster_than_off(ros_context):
+    t, e, low, off = _energies(ros_context, 'loop_off', FOUR, **{'controller.enabled': False})
+    assert off['commands'] == 0
+    tc, ec, lowc, on = _energies(ros_context, 'loop_on', FOUR)
+    # the start is the same (the paper's start, all 100 modes)
+    assert abs(ec[0] - e[0]) <= 1e-9 * e[0] and tc[0] == t[0] == 0.0
+    fell_off = e[0] / _at(t, e, HORIZON)
+    fell_on = ec[0] / _at(tc, ec, HORIZON)
+    fell_on_low = lowc[0] / _at(tc, lowc, HORIZON)
+    print(f'energy over {HORIZON:g} s: controller off fell {fell_off:.3g}x, on {fell_on:.3g}x '
+          f'(modes 1-4: {fell_on_low:.3g}x); controller: {on}')
+    # off: only the structural damping (mode 1 loses exp(-2 zeta omega_1 t) = 0.86 in 2 s)
+    assert fell_off < 1.5
+    # on: the LQR takes modes 1-4 down by orders (offline, class-level: about 1.9e3x);
+    # 30x asked, and 20x more than with the controller off
+    assert fell_on > 30 and fell_on > 20 * fell_off, (fell_on, fell_off)
+    assert on['commands'] > 1000
