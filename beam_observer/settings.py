@@ -857,7 +857,7 @@ CONTROLLER_SCHEMA = (
           '1/J, from mode 1 on; the last value repeats for the remaining modes, values beyond '
           'modes are not used (default: modes 1-4, the rest lightly); the cost is sum_k sum_j w_j E_j + sum_i r_i u_i^2',
           unit='1/J', owners=(CONTROLLER,), **_WEIGHT),
-    Param('controller.input_weights', [5.05e-4, 8.65e4], FLOATS,
+    Param('controller.input_weights', [5.05e-4, 86500.0], FLOATS,
           'LQR weight r_i on u_i^2: body force in 1/N^2, then each piezo patch in 1/(N m)^2 '
           '(one value per input, or two: the force, then every patch; one: every input); '
           'default 1 / limit^2 for the force and 1e4 / limit^2 for the patches',
@@ -873,8 +873,9 @@ CONTROLLER_SCHEMA = (
           runtime=True),
     Param('controller.check_modes', 100, int,
           'plant modes of the closed-loop spillover check made at start (>= modes); an '
-          'unstable prediction refuses to start', low=1, high=2000, owners=(CONTROLLER,),
-          why='as plant.modes'),
+          'unstable prediction refuses to start', low=1, high=500, owners=(CONTROLLER,),
+          why='the check solves an eigenproblem of order 2 (check_modes + modes) + inputs at '
+              'start: a few seconds at 500 (with 2000 plant modes: minutes)'),
     Param('controller.estimate_timeout', 0.05, float,
           'an estimate older than this (its stamp against the clock), or none for this long '
           '(wall time, at least 1 s), is stale: command zero once, then nothing until fresh',

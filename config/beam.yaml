@@ -38,8 +38,16 @@
       input_limits: [44.5, 0.34] # |u|: shaker body force N, then each piezo patch N m
       command_timeout: 0.0       # s of plant time a command holds (0 = until the next)
       max_catch_up: 1            # samples a late tick may publish (wall clock; 1 = none)
+      damping_ratio: 0.0         # zeta: modal damping 2 zeta omega_j (0: the paper's lossless beam)
       input:
         kind: sine               # zero | step | sine | chirp (added to commands) | command
         channel: 0               # 0 = body force (N); p = piezo patch p (N m)
         amplitude: 1.0
         frequency: 2.0           # Hz
+    controller:                  # controller_node (launch controller:=true): u = -K zbar
+      mode_weights: [100.0, 100.0, 100.0, 100.0, 0.001]  # 1/J, from mode 1; the last repeats
+      input_weights: [5.05e-4, 86500.0]  # 1/N^2, then 1/(N m)^2 per patch
+      limits: [44.5, 0.34]       # N, N m: within plant.input_limits
+      enabled: true
+      check_modes: 100           # plant modes of the spillover check at start
+      estimate_timeout: 0.05     # s: older estimates are stale (command zero once)

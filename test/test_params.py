@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 
+from beam_observer.controller_node import ControllerNode
 from beam_observer.model.errors import ParameterError
 from beam_observer.monitor_node import MonitorNode
 from beam_observer.observer_node import ObserverNode
@@ -28,7 +29,16 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-NODE_CLASSES = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode}
+
+
+def _controller(parameter_overrides=(), **kwargs):
+    """controller_node checked against the matched plant (no LQR design passes 100 lossless modes)."""
+    return ControllerNode(parameter_overrides=parameters({'controller.check_modes': 4})
+                          + list(parameter_overrides), **kwargs)
+
+
+NODE_CLASSES = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode,
+                'controller': _controller}
 NUMERIC = [p for p in SCHEMA if p.kind in (int, float, FLOATS)]
 CANDIDATES = (0.0, 1e-300, -1e-300, 1e300, -1e300, math.inf, -math.inf, math.nan, 0.5)
 
@@ -246,8 +256,9 @@ def test_the_executable_exits_2_with_one_line(module, arg, name):
 
 
 # -- in a node: run time ------------------------------------------------------------------
-RUN_BAD = [(n, p, x) for p, x in BAD for n in p.owners if p.runtime]
-RUN_EDGES = [(n, p, x) for p, x in EDGES for n in p.owners if p.runtime]
+# (run time in that node: the controller reads other nodes' parameters read-only)
+RUN_BAD = [(n, p, x) for p, x in BAD for n in p.owners if p.name in runtime_names(n)]
+RUN_EDGES = [(n, p, x) for p, x in EDGES for n in p.owners if p.name in runtime_names(n)]
 
 
 @pytest.fixture(scope='module')
@@ -306,7 +317,8 @@ def test_run_time_edge_value_is_applied_and_the_node_keeps_running(nodes, case):
                                        FLOATS else before)])
 
 
-RUN_WRONG_TYPE = [(n, p, v) for p, v in ROS_WRONG_TYPE for n in p.owners if p.runtime]
+RUN_WRONG_TYPE = [(n, p, v) for p, v in ROS_WRONG_TYPE for n in p.owners
+                  if p.name in runtime_names(n)]
 
 
 @pytest.mark.parametrize('case', RUN_WRONG_TYPE, ids=lambda c: f'{c[0]}:{c[1].name}={c[2]!r}')
