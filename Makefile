@@ -22,10 +22,12 @@ demo: $(STAMP)
 
 # Closing the loop: the four nodes (controller_node too), free vibration from the
 # paper's start, 10 s without and 10 s with the controller; prints the beam's
-# vibration energy each second and writes demo_control.png.
+# vibration energy each second and writes demo_control.png.  The beam is lightly
+# damped (zeta = 0.002, bare aluminium): on the lossless beam the controller's
+# spillover check finds residual modes that grow, and it refuses to start.
 demo-control: $(STAMP)
 	$(PY) -m beam_observer.demo --control --config config/beam.yaml --t-end 10 \
-	    --plot demo_control.png
+	    -p plant.damping_ratio:=0.002 --plot demo_control.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
 paper: $(STAMP)

@@ -41,6 +41,14 @@ Limits.  Each command is clipped to ``controller.limits`` (at most
 every change; the plant clips to its own limits again).  Clipped commands
 are counted and reported in ``/diagnostics``.
 
+Delay.  The check assumes the plant applies each command one sample after
+the output it answers (from its next sample on); a command that leaves more
+than one period after its output's stamp (the node clock against the stamp)
+is applied later still.  The ``delay`` status in ``/diagnostics`` counts
+them (WARN above 10 % of a period's commands), with the mean and largest
+lag: a loop on a loaded machine whose DDS hops take several periods can be
+unstable although the check passed.
+
 Staleness.  An estimate is fresh when its status (``header.frame_id``) is
 ``corrected`` or ``predicted`` and its stamp is within
 ``controller.estimate_timeout`` of the node clock (simulated time under
@@ -215,6 +223,13 @@ class ControllerNode(Node):
         self.rejected = 0
         self.last_reject = ''
         self.stale_events = 0
+        # the loop's delay: clock minus the stamp answered, when the command goes out
+        self._dt_ns = int(round(self.design.dt * NS))
+        self.late = 0                   # commands sent more than one period after their output
+        self.late_in_period = 0
+        self.commands_in_period = 0
+        self.max_lag_ns = 0
+        self.lag_sum_ns = 0
         self._last_log_wall = {}
         self.rate = diagnostics.RateMeter()
         # the messages, built once and filled in place
@@ -327,7 +342,16 @@ class ControllerNode(Node):
             self.clipped_in_period += 1
         self._publish(stamp, u, 'command')
         self.commands += 1
+        self.commands_in_period += 1
         self.rate.tick()
+        # (the plant applies it from its next sample on: beyond one period, later still)
+        lag = self._now_ns() - stamp
+        self.lag_sum_ns += lag
+        if lag > self.max_lag_ns:
+            self.max_lag_ns = lag
+        if lag > self._dt_ns:
+            self.late += 1
+            self.late_in_period += 1
 
     def _publish(self, stamp, u, what):
         self._command_view[:] = u
@@ -438,6 +462,22 @@ class ControllerNode(Node):
              'zeros_sent': self.zeros_sent, 'last_command': str(self.last_u.tolist())[:200],
              'limits': str(self._limit_list)[:200]}))
         self.clipped_in_period = 0
+        n = self.commands_in_period
+        share = self.late_in_period / n if n else 0.0
+        level = diagnostics.WARN if share > 0.1 else (
+            diagnostics.OK if n else diagnostics.STALE)
+        mean = self.lag_sum_ns / self.commands / NS if self.commands else float('nan')
+        statuses.append(diagnostics.status(
+            name, 'delay', level,
+            f'{100 * share:.1f} % of the last period\'s {n} commands left more than one '
+            f'period (h = {self.design.dt:g} s) after the output they answer: the plant '
+            'applies them later than the one sample the check assumed' if n else
+            'no command in the last period',
+            {'late': self.late, 'late_in_period': self.late_in_period,
+             'commands_in_period': n, 'mean_lag_s': f'{mean:.6g}',
+             'max_lag_s': f'{self.max_lag_ns / NS:.6g}'}))
+        self.late_in_period = 0
+        self.commands_in_period = 0
         counts = self.design.counts()
         statuses.append(diagnostics.status(
             name, 'design', diagnostics.OK,

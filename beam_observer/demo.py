@@ -272,7 +272,7 @@ def _control_run(args, exes, env, logdir, label, with_controller):
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     names = [n for n in CONTROL_EXECUTABLES if with_controller or n != 'controller_node']
-    params = ['-p', 'plant.input.kind:=command']
+    params = ['-p', 'plant.input.kind:=command', '-p', 'observer.publish:=sample']
     for item in args.param:
         params += ['-p', item]
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config, '-p', 'use_sim_time:=true',

@@ -841,7 +841,7 @@ NODES = NODES + (CONTROLLER,)
 CONTROLLER_READS = frozenset(
     [f'beam.{key}' for key in _BEAM_KEYS]
     + ['modes', 'output_model', 'observer.rate', 'observer.method', 'observer.gains',
-       'plant.input_limits', 'plant.damping_ratio'])
+       'observer.publish', 'plant.input_limits', 'plant.damping_ratio'])
 # ... and, like every node, these (run-time ones stay run-time in the controller)
 _CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor'))
 # Largest weight of the LQR cost: with weights of at most 1e9 (and at least 1e-9)
@@ -849,8 +849,8 @@ _CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor'))
 # scipy.linalg.solve_discrete_are solves in double precision.
 WEIGHT_MIN, WEIGHT_MAX = 1e-9, 1e9
 _WEIGHT = {'low': WEIGHT_MIN, 'high': WEIGHT_MAX,
-           'why': '> 0 (the Riccati equation needs every mode in the cost), at most 18 '
-                  'orders apart'}
+           'why': '> 0, and no two more than 18 orders apart (what '
+                  'scipy.linalg.solve_discrete_are solves in double precision)'}
 CONTROLLER_SCHEMA = (
     Param('controller.mode_weights', [100.0, 100.0, 100.0, 100.0, 1e-3], FLOATS,
           'LQR weight w_j on the energy E_j = (xi_j^2 + eta_j^2) / 2 of observer mode j, in '
@@ -955,7 +955,9 @@ def check_controller(settings):
         ``controller.input_weights`` or ``controller.limits`` not 1, 2 or
         ``n_inputs`` values; a limit above the plant's limit of that input
         (``plant.input_limits`` of the same parameter file); or
-        ``controller.check_modes`` below ``modes``.
+        ``controller.check_modes`` below ``modes``; in the controller node,
+        ``observer.publish`` not ``sample`` (the observer's setting in the
+        same parameter file).
 
     """
     v = settings.values
@@ -977,6 +979,11 @@ def check_controller(settings):
         raise ParameterError('controller.limits', v['controller.limits'],
                              f'each limit <= plant.input_limits (input {i}: {mine[i]:g} > '
                              f'{plant[i]:g} {unit})')
+    if settings.node == CONTROLLER and v['observer.publish'] != 'sample':
+        raise ParameterError('observer.publish', v['observer.publish'],
+                             'sample for controller_node (each sample answered at once; the '
+                             'timer publishes after observer.reorder_window, samples later than '
+                             'the one-sample delay the spillover check assumes)')
     if v['controller.check_modes'] < n_modes:
         raise ParameterError('controller.check_modes', v['controller.check_modes'],
                              f'an integer >= modes = {n_modes}')

@@ -29,9 +29,14 @@ else (a bag, a simulator) owns ``/clock``.
 
 With ``controller:=true`` a fourth node, ``controller_node``, closes the loop:
 it reads ``estimate`` and publishes ``commands`` (u = -K zbar, the
-``controller.*`` parameters of the same file); it refuses to start (exit 2)
-a design whose predicted closed loop with ``controller.check_modes`` plant
-modes is unstable.
+``controller.*`` parameters of the same file), and the observer publishes
+each corrected estimate as its sample arrives (``observer.publish: sample``,
+set here for the observer and the controller: the timer's reorder window
+would delay every command by samples).  The controller refuses to start
+(exit 2, one line) a design whose predicted closed loop with
+``controller.check_modes`` plant modes is unstable: on the paper's lossless
+beam (``plant.damping_ratio: 0``) give the beam's damping, e.g.
+``plant.damping_ratio: 0.002`` in the parameter file.
 """
 
 import os
@@ -39,7 +44,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -49,7 +54,7 @@ NODES = ('plant_node', 'observer_node', 'monitor_node', 'controller_node')
 
 
 def generate_launch_description():
-    """Return the launch description: four arguments, three nodes and the controller."""
+    """Return the launch description: four arguments, the three nodes and the controller."""
     default_params_file = os.path.join(
         get_package_share_directory(PACKAGE), 'config', 'beam.yaml')
 
@@ -81,18 +86,25 @@ def generate_launch_description():
         if executable == 'plant_node':
             # Under sim time somebody must publish /clock: by default the plant.
             overrides['plant.publish_clock'] = publish_clock
-        # controller_node only with controller:=true (IfCondition reads 'true'/'false')
-        condition = {'condition': IfCondition(controller)} \
-            if executable == 'controller_node' else {}
-        actions.append(Node(
-            package=PACKAGE,
-            executable=executable,
-            name=executable,
-            namespace=NAMESPACE,
-            # The value of use_sim_time is a substitution: launch_ros evaluates
-            # it and loads it as YAML, so 'false'/'true' become booleans.
-            parameters=[params_file, overrides],
-            output='screen',
-            **condition,
-        ))
+        if executable == 'observer_node':
+            # without the controller as the file says; with it, one estimate per sample
+            variants = [(UnlessCondition(controller), overrides),
+                        (IfCondition(controller), {**overrides, 'observer.publish': 'sample'})]
+        elif executable == 'controller_node':
+            # only with controller:=true (IfCondition reads 'true'/'false')
+            variants = [(IfCondition(controller), {**overrides, 'observer.publish': 'sample'})]
+        else:
+            variants = [(None, overrides)]
+        for condition, values in variants:
+            actions.append(Node(
+                package=PACKAGE,
+                executable=executable,
+                name=executable,
+                namespace=NAMESPACE,
+                # The value of use_sim_time is a substitution: launch_ros evaluates
+                # it and loads it as YAML, so 'false'/'true' become booleans.
+                parameters=[params_file, values],
+                output='screen',
+                **({'condition': condition} if condition is not None else {}),
+            ))
     return LaunchDescription(actions)

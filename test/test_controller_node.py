@@ -30,7 +30,7 @@ N = 6
 # A design the check passes: N = 6 against the matched 6-mode plant (the spillover
 # check against 100 modes is what test_destabilising_design_* is about).
 LONE = {'modes': N, 'controller.check_modes': N, 'controller.mode_weights': [1e3],
-        'controller.input_weights': [1.0, 100.0]}
+        'controller.input_weights': [1.0, 100.0], 'observer.publish': 'sample'}
 Z = np.concatenate([1.0 / np.arange(1, N + 1), 0.5 / np.arange(1, N + 1)])
 
 
@@ -57,25 +57,31 @@ def test_controller_parameters_have_ranges_and_only_its_own_change_at_run_time()
     ({'controller.mode_weights': []}, 'controller.mode_weights', 'at least one value'),
     ({'controller.input_weights': [1.0, 2.0, 3.0, 4.0]}, 'controller.input_weights', '3 values'),
     ({'controller.check_modes': 8}, 'controller.check_modes', 'modes = 16'),
+    ({'observer.publish': 'timer'}, 'observer.publish', 'reorder_window'),
 ])
 def test_cross_checks_name_the_controller_parameter(values, name, words):
     with pytest.raises(ParameterError) as err:
-        Settings(values, node='controller')
+        Settings({'observer.publish': 'sample', **values}, node='controller')
     assert err.value.name == name and words in str(err.value), err.value
-    Settings({'controller.limits': [20.0, 0.1]}, node='controller')      # within: fine
+    Settings({'controller.limits': [20.0, 0.1], 'observer.publish': 'sample'},
+             node='controller')      # within: fine
 
 
 def test_fewer_mode_weights_repeat_the_last_one():
     from beam_observer.settings import mode_weights
-    st = Settings({'controller.mode_weights': [5.0, 1.0, 2.0]}, node='controller')
+    sample = {'observer.publish': 'sample'}
+    st = Settings({'controller.mode_weights': [5.0, 1.0, 2.0], **sample}, node='controller')
     assert mode_weights(st).tolist() == [5.0, 1.0] + [2.0] * 14
-    assert mode_weights(Settings({'modes': 3}, node='controller')).tolist() == [100.0] * 3
-    assert mode_weights(Settings({}, node='controller')).tolist() == [100.0] * 4 + [1e-3] * 12
+    assert mode_weights(Settings({'modes': 3, **sample}, node='controller')).tolist() == \
+        [100.0] * 3
+    assert mode_weights(Settings(sample, node='controller')).tolist() == \
+        [100.0] * 4 + [1e-3] * 12
 
 
 def _one_line_exit_2(args, name, tmp_path, words=()):
     exe = node_executable('controller_node')
-    p = NodeProcess(exe, ['--params-file', CONFIG, *args], log_path=str(tmp_path / 'bad.log'))
+    p = NodeProcess(exe, ['--params-file', CONFIG, '-p', 'observer.publish:=sample', *args],
+                    log_path=str(tmp_path / 'bad.log'))
     code = p.wait(120)
     out = p.output()
     lines = [line for line in out.strip().splitlines() if line]
@@ -87,6 +93,7 @@ def _one_line_exit_2(args, name, tmp_path, words=()):
 
 
 def test_bad_controller_parameters_exit_2_with_one_line(ros_environment, tmp_path):
+    _one_line_exit_2(['-p', 'observer.publish:=timer'], 'observer.publish', tmp_path)
     _one_line_exit_2(['-p', 'controller.limits:=[50.0, 0.34]'], 'controller.limits', tmp_path,
                      ('plant.input_limits',))
     _one_line_exit_2(['-p', 'controller.check_modes:=0'], 'controller.check_modes', tmp_path)
@@ -111,8 +118,8 @@ def test_destabilising_design_is_refused_at_start_with_one_line(ros_environment,
     # in-process, the same refusal (what Pipeline raises), naming the modes it found
     from beam_observer.controller_node import ControllerDesign
     with pytest.raises(ParameterError, match=r'controller\.mode_weights.*\d+ destabilised \('):
-        ControllerDesign(Settings({'modes': 6, 'controller.mode_weights': [1e8]},
-                                  node='controller'))
+        ControllerDesign(Settings({'modes': 6, 'controller.mode_weights': [1e8],
+                                   'observer.publish': 'sample'}, node='controller'))
     # the low-gain design of the other tests passes on the matched plant
     design = ControllerDesign(Settings(LONE, node='controller'))
     assert design.report.stable and design.report.spectral_abscissa < 0

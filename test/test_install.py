@@ -128,7 +128,8 @@ def _fake_launch_modules():
                                 type('DeclareLaunchArgument', (_Recorded,), {})},
              'launch.substitutions': {'LaunchConfiguration':
                                       type('LaunchConfiguration', (_Recorded,), {})},
-             'launch.conditions': {'IfCondition': type('IfCondition', (_Recorded,), {})},
+             'launch.conditions': {'IfCondition': type('IfCondition', (_Recorded,), {}),
+                                   'UnlessCondition': type('UnlessCondition', (_Recorded,), {})},
              'launch_ros': {},
              'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})}}
     modules = {}
@@ -146,7 +147,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
     Checks what a Jazzy ``ros2 launch`` would get: the three installed executables under
     /beam, the installed params file, use_sim_time on every node, and under sim time a
     plant that publishes /clock (otherwise every node would wait for a clock nobody drives);
-    the controller only with ``controller:=true`` (default false).
+    the controller only with ``controller:=true`` (default false), and then an observer that
+    publishes each sample's estimate at once (the other observer only without it).
     """
     import importlib.util
     import sys
@@ -171,7 +173,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
                                        'beam.yaml') and os.path.exists(params_file)
     # publish_clock defaults to the value of use_sim_time
     assert arguments['publish_clock']['default_value'].args == ('use_sim_time',)
-    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES)
+    # the observer twice: one for controller:=false, one for controller:=true
+    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES + ('observer_node',))
     for node in nodes:
         assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
         assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
@@ -181,9 +184,13 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
         assert overrides['use_sim_time'].args == ('use_sim_time',)
         if node['executable'] == 'plant_node':
             assert overrides['plant.publish_clock'].args == ('publish_clock',)
-        if node['executable'] == 'controller_node':
+        if node['executable'] in ('controller_node', 'observer_node'):
             (condition,) = node['condition'].args
-            assert type(node['condition']).__name__ == 'IfCondition'
             assert condition.args == ('controller',)
+            kind = type(node['condition']).__name__
+            assert kind in ('IfCondition', 'UnlessCondition')
+            assert overrides.get('observer.publish') == ('sample' if kind == 'IfCondition'
+                                                         else None)
+            assert kind == 'IfCondition' or node['executable'] == 'observer_node'
         else:
             assert 'condition' not in node

@@ -33,7 +33,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def _controller(parameter_overrides=(), **kwargs):
     """controller_node checked against the matched plant (no LQR design passes 100 lossless modes)."""
-    return ControllerNode(parameter_overrides=parameters({'controller.check_modes': 4})
+    return ControllerNode(parameter_overrides=parameters({'controller.check_modes': 4,
+                                                          'observer.publish': 'sample'})
                           + list(parameter_overrides), **kwargs)
 
 
