@@ -24,9 +24,12 @@ demo: $(STAMP)
 # paper's start, 10 s without and 10 s with the controller; prints the beam's
 # vibration energy each second and writes demo_control.png.  The beam is lightly
 # damped (zeta = 0.002, bare aluminium): on the lossless beam the controller's
-# spillover check finds residual modes that grow, and it refuses to start.
+# spillover check finds residual modes that grow, and it refuses to start.  At
+# 0.2x real time (about 2 min): the loop over DDS must answer each sample within
+# one period, which a loaded machine does not at 1x (the controller's `delay`
+# status says so).
 demo-control: $(STAMP)
-	$(PY) -m beam_observer.demo --control --config config/beam.yaml --t-end 10 \
+	$(PY) -m beam_observer.demo --control --config config/beam.yaml --t-end 10 --rtf 0.2 \
 	    -p plant.damping_ratio:=0.002 --plot demo_control.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.

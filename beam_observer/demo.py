@@ -358,6 +358,35 @@ def _control_run(args, exes, env, logdir, label, with_controller):
             'energy_1_4': np.array(low), 'diag': diag, 'wall': wall}
 
 
+def _start_energy(args):
+    """
+    Return the plant's energy at t = 0 from the model: the paper's start on its modes.
+
+    The first ``true_state`` sample this listener receives may be later than
+    t = 0 (discovery of the plant's publisher); the start is known exactly.
+    Returns ``(E, E of modes 1-4)`` in J, or NaNs if the settings do not
+    build a modal plant.
+    """
+    import numpy as np
+    import yaml
+    from beam_observer.model.errors import ParameterError
+    from beam_observer.model.spillover import paper_start
+    from beam_observer.settings import load_parameter_file, Settings
+    try:
+        values = load_parameter_file(args.config, 'plant_node')
+        for item in args.param:
+            name, _, text = item.partition(':=')
+            values[name] = yaml.safe_load(text)
+        st = Settings(values)
+        omega = st.plant_system().omega
+        z0 = np.asarray(paper_start(omega, st['plant.modes']), dtype=float)
+    except (ParameterError, ValueError, KeyError, yaml.YAMLError):
+        return float('nan'), float('nan')
+    n = z0.size // 2
+    xi, eta = z0[:n], z0[n:]
+    return 0.5 * float(xi @ xi + eta @ eta), 0.5 * float(xi[:4] @ xi[:4] + eta[:4] @ eta[:4])
+
+
 def _at(run, second):
     """Energies at the first sample at or after `second` (NaN if none)."""
     import numpy as np
@@ -387,19 +416,22 @@ def control_main(args):
                   f'the logs in {logdir}', file=sys.stderr)
             return 1
     open_, closed = runs['open loop'], runs['controlled']
+    e0, l0 = _start_energy(args)
+    if not math.isfinite(e0):           # not a modal plant: the first sample received
+        e0, l0 = closed['energy'][0], closed['energy_1_4'][0]
     print('--- summary: vibration energy E = |z|^2 / 2 (J), every plant mode and modes 1-4 ---')
     print('   t (s)   open loop E   controlled E   open 1-4     controlled 1-4')
-    for second in range(0, int(math.floor(args.t_end)) + 1):
+    print(f'  start   {e0:11.4e}   {e0:12.4e}   {l0:10.4e}   {l0:12.4e}   (the paper\'s start, '
+          'from the model)')
+    for second in range(1, int(math.floor(args.t_end)) + 1):
         (eo, lo), (ec, lc) = _at(open_, second), _at(closed, second)
         print(f'  {second:5d}   {eo:11.4e}   {ec:12.4e}   {lo:10.4e}   {lc:12.4e}')
-    e0, l0 = closed['energy'][0], closed['energy_1_4'][0]
     for horizon in (2.0, args.t_end):
         ec, lc = _at(closed, horizon)
         eo, lo = _at(open_, horizon)
         if math.isfinite(ec):
             print(f'after {horizon:g} s: controlled E fell {e0 / ec:.3g}x (modes 1-4: '
-                  f'{l0 / lc:.3g}x); open loop {open_["energy"][0] / eo:.3g}x (modes 1-4: '
-                  f'{open_["energy_1_4"][0] / lo:.3g}x)')
+                  f'{l0 / lc:.3g}x); open loop {e0 / eo:.3g}x (modes 1-4: {l0 / lo:.3g}x)')
     for key, (message, values) in sorted(closed['diag'].items()):
         if 'controller_node' in key:
             print(f'{key}: {message}')
