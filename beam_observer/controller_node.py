@@ -175,7 +175,7 @@ class ControllerDesign:
 
 
 def _summary(report):
-    """The check's findings without the table of every mode (a log line per plant mode)."""
+    """Return the check's findings without the table of every mode (a line per plant mode)."""
     try:
         return report.summary(table=False)
     except TypeError:
@@ -469,7 +469,7 @@ class ControllerNode(Node):
         mean = self.lag_sum_ns / self.commands / NS if self.commands else float('nan')
         statuses.append(diagnostics.status(
             name, 'delay', level,
-            f'{100 * share:.1f} % of the last period\'s {n} commands left more than one '
+            f"{100 * share:.1f} % of the last period's {n} commands left more than one "
             f'period (h = {self.design.dt:g} s) after the output they answer: the plant '
             'applies them later than the one sample the check assumed' if n else
             'no command in the last period',

@@ -323,8 +323,8 @@ def _control_run(args, exes, env, logdir, label, with_controller):
                 launch(name)
         while not ready():     # the plant (and simulated time) starts when the rest is up
             executor.spin_once(timeout_sec=0.05)
-            if time.monotonic() - start > args.timeout or any(p.poll() is not None
-                                                               for p in procs):
+            if time.monotonic() - start > args.timeout or any(
+                    p.poll() is not None for p in procs):
                 print(f'demo: {label}: the nodes did not start; see the logs in {logdir}',
                       file=sys.stderr)
                 return {'ok': False, 'codes': _stop_all(procs, logs)}
@@ -339,8 +339,8 @@ def _control_run(args, exes, env, logdir, label, with_controller):
                 next_report = math.floor(t[-1]) + 1.0
             if t and t[-1] >= args.t_end:
                 break
-            if time.monotonic() - start > args.timeout or any(p.poll() is not None
-                                                               for p in procs):
+            if time.monotonic() - start > args.timeout or any(
+                    p.poll() is not None for p in procs):
                 print(f'demo: {label}: the pipeline stopped delivering; see the logs in '
                       + logdir, file=sys.stderr)
                 ok = False
@@ -421,7 +421,7 @@ def control_main(args):
         e0, l0 = closed['energy'][0], closed['energy_1_4'][0]
     print('--- summary: vibration energy E = |z|^2 / 2 (J), every plant mode and modes 1-4 ---')
     print('   t (s)   open loop E   controlled E   open 1-4     controlled 1-4')
-    print(f'  start   {e0:11.4e}   {e0:12.4e}   {l0:10.4e}   {l0:12.4e}   (the paper\'s start, '
+    print(f"  start   {e0:11.4e}   {e0:12.4e}   {l0:10.4e}   {l0:12.4e}   (the paper's start, "
           'from the model)')
     for second in range(1, int(math.floor(args.t_end)) + 1):
         (eo, lo), (ec, lc) = _at(open_, second), _at(closed, second)

@@ -855,7 +855,8 @@ CONTROLLER_SCHEMA = (
     Param('controller.mode_weights', [100.0, 100.0, 100.0, 100.0, 1e-3], FLOATS,
           'LQR weight w_j on the energy E_j = (xi_j^2 + eta_j^2) / 2 of observer mode j, in '
           '1/J, from mode 1 on; the last value repeats for the remaining modes, values beyond '
-          'modes are not used (default: modes 1-4, the rest lightly); the cost is sum_k sum_j w_j E_j + sum_i r_i u_i^2',
+          'modes are not used (default: modes 1-4, the rest lightly); the cost is '
+          'sum_k sum_j w_j E_j + sum_i r_i u_i^2',
           unit='1/J', owners=(CONTROLLER,), **_WEIGHT),
     Param('controller.input_weights', [5.05e-4, 86500.0], FLOATS,
           'LQR weight r_i on u_i^2: body force in 1/N^2, then each piezo patch in 1/(N m)^2 '

@@ -5,9 +5,9 @@ Runs ``plant_node``, ``observer_node`` (``observer.publish: sample``) and
 ``controller_node`` as three processes at ``--rate`` Hz (plant and
 observer), on simulated time that the plant drives at ``--rtf`` times real
 time (a plant on the wall clock that cannot keep up falls behind the clock,
-and the controller then rightly finds every estimate stale), the generator off (``plant.input.kind: command``: the
-plant's input is the controller's command alone), and records in this
-process:
+and the controller then rightly finds every estimate stale), the generator
+off (``plant.input.kind: command``: the plant's input is the controller's
+command alone), and records in this process:
 
 - ``outputs`` (best effort, as the observer takes them): stamp ``t_k`` and
   the wall time it arrived here;
@@ -54,10 +54,9 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NODES = ('observer_node', 'controller_node', 'plant_node')
-# A design the spillover check passes on the lossless beam: N = 6 observed and
-# checked against the 6-mode (matched) plant; what is measured is timing.
-DEFAULT_PARAMS = ('modes:=6', 'plant.modes:=6', 'controller.check_modes:=6',
-                  'controller.mode_weights:=[1000.0]')
+# config/beam.yaml (N = 16, 100 plant modes, the default design) on the lightly damped
+# beam, where the spillover check passes (on the lossless one the controller refuses).
+DEFAULT_PARAMS = ('plant.damping_ratio:=0.002',)
 
 
 def _parse(argv):

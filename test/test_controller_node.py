@@ -154,7 +154,7 @@ class Feed:
         self.pipe.spin_until(lambda: False, seconds)
 
     def status(self, name):
-        """The controller's last diagnostic status `name` (level, message, values)."""
+        """Return the controller's last diagnostic status `name` (level, message, values)."""
         self.pipe.controller.publish_diagnostics()
         want = f'controller_node: {name}'
         assert self.pipe.spin_until(lambda: any(s.name.endswith(want) for m in self.diag

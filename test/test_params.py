@@ -32,7 +32,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _controller(parameter_overrides=(), **kwargs):
-    """controller_node checked against the matched plant (no LQR design passes 100 lossless modes)."""
+    """Build controller_node checked against the matched plant (none passes 100 lossless modes)."""
     return ControllerNode(parameter_overrides=parameters({'controller.check_modes': 4,
                                                           'observer.publish': 'sample'})
                           + list(parameter_overrides), **kwargs)
