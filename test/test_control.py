@@ -8,8 +8,10 @@ from beam_observer.model.observer import injection_matrix, Observer
 from beam_observer.model.plant import ModalPlant
 from beam_observer.model.spillover import paper_start
 from beam_observer.settings import Settings
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 ST = Settings()
 DT = 1e-3
@@ -24,7 +26,7 @@ def mode_weights(n, first=4, weight=1e3, rest=1e-3):
 
 
 def riccati_by_iteration(phi, gam, q, r, steps=200000):
-    """Return the LQR gain by value iteration of the Riccati difference equation (no scipy solver)."""
+    """Return the LQR gain by value iteration of the Riccati difference equation (no scipy)."""
     p = q.copy()
     for _ in range(steps):
         k = np.linalg.solve(r + gam.T @ p @ gam, gam.T @ p @ phi)
@@ -103,27 +105,46 @@ def test_open_loop_leaves_every_plant_mode_unchanged():
     assert [v.mode for v in report.per_mode] == list(range(1, 101))
 
 
+@pytest.mark.parametrize('method', ['sampled', 'zoh'])
 @pytest.mark.parametrize('n, npl, steps, window', [(6, 6, 20000, 5000), (6, 7, 300, 100)])
-def test_simulation_follows_the_checked_rate(n, npl, steps, window):
+def test_simulation_follows_the_checked_rate(n, npl, steps, window, method):
     """
     Plant, observer and controller stepped as classes: energy rate = 2 x the abscissa.
 
-    (6, 6): matched, decays; (6, 7): one residual mode, spillover makes it grow.
+    (6, 6): matched, decays (``sampled``); (6, 7): one residual mode, spillover
+    makes it grow.
     """
     obs, pl = ST.system(n), ST.system(npl)
     k = design_lqr(obs, DT, mode_weights(n), INPUT_WEIGHTS)
-    report = closed_loop_check(obs, pl, ST.gains, k, DT, delay=1)
+    report = closed_loop_check(obs, pl, ST.gains, k, DT, method=method, delay=1)
     plant = ModalPlant(pl, DT, paper_start(pl.omega))
-    observer = Observer(obs, ST.gains, DT)
+    observer = Observer(obs, ST.gains, DT, method=method)
     t, energy, _, _, _ = simulate_closed_loop(plant, observer, k, steps, delay=1)
     rate = np.log(energy[-1] / energy[-1 - window]) / (t[-1] - t[-1 - window]) / 2
     assert rate == pytest.approx(report.spectral_abscissa, rel=0.05)
-    assert report.stable == (npl == n)
+    # zoh publishes the estimate before y_k acts (it is injected over the next
+    # step): one more sample of lag, and the matched loop grows at 0.034 1/s
+    assert report.stable == (npl == n and method == 'sampled')
+
+
+@pytest.mark.parametrize('npl', [6, 7])
+def test_simulation_without_delay_follows_the_checked_rate(npl):
+    """``delay=0`` (the command applied at its own sample): map and classes agree too."""
+    obs, pl = ST.system(6), ST.system(npl)
+    k = design_lqr(obs, DT, mode_weights(6), INPUT_WEIGHTS)
+    report = closed_loop_check(obs, pl, ST.gains, k, DT, delay=0)
+    plant = ModalPlant(pl, DT, paper_start(pl.omega))
+    steps, window = (3000, 1000) if npl == 6 else (300, 100)
+    t, energy, _, _, _ = simulate_closed_loop(plant, Observer(obs, ST.gains, DT), k, steps,
+                                              delay=0)
+    rate = np.log(energy[-1] / energy[-1 - window]) / (t[-1] - t[-1 - window]) / 2
+    assert rate == pytest.approx(report.spectral_abscissa, rel=0.05)
 
 
 @pytest.mark.parametrize('call, text', [
     (lambda s: design_lqr(s, 0.0, 1.0, 1.0), 'dt = 0.0'),
-    (lambda s: design_lqr(s, DT, [1.0, 2.0], 1.0), 'mode_weights'),
+    (lambda s: design_lqr(s, DT, [1.0] * 5, 1.0), 'mode_weights'),
+    (lambda s: design_lqr(s, DT, 0.0, 1.0), 'mode_weights'),
     (lambda s: design_lqr(s, DT, -1.0, 1.0), 'mode_weights[0] = -1.0'),
     (lambda s: design_lqr(s, DT, 1.0, [1.0, 0.0, 1.0]), 'input_weights[1] = 0.0'),
     (lambda s: design_lqr(s, DT, 1.0, 'x'), 'input_weights'),
@@ -139,3 +160,35 @@ def test_bad_arguments_are_refused_in_the_functions_own_names(call, text):
     assert text in str(err.value)
     assert '\n' not in str(err.value) and '--' not in str(err.value)
     assert isinstance(err.value, ValueError)
+
+
+@given(n=st.integers(1, 6), r=st.integers(1, 3), m=st.integers(1, 3),
+       seed=st.integers(0, 2 ** 31 - 1), gamma=st.floats(0.1, 50.0),
+       dt=st.floats(1e-4, 2e-2), delay=st.sampled_from([0, 1]))
+@settings(max_examples=40)
+def test_random_matched_loops_split_into_controller_and_observer(n, r, m, seed, gamma, dt,
+                                                                 delay):
+    """
+    Any beam-like modal system: the matched loop's eigenvalues are the separation's.
+
+    With a one-sample delay the controller part is ``[[Phi, Gamma], [-K, 0]]``
+    on ``(z, u)``: eig(closed loop) = eig(that, or Phi - Gamma K without the
+    delay) union eig(observer error map), matched one to one.
+    """
+    rng = np.random.default_rng(seed)
+    omega = np.sort(rng.uniform(5.0, 300.0, n))
+    system = ModalSystem(omega, rng.normal(size=(n, m)), rng.normal(size=(r, n)))
+    k = rng.normal(scale=0.5, size=(m, 2 * n))
+    gains = np.full(r, gamma)
+    got = closed_loop_matrix(system, system, gains, k, dt, delay=delay)
+    phi, gam = discretise(system, dt)
+    kin = np.vstack([injection_matrix(system.c1, gains, dt), np.zeros((n, r))])
+    error_map = phi @ (np.eye(2 * n) - kin @ system.c_matrix())
+    if delay:
+        feedback = np.block([[phi, gam], [-k, np.zeros((m, m))]])
+    else:
+        feedback = phi - gam @ k
+    ref = np.concatenate([np.linalg.eigvals(feedback), np.linalg.eigvals(error_map)])
+    lam = np.linalg.eigvals(got)
+    rows, cols = linear_sum_assignment(np.abs(lam[:, None] - ref[None, :]))
+    assert np.max(np.abs(lam[rows] - ref[cols])) < 1e-6 * max(1.0, np.max(np.abs(ref)))
