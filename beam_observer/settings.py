@@ -844,25 +844,26 @@ CONTROLLER_READS = frozenset(
        'observer.publish', 'plant.input_limits', 'plant.damping_ratio'])
 # ... and, like every node, these (run-time ones stay run-time in the controller)
 _CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor'))
-# Largest weight of the LQR cost: with weights of at most 1e9 (and at least 1e-9)
+# Range of the LQR weights: at most 1e9, input weights at least 1e-9 (R > 0), so that
 # the Riccati equation's data stay 18 orders apart at most, inside what
-# scipy.linalg.solve_discrete_are solves in double precision.
+# scipy.linalg.solve_discrete_are solves in double precision; a mode weight may be 0
+# (the mode is left out of the design: its columns of K are zero).
 WEIGHT_MIN, WEIGHT_MAX = 1e-9, 1e9
-_WEIGHT = {'low': WEIGHT_MIN, 'high': WEIGHT_MAX,
-           'why': '> 0, and no two more than 18 orders apart (what '
-                  'scipy.linalg.solve_discrete_are solves in double precision)'}
+_WHY = 'no two more than 18 orders apart (what scipy.linalg.solve_discrete_are solves)'
 CONTROLLER_SCHEMA = (
-    Param('controller.mode_weights', [100.0, 100.0, 100.0, 100.0, 1e-3], FLOATS,
+    Param('controller.mode_weights', [10.0, 10.0, 10.0, 10.0], FLOATS,
           'LQR weight w_j on the energy E_j = (xi_j^2 + eta_j^2) / 2 of observer mode j, in '
-          '1/J, from mode 1 on; the last value repeats for the remaining modes, values beyond '
-          'modes are not used (default: modes 1-4, the rest lightly); the cost is '
-          'sum_k sum_j w_j E_j + sum_i r_i u_i^2',
-          unit='1/J', owners=(CONTROLLER,), **_WEIGHT),
+          '1/J: one value weights every mode; a list weights modes 1, 2, ... and the modes '
+          'after it get 0 (left out of the design), values beyond modes are not used; the '
+          'cost is sum_k sum_j w_j E_j + sum_i r_i u_i^2 (default: modes 1-4, 3 to 52 Hz, '
+          'docs/control.md)', unit='1/J', owners=(CONTROLLER,), low=0.0, high=WEIGHT_MAX,
+          why=f'>= 0, one at least > 0; {_WHY}'),
     Param('controller.input_weights', [5.05e-4, 86500.0], FLOATS,
           'LQR weight r_i on u_i^2: body force in 1/N^2, then each piezo patch in 1/(N m)^2 '
           '(one value per input, or two: the force, then every patch; one: every input); '
           'default 1 / limit^2 for the force and 1e4 / limit^2 for the patches',
-          unit='1/N^2 or 1/(N m)^2', owners=(CONTROLLER,), **_WEIGHT),
+          unit='1/N^2 or 1/(N m)^2', owners=(CONTROLLER,), low=WEIGHT_MIN, high=WEIGHT_MAX,
+          why=f'> 0 (R positive definite); {_WHY}'),
     Param('controller.limits', [44.5, 0.34], FLOATS,
           'limits |u_i| the controller clips its commands to (counted): body force, then each '
           'piezo patch; as plant.input_limits, and each at most that limit',
@@ -938,10 +939,10 @@ def controller_limits(settings):
 
 
 def mode_weights(settings):
-    """Return ``controller.mode_weights`` as one weight per observer mode (the last repeated)."""
+    """Return ``controller.mode_weights`` per observer mode: one value for all, else 0 after."""
     n = settings['modes']
-    w = list(settings['controller.mode_weights'])[:n]
-    w += w[-1:] * (n - len(w))
+    w = list(settings['controller.mode_weights'])
+    w = w * n if len(w) == 1 else (w + [0.0] * n)[:n]
     return np.array(w, dtype=float)
 
 
@@ -952,7 +953,7 @@ def check_controller(settings):
     Raises
     ------
     ParameterError
-        ``controller.mode_weights`` empty;
+        ``controller.mode_weights`` without a positive weight on the modes;
         ``controller.input_weights`` or ``controller.limits`` not 1, 2 or
         ``n_inputs`` values; a limit above the plant's limit of that input
         (``plant.input_limits`` of the same parameter file); or
@@ -963,10 +964,10 @@ def check_controller(settings):
     """
     v = settings.values
     n_modes, n = v['modes'], settings.n_inputs
-    if not v['controller.mode_weights']:
+    if not np.any(mode_weights(settings) > 0):
         raise ParameterError('controller.mode_weights', v['controller.mode_weights'],
-                             'at least one value (from mode 1 on; the last one repeats for '
-                             'the remaining modes)')
+                             f'a weight > 0 on at least one of the {n_modes} modes (one value: '
+                             'every mode; a list: modes 1, 2, ..., the rest 0)')
     for name in ('controller.input_weights', 'controller.limits'):
         if len(v[name]) not in {1, 2, n}:
             raise ParameterError(name, v[name], f'{n} values (the body force, then one per '

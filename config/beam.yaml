@@ -45,7 +45,7 @@
         amplitude: 1.0
         frequency: 2.0           # Hz
     controller:                  # controller_node (launch controller:=true): u = -K zbar
-      mode_weights: [100.0, 100.0, 100.0, 100.0, 0.001]  # 1/J, from mode 1; the last repeats
+      mode_weights: [10.0, 10.0, 10.0, 10.0]  # 1/J on modes 1-4, the others 0 (docs/control.md)
       input_weights: [5.05e-4, 86500.0]  # 1/N^2, then 1/(N m)^2 per patch
       limits: [44.5, 0.34]       # N, N m: within plant.input_limits
       enabled: true

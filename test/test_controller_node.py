@@ -39,7 +39,8 @@ def test_controller_parameters_have_ranges_and_only_its_own_change_at_run_time()
     assert runtime_names('controller') == {
         'controller.enabled', 'controller.limits', 'controller.estimate_timeout',
         'diagnostics.period'}
-    for name, bad in (('controller.mode_weights', [0.0]), ('controller.mode_weights', [2e9]),
+    for name, bad in (('controller.mode_weights', [-1.0]), ('controller.mode_weights', [2e9]),
+                      ('controller.input_weights', [0.0]),
                       ('controller.input_weights', [-1.0]), ('controller.limits', [0.0]),
                       ('controller.limits', [2e4]), ('controller.check_modes', 0),
                       ('controller.estimate_timeout', 0.0), ('controller.enabled', 1),
@@ -54,7 +55,10 @@ def test_controller_parameters_have_ranges_and_only_its_own_change_at_run_time()
     ({'controller.limits': [50.0, 0.34]}, 'controller.limits', '44.5'),
     ({'controller.limits': [10.0, 0.5]}, 'controller.limits', '0.34'),
     ({'plant.input_limits': [20.0, 0.34]}, 'controller.limits', '20'),
-    ({'controller.mode_weights': []}, 'controller.mode_weights', 'at least one value'),
+    ({'controller.mode_weights': []}, 'controller.mode_weights', 'a weight > 0'),
+    ({'controller.mode_weights': [0.0]}, 'controller.mode_weights', 'a weight > 0'),
+    ({'modes': 2, 'controller.mode_weights': [0.0, 0.0, 5.0]}, 'controller.mode_weights',
+     'of the 2 modes'),
     ({'controller.input_weights': [1.0, 2.0, 3.0, 4.0]}, 'controller.input_weights', '3 values'),
     ({'controller.check_modes': 8}, 'controller.check_modes', 'modes = 16'),
     ({'observer.publish': 'timer'}, 'observer.publish', 'reorder_window'),
@@ -67,15 +71,17 @@ def test_cross_checks_name_the_controller_parameter(values, name, words):
              node='controller')      # within: fine
 
 
-def test_fewer_mode_weights_repeat_the_last_one():
+def test_mode_weights_one_for_all_or_the_first_modes():
     from beam_observer.settings import mode_weights
     sample = {'observer.publish': 'sample'}
     st = Settings({'controller.mode_weights': [5.0, 1.0, 2.0], **sample}, node='controller')
-    assert mode_weights(st).tolist() == [5.0, 1.0] + [2.0] * 14
+    assert mode_weights(st).tolist() == [5.0, 1.0, 2.0] + [0.0] * 13
+    st = Settings({'controller.mode_weights': [3.0], **sample}, node='controller')
+    assert mode_weights(st).tolist() == [3.0] * 16
     assert mode_weights(Settings({'modes': 3, **sample}, node='controller')).tolist() == \
-        [100.0] * 3
+        [10.0] * 3
     assert mode_weights(Settings(sample, node='controller')).tolist() == \
-        [100.0] * 4 + [1e-3] * 12
+        [10.0] * 4 + [0.0] * 12
 
 
 def _one_line_exit_2(args, name, tmp_path, words=()):
