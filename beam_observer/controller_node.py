@@ -152,7 +152,8 @@ class ControllerDesign:
             raise ParameterError(
                 'controller.mode_weights', weights,
                 f'a design whose predicted closed loop with {self.n_plant} plant modes '
-                f'(controller.check_modes) is stable, or larger controller.input_weights: '
+                f"(controller.check_modes) is stable (smaller weights, or the beam's "
+                f'plant.damping_ratio): '
                 f'{self.verdict()}')
 
     def counts(self):
@@ -167,11 +168,12 @@ class ControllerDesign:
         c = self.counts()
         bad = c['destabilised']
         shown = ', '.join(str(j) for j in bad[:8]) + (' ...' if len(bad) > 8 else '')
-        less = ' less damped than in open loop, all decaying:' if bad and self.report.stable \
-            else ''
+        less = list(getattr(self.report, 'less_damped', []))
+        slower = (f'; {len(less)} decay more slowly than in open loop' if less and not bad
+                  else '')
         return (f'spectral abscissa {self.report.spectral_abscissa:+.4g} 1/s; '
                 f'{len(c["damped"])} modes damped, {len(c["unchanged"])} unchanged, '
-                f'{len(bad)} destabilised' + (f' ({less} {shown})' if bad else ''))
+                f'{len(bad)} destabilised' + (f' ({shown})' if bad else '') + slower)
 
 
 def _summary(report):
