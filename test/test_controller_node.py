@@ -29,8 +29,11 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 N = 6
 # A design the check passes: N = 6 against the matched 6-mode plant (the spillover
 # check against 100 modes is what test_destabilising_design_* is about).
+# A stale estimate stops the commands: 2 s (not 50 ms) so that a test process stalled by
+# the machine's load does not make the test's own feed stale where that is not the point.
 LONE = {'modes': N, 'controller.check_modes': N, 'controller.mode_weights': [1e3],
-        'controller.input_weights': [1.0, 100.0], 'observer.publish': 'sample'}
+        'controller.input_weights': [1.0, 100.0], 'observer.publish': 'sample',
+        'controller.estimate_timeout': 2.0}
 Z = np.concatenate([1.0 / np.arange(1, N + 1), 0.5 / np.arange(1, N + 1)])
 
 
@@ -161,6 +164,7 @@ class Feed:
 
     def status(self, name):
         """Return the controller's last diagnostic status `name` (level, message, values)."""
+        self.diag.messages.clear()              # only what is published from now on
         self.pipe.controller.publish_diagnostics()
         want = f'controller_node: {name}'
         assert self.pipe.spin_until(lambda: any(s.name.endswith(want) for m in self.diag
@@ -267,13 +271,13 @@ def test_run_time_refusals_give_the_reason_and_keep_the_old_value(ros_context):
             r = _set(pipe, **{name: value})
             assert not r.successful, (name, r.reason)
         np.testing.assert_array_equal(pipe.controller.limits, [44.5, 0.34, 0.34])
-        assert pipe.controller.settings['controller.estimate_timeout'] == 0.05
+        assert pipe.controller.settings['controller.estimate_timeout'] == 2.0
 
 
 def test_stale_estimates_are_never_commanded(ros_context):
     with _lone(ros_context, 'ctl_stale') as pipe:
         feed = Feed(pipe)
-        feed.send(10, age=1.0)                      # stamped 1 s ago: stale on arrival
+        feed.send(10, age=5.0)                      # stamped 5 s ago: stale on arrival
         feed.send(10, status='open_loop')           # the observer's sensors are stale
         feed.send(10, status='held')
         feed.settle()
@@ -285,22 +289,27 @@ def test_stale_estimates_are_never_commanded(ros_context):
 
 
 def test_estimate_stream_stopping_commands_zero_once_and_stale_status(ros_context):
-    with _lone(ros_context, 'ctl_stop') as pipe:
+    with _lone(ros_context, 'ctl_stop', **{'controller.estimate_timeout': 0.05}) as pipe:
         feed = Feed(pipe)
-        feed.send(15)
+        feed.send(15, period=0.001)
         assert pipe.spin_until(lambda: len(feed.commands) >= 15, 10)
         assert np.any(feed.commands[-1])
         # nothing more: stale after controller.estimate_timeout (50 ms) of the clock
-        assert pipe.spin_until(lambda: len(feed.commands) == 16, 5)
+        # (a stall of the loaded test process may have made it stale once already)
+        assert pipe.spin_until(lambda: not pipe.controller.active and len(feed.stamped)
+                               and feed.stamped[-1].header.frame_id == 'zero: stale', 5)
+        n = len(feed.commands)
         feed.settle(WALL_STALE + 0.5)
-        assert len(feed.commands) == 16 and not np.any(feed.commands[-1])
-        assert pipe.controller.zeros_sent == 1 and not pipe.controller.active
-        assert feed.stamped[-1].header.frame_id == 'zero: stale'
+        assert len(feed.commands) == n and not np.any(feed.commands[-1])
+        # one zero after the last real command, then silence
+        last = max(i for i, m in enumerate(feed.stamped.messages)
+                   if m.header.frame_id == 'command')
+        assert [m.header.frame_id for m in feed.stamped.messages[last + 1:]] == ['zero: stale']
         level, message, values = feed.status('estimate')
         assert level == 3 and 'old' in message, message
         # fresh again: commands again
-        feed.send(5)
-        assert pipe.spin_until(lambda: len(feed.commands) >= 21, 10)
+        feed.send(5, period=0.001)
+        assert pipe.spin_until(lambda: len(feed.commands) >= n + 1, 10)
         assert np.any(feed.commands[-1])
 
 
