@@ -955,11 +955,11 @@ def check_controller(settings):
     ParameterError
         ``controller.mode_weights`` without a positive weight on the modes;
         ``controller.input_weights`` or ``controller.limits`` not 1, 2 or
-        ``n_inputs`` values; a limit above the plant's limit of that input
-        (``plant.input_limits`` of the same parameter file); or
-        ``controller.check_modes`` below ``modes``; in the controller node,
-        ``observer.publish`` not ``sample`` (the observer's setting in the
-        same parameter file).
+        ``n_inputs`` values; and in the controller node (where these are
+        read from the parameter file every node reads): a limit above the
+        plant's limit of that input (``plant.input_limits``),
+        ``controller.check_modes`` below ``modes``, ``observer.publish`` not
+        ``sample``.
 
     """
     v = settings.values
@@ -973,6 +973,8 @@ def check_controller(settings):
             raise ParameterError(name, v[name], f'{n} values (the body force, then one per '
                                  'piezo patch), 2 (the force, then every patch) or 1 (every '
                                  'input)')
+    if settings.node != CONTROLLER:
+        return          # the rest is about the controller node's view of the other nodes
     mine, plant = controller_limits(settings), input_limits(settings)
     over = [i for i in range(n) if mine[i] > plant[i]]
     if over:
@@ -981,7 +983,7 @@ def check_controller(settings):
         raise ParameterError('controller.limits', v['controller.limits'],
                              f'each limit <= plant.input_limits (input {i}: {mine[i]:g} > '
                              f'{plant[i]:g} {unit})')
-    if settings.node == CONTROLLER and v['observer.publish'] != 'sample':
+    if v['observer.publish'] != 'sample':
         raise ParameterError('observer.publish', v['observer.publish'],
                              'sample for controller_node (each sample answered at once; the '
                              'timer publishes after observer.reorder_window, samples later than '
