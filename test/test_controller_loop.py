@@ -58,8 +58,10 @@ def test_controller_on_makes_the_energy_fall_much_faster_than_off(ros_context):
     fell_on_low = lowc[0] / _at(tc, lowc, HORIZON)
     print(f'energy over {HORIZON:g} s: controller off fell {fell_off:.3g}x, on {fell_on:.3g}x '
           f'(modes 1-4: {fell_on_low:.3g}x); controller: {on}')
-    # off: only the structural damping (mode 1 loses exp(-2 zeta omega_1 t) = 0.86 in 2 s)
-    assert fell_off < 1.5
+    # off: only the structural damping, wired from plant.damping_ratio through the plant
+    # node: mode 1 (nearly all the energy) keeps exp(-2 zeta omega_1 t) = 0.86 in 2 s,
+    # 1.16x down (lossless: 1x)
+    assert 1.1 < fell_off < 1.3, fell_off
     # on: the LQR takes modes 1-4 down by orders (offline, class-level: about 1.9e3x);
     # 30x asked, and 20x more than with the controller off
     assert fell_on > 30 and fell_on > 20 * fell_off, (fell_on, fell_off)
