@@ -38,8 +38,11 @@ the first ``t_j`` whose applied input is the command answering ``t_k``
 
 Limits.  Each command is clipped to ``controller.limits`` (at most
 ``plant.input_limits`` of the same parameter file: checked at start and on
-every change; the plant clips to its own limits again).  Clipped commands
-are counted and reported in ``/diagnostics``.
+every change; the plant clips to its own limits again).  A run-time change
+of ``plant.input_limits`` on ``plant_node`` of the same namespace reaches
+the controller through ``/parameter_events``: it then clips to the smaller
+of the two limits per input, and says so.  Clipped commands are counted and
+reported in ``/diagnostics``.
 
 Delay.  The check assumes the plant applies each command one sample after
 the output it answers (from its next sample on); a command that leaves more
@@ -70,9 +73,10 @@ from beam_observer.messages import JointStateWriter, read_vector, SampleError, s
 from beam_observer.model.errors import ParameterError
 from beam_observer.params import create_publisher, declare_settings, set_parameters_callback
 from beam_observer.runner import run
-from beam_observer.settings import controller_limits, mode_weights, per_input
+from beam_observer.settings import controller_limits, input_limits, mode_weights, per_input
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
+from rcl_interfaces.msg import ParameterEvent
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -205,6 +209,8 @@ class ControllerNode(Node):
         if self.gain.shape != (n_in, 2 * self.system.n_modes):
             raise RuntimeError(f'design_lqr returned K of shape {self.gain.shape}, expected '
                                f'{(n_in, 2 * self.system.n_modes)}')
+        self.plant_limits = input_limits(st)     # as the parameter file says, until changed
+        self._plant_node = f'{self.get_namespace().rstrip("/")}/plant_node'
         self._apply_limits(st)
         self._timeout_ns = int(st['controller.estimate_timeout'] * NS)
         # the state of the loop
@@ -251,6 +257,8 @@ class ControllerNode(Node):
                                                        history=HistoryPolicy.KEEP_LAST))
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, 'estimate', self.on_estimate, reliable)
+        self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.check_timer = self.create_timer(CHECK_PERIOD, self.check_stale, clock=steady)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
@@ -265,8 +273,33 @@ class ControllerNode(Node):
 
     # -- parameters ------------------------------------------------------------
     def _apply_limits(self, st):
-        self.limits = controller_limits(st)
+        """Clip to ``controller.limits``, or to the plant's limit where that is smaller."""
+        self.own_limits = controller_limits(st)
+        self.limits = np.minimum(self.own_limits, self.plant_limits)
         self._limit_list = self.limits.tolist()
+
+    def on_parameter_event(self, msg):
+        """Follow ``plant.input_limits`` of the plant node of this namespace."""
+        if msg.node != self._plant_node:
+            return
+        for p in list(msg.new_parameters) + list(msg.changed_parameters):
+            if p.name != 'plant.input_limits':
+                continue
+            values = [float(x) for x in p.value.double_array_value]
+            n = len(self.input_names)
+            if len(values) == 2 and n != 2:
+                values = values[:1] + values[1:] * (n - 1)
+            if len(values) != n or not all(np.isfinite(x) and x > 0 for x in values):
+                self._warn('plant_limits', f'{self._plant_node} published plant.input_limits '
+                           f'{str(values)[:120]}: not {n} positive limits; ignored')
+                continue
+            self.plant_limits = np.array(values)
+            self._apply_limits(self.settings)
+            below = np.any(self.plant_limits < self.own_limits)
+            self.get_logger().warning(
+                f'{self._plant_node} changed plant.input_limits to {values}: clipping commands '
+                f'to {self._limit_list}'
+                + (' (below controller.limits)' if below else ''))
 
     def apply_settings(self, new):
         """Apply validated run-time changes: limits, enabled, estimate timeout, diagnostics."""
@@ -456,13 +489,14 @@ class ControllerNode(Node):
         level = diagnostics.WARN if self.clipped_in_period else diagnostics.OK
         statuses.append(diagnostics.status(
             name, 'commands', level,
-            f'{self.commands} commands, {self.clipped} clipped to controller.limits '
+            f'{self.commands} commands, {self.clipped} clipped to the limits '
             f'({self.clipped_in_period} in the last period), {self.zeros_sent} zero commands '
             f'(stale or disabled); {"commanding" if self.active else "not commanding"}',
             {'enabled': self.enabled, 'active': self.active, 'commands': self.commands,
              'clipped': self.clipped, 'clipped_in_period': self.clipped_in_period,
              'zeros_sent': self.zeros_sent, 'last_command': str(self.last_u.tolist())[:200],
-             'limits': str(self._limit_list)[:200]}))
+             'limits': str(self._limit_list)[:200],
+             'plant_limits': str(self.plant_limits.tolist())[:200]}))
         self.clipped_in_period = 0
         n = self.commands_in_period
         share = self.late_in_period / n if n else 0.0

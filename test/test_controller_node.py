@@ -333,3 +333,25 @@ def test_the_node_class_refuses_like_the_executable(ros_context):
     with pytest.raises(ParameterError, match=r'controller\.limits'):
         ControllerNode(context=ros_context, namespace='ctl_cls', parameter_overrides=parameters(
             {**LONE, 'controller.limits': [100.0]}))
+
+
+def test_a_run_time_change_of_the_plants_limits_reaches_the_controller(ros_context):
+    """plant_node lowers plant.input_limits: the controller clips to the smaller limits."""
+    with Pipeline(ros_context, {**LONE, 'plant.input.kind': 'command'}, namespace='ctl_pe',
+                  sim_time=False, nodes=('plant', 'controller')) as pipe:
+        feed = Feed(pipe)
+        node = pipe.plant.get_fully_qualified_name()
+        client = pipe.probe.create_client(SetParameters, f'{node}/set_parameters')
+        assert pipe.spin_until(client.service_is_ready, 10)
+        fut = client.call_async(SetParameters.Request(parameters=[
+            p.to_parameter_msg() for p in parameters({'plant.input_limits': [10.0, 0.1]})]))
+        assert pipe.spin_until(fut.done, 10) and fut.result().results[0].successful
+        ctl = pipe.controller
+        assert pipe.spin_until(lambda: ctl.limits.tolist() == [10.0, 0.1, 0.1], 10), ctl.limits
+        assert ctl.own_limits.tolist() == [44.5, 0.34, 0.34]
+        feed.send(5, z=100 * Z)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
+        u = np.array(feed.commands.messages)
+        assert np.all(np.abs(u) <= [10.0, 0.1, 0.1]) and np.abs(u).max() == 10.0
+        level, message, values = feed.status('commands')
+        assert values['plant_limits'] == '[10.0, 0.1, 0.1]'
