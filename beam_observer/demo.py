@@ -165,14 +165,9 @@ def main(argv=None):
         # The summary covers the same interval as `wall`; the drain below is only
         # there to receive one more diagnostics report.
         n_end = len(series)
-        end = time.monotonic() + 2.5          # one more diagnostics period
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        _drain(executor)
     finally:
-        codes = _stop_all(procs, logs)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+        codes = _close(node, executor, procs, logs)
     if n_end == 0:
         print('demo: no error samples received', file=sys.stderr)
         return 1
@@ -237,7 +232,8 @@ def _environment():
     return domain, logdir, env
 
 
-def _stop_all(procs, logs):
+def stop_processes(procs, logs):
+    """SIGINT every process (SIGKILL after 10 s), close their logs; return the exit codes."""
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
@@ -250,6 +246,23 @@ def _stop_all(procs, logs):
     for log in logs:
         log.close()
     return [p.returncode for p in procs]
+
+
+def _drain(executor, seconds=2.5):
+    """Spin for `seconds` more (one more diagnostics period)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _close(node, executor, procs, logs):
+    """Stop the processes, destroy the listener, shut rclpy down; return the exit codes."""
+    import rclpy
+    codes = stop_processes(procs, logs)
+    node.destroy_node()
+    executor.shutdown()
+    rclpy.try_shutdown()
+    return codes
 
 
 def _control_run(args, exes, env, logdir, label, with_controller):
@@ -327,7 +340,7 @@ def _control_run(args, exes, env, logdir, label, with_controller):
                     p.poll() is not None for p in procs):
                 print(f'demo: {label}: the nodes did not start; see the logs in {logdir}',
                       file=sys.stderr)
-                return {'ok': False, 'codes': _stop_all(procs, logs)}
+                return {'ok': False, 'codes': stop_processes(procs, logs)}
         launch('plant_node')
         start = time.monotonic()
         next_report = 0.0
@@ -346,14 +359,9 @@ def _control_run(args, exes, env, logdir, label, with_controller):
                 ok = False
                 break
         wall = time.monotonic() - start
-        end = time.monotonic() + 2.5          # one more diagnostics period
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        _drain(executor)
     finally:
-        codes = _stop_all(procs, logs)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+        codes = _close(node, executor, procs, logs)
     return {'ok': ok, 'codes': codes, 't': np.array(t), 'energy': np.array(energy),
             'energy_1_4': np.array(low), 'diag': diag, 'wall': wall}
 

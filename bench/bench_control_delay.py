@@ -41,13 +41,13 @@ The machine is shared (other agents' jobs): say so beside any number.
 import argparse
 import os
 import random
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 
 import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
+from beam_observer.demo import stop_processes
 from beam_observer.entry import find_executable
 from beam_observer.messages import stamp_to_ns
 import numpy as np
@@ -157,16 +157,7 @@ def main(argv=None):
         recording[0] = False
         cpu = time.process_time() - cpu0
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for log in logs:
-            log.close()
+        stop_processes(procs, logs)
         node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
