@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo paper test test-core soak colcon-test bench lint clean
+.PHONY: demo demo-control paper test test-core soak colcon-test bench lint clean
 
 $(STAMP): requirements.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,18 @@ $(STAMP): requirements.txt setup.py
 # writes demo_error.png.  (The offline paper experiment: `make paper`.)
 demo: $(STAMP)
 	$(PY) -m beam_observer.ros.demo --config config/beam.yaml --t-end 20 --plot demo_error.png
+
+# Closing the loop: the four nodes (controller_node too), free vibration from the
+# paper's start, 10 s without and 10 s with the controller; prints the beam's
+# vibration energy each second and writes demo_control.png.  The beam is lightly
+# damped (zeta = 0.002, bare aluminium): on the lossless beam the controller's
+# spillover check finds residual modes that grow, and it refuses to start.  At
+# 0.2x real time (about 2 min): the loop over DDS must answer each sample within
+# one period, which a loaded machine does not at 1x (the controller's `delay`
+# status says so).
+demo-control: $(STAMP)
+	$(PY) -m beam_observer.ros.demo --control --config config/beam.yaml --t-end 10 --rtf 0.2 \
+	    -p plant.damping_ratio:=0.002 --plot demo_control.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
 paper: $(STAMP)
@@ -70,4 +82,4 @@ lint: $(STAMP)
 	$(PY) -m pytest -q -m linter
 
 clean:
-	rm -rf build install log .pytest_cache $(CORE_VENV) demo_error.png paper_error.png
+	rm -rf build install log .pytest_cache $(CORE_VENV) demo_error.png demo_control.png paper_error.png

@@ -15,7 +15,9 @@ from std_msgs.msg import Float64
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
-EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
+# the three nodes of the estimation pipeline, and every installed node executable
+PIPELINE = ('plant_node', 'observer_node', 'monitor_node')
+EXECUTABLES = PIPELINE + ('controller_node',)
 
 
 @pytest.fixture(scope='module')
@@ -73,7 +75,7 @@ def test_installed_nodes_as_processes_converge(install_prefix, ros_environment, 
     procs = [NodeProcess(os.path.join(lib, name),
                          ['-r', '__ns:=/beam', '--params-file', CONFIG, '-p', 'plant.modes:=16'],
                          env, str(tmp_path / f'{name}.log'))
-             for name in EXECUTABLES]
+             for name in PIPELINE]
     try:
         got = spin_until(executor, lambda: len(stamped) > 0 and len(norms) > 0, 30)
         assert got, 'no error topics; logs:\n' + '\n'.join(p.output()[-2000:] for p in procs)
@@ -126,6 +128,8 @@ def _fake_launch_modules():
                                 type('DeclareLaunchArgument', (_Recorded,), {})},
              'launch.substitutions': {'LaunchConfiguration':
                                       type('LaunchConfiguration', (_Recorded,), {})},
+             'launch.conditions': {'IfCondition': type('IfCondition', (_Recorded,), {}),
+                                   'UnlessCondition': type('UnlessCondition', (_Recorded,), {})},
              'launch_ros': {},
              'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})}}
     modules = {}
@@ -142,7 +146,9 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
 
     Checks what a Jazzy ``ros2 launch`` would get: the three installed executables under
     /beam, the installed params file, use_sim_time on every node, and under sim time a
-    plant that publishes /clock (otherwise every node would wait for a clock nobody drives).
+    plant that publishes /clock (otherwise every node would wait for a clock nobody drives);
+    the controller only with ``controller:=true`` (default false), and then an observer that
+    publishes each sample's estimate at once (the other observer only without it).
     """
     import importlib.util
     import sys
@@ -159,14 +165,16 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
     arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
                  for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
     nodes = [a.kwargs for a in actions if type(a).__name__ == 'Node']
-    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock'}
+    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock', 'controller'}
+    assert arguments['controller']['default_value'] == 'false'
     assert arguments['use_sim_time']['default_value'] == 'false'
     params_file = arguments['params_file']['default_value']
     assert params_file == os.path.join(install_prefix, 'share', 'beam_observer', 'config',
                                        'beam.yaml') and os.path.exists(params_file)
     # publish_clock defaults to the value of use_sim_time
     assert arguments['publish_clock']['default_value'].args == ('use_sim_time',)
-    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES)
+    # the observer twice: one for controller:=false, one for controller:=true
+    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES + ('observer_node',))
     for node in nodes:
         assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
         assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
@@ -176,3 +184,13 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
         assert overrides['use_sim_time'].args == ('use_sim_time',)
         if node['executable'] == 'plant_node':
             assert overrides['plant.publish_clock'].args == ('publish_clock',)
+        if node['executable'] in ('controller_node', 'observer_node'):
+            (condition,) = node['condition'].args
+            assert condition.args == ('controller',)
+            kind = type(node['condition']).__name__
+            assert kind in ('IfCondition', 'UnlessCondition')
+            assert overrides.get('observer.publish') == ('sample' if kind == 'IfCondition'
+                                                         else None)
+            assert kind == 'IfCondition' or node['executable'] == 'observer_node'
+        else:
+            assert 'condition' not in node

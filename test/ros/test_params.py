@@ -14,6 +14,7 @@ import sys
 from beam_observer.config.settings import (
     coerce, FLOATS, NODES, owned, readme_block, readme_table, runtime_names, SCHEMA, Settings)
 from beam_observer.core.errors import ParameterError
+from beam_observer.ros.controller_node import ControllerNode
 from beam_observer.ros.monitor_node import MonitorNode
 from beam_observer.ros.observer_node import ObserverNode
 from beam_observer.ros.plant_node import PlantNode
@@ -28,7 +29,17 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
-NODE_CLASSES = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode}
+
+
+def _controller(parameter_overrides=(), **kwargs):
+    """Build controller_node checked against the matched plant (none passes 100 lossless modes)."""
+    return ControllerNode(parameter_overrides=parameters({'controller.check_modes': 4,
+                                                          'observer.publish': 'sample'})
+                          + list(parameter_overrides), **kwargs)
+
+
+NODE_CLASSES = {'plant': PlantNode, 'observer': ObserverNode, 'monitor': MonitorNode,
+                'controller': _controller}
 NUMERIC = [p for p in SCHEMA if p.kind in (int, float, FLOATS)]
 CANDIDATES = (0.0, 1e-300, -1e-300, 1e300, -1e300, math.inf, -math.inf, math.nan, 0.5)
 
@@ -246,8 +257,9 @@ def test_the_executable_exits_2_with_one_line(module, arg, name):
 
 
 # -- in a node: run time ------------------------------------------------------------------
-RUN_BAD = [(n, p, x) for p, x in BAD for n in p.owners if p.runtime]
-RUN_EDGES = [(n, p, x) for p, x in EDGES for n in p.owners if p.runtime]
+# (run time in that node: the controller reads other nodes' parameters read-only)
+RUN_BAD = [(n, p, x) for p, x in BAD for n in p.owners if p.name in runtime_names(n)]
+RUN_EDGES = [(n, p, x) for p, x in EDGES for n in p.owners if p.name in runtime_names(n)]
 
 
 @pytest.fixture(scope='module')
@@ -306,7 +318,8 @@ def test_run_time_edge_value_is_applied_and_the_node_keeps_running(nodes, case):
                                        FLOATS else before)])
 
 
-RUN_WRONG_TYPE = [(n, p, v) for p, v in ROS_WRONG_TYPE for n in p.owners if p.runtime]
+RUN_WRONG_TYPE = [(n, p, v) for p, v in ROS_WRONG_TYPE for n in p.owners
+                  if p.name in runtime_names(n)]
 
 
 @pytest.mark.parametrize('case', RUN_WRONG_TYPE, ids=lambda c: f'{c[0]}:{c[1].name}={c[2]!r}')
