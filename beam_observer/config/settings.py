@@ -906,6 +906,18 @@ CONTROLLER_SCHEMA = (
           '(wall time, at least 1 s), is stale: command zero once, then nothing until fresh',
           unit='s', low=1e-3, high=10.0, owners=(CONTROLLER,), runtime=True,
           why='1 sample at 1 kHz .. 10 s'),
+    Param('controller.max_delay', 3, int,
+          'largest command delay d (periods of observer.rate) the controller accepts: at start '
+          '(and on an increase) the closed-loop check must predict a stable loop for every '
+          'delay 1 .. max_delay, else it refuses; a command that would reach the plant more '
+          'than max_delay periods after its output (floor((clock - stamp) / h) + 1) is not '
+          'sent: zero once instead, counted as late', unit='periods', low=1, high=20,
+          owners=(CONTROLLER,), runtime=True, rebuilds='the closed-loop check of the new delays',
+          why='the default design (modes 1-4) against 100 plant modes at zeta 0.002 is '
+              'predicted stable for delays 1, 2, 3 (spectral abscissa -0.88, -0.84, -0.83 1/s) '
+              'and unstable from 4 (+8.8 1/s: modes 3-6 grow); a lossless beam '
+              '(zeta 0) is refused at every delay; 20 periods: the check is an eigenproblem of '
+              'order 2 (check_modes + modes) + 3 d'),
 )
 DAMPING_SCHEMA = (
     Param('plant.damping_ratio', 0.0, float,

@@ -36,7 +36,11 @@ observer folds ``y_k`` in and publishes the corrected estimate
 estimate at ``t_k``, the sample being injected over the following step);
 the controller answers ``c_k = -K zbar_{k|k}``.  The plant node applies a
 command from its next sample on, so in the ROS loop ``u_{k+1} = c_k``
-(``delay=1``, the default); ``delay=0`` is the ideal loop ``u_k = c_k``.
+(``delay=1``, the default); ``delay=0`` is the ideal loop ``u_k = c_k``.  A
+command that reaches the plant later is applied ``d`` samples after its
+output, ``u_k = c_{k-d}`` (``delay=d``, any integer ``d >= 0``): the map
+then carries a delay line of the ``d`` commands issued but not yet applied,
+``(u_k = c_{k-d}, c_{k-d+1}, .., c_{k-1})`` (for ``d = 1`` just ``u_k``).
 The observer propagates with the input the plant applied (the ``inputs``
 topic), which is what the map uses.
 """
@@ -429,21 +433,22 @@ def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='samp
     """
     Build the one-step map of the sampled closed loop (plant, observer, ``u = -K zbar``).
 
-    State ``x_k = (z_k, zbar_k)`` (``delay=0``) or ``(z_k, zbar_k, u_k)``
-    (``delay=1``), ``z`` the plant's ``(xi, eta)`` over its ``NP`` modes,
-    ``zbar`` the observer's over ``N`` (module notes for the timing).
-    Arguments as `closed_loop_check`.
+    State ``x_k = (z_k, zbar_k)`` (``delay=0``), ``(z_k, zbar_k, u_k)``
+    (``delay=1``) or ``(z_k, zbar_k, c_{k-d}, .., c_{k-1})`` (``delay=d``:
+    ``u_k = c_{k-d}`` first, then the commands still on their way, oldest
+    first), ``z`` the plant's ``(xi, eta)`` over its ``NP`` modes, ``zbar``
+    the observer's over ``N`` (module notes for the timing).  Arguments as
+    `closed_loop_check`.
 
     Returns
     -------
-    ndarray, shape (2NP + 2N [+ k + 1],) * 2
+    ndarray, shape (2NP + 2N + d (k + 1),) * 2
 
     """
     dt = _positive_dt(dt)
     if method not in METHODS:
         raise ControlDesignError(f'method = {method!r}: expected one of {", ".join(METHODS)}')
-    if delay not in (0, 1):
-        raise ControlDesignError(f'delay = {delay!r}: expected 0 or 1 sample')
+    delay = _delay(delay)
     zeta = float(damping_ratio)
     if not (np.isfinite(zeta) and 0 <= zeta < 1):
         raise ControlDesignError(f'damping_ratio = {damping_ratio!r}: expected 0 <= '
@@ -478,24 +483,36 @@ def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='samp
     # the command c_k = -K zbar_{k|k} = -K corr_z zbar_k - K corr_y Cp z_k
     cmd_z, cmd_p = -K @ corr_z, -K @ corr_y @ cp
     np2, n2 = 2 * npl, 2 * n
-    size = np2 + n2 + (m if delay else 0)
+    size = np2 + n2 + m * delay
     big = np.zeros((size, size))
     pz, oz = slice(0, np2), slice(np2, np2 + n2)
     big[pz, pz] = phi_p
     big[oz, pz] = step_y @ cp
     big[oz, oz] = step_z
     if delay:
-        us = slice(np2 + n2, size)
+        us = slice(np2 + n2, np2 + n2 + m)                # u_k = c_{k-d}
         big[pz, us] = gam_p                               # u_k held over the step
         big[oz, us] = gam_o
-        big[us, pz] = cmd_p                               # u_{k+1} = c_k
-        big[us, oz] = cmd_z
+        for i in range(1, delay):                         # the line moves on by one
+            big[np2 + n2 + (i - 1) * m:np2 + n2 + i * m, np2 + n2 + i * m:np2 + n2 + (i + 1) * m] \
+                = np.eye(m)
+        last = slice(size - m, size)                      # c_k joins the line
+        big[last, pz] = cmd_p                             # (d = 1: u_{k+1} = c_k)
+        big[last, oz] = cmd_z
     else:
         big[pz, pz] += gam_p @ cmd_p
         big[pz, oz] += gam_p @ cmd_z
         big[oz, pz] += gam_o @ cmd_p
         big[oz, oz] += gam_o @ cmd_z
     return big
+
+
+def _delay(delay):
+    """Return `delay` as an int ``>= 0`` (samples), else raise."""
+    if isinstance(delay, (bool, np.bool_)) or not isinstance(delay, (int, np.integer)) \
+            or delay < 0:
+        raise ControlDesignError(f'delay = {delay!r}: expected an integer >= 0 (samples)')
+    return int(delay)
 
 
 def mode_visibility(left, right, n_plant):
@@ -547,9 +564,10 @@ def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampl
         Sample period (s).
     method : {'sampled', 'zoh'}
         The observer's method.
-    delay : {1, 0}
-        Samples between the estimate and the plant applying its command (1:
-        the ROS loop; module notes).
+    delay : int
+        Samples ``d >= 0`` between the estimate and the plant applying its
+        command (1: the ROS loop; 0: the ideal loop; ``d``: ``u_k =
+        c_{k-d}``; module notes).
     damping_ratio : float
         The plant's modal damping ``zeta`` (``0 <= zeta < 1``).
     tolerance : float

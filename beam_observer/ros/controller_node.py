@@ -17,11 +17,13 @@ node runs the closed-loop spillover check
 ``controller.check_modes`` modes of the same beam and the damping
 ``plant.damping_ratio`` of the same parameter file, the N-mode observer with
 ``observer.gains`` and ``observer.method``, and K, sampled at h, with the
-command applied one sample after the output it answers (the plant node
-applies a command from its next sample on).  It logs what the check found
-(spectral abscissa, modes damped, left alone, destabilised) and, if the
-prediction is unstable, exits at once with status 2 and one line naming
-``controller.mode_weights``.
+command applied ``d`` samples after the output it answers, for every
+``d = 1 .. controller.max_delay`` (the plant node applies a command from its
+next sample on: ``d = 1`` when the command arrives within a period).  It
+logs what the check found (spectral abscissa, modes damped, left alone,
+destabilised) and, if the prediction is unstable, exits at once with status
+2 and one line naming ``controller.mode_weights`` (unstable at ``d = 1``)
+or ``controller.max_delay`` (unstable at a longer delay).
 
 Stamps.  Float64MultiArray has no header.  The plant holds a command from
 the moment it arrives until the next one and applies what it holds over
@@ -31,7 +33,7 @@ stamp of their own: the estimate's stamp (the output sample ``t_k`` it
 answers) goes with a stamped copy, ``commands_stamped``
 (sensor_msgs/JointState, u in ``effort``, names ``body_force``,
 ``piezo_1 ..``, ``header.stamp`` = the estimate's, ``header.frame_id``
-``command``, ``zero: disabled`` or ``zero: stale``), published only while
+``command``, ``zero: disabled``, ``zero: stale`` or ``zero: late``), published only while
 someone subscribes.  Matching it with ``inputs`` gives the loop delay:
 the first ``t_j`` whose applied input is the command answering ``t_k``
 (``bench/bench_control_delay.py``).
@@ -44,13 +46,19 @@ the controller through ``/parameter_events``: it then clips to the smaller
 of the two limits per input, and says so.  Clipped commands are counted and
 reported in ``/diagnostics``.
 
-Delay.  The check assumes the plant applies each command one sample after
-the output it answers (from its next sample on); a command that leaves more
-than one period after its output's stamp (the node clock against the stamp)
-is applied later still.  The ``delay`` status in ``/diagnostics`` counts
-them (WARN above 10 % of a period's commands), with the mean and largest
-lag: a loop on a loaded machine whose DDS hops take several periods can be
-unstable although the check passed.
+Delay (fail safe).  The plant applies a command at its first step after
+the command arrives, so a command published at node time ``now`` for the
+output stamped ``t_k`` is applied ``d = floor((now - t_k) / h) + 1``
+periods after that output.  The check covers ``d = 1 .. controller.max_delay``
+only: a loop on a loaded machine whose DDS hops take several periods is
+unstable with a design tuned for one (measured: the energy grew 0.4 mJ ->
+15 J in 4 s).  So a command whose ``d`` would exceed ``controller.max_delay``
+is not sent: the node commands zero once instead (frame_id ``zero: late``),
+like the stale rule, counts it (``late``) and resumes with the next timely
+estimate.  The ``delay`` status in ``/diagnostics`` reports them: WARN when
+any estimate of the last diagnostics period was late, ERROR above 10 %;
+with the commands sent later than one period (``behind``: applied at ``d =
+2 .. max_delay``, inside the check) and the mean and largest lag.
 
 Staleness.  An estimate is fresh when its status (``header.frame_id``) is
 ``corrected`` or ``predicted`` and its stamp is within
@@ -113,14 +121,19 @@ class ControllerDesign:
     gain : numpy.ndarray
         K, shape ``(n_inputs, 2N)``.
     report : ClosedLoopReport
-        `beam_observer.core.control.closed_loop_check`'s findings.
+        `beam_observer.core.control.closed_loop_check`'s findings at delay 1.
+    reports : dict
+        ``{d: ClosedLoopReport}`` for every delay ``d`` checked
+        (`check_delays`: 1 .. ``controller.max_delay``).
 
     Raises
     ------
     ParameterError
         Naming ``controller.mode_weights`` (with the weights) when the design
-        fails or its predicted closed loop is unstable; naming
-        ``observer.method`` when the check cannot model that observer.
+        fails or its predicted closed loop is unstable (delay 1); naming
+        ``controller.max_delay`` when it is unstable at a delay ``2 ..
+        controller.max_delay``; naming ``observer.method`` when the check
+        cannot model that observer.
 
     """
 
@@ -143,15 +156,17 @@ class ControllerDesign:
                                  ) from None
         plant_system = build_system(st.beam, self.n_plant, st['output_model'])
         method = st['observer.method']
+        self._check = lambda d: closed_loop_check(
+            self.system, plant_system, st.gains, self.gain, self.dt, method=method, delay=d,
+            damping_ratio=st['plant.damping_ratio'])
         try:
             # delay 1: the plant applies a command from its next sample on (module notes)
-            self.report = closed_loop_check(self.system, plant_system, st.gains, self.gain,
-                                            self.dt, method=method, delay=1,
-                                            damping_ratio=st['plant.damping_ratio'])
+            self.report = self._check(1)
         except (ControlDesignError, ValueError) as err:
             raise ParameterError('observer.method', method,
                                  f'an observer the spillover check models ({_line(err)})'
                                  ) from None
+        self.reports = {1: self.report}
         if not self.report.stable:
             raise ParameterError(
                 'controller.mode_weights', weights,
@@ -159,23 +174,52 @@ class ControllerDesign:
                 f"(controller.check_modes) is stable (smaller weights, or the beam's "
                 f'plant.damping_ratio): '
                 f'{self.verdict()}')
+        self.check_delays(st['controller.max_delay'])
 
-    def counts(self):
+    def check_delays(self, max_delay):
+        """
+        Check the closed loop at every delay ``2 .. max_delay`` not checked yet.
+
+        Raises
+        ------
+        ParameterError
+            Naming ``controller.max_delay`` at the first delay whose predicted
+            closed loop is unstable (the reports so far are kept).
+
+        """
+        for d in range(2, int(max_delay) + 1):
+            if d not in self.reports:
+                self.reports[d] = self._check(d)
+            if not self.reports[d].stable:
+                ok = max(x for x in range(1, d) if self.reports[x].stable)
+                raise ParameterError(
+                    'controller.max_delay', max_delay,
+                    f'a delay at which the predicted closed loop with {self.n_plant} plant '
+                    f'modes is still stable (here at most {ok}): with the command applied '
+                    f'{d} periods after its output, {self.verdict(self.reports[d])}')
+
+    @property
+    def delay_abscissas(self):
+        """Return ``{d: spectral abscissa}`` (1/s) of every delay checked."""
+        return {d: r.spectral_abscissa for d, r in sorted(self.reports.items())}
+
+    def counts(self, report=None):
         """Return how many plant modes are damped, unchanged and destabilised."""
         out = {'damped': [], 'unchanged': [], 'destabilised': []}
-        for entry in self.report.per_mode:
+        for entry in (report or self.report).per_mode:
             out.setdefault(entry[1], []).append(int(entry[0]))
         return out
 
-    def verdict(self):
+    def verdict(self, report=None):
         """Say in one line what the check predicts (abscissa and the destabilised modes)."""
-        c = self.counts()
+        report = report or self.report
+        c = self.counts(report)
         bad = c['destabilised']
         shown = ', '.join(str(j) for j in bad[:8]) + (' ...' if len(bad) > 8 else '')
-        less = list(getattr(self.report, 'less_damped', []))
+        less = list(getattr(report, 'less_damped', []))
         slower = (f'; {len(less)} decay more slowly than in open loop' if less and not bad
                   else '')
-        return (f'spectral abscissa {self.report.spectral_abscissa:+.4g} 1/s; '
+        return (f'spectral abscissa {report.spectral_abscissa:+.4g} 1/s; '
                 f'{len(c["damped"])} modes damped, {len(c["unchanged"])} unchanged, '
                 f'{len(bad)} destabilised' + (f' ({shown})' if bad else '') + slower)
 
@@ -213,6 +257,7 @@ class ControllerNode(Node):
         self._plant_node = f'{self.get_namespace().rstrip("/")}/plant_node'
         self._apply_limits(st)
         self._timeout_ns = int(st['controller.estimate_timeout'] * NS)
+        self.max_delay = st['controller.max_delay']
         # the state of the loop
         self.enabled = st['controller.enabled']
         self.active = False             # the last command published was u = -K zbar
@@ -233,8 +278,11 @@ class ControllerNode(Node):
         self.stale_events = 0
         # the loop's delay: clock minus the stamp answered, when the command goes out
         self._dt_ns = int(round(self.design.dt * NS))
-        self.late = 0                   # commands sent more than one period after their output
+        self.late = 0                   # estimates not answered: d > controller.max_delay
         self.late_in_period = 0
+        self.behind = 0                 # commands sent more than one period after their output
+        self.behind_in_period = 0
+        self.max_periods = 0            # largest d of a command sent
         self.commands_in_period = 0
         self.max_lag_ns = 0
         self.lag_sum_ns = 0
@@ -263,13 +311,16 @@ class ControllerNode(Node):
         self.check_timer = self.create_timer(CHECK_PERIOD, self.check_stale, clock=steady)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=steady)
-        set_parameters_callback(self, lambda: self.settings, self.apply_settings)
+        set_parameters_callback(self, lambda: self.settings, prepare=self.prepare_settings)
+        delays = ', '.join(f'{d}: {a:+.4g}' for d, a in self.design.delay_abscissas.items())
         self.get_logger().info(
             f'u = -K zbar on {self.system.n_modes} observer modes at h = {self.design.dt:g} s '
             f'(observer.rate); |K| = {np.linalg.norm(self.gain):.4g}, limits '
             f'{self.limits.tolist()}, {"enabled" if self.enabled else "disabled"}; '
             f'spillover check against {self.design.n_plant} plant modes: '
-            f'{self.design.verdict()}\n{_summary(self.design.report)}')
+            f'{self.design.verdict()}; spectral abscissa (1/s) per delay {delays}: commands '
+            f'later than controller.max_delay = {self.max_delay} periods are replaced by zero'
+            f'\n{_summary(self.design.report)}')
 
     # -- parameters ------------------------------------------------------------
     def _apply_limits(self, st):
@@ -301,11 +352,23 @@ class ControllerNode(Node):
                 f'to {self._limit_list}'
                 + (' (below controller.limits)' if below else ''))
 
+    def prepare_settings(self, new):
+        """Check a run-time change (a larger ``controller.max_delay``: the check); return its apply."""
+        if new['controller.max_delay'] > self.max_delay:
+            self.design.check_delays(new['controller.max_delay'])   # ParameterError: refused
+        return lambda: self.apply_settings(new)
+
     def apply_settings(self, new):
-        """Apply validated run-time changes: limits, enabled, estimate timeout, diagnostics."""
+        """Apply validated run-time changes: limits, enabled, timeout, max delay, diagnostics."""
         was = self.enabled
         self._apply_limits(new)
         self._timeout_ns = int(new['controller.estimate_timeout'] * NS)
+        if new['controller.max_delay'] != self.max_delay:
+            self.max_delay = new['controller.max_delay']
+            report = self.design.reports[self.max_delay]
+            self.get_logger().info(
+                f'controller.max_delay: {self.max_delay} periods; at that delay the check '
+                f'predicts {self.design.verdict(report)}')
         if new['diagnostics.period'] != self.settings['diagnostics.period']:
             self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
         self.enabled = new['controller.enabled']
@@ -323,6 +386,12 @@ class ControllerNode(Node):
         if wall - self._last_log_wall.get(kind, -np.inf) >= LOG_THROTTLE:
             self._last_log_wall[kind] = wall
             self.get_logger().warning(text)
+
+    def _info(self, kind, text):
+        wall = time.monotonic()
+        if wall - self._last_log_wall.get(kind, -np.inf) >= LOG_THROTTLE:
+            self._last_log_wall[kind] = wall
+            self.get_logger().info(text)
 
     def _now_ns(self):
         return self.get_clock().now().nanoseconds
@@ -361,9 +430,6 @@ class ControllerNode(Node):
             return
         if not self.enabled:
             return
-        if not self.active:
-            self.active = True
-            self.get_logger().info(f'commanding u = -K zbar (was: {self.stop_reason})')
         n = len(xi)
         z = self._z
         z[:n] = xi
@@ -373,20 +439,41 @@ class ControllerNode(Node):
         np.negative(u, out=u)
         if any(abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
             np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
+            clipped = True
+        else:
+            clipped = False
+        # the plant applies it at its first step after arrival: d periods after the output
+        lag = self._now_ns() - stamp
+        periods = lag // self._dt_ns + 1
+        if periods > self.max_delay:
+            self.late += 1
+            self.late_in_period += 1
+            self._stop('late', f'a command would reach the plant {periods} periods after its '
+                       f'output (> controller.max_delay = {self.max_delay}, what the check '
+                       f'covers): commanded zero once; {self.late} late so far')
+            return
+        if not self.active:
+            self.active = True
+            text = f'commanding u = -K zbar (was: {self.stop_reason})'
+            if self.stop_reason == 'late':
+                self._info('resumed', text)
+            else:
+                self.get_logger().info(text)
+        if clipped:
             self.clipped += 1
             self.clipped_in_period += 1
         self._publish(stamp, u, 'command')
         self.commands += 1
         self.commands_in_period += 1
         self.rate.tick()
-        # (the plant applies it from its next sample on: beyond one period, later still)
-        lag = self._now_ns() - stamp
         self.lag_sum_ns += lag
         if lag > self.max_lag_ns:
             self.max_lag_ns = lag
-        if lag > self._dt_ns:
-            self.late += 1
-            self.late_in_period += 1
+        if periods > self.max_periods:
+            self.max_periods = periods
+        if periods > 1:
+            self.behind += 1
+            self.behind_in_period += 1
 
     def _publish(self, stamp, u, what):
         self._command_view[:] = u
@@ -410,6 +497,8 @@ class ControllerNode(Node):
         if reason == 'stale':
             self.stale_events += 1
             self.get_logger().warning(text)
+        elif reason == 'late':
+            self._warn('late', text)        # (at most every LOG_THROTTLE s: it may be often)
         else:
             self.get_logger().info(text)
 
@@ -499,20 +588,30 @@ class ControllerNode(Node):
              'plant_limits': str(self.plant_limits.tolist())[:200]}))
         self.clipped_in_period = 0
         n = self.commands_in_period
-        share = self.late_in_period / n if n else 0.0
-        level = diagnostics.WARN if share > 0.1 else (
-            diagnostics.OK if n else diagnostics.STALE)
+        late = self.late_in_period
+        answered = n + late
+        share = late / answered if answered else 0.0
+        level = (diagnostics.ERROR if share > 0.1 else diagnostics.WARN if late else
+                 diagnostics.OK if n else diagnostics.STALE)
         mean = self.lag_sum_ns / self.commands / NS if self.commands else float('nan')
+        if answered:
+            text = (f'{late} of the last period\'s {answered} estimates ({100 * share:.1f} %) '
+                    f'late: their command would reach the plant more than '
+                    f'controller.max_delay = {self.max_delay} periods (h = {self.design.dt:g} s) '
+                    f'after the output, beyond what the check covers: zero sent instead; '
+                    f'{self.behind_in_period} of {n} commands sent more than one period after '
+                    'their output (within the check)')
+        else:
+            text = 'no estimate answered in the last period'
         statuses.append(diagnostics.status(
-            name, 'delay', level,
-            f"{100 * share:.1f} % of the last period's {n} commands left more than one "
-            f'period (h = {self.design.dt:g} s) after the output they answer: the plant '
-            'applies them later than the one sample the check assumed' if n else
-            'no command in the last period',
-            {'late': self.late, 'late_in_period': self.late_in_period,
-             'commands_in_period': n, 'mean_lag_s': f'{mean:.6g}',
+            name, 'delay', level, text,
+            {'late': self.late, 'late_in_period': late, 'late_share': f'{share:.4g}',
+             'commands_in_period': n, 'behind': self.behind,
+             'behind_in_period': self.behind_in_period, 'max_delay': self.max_delay,
+             'max_periods': self.max_periods, 'mean_lag_s': f'{mean:.6g}',
              'max_lag_s': f'{self.max_lag_ns / NS:.6g}'}))
         self.late_in_period = 0
+        self.behind_in_period = 0
         self.commands_in_period = 0
         counts = self.design.counts()
         statuses.append(diagnostics.status(
@@ -520,6 +619,8 @@ class ControllerNode(Node):
             f'LQR on {self.system.n_modes} modes at h = {self.design.dt:g} s; check against '
             f'{self.design.n_plant} plant modes: {self.design.verdict()}',
             {'spectral_abscissa': f'{self.design.report.spectral_abscissa:.6g}',
+             'abscissa_per_delay': ', '.join(
+                 f'{d}: {a:.6g}' for d, a in self.design.delay_abscissas.items()),
              'stable': self.design.report.stable, 'damped': len(counts['damped']),
              'unchanged': len(counts['unchanged']),
              'destabilised': len(counts['destabilised']),

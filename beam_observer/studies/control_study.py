@@ -20,7 +20,8 @@ def simulate_closed_loop(plant, observer, K, n_steps, delay=1, disturbance=None,
     Each step ``k``: ``y_k = plant.output()``; the observer folds it in and
     its estimate gives the command ``c_k = -K zbar_{k|k}`` (clipped to
     `limits`); the plant and the observer advance with the input ``u_k``
-    (the command of step ``k - delay`` plus the disturbance at ``t_k``).
+    (the command of step ``k - delay``, zero before the first, plus the
+    disturbance at ``t_k``).
 
     Parameters
     ----------
@@ -32,8 +33,9 @@ def simulate_closed_loop(plant, observer, K, n_steps, delay=1, disturbance=None,
         The controller, ``c_k = -K zbar_{k|k}``.
     n_steps : int
         Steps to run.
-    delay : {1, 0}
-        Samples between the estimate and the plant applying its command.
+    delay : int
+        Samples ``d >= 0`` between the estimate and the plant applying its
+        command (``u_k = c_{k-d}``; 1: the ROS loop).
     disturbance : callable, optional
         ``disturbance(t)`` -> input vector added to the command.
     limits : ndarray, optional
@@ -54,13 +56,16 @@ def simulate_closed_loop(plant, observer, K, n_steps, delay=1, disturbance=None,
         Steps at which the input was clipped.
 
     """
+    from collections import deque
     m = observer.system.n_inputs
+    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
+        raise ValueError(f'delay = {delay!r}: expected an integer >= 0 (samples)')
+    line = deque(np.zeros(m) for _ in range(delay))    # c_{k-d} .. c_{k-1}
     record = () if record is None else tuple(record)
     t = np.empty(n_steps + 1)
     energy = np.empty(n_steps + 1)
     outs = np.empty((n_steps + 1, observer.system.n_outputs))
     modes = np.empty((n_steps + 1, len(record)))
-    command = np.zeros(m)
     clipped = 0
 
     def total(cmd, time):
@@ -85,8 +90,8 @@ def simulate_closed_loop(plant, observer, K, n_steps, delay=1, disturbance=None,
         if delay == 0:
             u = total(c, plant.time)
         else:
-            u = total(command, plant.time)
-            command = c
+            u = total(line.popleft(), plant.time)
+            line.append(c)
         observer.propagate(plant.dt, u)
         plant.step(u)
     return t, energy, outs, modes, clipped

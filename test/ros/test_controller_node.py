@@ -2,8 +2,11 @@
 ``controller_node`` (issue 14): parameters, refusals, the command stream's rules.
 
 The loop rules are tested on a lone controller fed by the test's own
-``estimate`` publisher (wall clock, no plant): what it commands, when it
-stops, what it counts.  The closed loop with the plant is in
+``estimate`` publisher and the test's own ``/clock`` (simulated time the test
+sets, no plant): what it commands, when it stops, what it counts.  The
+clock only moves when the test moves it, so a command's delay (the node's
+clock against the estimate's stamp) is what the test chose, however loaded
+the machine.  The closed loop with the plant is in
 ``test_controller_loop.py``.
 """
 
@@ -20,6 +23,7 @@ import numpy as np
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -31,9 +35,11 @@ N = 6
 # check against 100 modes is what test_destabilising_design_* is about).
 # A stale estimate stops the commands: 2 s (not 50 ms) so that a test process stalled by
 # the machine's load does not make the test's own feed stale where that is not the point.
+# This design is predicted stable at command delays 1 and 2, unstable from 3 (+12 1/s):
+# controller.max_delay 2.
 LONE = {'modes': N, 'controller.check_modes': N, 'controller.mode_weights': [1e3],
         'controller.input_weights': [1.0, 100.0], 'observer.publish': 'sample',
-        'controller.estimate_timeout': 2.0}
+        'controller.estimate_timeout': 2.0, 'controller.max_delay': 2}
 Z = np.concatenate([1.0 / np.arange(1, N + 1), 0.5 / np.arange(1, N + 1)])
 
 
@@ -41,12 +47,14 @@ Z = np.concatenate([1.0 / np.arange(1, N + 1), 0.5 / np.arange(1, N + 1)])
 def test_controller_parameters_have_ranges_and_only_its_own_change_at_run_time():
     assert runtime_names('controller') == {
         'controller.enabled', 'controller.limits', 'controller.estimate_timeout',
-        'diagnostics.period'}
+        'controller.max_delay', 'diagnostics.period'}
     for name, bad in (('controller.mode_weights', [-1.0]), ('controller.mode_weights', [2e9]),
                       ('controller.input_weights', [0.0]),
                       ('controller.input_weights', [-1.0]), ('controller.limits', [0.0]),
                       ('controller.limits', [2e4]), ('controller.check_modes', 0),
                       ('controller.estimate_timeout', 0.0), ('controller.enabled', 1),
+                      ('controller.max_delay', 0), ('controller.max_delay', 21),
+                      ('controller.max_delay', 2.5),
                       ('plant.damping_ratio', -0.01), ('plant.damping_ratio', 1.0),
                       ('plant.damping_ratio', math.nan)):
         with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
@@ -135,11 +143,27 @@ def test_destabilising_design_is_refused_at_start_with_one_line(ros_environment,
 
 
 # -- the loop, fed by the test ------------------------------------------------------------
+H_NS = 1_000_000          # the sample period h = 1 / observer.rate (1 kHz)
+
+
 class Feed:
-    """The test's estimate publisher and the controller's command stream."""
+    """
+    The test's estimate publisher, its ``/clock`` and the controller's command stream.
+
+    On a simulated-time pipeline the clock is the test's: it starts at `START_NS`
+    and moves only in `send` (by `period` before each estimate) and `settle`.
+    On a wall-clock pipeline (with a plant) estimates are stamped by the probe's clock.
+    """
+
+    START_NS = 1000 * 10 ** 9
 
     def __init__(self, pipe):
         self.pipe = pipe
+        self.sim = pipe.controller.get_parameter('use_sim_time').value
+        self.now_ns = self.START_NS
+        if self.sim:
+            self.clock = pipe.probe.create_publisher(Clock, '/clock', 10)
+            self.set_clock(self.now_ns)
         self.pub = pipe.probe.create_publisher(JointState, 'estimate', RELIABLE)
         self.commands = pipe.record('commands', Float64MultiArray, RELIABLE,
                                     transform=lambda m: np.array(m.data))
@@ -151,15 +175,46 @@ class Feed:
                                and pipe.controller.pub_stamped.get_subscription_count() > 0,
                                20)
 
-    def send(self, count, z=Z, status='corrected', age=0.0, period=0.004):
-        """Publish `count` estimates stamped `age` s before the probe's clock."""
+    def set_clock(self, t_ns):
+        """Publish ``/clock`` = `t_ns` until the controller's clock reads it."""
+        self.now_ns = int(t_ns)
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(self.now_ns, 10 ** 9)
+        ctl = self.pipe.controller
+        for _ in range(1000):           # (the clock subscription is best effort)
+            self.clock.publish(msg)
+            if self.pipe.spin_until(lambda: ctl.get_clock().now().nanoseconds == self.now_ns,
+                                    0.01):
+                return
+        raise AssertionError(f'the controller clock did not reach {self.now_ns} ns')
+
+    def send(self, count, z=Z, status='corrected', age=0.0, period=0.004, age_ns=None):
+        """
+        Publish `count` estimates stamped `age` s (or `age_ns`) before the clock.
+
+        Simulated time: the clock moves on by `period` before each, and the
+        controller handles each estimate before the next goes out.
+        """
         for _ in range(count):
-            now = self.pipe.probe.get_clock().now().nanoseconds
-            self.pub.publish(joint_state(now - int(age * 1e9), self.names, z[:N], z[N:],
-                                         frame_id=status))
-            self.pipe.spin_until(lambda: False, period)
+            back = int(round(age * 1e9)) if age_ns is None else int(age_ns)
+            if self.sim:
+                self.set_clock(self.now_ns + int(round(period * 1e9)))
+                before = self.pipe.controller.estimates + self.pipe.controller.rejected
+                self.pub.publish(joint_state(self.now_ns - back, self.names, z[:N], z[N:],
+                                             frame_id=status))
+                assert self.pipe.spin_until(
+                    lambda: self.pipe.controller.estimates + self.pipe.controller.rejected
+                    > before, 10)
+            else:
+                now = self.pipe.probe.get_clock().now().nanoseconds
+                self.pub.publish(joint_state(now - back, self.names, z[:N], z[N:],
+                                             frame_id=status))
+                self.pipe.spin_until(lambda: False, period)
 
     def settle(self, seconds=0.3):
+        """Let `seconds` pass (on the wall, and on the test's clock)."""
+        if self.sim:
+            self.set_clock(self.now_ns + int(round(seconds * 1e9)))
         self.pipe.spin_until(lambda: False, seconds)
 
     def status(self, name):
@@ -185,7 +240,8 @@ def _set(pipe, **values):
 
 
 def _lone(ros_context, namespace, **extra):
-    return Pipeline(ros_context, {**LONE, **extra}, namespace=namespace, sim_time=False,
+    """A lone controller on simulated time: the test's `Feed` drives its ``/clock``."""
+    return Pipeline(ros_context, {**LONE, **extra}, namespace=namespace, sim_time=True,
                     nodes=('controller',))
 
 
@@ -295,7 +351,7 @@ def test_estimate_stream_stopping_commands_zero_once_and_stale_status(ros_contex
         assert pipe.spin_until(lambda: len(feed.commands) >= 15, 10)
         assert np.any(feed.commands[-1])
         # nothing more: stale after controller.estimate_timeout (50 ms) of the clock
-        # (a stall of the loaded test process may have made it stale once already)
+        feed.settle(0.1)
         assert pipe.spin_until(lambda: not pipe.controller.active and len(feed.stamped)
                                and feed.stamped[-1].header.frame_id == 'zero: stale', 5)
         n = len(feed.commands)
@@ -349,9 +405,115 @@ def test_a_run_time_change_of_the_plants_limits_reaches_the_controller(ros_conte
         ctl = pipe.controller
         assert pipe.spin_until(lambda: ctl.limits.tolist() == [10.0, 0.1, 0.1], 10), ctl.limits
         assert ctl.own_limits.tolist() == [44.5, 0.34, 0.34]
-        feed.send(5, z=100 * Z)
+        # (wall clock here: stamped 1 s ahead, within controller.estimate_timeout, so
+        # that no delay of the loaded machine makes a command late)
+        feed.send(5, z=100 * Z, age=-1.0)
         assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
         u = np.array(feed.commands.messages)
         assert np.all(np.abs(u) <= [10.0, 0.1, 0.1]) and np.abs(u).max() == 10.0
         level, message, values = feed.status('commands')
         assert values['plant_limits'] == '[10.0, 0.1, 0.1]'
+
+
+# -- fail safe on delay: controller.max_delay ---------------------------------------------
+def test_a_late_estimate_gets_zero_once_and_is_counted_a_timely_one_minus_k_zbar(ros_context):
+    """
+    ``d = floor((clock - stamp) / h) + 1`` periods; LONE's max_delay is 2.
+
+    The test's clock stands still while the controller answers, so ``d`` is the
+    stamp's age the test chose: 0 and 1.5 h are timely (d = 1, 2), 2 h (d = 3)
+    and 5.5 h (d = 6) late.
+    """
+    with _lone(ros_context, 'ctl_late') as pipe:
+        feed = Feed(pipe)
+        ctl = pipe.controller
+        assert ctl.max_delay == 2 and sorted(ctl.design.reports) == [1, 2]
+        expected = np.clip(-ctl.gain @ Z, -ctl.limits, ctl.limits)
+        feed.send(5)
+        feed.send(1, age_ns=2 * H_NS - 1)           # d = 2: within the check, sent
+        assert pipe.spin_until(lambda: len(feed.stamped) >= 6, 10)
+        assert ctl.late == 0 and ctl.behind == 1 and ctl.commands == 6
+        feed.send(1, age_ns=2 * H_NS)               # d = 3 > max_delay: zero once
+        feed.send(3, age_ns=int(5.5 * H_NS))        # late again: nothing more
+        feed.settle(0.01)
+        assert pipe.spin_until(lambda: len(feed.stamped) >= 7, 10)
+        feed.settle(0.2)
+        assert ctl.late == 4 and ctl.commands == 6 and ctl.zeros_sent == 1
+        assert len(feed.commands) == 7 and len(feed.stamped) == 7
+        frames = [m.header.frame_id for m in feed.stamped.messages]
+        assert frames == ['command'] * 6 + ['zero: late'], frames
+        for u in feed.commands.messages[:6]:
+            np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-15)
+        assert not np.any(feed.commands[6]) and not ctl.active
+        level, message, values = feed.status('delay')
+        # 4 of the period's 10 estimates late: ERROR (above 10 %)
+        assert level == 2 and values['late'] == '4' and values['late_in_period'] == '4', message
+        assert values['behind'] == '1' and values['max_delay'] == '2', values
+        assert 'controller.max_delay = 2' in message and 'zero sent' in message, message
+        # the next timely estimate: commanding again
+        feed.send(1, age=0.0005)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 8 and len(feed.stamped) >= 8, 10)
+        np.testing.assert_allclose(feed.commands[-1], expected, rtol=1e-12, atol=1e-15)
+        assert ctl.active and feed.stamped[-1].header.frame_id == 'command'
+        # one late in 20: WARN
+        feed.send(18)
+        feed.send(1, age_ns=3 * H_NS)
+        level, message, values = feed.status('delay')
+        assert level == 1 and values['late_in_period'] == '1' and values['late'] == '5', message
+        feed.send(5)
+        level, message, values = feed.status('delay')
+        assert level == 0 and values['late_in_period'] == '0', message
+
+
+def test_max_delay_changes_at_run_time_only_to_delays_the_check_predicts_stable(ros_context):
+    with _lone(ros_context, 'ctl_maxd') as pipe:
+        feed = Feed(pipe)
+        ctl = pipe.controller
+        # LONE's design grows at delay 3 (+12 1/s): refused, with the reason
+        r = _set(pipe, controller__max_delay=3)
+        assert not r.successful and 'controller.max_delay' in r.reason \
+            and 'at most 2' in r.reason and 'destabilised' in r.reason, r.reason
+        assert ctl.max_delay == 2
+        r = _set(pipe, controller__max_delay=1)
+        assert r.successful, r.reason
+        assert ctl.max_delay == 1
+        feed.send(1, age_ns=int(1.5 * H_NS))        # d = 2 > 1: late now
+        assert pipe.spin_until(lambda: ctl.late == 1, 10)
+        assert ctl.commands == 0
+        r = _set(pipe, controller__max_delay=2)     # back up: checked already, stable
+        assert r.successful, r.reason
+        feed.send(1, age_ns=int(1.5 * H_NS))
+        assert pipe.spin_until(lambda: ctl.commands == 1, 10) and ctl.late == 1
+
+
+def test_a_delay_up_to_max_delay_predicted_unstable_is_refused_at_start(ros_environment,
+                                                                        tmp_path):
+    """LONE's design is stable at delays 1 and 2, unstable at 3: max_delay 3 refused."""
+    args = [arg for key, value in (('modes', '6'), ('controller.check_modes', '6'),
+                                   ('controller.mode_weights', '[1000.0]'),
+                                   ('controller.input_weights', '[1.0, 100.0]'),
+                                   ('controller.max_delay', '3'))
+            for arg in ('-p', f'{key}:={value}')]
+    line = _one_line_exit_2(args, 'controller.max_delay', tmp_path,
+                            ('at most 2', '3 periods after its output', 'spectral abscissa'))
+    assert float(line.split('spectral abscissa ')[1].split(' ')[0]) > 1.0, line
+    with pytest.raises(ParameterError, match=r'controller\.max_delay = 3: .*at most 2'):
+        from beam_observer.ros.controller_node import ControllerDesign
+        ControllerDesign(Settings({**LONE, 'controller.max_delay': 3}, node='controller'))
+    design = ControllerDesign(Settings(LONE, node='controller'))
+    assert sorted(design.delay_abscissas) == [1, 2]
+    assert all(a < 0 for a in design.delay_abscissas.values())
+
+
+def test_the_default_max_delay_is_the_longest_delay_the_default_design_survives():
+    """Default design, 100 check modes, zeta 0.002: stable at delays 1 .. 3, not at 4."""
+    from beam_observer.config.settings import param
+    from beam_observer.ros.controller_node import ControllerDesign
+    assert param('controller.max_delay').default == 3
+    st = Settings({'observer.publish': 'sample', 'plant.damping_ratio': 0.002},
+                  node='controller')
+    design = ControllerDesign(st)               # checks 1 .. 3: stable
+    assert sorted(design.delay_abscissas) == [1, 2, 3]
+    assert max(design.delay_abscissas.values()) < -0.5
+    with pytest.raises(ParameterError, match=r'controller\.max_delay = 4: .*at most 3'):
+        design.check_delays(4)
