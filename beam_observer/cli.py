@@ -847,8 +847,9 @@ def _control_parser(sub, common):
                    'limits, patches x 1e4')
     p.add_argument('--damping-ratio', type=float, default=0.0,
                    help='plant modal damping ratio zeta (default 0: lossless)')
-    p.add_argument('--delay', type=int, choices=(0, 1), default=1,
-                   help='samples between estimate and applied command (1: the ROS loop)')
+    p.add_argument('--delay', type=int, choices=range(0, 21), default=1, metavar='D',
+                   help='samples between estimate and applied command, 0 .. 20 (1: the ROS '
+                   'loop; controller.max_delay: the longest it accepts)')
     p.add_argument('--brief', action='store_true', help='no per-mode table')
     p.add_argument('--study', action='store_true',
                    help='the energy-decay table: free vibration and the plant.input sine, '

@@ -51,3 +51,4 @@
       enabled: true
       check_modes: 100           # plant modes of the spillover check at start
       estimate_timeout: 0.05     # s: older estimates are stale (command zero once)
+      max_delay: 3               # periods: later commands are replaced by zero (checked 1 .. 3)
