@@ -1,4 +1,5 @@
-"""The closed-loop check at a command delay of d samples (controller.max_delay).
+"""
+The closed-loop check at a command delay of d samples (controller.max_delay).
 
 Against the classes stepped in time and a hand computation of a one-mode loop.
 """
@@ -46,7 +47,7 @@ def test_delays_0_and_1_build_the_same_map_as_before(delay):
 
 @pytest.mark.parametrize('delay', [2, 3])
 def test_the_delay_line_shifts_the_held_commands(delay):
-    """x = (z, zbar, c_{k-d}, .., c_{k-1}): slot i + 1 moves to slot i, c_k joins last."""
+    """State (z, zbar, c_{k-d}, .., c_{k-1}): slot i + 1 moves to slot i, c_k joins last."""
     obs, pl = ST.system(4), ST.system(5)
     k = _gain(4)
     m = 3
@@ -67,7 +68,7 @@ def test_the_delay_line_shifts_the_held_commands(delay):
 
 
 def _stiff(n):
-    """The lone controller of test/ros/test_controller_node.py: stable at d = 1, 2 only."""
+    """Return the lone controller of test/ros/test_controller_node.py: stable at d = 1, 2."""
     return design_lqr(ST.system(n), DT, [1e3], [1.0, 100.0, 100.0])
 
 

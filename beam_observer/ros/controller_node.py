@@ -353,7 +353,7 @@ class ControllerNode(Node):
                 + (' (below controller.limits)' if below else ''))
 
     def prepare_settings(self, new):
-        """Check a run-time change (a larger ``controller.max_delay``: the check); return its apply."""
+        """Check a run-time change (a larger ``controller.max_delay``: the check); return apply."""
         if new['controller.max_delay'] > self.max_delay:
             self.design.check_delays(new['controller.max_delay'])   # ParameterError: refused
         return lambda: self.apply_settings(new)
@@ -595,7 +595,7 @@ class ControllerNode(Node):
                  diagnostics.OK if n else diagnostics.STALE)
         mean = self.lag_sum_ns / self.commands / NS if self.commands else float('nan')
         if answered:
-            text = (f'{late} of the last period\'s {answered} estimates ({100 * share:.1f} %) '
+            text = (f"{late} of the last period's {answered} estimates ({100 * share:.1f} %) "
                     f'late: their command would reach the plant more than '
                     f'controller.max_delay = {self.max_delay} periods (h = {self.design.dt:g} s) '
                     f'after the output, beyond what the check covers: zero sent instead; '

@@ -240,7 +240,7 @@ def _set(pipe, **values):
 
 
 def _lone(ros_context, namespace, **extra):
-    """A lone controller on simulated time: the test's `Feed` drives its ``/clock``."""
+    """Return a lone controller on simulated time: the test's `Feed` drives its ``/clock``."""
     return Pipeline(ros_context, {**LONE, **extra}, namespace=namespace, sim_time=True,
                     nodes=('controller',))
 
@@ -488,7 +488,7 @@ def test_max_delay_changes_at_run_time_only_to_delays_the_check_predicts_stable(
 
 def test_a_delay_up_to_max_delay_predicted_unstable_is_refused_at_start(ros_environment,
                                                                         tmp_path):
-    """LONE's design is stable at delays 1 and 2, unstable at 3: max_delay 3 refused."""
+    """Refuse max_delay 3: the LONE design is stable at delays 1 and 2, unstable at 3."""
     args = [arg for key, value in (('modes', '6'), ('controller.check_modes', '6'),
                                    ('controller.mode_weights', '[1000.0]'),
                                    ('controller.input_weights', '[1.0, 100.0]'),
