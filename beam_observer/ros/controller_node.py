@@ -580,7 +580,7 @@ class ControllerNode(Node):
             name, 'commands', level,
             f'{self.commands} commands, {self.clipped} clipped to the limits '
             f'({self.clipped_in_period} in the last period), {self.zeros_sent} zero commands '
-            f'(stale or disabled); {"commanding" if self.active else "not commanding"}',
+            f'(stale, late or disabled); {"commanding" if self.active else "not commanding"}',
             {'enabled': self.enabled, 'active': self.active, 'commands': self.commands,
              'clipped': self.clipped, 'clipped_in_period': self.clipped_in_period,
              'zeros_sent': self.zeros_sent, 'last_command': str(self.last_u.tolist())[:200],
