@@ -841,21 +841,37 @@ class StreamingEstimator:
             there = head < in_before
             if np.any(there & (out + rw - ins[np.minimum(head, m - 1)] > longest)):
                 return None
-        return self._run_checked(out, np.asarray(ys, dtype=float), ins,
-                                 np.asarray(us, dtype=float), upto, progress)
+        # the lengths and values (`add_output`, `add_input`; the observer's checks in its calls)
+        ys, us = np.asarray(ys, dtype=float), np.asarray(us, dtype=float)
+        system = self.observer.system
+        if (ys.shape != (n, system.n_outputs) or not np.all(np.isfinite(ys))
+                or (m and (us.shape != (m, system.n_inputs) or not np.all(np.isfinite(us))))):
+            return None
+        return self._run_checked(out, ys, ins, us, upto, progress)
 
     def _run_checked(self, out, ys, ins, us, upto, progress=None):
         """Make the observer calls of `run_at_stamps` (its conditions hold)."""
         obs = self.observer
-        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
-        dot, isfinite = np.dot, math.isfinite
         n, n_modes = len(out), obs.system.n_modes
+        step = getattr(obs, 'stamp_step', None) or self._stamp_step_of(obs)
+        propagate, estimate = obs.propagate, obs.estimate
+        dot, isfinite = np.dot, math.isfinite
         rw = self.reorder_window_ns
         states = np.empty((n, 2 * n_modes))
-        innovations = []
-        add_innovation = innovations.append
+        innovations = np.empty((n, ys.shape[1]))
         outs, in_list, upto_list = out.tolist(), ins.tolist(), upto.tolist()
-        u_rows, y_rows, rows = list(us), list(ys), list(states)
+        u_rows, y_rows, rows, d_rows = list(us), list(ys), list(states), list(innovations)
+        # the usual output (`kinds` 1 and 2): the last one folded in at the stamp before, and
+        # no input (1) or one stamped with it (2) since, so that the per-sample path makes one
+        # propagation over the stamp difference with the input held, then the fold
+        new = np.diff(upto)
+        kinds = np.zeros(n, dtype=np.int64)
+        if n > 1:
+            at_q = (new == 1) & (ins[np.maximum(upto[1:] - 1, 0)] == out[1:]) if len(ins) \
+                else np.zeros(n - 1, dtype=bool)
+            kinds[1:] = np.where(new == 0, 1, np.where(at_q, 2, 0))
+        kinds = kinds.tolist()
+        taus = [0.0, *(np.diff(out) / NS).tolist()]     # (q - t) / NS, the same division
         u = self.u_held
         time_ns = None
         i = 0
@@ -865,37 +881,42 @@ class StreamingEstimator:
             if k == mark:
                 progress(k / n)
                 mark += every
-            q = outs[k]
-            hi = upto_list[k]
-            if time_ns is None:              # the first output: the inputs before it only held
-                time_ns = q
-                if hi:
-                    u, i = u_rows[hi - 1], hi
-            else:
-                while i < hi:                # `_advance_inputs_to`
-                    t_u = in_list[i]
-                    if t_u > time_ns:
-                        propagate((t_u - time_ns) / NS, u)
-                        time_ns = t_u
+            kind = kinds[k]
+            if kind:
+                s = step(taus[k], u, y_rows[k], d_rows[k], rows[k])
+                if kind == 2:
                     u = u_rows[i]
                     i += 1
-                if q > time_ns:
-                    propagate((q - time_ns) / NS, u)
+            else:
+                q = outs[k]
+                hi = upto_list[k]
+                if k == 0:                   # the first output: the inputs before it only held
                     time_ns = q
-            add_innovation(fold_in(y_rows[k]))
-            xi, eta = estimate()
-            row = rows[k]
-            row[:n_modes] = xi
-            row[n_modes:] = eta
+                    if hi:
+                        u, i = u_rows[hi - 1], hi
+                else:
+                    time_ns = outs[k - 1]
+                    while i < hi:            # `_advance_inputs_to`
+                        t_u = in_list[i]
+                        if t_u > time_ns:
+                            propagate((t_u - time_ns) / NS, u)
+                            time_ns = t_u
+                        u = u_rows[i]
+                        i += 1
+                    if q > time_ns:
+                        propagate((q - time_ns) / NS, u)
+                s = step(0.0, None, y_rows[k], d_rows[k], rows[k])
             # `_check_finite`: a sum of squares below 1e300 implies its test passes (both
             # halves are smaller still); only otherwise is that test itself run
-            if not dot(row, row) < 1e300 and not isfinite(dot(xi, xi) + dot(eta, eta)):
-                obs.reset()
-                self.nonfinite_resets += 1
-                self.last_nonfinite_ns = q + rw
+            if not s < 1e300:
                 xi, eta = estimate()
-                row[:n_modes] = xi
-                row[n_modes:] = eta
+                if not isfinite(dot(xi, xi) + dot(eta, eta)):
+                    obs.reset()
+                    self.nonfinite_resets += 1
+                    self.last_nonfinite_ns = outs[k] + rw
+                    row = rows[k]
+                    row[:n_modes], row[n_modes:] = estimate()
+        time_ns = outs[-1]
         # the state the per-sample path leaves: inputs after the last output still queued
         self.time_ns = time_ns
         self.u_held = u
@@ -908,7 +929,21 @@ class StreamingEstimator:
             self.latest_input_ns = in_list[-1]
             self._inputs = [(t, next(self._seq), u_rows[j].copy(), t)
                             for j, t in enumerate(in_list[i:], i)]
-        return StampRun(out, out + rw, innovations, states)
+        return StampRun(out, out + rw, d_rows, states)
+
+    @staticmethod
+    def _stamp_step_of(obs):
+        """`ModalObserver.stamp_step` from the three calls, for an observer without it."""
+        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
+        n = obs.system.n_modes
+
+        def step(tau, u, y, innovation, row):
+            if tau:
+                propagate(tau, u)
+            innovation[:] = fold_in(y)
+            row[:n], row[n:] = estimate()
+            return np.dot(row, row)
+        return step
 
     def tick(self, now_ns, wall_s=None):
         """

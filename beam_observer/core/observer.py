@@ -230,7 +230,7 @@ class ModalObserver:
         self._c1 = system.c1
         self._y_shape = (system.n_outputs,)
         self._u_shape = (system.n_inputs,)
-        n = system.n_modes
+        n = self._n_modes = system.n_modes
         self._initial = np.zeros(2 * n) if initial_state is None \
             else np.array(initial_state, dtype=float)
         if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
@@ -471,6 +471,65 @@ class ModalObserver:
                 return
             flow = self._flows(tau)
         flow.advance(self._w, u)
+
+    def stamp_step(self, tau, u, y, innovation, estimate):
+        """
+        ``propagate(tau, u)``, ``fold_in(y)`` and ``estimate()`` in one call, into given rows.
+
+        The step of the one-pass replay (`StreamingEstimator.run_at_stamps`):
+        the same arithmetic as the three calls, so the same bits (a
+        correction still pending from the last call and ``tau == dt``: the
+        fused product of `propagate`), without the checks its caller made on
+        whole blocks: `y` and `u` finite and of the model's lengths (`u`
+        None: no input), ``tau > 0`` (0: no propagation).
+
+        Parameters
+        ----------
+        tau : float
+            Seconds to propagate before the sample (0: none).
+        u : ndarray or None
+            The input held over `tau`.
+        y : ndarray, shape (r,)
+            The sample taken after `tau`.
+        innovation : ndarray, shape (r,)
+            Receives ``y - C1 xibar`` (what `fold_in` returns).
+        estimate : ndarray, shape (2N,)
+            Receives ``(xibar, etabar)`` with `y` folded in (what `estimate`
+            returns).
+
+        Returns
+        -------
+        float
+            The sum of squares of `estimate` (for a finiteness test).
+
+        """
+        if tau:
+            if self._pending and tau == self.dt:        # `propagate` -> `_advance_fused`
+                if u is None:
+                    self._buf_u.fill(0.0)
+                else:
+                    self._buf_u[:] = u
+                np.multiply(self._w, self.flow.phase, out=self._w)
+                self._w_flat += np.dot(self._fused, self._buf)
+                self._pending = False
+            else:
+                self.propagate(tau, u)
+        n = self._n_modes
+        if not self._fusable:
+            innovation[:] = self.fold_in(y)
+            estimate[:n], estimate[n:] = self.estimate()
+            return float(np.dot(estimate, estimate))
+        if self._pending:
+            self._settle()
+        d = self._buf_y                                 # `fold_in`
+        np.subtract(y, np.dot(self._c1, self._xi), out=d)
+        innovation[:] = d
+        self._pending = True
+        self._est_fresh = False
+        estimate[:n] = self._xi                         # `estimate`, into the row
+        estimate[n:] = self._eta
+        self._inject(self._k, d, estimate[:n], estimate[n:])
+        return np.dot(estimate, estimate)
 
     def _step_nominal(self, y, u):
         """
