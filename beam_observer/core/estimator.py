@@ -853,7 +853,8 @@ class StreamingEstimator:
         """Make the observer calls of `run_at_stamps` (its conditions hold)."""
         obs = self.observer
         n, n_modes = len(out), obs.system.n_modes
-        step = getattr(obs, 'stamp_step', None) or self._stamp_step_of(obs)
+        make = getattr(obs, 'stamp_stepper', None)
+        step = make() if make is not None else self._stamp_step_of(obs)
         propagate, estimate = obs.propagate, obs.estimate
         dot, isfinite = np.dot, math.isfinite
         rw = self.reorder_window_ns
@@ -933,7 +934,7 @@ class StreamingEstimator:
 
     @staticmethod
     def _stamp_step_of(obs):
-        """`ModalObserver.stamp_step` from the three calls, for an observer without it."""
+        """`ModalObserver.stamp_stepper` from the three calls, for an observer without it."""
         fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
         n = obs.system.n_modes
 

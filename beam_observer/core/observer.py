@@ -472,64 +472,64 @@ class ModalObserver:
             flow = self._flows(tau)
         flow.advance(self._w, u)
 
-    def stamp_step(self, tau, u, y, innovation, estimate):
+    def stamp_stepper(self):
         """
-        ``propagate(tau, u)``, ``fold_in(y)`` and ``estimate()`` in one call, into given rows.
+        Return ``step(tau, u, y, innovation, estimate)``: `propagate`, `fold_in`, `estimate` in one.
 
         The step of the one-pass replay (`StreamingEstimator.run_at_stamps`):
-        the same arithmetic as the three calls, so the same bits (a
-        correction still pending from the last call and ``tau == dt``: the
-        fused product of `propagate`), without the checks its caller made on
-        whole blocks: `y` and `u` finite and of the model's lengths (`u`
-        None: no input), ``tau > 0`` (0: no propagation).
-
-        Parameters
-        ----------
-        tau : float
-            Seconds to propagate before the sample (0: none).
-        u : ndarray or None
-            The input held over `tau`.
-        y : ndarray, shape (r,)
-            The sample taken after `tau`.
-        innovation : ndarray, shape (r,)
-            Receives ``y - C1 xibar`` (what `fold_in` returns).
-        estimate : ndarray, shape (2N,)
-            Receives ``(xibar, etabar)`` with `y` folded in (what `estimate`
-            returns).
-
-        Returns
-        -------
-        float
-            The sum of squares of `estimate` (for a finiteness test).
-
+        ``propagate(tau, u)`` (``tau = 0``: none), ``fold_in(y)`` writing the
+        innovation ``y - C1 xibar`` into `innovation` (length r), then
+        `estimate` writing ``(xibar, etabar)`` into `estimate` (length 2N);
+        it returns the sum of squares of `estimate` (for a finiteness test).
+        The same arithmetic as the three calls, so the same bits (a
+        correction pending from the last step and ``tau == dt``: the fused
+        product of `propagate`), without the checks its caller made on whole
+        blocks: `y` and `u` finite and of the model's lengths (`u` None: no
+        input), ``tau >= 0``.  The gains and buffers in force when it is made
+        are bound in: make a new one after `set_gains`.
         """
-        if tau:
-            if self._pending and tau == self.dt:        # `propagate` -> `_advance_fused`
-                if u is None:
-                    self._buf_u.fill(0.0)
-                else:
-                    self._buf_u[:] = u
-                np.multiply(self._w, self.flow.phase, out=self._w)
-                self._w_flat += np.dot(self._fused, self._buf)
-                self._pending = False
-            else:
-                self.propagate(tau, u)
         n = self._n_modes
+        dt, w, w_flat, buf, buf_u, d = (self.dt, self._w, self._w_flat, self._buf,
+                                        self._buf_u, self._buf_y)
+        phase, fused, k, c1 = self.flow.phase, self._fused, self._k, self._c1
+        xi_w, eta_w = self._xi, self._eta
+        inject, propagate = self._inject, self.propagate
+        add, multiply, subtract, dot = np.add, np.multiply, np.subtract, np.dot
         if not self._fusable:
-            innovation[:] = self.fold_in(y)
-            estimate[:n], estimate[n:] = self.estimate()
-            return float(np.dot(estimate, estimate))
-        if self._pending:
-            self._settle()
-        d = self._buf_y                                 # `fold_in`
-        np.subtract(y, np.dot(self._c1, self._xi), out=d)
-        innovation[:] = d
-        self._pending = True
-        self._est_fresh = False
-        estimate[:n] = self._xi                         # `estimate`, into the row
-        estimate[n:] = self._eta
-        self._inject(self._k, d, estimate[:n], estimate[n:])
-        return np.dot(estimate, estimate)
+            fold_in, estimate = self.fold_in, self.estimate
+
+            def step(tau, u, y, innovation, row):
+                if tau:
+                    propagate(tau, u)
+                innovation[:] = fold_in(y)
+                row[:n], row[n:] = estimate()
+                return dot(row, row)
+            return step
+
+        def step(tau, u, y, innovation, row):
+            if tau:
+                if self._pending and tau == dt:         # `propagate` -> `_advance_fused`
+                    if u is None:
+                        buf_u.fill(0.0)
+                    else:
+                        buf_u[:] = u
+                    multiply(w, phase, out=w)
+                    add(w_flat, dot(fused, buf), out=w_flat)
+                    self._pending = False
+                else:
+                    propagate(tau, u)
+            if self._pending:
+                self._settle()
+            subtract(y, dot(c1, xi_w), out=d)          # `fold_in`
+            innovation[:] = d
+            self._pending = True
+            self._est_fresh = False
+            xi, eta = row[:n], row[n:]                  # `estimate`, into the row
+            xi[:] = xi_w
+            eta[:] = eta_w
+            inject(k, d, xi, eta)
+            return dot(row, row)
+        return step
 
     def _step_nominal(self, y, u):
         """

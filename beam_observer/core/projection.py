@@ -129,6 +129,60 @@ class Projection:
         return np.concatenate([self.omega * q, self.matrix @ z[m:]])
 
 
+def error_blocks(truths, estimates, grid_shapes=None):
+    """
+    The three error measures of many estimates at once (the one implementation).
+
+    `error_norm_sq`, `state_error_sq`, `deflection_error` and `ErrorMeasures`
+    are this on a block of one row; a replay (`beam_observer.ros.bag`) calls it
+    on blocks of thousands: two row-wise sums of squares and one matrix
+    product per block.
+
+    Parameters
+    ----------
+    truths : ndarray, shape (n, 2 M), or (xi, eta) of two of shape (n, M)
+        Rows ``(xi, eta)`` of the observer's beam, ``M >= N`` modes (the two
+        halves apart: no copy to put them side by side).
+    estimates : ndarray, shape (n, 2 N)
+        Rows ``(xibar, etabar)``.
+    grid_shapes : ndarray, shape (M', p), optional
+        ``W_j(x_i) / omega_j`` (`deflection_grid`) for ``M' >= M`` modes;
+        None: no deflection error.
+
+    Returns
+    -------
+    (ndarray, ndarray, ndarray or None)
+        ``||e_N||^2``, ``state_error_sq`` and ``deflection_error`` (m), each of
+        shape (n,).
+
+    """
+    if isinstance(truths, tuple):
+        z_xi, z_eta = (np.asarray(t, dtype=float) for t in truths)
+    else:
+        z = np.asarray(truths, dtype=float)
+        z_xi, z_eta = np.split(z, 2, axis=1)
+    zb = np.asarray(estimates, dtype=float)
+    m, n = z_xi.shape[1], zb.shape[1] // 2
+    d_xi, d_eta = z_xi[:, :n] - zb[:, :n], z_eta[:, :n] - zb[:, n:]
+    e2 = np.einsum('ij,ij->i', d_xi, d_xi) + np.einsum('ij,ij->i', d_eta, d_eta)
+    t_xi, t_eta = z_xi[:, n:], z_eta[:, n:]
+    s2 = e2 + (np.einsum('ij,ij->i', t_xi, t_xi) + np.einsum('ij,ij->i', t_eta, t_eta))
+    if grid_shapes is None:
+        return e2, s2, None
+    # w - wbar = (xi - xibar) W on the first N modes plus xi W beyond (the estimate is zero
+    # there): no difference of two large fields
+    diff = d_xi @ grid_shapes[:n]
+    if m > n:
+        diff += t_xi @ grid_shapes[n:m]
+    return e2, s2, np.sqrt(np.einsum('ij,ij->i', diff, diff) / diff.shape[1])
+
+
+def _one(truth, estimate, grid_shapes=None):
+    """`error_blocks` of one truth and one estimate."""
+    return error_blocks(np.asarray(truth, dtype=float)[None],
+                        np.asarray(estimate, dtype=float)[None], grid_shapes)
+
+
 def error_norm_sq(truth, estimate):
     """
     ``||e_N||^2`` over the estimate's ``N`` modes.
@@ -141,18 +195,12 @@ def error_norm_sq(truth, estimate):
         ``(xibar, etabar)``.
 
     """
-    z, zb = np.asarray(truth, float), np.asarray(estimate, float)
-    m, n = z.size // 2, zb.size // 2
-    d_xi, d_eta = z[:n] - zb[:n], z[m:m + n] - zb[n:]
-    return float(d_xi @ d_xi + d_eta @ d_eta)
+    return float(_one(truth, estimate)[0][0])
 
 
 def state_error_sq(truth, estimate):
     """Return the whole error in the energy norm: `error_norm_sq` plus the truth beyond ``N``."""
-    z = np.asarray(truth, float)
-    m, n = z.size // 2, np.asarray(estimate).size // 2
-    tail = z[n:m] @ z[n:m] + z[m + n:] @ z[m + n:]
-    return error_norm_sq(z, estimate) + float(tail)
+    return float(_one(truth, estimate)[1][0])
 
 
 def deflection_error(truth, estimate, grid_shapes):
@@ -168,10 +216,7 @@ def deflection_error(truth, estimate, grid_shapes):
         grid_shapes``.
 
     """
-    z, zb = np.asarray(truth, float), np.asarray(estimate, float)
-    m, n = z.size // 2, zb.size // 2
-    diff = z[:m] @ grid_shapes[:m] - zb[:n] @ grid_shapes[:n]
-    return float(np.sqrt(np.mean(diff ** 2)))
+    return float(_one(truth, estimate, grid_shapes)[2][0])
 
 
 def deflection_grid(spectrum, points=GRID_POINTS):
@@ -206,9 +251,27 @@ class ErrorMeasures:
         self.grid = deflection_grid(observer_spectrum, points)
 
     def __call__(self, truth, estimate):
-        """Return the `Measures` of `estimate` against `truth`."""
-        return Measures(error_norm_sq(truth, estimate), state_error_sq(truth, estimate),
-                        deflection_error(truth, estimate, self.grid))
+        """Return the `Measures` of `estimate` against `truth` (`block` of one row)."""
+        e2, s2, dw = self.block(np.asarray(truth, dtype=float)[None],
+                                np.asarray(estimate, dtype=float)[None])
+        return Measures(float(e2[0]), float(s2[0]), float(dw[0]))
+
+    def block(self, truths, estimates):
+        """
+        Return the three measures of rows of truths and estimates (`error_blocks`).
+
+        Parameters
+        ----------
+        truths : ndarray, shape (n, 2 M), or (xi, eta) of shape (n, M) each
+        estimates : ndarray, shape (n, 2 N)
+
+        Returns
+        -------
+        (ndarray, ndarray, ndarray)
+            ``e_norm_sq``, ``state_error_sq``, ``deflection_error``, shape (n,).
+
+        """
+        return error_blocks(truths, estimates, self.grid)
 
 
 @dataclass

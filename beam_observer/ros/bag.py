@@ -401,7 +401,8 @@ def _mcap_files(path):
     import yaml
     try:
         with open(p / 'metadata.yaml') as fh:
-            info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+            info = yaml.load(fh, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))[
+                'rosbag2_bagfile_information']
         if info.get('storage_identifier') != 'mcap' or info.get('compression_mode'):
             return None
         files = [p / f for f in info['relative_file_paths']]
@@ -761,7 +762,7 @@ class _Truth:
         self.by_stamp = {}
         self.order = deque()
         self.m = None
-        self.grid = None
+        self.errors = None          # ErrorMeasures of the truth's modes (the first one)
         self._pending = []            # (index into the results, truth, state)
 
     def add(self, sample):
@@ -773,10 +774,10 @@ class _Truth:
                                    f'number, at least {self.n_modes} (the modes of the '
                                    'estimate)')
         if self.m is None:
-            from beam_observer.core.projection import deflection_grid
+            from beam_observer.core.projection import ErrorMeasures
             self.m = m
             # the observer's own spectrum when the truth has its modes (the same beam)
-            self.grid = deflection_grid(self.system.spectrum if m == self.n_modes
+            self.errors = ErrorMeasures(self.system.spectrum if m == self.n_modes
                                         else self.settings.system(m).spectrum)
         elif m != self.m:
             raise MalformedMessage(f'true_state has {m} modes, earlier ones {self.m}')
@@ -806,33 +807,40 @@ class _Truth:
 
     def measures(self, z, zb):
         """
-        Return ``(e_N^2, state_err^2, deflection)`` per row (`flush`, `match_all`).
+        Return ``(e_N^2, state_err^2, deflection)`` per row (`ErrorMeasures.block`).
 
         `z`: truths, shape (n, 2M); `zb`: estimates, shape (n, 2N).
         """
-        m, n = self.m, self.n_modes
-        d = np.concatenate([z[:, :n] - zb[:, :n], z[:, m:m + n] - zb[:, n:]], axis=1)
-        e2 = np.einsum('ij,ij->i', d, d)
-        tail = np.concatenate([z[:, n:m], z[:, m + n:]], axis=1)
-        s2 = e2 + np.einsum('ij,ij->i', tail, tail)
-        diff = z[:, :m] @ self.grid[:m] - zb[:, :n] @ self.grid[:n]
-        dw = np.sqrt(np.mean(diff ** 2, axis=1))
-        return zip(e2.tolist(), s2.tolist(), dw.tolist())
+        return list(zip(*(a.tolist() for a in self.errors.block(z, zb))))
 
     def match_all(self, stamps, states, truth_stamps, truths, out):
         """
         `match` and `flush` for whole arrays at once: the same blocks, so the same values.
 
         `stamps` (int64, increasing) and `states` (n, 2N) of the estimates,
-        `truth_stamps` (int64, increasing) and `truths` (n_t, 2M); every
-        truth is in the window (the caller checked).
+        `truth_stamps` (int64, increasing) and `truths` ``(xi, eta)``, two
+        arrays (n_t, M); every truth is in the window (the caller checked).
         """
         at = np.minimum(np.searchsorted(truth_stamps, stamps), len(truth_stamps) - 1)
         found = np.flatnonzero(truth_stamps[at] == stamps)
         for start in range(0, len(found), self.batch):
             block = found[start:start + self.batch]
-            for i, m in zip(block.tolist(), self.measures(truths[at[block]], states[block])):
-                out[i] = m
+            rows = at[block]
+            values = self.measures(tuple(_take(t, rows) for t in truths),
+                                   _take(states, block))
+            first, last = int(block[0]), int(block[-1])
+            if last - first + 1 == len(block):          # every estimate has its truth
+                out[first:last + 1] = values
+            else:
+                for i, m in zip(block.tolist(), values):
+                    out[i] = m
+
+
+def _take(array, index):
+    """``array[index]`` for int `index`: a view when it is a range (no copy)."""
+    if len(index) and index[-1] - index[0] + 1 == len(index) and np.all(np.diff(index) == 1):
+        return array[index[0]:index[-1] + 1]
+    return array[index]
 
 
 @dataclass
@@ -969,7 +977,7 @@ def _replay_batch(batch, est, res, out_names, in_names, tracker, progress=None):
     res.measures = [None] * len(stamp_list)
     if t_stamps is not None:
         tracker.match_all(run.stamps, run.states, t_stamps,
-                          np.concatenate([t_pos, t_vel], axis=1)[t_sort], res.measures)
+                          (_take(t_pos, t_sort), _take(t_vel, t_sort)), res.measures)
     return True
 
 
