@@ -241,9 +241,45 @@ STATE = ('time_ns', 'last_output_ns', 'last_arrival_ns', 'spacing_ns', 'processe
 
 
 @pytest.mark.parametrize('case', ['window 0', 'window 2 ms', 'inputs at 2 kHz', 'late inputs',
-                                  'jitter and gaps', 'inputs after the last output'])
+                                  'jitter and gaps', 'inputs after the last output',
+                                  'an output that overflows the estimate'])
 def test_run_at_stamps_equals_the_per_sample_path(system, case):
     """The one-pass replay path makes the per-sample path's observer calls: equal to the bit."""
+    _check_one_pass(system, case, lambda: Observer(system, [6.0] * 5, 1e-3))
+
+
+class _ThreeCalls:
+    """An observer with only the interface's calls (no `stamp_stepper`)."""
+
+    def __init__(self, observer):
+        self._observer = observer
+
+    def __getattr__(self, name):
+        if name == 'stamp_stepper':
+            raise AttributeError(name)
+        return getattr(self._observer, name)
+
+
+@pytest.mark.parametrize('method', ['sampled', 'zoh', 'kalman', 'three calls'])
+@pytest.mark.parametrize('case', ['window 0', 'jitter and gaps', 'inputs at 2 kHz'])
+def test_run_at_stamps_equals_the_per_sample_path_for_every_method(system, method, case):
+    """`stamp_stepper` of every method (and the three calls without it): equal to the bit."""
+    from beam_observer.core.observer import build_observer
+
+    def make():
+        if method == 'three calls':
+            return _ThreeCalls(Observer(system, [6.0] * 5, 1e-3))
+        return build_observer(system, method, 1e-3, [6.0] * 5, 1e-3, 1e-2)
+    _check_one_pass(system, case, make)
+
+
+def _check_one_pass(system, case, make_observer):
+    """`run_at_stamps` against `_per_sample` on one `case` (see the callers)."""
+    with np.errstate(over='ignore', invalid='ignore'):    # the overflow case, on purpose
+        _compare_one_pass(system, case, make_observer)
+
+
+def _compare_one_pass(system, case, make_observer):
     samples, _ = _samples(system, 400)
     rng = np.random.default_rng(3)
     out_t = [t for t, _, _ in samples]
@@ -262,10 +298,13 @@ def test_run_at_stamps_equals_the_per_sample_path(system, case):
     elif case == 'inputs after the last output':
         in_t = in_t + [out_t[-1] + k * DT_NS for k in range(1, 6)]
         us = np.concatenate([us, us[:5]])
-    window = 0.0 if case == 'window 0' else 0.002
+    elif case == 'an output that overflows the estimate':
+        ys = ys.copy()
+        ys[150] = 1e300
+    window = 0.0 if case in ('window 0', 'an output that overflows the estimate') else 0.002
 
     def fresh():
-        return StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), reorder_window=window)
+        return StreamingEstimator(make_observer(), reorder_window=window)
 
     ref = fresh()
     folds = _per_sample(ref, [(t, 1, y) for t, y in zip(out_t, ys)]
@@ -287,6 +326,8 @@ def test_run_at_stamps_equals_the_per_sample_path(system, case):
     for e in (ref, est):
         e.advance(out_t[-1] + 10 * NS)
     assert np.array_equal(est.observer.state, ref.observer.state)
+    if case == 'an output that overflows the estimate':
+        assert est.nonfinite_resets == ref.nonfinite_resets == 1
 
 
 def test_run_at_stamps_refuses_what_needs_the_per_sample_path(system):
@@ -311,6 +352,12 @@ def test_run_at_stamps_refuses_what_needs_the_per_sample_path(system):
                  fresh(queue_age=0.0), t[10:], ys[10:], [t[0] - 3 * NS] + t,
                  np.vstack([us[:1], us])),
              'no outputs': (fresh(), [], ys[:0], t, us),
+             'a non-finite output': (fresh(), t, np.where(np.arange(50)[:, None] == 7, np.nan,
+                                                          ys), t, us),
+             'a non-finite input': (fresh(), t, ys, t, np.where(
+                 np.arange(50)[:, None] == 7, np.inf, us)),
+             'outputs of another length': (fresh(), t, ys[:, 1:], t, us),
+             'inputs of another length': (fresh(), t, ys, t, np.hstack([us, us])),
              'inputs at 500 Hz, window 2 ms': (fresh(), t, ys, every_other, us[::2])}
     for name, (est, out_t, y, in_t, u) in cases.items():
         before = (est.processed, est.time_ns, len(est._inputs))

@@ -47,10 +47,10 @@ def test_replay_equals_the_observer_stepped_directly(plant_bag, settings, clock)
     samples = plant_samples(settings, SECONDS)
     truth = {t: np.concatenate([xi, eta]) for t, _, _, xi, eta in samples}
     em = ErrorMeasures(settings.system().spectrum)
-    for i in (0, len(res.stamps) // 2, len(res.stamps) - 1):
+    for i in range(len(res.stamps)):      # per sample (a block of one) against replay's blocks
         m = em(truth[res.stamps[i]], res.states[i])
-        assert np.allclose(res.measures[i], (m.e_norm_sq, m.state_error_sq,
-                                             m.deflection_error), rtol=1e-9, atol=0)
+        np.testing.assert_allclose(res.measures[i], (m.e_norm_sq, m.state_error_sq,
+                                                     m.deflection_error), rtol=1e-12, atol=0)
     assert res.measures[-1][0] < 0.01 * res.measures[0][0]      # the observer converges
 
 
