@@ -853,15 +853,15 @@ class StreamingEstimator:
         """Make the observer calls of `run_at_stamps` (its conditions hold)."""
         obs = self.observer
         n, n_modes = len(out), obs.system.n_modes
+        innovations = np.empty((n, ys.shape[1]))
+        estimates = np.empty((n, n_modes), dtype=complex)      # xibar + i etabar
         make = getattr(obs, 'stamp_stepper', None)
-        step = make() if make is not None else self._stamp_step_of(obs)
+        step = (make if make is not None else self._stamp_stepper_of(obs))(innovations,
+                                                                            estimates)
         propagate, estimate = obs.propagate, obs.estimate
         dot, isfinite = np.dot, math.isfinite
         rw = self.reorder_window_ns
-        states = np.empty((n, 2 * n_modes))
-        innovations = np.empty((n, ys.shape[1]))
         outs, in_list, upto_list = out.tolist(), ins.tolist(), upto.tolist()
-        u_rows, y_rows, rows, d_rows = list(us), list(ys), list(states), list(innovations)
         # the usual output (`kinds` 1 and 2): the last one folded in at the stamp before, and
         # no input (1) or one stamped with it (2) since, so that the per-sample path makes one
         # propagation over the stamp difference with the input held, then the fold
@@ -871,30 +871,26 @@ class StreamingEstimator:
             at_q = (new == 1) & (ins[np.maximum(upto[1:] - 1, 0)] == out[1:]) if len(ins) \
                 else np.zeros(n - 1, dtype=bool)
             kinds[1:] = np.where(new == 0, 1, np.where(at_q, 2, 0))
-        kinds = kinds.tolist()
         taus = [0.0, *(np.diff(out) / NS).tolist()]     # (q - t) / NS, the same division
         u = self.u_held
-        time_ns = None
         i = 0
         every = max(1, n // 50)
         mark = every if progress is not None else n
-        for k in range(n):
+        for k, (kind, tau, y) in enumerate(zip(kinds.tolist(), taus, ys)):
             if k == mark:
                 progress(k / n)
                 mark += every
-            kind = kinds[k]
             if kind:
-                s = step(taus[k], u, y_rows[k], d_rows[k], rows[k])
+                s = step(tau, u, y, k)
                 if kind == 2:
-                    u = u_rows[i]
+                    u = us[i]
                     i += 1
             else:
                 q = outs[k]
                 hi = upto_list[k]
                 if k == 0:                   # the first output: the inputs before it only held
-                    time_ns = q
                     if hi:
-                        u, i = u_rows[hi - 1], hi
+                        u, i = us[hi - 1], hi
                 else:
                     time_ns = outs[k - 1]
                     while i < hi:            # `_advance_inputs_to`
@@ -902,11 +898,11 @@ class StreamingEstimator:
                         if t_u > time_ns:
                             propagate((t_u - time_ns) / NS, u)
                             time_ns = t_u
-                        u = u_rows[i]
+                        u = us[i]
                         i += 1
                     if q > time_ns:
                         propagate((q - time_ns) / NS, u)
-                s = step(0.0, None, y_rows[k], d_rows[k], rows[k])
+                s = step(0.0, None, y, k)
             # `_check_finite`: a sum of squares below 1e300 implies its test passes (both
             # halves are smaller still); only otherwise is that test itself run
             if not s < 1e300:
@@ -915,8 +911,10 @@ class StreamingEstimator:
                     obs.reset()
                     self.nonfinite_resets += 1
                     self.last_nonfinite_ns = outs[k] + rw
-                    row = rows[k]
-                    row[:n_modes], row[n_modes:] = estimate()
+                    estimates.real[k], estimates.imag[k] = estimate()
+        states = np.empty((n, 2 * n_modes))
+        states[:, :n_modes] = estimates.real
+        states[:, n_modes:] = estimates.imag
         time_ns = outs[-1]
         # the state the per-sample path leaves: inputs after the last output still queued
         self.time_ns = time_ns
@@ -928,23 +926,28 @@ class StreamingEstimator:
         self.folded_since_switch += n
         if len(in_list):
             self.latest_input_ns = in_list[-1]
-            self._inputs = [(t, next(self._seq), u_rows[j].copy(), t)
+            self._inputs = [(t, next(self._seq), us[j].copy(), t)
                             for j, t in enumerate(in_list[i:], i)]
-        return StampRun(out, out + rw, d_rows, states)
+        return StampRun(out, out + rw, list(innovations), states)
 
     @staticmethod
-    def _stamp_step_of(obs):
+    def _stamp_stepper_of(obs):
         """`ModalObserver.stamp_stepper` from the three calls, for an observer without it."""
-        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
-        n = obs.system.n_modes
+        fold_in, propagate, estimate, dot = obs.fold_in, obs.propagate, obs.estimate, np.dot
 
-        def step(tau, u, y, innovation, row):
-            if tau:
-                propagate(tau, u)
-            innovation[:] = fold_in(y)
-            row[:n], row[n:] = estimate()
-            return np.dot(row, row)
-        return step
+        def make(innovations, estimates):
+            re, im = estimates.real, estimates.imag
+
+            def step(tau, u, y, k):
+                if tau:
+                    propagate(tau, u)
+                innovations[k] = fold_in(y)
+                xi, eta = estimate()
+                re[k] = xi
+                im[k] = eta
+                return dot(xi, xi) + dot(eta, eta)
+            return step
+        return make
 
     def tick(self, now_ns, wall_s=None):
         """

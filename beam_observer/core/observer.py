@@ -472,41 +472,51 @@ class ModalObserver:
             flow = self._flows(tau)
         flow.advance(self._w, u)
 
-    def stamp_stepper(self):
+    def stamp_stepper(self, innovations, estimates):
         """
-        Return ``step(tau, u, y, innovation, estimate)``: `propagate`, `fold_in`, `estimate` in one.
+        Return ``step(tau, u, y, k)``: `propagate`, `fold_in` and `estimate` in one call.
 
         The step of the one-pass replay (`StreamingEstimator.run_at_stamps`):
-        ``propagate(tau, u)`` (``tau = 0``: none), ``fold_in(y)`` writing the
-        innovation ``y - C1 xibar`` into `innovation` (length r), then
-        `estimate` writing ``(xibar, etabar)`` into `estimate` (length 2N);
-        it returns the sum of squares of `estimate` (for a finiteness test).
-        The same arithmetic as the three calls, so the same bits (a
-        correction pending from the last step and ``tau == dt``: the fused
-        product of `propagate`), without the checks its caller made on whole
-        blocks: `y` and `u` finite and of the model's lengths (`u` None: no
-        input), ``tau >= 0``.  The gains and buffers in force when it is made
-        are bound in: make a new one after `set_gains`.
+        ``propagate(tau, u)`` (``tau = 0``: none), ``fold_in(y)`` with the
+        innovation ``y - C1 xibar`` written into ``innovations[k]``, then
+        `estimate` with ``xibar + i etabar`` written into ``estimates[k]``;
+        it returns the sum of squares of the estimate (a prefilter of the
+        finiteness test: below 1e300 it is finite).  The same arithmetic as
+        the three calls, so the same bits (a correction pending from the last
+        step and ``tau == dt``: the fused product of `propagate`), without
+        the checks its caller made on whole blocks: `y` and `u` finite and
+        of the model's lengths (`u` None: no input), ``tau >= 0``.  The
+        gains in force when it is made are bound in: make a new one after
+        `set_gains`.
+
+        Parameters
+        ----------
+        innovations : ndarray, shape (n, r)
+        estimates : ndarray of complex128, shape (n, N)
+
         """
-        n = self._n_modes
         dt, w, w_flat, buf, buf_u, d = (self.dt, self._w, self._w_flat, self._buf,
                                         self._buf_u, self._buf_y)
-        phase, fused, k, c1 = self.flow.phase, self._fused, self._k, self._c1
-        xi_w, eta_w = self._xi, self._eta
+        phase, fused, gain, c1, xi_w = self.flow.phase, self._fused, self._k, self._c1, self._xi
+        w_est = self._w_est
+        est_re, est_im, est_flat = w_est.real, w_est.imag, w_est.view(np.float64)
         inject, propagate = self._inject, self.propagate
         add, multiply, subtract, dot = np.add, np.multiply, np.subtract, np.dot
         if not self._fusable:
             fold_in, estimate = self.fold_in, self.estimate
+            re, im = estimates.real, estimates.imag
 
-            def step(tau, u, y, innovation, row):
+            def step(tau, u, y, k):
                 if tau:
                     propagate(tau, u)
-                innovation[:] = fold_in(y)
-                row[:n], row[n:] = estimate()
-                return dot(row, row)
+                innovations[k] = fold_in(y)
+                xi, eta = estimate()
+                re[k] = xi
+                im[k] = eta
+                return dot(xi, xi) + dot(eta, eta)
             return step
 
-        def step(tau, u, y, innovation, row):
+        def step(tau, u, y, k):
             if tau:
                 if self._pending and tau == dt:         # `propagate` -> `_advance_fused`
                     if u is None:
@@ -521,14 +531,13 @@ class ModalObserver:
             if self._pending:
                 self._settle()
             subtract(y, dot(c1, xi_w), out=d)          # `fold_in`
-            innovation[:] = d
+            innovations[k] = d
             self._pending = True
-            self._est_fresh = False
-            xi, eta = row[:n], row[n:]                  # `estimate`, into the row
-            xi[:] = xi_w
-            eta[:] = eta_w
-            inject(k, d, xi, eta)
-            return dot(row, row)
+            w_est[:] = w                                # `estimate`, computed once
+            inject(gain, d, est_re, est_im)
+            self._est_fresh = True
+            estimates[k] = w_est
+            return dot(est_flat, est_flat)
         return step
 
     def _step_nominal(self, y, u):
