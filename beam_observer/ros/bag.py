@@ -619,8 +619,8 @@ class _Collector:
         times of the first and last message.
         """
         self._settle()
-        for kind, body, length in columns:
-            self.blocks[kind].append(_strided(arr, body + 22, count, step, length - 22).copy())
+        for kind, body, length in columns:     # views of the chunk (copied once, by `rows`)
+            self.blocks[kind].append(_strided(arr, body + 22, count, step, length - 22))
         self.codes.append(np.tile(np.array([self.kinds.index(k) for k, _, _ in columns],
                                            dtype=np.int8), count))
         self.count += count * len(columns)
@@ -891,12 +891,11 @@ def decode_joint_states(rows):
         _, frame, names, _, _, arrays = _parse(head)
     except (MalformedMessage, struct.error):
         return None
-    fixed = np.ones(size, dtype=bool)
-    fixed[4:12] = False
-    for off, n in arrays:
-        fixed[off:off + 8 * n] = False
-    if len(rows) > 1 and np.any(rows[1:, fixed] != rows[0, fixed]):
-        return None
+    # every byte outside the stamp and the arrays, compared as runs of columns
+    cuts = sorted([(4, 12), *((off, off + 8 * n) for off, n in arrays)])
+    for a, b in zip([0, *(stop for _, stop in cuts)], [*(start for start, _ in cuts), size]):
+        if b > a and len(rows) > 1 and np.any(rows[1:, a:b] != rows[0, a:b]):
+            return None
     stamps = (np.ascontiguousarray(rows[:, 4:8]).view('<i4')[:, 0].astype(np.int64) * NS
               + np.ascontiguousarray(rows[:, 8:12]).view('<u4')[:, 0])
     blocks = tuple(np.asarray(np.ascontiguousarray(rows[:, off:off + 8 * n]).view('<f8'), float)
