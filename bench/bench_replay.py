@@ -14,13 +14,16 @@ are not counted for the node).  The estimator alone, on decoded samples:
 `StreamingEstimator` driven per sample as the node drives it (``add_input``,
 ``add_output``, ``tick``), its one pass (``run_at_stamps``), and the
 observer's own calls (``fold_in``, ``propagate``, ``estimate``: the floor
-of both).  Rounds alternate between the cases; medians are reported, CPU
+of both).  Rounds alternate between the cases (each started after a
+`gc.collect`, the previous case's result freed before the clock starts;
+the collector stays on while timing); medians are reported, CPU
 time (``time.process_time``) beside wall time because this machine is
 shared.  Run alone: ``python bench/bench_replay.py [--seconds S] [--quick]``
 (prints the section), or with ``bench/run.py``.
 """
 
 import argparse
+import gc
 import os
 import random
 import shutil
@@ -151,15 +154,19 @@ def run(quick=False, seconds=None, rounds=None):
         for _ in range(rounds):
             for key, truth, one in (('replay', True, True), ('replay_no_truth', False, True),
                                     ('replay_per_sample', True, False)):
+                res = None                 # the last case's result is freed outside the clock
+                gc.collect()
                 c0 = time.process_time()
                 res = bag.replay(path, st, truth=truth, one_pass=one)
                 cpu[key].append((time.process_time() - c0) / res.outputs)
                 times[key].append(res.wall_seconds / res.outputs)
                 passes.add((key, res.one_pass))
+            gc.collect()
             wall, c = node_run()
             times['node'].append(wall)
             cpu['node'].append(c)
             for key, case in cases.items():
+                gc.collect()
                 w0, c0 = time.perf_counter(), time.process_time()
                 case()
                 times[key].append((time.perf_counter() - w0) / len(samples))
