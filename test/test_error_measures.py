@@ -28,7 +28,7 @@ def _block(spectrum, rows, converged=False):
 
 
 def _exact(z, zb, grid):
-    """The three measures in 40-digit arithmetic, term by term (no numpy reduction)."""
+    """Return the three measures in 40-digit arithmetic, term by term (no numpy reduction)."""
     with mpmath.workdps(40):
         zi, zbi = [mpmath.mpf(float(v)) for v in z], [mpmath.mpf(float(v)) for v in zb]
         e2 = sum((zi[j] - zbi[j]) ** 2 + (zi[M + j] - zbi[N + j]) ** 2 for j in range(N))

@@ -63,8 +63,11 @@ events to log; `configure` sets every timing rule at once):
   (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
 
 A recording (`beam_observer.ros.bag.replay`) whose samples arrive at their own
-stamps is folded in by `run_at_stamps` in one pass: the same observer calls
-as sample by sample, without the queues, when its conditions hold.
+stamps is folded in by `run_at_stamps` in one pass: the same observer
+arithmetic as sample by sample, without the queues, when its conditions hold
+(one call per output through the observer's ``stamp_stepper``, which does
+``propagate``, ``fold_in`` and ``estimate`` at once; the three calls for an
+observer without it).
 """
 
 import heapq
@@ -779,7 +782,9 @@ class StreamingEstimator:
         Only a regular run takes this path; for anything else it returns
         None and changes nothing, and the caller feeds the samples one by
         one: the estimator not fresh (`reset`), no output, stamps not
-        strictly increasing per stream, a reorder window longer than the
+        strictly increasing per stream, outputs or inputs not finite or not
+        of the model's lengths (checked here on the blocks, once; the
+        per-sample path then counts them), a reorder window longer than the
         sensor timeout (stale between folds), an output the inputs do not
         cover when it is due (an input wait or gap), a queue that would
         reach its bound by count or age.
@@ -789,11 +794,11 @@ class StreamingEstimator:
         out_stamps : array_like of int, shape (n,)
             Output stamps (ns), increasing.
         ys : ndarray, shape (n, r)
-            The outputs, finite (validated by the caller, as `add_output`).
+            The outputs (finite, else None).
         in_stamps : array_like of int, shape (m,)
             Input stamps (ns), increasing.
         us : ndarray, shape (m, k)
-            The inputs, finite.
+            The inputs (finite, else None).
         progress : callable, optional
             ``progress(fraction)`` of the outputs folded in, 50 times a run.
 
@@ -856,8 +861,8 @@ class StreamingEstimator:
         innovations = np.empty((n, ys.shape[1]))
         estimates = np.empty((n, n_modes), dtype=complex)      # xibar + i etabar
         make = getattr(obs, 'stamp_stepper', None)
-        step = (make if make is not None else self._stamp_stepper_of(obs))(innovations,
-                                                                            estimates)
+        make = make if make is not None else self._stamp_stepper_of(obs)
+        step = make(innovations, estimates)
         propagate, estimate = obs.propagate, obs.estimate
         dot, isfinite = np.dot, math.isfinite
         rw = self.reorder_window_ns

@@ -41,6 +41,10 @@ output, for at most one nominal period after the sample, then open loop),
 ``kalman``), and ``dwell``: the number of samples a method
 must fold in before a switch away from it is safe (0 for ``sampled`` and
 ``zoh``, whose error maps are non-expansive in the Euclidean modal norm).
+Beyond the interface, `ModalObserver.stamp_stepper` gives the one-pass
+replay ``propagate``, ``fold_in`` and ``estimate`` as one call per sample,
+the same arithmetic (so the same bits) without re-checking what the replay
+checked on whole blocks.
 
 The estimate is stored as one complex vector ``w = xibar + i etabar`` (the
 attributes ``xi`` and ``eta`` are views of its real and imaginary parts), so
@@ -492,7 +496,9 @@ class ModalObserver:
         Parameters
         ----------
         innovations : ndarray, shape (n, r)
+            Row ``k`` receives the innovation of step ``k``.
         estimates : ndarray of complex128, shape (n, N)
+            Row ``k`` receives ``xibar + i etabar`` after step ``k``.
 
         """
         dt, w, w_flat, buf, buf_u, d = (self.dt, self._w, self._w_flat, self._buf,

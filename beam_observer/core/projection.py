@@ -131,7 +131,7 @@ class Projection:
 
 def error_blocks(truths, estimates, grid_shapes=None):
     """
-    The three error measures of many estimates at once (the one implementation).
+    Return the three error measures of many estimates at once (the one implementation).
 
     `error_norm_sq`, `state_error_sq`, `deflection_error` and `ErrorMeasures`
     are this on a block of one row; a replay (`beam_observer.ros.bag`) calls it
@@ -263,7 +263,9 @@ class ErrorMeasures:
         Parameters
         ----------
         truths : ndarray, shape (n, 2 M), or (xi, eta) of shape (n, M) each
+            The projected truths (`error_blocks`).
         estimates : ndarray, shape (n, 2 N)
+            The estimates ``(xibar, etabar)``.
 
         Returns
         -------
