@@ -129,6 +129,10 @@ class Projection:
         return np.concatenate([self.omega * q, self.matrix @ z[m:]])
 
 
+# row-wise dot products: numpy >= 2's gufunc, else einsum (slower on a row of one)
+_row_dot = getattr(np, 'vecdot', None) or (lambda a, b: np.einsum('ij,ij->i', a, b))
+
+
 def error_blocks(truths, estimates, grid_shapes=None):
     """
     Return the three error measures of many estimates at once (the one implementation).
@@ -160,13 +164,14 @@ def error_blocks(truths, estimates, grid_shapes=None):
         z_xi, z_eta = (np.asarray(t, dtype=float) for t in truths)
     else:
         z = np.asarray(truths, dtype=float)
-        z_xi, z_eta = np.split(z, 2, axis=1)
+        m = z.shape[1] // 2
+        z_xi, z_eta = z[:, :m], z[:, m:]
     zb = np.asarray(estimates, dtype=float)
     m, n = z_xi.shape[1], zb.shape[1] // 2
     d_xi, d_eta = z_xi[:, :n] - zb[:, :n], z_eta[:, :n] - zb[:, n:]
-    e2 = np.einsum('ij,ij->i', d_xi, d_xi) + np.einsum('ij,ij->i', d_eta, d_eta)
+    e2 = _row_dot(d_xi, d_xi) + _row_dot(d_eta, d_eta)
     t_xi, t_eta = z_xi[:, n:], z_eta[:, n:]
-    s2 = e2 + (np.einsum('ij,ij->i', t_xi, t_xi) + np.einsum('ij,ij->i', t_eta, t_eta))
+    s2 = e2 + (_row_dot(t_xi, t_xi) + _row_dot(t_eta, t_eta))
     if grid_shapes is None:
         return e2, s2, None
     # w - wbar = (xi - xibar) W on the first N modes plus xi W beyond (the estimate is zero
@@ -174,7 +179,7 @@ def error_blocks(truths, estimates, grid_shapes=None):
     diff = d_xi @ grid_shapes[:n]
     if m > n:
         diff += t_xi @ grid_shapes[n:m]
-    return e2, s2, np.sqrt(np.einsum('ij,ij->i', diff, diff) / diff.shape[1])
+    return e2, s2, np.sqrt(_row_dot(diff, diff) / diff.shape[1])
 
 
 def _one(truth, estimate, grid_shapes=None):
