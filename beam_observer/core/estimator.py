@@ -63,8 +63,11 @@ events to log; `configure` sets every timing rule at once):
   (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
 
 A recording (`beam_observer.ros.bag.replay`) whose samples arrive at their own
-stamps is folded in by `run_at_stamps` in one pass: the same observer calls
-as sample by sample, without the queues, when its conditions hold.
+stamps is folded in by `run_at_stamps` in one pass: the same observer
+arithmetic as sample by sample, without the queues, when its conditions hold
+(one call per output through the observer's ``stamp_stepper``, which does
+``propagate``, ``fold_in`` and ``estimate`` at once; the three calls for an
+observer without it).
 """
 
 import heapq
@@ -779,7 +782,9 @@ class StreamingEstimator:
         Only a regular run takes this path; for anything else it returns
         None and changes nothing, and the caller feeds the samples one by
         one: the estimator not fresh (`reset`), no output, stamps not
-        strictly increasing per stream, a reorder window longer than the
+        strictly increasing per stream, outputs or inputs not finite or not
+        of the model's lengths (checked here on the blocks, once; the
+        per-sample path then counts them), a reorder window longer than the
         sensor timeout (stale between folds), an output the inputs do not
         cover when it is due (an input wait or gap), a queue that would
         reach its bound by count or age.
@@ -789,11 +794,11 @@ class StreamingEstimator:
         out_stamps : array_like of int, shape (n,)
             Output stamps (ns), increasing.
         ys : ndarray, shape (n, r)
-            The outputs, finite (validated by the caller, as `add_output`).
+            The outputs (finite, else None).
         in_stamps : array_like of int, shape (m,)
             Input stamps (ns), increasing.
         us : ndarray, shape (m, k)
-            The inputs, finite.
+            The inputs (finite, else None).
         progress : callable, optional
             ``progress(fraction)`` of the outputs folded in, 50 times a run.
 
@@ -841,61 +846,81 @@ class StreamingEstimator:
             there = head < in_before
             if np.any(there & (out + rw - ins[np.minimum(head, m - 1)] > longest)):
                 return None
-        return self._run_checked(out, np.asarray(ys, dtype=float), ins,
-                                 np.asarray(us, dtype=float), upto, progress)
+        # the lengths and values (`add_output`, `add_input`; the observer's checks in its calls)
+        ys, us = np.asarray(ys, dtype=float), np.asarray(us, dtype=float)
+        system = self.observer.system
+        if (ys.shape != (n, system.n_outputs) or not np.all(np.isfinite(ys))
+                or (m and (us.shape != (m, system.n_inputs) or not np.all(np.isfinite(us))))):
+            return None
+        return self._run_checked(out, ys, ins, us, upto, progress)
 
     def _run_checked(self, out, ys, ins, us, upto, progress=None):
         """Make the observer calls of `run_at_stamps` (its conditions hold)."""
         obs = self.observer
-        fold_in, propagate, estimate = obs.fold_in, obs.propagate, obs.estimate
-        dot, isfinite = np.dot, math.isfinite
         n, n_modes = len(out), obs.system.n_modes
+        innovations = np.empty((n, ys.shape[1]))
+        estimates = np.empty((n, n_modes), dtype=complex)      # xibar + i etabar
+        make = getattr(obs, 'stamp_stepper', None)
+        make = make if make is not None else self._stamp_stepper_of(obs)
+        step = make(innovations, estimates)
+        propagate, estimate = obs.propagate, obs.estimate
+        dot, isfinite = np.dot, math.isfinite
         rw = self.reorder_window_ns
-        states = np.empty((n, 2 * n_modes))
-        innovations = []
-        add_innovation = innovations.append
         outs, in_list, upto_list = out.tolist(), ins.tolist(), upto.tolist()
-        u_rows, y_rows, rows = list(us), list(ys), list(states)
+        # the usual output (`kinds` 1 and 2): the last one folded in at the stamp before, and
+        # no input (1) or one stamped with it (2) since, so that the per-sample path makes one
+        # propagation over the stamp difference with the input held, then the fold
+        new = np.diff(upto)
+        kinds = np.zeros(n, dtype=np.int64)
+        if n > 1:
+            at_q = (new == 1) & (ins[np.maximum(upto[1:] - 1, 0)] == out[1:]) if len(ins) \
+                else np.zeros(n - 1, dtype=bool)
+            kinds[1:] = np.where(new == 0, 1, np.where(at_q, 2, 0))
+        taus = [0.0, *(np.diff(out) / NS).tolist()]     # (q - t) / NS, the same division
         u = self.u_held
-        time_ns = None
         i = 0
         every = max(1, n // 50)
         mark = every if progress is not None else n
-        for k in range(n):
+        for k, (kind, tau, y) in enumerate(zip(kinds.tolist(), taus, ys)):
             if k == mark:
                 progress(k / n)
                 mark += every
-            q = outs[k]
-            hi = upto_list[k]
-            if time_ns is None:              # the first output: the inputs before it only held
-                time_ns = q
-                if hi:
-                    u, i = u_rows[hi - 1], hi
-            else:
-                while i < hi:                # `_advance_inputs_to`
-                    t_u = in_list[i]
-                    if t_u > time_ns:
-                        propagate((t_u - time_ns) / NS, u)
-                        time_ns = t_u
-                    u = u_rows[i]
+            if kind:
+                s = step(tau, u, y, k)
+                if kind == 2:
+                    u = us[i]
                     i += 1
-                if q > time_ns:
-                    propagate((q - time_ns) / NS, u)
-                    time_ns = q
-            add_innovation(fold_in(y_rows[k]))
-            xi, eta = estimate()
-            row = rows[k]
-            row[:n_modes] = xi
-            row[n_modes:] = eta
+            else:
+                q = outs[k]
+                hi = upto_list[k]
+                if k == 0:                   # the first output: the inputs before it only held
+                    if hi:
+                        u, i = us[hi - 1], hi
+                else:
+                    time_ns = outs[k - 1]
+                    while i < hi:            # `_advance_inputs_to`
+                        t_u = in_list[i]
+                        if t_u > time_ns:
+                            propagate((t_u - time_ns) / NS, u)
+                            time_ns = t_u
+                        u = us[i]
+                        i += 1
+                    if q > time_ns:
+                        propagate((q - time_ns) / NS, u)
+                s = step(0.0, None, y, k)
             # `_check_finite`: a sum of squares below 1e300 implies its test passes (both
             # halves are smaller still); only otherwise is that test itself run
-            if not dot(row, row) < 1e300 and not isfinite(dot(xi, xi) + dot(eta, eta)):
-                obs.reset()
-                self.nonfinite_resets += 1
-                self.last_nonfinite_ns = q + rw
+            if not s < 1e300:
                 xi, eta = estimate()
-                row[:n_modes] = xi
-                row[n_modes:] = eta
+                if not isfinite(dot(xi, xi) + dot(eta, eta)):
+                    obs.reset()
+                    self.nonfinite_resets += 1
+                    self.last_nonfinite_ns = outs[k] + rw
+                    estimates.real[k], estimates.imag[k] = estimate()
+        states = np.empty((n, 2 * n_modes))
+        states[:, :n_modes] = estimates.real
+        states[:, n_modes:] = estimates.imag
+        time_ns = outs[-1]
         # the state the per-sample path leaves: inputs after the last output still queued
         self.time_ns = time_ns
         self.u_held = u
@@ -906,9 +931,28 @@ class StreamingEstimator:
         self.folded_since_switch += n
         if len(in_list):
             self.latest_input_ns = in_list[-1]
-            self._inputs = [(t, next(self._seq), u_rows[j].copy(), t)
+            self._inputs = [(t, next(self._seq), us[j].copy(), t)
                             for j, t in enumerate(in_list[i:], i)]
-        return StampRun(out, out + rw, innovations, states)
+        return StampRun(out, out + rw, list(innovations), states)
+
+    @staticmethod
+    def _stamp_stepper_of(obs):
+        """`ModalObserver.stamp_stepper` from the three calls, for an observer without it."""
+        fold_in, propagate, estimate, dot = obs.fold_in, obs.propagate, obs.estimate, np.dot
+
+        def make(innovations, estimates):
+            re, im = estimates.real, estimates.imag
+
+            def step(tau, u, y, k):
+                if tau:
+                    propagate(tau, u)
+                innovations[k] = fold_in(y)
+                xi, eta = estimate()
+                re[k] = xi
+                im[k] = eta
+                return dot(xi, xi) + dot(eta, eta)
+            return step
+        return make
 
     def tick(self, now_ns, wall_s=None):
         """

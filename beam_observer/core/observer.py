@@ -41,6 +41,10 @@ output, for at most one nominal period after the sample, then open loop),
 ``kalman``), and ``dwell``: the number of samples a method
 must fold in before a switch away from it is safe (0 for ``sampled`` and
 ``zoh``, whose error maps are non-expansive in the Euclidean modal norm).
+Beyond the interface, `ModalObserver.stamp_stepper` gives the one-pass
+replay ``propagate``, ``fold_in`` and ``estimate`` as one call per sample,
+the same arithmetic (so the same bits) without re-checking what the replay
+checked on whole blocks.
 
 The estimate is stored as one complex vector ``w = xibar + i etabar`` (the
 attributes ``xi`` and ``eta`` are views of its real and imaginary parts), so
@@ -230,7 +234,7 @@ class ModalObserver:
         self._c1 = system.c1
         self._y_shape = (system.n_outputs,)
         self._u_shape = (system.n_inputs,)
-        n = system.n_modes
+        n = self._n_modes = system.n_modes
         self._initial = np.zeros(2 * n) if initial_state is None \
             else np.array(initial_state, dtype=float)
         if self._initial.shape != (2 * n,) or not np.all(np.isfinite(self._initial)):
@@ -471,6 +475,76 @@ class ModalObserver:
                 return
             flow = self._flows(tau)
         flow.advance(self._w, u)
+
+    def stamp_stepper(self, innovations, estimates):
+        """
+        Return ``step(tau, u, y, k)``: `propagate`, `fold_in` and `estimate` in one call.
+
+        The step of the one-pass replay (`StreamingEstimator.run_at_stamps`):
+        ``propagate(tau, u)`` (``tau = 0``: none), ``fold_in(y)`` with the
+        innovation ``y - C1 xibar`` written into ``innovations[k]``, then
+        `estimate` with ``xibar + i etabar`` written into ``estimates[k]``;
+        it returns the sum of squares of the estimate (a prefilter of the
+        finiteness test: below 1e300 it is finite).  The same arithmetic as
+        the three calls, so the same bits (a correction pending from the last
+        step and ``tau == dt``: the fused product of `propagate`), without
+        the checks its caller made on whole blocks: `y` and `u` finite and
+        of the model's lengths (`u` None: no input), ``tau >= 0``.  The
+        gains in force when it is made are bound in: make a new one after
+        `set_gains`.
+
+        Parameters
+        ----------
+        innovations : ndarray, shape (n, r)
+            Row ``k`` receives the innovation of step ``k``.
+        estimates : ndarray of complex128, shape (n, N)
+            Row ``k`` receives ``xibar + i etabar`` after step ``k``.
+
+        """
+        dt, w, w_flat, buf, buf_u, d = (self.dt, self._w, self._w_flat, self._buf,
+                                        self._buf_u, self._buf_y)
+        phase, fused, gain, c1, xi_w = self.flow.phase, self._fused, self._k, self._c1, self._xi
+        w_est = self._w_est
+        est_re, est_im, est_flat = w_est.real, w_est.imag, w_est.view(np.float64)
+        inject, propagate = self._inject, self.propagate
+        add, multiply, subtract, dot = np.add, np.multiply, np.subtract, np.dot
+        if not self._fusable:
+            fold_in, estimate = self.fold_in, self.estimate
+            re, im = estimates.real, estimates.imag
+
+            def step(tau, u, y, k):
+                if tau:
+                    propagate(tau, u)
+                innovations[k] = fold_in(y)
+                xi, eta = estimate()
+                re[k] = xi
+                im[k] = eta
+                return dot(xi, xi) + dot(eta, eta)
+            return step
+
+        def step(tau, u, y, k):
+            if tau:
+                if self._pending and tau == dt:         # `propagate` -> `_advance_fused`
+                    if u is None:
+                        buf_u.fill(0.0)
+                    else:
+                        buf_u[:] = u
+                    multiply(w, phase, out=w)
+                    add(w_flat, dot(fused, buf), out=w_flat)
+                    self._pending = False
+                else:
+                    propagate(tau, u)
+            if self._pending:
+                self._settle()
+            subtract(y, dot(c1, xi_w), out=d)          # `fold_in`
+            innovations[k] = d
+            self._pending = True
+            w_est[:] = w                                # `estimate`, computed once
+            inject(gain, d, est_re, est_im)
+            self._est_fresh = True
+            estimates[k] = w_est
+            return dot(est_flat, est_flat)
+        return step
 
     def _step_nominal(self, y, u):
         """
