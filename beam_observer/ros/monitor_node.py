@@ -75,7 +75,7 @@ import math
 import time
 
 from beam_observer.core.estimator import NS
-from beam_observer.core.projection import deflection_grid, GRID_POINTS
+from beam_observer.core.projection import deflection_grid, error_blocks, GRID_POINTS
 from beam_observer.ros import diagnostics
 from beam_observer.ros.messages import (
     cut, describe_names, JointStateWriter, read_vector, SampleError, stamp_to_ns)
@@ -507,16 +507,11 @@ class MonitorNode(Node):
     def _match(self, stamp, true, est, now):
         n = self.n_modes
         xi, eta = true
-        delta = xi[:n] - est[0]
-        small_delta = eta[:n] - est[1]
-        e2 = float(delta @ delta + small_delta @ small_delta)
         m = xi.size
-        tail_xi, tail_eta = xi[n:], eta[n:]
-        state = e2 + float(tail_xi @ tail_xi + tail_eta @ tail_eta)
-        w = delta @ self.grid[:n]
-        if m > n:
-            w += tail_xi @ self.grid[n:m]
-        deflection = float(np.sqrt(w @ w / w.size))
+        delta, small_delta = xi[:n] - est[0], eta[:n] - est[1]     # the error topic
+        # the three measures of beam_observer.core.projection, on a block of one
+        e2, state, deflection = (float(v[0]) for v in error_blocks(
+            (xi[None], eta[None]), np.concatenate(est)[None], self.grid))
         self.last_state, self.last_deflection, self.truth_modes = state, deflection, m
         self.matches += 1
         self.last_match_node = now
