@@ -77,7 +77,7 @@ import time
 from typing import List, NamedTuple, Optional, Tuple
 
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.observer import build_observer
+from beam_observer.core.observer import build_observer, three_call_stepper
 import numpy as np
 
 NS = 1_000_000_000
@@ -861,8 +861,8 @@ class StreamingEstimator:
         innovations = np.empty((n, ys.shape[1]))
         estimates = np.empty((n, n_modes), dtype=complex)      # xibar + i etabar
         make = getattr(obs, 'stamp_stepper', None)
-        make = make if make is not None else self._stamp_stepper_of(obs)
-        step = make(innovations, estimates)
+        step = (make(innovations, estimates) if make is not None
+                else three_call_stepper(obs, innovations, estimates))
         propagate, estimate = obs.propagate, obs.estimate
         dot, isfinite = np.dot, math.isfinite
         rw = self.reorder_window_ns
@@ -934,25 +934,6 @@ class StreamingEstimator:
             self._inputs = [(t, next(self._seq), us[j].copy(), t)
                             for j, t in enumerate(in_list[i:], i)]
         return StampRun(out, out + rw, list(innovations), states)
-
-    @staticmethod
-    def _stamp_stepper_of(obs):
-        """`ModalObserver.stamp_stepper` from the three calls, for an observer without it."""
-        fold_in, propagate, estimate, dot = obs.fold_in, obs.propagate, obs.estimate, np.dot
-
-        def make(innovations, estimates):
-            re, im = estimates.real, estimates.imag
-
-            def step(tau, u, y, k):
-                if tau:
-                    propagate(tau, u)
-                innovations[k] = fold_in(y)
-                xi, eta = estimate()
-                re[k] = xi
-                im[k] = eta
-                return dot(xi, xi) + dot(eta, eta)
-            return step
-        return make
 
     def tick(self, now_ns, wall_s=None):
         """

@@ -186,6 +186,37 @@ class ObserverInterface(Protocol):
         """Validate `gains`, changing nothing; return the call that applies them (cannot fail)."""
 
 
+def three_call_stepper(observer, innovations, estimates):
+    """
+    Return `ModalObserver.stamp_stepper`'s ``step`` made of the interface's three calls.
+
+    For any `ObserverInterface`: ``propagate(tau, u)`` (``tau = 0``: none),
+    ``fold_in(y)`` into ``innovations[k]``, `estimate` into ``estimates[k]``
+    (``xibar + i etabar``); returns the estimate's sum of squares.
+
+    Parameters
+    ----------
+    observer : ObserverInterface
+        The observer.
+    innovations, estimates : ndarray
+        As in `ModalObserver.stamp_stepper`.
+
+    """
+    fold_in, propagate, estimate, dot = (observer.fold_in, observer.propagate,
+                                         observer.estimate, np.dot)
+    re, im = estimates.real, estimates.imag
+
+    def step(tau, u, y, k):
+        if tau:
+            propagate(tau, u)
+        innovations[k] = fold_in(y)
+        xi, eta = estimate()
+        re[k] = xi
+        im[k] = eta
+        return dot(xi, xi) + dot(eta, eta)
+    return step
+
+
 class ModalObserver:
     """
     What the three observers share: the estimate, validation, the exact flow, the steps.
@@ -509,18 +540,7 @@ class ModalObserver:
         inject, propagate = self._inject, self.propagate
         add, multiply, subtract, dot = np.add, np.multiply, np.subtract, np.dot
         if not self._fusable:
-            fold_in, estimate = self.fold_in, self.estimate
-            re, im = estimates.real, estimates.imag
-
-            def step(tau, u, y, k):
-                if tau:
-                    propagate(tau, u)
-                innovations[k] = fold_in(y)
-                xi, eta = estimate()
-                re[k] = xi
-                im[k] = eta
-                return dot(xi, xi) + dot(eta, eta)
-            return step
+            return three_call_stepper(self, innovations, estimates)
 
         def step(tau, u, y, k):
             if tau:
