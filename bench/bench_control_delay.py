@@ -43,7 +43,6 @@ import os
 import random
 import subprocess
 import sys
-import tempfile
 import time
 
 import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
@@ -80,12 +79,10 @@ def _load():
 def main(argv=None):
     """Run the three nodes, record, print the delay distribution; 0 on success."""
     args = _parse(argv)
-    domain = int(os.environ.get('BEAM_OBSERVER_TEST_DOMAIN') or random.randint(101, 160))
-    logdir = tempfile.mkdtemp(prefix='beam_control_delay_')
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                           'ROS_LOG_DIR')})
+    from beam_observer.ros.demo import private_environment
+    domain, logdir, env = private_environment(
+        int(os.environ.get('BEAM_OBSERVER_TEST_DOMAIN') or random.randint(101, 160)),
+        'beam_control_delay_')
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy

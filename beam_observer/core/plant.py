@@ -133,12 +133,8 @@ class DampedFlow:
 
     Parameters
     ----------
-    omega : ndarray, shape (N,)
-        Modal frequencies (rad/s).
-    b1 : ndarray, shape (N, k + 1)
-        Input matrix ``B1``.
-    tau : float
-        Step (s).
+    omega, b1, tau
+        As in `ModalFlow` (rad/s, ``B1``, s).
     damping_ratio : float
         ``zeta``.
 

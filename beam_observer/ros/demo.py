@@ -62,7 +62,7 @@ def main(argv=None):
     args = _parse(argv)
     if args.control:
         return control_main(args)
-    domain, logdir, env = _environment()
+    domain, logdir, env = private_environment()
     import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -205,9 +205,8 @@ def _print_floor(e, state_sq, diag):
 
 
 def _plot(path, t, e):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from beam_observer.studies.figures import pyplot
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.2))
     ax.semilogy(t, e)
     ax.set_xlabel('t (s, simulated)')
@@ -222,9 +221,27 @@ def _plot(path, t, e):
 CONTROL_EXECUTABLES = ('observer_node', 'monitor_node', 'controller_node', 'plant_node')
 
 
-def _environment():
-    domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
-    logdir = tempfile.mkdtemp(prefix='beam_observer_demo_')
+def private_environment(domain=None, prefix='beam_observer_demo_'):
+    """
+    Put this process on a private ROS domain (local discovery, its own log folder).
+
+    Parameters
+    ----------
+    domain : int, optional
+        The ``ROS_DOMAIN_ID``; default ``$ROS_DOMAIN_ID``, else a random one in 1..100.
+    prefix : str
+        Of the temporary log folder.
+
+    Returns
+    -------
+    (int, str, dict)
+        The domain, the log folder and the environment for the child processes
+        (this process's ``os.environ`` is updated to match).
+
+    """
+    if domain is None:
+        domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
+    logdir = tempfile.mkdtemp(prefix=prefix)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_LOG_DIR=logdir, PYTHONUNBUFFERED='1')
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
@@ -406,7 +423,7 @@ def _at(run, second):
 
 def control_main(args):
     """``--control``: open loop, then closed loop; the energies side by side and a plot."""
-    domain, logdir, env = _environment()
+    domain, logdir, env = private_environment()
     if args.plot == 'demo_error.png':
         args.plot = 'demo_control.png'
     print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; sim time at {args.rtf:g}x real '
@@ -455,9 +472,8 @@ def control_main(args):
 
 
 def _plot_control(path, runs):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from beam_observer.studies.figures import pyplot
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.2))
     for (label, run), color in zip(runs.items(), ('0.45', 'tab:blue')):
         ax.semilogy(run['t'], run['energy'], color=color, label=f'{label}: every mode')
