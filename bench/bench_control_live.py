@@ -85,6 +85,33 @@ def _facts(pipe):
     return out
 
 
+def _applied(commands, inputs, dt):
+    """
+    Count, per command ``c_k``, the plant step that applied it (from ``inputs``).
+
+    Compared on the piezo channels (1..), which carry no generator: ``u_j``
+    equal to ``c_k`` there means the command was in force over
+    ``[t_j, t_j+1)``.  Returns the count of commands first applied at
+    ``d = 1`` (``j = k + 1``, the design), ``d = 2``, ``d >= 3``, and never
+    (superseded by the next command before a step; the last five commands
+    of the run are left out).
+    """
+    by_step = {int(round(t / dt)): u[1:] for t, u in inputs}
+    counts = {'applied_d1': 0, 'applied_d2': 0, 'applied_d3+': 0, 'never_applied': 0}
+    for t, c in commands:
+        k = int(round(t / dt))
+        if k + 5 not in by_step:
+            continue            # the run ended before it could be applied
+        for d in range(1, 6):
+            if by_step.get(k + d) == c[1:]:
+                key = 'applied_d1' if d == 1 else 'applied_d2' if d == 2 else 'applied_d3+'
+                counts[key] += 1
+                break
+        else:
+            counts['never_applied'] += 1
+    return counts
+
+
 def _run(context, overrides, namespace, transform, seconds, rtf, controller):
     """Run the four nodes until true_state reaches `seconds` (sim time); return records, facts."""
     from beam_observer.testing import Pipeline
@@ -96,9 +123,23 @@ def _run(context, overrides, namespace, transform, seconds, rtf, controller):
                   plant={'plant.real_time_factor': rtf}, controller=controller) as pipe:
         rec = pipe.record('true_state', JointState, QoSProfile(
             depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT), transform=transform)
+        # the stamp of the output each command answers: the first one, and any gap
+        cmd = pipe.record('commands_stamped', JointState, QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE),
+            transform=lambda m: (_stamp(m), tuple(m.effort)))
+        # the input the plant applied over [t_k, t_k+1): which command it holds
+        applied = pipe.record('inputs', JointState, QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT),
+            transform=lambda m: (_stamp(m), tuple(m.effort)))
         ok = pipe.spin_until(lambda: len(rec) and rec[-1][0] >= seconds,
                              20.0 + 4.0 * seconds / rtf)
         facts = _facts(pipe)
+        stamps = np.array([c[0] for c in cmd.messages])
+        if stamps.size:
+            facts.update(_applied(cmd.messages, applied.messages, pipe.plant.dt_ns * 1e-9))
+            step = np.round(np.diff(stamps) * 1e3).astype(int)    # in ms (1 kHz default)
+            facts.update(first_command_stamp=float(stamps[0]), commands_seen=int(stamps.size),
+                         command_stamp_gaps=int(np.count_nonzero(step != 1)))
     facts.update(reached=ok, wall_s=time.monotonic() - wall, load_start=load0,
                  load_end=_load())
     return list(rec.messages), facts
