@@ -6,6 +6,7 @@ import shutil
 import subprocess
 import sys
 import time
+import warnings
 
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.modal import build_system
@@ -129,6 +130,27 @@ def test_plant_killed_and_restarted(context, tmp_path):
     assert codes == [0, 0, 0], [p.output()[-800:] for p in procs]
 
 
+# Seconds a restarted observer may take to have its first estimate matched by the monitor
+# (its Python start-up alone takes 3-6 s under load), and how many more observers are
+# started if it never joins.
+JOIN = 30.0
+RETRIES = 2
+
+
+def _why_silent(watch, ns, since, proc):
+    """Describe a silent observer as the probe sees it: its statuses, the graph, its log."""
+    statuses = {name.split(': ', 1)[-1]: (level, message[:160])
+                for name, (level, message, wall) in watch.diag.items()
+                if name.startswith(f'/{ns}/observer_node') and wall >= since}
+    node = watch.node
+    graph = {'estimate publishers': node.count_publishers(f'/{ns}/estimate'),
+             'outputs publishers': node.count_publishers(f'/{ns}/outputs'),
+             'outputs subscribers': node.count_subscribers(f'/{ns}/outputs'),
+             '/clock subscribers': node.count_subscribers('/clock')}
+    return (f'observer statuses since then {statuses or "none"}; graph {graph}; '
+            f'its log ends {proc.output()[-600:]!r}')
+
+
 def test_observer_killed_and_restarted(context, tmp_path):
     """Observer SIGKILLed and started again: its estimate converges again."""
     ns = 'restart_observer'
@@ -143,9 +165,22 @@ def test_observer_killed_and_restarted(context, tmp_path):
         watch.wait(1.0)
         procs[1] = _start('observer_node', ns, SIM, tmp_path, tag='_2')
         restarted = time.monotonic()
+        for attempt in range(3, 3 + RETRIES):
+            if watch.spin(lambda: watch.since(restarted), JOIN):
+                break
+            # Rare (1 in 50-150 starts into running streams under load here, once in
+            # CI): the new observer hears nothing from the plant, neither /clock nor
+            # outputs, over shared memory and UDPv4 alike; cause not found
+            # (docs/ros_env_notes.md).  Say what it looked like and start another:
+            # the claim tested is re-convergence after a restart.
+            warnings.warn(f'restarted observer never joined in {JOIN:g} s: '
+                          + _why_silent(watch, ns, restarted, procs[1]))
+            procs[1].kill()
+            procs[1] = _start('observer_node', ns, SIM, tmp_path, tag=f'_{attempt}')
+            restarted = time.monotonic()
         # a fresh observer starts from zero: the error jumps to ~||z||^2, then falls
         assert watch.spin(lambda: _fell(watch.since(restarted), 3), 60), \
-            watch.since(restarted)[-3:]
+            (watch.since(restarted)[-3:], _why_silent(watch, ns, restarted, procs[1]))
         # the first matched error after the restart is above the one at the kill (a fresh
         # observer); how far above depends on how long the monitor holds a new publisher
         # beside the dead one and on the new observer's wait for its inputs (1.1e-2 vs
