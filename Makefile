@@ -72,7 +72,7 @@ colcon-test: $(STAMP)
 	.ci/colcon-test
 
 # Benchmarks, each against its baseline timed in the same run: prints a
-# markdown table and writes bench/RESULTS.md (several minutes).  One BLAS
+# markdown table and writes bench/RESULTS.md (about 20 min).  One BLAS
 # thread, as the package's programs use (bench/run.py sets it too).  Timings
 # never fail the target.
 bench: $(STAMP)

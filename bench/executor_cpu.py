@@ -51,6 +51,7 @@ if HERE not in sys.path:
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
 from harness import Cell, cpu_seconds, Goal, Section, Table  # noqa: E402
 import numpy as np  # noqa: E402
+from ros_run import LostRecord  # noqa: E402
 
 NAME = 'executor_goals'
 TITLE = ('4-5 (issue 13). Events executor vs single, a bare talker and a bare relay '
@@ -342,7 +343,15 @@ def measure_rounds(rounds, window, quick, log=None):
             if log is not None:
                 print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
                       flush=True)
-            out[name] = cases[name]()
+            try:
+                out[name] = cases[name]()
+            except LostRecord as err:
+                # one case's process left no record (seen once in a 3-round make bench
+                # run: a 10 kHz node under test not stopped within its SIGINT timeout);
+                # say so and measure that case once more, so one loss does not end the run
+                print(f'  round {rnd + 1}: {name}: {err}; measuring it again', file=log,
+                      flush=True)
+                out[name] = cases[name]()
         results.append(out)
     return results
 
@@ -504,7 +513,7 @@ def run(quick=False, rounds=None, window=None, log=None):
     window : float, optional
         Seconds measured per pipeline case (default 5; 1.5 in quick mode).
     log : file, optional
-        Progress lines.
+        Progress lines (default stderr: a full run takes about 10 min).
 
     Returns
     -------
@@ -512,6 +521,7 @@ def run(quick=False, rounds=None, window=None, log=None):
 
     """
     start = time.perf_counter()
+    log = sys.stderr if log is None else log
     rounds = rounds or (1 if quick else 3)
     window = window or (1.5 if quick else 5.0)
     load0 = os.getloadavg()

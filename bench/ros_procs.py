@@ -147,8 +147,23 @@ def _until_sigint(spin):
 
 
 def run_dut(args):
-    """Spin the node under test until SIGINT; write its counters."""
-    rclpy.init()
+    """
+    Spin the node under test until SIGINT; write its counters.
+
+    It stops as the package's executables do (`beam_observer.ros.runner`:
+    the signal taken on a thread, a wake-up that ends the spin), not through
+    rclpy's handler and a ``while rclpy.ok(): spin_for(...)`` loop, which
+    twice in one make bench run (the ``10k events`` case, a 10 kHz timer
+    under the events executor) did not stop within 20 s of SIGINT and was
+    killed without a record.  Not reproduced alone (the old loop stopped in
+    2 of 2 such runs, this one in 3 of 3), so that it cured it is not shown;
+    the executables stop in 0.2-0.3 s at 10 kHz under either executor.
+    """
+    from beam_observer.ros.runner import make_executor, spin as runner_spin, StopSignals
+    from rclpy.signals import SignalHandlerOptions
+    stop = StopSignals('bench dut')
+    stop.starting()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     params = parse_params(args.param)
     params.setdefault('modes', args.modes)
     overrides = [Parameter(k, value=v) for k, v in params.items()]
@@ -172,7 +187,6 @@ def run_dut(args):
                      CallbackClock.seconds))
 
     node.create_timer(STATS_PERIOD, record)
-    from beam_observer.ros.runner import make_executor, spin_for
     executor = make_executor(args.executor)
     executor.add_node(node)
     profiler = None
@@ -180,12 +194,9 @@ def run_dut(args):
         from pyinstrument import Profiler
         profiler = Profiler(interval=0.0005)
         profiler.start()
-
-    def spin():
-        while rclpy.ok():
-            spin_for(executor, 0.5)     # the events executor needs timed spins
-
-    _until_sigint(spin)
+    _until_sigint(lambda: runner_spin(executor, stop, node.context))
+    stop.stopping()
+    stop.close()        # stopped: no watchdog exit while the record is written
     record()
     if profiler is not None:
         profiler.stop()

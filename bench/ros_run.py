@@ -35,6 +35,14 @@ def environment(workdir):
     return env
 
 
+# Seconds the sink and the node under test get to stop after SIGINT (then SIGKILL).
+DUT_STOP = 20.0
+
+
+class LostRecord(RuntimeError):
+    """A process of `hotpath_run` was killed before it wrote its record."""
+
+
 def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=0.4,
                 profile=None, executor='single'):
     """
@@ -93,11 +101,16 @@ def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=
     total = 40.0 + len(rates) * (duration + pause)
     status = source.wait(total)
     time.sleep(0.2)
-    sink.stop()
-    dut.stop()
+    sink.stop(DUT_STOP)
+    dut.stop(DUT_STOP)
     if status != 0 or not os.path.exists(src_out):
         raise RuntimeError(f'hot-path source failed ({status}):\n{source.output()}\n'
                            f'{dut.output()[-2000:]}\n{sink.output()[-2000:]}')
+    for name, proc, path in (('node under test', dut, 'dut.json'), ('sink', sink, 'sink.npz')):
+        if not os.path.exists(os.path.join(work, path)):
+            raise LostRecord(f'the {name} left no {path} (exit status {proc.proc.returncode}; '
+                             f'not stopped {DUT_STOP:g} s after SIGINT, then killed?); its log '
+                             f'ends: {proc.output()[-300:]!r}')
     with open(src_out) as fh:
         src = json.load(fh)
     with open(os.path.join(work, 'dut.json')) as fh:

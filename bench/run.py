@@ -7,6 +7,7 @@ Usage (``make bench`` runs the first form)::
     python bench/run.py --only spectrum       # some of them (then nothing is written
                                               # unless --output is given)
     python bench/run.py --quick --output X.md # tiny sizes: checks that each one runs
+                                              # (all but NOT_QUICK, the issue-13 goals)
 
 Timing verdicts are never exit codes: the run fails only if a benchmark
 raises.  To add a benchmark, write a module ``bench_<name>.py`` with
@@ -27,10 +28,16 @@ import bench_replay
 import bench_ros_hotpath
 import bench_spectrum
 import bench_zoh_jitter
+import executor_cpu
 import harness
 
 BENCHMARKS = (bench_observer_step, bench_offline_error, bench_spectrum, bench_profiles,
-              bench_ros_hotpath, bench_pipeline_scaling, bench_zoh_jitter, bench_replay)
+              bench_ros_hotpath, bench_pipeline_scaling, executor_cpu, bench_zoh_jitter,
+              bench_replay)
+# Left out of a quick run of everything (the smoke test): the goals of issue 13 take
+# about 10 min in full and 72 s even in their own quick mode, all of it node processes;
+# `bench/executor_cpu.py --quick` (or `run.py --quick --only executor_goals`) runs it.
+NOT_QUICK = (executor_cpu.NAME,)
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_OUTPUT = os.path.join(HERE, 'RESULTS.md')
 PREAMBLE = (
@@ -50,7 +57,8 @@ def run(names=None, quick=False, log=None):
     names : sequence of str, optional
         ``NAME`` of each benchmark to run; all by default.
     quick : bool
-        Tiny sizes (smoke test).
+        Tiny sizes (smoke test); without `names`, the benchmarks in `NOT_QUICK`
+        are left out.
     log : file, optional
         Progress messages go here.
 
@@ -59,7 +67,8 @@ def run(names=None, quick=False, log=None):
     list of harness.Section
 
     """
-    chosen = [b for b in BENCHMARKS if names is None or b.NAME in names]
+    chosen = [b for b in BENCHMARKS if b.NAME in names] if names is not None else [
+        b for b in BENCHMARKS if not (quick and b.NAME in NOT_QUICK)]
     sections = []
     for bench in chosen:
         if log is not None:

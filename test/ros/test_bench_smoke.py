@@ -36,7 +36,9 @@ def _numbers(table):
 
 
 def test_every_benchmark_produced_a_section(bench, sections):
-    assert list(sections) == [b.NAME for b in bench.BENCHMARKS]
+    # all but the issue-13 goals run (bench.NOT_QUICK: 72 s of node processes even quick)
+    assert list(sections) == [b.NAME for b in bench.BENCHMARKS if b.NAME not in bench.NOT_QUICK]
+    assert bench.NOT_QUICK == ('executor_goals',)
     for name, section in sections.items():
         assert section.tables or section.notes, name
         assert math.isfinite(section.seconds)
