@@ -378,10 +378,11 @@ class Process:
         return self.wait(timeout)
 
     def kill(self) -> None:
-        """Kill the process at once (SIGKILL), as a crash would."""
+        """Kill the process at once (SIGKILL), as a crash would; its log stays readable."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+        self._log.close()
 
     def wait(self, timeout: float) -> int:
         """Wait for the process to exit by itself (SIGKILL after `timeout`); its status."""

@@ -51,7 +51,6 @@ if HERE not in sys.path:
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
 from harness import Cell, cpu_seconds, Goal, Section, Table  # noqa: E402
 import numpy as np  # noqa: E402
-from ros_run import LostRecord  # noqa: E402
 
 NAME = 'executor_goals'
 TITLE = ('4-5 (issue 13). Events executor vs single, a bare talker and a bare relay '
@@ -334,6 +333,7 @@ def _loads(values):
 
 def measure_rounds(rounds, window, quick, log=None):
     """Run every case `rounds` times (order reversed every other round)."""
+    from ros_run import LostRecord      # here: the bare talker's process must not load it
     results = []
     for rnd in range(rounds):
         cases = _cases(window, quick)

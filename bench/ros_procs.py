@@ -127,6 +127,26 @@ def _start(name, namespace):
     return rclpy.create_node(name, namespace=namespace)
 
 
+def _stop_signals():
+    """
+    Take SIGINT as the executables do (`beam_observer.ros.runner.StopSignals`).
+
+    Returns the runner module and the `StopSignals`, in its start-up phase.
+    The executables' watchdog exits (status 0, no cleanup) 1.8 s after the
+    signal; a record needs the cleanup, so allow 15 s (the harness waits 20).
+    """
+    import beam_observer.ros.runner as runner
+    runner.STOP_GRACE = 15.0
+    stop = runner.StopSignals('bench')
+    stop.starting()
+    return runner, stop
+
+
+def _no_signal_handlers():
+    from rclpy.signals import SignalHandlerOptions
+    return SignalHandlerOptions.NO
+
+
 def _done(node):
     """Destroy `node`, shut rclpy down; return the exit status 0."""
     node.destroy_node()
@@ -159,11 +179,8 @@ def run_dut(args):
     2 of 2 such runs, this one in 3 of 3), so that it cured it is not shown;
     the executables stop in 0.2-0.3 s at 10 kHz under either executor.
     """
-    from beam_observer.ros.runner import make_executor, spin as runner_spin, StopSignals
-    from rclpy.signals import SignalHandlerOptions
-    stop = StopSignals('bench dut')
-    stop.starting()
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    runner, stop = _stop_signals()
+    rclpy.init(signal_handler_options=_no_signal_handlers())
     params = parse_params(args.param)
     params.setdefault('modes', args.modes)
     overrides = [Parameter(k, value=v) for k, v in params.items()]
@@ -187,14 +204,14 @@ def run_dut(args):
                      CallbackClock.seconds))
 
     node.create_timer(STATS_PERIOD, record)
-    executor = make_executor(args.executor)
+    executor = runner.make_executor(args.executor)
     executor.add_node(node)
     profiler = None
     if args.profile:
         from pyinstrument import Profiler
         profiler = Profiler(interval=0.0005)
         profiler.start()
-    _until_sigint(lambda: runner_spin(executor, stop, node.context))
+    _until_sigint(lambda: runner.spin(executor, stop, node.context))
     stop.stopping()
     stop.close()        # stopped: no watchdog exit while the record is written
     record()
@@ -208,8 +225,17 @@ def run_dut(args):
 
 
 def run_sink(args):
-    """Record every estimate until SIGINT."""
-    node = _start('bench_sink', args.namespace)
+    """
+    Record every estimate until SIGINT.
+
+    Stops as `run_dut` does: with rclpy's handler a take under way when the
+    signal shut the context down failed (``RuntimeError: Unable to convert
+    call argument``) before ``rclpy.ok()`` turned false, so the sink died
+    without its record (once, at 10 kHz).
+    """
+    runner, stop = _stop_signals()
+    rclpy.init(signal_handler_options=_no_signal_handlers())
+    node = rclpy.create_node('bench_sink', namespace=args.namespace)
     stamps, received, corrected = [], [], []
     clock = time.time_ns
 
@@ -225,18 +251,15 @@ def run_sink(args):
                    history=HistoryPolicy.KEEP_LAST))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-
-    def spin():
+    if stop.spinning(executor.wake):
         ready = False
-        while rclpy.ok():
+        while not stop.requested.is_set():
             executor.spin_once(timeout_sec=0.05)
             if not ready and sub.get_publisher_count() > 0:
                 ready = True
                 open(args.ready, 'w').close()
-            if ready:
-                executor.spin()
-
-    _until_sigint(spin)
+    stop.stopping()
+    stop.close()
     np.savez(args.out, stamp=np.array(stamps, dtype=np.int64),
              received=np.array(received, dtype=np.int64),
              corrected=np.array(corrected, dtype=bool))

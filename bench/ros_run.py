@@ -108,9 +108,10 @@ def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=
                            f'{dut.output()[-2000:]}\n{sink.output()[-2000:]}')
     for name, proc, path in (('node under test', dut, 'dut.json'), ('sink', sink, 'sink.npz')):
         if not os.path.exists(os.path.join(work, path)):
-            raise LostRecord(f'the {name} left no {path} (exit status {proc.proc.returncode}; '
-                             f'not stopped {DUT_STOP:g} s after SIGINT, then killed?); its log '
-                             f'ends: {proc.output()[-300:]!r}')
+            raise LostRecord(f'the {name} left no {path} (exit status {proc.proc.returncode}: '
+                             f'-9 = not stopped {DUT_STOP:g} s after SIGINT and killed; 0 with '
+                             f'"not stopped" in the log = its own watchdog); its log ends: '
+                             f'{proc.output()[-300:]!r}')
     with open(src_out) as fh:
         src = json.load(fh)
     with open(os.path.join(work, 'dut.json')) as fh:

@@ -176,6 +176,7 @@ def test_observer_killed_and_restarted(context, tmp_path):
             warnings.warn(f'restarted observer never joined in {JOIN:g} s: '
                           + _why_silent(watch, ns, restarted, procs[1]))
             procs[1].kill()
+            watch.wait(1.0)
             procs[1] = _start('observer_node', ns, SIM, tmp_path, tag=f'_{attempt}')
             restarted = time.monotonic()
         # a fresh observer starts from zero: the error jumps to ~||z||^2, then falls
