@@ -28,7 +28,11 @@ other sessions is normal).  The cases:
   (``ros_procs.py source``: the plant's ``outputs``, stamped at publishing)
   at 10 kHz into the observer node with ``observer.rate`` 10000 and
   ``reorder_window`` 0, under each executor; handled samples and missed
-  timer periods from the node's counters.
+  timer periods from the node's counters.  Beside it the floors of bare
+  rclpy at 10 kHz on the events executor, from the same publisher: the bare
+  relay (one estimate-sized publish per sample) and a bare listener (takes
+  each sample, publishes nothing): when they do not keep up either, the
+  miss is rclpy's on this machine, not the observer's.
 - **latency with ``observer.publish: sample``**: the same publisher at
   1 kHz; p99 from a sample's stamp (its publish time) to the receipt of the
   first ``corrected`` estimate stamped at or after it, against the bare
@@ -274,7 +278,7 @@ def measure_dut(kind, rate, duration, params, executor):
             timer = float(p.split('=', 1)[1])
     run = hotpath_run(kind, (rate,), duration, params=params, modes=40, executor=executor)
     m = segment_metrics(run, run['segments'][0], exact=kind == 'relay',
-                        timer_rate=None if kind == 'relay' else (timer or 1000.0))
+                        timer_rate=None if kind in ('relay', 'listener') else (timer or 1000.0))
     m['load'] = os.getloadavg()[0]
     return m
 
@@ -293,6 +297,10 @@ def _cases(window, quick):
     ten = ('observer.rate=10000.0', 'observer.reorder_window=0.0')
     for ex in ('events', 'single'):
         cases[f'10k {ex}'] = (lambda ex=ex: measure_dut('observer', 10000.0, dur, ten, ex))
+    # the floors at 10 kHz: what bare rclpy takes here (no observer at all)
+    for kind in ('relay', 'listener'):
+        cases[f'10k {kind} events'] = (lambda kind=kind: measure_dut(
+            kind, 10000.0, dur, (), 'events'))
     for ex in ('events', 'single'):
         cases[f'1k {ex}'] = (lambda ex=ex: measure_dut(
             'observer', 1000.0, dur, ('observer.reorder_window=0.0',), ex))
@@ -317,6 +325,17 @@ def _spread(values, fmt):
     med = float(np.median(v))
     text = fmt(med) if len(v) == 1 else f'{fmt(med)} [{fmt(min(v))} - {fmt(max(v))}]'
     return Cell(text, med)
+
+
+def _floors(results):
+    """``(kind, handled, cpu)`` medians of the bare 10 kHz relay and listener, if run."""
+    out = []
+    for kind in ('relay', 'listener'):
+        key = f'10k {kind} events'
+        if key in results[0]:
+            out.append((kind, float(np.median([r[key]['handled'] for r in results])),
+                        float(np.median([r[key]['cpu'][0] for r in results]))))
+    return out
 
 
 def _pct(x):
@@ -397,7 +416,8 @@ def tables_and_goals(results, quick):
                  'CPU observer', 'load (per round)'],
                 caption='The observer node at 10 kHz of samples, N = 40 (`observer.rate` 10000, '
                         '`reorder_window` 0, a dedicated publisher), median [min - max]:')
-    for ex in ('events', 'single', 'timer1k events', 'timer1k single', 'sample events'):
+    for ex in ('events', 'single', 'timer1k events', 'timer1k single', 'sample events',
+               'relay events', 'listener events'):
         if f'10k {ex}' not in results[0]:
             continue
         ms = [r[f'10k {ex}'] for r in results]
@@ -406,7 +426,11 @@ def tables_and_goals(results, quick):
                  'timer1k events': 'events, `observer.rate` 1000 (ten samples per tick)',
                  'timer1k single': 'single, `observer.rate` 1000 (ten samples per tick)',
                  'sample events': 'events, `observer.publish: sample`, `observer.rate` 1000 '
-                                  '(missed: of its 1 kHz periods)'}[ex]
+                                  '(missed: of its 1 kHz periods)',
+                 'relay events': 'floor: the bare relay, events (one estimate-sized '
+                                 'publish per sample, no observer, no timer)',
+                 'listener events': 'floor: a bare listener, events (takes each sample, '
+                                    'publishes nothing, no timer)'}[ex]
         ten.add(label, _spread([m['sent_rate'] for m in ms], lambda x: f'{x:.0f}'),
                 _spread([m['handled'] for m in ms], lambda x: f'{100 * x:.1f} %'),
                 _spread([m['missed'] for m in ms], lambda x: f'{100 * x:.2f} %'),
@@ -488,7 +512,9 @@ def tables_and_goals(results, quick):
             'the observer node sustains 10 kHz of samples at N = 40 with under 1 % missed '
             'periods', any(m < 0.01 and h >= 0.99 for _, m, h in verdicts),
             'events, median: ' + '; '.join(f'{label}: {100 * m:.2f} % missed, {100 * h:.1f} % '
-                                           'handled' for label, m, h in verdicts)))
+                                           'handled' for label, m, h in verdicts)
+            + ''.join(f'; floor, bare {kind}: {100 * h:.1f} % handled at {100 * c:.0f} % CPU'
+                      for kind, h, c in _floors(results))))
         ratio = float(np.median(lat_ratio))
         goals.append(Goal(
             '`observer.publish: sample`: p99 latency at most 1.2x a bare relay on the same '

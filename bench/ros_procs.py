@@ -7,11 +7,13 @@ The processes of the ROS benchmarks (rows 4 and 5), one role per process.
     The node under test in a `SingleThreadedExecutor` (``--executor
     events``: rclpy's ``EventsExecutor``): ``observer`` (the
     current ``ObserverNode``), ``legacy`` (the node with the callbacks of
-    commit 238f165, `legacy_observer_node`) or ``relay`` (a bare rclpy node
+    commit 238f165, `legacy_observer_node`), ``relay`` (a bare rclpy node
     that takes each ``outputs`` sample and publishes one JointState the size
     of the observer's estimate on ``estimate``, stamped with the sample's
     stamp, from a message built once: the floor of "receive a sample,
-    publish an estimate").  Every 50 ms it records its counters (samples
+    publish an estimate") or ``listener`` (the relay without its publish:
+    the floor of "receive a sample"; it offers ``estimate`` so that the sink
+    is ready, and never publishes on it).  Every 50 ms it records its counters (samples
     taken, samples folded in, timer ticks, its CPU time); on SIGINT it writes
     them as JSON.
 ``source``
@@ -59,10 +61,11 @@ STATS_PERIOD = 0.05
 class Relay:
     """The bare relay: one ``outputs`` sample in, one estimate-sized JointState out."""
 
-    def __init__(self, node, modes, settings):
+    def __init__(self, node, modes, settings, publish=True):
         from beam_observer.ros.params import result_qos, sample_qos
         self.node = node
         self.taken = 0
+        self.publish = publish
         n = modes
         self.out = JointStateWriter([f'mode_{j + 1}' for j in range(n)], ('position', 'velocity'))
         self.zeros = np.zeros(n)
@@ -70,8 +73,10 @@ class Relay:
         node.create_subscription(JointState, 'outputs', self.on_outputs, sample_qos(settings))
 
     def on_outputs(self, msg):
-        """Republish at once, with the sample's stamp."""
+        """Republish at once, with the sample's stamp (the listener: count only)."""
         self.taken += 1
+        if not self.publish:
+            return
         stamp = msg.header.stamp
         self.pub.publish(self.out.fill(stamp.sec * 1_000_000_000 + stamp.nanosec, self.zeros,
                                        self.zeros, frame_id='corrected'))
@@ -184,10 +189,11 @@ def run_dut(args):
     params = parse_params(args.param)
     params.setdefault('modes', args.modes)
     overrides = [Parameter(k, value=v) for k, v in params.items()]
-    if args.kind == 'relay':
+    if args.kind in ('relay', 'listener'):
         Relay.on_outputs = CallbackClock.wrap(Relay.on_outputs)
-        node = rclpy.create_node('relay_node', namespace=args.namespace)
-        target = Relay(node, params['modes'], Settings({'modes': params['modes']}))
+        node = rclpy.create_node(f'{args.kind}_node', namespace=args.namespace)
+        target = Relay(node, params['modes'], Settings({'modes': params['modes']}),
+                       publish=args.kind == 'relay')
     else:
         if args.kind == 'legacy':
             from legacy_observer_node import LegacyObserverNode as cls
@@ -335,7 +341,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     sub = parser.add_subparsers(dest='role', required=True)
     dut = sub.add_parser('dut')
-    dut.add_argument('--kind', choices=('observer', 'legacy', 'relay'), required=True)
+    dut.add_argument('--kind', choices=('observer', 'legacy', 'relay', 'listener'), required=True)
     dut.add_argument('--modes', type=int, default=40)
     dut.add_argument('--executor', choices=('single', 'events'), default='single')
     dut.add_argument('--param', action='append', help='name=value (YAML)')

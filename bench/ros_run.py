@@ -50,7 +50,7 @@ def hotpath_run(kind, rates, duration, params=(), modes=40, inputs=False, pause=
 
     Parameters
     ----------
-    kind : {'relay', 'observer', 'legacy'}
+    kind : {'relay', 'listener', 'observer', 'legacy'}
         The node under test (see ``ros_procs.py``).
     rates : sequence of float
         Sample rates (Hz), one segment each.
