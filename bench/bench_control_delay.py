@@ -30,9 +30,16 @@ It reports, per command answering the output ``t_k``:
    plant's next sample.
 
 Commands superseded before the plant's next step (two in one period) are
-never applied and counted as such.  Usage::
+never applied and counted as such.
+
+``--one-process`` runs the three nodes in one child process instead, on one
+executor (`beam_observer.testing.Pipeline`: the harness a user tests their
+gains with), so that a sample goes plant -> observer -> controller -> plant
+on one thread without a process switch; the recording process and the
+measures are the same.  Usage::
 
     .venv/bin/python bench/bench_control_delay.py --duration 20
+    .venv/bin/python bench/bench_control_delay.py --duration 20 --one-process
     .venv/bin/python bench/bench_control_delay.py -p modes:=16 -p plant.modes:=16
 
 The machine is shared (other agents' jobs): say so beside any number.
@@ -49,6 +56,7 @@ import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
 from beam_observer.entry import find_executable
 from beam_observer.ros.demo import stop_processes
 from beam_observer.ros.messages import stamp_to_ns
+from harness import cpu_seconds
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -66,7 +74,48 @@ def _parse(argv):
     p.add_argument('--rtf', type=float, default=1.0, help='plant.real_time_factor')
     p.add_argument('-p', '--param', action='append', default=None, metavar='NAME:=VALUE',
                    help='a parameter for every node (default: ' + ' '.join(DEFAULT_PARAMS) + ')')
+    p.add_argument('--probe-executor', choices=('events', 'single'), default='events',
+                   help="this recording process's executor")
+    p.add_argument('--one-process', action='store_true',
+                   help='the three nodes in one process on one executor (testing.Pipeline)')
     return p.parse_args(argv)
+
+
+def one_process_main(argv):
+    """
+    Spin plant, observer and controller in this process until SIGINT (``--one-process``).
+
+    ``argv``: the parameter file, then ``NAME:=VALUE`` items.  The nodes stop
+    as the executables do (`beam_observer.ros.runner`).
+    """
+    import beam_observer.ros.runner as runner
+    from beam_observer.config.settings import load_parameter_file
+    from beam_observer.testing import Pipeline
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    import yaml
+    overrides = dict(load_parameter_file(argv[0]))
+    for item in argv[1:]:
+        name, _, value = item.partition(':=')
+        overrides[name] = yaml.safe_load(value)
+    sim_time = bool(overrides.pop('use_sim_time', False))
+    stop = runner.StopSignals('bench_control_delay')
+    stop.starting()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    context = rclpy.get_default_context()
+    pipeline = Pipeline(context, overrides, sim_time=sim_time,
+                        nodes=('plant', 'observer', 'controller'))
+    print(f'one process: plant, observer, controller on {pipeline.executor_kind}', flush=True)
+    try:
+        runner.spin(pipeline.executor, stop, context)
+    except Exception:           # noqa: B902  (a take interrupted by the shutdown)
+        if context.ok():
+            raise
+    stop.stopping()
+    pipeline.destroy()
+    stop.close()
+    rclpy.try_shutdown()
+    return 0
 
 
 def _load():
@@ -84,14 +133,14 @@ def main(argv=None):
         int(os.environ.get('BEAM_OBSERVER_TEST_DOMAIN') or random.randint(101, 160)),
         'beam_control_delay_')
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from beam_observer.ros.runner import make_executor
     from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     params = list(args.param or DEFAULT_PARAMS)
     params += ['plant.input.kind:=command', 'observer.publish:=sample',
-               f'plant.rate:={args.rate}', f'observer.rate:={args.rate}',
-               'use_sim_time:=true', 'plant.publish_clock:=true',
+               f'plant.rate:={args.rate}', f'observer.rate:={args.rate}']
+    params += ['use_sim_time:=true', 'plant.publish_clock:=true',
                f'plant.real_time_factor:={args.rtf}']
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config]
     for item in params:
@@ -100,10 +149,13 @@ def main(argv=None):
     load0 = _load()
     print(f'bench_control_delay: domain {domain}, logs in {logdir}; load average '
           f'{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} CPUs (shared '
-          f'machine); parameters {" ".join(params)}', flush=True)
+          f'machine); parameters {" ".join(params)}; '
+          f'{"one process" if args.one_process else "three processes"}; recorder on '
+          f'{args.probe_executor}', flush=True)
     rclpy.init()
     node = rclpy.create_node('delay_probe', namespace='/beam')
-    executor = SingleThreadedExecutor()
+    # the recorder takes three 1 kHz topics: on the events executor it perturbs the loop less
+    executor = make_executor(args.probe_executor)
     executor.add_node(node)
     outputs = {}               # stamp -> arrival (ns, monotonic)
     commands = []              # (stamp, arrival, u, status)
@@ -129,12 +181,18 @@ def main(argv=None):
     node.create_subscription(JointState, 'commands_stamped', on_command, reliable)
     node.create_subscription(JointState, 'inputs', on_inputs, reliable)
     procs, logs = [], []
+    if args.one_process:
+        commands_to_start = [('one_process', [sys.executable, os.path.abspath(__file__),
+                                              '--child-one-process', args.config, *params])]
+    else:
+        commands_to_start = [(name, [find_executable(name), '--ros-args', *ros_args])
+                             for name in NODES]
     try:
-        for name in NODES:
+        for name, command in commands_to_start:
             log = open(os.path.join(logdir, f'{name}.log'), 'w')
             logs.append(log)
-            procs.append(subprocess.Popen([find_executable(name), '--ros-args', *ros_args],
-                                          env=env, stdout=log, stderr=subprocess.STDOUT))
+            procs.append(subprocess.Popen(command, env=env, stdout=log,
+                                          stderr=subprocess.STDOUT))
         deadline = time.monotonic() + 120
         while node.count_publishers('commands_stamped') < 1 or node.count_publishers(
                 'inputs') < 1 or node.count_subscribers('estimate') < 1:
@@ -148,11 +206,15 @@ def main(argv=None):
             executor.spin_once(timeout_sec=0.01)
         recording[0] = True
         cpu0 = time.process_time()
-        end = time.monotonic() + args.duration
+        nodes0 = [cpu_seconds(p.pid) for p in procs]
+        wall0 = time.monotonic()
+        end = wall0 + args.duration
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         recording[0] = False
         cpu = time.process_time() - cpu0
+        wall = time.monotonic() - wall0
+        node_cpu = [(b - a) / wall for a, b in zip(nodes0, [cpu_seconds(p.pid) for p in procs])]
     finally:
         stop_processes(procs, logs)
         node.destroy_node()
@@ -160,6 +222,9 @@ def main(argv=None):
         rclpy.try_shutdown()
     load1 = _load()
     report(commands, outputs, inputs, h_ns, args.duration)
+    names = ['plant, observer, controller'] if args.one_process else NODES
+    print('CPU over the record (fraction of one core): ' + ', '.join(
+        f'{name} {c:.2f}' for name, c in zip(names, node_cpu)))
     print(f'(this process: {cpu:.1f} s CPU recording; load average at the end {load1[0]:.1f}; '
           'the machine is shared with other agents: timings are upper bounds)')
     return 0
@@ -219,4 +284,6 @@ def report(commands, outputs, inputs, h_ns, duration):
 
 
 if __name__ == '__main__':
+    if sys.argv[1:2] == ['--child-one-process']:
+        sys.exit(one_process_main(sys.argv[2:]))
     sys.exit(main())
