@@ -139,8 +139,8 @@ def main(argv=None):
 
     params = list(args.param or DEFAULT_PARAMS)
     params += ['plant.input.kind:=command', 'observer.publish:=sample',
-               f'plant.rate:={args.rate}', f'observer.rate:={args.rate}']
-    params += ['use_sim_time:=true', 'plant.publish_clock:=true',
+               f'plant.rate:={args.rate}', f'observer.rate:={args.rate}',
+               'use_sim_time:=true', 'plant.publish_clock:=true',
                f'plant.real_time_factor:={args.rtf}']
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config]
     for item in params:
