@@ -7,11 +7,19 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-control paper test test-core soak colcon-test bench lint clean
+.PHONY: demo demo-control paper test test-core soak colcon-test bench lint clean constraints
 
-$(STAMP): requirements.txt setup.py
+# Tested versions: constraints.txt pins every package of .venv to what CI last passed
+# with, so a fresh machine installs what was tested, not whatever is newest today.
+# `make test CONSTRAINTS=` installs the newest versions requirements.txt allows
+# instead; `make test-core` always does (CI runs both); `make constraints` rewrites the
+# file from .venv after a green run on newer versions.
+CONSTRAINTS ?= constraints.txt
+PIP_CONSTRAINTS := $(if $(CONSTRAINTS),-c $(CONSTRAINTS))
+
+$(STAMP): requirements.txt setup.py $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt $(PIP_CONSTRAINTS)
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps -e .
 	touch $@
 
@@ -45,7 +53,9 @@ test: $(STAMP)
 
 # The tests outside test/ros/ in a second virtual environment with no ROS at
 # all: requirements.txt less every ros-jazzy-* package (and colcon), then this
-# package.  Fails if rclpy can be imported there.  CI runs it after make test.
+# package.  Fails if rclpy can be imported there.  Not constrained: it takes the
+# newest numpy, scipy, ... that requirements.txt allows, so CI also tests the model
+# against today's wheels (it prints their versions).  CI runs it after make test.
 CORE_VENV := .venv-core
 CORE_PY := $(CORE_VENV)/bin/python
 CORE_STAMP := $(CORE_VENV)/.installed
@@ -59,6 +69,7 @@ $(CORE_STAMP): requirements.txt setup.py
 
 test-core: $(CORE_STAMP)
 	@$(CORE_PY) -c "import importlib.util as u, sys; sys.exit('rclpy is installed in $(CORE_VENV)' if u.find_spec('rclpy') else 0)"
+	@$(CORE_PY) -c "import numpy, scipy, yaml, matplotlib; print('test-core on the newest wheels: numpy', numpy.__version__, 'scipy', scipy.__version__, 'PyYAML', yaml.__version__, 'matplotlib', matplotlib.__version__)"
 	$(CORE_PY) -m pytest -q -m 'not slow' --ignore=test/ros test
 
 # The long runs: 10^6 observer steps, four pipelines at once (CI runs them too).
@@ -83,3 +94,9 @@ lint: $(STAMP)
 
 clean:
 	rm -rf build install log .pytest_cache $(CORE_VENV) demo_error.png demo_control.png paper_error.png
+
+# Rewrite constraints.txt from .venv (after `make test CONSTRAINTS=` passed on newer wheels).
+constraints: $(STAMP)
+	{ sed -n '1,/^[^#]/{/^#/p}' constraints.txt; \
+	  $(VENV)/bin/pip freeze --exclude-editable --disable-pip-version-check; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt

@@ -41,7 +41,16 @@ def test_tuned_gains_reach_the_analytic_optimum_where_uniform_cannot():
     system = _two_sensors()
     result = tune_gains(system, starts=3)
     assert result.rate == pytest.approx(OMEGA.min(), rel=2e-3)
-    assert result.rate <= OMEGA.min() * (1 + 1e-9)
+    # The optimum is a double root (critical damping, a defective eigenvalue): there a
+    # rounding error delta in the matrix moves the computed eigenvalue by sqrt(delta w),
+    # so the numerically evaluated rate can exceed min(omega) by about sqrt(eps) relative
+    # (1.2e-8 seen with numpy 2.4.6 / scipy 1.17.1), and no more than a few times that.
+    assert result.rate <= OMEGA.min() * (1 + 8 * np.sqrt(np.finfo(float).eps))
+    # Evaluated in closed form at the tuned gains (no eigenvalue solver), the rate never
+    # exceeds the analytic optimum, to rounding.
+    analytic = min(_block_rate(g * c ** 2, w) for g, c, w in zip(result.gains, SCALES, OMEGA))
+    assert analytic <= OMEGA.min() * (1 + 1e-12)
+    assert analytic == pytest.approx(OMEGA.min(), rel=2e-3)
     assert result.gains[0] == pytest.approx(2 * OMEGA[0] / SCALES[0] ** 2, rel=2e-2)
     # Mode 2 only needs to be at least as fast as mode 1: any gain in the band
     # where rate(gamma_2 c_2^2, 14) >= 10 is optimal.

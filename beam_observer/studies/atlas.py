@@ -51,6 +51,10 @@ METHODS = ('exact', 'sampled')
 # solver's error band of the slowest.
 MIN_CANDIDATES = 8
 BAND_FACTOR = 64.0
+# A sampled eigenvalue this close to a pole e^{+-i omega_j h} (|mu| <= 1) is taken to be
+# the pole itself: mode j's label is then read from the pole, not from the secular
+# weights, which are 0/0 there (pathological steps, h = k pi / omega_j).
+POLE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -207,6 +211,15 @@ def _sampled(system, gamma, dt):
     ok = ok & ~far
     i = int(np.argmax(np.abs(mu)))
     best = mu[i]
+    poles = np.concatenate([ep, em])
+    at_pole = np.abs(best - poles)
+    if at_pole.min() <= POLE_TOL:
+        # The eigenvalue is a pole e^{+-i omega_j h} of the secular function: mode j's
+        # velocity is never corrected (its injection vanishes over the step), so the
+        # eigenvector lies in mode j's own plane and the secular weights (0/0) say nothing.
+        mode = int(np.argmin(at_pole)) % omega.size + 1
+        return SlowestEigenvalue(float(-np.log(abs(best)) / dt), complex(np.log(best) / dt),
+                                 mode, dense_rate, bool(ok[i]))
     mat, _ = evaluate(np.array([best]))
     bvec = null_vector(mat)[0]
     den = (best - ep) * (best - em)

@@ -40,11 +40,31 @@ class Feeder:
         self.now = 1 * NS
 
     def tick(self, t_ns):
-        """Publish /clock at `t_ns` and wait until the observer's clock has it."""
+        """
+        Publish /clock at `t_ns`; return once the observer's timer has ticked at `t_ns` or later.
+
+        The event waited for is the estimator's own record of its last tick
+        (`StreamingEstimator.last_now_ns`; for a clock that goes back, the
+        reset by the node's jump handler), not a span of wall time: on a
+        loaded machine the timer callback can run well after the clock
+        message arrived, and a test that reads the estimator before that
+        tick sees the previous step.
+        """
         self.now = t_ns
+        before = self.obs.estimator.last_now_ns
         self.clock.publish(Clock(clock=ns_to_stamp(t_ns)))
-        assert self.pipe.spin_until(lambda: self.obs.get_clock().now().nanoseconds >= t_ns, 5)
-        self.pipe.spin_until(lambda: False, 0.01)
+
+        def ticked():
+            last = self.obs.estimator.last_now_ns
+            if before is not None and t_ns < before:
+                # backwards (a restarted clock): the node's jump handler has reset the
+                # estimator (no tick yet) or its timer has ticked at the earlier time
+                return self.obs.get_clock().now().nanoseconds >= t_ns and (
+                    last is None or t_ns <= last < before)
+            return last is not None and last >= t_ns
+
+        assert self.pipe.spin_until(ticked, 10), (
+            f'the observer did not tick at {t_ns} ns within 10 s')
 
     def _seen(self):
         est = self.obs.estimator
