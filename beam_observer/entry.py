@@ -4,63 +4,14 @@ The console scripts: one BLAS thread first, then the program's own ``main``.
 The node modules import numpy at the top, so a thread limit set inside
 their ``main()`` would come too late; these wrappers set it (see
 `beam_observer.blas`) before the node module is imported.
-``setup.py`` points every console script here.  `find_executable` finds
-the installed node executables the way ``ros2 run`` does.
+``setup.py`` points every console script here (the installed executables
+are found by `beam_observer.ros.executables.find_executable`).
 """
 
 import importlib
-import os
-import sys
 from typing import Callable, Optional
 
 from beam_observer import blas
-
-PACKAGE = 'beam_observer'
-
-
-def find_executable(name: str, package: str = PACKAGE) -> str:
-    """
-    Return the path of an installed executable of `package`, as ``ros2 run`` finds it.
-
-    First the ament index (``AMENT_PREFIX_PATH``, set by a workspace's
-    ``install/setup.bash``): ``<prefix>/lib/<package>/<name>``, where
-    ``colcon build`` installs it.  Then beside ``sys.executable``, where
-    ``pip install -e .`` puts it (``make``'s ``.venv/bin``).
-
-    Parameters
-    ----------
-    name : str
-        The executable, e.g. ``observer_node``.
-    package : str
-        The ROS package.
-
-    Returns
-    -------
-    str
-        An executable file.
-
-    Raises
-    ------
-    FileNotFoundError
-        Neither place has it; the message names both places looked in.
-
-    """
-    looked = []
-    try:
-        from ament_index_python.packages import get_package_prefix
-        prefix = get_package_prefix(package)
-    except (ImportError, LookupError, OSError, ValueError):
-        # no ament_index_python, no AMENT_PREFIX_PATH, or the package not in it
-        prefix = None
-    if prefix is not None:
-        looked.append(os.path.join(prefix, 'lib', package, name))
-    looked.append(os.path.join(os.path.dirname(sys.executable), name))
-    for path in looked:
-        if os.path.isfile(path) and os.access(path, os.X_OK):
-            return path
-    raise FileNotFoundError(
-        f'{name}: no executable at ' + ' or '.join(looked)
-        + ' (build a workspace and source install/setup.bash, or pip install -e .)')
 
 
 def _run(module: str) -> Optional[int]:

@@ -41,7 +41,7 @@ import tempfile
 import time
 from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence
 
-from beam_observer.entry import find_executable
+from beam_observer.ros.executables import find_executable
 import pytest
 import rclpy
 from rclpy.executors import Executor

@@ -11,8 +11,8 @@ from beam_observer.core.errors import ParameterError
 from beam_observer.core.estimator import (
     Estimate, NS, STATUSES, StreamingEstimator, WALL_STALE_MIN)
 from beam_observer.core.modal import build_system
-from beam_observer.core.observer import (
-    build_observer, ModalObserver, OBSERVER_INTERFACE, ObserverInterface)
+from beam_observer.core.observer_base import ModalObserver, OBSERVER_INTERFACE, ObserverInterface
+from beam_observer.core.observers import build_observer
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 from plant_samples import plant_samples

@@ -264,7 +264,7 @@ class _ThreeCalls:
 @pytest.mark.parametrize('case', ['window 0', 'jitter and gaps', 'inputs at 2 kHz'])
 def test_run_at_stamps_equals_the_per_sample_path_for_every_method(system, method, case):
     """`stamp_stepper` of every method (and the three calls without it): equal to the bit."""
-    from beam_observer.core.observer import build_observer
+    from beam_observer.core.observers import build_observer
 
     def make():
         if method == 'three calls':

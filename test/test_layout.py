@@ -29,7 +29,7 @@ ALLOWED = {
     'core': set(),
     'config': {'core'},
     'studies': {'core'},
-    'ros': {'core', 'config', 'studies', 'blas', 'entry'},
+    'ros': {'core', 'config', 'studies', 'blas'},
 }
 #: Top-level modules of ROS 2 (rclpy, the message and interface packages, ament tools).
 ROS_MODULES = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs', 'std_msgs',

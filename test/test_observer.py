@@ -4,9 +4,9 @@ from beam_observer.core.beam import BeamParameters
 from beam_observer.core.checks import sampling_check
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.modal import build_system
-from beam_observer.core.observer import Observer, zoh_matrices
+from beam_observer.core.observer import Observer
 from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
-from beam_observer.core.zoh import van_loan, ZohFlow
+from beam_observer.core.zoh import van_loan, zoh_matrices, ZohFlow
 from beam_observer.studies.analysis import (
     exact_error, paper_initial_error, sampled_error, simulate_observer)
 from beam_observer.studies.atlas import sampled_error_map, slowest_eigenvalue

@@ -12,8 +12,9 @@ from beam_observer.core.estimator import (
     ERROR, fault_status, OK, StreamingEstimator, SwitchRefused)
 from beam_observer.core.kalman import KalmanObserver
 from beam_observer.core.modal import build_system
-from beam_observer.core.observer import injection_matrix, Observer, zoh_matrices
+from beam_observer.core.observer import injection_matrix, Observer
 from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.zoh import zoh_matrices
 from beam_observer.studies.analysis import paper_initial_error
 from hypothesis import example, given, HealthCheck, settings, strategies as st
 import numpy as np

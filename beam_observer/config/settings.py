@@ -23,21 +23,18 @@ from beam_observer.core.beam import BeamParameters
 from beam_observer.core.checks import check_system, ERROR
 from beam_observer.core.errors import ParameterError, translated
 from beam_observer.core.modal import build_system, validate_gains
-from beam_observer.core.observer import METHODS
+from beam_observer.core.observers import METHODS as OBSERVER_METHODS
 from beam_observer.core.plant import InputSignal, SIGNAL_KINDS
 import numpy as np
 import yaml
 
 FLOATS = 'float[]'
-# observer.method: the two Luenberger integrators of observer.py plus the
-# steady-state Kalman filter of beam_observer.core.kalman.
-OBSERVER_METHODS = METHODS + ('kalman',)
 PLANT, OBSERVER, MONITOR = 'plant', 'observer', 'monitor'
 NODES = (PLANT, OBSERVER, MONITOR)
 _KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string', FLOATS: 'float[]'}
 
 
-# The argument names of the observer model (`beam_observer.core.observer.build_observer`,
+# The argument names of the observer model (`beam_observer.core.observers.build_observer`,
 # `beam_observer.core.kalman`) and of the streaming estimator's rules
 # (`beam_observer.core.estimator.StreamingEstimator.configure`) as parameter keys: a
 # refusal is translated to the key the user set (`beam_observer.core.errors.translated`).

@@ -23,7 +23,7 @@ Rules (see README, "Observer node"):
 - An output stamped more than ``max_future`` after ``now`` is rejected
   (``future``); one within it waits until due.
 - Between samples the estimate is propagated exactly through the observer's
-  interface (`beam_observer.core.observer.OBSERVER_INTERFACE`): the
+  interface (`beam_observer.core.observer_base.OBSERVER_INTERFACE`): the
   estimator calls ``fold_in(y)`` and ``propagate(tau, u)`` whatever the
   method; what the method does with them (correct, or hold ``y`` for one
   nominal period: ``zoh``) is the observer's business.  `predict` gives the
@@ -77,7 +77,8 @@ import time
 from typing import List, NamedTuple, Optional, Tuple
 
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.observer import build_observer, three_call_stepper
+from beam_observer.core.observer_base import three_call_stepper
+from beam_observer.core.observers import build_observer
 import numpy as np
 
 NS = 1_000_000_000
@@ -125,7 +126,7 @@ def make_observer(system, settings, initial_state=None):
     Returns
     -------
     ObserverInterface
-        See `beam_observer.core.observer.build_observer`.
+        See `beam_observer.core.observers.build_observer`.
 
     """
     return build_observer(system, settings['observer.method'], 1.0 / settings['observer.rate'],
@@ -361,7 +362,7 @@ class StreamingEstimator:
     ----------
     observer : Observer or KalmanObserver
         The model observer (its ``dt`` is the nominal step ``h``); anything
-        with the interface of `beam_observer.core.observer.OBSERVER_INTERFACE`.
+        with the interface of `beam_observer.core.observer_base.OBSERVER_INTERFACE`.
     reorder_window : float
         Seconds a sample waits before it is folded in (``>= 0``).
     max_future : float

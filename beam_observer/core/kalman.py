@@ -30,7 +30,7 @@ when the noise model is right.
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.flow import ModalFlow
 from beam_observer.core.modal import validate_gains
-from beam_observer.core.observer import ModalObserver
+from beam_observer.core.observer_base import ModalObserver
 import numpy as np
 from scipy.linalg import solve_discrete_are
 

@@ -10,7 +10,7 @@ and the observer's achieved rate, writes
 ``demo_error.png`` and stops every process it started.
 
 The executables are found as ``ros2 run`` finds them
-(`beam_observer.entry.find_executable`): a sourced workspace's
+(`beam_observer.ros.executables.find_executable`): a sourced workspace's
 ``install/beam_observer/lib/beam_observer/`` first, then the virtual
 environment of ``make demo``.
 
@@ -36,7 +36,7 @@ import tempfile
 import time
 
 import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
-from beam_observer.entry import find_executable
+from beam_observer.ros.executables import find_executable
 from beam_observer.ros.messages import stamp_to_ns
 
 EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')

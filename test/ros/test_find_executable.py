@@ -1,5 +1,5 @@
 """
-`beam_observer.entry.find_executable` finds node executables as ``ros2 run`` does.
+`beam_observer.ros.executables.find_executable` finds node executables as ``ros2 run`` does.
 
 Here, not in ``test/test_packaging.py``: the ament index is read through
 ``ament_index_python``, a ROS package (without it only the virtual
@@ -10,7 +10,7 @@ import os
 import re
 import sys
 
-from beam_observer.entry import find_executable
+from beam_observer.ros.executables import find_executable
 import pytest
 
 
