@@ -574,15 +574,16 @@ def _observer_label(st):
 
 
 def rejection_line_of(res):
-    """Return the rejection counters of a replay as one line (`bag.rejection_line`)."""
-    from beam_observer.ros.bag import rejection_line
+    """Return the rejection counters of a replay as one line (`recorded.replay.rejection_line`)."""
+    from beam_observer.recorded.replay import rejection_line
     return rejection_line(res)
 
 
 @_bag_command
 def cmd_replay(args):
     """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
-    from beam_observer.ros.bag import DEFAULT_TOPICS, replay, write_bag, write_csv
+    from beam_observer.recorded.replay import DEFAULT_TOPICS, replay
+    from beam_observer.ros.bag import write_bag, write_csv
     topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
     for path in (args.csv, args.bag, args.plot):
         if path and os.path.exists(path):

@@ -3,7 +3,7 @@ Replay speed: ``beam-observer replay`` against the live node's per-sample cost (
 
 A synthetic bag (`test/ros/bag_helpers.write_plant_bag`: the modal plant at
 1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
-replayed with `beam_observer.ros.bag.replay` (clock ``stamp``, with and without
+replayed with `beam_observer.recorded.replay.replay` (clock ``stamp``, with and without
 the error measures, in one pass, and sample by sample as an irregular bag
 is); its cost per output sample is compared with the observer node's own
 callbacks per sample, in this process and the same run (``on_inputs`` +
@@ -130,7 +130,7 @@ def run(quick=False, seconds=None, rounds=None):
     import numpy as np
     import rclpy
     from bag_helpers import plant_samples, write_plant_bag
-    from beam_observer.ros import bag
+    from beam_observer.recorded import replay as rp
     from beam_observer.config.settings import load_parameter_file, Settings
     from harness import Cell, Goal, Section, Table
     start = time.perf_counter()
@@ -157,7 +157,7 @@ def run(quick=False, seconds=None, rounds=None):
                 res = None                 # the last case's result is freed outside the clock
                 gc.collect()
                 c0 = time.process_time()
-                res = bag.replay(path, st, truth=truth, one_pass=one)
+                res = rp.replay(path, st, truth=truth, one_pass=one)
                 cpu[key].append((time.process_time() - c0) / res.outputs)
                 times[key].append(res.wall_seconds / res.outputs)
                 passes.add((key, res.one_pass))

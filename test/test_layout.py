@@ -2,8 +2,9 @@
 The folders are the layers, and imports go down only (README "Layout").
 
 ``core`` (real-time mathematics) imports nothing of the package above it;
-``config`` imports the core; ``studies`` import the core; ``ros`` may
-import all three.  Nothing but ``ros`` and the top-level programs and pytest
+``config`` imports the core; ``studies`` import the core; ``recorded``
+(bags without ROS) imports the core and the config; ``ros`` may import all
+four.  Nothing but ``ros`` and the top-level programs and pytest
 plugin (``cli``, ``entry``, ``testing``) imports ROS, not even inside a
 function.  Checked twice: statically (every ``import`` statement of every
 module, read with `ast`, so a lazy import counts), and by importing the
@@ -29,7 +30,8 @@ ALLOWED = {
     'core': set(),
     'config': {'core'},
     'studies': {'core'},
-    'ros': {'core', 'config', 'studies', 'blas', 'entry'},
+    'recorded': {'core', 'config'},
+    'ros': {'core', 'config', 'studies', 'recorded', 'blas', 'entry'},
 }
 #: Top-level modules of ROS 2 (rclpy, the message and interface packages, ament tools).
 ROS_MODULES = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs', 'std_msgs',
@@ -37,7 +39,7 @@ ROS_MODULES = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs',
                'ament_index_python', 'launch', 'launch_ros', 'rosidl_runtime_py',
                'rpyutils', 'ament_flake8', 'ament_pep257'}
 #: What importing the ROS-free layers and the CLI must leave out of ``sys.modules``.
-ROS_FREE = ('core', 'config', 'studies')
+ROS_FREE = ('core', 'config', 'studies', 'recorded')
 
 
 def _is_ros(module):
@@ -130,7 +132,7 @@ def loaded_ros_modules(modules):
 
 
 def ros_free_modules():
-    """Every module of core, config and studies, the package, the CLI and ``__main__``'s."""
+    """Every module of core, config, studies and recorded, the package, the CLI and ``__main__``'s."""
     names = ['beam_observer', 'beam_observer.cli', 'beam_observer.entry', 'beam_observer.blas']
     for layer in ROS_FREE:
         names += [f'beam_observer.{layer}.' + os.path.splitext(os.path.basename(p))[0]

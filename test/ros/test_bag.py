@@ -8,6 +8,9 @@ from bag_helpers import (assert_rosbag2_mcap_readable, offline_estimates, plant_
                          write_plant_bag)
 from beam_observer.cli import main
 from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.recorded import codec, scan
+from beam_observer.recorded import reader as rd
+from beam_observer.recorded import replay as rp
 from beam_observer.ros import bag
 import numpy as np
 import pytest
@@ -34,7 +37,7 @@ def rel(a, b):
 
 @pytest.mark.parametrize('clock', ['stamp', 'receive'])
 def test_replay_equals_the_observer_stepped_directly(plant_bag, settings, clock):
-    res = bag.replay(plant_bag, settings, clock=clock)
+    res = rp.replay(plant_bag, settings, clock=clock)
     ref = dict(offline_estimates(settings, SECONDS))
     assert res.outputs == res.inputs == res.truths == len(ref) == 1000
     assert not res.rejected and res.counters['input_gaps'] == 0
@@ -57,30 +60,30 @@ def test_replay_equals_the_observer_stepped_directly(plant_bag, settings, clock)
 def test_replay_restores_stamp_order(tmp_path, settings):
     """Samples received out of stamp order (blocks of 25 ms shuffled) replay in stamp order."""
     path = write_plant_bag(str(tmp_path / 'shuffled'), settings, SECONDS, shuffle_block=25)
-    res = bag.replay(path, settings)
+    res = rp.replay(path, settings)
     ref = dict(offline_estimates(settings, SECONDS))
     assert res.stamps == sorted(ref) and not res.rejected
     assert max(rel(s, ref[t]) for t, s in zip(res.stamps, res.states)) < 1e-12
 
 
 def test_joint_state_codec_matches_rosbags():
-    ts = bag.typestore()
+    ts = codec.typestore()
     for frame in ('', 'a', 'corrected', 'predicted!'):
         for names, arrays in ((['x', 'yy', 'zzz'], ([1.5, -2.0, 3e-9], [], [4.0, 5.0, 6.0])),
                               ([], ([], [], []))):
-            raw = bag.encode_joint_state(1_700_000_123_456_789, names, *arrays, frame_id=frame)
-            msg = ts.deserialize_cdr(raw, bag.JOINT_STATE)
-            assert ts.serialize_cdr(msg, bag.JOINT_STATE) == raw
+            raw = codec.encode_joint_state(1_700_000_123_456_789, names, *arrays, frame_id=frame)
+            msg = ts.deserialize_cdr(raw, codec.JOINT_STATE)
+            assert ts.serialize_cdr(msg, codec.JOINT_STATE) == raw
             assert msg.header.frame_id == frame and list(msg.name) == names
-            decoder = bag.JointStateDecoder()
+            decoder = codec.JointStateDecoder()
             for _ in range(2):               # the second decode takes the cached layout
                 s = decoder(raw)
                 assert s.stamp_ns == 1_700_000_123_456_789 and s.frame_id == frame
                 assert s.name == names
                 for got, want in zip((s.position, s.velocity, s.effort), arrays):
                     assert list(got) == list(want)
-    with pytest.raises(bag.MalformedMessage):
-        bag.decode_joint_state(bag.encode_joint_state(0, ['a'], [1.0])[:-4])
+    with pytest.raises(codec.MalformedMessage):
+        codec.decode_joint_state(codec.encode_joint_state(0, ['a'], [1.0])[:-4])
 
 
 def test_block_codec_matches_the_message_codec():
@@ -91,19 +94,19 @@ def test_block_codec_matches_the_message_codec():
         for names, fields in ((['x', 'yy', 'zzz'], (0, 2)), (['a'] * 5, (1,)), ([], ())):
             arrays = [rng.normal(size=(len(stamps), len(names))) if f in fields else None
                       for f in range(3)]
-            raws = bag.encode_joint_states(stamps, names, *arrays, frame_id=frame)
-            assert raws == [bag.encode_joint_state(
+            raws = codec.encode_joint_states(stamps, names, *arrays, frame_id=frame)
+            assert raws == [codec.encode_joint_state(
                 t, names, *(() if a is None else a[k] for a in arrays), frame_id=frame)
                 for k, t in enumerate(stamps)]
-            got_stamps, sample, blocks = bag.decode_joint_states(raws)
+            got_stamps, sample, blocks = codec.decode_joint_states(raws)
             assert got_stamps.tolist() == stamps and sample.name == names
             assert sample.frame_id == frame
             for a, b in zip(arrays, blocks):
                 assert np.array_equal(b, np.zeros((len(stamps), 0)) if a is None else a)
     # another frame in one message: not one layout
-    raws = bag.encode_joint_states(stamps, ['x'], np.zeros((len(stamps), 1)), frame_id='a')
-    raws[3] = bag.encode_joint_state(stamps[3], ['x'], [0.0], frame_id='b')
-    assert bag.decode_joint_states(raws) is None
+    raws = codec.encode_joint_states(stamps, ['x'], np.zeros((len(stamps), 1)), frame_id='a')
+    raws[3] = codec.encode_joint_state(stamps[3], ['x'], [0.0], frame_id='b')
+    assert codec.decode_joint_states(raws) is None
 
 
 def test_the_mcap_library_reads_our_bag(plant_bag, settings):
@@ -131,12 +134,12 @@ def test_the_mcap_library_reads_our_bag(plant_bag, settings):
 def write_with_mcap(path, settings, seconds):
     """Write the plant's samples with mcap-ros2-support (a bare .mcap, no metadata.yaml)."""
     from mcap_ros2.writer import Writer
-    ts = bag.typestore()
-    msgdef, _ = ts.generate_msgdef(bag.JOINT_STATE, ros_version=2)
+    ts = codec.typestore()
+    msgdef, _ = ts.generate_msgdef(codec.JOINT_STATE, ros_version=2)
     system = settings.system()
     with open(path, 'wb') as fh:
         writer = Writer(fh)
-        schema = writer.register_msgdef(bag.JOINT_STATE, msgdef)
+        schema = writer.register_msgdef(codec.JOINT_STATE, msgdef)
         for t, u, y, xi, eta in plant_samples(settings, seconds):
             stamp = {'sec': t // 10**9, 'nanosec': t % 10**9}
             for topic, names, fields in (
@@ -153,8 +156,8 @@ def write_with_mcap(path, settings, seconds):
 
 def test_a_bag_written_by_the_mcap_library_replays_the_same(tmp_path, plant_bag, settings):
     other = write_with_mcap(str(tmp_path / 'other.mcap'), settings, SECONDS)
-    ours = bag.replay(plant_bag, settings)
-    theirs = bag.replay(other, settings)
+    ours = rp.replay(plant_bag, settings)
+    theirs = rp.replay(other, settings)
     assert theirs.stamps == ours.stamps and len(ours.stamps) == 1000
     assert max(rel(a, b) for a, b in zip(theirs.states, ours.states)) == 0.0
     assert theirs.measures == ours.measures
@@ -179,7 +182,7 @@ def test_metadata_is_rosbag2_version_8(plant_bag):
     for t in info['topics_with_message_count']:
         meta = t['topic_metadata']
         assert meta['serialization_format'] == 'cdr'
-        assert meta['type'] == bag.JOINT_STATE
+        assert meta['type'] == codec.JOINT_STATE
         assert isinstance(meta['offered_qos_profiles'], str)        # a YAML string in v8
         assert meta['type_description_hash'].startswith('RIHS01_')
         total += t['message_count']
@@ -189,7 +192,7 @@ def test_metadata_is_rosbag2_version_8(plant_bag):
 def _bags_we_write(tmp_path, plant_bag, settings):
     """Return the synthetic bag (rosbags' writer, as `record` uses it) and one of `write_bag`."""
     out = str(tmp_path / 'estimates')
-    bag.write_bag(out, bag.replay(plant_bag, settings), method='sampled')
+    bag.write_bag(out, rp.replay(plant_bag, settings), method='sampled')
     return [plant_bag, out]
 
 
@@ -282,13 +285,13 @@ def test_replay_cli_writes_csv_and_bag(tmp_path, plant_bag, capsys):
     y0 = next(plant_samples(Settings({**load_parameter_file(CONFIG), 'modes': 8}), 0.01))[2]
     assert [float(v) for v in rows[1][18:23]] == list(y0)
     assert len(rows) == 1001
-    with bag.open_bag(str(out_bag)) as reader:
+    with rd.open_bag(str(out_bag)) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
         conn = [c for c in reader.connections if c.topic == '/beam/estimate']
         first = next(iter(reader.messages(connections=conn)))
     assert topics['/beam/estimate'] == 1000
     assert topics['/beam/error_norm_sq'] == topics['/beam/innovation'] == 1000
-    s = bag.decode_joint_state(first[2])
+    s = codec.decode_joint_state(first[2])
     assert s.frame_id == 'corrected' and s.name[0] == 'mode_1' and len(s.velocity) == 8
     assert [float(v) for v in rows[1][2:10]] == list(s.position)
 
@@ -333,8 +336,8 @@ def test_wrong_type_topic_is_one_line_and_exit_2(tmp_path, capsys):
     path = tmp_path / 'wrong'
     writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
     writer.open()
-    conn = writer.add_connection('/beam/outputs', bag.FLOAT64, typestore=bag.typestore())
-    writer.write(conn, 1, bag.encode_float64(1.0))
+    conn = writer.add_connection('/beam/outputs', codec.FLOAT64, typestore=codec.typestore())
+    writer.write(conn, 1, codec.encode_float64(1.0))
     writer.close()
     rc, out, err = run_cli(capsys, 'replay', str(path), '--quiet')
     assert rc == 2
@@ -347,9 +350,9 @@ def _beam_writer(path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
     writer.open()
-    ts = bag.typestore()
-    return (writer, writer.add_connection('/beam/inputs', bag.JOINT_STATE, typestore=ts),
-            writer.add_connection('/beam/outputs', bag.JOINT_STATE, typestore=ts))
+    ts = codec.typestore()
+    return (writer, writer.add_connection('/beam/inputs', codec.JOINT_STATE, typestore=ts),
+            writer.add_connection('/beam/outputs', codec.JOINT_STATE, typestore=ts))
 
 
 def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
@@ -359,7 +362,7 @@ def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
     writer, c_in, c_out = _beam_writer(path)
     bad = {10: 'nan', 20: 'names', 30: 'short', 40: 'bytes', 50: 'dup'}
     for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
-        writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
+        writer.write(c_in, t, codec.encode_joint_state(t, system.input_names, effort=u))
         kind = bad.get(k)
         names = list(system.output_names)
         if kind == 'nan':
@@ -369,7 +372,7 @@ def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
             names[0] = 'displacement'
         elif kind == 'short':
             y = y[:-1]
-        raw = bag.encode_joint_state(t, names, y)
+        raw = codec.encode_joint_state(t, names, y)
         if kind == 'bytes':
             raw = raw[:30]
         writer.write(c_out, t + 1000, raw)
@@ -403,12 +406,12 @@ def test_outputs_that_do_not_fit_the_config_exit_2(tmp_path, capsys):
 
 def test_direct_mcap_scan_and_sqlite3_read_the_same(tmp_path, plant_bag, settings):
     """The fast MCAP scan (plain and zstd chunks), rosbags' reader and sqlite3 agree."""
-    fast = bag.replay(plant_bag, settings, fast=True)
-    slow = bag.replay(plant_bag, settings, fast=False)
+    fast = rp.replay(plant_bag, settings, reader='auto')
+    slow = rp.replay(plant_bag, settings, reader='rosbags')
     db = write_plant_bag(str(tmp_path / 'db'), settings, SECONDS, storage='sqlite3')
     assert os.path.exists(os.path.join(db, 'db.db3'))
-    lite = bag.replay(db, settings)
-    packed = bag.replay(write_plant_bag(str(tmp_path / 'zstd'), settings, SECONDS,
+    lite = rp.replay(db, settings)
+    packed = rp.replay(write_plant_bag(str(tmp_path / 'zstd'), settings, SECONDS,
                                         compress=True), settings)
     assert fast.stamps == slow.stamps == lite.stamps == packed.stamps
     assert len(fast.stamps) == 1000
@@ -446,12 +449,12 @@ def test_one_pass_replay_equals_the_sample_by_sample_replay(tmp_path, settings, 
     """A regular bag takes the one-pass path (`run_at_stamps`): the same result to the bit."""
     path = write_plant_bag(str(tmp_path / 'p'), settings, SECONDS, shuffle_block=shuffle)
     seen = []
-    fast = bag.replay(path, settings, progress=seen.append)
-    slow = bag.replay(path, settings, fast=False)
+    fast = rp.replay(path, settings, progress=seen.append)
+    slow = rp.replay(path, settings, reader='rosbags')
     assert fast.one_pass and not slow.one_pass
     _same(fast, slow)
     assert seen == sorted(seen) and 0 < seen[0] <= 0.2 < seen[-1] <= 1 and len(seen) > 40
-    no_truth = bag.replay(path, settings, truth=False)
+    no_truth = rp.replay(path, settings, truth=False)
     assert no_truth.one_pass and no_truth.measures == [None] * 1000
     assert no_truth.stamps == fast.stamps
 
@@ -462,11 +465,11 @@ def test_a_bad_message_sends_the_replay_sample_by_sample(tmp_path, settings):
     path = tmp_path / 'one_bad'
     writer, c_in, c_out = _beam_writer(path)
     for k, (t, u, y, _, _) in enumerate(plant_samples(settings, 0.2)):
-        writer.write(c_in, t, bag.encode_joint_state(t, system.input_names, effort=u))
-        writer.write(c_out, t + 1000, bag.encode_joint_state(
+        writer.write(c_in, t, codec.encode_joint_state(t, system.input_names, effort=u))
+        writer.write(c_out, t + 1000, codec.encode_joint_state(
             t, system.output_names, np.where(k == 50, np.inf, y)))
     writer.close()
-    fast, slow = bag.replay(path, settings), bag.replay(path, settings, fast=False)
+    fast, slow = rp.replay(path, settings), rp.replay(path, settings, reader='rosbags')
     assert not fast.one_pass and fast.rejected == {('outputs', 'non_finite'): 1}
     _same(fast, slow)
 
@@ -479,9 +482,9 @@ def test_the_block_scan_reads_what_the_record_scan_reads(tmp_path, plant_bag, se
             write_plant_bag(str(tmp_path / 's'), settings, 0.3, shuffle_block=7),
             write_with_mcap(str(tmp_path / 'other.mcap'), settings, 0.3)]
     for path in bags:
-        files = bag._mcap_files(path)
-        ref = list(bag.mcap_messages(files, kind_of))
-        got = bag.mcap_batch(files, kind_of, len(ref))
+        files = rd.mcap_files(path)
+        ref = list(scan.mcap_messages(files, kind_of))
+        got = scan.mcap_batch(files, kind_of, len(ref))
         assert got.count == len(ref) and got.first == ref[0][1] and got.last == ref[-1][1]
         order = np.empty(got.count, dtype=object)
         for kind, rows in got.rows.items():
@@ -491,18 +494,18 @@ def test_the_block_scan_reads_what_the_record_scan_reads(tmp_path, plant_bag, se
     # messages of two lengths on one topic: no single block (replayed sample by sample)
     writer, _, conn = _beam_writer(tmp_path / 'two')
     for k in range(200):
-        writer.write(conn, k, bag.encode_joint_state(k, ['a'] * (1 + (k == 150)), [0.0]))
+        writer.write(conn, k, codec.encode_joint_state(k, ['a'] * (1 + (k == 150)), [0.0]))
     writer.close()
-    got = bag.mcap_batch(bag._mcap_files(tmp_path / 'two'), {'/beam/outputs': 'outputs'}, 200)
+    got = scan.mcap_batch(rd.mcap_files(tmp_path / 'two'), {'/beam/outputs': 'outputs'}, 200)
     assert got.count == 200 and got.rows['outputs'] is None
 
 
 def test_a_bag_too_large_for_memory_is_streamed(plant_bag, settings, monkeypatch):
-    monkeypatch.setattr(bag, 'ONE_PASS_MAX_BYTES', 1000)
-    streamed = bag.replay(plant_bag, settings)
+    monkeypatch.setattr(rp, 'ONE_PASS_MAX_BYTES', 1000)
+    streamed = rp.replay(plant_bag, settings)
     assert not streamed.one_pass and len(streamed.stamps) == 1000
     monkeypatch.undo()
-    _same(streamed, bag.replay(plant_bag, settings))
+    _same(streamed, rp.replay(plant_bag, settings))
 
 
 def test_a_bag_without_inputs_replays_alike_both_ways(tmp_path, settings):
@@ -510,9 +513,9 @@ def test_a_bag_without_inputs_replays_alike_both_ways(tmp_path, settings):
     system = settings.system()
     writer, _, c_out = _beam_writer(tmp_path / 'no_inputs')
     for t, _, y, _, _ in plant_samples(settings, 0.3):
-        writer.write(c_out, t + 1000, bag.encode_joint_state(t, system.output_names, y))
+        writer.write(c_out, t + 1000, codec.encode_joint_state(t, system.output_names, y))
     writer.close()
-    fast = bag.replay(tmp_path / 'no_inputs', settings)
-    slow = bag.replay(tmp_path / 'no_inputs', settings, one_pass=False)
+    fast = rp.replay(tmp_path / 'no_inputs', settings)
+    slow = rp.replay(tmp_path / 'no_inputs', settings, one_pass=False)
     assert fast.one_pass and fast.inputs == 0 and len(fast.stamps) == 300
     _same(fast, slow)

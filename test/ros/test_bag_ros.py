@@ -3,6 +3,9 @@
 import threading
 
 from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant_bag
+from beam_observer.recorded import codec
+from beam_observer.recorded import reader as rd
+from beam_observer.recorded import replay as rp
 from beam_observer.ros import bag
 from beam_observer.ros.messages import joint_state
 from beam_observer.testing import Pipeline, spin_until
@@ -13,8 +16,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-TOPICS = {'outputs': bag.JOINT_STATE, 'inputs': bag.JOINT_STATE,
-          'true_state': bag.JOINT_STATE, 'estimate': bag.JOINT_STATE}
+TOPICS = {'outputs': codec.JOINT_STATE, 'inputs': codec.JOINT_STATE,
+          'true_state': codec.JOINT_STATE, 'estimate': codec.JOINT_STATE}
 
 
 def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, tmp_path):
@@ -50,14 +53,14 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
                   pipe.probe.get_publishers_info_by_topic('/beam/outputs')}
     assert counts['/beam/outputs'] > 500 and counts['/beam/estimate'] > 300, counts
     # the recorded type hash is the one the publishers announce
-    with bag.open_bag(path) as reader:
+    with rd.open_bag(path) as reader:
         digest = {c.topic: c.digest for c in reader.connections}
         est_conn = [c for c in reader.connections if c.topic == '/beam/estimate']
-        published = [bag.decode_joint_state(raw) for _, _, raw in
+        published = [codec.decode_joint_state(raw) for _, _, raw in
                      reader.messages(connections=est_conn)]
     assert hashes == {digest['/beam/outputs']}, (digest, hashes)
     assert_rosbag2_mcap_readable(path)      # what rosbag2_storage_mcap reads (bag_helpers)
-    res = bag.replay(path, settings)
+    res = rp.replay(path, settings)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [m for m in published if m.frame_id == 'corrected']
     assert len(corrected) > 300
@@ -70,7 +73,7 @@ def test_record_then_replay_gives_the_estimates_the_node_published(ros_context, 
             continue
         ref = np.concatenate([m.position, m.velocity])
         worst = max(worst, float(np.max(np.abs(state - ref)) / np.max(np.abs(ref))))
-    print(f'node counters {node_counters}; replay {bag.rejection_line(res)}; '
+    print(f'node counters {node_counters}; replay {rp.rejection_line(res)}; '
           f'{len(corrected)} published estimates compared, worst relative difference '
           f'{worst:.3g}, {missing} at stamps the replay has not')
     assert len(state) == 2 * n
@@ -146,7 +149,7 @@ def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_con
         finally:
             thread.join(30)
         counters = (dict(pipe.observer.rejected), pipe.observer.estimator.input_gaps)
-    res = bag.replay(path, st)
+    res = rp.replay(path, st)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
     # one estimate per timer tick that folded samples in: fewer than the samples when the

@@ -1,0 +1,242 @@
+"""
+Opening rosbag2 bags and MCAP files for reading, checked first (docs/replay.md).
+
+rosbags (public names only) opens rosbag2 directories (sqlite3 or MCAP
+storage, ``metadata.yaml``) and bare ``.mcap`` files and lists their
+connections; the messages of MCAP files are read through the mcap library
+(`mcap_library_messages`: its ``NonSeekingReader``, a linear read that
+checks the data-section and chunk CRCs, with the package's JointState
+decoder plugged in as its ``DecoderFactory``, `JointStateDecoderFactory`),
+sqlite3 bags through rosbags (`iter_messages`).
+
+Before any library reads an MCAP file, `check_mcap` walks it
+(`beam_observer.recorded.scan.mcap_blocks`): lengths against the file, the
+chunk size cap `beam_observer.recorded.scan.MAX_CHUNK_BYTES`, the CRCs, and
+redeclared channel ids.  The linear reader, not the seeking one, because
+a summary's chunk indexes could point at a chunk the walk never saw.  A
+``metadata.yaml`` may name only plain files inside the bag directory
+(`check_metadata`).
+"""
+
+import contextlib
+from pathlib import Path
+
+from mcap.decoder import DecoderFactory
+
+from beam_observer.recorded.codec import JOINT_STATE, JointStateDecoder, MalformedMessage
+from beam_observer.recorded.errors import BagError, one_line
+from beam_observer.recorded.scan import mcap_blocks
+
+
+def check_metadata(path):
+    """
+    Refuse a ``metadata.yaml`` whose ``relative_file_paths`` leave the bag directory.
+
+    Only plain file names are allowed: no ``..``, no absolute path, no
+    separator, no control character.  Nothing to check for a bare file or a
+    directory without (or with an unreadable) ``metadata.yaml``: rosbags
+    reports those.
+
+    Raises
+    ------
+    BagError
+        A file name that is not plain.
+
+    """
+    import yaml
+    p = Path(path)
+    meta = p / 'metadata.yaml'
+    if not p.is_dir() or not meta.is_file():
+        return
+    try:
+        with open(meta, 'rb') as fh:
+            info = yaml.load(fh.read(1 << 20), Loader=getattr(yaml, 'CSafeLoader',
+                                                              yaml.SafeLoader))
+        files = info['rosbag2_bagfile_information']['relative_file_paths']
+    except Exception:            # unreadable: rosbags says why
+        return
+    if not isinstance(files, list):
+        raise BagError(f'{meta}: relative_file_paths is not a list of file names')
+    for name in files:
+        if not isinstance(name, str) or name in ('', '.', '..') or '/' in name \
+                or '\\' in name or not name.isprintable():
+            raise BagError(f'{meta}: relative_file_paths names {one_line(repr(name), 80)}: '
+                           'only plain file names inside the bag directory are allowed')
+
+
+def open_bag(path):
+    """
+    Open a rosbag2 directory (sqlite3 or MCAP) or a bare ``.mcap`` file for reading.
+
+    Returns
+    -------
+    contextlib.closing
+        Of the opened ``rosbags.rosbag2.Reader``: ``with open_bag(p) as reader``.
+
+    Raises
+    ------
+    BagError
+        Not there, not a bag, unreadable metadata or storage, truncated, a
+        ``metadata.yaml`` naming files outside the bag (`check_metadata`).
+
+    """
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f'{path}: no such bag (a rosbag2 directory or a .mcap file)')
+    check_metadata(p)
+    try:
+        reader = Reader(p)
+        reader.open()
+    except ReaderError as err:
+        raise BagError(f'{path}: not a readable rosbag2 bag: {one_line(err)}') from None
+    except Exception as err:       # rosbags' storage layers raise their own kinds
+        raise BagError(f'{path}: not a readable rosbag2 bag ({type(err).__name__}: '
+                       f'{one_line(err)})') from None
+    return contextlib.closing(reader)
+
+
+def connections_of(reader, topic, msgtype=JOINT_STATE, required=True):
+    """
+    Return the bag's connections on `topic`, checked to carry `msgtype`.
+
+    Raises
+    ------
+    BagError
+        `topic` absent (if `required`; the topics present are listed) or of
+        another type.
+
+    """
+    found = [c for c in reader.connections if c.topic == topic]
+    if not found:
+        if not required:
+            return []
+        have = ', '.join(sorted({f'{c.topic} ({c.msgtype})' for c in reader.connections}))
+        raise BagError(f'topic {topic} is not in the bag (it has: '
+                       f'{one_line(have or "nothing")})')
+    wrong = [c.msgtype for c in found if c.msgtype != msgtype]
+    if wrong:
+        raise BagError(f'topic {topic} carries {one_line(wrong[0], 80)}, expected {msgtype}')
+    return found
+
+
+def damaged(path, err):
+    """Return the `BagError` of an exception raised part-way through a damaged file."""
+    if isinstance(err, BagError):
+        return err
+    return BagError(f'{path}: the bag is damaged part-way ({type(err).__name__}: '
+                    f'{one_line(err)}); nothing written')
+
+
+def guard(stream, path):
+    """Re-raise what a damaged file raises part-way as one `BagError` (`damaged`)."""
+    try:
+        yield from stream
+    except Exception as err:
+        raise damaged(path, err) from None
+
+
+def iter_messages(reader, connections, path):
+    """
+    Yield ``(connection, receive_ns, raw)`` through rosbags, in its order (receive time).
+
+    Raises
+    ------
+    BagError
+        The storage is cut short or corrupt part-way (what was read before
+        is not used: the caller writes nothing).
+
+    """
+    yield from guard(reader.messages(connections=connections), path)
+
+
+def mcap_files(path):
+    """
+    Return the MCAP files of a bag, else None (a sqlite3 or file-compressed bag).
+
+    Raises
+    ------
+    BagError
+        A ``metadata.yaml`` naming files outside the bag (`check_metadata`).
+
+    """
+    import yaml
+    p = Path(path)
+    if p.is_file():
+        return [p] if p.suffix == '.mcap' else None
+    check_metadata(p)
+    try:
+        with open(p / 'metadata.yaml', 'rb') as fh:
+            info = yaml.load(fh.read(1 << 20), Loader=getattr(yaml, 'CSafeLoader',
+                                                              yaml.SafeLoader))[
+                'rosbag2_bagfile_information']
+        if info.get('storage_identifier') != 'mcap' or info.get('compression_mode'):
+            return None
+        files = [p / f for f in info['relative_file_paths']]
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return None
+    return files if all(f.suffix == '.mcap' and f.is_file() for f in files) else None
+
+
+def check_mcap(files):
+    """
+    Walk MCAP `files` once and refuse a hostile or damaged one before any library reads it.
+
+    Raises
+    ------
+    BagError
+        What `beam_observer.recorded.scan.mcap_blocks` refuses.
+
+    """
+    for _ in mcap_blocks(files, ()):
+        pass
+
+
+class JointStateDecoderFactory(DecoderFactory):
+    """
+    The mcap library's ``DecoderFactory`` for ``sensor_msgs/msg/JointState`` in CDR.
+
+    ``decoder_for`` returns a fresh `JointStateDecoder` (the library keeps
+    one per channel); a message that does not decode comes back as its
+    `MalformedMessage` (returned, not raised: the library's iterator would
+    end) for the caller to count as the node does.
+    """
+
+    def decoder_for(self, message_encoding, schema):
+        """Return a decoder for CDR JointStates, else None."""
+        if message_encoding != 'cdr' or schema is None or schema.name != JOINT_STATE:
+            return None
+        decode = JointStateDecoder()
+
+        def decoder(data):
+            try:
+                return decode(data)
+            except MalformedMessage as err:
+                return err
+        return decoder
+
+
+def mcap_library_messages(files, topics):
+    """
+    Yield ``(topic, log_time_ns, sample)`` on `topics` in file order, through the mcap library.
+
+    `sample` is a `JointStateSample` or the `MalformedMessage` of a message
+    that does not decode.  Call `check_mcap` on `files` first.
+
+    Raises
+    ------
+    BagError
+        A CRC mismatch or a damaged record (the library's errors, one line).
+
+    """
+    from mcap.reader import NonSeekingReader
+    factories = [JointStateDecoderFactory()]
+    topics = list(topics)
+    for path in files:
+        with open(path, 'rb') as fh:
+            reader = NonSeekingReader(fh, validate_crcs=True, decoder_factories=factories,
+                                      record_size_limit=Path(path).stat().st_size)
+            stream = reader.iter_decoded_messages(topics=topics, log_time_order=False)
+            for _, channel, message, sample in guard(stream, path):
+                yield channel.topic, message.log_time, sample
