@@ -194,7 +194,7 @@ def test_inputs_without_outputs_keep_the_queues_bounded(system):
 
 
 def test_every_queue_is_bounded_by_count_and_age(system):
-    from beam_observer.core.estimator import OK, queue_status, WARN
+    from beam_observer.core.status import OK, queue_status, WARN
     est = StreamingEstimator(Observer(system, [6.0] * 5, 1e-3), max_future=0.5,
                              queue_limit=50, queue_age=0.05, sensor_timeout=10.0)
     for k in range(100):                     # outputs up to 100 ms ahead: wait until due

@@ -8,12 +8,12 @@ error ``e = z - zbar`` is known exactly.
 
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.estimator import (
-    ERROR, fault_status, OK, StreamingEstimator, SwitchRefused)
+from beam_observer.core.estimator import StreamingEstimator, SwitchRefused
 from beam_observer.core.kalman import KalmanObserver
 from beam_observer.core.modal import build_system
 from beam_observer.core.observer import injection_matrix, Observer
 from beam_observer.core.plant import input_vector, InputSignal, ModalPlant
+from beam_observer.core.status import ERROR, fault_status, OK
 from beam_observer.core.zoh import zoh_matrices
 from beam_observer.studies.analysis import paper_initial_error
 from hypothesis import example, given, HealthCheck, settings, strategies as st

@@ -7,7 +7,7 @@ depend on transport latency.  It knows nothing of ROS: stamps are integer
 nanoseconds and ``now`` is passed in, as robot_localization's filter core
 takes injected time, so it is tested without any middleware.
 
-Rules (see README, "Observer node"):
+Rules (see docs/ros_nodes.md, "The estimate"):
 
 - Outputs ``y`` and inputs ``u`` wait in queues until ``now - reorder_window``
   has passed their stamp, so samples that arrive late by less than the window
@@ -85,9 +85,6 @@ NS = 1_000_000_000
 QUEUE_LIMIT = 100_000        # entries per queue (outputs, inputs)
 QUEUE_AGE = 10.0             # s: entries queued longer than this (at least) are dropped
 
-# Status levels, numerically those of diagnostic_msgs/DiagnosticStatus.
-OK, WARN, ERROR, STALE = 0, 1, 2, 3
-
 # What a published estimate is (its header.frame_id): see `StreamingEstimator.tick`.
 STATUSES = ('corrected', 'predicted', 'open_loop', 'held')
 PUBLISH_MODES = ('timer', 'sample')      # observer.publish
@@ -103,10 +100,6 @@ STALE_BEHAVIORS = ('predict', 'hold')    # observer.stale_behavior
 # cores); with the default sensor_timeout of 0.1 s those would flip the status
 # for nothing.  Half a second keeps a stopped clock detected within a second.
 WALL_STALE_MIN = 0.5
-
-# Changing these settings builds a new model observer (the state carries over,
-# nothing else; refused while the running one has not run its dwell: `switch`).
-REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
 
 
 def make_observer(system, settings, initial_state=None):
@@ -222,136 +215,6 @@ def settings_timing(settings):
             'predict_to_current_time': settings['observer.predict_to_current_time'],
             'stale_behavior': settings['observer.stale_behavior'],
             'publish': settings['observer.publish']}
-
-
-class LogThrottle:
-    """
-    Allow one log line per `period` seconds and kind; count the suppressed ones.
-
-    Parameters
-    ----------
-    period : float
-        Seconds between two lines of the same kind.
-    clock : callable
-        Returns seconds (monotonic wall time by default).
-
-    """
-
-    def __init__(self, period=5.0, clock=time.monotonic):
-        self.period, self.clock = period, clock
-        self._last = {}
-        self.suppressed = {}
-
-    def __call__(self, kind):
-        """
-        Return None if a line of `kind` must be suppressed now, else the count suppressed since.
-
-        The caller logs when the result is not None, mentioning the count if it
-        is positive.
-        """
-        now = self.clock()
-        last = self._last.get(kind)
-        if last is not None and now - last < self.period:
-            self.suppressed[kind] = self.suppressed.get(kind, 0) + 1
-            return None
-        self._last[kind] = now
-        return self.suppressed.pop(kind, 0)
-
-
-def rate_status(achieved, requested, ticks):
-    """
-    Level and message of an update rate measured over the last period.
-
-    Parameters
-    ----------
-    achieved : float
-        Updates per second of the node's clock (nan when the clock did not
-        advance).
-    requested : float
-        The configured rate (Hz).
-    ticks : int
-        Updates counted in the period.
-
-    Returns
-    -------
-    (int, str)
-        STALE when nothing ran or the rate is unknown (a clock that stopped
-        says nothing about the rate), WARN below 90 % of `requested`, else OK.
-
-    """
-    if ticks == 0:
-        return STALE, ('no update in the last period: the clock did not advance (/clock '
-                       'stopped?); nothing is published')
-    if not math.isfinite(achieved):
-        return STALE, f'rate not measured yet ({ticks} updates so far)'
-    text = f'{achieved:.1f} Hz of {requested:g} Hz requested'
-    return (WARN if achieved < 0.9 * requested else OK), text
-
-
-def estimate_status(stale, action, publish_age, fresh_within):
-    """
-    Level and message of the estimate stream.
-
-    Parameters
-    ----------
-    stale : bool
-        No output sample has arrived for the sensor timeout (`StreamingEstimator.stale`).
-    action : str
-        What the node publishes while stale (``open-loop prediction`` or
-        ``held estimate``).
-    publish_age : float or None
-        Wall seconds since the last estimate was published (None: never).
-    fresh_within : float
-        Wall seconds within which an estimate must have been published for
-        the stream to count as live.
-
-    Returns
-    -------
-    (int, str)
-        WARN and what is really published when stale or when nothing has
-        been published within `fresh_within` (a stopped clock stops the
-        update timer: then nothing is published, whatever the stale
-        behaviour says), else OK.
-
-    """
-    if publish_age is None or publish_age > fresh_within:
-        since = 'yet' if publish_age is None else f'for {publish_age:.1f} s'
-        why = ('stale: no output samples' if stale else 'no estimate due')
-        return WARN, (f'{why}; nothing published {since} (no output sample folded in yet, '
-                      'or the clock does not advance)')
-    if stale:
-        return WARN, f'stale: no output samples, publishing the {action}'
-    return OK, 'outputs flowing'
-
-
-def fault_status(nonfinite_resets, since_last, recent=10.0):
-    """
-    Level and message of the non-finite resets: ERROR within `recent` s of the last one.
-
-    Parameters
-    ----------
-    nonfinite_resets : int
-        `StreamingEstimator.nonfinite_resets`.
-    since_last : float or None
-        Seconds since the last reset (None: never).
-    recent : float
-        Seconds the ERROR is shown after a reset.
-
-    """
-    if not nonfinite_resets:
-        return OK, 'estimate finite'
-    text = (f'{nonfinite_resets} non-finite estimates reset to the initial guess, the last '
-            f'{since_last:.1f} s ago')
-    return (ERROR if since_last is not None and since_last < recent else WARN), text
-
-
-def queue_status(lengths, dropped, limit, age_s):
-    """Level and message of the sample queues: WARN once anything was dropped."""
-    text = ', '.join(f'{k} {n}' for k, n in lengths.items()) + ' queued'
-    if any(dropped.values()):
-        return WARN, (text + '; dropped ' + ', '.join(f'{k} {n}' for k, n in dropped.items())
-                      + f' (bounds: {limit} entries, {age_s:g} s)')
-    return OK, text
 
 
 class StreamingEstimator:
@@ -486,31 +349,6 @@ class StreamingEstimator:
             _seconds_to_ns('wall_timeout', wall_timeout)
         return timing
 
-    def apply_observer_settings(self, system, new, old):
-        """
-        Apply changed observer settings: a new observer (`REBUILD`) or new gains.
-
-        Parameters
-        ----------
-        system : ModalSystem
-            The model the new observer is built for.
-        new : beam_observer.config.settings.Settings
-            The settings to apply.
-        old : beam_observer.config.settings.Settings
-            The settings in force.
-
-        Raises
-        ------
-        SwitchRefused, ParameterError
-            Nothing is changed.
-
-        """
-        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
-        if changed:
-            self.switch(make_observer(system, new), changed[0], new.values.get(changed[0]))
-        elif list(new.gains) != list(old.gains):
-            self.observer.set_gains(new.gains)     # validates before changing anything
-
     def set_timing(self, reorder_window, max_future, input_wait, sensor_timeout=None):
         """
         Set the timing rules (seconds), all or nothing (`configure` with these four).
@@ -562,6 +400,19 @@ class StreamingEstimator:
             how long to wait).  Nothing is changed.
 
         """
+        self.check_switch(observer, name, value)
+        old = self.observer
+        observer.xi[:] = old.xi
+        observer.eta[:] = old.eta
+        self.observer = observer
+        self.folded_since_switch = 0
+
+    def check_switch(self, observer, name='observer.method', value=None):
+        """
+        Raise `SwitchRefused` if `switch` would refuse `observer` now; change nothing.
+
+        The running observer must have folded in its ``dwell`` samples.
+        """
         old = self.observer
         wait = old.dwell - self.folded_since_switch
         if wait > 0:
@@ -571,10 +422,6 @@ class StreamingEstimator:
                 f'{old.dwell} samples (its error map needs that many to contract the error '
                 f'by half; it has folded in {self.folded_since_switch}): try again in {wait} '
                 f'samples ({wait * old.dt:.3g} s at the nominal rate)')
-        observer.xi[:] = old.xi
-        observer.eta[:] = old.eta
-        self.observer = observer
-        self.folded_since_switch = 0
 
     # -- intake ------------------------------------------------------------
     def add_output(self, stamp_ns, y, now_ns, wall_s=None):
@@ -940,7 +787,7 @@ class StreamingEstimator:
         """
         Run the fixed-rate update: fold in what is due, say what to publish and log.
 
-        Rules (README, "Observer node"): the clock going back (`now_ns`
+        Rules (docs/ros_nodes.md): the clock going back (`now_ns`
         before the last tick: simulation restarted, bag looped) resets the
         estimator (event ``time_jump``).  When outputs were folded in, the
         estimate is published: ``corrected`` at the last stamp folded in, or

@@ -79,7 +79,6 @@ def check_injection(c1, gamma, weight):
     return k
 
 
-
 class Observer(ModalObserver):
     """
     Sampled-data Luenberger observer for a `ModalSystem`.

@@ -75,7 +75,6 @@ def _finite_vector(v, shape, name):
     return v
 
 
-
 @runtime_checkable
 class ObserverInterface(Protocol):
     """

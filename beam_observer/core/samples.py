@@ -91,6 +91,7 @@ class SampleError(ValueError):
         self.detail = cut(detail)
         super().__init__(f'{self.reason}: {self.detail}')
 
+
 def read_vector(msg, field, names):
     """
     Extract and validate one float vector from a JointState.
@@ -134,4 +135,3 @@ def read_vector(msg, field, names):
         if np.any(np.abs(values) > MAX_ABS):
             raise SampleError('out_of_range', f'{field} has a value beyond +-{MAX_ABS:g}')
     return values
-

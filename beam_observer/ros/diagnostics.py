@@ -14,6 +14,7 @@ huge.
 
 import time
 
+from beam_observer.core import status as core_status
 from beam_observer.ros.messages import cut
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
@@ -23,6 +24,9 @@ OK = DiagnosticStatus.OK[0]
 WARN = DiagnosticStatus.WARN[0]
 ERROR = DiagnosticStatus.ERROR[0]
 STALE = DiagnosticStatus.STALE[0]
+# The core's status levels (`beam_observer.core.status`) to these.
+LEVELS = {core_status.OK: OK, core_status.WARN: WARN, core_status.ERROR: ERROR,
+          core_status.STALE: STALE}
 
 # Longest status name and message, key and value (characters), and most
 # key/value pairs in one status.

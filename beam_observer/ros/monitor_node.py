@@ -31,15 +31,8 @@ A message that `read_vector` refuses is counted per topic and reason, and
 the last one is echoed in the ``error`` status and logged as a WARN at most
 once per 5 s per reason, cut short (see `beam_observer.ros.messages.cut`).
 
-Matching
-    Each side waits in a `MatchingBuffer` for its partner, bounded by count
-    (`KEEP` messages) and by stamps (`KEEP_TIME` seconds behind the newest
-    on that side).  A match discards the older entries of both sides (the
-    plant and the observer publish in stamp order, so they can never match:
-    counted as ``skipped``); a message older than the other side's newest
-    stamp with no partner can never match either (counted as ``late``, not
-    kept).  What the bounds evict is counted as ``dropped`` with a WARN at
-    most once per 5 s.  The ``buffers`` status reports each buffer's length.
+Matching and the one-source guard (`MatchingBuffer`, `SingleSource`) are
+in the core, `beam_observer.core.matching`, which says how they work.
 
 Freshness
     ``||e||^2`` is fresh while a match happened within `STALE_AFTER` seconds
@@ -47,34 +40,15 @@ Freshness
     time.  Otherwise the ``error`` status is STALE (level 3) and says why:
     no true state, no estimate, a stream that lags the other by more than
     the buffer holds (it can never match), or stamps that never coincide.
-
-One source per topic
-    Two observers in one namespace publish on one ``estimate`` topic; their
-    estimates must not be mixed into one error.  rclpy 7.1's message info
-    has no publisher GID, but every publisher numbers its messages
-    (``publication_sequence_number``).  While more than one publisher is
-    matched, a publisher joining or a jump in the numbers (back, or forward
-    by more than `MAX_GAP`) starts a hold of `HOLD` seconds in which the
-    topic's messages are not used, and two jumps within one hold show two
-    interleaved streams.  Matching then pauses (the topic's messages are
-    dropped and counted, the buffers cleared, one ERROR logged) and the
-    ``publishers`` status is ERROR, naming the publishers with their GIDs.
-    It resumes when one publisher is left and `CLEAN_RUN` messages in a row
-    show no jump (what the other sent may still be queued), or when one
-    stream has run alone for `QUIET` seconds while the others stay matched
-    but silent (a killed observer stays matched until its DDS lease runs
-    out); orders fallen are then counted from the next match.  One jump (an
-    observer restarted while the dead one is still matched) only costs the
-    messages of one hold.  Not caught: a second stream whose numbers run
-    less than `MAX_GAP` ahead of the first lets its first message through
-    before the jump back is seen.  The same guard protects ``true_state``.
 """
 
-from collections import OrderedDict
 import math
 import time
 
 from beam_observer.core.estimator import NS
+from beam_observer.core.matching import (
+    arrive, buffers_status, CLEAN_RUN, error_status, MatchingBuffer, orders_fallen,
+    publishers_status, QUIET, share_beyond_n, SingleSource, why_stale)
 from beam_observer.core.projection import deflection_grid, error_blocks, GRID_POINTS
 from beam_observer.ros import diagnostics
 from beam_observer.ros.messages import (
@@ -89,236 +63,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-# Unmatched messages kept per side: at most KEEP (about 2 s at 1 kHz), and
-# none more than KEEP_TIME seconds of stamps behind the newest on that side.
-KEEP = 2048
-KEEP_TIME = 2.0
 # ||e||^2 is stale when no stamp has matched for this long (s, node clock or wall).
 STALE_AFTER = 1.0
-# Seconds (wall) that a topic is held after a publisher joined or its
-# sequence numbers jumped while several publishers are matched.
-HOLD = 0.5
 # Seconds (wall) between two WARN lines of one kind.
 LOG_EVERY = 5.0
-# A sequence number this far ahead of the last one (a burst of losses is
-# shorter) counts as a jump to another stream, like one that goes back.
-MAX_GAP = 100
-# After mixing, matching resumes once one publisher is left and this many
-# messages in a row have run without a jump.
-CLEAN_RUN = 20
-# ... or, with several publishers still matched, once no jump has been seen
-# for this long (s, wall) and the last CLEAN_RUN messages ran clean.
-QUIET = 2.0
-_SEQUENCE_UNSUPPORTED = 2 ** 63     # rmw reports an unsupported number as UINT64_MAX
-
-
-class MatchingBuffer:
-    """
-    Messages of one side waiting for the other side's message of the same stamp.
-
-    Parameters
-    ----------
-    topic : str
-        ``true_state`` or ``estimate`` (for reports).
-    keep : int
-        Most messages kept.
-    keep_ns : int
-        Most nanoseconds of stamps kept behind the newest stamp received.
-
-    Attributes
-    ----------
-    newest : int or None
-        Newest stamp received on this side (ns).
-    dropped : int
-        Messages evicted by the bounds.
-    skipped : int
-        Messages discarded because a later stamp matched (they cannot match).
-    late : int
-        Messages that arrived after the other side had passed their stamp.
-    received_wall : float or None
-        ``time.monotonic()`` of the last message received.
-    received_node : int or None
-        The node clock (ns) at the last message received.
-
-    """
-
-    def __init__(self, topic, keep=KEEP, keep_ns=int(KEEP_TIME * NS)):
-        self.topic = topic
-        self.keep = keep
-        self.keep_ns = keep_ns
-        self.store = OrderedDict()
-        self.newest = None
-        self.dropped = self.skipped = self.late = 0
-        self.received_wall = None
-        self.received_node = None
-
-    def __len__(self):
-        return len(self.store)
-
-    def clear(self):
-        """Forget every kept message and the newest stamp (counters stay)."""
-        self.store.clear()
-        self.newest = None
-
-    def receive(self, stamp, now_ns):
-        """Note a message stamped `stamp` (ns) as received at node time `now_ns`."""
-        self.received_wall = time.monotonic()
-        self.received_node = now_ns
-        if self.newest is None or stamp > self.newest:
-            self.newest = stamp
-
-    def put(self, stamp, value):
-        """Keep `value` under `stamp`; evict beyond the bounds; return how many were evicted."""
-        self.store[stamp] = value
-        evicted = 0
-        horizon = (self.newest if self.newest is not None else stamp) - self.keep_ns
-        while self.store and (len(self.store) > self.keep
-                              or next(iter(self.store)) < horizon):
-            self.store.popitem(last=False)
-            evicted += 1
-        self.dropped += evicted
-        return evicted
-
-    def skip_older(self, stamp):
-        """Discard every kept message stamped before `stamp`."""
-        while self.store and next(iter(self.store)) < stamp:
-            self.store.popitem(last=False)
-            self.skipped += 1
-
-    def span(self):
-        """Seconds of stamps the buffer holds when full (the smaller bound, at the seen rate)."""
-        if len(self.store) < 2:
-            return self.keep_ns / NS
-        stamps = list(self.store)
-        per = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
-        return min(self.keep_ns, per * self.keep) / NS if per > 0 else self.keep_ns / NS
-
-
-class SingleSource:
-    """
-    Admit the messages of one topic only while they come from one publisher.
-
-    Parameters
-    ----------
-    topic : str
-        The topic, for reports.
-    subscription : rclpy.subscription.Subscription
-        Its subscription (``get_publisher_count`` is asked at every message).
-    hold : float
-        Wall seconds a topic is held after a publisher joined or its
-        sequence numbers jumped while several publishers were matched.
-
-    Attributes
-    ----------
-    mixed : bool
-        Two interleaved streams were seen: everything is dropped until at
-        most one publisher is matched, or one stream has run alone for
-        `QUIET` seconds.
-    resuming : bool
-        One publisher is left after mixing: messages are dropped until
-        `CLEAN_RUN` in a row have consecutive numbers (the subscription's
-        queue may still hold the other publisher's), and no message whose
-        source timestamp is older than the last moment several publishers
-        were seen is admitted (a block of the other's queued messages would
-        otherwise pass as a clean run: seen under load).
-    held : int
-        Messages dropped (held, mixed or resuming).
-    received : int
-        Messages offered to `admit`.
-    episodes : int
-        How many times mixing was detected.
-    publishers : int
-        Publishers matched at the last message.
-
-    """
-
-    def __init__(self, topic, subscription, hold=HOLD):
-        self.topic = topic
-        self.subscription = subscription
-        self.hold = hold
-        self.last_sequence = None
-        self.hold_until = None
-        self._jumps_in_hold = 0
-        self._clean = 0
-        self._last_jump = -math.inf
-        # after mixing: messages published (source timestamp, system clock) before
-        # the last moment several publishers were seen may still be queued from
-        # the one that left; they are not admitted
-        self._resume_after_ns = None
-        self._several_seen_ns = None
-        self.mixed = False
-        self.resuming = False
-        self.held = 0
-        self.received = 0
-        self.episodes = 0
-        self.publishers = 0
-
-    def admit(self, info):
-        """
-        Decide whether a message with message info `info` may be used.
-
-        Parameters
-        ----------
-        info : dict or None
-            The message info rclpy passes to a two-argument callback.
-
-        Returns
-        -------
-        bool
-            True to use the message.
-
-        """
-        count = self.subscription.get_publisher_count()
-        joined, self.publishers = count > self.publishers, count
-        sequence = (info or {}).get('publication_sequence_number')
-        if sequence is not None and sequence >= _SEQUENCE_UNSUPPORTED:
-            sequence = None
-        # a number going back, or forward by more than MAX_GAP: another stream
-        jump = (sequence is not None and self.last_sequence is not None
-                and not 0 < sequence - self.last_sequence <= MAX_GAP)
-        self.received += 1
-        self._clean = 0 if jump else self._clean + 1
-        if sequence is not None:
-            self.last_sequence = sequence
-        wall = time.monotonic()
-        if jump:
-            self._last_jump = wall
-        if count <= 1:
-            if self.mixed:      # the queue may still hold the other's messages
-                self.mixed, self.resuming = False, True
-                self._resume_after_ns = self._several_seen_ns
-            self.hold_until = None
-            source_ns = (info or {}).get('source_timestamp')
-            if (self._resume_after_ns is not None and source_ns
-                    and source_ns < self._resume_after_ns):
-                self.held += 1      # published while both streams ran: never matched
-                self._clean = 0
-                return False
-            if self.resuming and self._clean < CLEAN_RUN:
-                self.held += 1
-                return False
-            self.resuming = False
-            return True
-        self._several_seen_ns = time.time_ns()
-        if joined or (jump and not self._holding(wall)):
-            self.hold_until, self._jumps_in_hold = wall + self.hold, 0
-        if jump:
-            self._jumps_in_hold += 1
-        # two jumps within one hold: two interleaved streams (one jump is a
-        # restart); without numbers the streams cannot be told apart at all
-        if sequence is None or (jump and self._jumps_in_hold >= 2):
-            if not self.mixed:
-                self.episodes += 1
-            self.mixed = True
-        elif self.mixed and self._clean >= CLEAN_RUN and wall - self._last_jump >= QUIET:
-            self.mixed = False      # one stream again: the others are matched but silent
-        if self.mixed or self._holding(wall):
-            self.held += 1
-            return False
-        return True
-
-    def _holding(self, wall):
-        return self.hold_until is not None and wall < self.hold_until
 
 
 class MonitorNode(Node):
@@ -476,16 +224,11 @@ class MonitorNode(Node):
 
     def _arrive(self, stamp, value, mine, other):
         now = self.get_clock().now().nanoseconds
-        mine.receive(stamp, now)
-        partner = other.store.pop(stamp, None)
-        if partner is not None:
-            mine.skip_older(stamp)
-            other.skip_older(stamp)
-            true, est = (value, partner) if mine is self.true else (partner, value)
+        outcome, got = arrive(mine, other, stamp, value, now)
+        if outcome == 'match':
+            true, est = (value, got) if mine is self.true else (got, value)
             self._match(stamp, true, est, now)
-        elif other.newest is not None and stamp <= other.newest:
-            mine.late += 1             # its partner is gone or never came: it cannot match
-        elif mine.put(stamp, value):
+        elif outcome == 'kept' and got:
             self._warn(('dropped', mine.topic),
                        f'{mine.topic} buffer full ({len(mine)} kept, bounds {mine.keep} '
                        f'messages and {mine.keep_ns / NS:g} s): {mine.dropped} dropped unmatched')
@@ -541,17 +284,11 @@ class MonitorNode(Node):
 
     def share_beyond_n(self):
         """Return the share of the last ``state_error_sq`` beyond mode ``N`` (nan before)."""
-        if self.last_state is None or self.last is None:
-            return math.nan
-        if self.last_state <= 0:
-            return 0.0
-        return max(0.0, self.last_state - self.last) / self.last_state
+        return share_beyond_n(self.last_state, self.last)
 
     def orders_fallen(self):
         """Return ``log10(||e(first)||^2 / ||e(last)||^2)`` (nan before two matches)."""
-        if self.first is None or self.last is None or self.last <= 0 or self.first <= 0:
-            return math.nan if self.first is None else math.inf
-        return math.log10(self.first / self.last)
+        return orders_fallen(self.first, self.last)
 
     def match_age(self):
         """
@@ -571,31 +308,9 @@ class MonitorNode(Node):
         return node <= STALE_AFTER and wall <= STALE_AFTER
 
     def why_stale(self):
-        """Say why nothing has matched lately (the message of a STALE ``error`` status)."""
-        wall, now = time.monotonic(), self.get_clock().now().nanoseconds
-        for topic, source in self.sources.items():
-            if source.mixed:
-                return (f'matching paused: {source.publishers} publishers send interleaved '
-                        f'messages on {topic}')
-        for buf in (self.true, self.estimates):
-            since = wall - (buf.received_wall or self.started_wall)
-            if buf.received_node is not None:
-                since = max(since, (now - buf.received_node) / NS)
-            if since > STALE_AFTER:
-                seen = 'nothing received' if buf.received_wall is None else (
-                    f'nothing received for {since:.1f} s')
-                return f'no usable {buf.topic}: {seen}'
-        if self.true.newest is None or self.estimates.newest is None:
-            return 'waiting for both true_state and estimate'
-        lag = (self.true.newest - self.estimates.newest) / NS
-        for behind, ahead, gap in ((self.estimates, self.true, lag),
-                                   (self.true, self.estimates, -lag)):
-            if gap > 0 and (gap > ahead.span() or behind.late):
-                return (f'{behind.topic} lags {ahead.topic} by {gap:.3f} s, more than the '
-                        f'{ahead.topic} buffer keeps ({ahead.span():.3f} s, at most '
-                        f'{ahead.keep} messages): it can never match ({behind.late} '
-                        f'{behind.topic} messages too late)')
-        return 'true_state and estimate arrive but their stamps never coincide'
+        """Say why nothing has matched lately (`beam_observer.core.matching.why_stale`)."""
+        return why_stale(self.sources, (self.true, self.estimates), self.started_wall,
+                         time.monotonic(), self.get_clock().now().nanoseconds, STALE_AFTER)
 
     def publish_diagnostics(self):
         """Publish `diagnostic_statuses` on ``/diagnostics``."""
@@ -630,59 +345,17 @@ class MonitorNode(Node):
         values.update({f'rejected.{t}.{r}': n for (t, r), n in sorted(self.rejected.items())})
         if total:
             values['last_rejected'] = self.last_reject
-        if self.is_fresh():
-            level = diagnostics.WARN if total else diagnostics.OK
-            message = (f'||e||^2 = {self.last:.3e}, {self.orders_fallen():.1f} orders of '
-                       f'magnitude below the first match; state_error_sq = '
-                       f'{self.last_state:.3e} ({100 * self.share_beyond_n():.3g} % beyond mode '
-                       f'{self.n_modes}), deflection_error = {self.last_deflection:.3e} m')
-        else:
-            level = diagnostics.STALE
-            message = ('stale: ' + ('no matched stamps yet' if self.last is None else
-                                    f'no match for {node_age:.1f} s (node clock), '
-                                    f'{wall_age:.1f} s (wall); last ||e||^2 = {self.last:.3e}')
-                       + '; ' + self.why_stale())
-        if total:
-            message += f'; {total} messages rejected, last: {self.last_reject}'
-        return [diagnostics.status(name, 'error', level, message, values),
-                self._buffers_status(name), self._publishers_status(name)]
-
-    def _buffers_status(self, name):
-        bufs = (self.true, self.estimates)
-        values = {}
-        for b in bufs:
-            values.update({f'{b.topic}.length': len(b), f'{b.topic}.dropped': b.dropped,
-                           f'{b.topic}.skipped': b.skipped, f'{b.topic}.late': b.late})
-        values.update({'keep': KEEP, 'keep_time_s': KEEP_TIME})
-        dropped = sum(b.dropped for b in bufs)
-        new = dropped - self._reported_drops
-        self._reported_drops = dropped
-        message = (', '.join(f'{b.topic} {len(b)} kept' for b in bufs)
-                   + f' (at most {KEEP} and {KEEP_TIME:g} s each)')
-        if new:
-            message += f'; {new} unmatched messages dropped since the last report'
-        return diagnostics.status(name, 'buffers', diagnostics.WARN if new else diagnostics.OK,
-                                  message, values)
-
-    def _publishers_status(self, name):
-        level, parts, values = diagnostics.OK, [], {}
-        for topic, source in self.sources.items():
-            count = source.subscription.get_publisher_count()
-            values.update({f'{topic}.publishers': count, f'{topic}.held': source.held,
-                           f'{topic}.mixing_detected': source.episodes})
-            if count > 1:
-                names = self.publisher_names(topic)
-                values[f'{topic}.names'] = names
-                if source.mixed:
-                    level = diagnostics.ERROR
-                    parts.append(f'{count} publishers send interleaved messages on {topic}, '
-                                 f'matching paused: {names}')
-                else:
-                    level = max(level, diagnostics.WARN)
-                    parts.append(f'{count} publishers on {topic} (one stream so far): {names}')
-        return diagnostics.status(name, 'publishers', level,
-                                  '; '.join(parts) or 'one publisher (or none) per topic',
-                                  values)
+        level, message = error_status(
+            self.is_fresh(), self.last, self.orders_fallen(), self.share_beyond_n(),
+            self.last_state, self.last_deflection, self.n_modes, (node_age, wall_age),
+            self.why_stale, total, self.last_reject)
+        level_b, message_b, values_b, self._reported_drops = buffers_status(
+            (self.true, self.estimates), self._reported_drops)
+        level_p, message_p, values_p = publishers_status(self.sources, self.publisher_names)
+        levels = diagnostics.LEVELS
+        return [diagnostics.status(name, 'error', levels[level], message, values),
+                diagnostics.status(name, 'buffers', levels[level_b], message_b, values_b),
+                diagnostics.status(name, 'publishers', levels[level_p], message_p, values_p)]
 
 
 def main(args=None):

@@ -30,32 +30,22 @@ are throttled to one per 5 s per kind, with the number suppressed.
 
 import time
 
-from beam_observer.core.estimator import (
-    estimate_status, fault_status, LogThrottle, make_observer, queue_status, rate_status,
-    SampleRejected, settings_timing, StreamingEstimator)
-from beam_observer.core.estimator import NS, REBUILD, STALE as CORE_STALE  # noqa: F401 (REBUILD)
+from beam_observer.core.estimator import make_observer, NS, SampleRejected, StreamingEstimator
+from beam_observer.core.reconfigure import prepare_settings
+from beam_observer.core.status import LogThrottle, observer_statuses
 from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.ros.params import (
     create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
 from beam_observer.ros.runner import run, Subscribed
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker
 
-# Changing one of REBUILD builds a new model observer (the state carries over,
-# nothing else; refused while the running one has not run its dwell):
-# StreamingEstimator.apply_observer_settings.  make_observer (re-exported
-# here for old callers) is in the core, beam_observer.core.estimator.
-
-
-# Core status levels (beam_observer.core.estimator) to diagnostic_msgs levels.
-LEVELS = {0: diagnostics.OK, 1: diagnostics.WARN, 2: diagnostics.ERROR,
-          CORE_STALE: DiagnosticStatus.STALE[0]}
 
 
 def clock_reader(clock):
@@ -131,39 +121,19 @@ class ObserverNode(Node):
         """
         Check run-time changes and build what they need; return the call that applies them.
 
-        Run in the on-set callback (`set_parameters_callback`): a refusal
+        Run in the on-set callback (`set_parameters_callback`): the rules are
+        `beam_observer.core.reconfigure.prepare_settings`; a refusal
         (`ParameterError`, `SwitchRefused`) changes nothing; the returned
         call swaps everything in at once after the parameters are set.
         """
-        import copy
-
         from beam_observer.core.errors import translated
         from beam_observer.config.settings import OBSERVER_ARGUMENTS
         old = self.settings
-        est = self.estimator
         with translated(OBSERVER_ARGUMENTS):             # the core's names as keys
-            timing = settings_timing(new)
-            est.check_configuration(**timing)  # raises before anything changed
-        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
-        if changed:
-            name = changed[0]
-            with translated(OBSERVER_ARGUMENTS):
-                observer = make_observer(self.system, new)
-            # the estimator's own refusal (the dwell), tried on a shallow copy: no swap
-            copy.copy(est).switch(observer, name, new.values.get(name))
-
-            def observer_change():
-                est.switch(observer, name, new.values.get(name))
-        elif list(new.gains) != list(old.gains):
-            with translated(OBSERVER_ARGUMENTS):
-                observer_change = est.observer.prepare_gains(new.gains)
-        else:
-            def observer_change():
-                pass
+            change = prepare_settings(self.estimator, self.system, new, old)
 
         def apply():
-            observer_change()
-            est.configure(**timing)
+            change()
             if new['diagnostics.period'] != old['diagnostics.period']:
                 self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
             self.settings = new
@@ -293,62 +263,15 @@ class ObserverNode(Node):
         now = self._now_ns()
         wall = time.monotonic()
         st = self.settings
-        requested = st['observer.rate']
         ticks = self.rate.count
-        rate, wall_rate = self.rate.take(now / NS)
-        est = self.estimator
-        statuses = []
-        level, message = rate_status(rate, requested, ticks)
-        statuses.append(diagnostics.status(
-            name, 'rate', LEVELS[level], message,
-            {'requested_hz': requested, 'achieved_hz': f'{rate:.3f}',
-             'achieved_wall_hz': f'{wall_rate:.3f}', 'samples_processed': est.processed,
-             'pending': est.pending, 'method': st['observer.method']}))
+        rate = self.rate.take(now / NS)
         stale = self._stale(now)
         age = None if self.last_publish_wall is None else wall - self.last_publish_wall
-        level, message = estimate_status(stale, est.stale_action(), age,
-                                         max(1.0, 2 * st['observer.sensor_timeout']))
-        recent_reset = est.last_reset_wall is not None and wall - est.last_reset_wall < 10.0
-        if est.reset_count:
-            message += f'; {est.reset_count} resets, last: {est.last_reset}'
-        if recent_reset:
-            level = max(level, 1)
-        statuses.append(diagnostics.status(
-            name, 'inputs', LEVELS[level],
-            message, {'estimate_time': f'{(est.time_ns or 0) / NS:.6f}',
-                      'stale': stale, 'resets': est.reset_count,
-                      'last_published': self.last_publish_status or 'nothing',
-                      'open_loop_inputs': est.open_loop_inputs}))
-        since = (None if est.last_nonfinite_ns is None
-                 else (now - est.last_nonfinite_ns) / NS)
-        level, message = fault_status(est.nonfinite_resets, since)
-        statuses.append(diagnostics.status(name, 'estimate', LEVELS[level], message,
-                                           {'nonfinite_resets': est.nonfinite_resets}))
-        lengths = est.queue_lengths
-        level, message = queue_status(lengths, est.dropped, est.queue_limit,
-                                      est.queue_age_ns / NS)
-        statuses.append(diagnostics.status(
-            name, 'queues', LEVELS[level], message,
-            {**{f'{k}_queued': n for k, n in lengths.items()},
-             **{f'{k}_dropped': n for k, n in est.dropped.items()}}))
-        total = sum(self.rejected.values())
-        values = {f'{t}.{r}': n for (t, r), n in sorted(self.rejected.items())}
-        values['duplicates_skipped'] = est.skipped_duplicates
-        values['input_gaps'] = est.input_gaps
-        message = f'{total} messages rejected' + (
-            f'; last: {self.last_reject_reason}' if total else '')
-        if est.input_gaps:
-            message += (f'; {est.input_gaps} outputs used without inputs up to their stamp '
-                        f'(waited observer.input_wait)')
-        statuses.append(diagnostics.status(
-            name, 'rejected', diagnostics.WARN if total or est.input_gaps else diagnostics.OK,
-            message, values))
-        worst = max((c.level for c in self.report.checks), key=['ok', 'warn', 'error'].index)
-        statuses.append(diagnostics.status(
-            name, 'checks', {'ok': diagnostics.OK, 'warn': diagnostics.WARN}.get(
-                worst, diagnostics.ERROR),
-            '; '.join(f'{c.name}: {c.level}' for c in self.report.checks),
-            {c.name: c.message for c in self.report.checks}))
+        statuses = [diagnostics.status(name, key, diagnostics.LEVELS[level], message, values)
+                    for key, level, message, values in observer_statuses(
+                        self.estimator, st, now, wall, rate, ticks, stale, age,
+                        self.last_publish_status, self.rejected, self.last_reject_reason,
+                        self.report.checks)]
         self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
 
 

@@ -2,6 +2,7 @@
 
 import time
 
+from beam_observer.core import matching
 from beam_observer.ros import monitor_node
 from beam_observer.ros.messages import joint_state, ns_to_stamp
 from beam_observer.ros.observer_node import ObserverNode
@@ -60,9 +61,9 @@ def test_estimates_lagging_beyond_the_buffer_are_reported_stale_and_buffers_stay
         mon.on_estimate(_state(4 * NS + k * MS, 0.0), {'publication_sequence_number': k + 1})
     assert mon.matches == 0
     stamps = list(mon.true.store)
-    assert len(stamps) <= monitor_node.KEEP
-    assert stamps[-1] - stamps[0] <= monitor_node.KEEP_TIME * NS
-    assert mon.true.dropped >= 4000 - monitor_node.KEEP
+    assert len(stamps) <= matching.KEEP
+    assert stamps[-1] - stamps[0] <= matching.KEEP_TIME * NS
+    assert mon.true.dropped >= 4000 - matching.KEEP
     assert len(mon.estimates) == 0 and mon.estimates.late == 4000
     statuses = mon.diagnostic_statuses()
     error = _status(statuses, 'error')
@@ -167,7 +168,7 @@ def test_a_second_publisher_on_estimate_pauses_matching_and_is_named(lone_monito
     other.destroy_publisher(est_b)
     assert pipe.spin_until(lambda: mon.sources['estimate'].subscription.get_publisher_count()
                            == 1, 5)
-    send([[est_a]] * (monitor_node.CLEAN_RUN + 10), values)
+    send([[est_a]] * (matching.CLEAN_RUN + 10), values)
     assert mon.matches > matched and not mon.sources['estimate'].mixed
     assert _status(mon.diagnostic_statuses(), 'publishers').level == b'\x00'
     pipe.executor.remove_node(other)
@@ -186,23 +187,23 @@ def test_a_restarted_publisher_beside_a_silent_one_is_not_called_mixing(lone_mon
     assert pipe.spin_until(lambda: source.subscription.get_publisher_count() == 2, 5)
     # direct calls: the numbers of a silent stream and of a fresh one that starts at 1
     assert source.admit(_info(1000)) is False       # a publisher joined: held
-    time.sleep(monitor_node.HOLD + 0.05)
+    time.sleep(matching.HOLD + 0.05)
     assert source.admit(_info(1001)) is True
     assert source.admit(_info(1)) is False          # went back: held
     for seq in range(2, 6):
         assert source.admit(_info(seq)) is False    # still within the hold
     assert not source.mixed
-    time.sleep(monitor_node.HOLD + 0.05)
+    time.sleep(matching.HOLD + 0.05)
     assert source.admit(_info(6)) is True and not source.mixed
     # whereas the old stream sending again interleaves with it: mixing
     assert source.admit(_info(1002)) is False and source.admit(_info(7)) is False
     assert source.mixed and source.episodes == 1
     assert source.admit(_info(8)) is False          # paused while two are matched
-    for seq in range(9, 9 + monitor_node.CLEAN_RUN):
+    for seq in range(9, 9 + matching.CLEAN_RUN):
         assert source.admit(_info(seq)) is False
     # ... until one stream has run alone for QUIET seconds (the other silent)
-    time.sleep(monitor_node.QUIET + 0.05)
-    assert source.admit(_info(9 + monitor_node.CLEAN_RUN)) is True and not source.mixed
+    time.sleep(matching.QUIET + 0.05)
+    assert source.admit(_info(9 + matching.CLEAN_RUN)) is True and not source.mixed
     pipe.probe.destroy_publisher(pub_a)
     other.destroy_publisher(pub_b)
     other.destroy_node()

@@ -7,7 +7,7 @@ time), as in test_bad_input.py.
 
 import time
 
-from beam_observer.core.estimator import LogThrottle
+from beam_observer.core.status import LogThrottle
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 from observer_feeder import feeding
