@@ -89,7 +89,7 @@ def cmd_modes(args):
               + ' '.join(f'{v:13.5g}' for v in system.b1[j]) + '   '
               + ' '.join(f'{v:17.5g}' for v in system.c1[:, j]))
     print('B1 columns: body_force per N (kg^-1/2), piezo per N m (kg^-1/2 m^-1); '
-          'C1 rows per unit xi_j, see README "Conventions and units".')
+          'C1 rows per unit xi_j, see docs/derivation.md.')
     print(report.to_text())
     return 0
 

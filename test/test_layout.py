@@ -1,5 +1,5 @@
 """
-The folders are the layers, and imports go down only (README "Layout").
+The folders are the layers, and imports go down only (README.md, "Layout").
 
 ``core`` (real-time mathematics) imports nothing of the package above it;
 ``config`` imports the core; ``studies`` import the core; ``recorded``

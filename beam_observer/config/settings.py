@@ -373,7 +373,7 @@ def param(name: str) -> Param:
         _LOOKUP.update({p.name: p for p in SCHEMA}, schema=SCHEMA)
     p = _LOOKUP.get(name) if name != 'schema' else None
     if p is None:
-        raise ParameterError(name, '...', 'a known parameter (see README, "Parameters")')
+        raise ParameterError(name, '...', 'a known parameter (see docs/parameters.md)')
     return p
 
 
@@ -803,7 +803,7 @@ def readme_table() -> str:
     """
     Return the README's "Parameters" block: the run-time list and the table.
 
-    Generated from `SCHEMA`; ``test_params.py`` checks that README.md holds
+    Generated from `SCHEMA`; ``test_params.py`` checks that docs/parameters.md holds
     exactly this text between `README_BEGIN` and `README_END`.
     """
     lines = [README_BEGIN, '']
@@ -826,7 +826,7 @@ def readme_table() -> str:
 
 
 def readme_block(text: str) -> str:
-    """Return the generated block as it stands in `text` (README.md), or '' if absent."""
+    """Return the generated block as it stands in `text` (docs/parameters.md), or '' if absent."""
     if README_BEGIN not in text or README_END not in text:
         return ''
     start = text.index(README_BEGIN)
@@ -1025,7 +1025,7 @@ def check_controller(settings):
                              f'an integer >= modes = {n_modes}')
 
 
-if __name__ == '__main__':          # python -m beam_observer.config.settings [README.md]
+if __name__ == '__main__':          # python -m beam_observer.config.settings [docs/parameters.md]
     if len(sys.argv) > 1:
         print('updated' if update_readme(sys.argv[1]) else 'up to date', sys.argv[1])
     else:

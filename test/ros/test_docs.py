@@ -1,4 +1,7 @@
-"""The README tells the truth: its example test runs, and every parameter is documented."""
+"""
+The documentation tells the truth: the harness example runs, every parameter is documented,
+and the README stays a front door whose links lead somewhere.
+"""
 
 import os
 import re
@@ -9,16 +12,31 @@ from beam_observer.config.settings import SCHEMA
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
 README = open(os.path.join(ROOT, 'README.md')).read()
+# Where the long sections live (README "Where to read on").
+PARAMETERS = open(os.path.join(ROOT, 'docs', 'parameters.md')).read()
+ROS_NODES = open(os.path.join(ROOT, 'docs', 'ros_nodes.md')).read()
+# The front door stays short (issue 20: at most 350 lines).
+README_MAX_LINES = 350
 
 
-def test_every_parameter_is_in_the_readme():
-    missing = [p.name for p in SCHEMA if f'`{p.name}`' not in README]
+def test_every_parameter_is_documented():
+    missing = [p.name for p in SCHEMA if f'`{p.name}`' not in PARAMETERS]
+    assert not missing, missing
+
+
+def test_readme_is_short_and_its_links_lead_to_files():
+    assert len(README.splitlines()) <= README_MAX_LINES
+    links = re.findall(r'\]\(([^)#]+)(?:#[^)]*)?\)', README)
+    local = [t for t in links if '://' not in t]
+    assert 'docs/parameters.md' in local and 'docs/ros_nodes.md' in local
+    missing = [t for t in local if not os.path.exists(os.path.join(ROOT, t))]
     assert not missing, missing
 
 
 def test_readme_harness_example_runs(tmp_path):
-    """Copy the README's conftest + test exactly as a user would and run pytest on them."""
-    block = re.search(r'A test a user would copy:\s*```python\n(.*?)```', README, re.S).group(1)
+    """Copy the documented conftest + test exactly as a user would and run pytest on them."""
+    block = re.search(r'A test a user would copy:\s*```python\n(.*?)```', ROS_NODES,
+                      re.S).group(1)
     conftest, test = block.split('# test_my_controller.py\n')
     (tmp_path / 'conftest.py').write_text(conftest.replace('# conftest.py\n', ''))
     (tmp_path / 'test_my_controller.py').write_text(test)

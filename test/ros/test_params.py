@@ -1,5 +1,5 @@
 """
-The parameter schema: ranges, types, descriptors, ownership, the README table.
+The parameter schema: ranges, types, descriptors, ownership, the parameter table.
 
 Every numeric parameter is driven to its extremes (0, tiny, huge, inf, nan,
 a wrong type) at start-up and at run time; the cases are generated from
@@ -91,9 +91,9 @@ def test_every_numeric_parameter_has_a_stated_finite_range():
         assert not _outside(p, p.default[0] if p.kind is FLOATS else p.default), p.name
 
 
-def test_readme_table_is_the_schema():
-    """README "Parameters" is generated (python -m beam_observer.config.settings README.md)."""
-    with open(os.path.join(ROOT, 'README.md'), encoding='utf-8') as fh:
+def test_parameter_table_is_the_schema():
+    """docs/parameters.md is generated (``python -m beam_observer.config.settings PATH``)."""
+    with open(os.path.join(ROOT, 'docs', 'parameters.md'), encoding='utf-8') as fh:
         text = fh.read()
     assert readme_block(text) == readme_table()
     for p in SCHEMA:
