@@ -1,6 +1,8 @@
 """
-The documentation tells the truth: the harness example runs, every parameter is documented,
-and the README stays a front door whose links lead somewhere.
+The documentation tells the truth.
+
+The harness example runs, every parameter is documented, and the README
+stays a front door whose links lead somewhere.
 """
 
 import os
