@@ -33,6 +33,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- the command line's and the demo's plots -->
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- the compressed chunks of MCAP bags (recorded/scan.py: zstd, lz4) -->
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
   <!-- rosbags (beam-observer replay/record/play): no rosdep key exists (rosdistro rosdep/python.yaml has none); pip install rosbags, see requirements.txt -->
 
   <test_depend>ament_flake8</test_depend>

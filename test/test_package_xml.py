@@ -24,6 +24,8 @@ ROSDEP_KEYS = {
     'pytest': 'python3-pytest',
     'hypothesis': 'python3-hypothesis',
     'mpmath': 'python3-mpmath',
+    'zstandard': 'python3-zstandard',
+    'lz4': 'python3-lz4',
     **{name: name for name in (
         'rclpy', 'builtin_interfaces', 'std_msgs', 'sensor_msgs', 'geometry_msgs',
         'diagnostic_msgs', 'visualization_msgs', 'rosgraph_msgs', 'rcl_interfaces',
