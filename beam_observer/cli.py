@@ -19,9 +19,10 @@ from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.core.checks import check_system
 from beam_observer.core.errors import ParameterError, translated
 from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
-from beam_observer.studies.analysis import exact_error, sampled_error, simulate_observer
+from beam_observer.studies.analysis import paper_experiment
 from beam_observer.studies.atlas import slowest_eigenvalue
-from beam_observer.studies.figures import plot_simulation
+from beam_observer.studies.figures import (
+    plot_replay, plot_simulation, plot_spillover, plot_tune)
 import numpy as np
 import yaml
 
@@ -95,22 +96,6 @@ def cmd_modes(args):
 
 
 # -- simulate --------------------------------------------------------------
-def _run(system, st, gamma, method, dt, n_steps, progress):
-    e0 = paper_initial_error(system)
-    gains = [gamma] * system.n_outputs
-    if method == 'exact':
-        e = exact_error(system, gains, e0, dt, n_steps, progress)
-    elif method == 'sampled':
-        e = sampled_error(system, gains, dt, e0, n_steps, progress)
-    else:
-        # zoh's error depends on the plant's motion: plant at e0, observer at 0,
-        # driven by plant.input.* from the configuration.
-        _, norm = simulate_observer(system, gains, dt, n_steps, 'zoh', plant_state=e0,
-                                    signals=[st.input_signal()], progress=progress)
-        return norm, None
-    return np.sum(e ** 2, axis=1), e
-
-
 def cmd_simulate(args):
     """Run the paper's experiment: ||e_N(t)||^2 for each gain (--plant-modes: a richer plant)."""
     if args.plant_modes is not None:
@@ -129,8 +114,9 @@ def cmd_simulate(args):
     t = np.arange(n_steps + 1) * args.dt
     results = {}
     for g in args.gains:
-        norm, e = _run(system, st, g, args.method, args.dt, n_steps,
-                       Progress(f'N={system.n_modes} gamma={g:g} {args.method}', args.quiet))
+        norm, e = paper_experiment(
+            system, g, args.method, args.dt, n_steps, st.input_signal(),
+            Progress(f'N={system.n_modes} gamma={g:g} {args.method}', args.quiet))
         results[g] = (norm, e)
         print(f'gamma = {g:g}: ||e(0)||^2 = {norm[0]:.6e}, ||e({t[-1]:g} s)||^2 = {norm[-1]:.6e}'
               f' (ratio {norm[-1] / norm[0]:.3e})')
@@ -274,39 +260,6 @@ def cmd_spillover(args):
     return 0
 
 
-def plot_spillover(path, rows, st):
-    """Floors against gamma, one line per (N, input): ||e_N||^2, state_error_sq, deflection."""
-    from beam_observer.studies.figures import pyplot
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-    nominal = [r for r in rows if r['case'] == 'nominal']
-    styles = {'sine': '-o', 'chirp': '--s'}
-    sizes = sorted({r['modes'] for r in nominal})
-    colors = {n: f'C{i}' for i, n in enumerate(sizes)}
-    for kind in sorted({r['input'] for r in nominal}, reverse=True):
-        for n in sizes:
-            sel = sorted((r for r in nominal if r['input'] == kind and r['modes'] == n),
-                         key=lambda r: r['gamma'])
-            g = [r['gamma'] for r in sel]
-            for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
-                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'), color=colors[n],
-                          label=f'N = {n}, {kind}')
-                falling = [r for r in sel if not 0.5 <= r['settling'] <= 2.0]
-                ax.loglog([r['gamma'] for r in falling], [r[key] for r in falling], 'o',
-                          ms=12, mfc='none', mec='k')
-    for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
-                                'deflection_error floor (m)')):
-        ax.set_xlabel('gamma')
-        ax.set_title(title)
-        ax.grid(True, which='both', alpha=0.3)
-    axes[0].legend(fontsize=8, title='ringed: not settled')
-    fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
-                 f'output model {st["output_model"]}')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 # -- decay -----------------------------------------------------------------
 def cmd_decay(args):
     """Decay rate of ||e|| for every (N, gamma); ``--atlas`` for the N x gamma atlas."""
@@ -430,7 +383,7 @@ def cmd_tune(args):
           f'(x{result.rate / result.paper_rate:.3g})')
     print('starts (rate, 1/s): ' + ', '.join(f'{v:.4g}' for _, v in result.starts))
     if args.plot:
-        _plot_tune(args.plot, st, system, args.method, dt, result)
+        plot_tune(args.plot, st, system, args.method, dt, result)
         print(f'wrote {args.plot}')
     snippet = yaml_snippet(result, system, args.method, dt)
     print(snippet, end='')
@@ -438,24 +391,6 @@ def cmd_tune(args):
         fh.write(snippet)
     print(f'wrote {args.output}')
     return 0
-
-
-def _plot_tune(path, st, system, method, dt, result):
-    """Rate against uniform gamma for this N (and the paper's N = 6, 16, 40 when smaller)."""
-    from beam_observer.studies.figures import plot_gain_sweep
-    gammas = np.geomspace(1e-4, 1e5, 91)
-    curves = []
-    full = st.system(max(max(PAPER_MODES), system.n_modes))
-    for n in sorted({*PAPER_MODES, system.n_modes}):
-        sub = full.truncated(n)
-        rate = [slowest_eigenvalue(sub, [g] * sub.n_outputs, method, dt).rate for g in gammas]
-        small = 0.5 * np.min(np.sum(sub.c1 ** 2, axis=0))
-        curves.append({'label': f'N = {n}', 'gamma': gammas, 'rate': np.array(rate),
-                       'small': small,
-                       'tuned': result.rate if n == system.n_modes else None})
-    how = 'continuous' if method == 'exact' else f'sampled, h = {dt:g} s'
-    plot_gain_sweep(path, curves, f'Decay rate vs uniform gamma ({how}, output model '
-                    f'{system.output_model}); dotted: gamma min_j sum_s c_sj^2 / 2')
 
 
 # -- noise -------------------------------------------------------------------
@@ -621,50 +556,6 @@ def cmd_replay(args):
         plot_replay(args.plot, runs, args.bag_in)
         print(f'wrote {args.plot}')
     return 0
-
-
-def plot_replay(path, runs, title):
-    """
-    Plot the error measures (or, without a truth, the innovation) of replays against time.
-
-    Parameters
-    ----------
-    path : str
-        PNG to write.
-    runs : list of (Settings, ReplayResult)
-        One line per run (e.g. one per gain).
-    title : str
-        The bag.
-
-    """
-    from beam_observer.studies.figures import pyplot
-    plt = pyplot()
-    truth = all(any(m is not None for m in res.measures) for _, res in runs)
-    keys = (('error_norm_sq', '||e_N||^2'), ('state_error_sq', 'state_error_sq'),
-            ('deflection_error', 'deflection_error (m)')) if truth else \
-        (('innovation', '|y - C1 xibar|^2 (innovation)'),)
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.8 * len(keys), 4.0), squeeze=False)
-    for st, res in runs:
-        label = (f'{st["observer.method"]}, gains '
-                 + ('/'.join(f'{g:g}' for g in sorted(set(st.gains.tolist())))))
-        if truth:
-            pairs = [(t, m) for t, m in zip(res.stamps, res.measures) if m is not None]
-            t = np.array([p[0] for p in pairs]) / 1e9
-            vals = np.array([p[1] for p in pairs])
-        else:
-            t = np.array(res.innovation_stamps) / 1e9
-            vals = np.array([[float(np.dot(v, v))] for v in res.innovations])
-        for k, ax in enumerate(axes[0]):
-            ax.semilogy(t - t[0], vals[:, k], label=label)
-    for ax, (_, name) in zip(axes[0], keys):
-        ax.set_xlabel('t - t_0 (s, stamps)')
-        ax.set_title(name)
-        ax.grid(True, which='both', alpha=0.3)
-    axes[0][0].legend(fontsize=8)
-    fig.suptitle(f'replay of {title}')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 @_bag_command

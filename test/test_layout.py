@@ -163,5 +163,9 @@ def test_setup_installs_every_layer():
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=60, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
-    layers = [f'beam_observer.{layer}' for layer in sorted(ALLOWED)]
-    assert json.loads(proc.stdout) == ['beam_observer'] + layers
+    # every folder with an __init__.py, found on disk (a layer may have subpackages)
+    found = sorted(os.path.relpath(os.path.dirname(f), ROOT).replace(os.sep, '.')
+                   for f in glob.glob(os.path.join(PACKAGE, '**', '__init__.py'),
+                                      recursive=True))
+    assert set(f'beam_observer.{layer}' for layer in ALLOWED) <= set(found)
+    assert json.loads(proc.stdout) == found

@@ -185,7 +185,8 @@ def main(argv=None):
               f'{float(obs["achieved_wall_hz"]):.1f} Hz wall, {obs["requested_hz"]} Hz '
               f'requested; {obs["samples_processed"]} samples processed')
     print(f'processes stopped with exit codes {codes}')
-    _plot(args.plot, t, e)
+    from beam_observer.studies.figures import plot_demo
+    plot_demo(args.plot, t, e)
     print(f'wrote {args.plot}')
     return status if all(c == 0 for c in codes) else 1
 
@@ -202,20 +203,6 @@ def _print_floor(e, state_sq, diag):
     print('(the plant has more modes than the observer: the error stops at the spillover '
           'floor, see docs/spillover.md; plant.modes = modes gives the matched case, which '
           'falls to round-off)')
-
-
-def _plot(path, t, e):
-    from beam_observer.studies.figures import pyplot
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.2))
-    ax.semilogy(t, e)
-    ax.set_xlabel('t (s, simulated)')
-    ax.set_ylabel('||z - zbar||^2')
-    ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')
-    ax.grid(True, which='both', alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 CONTROL_EXECUTABLES = ('observer_node', 'monitor_node', 'controller_node', 'plant_node')
@@ -466,27 +453,10 @@ def control_main(args):
         print(f'plant: {plant}')
     codes = open_['codes'] + closed['codes']
     print(f'processes stopped with exit codes {codes}')
-    _plot_control(args.plot, runs)
+    from beam_observer.studies.figures import plot_control_demo
+    plot_control_demo(args.plot, runs)
     print(f'wrote {args.plot}')
     return 0 if all(c == 0 for c in codes) else 1
-
-
-def _plot_control(path, runs):
-    from beam_observer.studies.figures import pyplot
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.2))
-    for (label, run), color in zip(runs.items(), ('0.45', 'tab:blue')):
-        ax.semilogy(run['t'], run['energy'], color=color, label=f'{label}: every mode')
-        ax.semilogy(run['t'], run['energy_1_4'], color=color, ls='--',
-                    label=f'{label}: modes 1-4')
-    ax.set_xlabel('t (s, simulated)')
-    ax.set_ylabel('vibration energy |z|^2 / 2 (J)')
-    ax.set_title('beam_observer demo-control: free vibration, controller off and on')
-    ax.grid(True, which='both', alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 if __name__ == '__main__':

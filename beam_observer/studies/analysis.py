@@ -26,7 +26,7 @@ the one-step error map of ``sampled`` is
 
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.observer import Observer
-from beam_observer.core.paper import paper_initial_error  # noqa: F401 (re-exported)
+from beam_observer.core.paper import paper_initial_error
 from beam_observer.core.plant import input_vector, ModalPlant
 from beam_observer.core.secular import (  # noqa: F401 (re-exported)
     error_modes, ErrorModes, MODAL_CONDITION_LIMIT, MODAL_DISTINCT, MODAL_RECONSTRUCTION_LIMIT,
@@ -232,3 +232,49 @@ def simulate_observer(system, gains, dt, n_steps, method='sampled', plant_state=
         e[k + 1] = np.sum((plant.xi - obs.xi) ** 2) + np.sum((plant.eta - obs.eta) ** 2)
         tick(k + 1)
     return np.arange(n_steps + 1) * dt, e
+
+
+def paper_experiment(system, gamma, method, dt, n_steps, signal=None, progress=None):
+    """
+    Run the paper's experiment: ``||e_N(t)||^2`` from ``e(0) = 1/(j omega_j)`` at one gain.
+
+    Parameters
+    ----------
+    system : ModalSystem
+        The model.
+    gamma : float
+        The gain, on every output.
+    method : str
+        ``exact`` (`exact_error`), ``sampled`` (`sampled_error`) or ``zoh``
+        (plant at ``e(0)`` and observer at 0 side by side, `simulate_observer`).
+    dt : float
+        The grid step (s).
+    n_steps : int
+        Steps of the run.
+    signal : InputSignal, optional
+        What drives the plant with ``zoh`` (``plant.input.*``).
+    progress : callable, optional
+        ``progress(fraction)``.
+
+    Returns
+    -------
+    norm : ndarray, shape (n_steps + 1,)
+        ``||e_N(t_k)||^2``.
+    e : ndarray or None
+        The error itself (None with ``zoh``).
+
+    """
+    e0 = paper_initial_error(system)
+    gains = [gamma] * system.n_outputs
+    if method == 'exact':
+        e = exact_error(system, gains, e0, dt, n_steps, progress)
+    elif method == 'sampled':
+        e = sampled_error(system, gains, dt, e0, n_steps, progress)
+    else:
+        # zoh's error depends on the plant's motion: plant at e0, observer at 0,
+        # driven by plant.input.* from the configuration.
+        _, norm = simulate_observer(system, gains, dt, n_steps, 'zoh', plant_state=e0,
+                                    signals=[signal] if signal is not None else (),
+                                    progress=progress)
+        return norm, None
+    return np.sum(e ** 2, axis=1), e

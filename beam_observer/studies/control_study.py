@@ -255,7 +255,7 @@ def plot_control_study(path, rows, title=''):
     Left: ``E_1 + .. + E_4`` (J, log) open (dashed) and closed (solid) per
     ``N``.  Right: ``w(l0)`` (mm) under the sine, open and closed, for each ``N``.
     """
-    from beam_observer.studies.figures import pyplot
+    from beam_observer.studies.figures import pyplot, save
     plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.6))
     for i, r in enumerate(rows):
@@ -283,9 +283,7 @@ def plot_control_study(path, rows, title=''):
     ax2.grid(True, alpha=0.3)
     ax2.legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def plot_long_run(path, settings, modes=16, plant_modes=100, zetas=(0.0, 0.002), seconds=60.0,
@@ -303,7 +301,7 @@ def plot_long_run(path, settings, modes=16, plant_modes=100, zetas=(0.0, 0.002),
         Per zeta: ``t``, ``low`` (modes 1-4) and ``high`` (modes ``> N``), J.
 
     """
-    from beam_observer.studies.figures import pyplot
+    from beam_observer.studies.figures import pyplot, save
     from beam_observer.core.observer import Observer
     from beam_observer.core.plant import ModalPlant
     from beam_observer.core.projection import paper_start
@@ -336,7 +334,5 @@ def plot_long_run(path, settings, modes=16, plant_modes=100, zetas=(0.0, 0.002),
     ax.set_title(f'closed loop, N = {modes}, {plant_modes}-mode plant: spillover')
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
     return out

@@ -1,5 +1,5 @@
 """
-Figures of the studies (simulation, decay-rate atlas, gain design, noise), for the CLI and docs.
+Figures of the studies and the CLI (simulation, decay atlas, gains, noise, spillover, replay).
 
 The one plotting module: matplotlib is imported on the first figure and its
 Agg backend set up once (`pyplot`), so importing this module costs nothing and
@@ -8,7 +8,8 @@ the model stays free of it.
 
 import functools
 
-from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA
+from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, PAPER_MODES
+from beam_observer.studies.atlas import slowest_eigenvalue
 import numpy as np
 
 
@@ -19,6 +20,13 @@ def pyplot():
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     return plt
+
+
+def save(fig, path, dpi=110):
+    """Lay out `fig`, write it to `path` (PNG) and close it."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
 
 
 def _edges(values, log):
@@ -65,9 +73,7 @@ def plot_atlas(path, atlas):
         ax.set_xscale('log')
         ax.set_xlabel('gamma (uniform)')
         ax.set_ylabel('N')
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, 100)
 
 
 def plot_atlas_fit(path, atlas, fits, gammas=PAPER_GAINS):
@@ -112,9 +118,7 @@ def plot_atlas_fit(path, atlas, fits, gammas=PAPER_GAINS):
             ax.set_ylabel('sigma (1/s), ||e|| ~ exp(-sigma t)')
             ax.grid(True, which='both', alpha=0.3)
             ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, 100)
 
 
 def plot_gain_sweep(path, curves, title):
@@ -153,9 +157,7 @@ def plot_gain_sweep(path, curves, title):
     ax.set_title(title, fontsize=10)
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, 100)
 
 
 def plot_noise(path, studies, dt, record_every):
@@ -198,9 +200,7 @@ def plot_noise(path, studies, dt, record_every):
     ax.set_title('RMS error (x: theory)', fontsize=10)
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, 100)
 
 
 def plot_simulation(path, t, results, system, method):
@@ -229,6 +229,125 @@ def plot_simulation(path, t, results, system, method):
         ax.set_title(f'First six modal errors, gamma = {g:g} (Fig. 1 of the paper)')
         ax.grid(True, alpha=0.3)
         ax.legend(ncol=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
+
+
+def plot_tune(path, st, system, method, dt, result):
+    """
+    Rate against uniform gamma for this N (and the paper's N = 6, 16, 40 when smaller).
+
+    `st` is the settings (its ``system``), `result` the tuned gains of
+    `beam_observer.studies.tuning` (its ``rate`` is marked on the curve of N).
+    """
+    gammas = np.geomspace(1e-4, 1e5, 91)
+    curves = []
+    full = st.system(max(max(PAPER_MODES), system.n_modes))
+    for n in sorted({*PAPER_MODES, system.n_modes}):
+        sub = full.truncated(n)
+        rate = [slowest_eigenvalue(sub, [g] * sub.n_outputs, method, dt).rate for g in gammas]
+        small = 0.5 * np.min(np.sum(sub.c1 ** 2, axis=0))
+        curves.append({'label': f'N = {n}', 'gamma': gammas, 'rate': np.array(rate),
+                       'small': small,
+                       'tuned': result.rate if n == system.n_modes else None})
+    how = 'continuous' if method == 'exact' else f'sampled, h = {dt:g} s'
+    plot_gain_sweep(path, curves, f'Decay rate vs uniform gamma ({how}, output model '
+                    f'{system.output_model}); dotted: gamma min_j sum_s c_sj^2 / 2')
+
+
+def plot_spillover(path, rows, st):
+    """Floors against gamma, one line per (N, input): ||e_N||^2, state_error_sq, deflection."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    nominal = [r for r in rows if r['case'] == 'nominal']
+    styles = {'sine': '-o', 'chirp': '--s'}
+    sizes = sorted({r['modes'] for r in nominal})
+    colors = {n: f'C{i}' for i, n in enumerate(sizes)}
+    for kind in sorted({r['input'] for r in nominal}, reverse=True):
+        for n in sizes:
+            sel = sorted((r for r in nominal if r['input'] == kind and r['modes'] == n),
+                         key=lambda r: r['gamma'])
+            g = [r['gamma'] for r in sel]
+            for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
+                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'), color=colors[n],
+                          label=f'N = {n}, {kind}')
+                falling = [r for r in sel if not 0.5 <= r['settling'] <= 2.0]
+                ax.loglog([r['gamma'] for r in falling], [r[key] for r in falling], 'o',
+                          ms=12, mfc='none', mec='k')
+    for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
+                                'deflection_error floor (m)')):
+        ax.set_xlabel('gamma')
+        ax.set_title(title)
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0].legend(fontsize=8, title='ringed: not settled')
+    fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
+                 f'output model {st["output_model"]}')
+    save(fig, path)
+
+
+def plot_replay(path, runs, title):
+    """
+    Plot the error measures (or, without a truth, the innovation) of replays against time.
+
+    Parameters
+    ----------
+    path : str
+        PNG to write.
+    runs : list of (Settings, ReplayResult)
+        One line per run (e.g. one per gain).
+    title : str
+        The bag.
+
+    """
+    plt = pyplot()
+    truth = all(any(m is not None for m in res.measures) for _, res in runs)
+    keys = (('error_norm_sq', '||e_N||^2'), ('state_error_sq', 'state_error_sq'),
+            ('deflection_error', 'deflection_error (m)')) if truth else \
+        (('innovation', '|y - C1 xibar|^2 (innovation)'),)
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.8 * len(keys), 4.0), squeeze=False)
+    for st, res in runs:
+        label = (f'{st["observer.method"]}, gains '
+                 + ('/'.join(f'{g:g}' for g in sorted(set(st.gains.tolist())))))
+        if truth:
+            pairs = [(t, m) for t, m in zip(res.stamps, res.measures) if m is not None]
+            t = np.array([p[0] for p in pairs]) / 1e9
+            vals = np.array([p[1] for p in pairs])
+        else:
+            t = np.array(res.innovation_stamps) / 1e9
+            vals = np.array([[float(np.dot(v, v))] for v in res.innovations])
+        for k, ax in enumerate(axes[0]):
+            ax.semilogy(t - t[0], vals[:, k], label=label)
+    for ax, (_, name) in zip(axes[0], keys):
+        ax.set_xlabel('t - t_0 (s, stamps)')
+        ax.set_title(name)
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f'replay of {title}')
+    save(fig, path)
+
+
+def plot_demo(path, t, e):
+    """``make demo``: ``||e||^2`` of the three nodes against simulated time."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    ax.semilogy(t, e)
+    ax.set_xlabel('t (s, simulated)')
+    ax.set_ylabel('||z - zbar||^2')
+    ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')
+    ax.grid(True, which='both', alpha=0.3)
+    save(fig, path)
+
+
+def plot_control_demo(path, runs):
+    """``make demo-control``: the beam's energy, controller off and on (`runs` by label)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    for (label, run), color in zip(runs.items(), ('0.45', 'tab:blue')):
+        ax.semilogy(run['t'], run['energy'], color=color, label=f'{label}: every mode')
+        ax.semilogy(run['t'], run['energy_1_4'], color=color, ls='--',
+                    label=f'{label}: modes 1-4')
+    ax.set_xlabel('t (s, simulated)')
+    ax.set_ylabel('vibration energy |z|^2 / 2 (J)')
+    ax.set_title('beam_observer demo-control: free vibration, controller off and on')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, path)

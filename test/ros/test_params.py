@@ -12,7 +12,8 @@ import subprocess
 import sys
 
 from beam_observer.config.settings import (
-    coerce, FLOATS, NODES, owned, readme_block, readme_table, runtime_names, SCHEMA, Settings)
+    coerce, FLOATS, NODES, owned, runtime_names, SCHEMA, Settings)
+from beam_observer.config.table import readme_block, readme_table
 from beam_observer.core.errors import ParameterError
 from beam_observer.ros.controller_node import ControllerNode
 from beam_observer.ros.monitor_node import MonitorNode
@@ -92,7 +93,7 @@ def test_every_numeric_parameter_has_a_stated_finite_range():
 
 
 def test_parameter_table_is_the_schema():
-    """docs/parameters.md is generated (``python -m beam_observer.config.settings PATH``)."""
+    """docs/parameters.md is generated (``python -m beam_observer.config.table PATH``)."""
     with open(os.path.join(ROOT, 'docs', 'parameters.md'), encoding='utf-8') as fh:
         text = fh.read()
     assert readme_block(text) == readme_table()
@@ -118,11 +119,12 @@ def test_runtime_sets_are_the_former_hand_written_ones():
 
 
 def test_old_positional_form_still_builds():
-    from beam_observer.config.settings import Param
+    from beam_observer.config.schema import ESTIMATION_NODES, Param
     p = Param('plant.example', 1.0, float, 'an example')
     assert p.owners == ('plant',) and not p.runtime and p.choices == ()
     q = Param('executor', 'single', str, 'executor', ('single', 'events'))
-    assert q.owners == NODES
+    # a name of no node: plant, observer and monitor (the controller declares what it reads)
+    assert q.owners == ESTIMATION_NODES == ('plant', 'observer', 'monitor')
 
 
 # -- one value: coerce (the CLI and the nodes) --------------------------------------------
