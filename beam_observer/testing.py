@@ -242,25 +242,11 @@ class Pipeline:
         self.probe = rclpy.create_node('test_probe', namespace=namespace, context=context)
         self.executor.add_node(self.probe)
 
-    @property
-    def plant(self):
-        """Return the PlantNode."""
-        return self.nodes['plant']
-
-    @property
-    def observer(self):
-        """Return the ObserverNode."""
-        return self.nodes['observer']
-
-    @property
-    def monitor(self):
-        """Return the MonitorNode."""
-        return self.nodes['monitor']
-
-    @property
-    def controller(self):
-        """Return the ControllerNode."""
-        return self.nodes['controller']
+    # The nodes by kind: PlantNode, ObserverNode, MonitorNode, ControllerNode.
+    plant = property(lambda self: self.nodes['plant'], doc='The PlantNode.')
+    observer = property(lambda self: self.nodes['observer'], doc='The ObserverNode.')
+    monitor = property(lambda self: self.nodes['monitor'], doc='The MonitorNode.')
+    controller = property(lambda self: self.nodes['controller'], doc='The ControllerNode.')
 
     def record(self, topic: str, msg_type: type, qos: Any = 1000,
                transform: Optional[Callable[[Any], Any]] = None) -> Recorder:
@@ -423,3 +409,52 @@ class NodeProcess(Process):
                  env: Optional[Mapping[str, str]] = None,
                  log_path: Optional[str] = None) -> None:
         super().__init__([executable, '--ros-args', *ros_args], env, log_path)
+
+
+def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=True,
+                    storage='mcap', latency_ns=50_000, compress=False, shuffle_block=0):
+    """
+    Write a bag of the modal plant as `record` writes it: inputs, outputs (and true_state).
+
+    The samples are `beam_observer.studies.samples.plant_samples` of `settings`
+    over `seconds`; `storage` ``mcap`` or ``sqlite3``, zstd chunks with
+    `compress`, the receive times `latency_ns` after the stamps.
+
+    ``shuffle_block > 1``: the samples arrive out of stamp order, shuffled
+    within blocks of that many samples (receive times still increasing).
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from beam_observer.core.units import NS
+    from beam_observer.recorded.codec import encode_joint_state, JOINT_STATE, typestore
+    from beam_observer.ros.bag import METADATA_VERSION
+    from beam_observer.studies.samples import plant_samples
+    import numpy as np
+    system = settings.system()
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    writer = Writer(path, version=METADATA_VERSION, storage_plugin=plugin)
+    if compress:                 # zstd chunks (what ros2 bag record's MCAP presets write)
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    writer.open()
+    ts = typestore()
+    c_in = writer.add_connection(f'{namespace}/inputs', JOINT_STATE, typestore=ts)
+    c_out = writer.add_connection(f'{namespace}/outputs', JOINT_STATE, typestore=ts)
+    c_true = writer.add_connection(f'{namespace}/true_state', JOINT_STATE, typestore=ts) \
+        if truth else None
+    samples = list(plant_samples(settings, seconds, dt))
+    if shuffle_block > 1:
+        rng = np.random.default_rng(1)
+        for start in range(0, len(samples), shuffle_block):
+            block = samples[start:start + shuffle_block]
+            samples[start:start + shuffle_block] = [block[i] for i in
+                                                    rng.permutation(len(block))]
+    for k, (stamp, u, y, xi, eta) in enumerate(samples):
+        recv = samples[0][0] + k * int(round(dt * NS)) + latency_ns
+        writer.write(c_in, recv, encode_joint_state(stamp, system.input_names, effort=u))
+        writer.write(c_out, recv + 1000,
+                     encode_joint_state(stamp, system.output_names, position=y))
+        if c_true is not None:
+            writer.write(c_true, recv + 2000, encode_joint_state(
+                stamp, system.mode_names, position=xi, velocity=eta))
+    writer.close()
+    return path

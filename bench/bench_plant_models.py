@@ -20,8 +20,6 @@ import random
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 PLANTS = {
     'modal, plant.modes = modes = 16 (matched)': ['-p', 'plant.modes:=16'],
@@ -35,6 +33,7 @@ PLANTS = {
         ['-p', 'plant.model:=fem', '-p', 'output_model:=physical',
          '-p', 'plant.fem.elements:=200'],
 }
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
 
 

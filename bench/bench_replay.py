@@ -1,7 +1,7 @@
 """
 Replay speed: ``beam-observer replay`` against the live node's per-sample cost (N = 16).
 
-A synthetic bag (`test/ros/bag_helpers.write_plant_bag`: the modal plant at
+A synthetic bag (`beam_observer.testing.write_plant_bag`: the modal plant at
 1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
 replayed with `beam_observer.recorded.replay.replay` (clock ``stamp``, with and without
 the error measures, in one pass, and sample by sample as an irregular bag
@@ -35,9 +35,7 @@ import beam_observer.blas  # noqa: F401  (before numpy: one BLAS thread)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path.insert(0, os.path.join(ROOT, 'test'))
-sys.path.insert(0, os.path.join(ROOT, 'test', 'ros'))
-sys.path.insert(0, HERE)
+sys.path.insert(0, HERE)                # the bench harness
 
 MODES = 16
 
@@ -129,7 +127,8 @@ def run(quick=False, seconds=None, rounds=None):
     """Time row 7 and return its `harness.Section` (`quick`: a 0.5 s bag, one round)."""
     import numpy as np
     import rclpy
-    from bag_helpers import plant_samples, write_plant_bag
+    from beam_observer.studies.samples import plant_samples
+    from beam_observer.testing import write_plant_bag
     from beam_observer.recorded import replay as rp
     from beam_observer.config.settings import load_parameter_file, Settings
     from harness import Cell, Goal, Section, Table

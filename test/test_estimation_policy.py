@@ -13,9 +13,9 @@ from beam_observer.core.estimator import (
 from beam_observer.core.modal import build_system
 from beam_observer.core.observer_base import ModalObserver, OBSERVER_INTERFACE, ObserverInterface
 from beam_observer.core.observers import build_observer
+from beam_observer.studies.samples import plant_samples
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
-from plant_samples import plant_samples
 import pytest
 
 DT_NS = 1_000_000

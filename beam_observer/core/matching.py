@@ -198,22 +198,15 @@ class SingleSource:
         self.clock, self.system_ns = clock, system_ns
         self.subscription = subscription
         self.hold = hold
-        self.last_sequence = None
-        self.hold_until = None
-        self._jumps_in_hold = 0
-        self._clean = 0
+        self.last_sequence = self.hold_until = None
+        self._jumps_in_hold = self._clean = 0
         self._last_jump = -math.inf
         # after mixing: messages published (source timestamp, system clock) before
         # the last moment several publishers were seen may still be queued from
         # the one that left; they are not admitted
-        self._resume_after_ns = None
-        self._several_seen_ns = None
-        self.mixed = False
-        self.resuming = False
-        self.held = 0
-        self.received = 0
-        self.episodes = 0
-        self.publishers = 0
+        self._resume_after_ns = self._several_seen_ns = None
+        self.mixed = self.resuming = False
+        self.held = self.received = self.episodes = self.publishers = 0
 
     def admit(self, info):
         """
