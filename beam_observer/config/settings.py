@@ -693,11 +693,8 @@ def input_limits(settings):
         moment limit (N m) per piezo patch.
 
     """
-    limits = list(settings['plant.input_limits'])
-    n = settings.n_inputs
-    if len(limits) != n:            # the two-value form: force, one value for every patch
-        limits = (limits[:1] + limits[1:2] * (n - 1))[:n]
-    return np.array(limits, dtype=float)
+    from beam_observer.core.command_policy import per_input_values    # the one broadcast
+    return per_input_values(settings['plant.input_limits'], settings.n_inputs)
 
 
 def check_plant_inputs(settings):
@@ -956,13 +953,8 @@ def per_input(settings, name):
         Shape ``(settings.n_inputs,)``.
 
     """
-    values = list(settings[name])
-    n = settings.n_inputs
-    if len(values) == 1:
-        values = values * n
-    elif len(values) != n:
-        values = (values[:1] + values[1:2] * (n - 1))[:n]
-    return np.array(values, dtype=float)
+    from beam_observer.core.command_policy import per_input_values    # the one broadcast
+    return per_input_values(settings[name], settings.n_inputs)
 
 
 def controller_limits(settings):
@@ -972,10 +964,8 @@ def controller_limits(settings):
 
 def mode_weights(settings):
     """Return ``controller.mode_weights`` per observer mode: one value for all, else 0 after."""
-    n = settings['modes']
-    w = list(settings['controller.mode_weights'])
-    w = w * n if len(w) == 1 else (w + [0.0] * n)[:n]
-    return np.array(w, dtype=float)
+    from beam_observer.core.command_policy import mode_weight_vector
+    return mode_weight_vector(settings['controller.mode_weights'], settings['modes'])
 
 
 def check_controller(settings):

@@ -133,12 +133,13 @@ def test_destabilising_design_is_refused_at_start_with_one_line(ros_environment,
     abscissa = float(line.split('spectral abscissa ')[1].split(' ')[0])
     assert abscissa > 1.0, line
     # in-process, the same refusal (what Pipeline raises), naming the modes it found
-    from beam_observer.ros.controller_node import ControllerDesign
+    from beam_observer.core.command_policy import ControllerDesign
     with pytest.raises(ParameterError, match=r'controller\.mode_weights.*\d+ destabilised \('):
-        ControllerDesign(Settings({'modes': 6, 'controller.mode_weights': [1e8],
-                                   'observer.publish': 'sample'}, node='controller'))
+        ControllerDesign.from_settings(Settings({'modes': 6, 'controller.mode_weights': [1e8],
+                                                 'observer.publish': 'sample'},
+                                                node='controller'))
     # the low-gain design of the other tests passes on the matched plant
-    design = ControllerDesign(Settings(LONE, node='controller'))
+    design = ControllerDesign.from_settings(Settings(LONE, node='controller'))
     assert design.report.stable and design.report.spectral_abscissa < 0
 
 
@@ -498,9 +499,10 @@ def test_a_delay_up_to_max_delay_predicted_unstable_is_refused_at_start(ros_envi
                             ('at most 2', '3 periods after its output', 'spectral abscissa'))
     assert float(line.split('spectral abscissa ')[1].split(' ')[0]) > 1.0, line
     with pytest.raises(ParameterError, match=r'controller\.max_delay = 3: .*at most 2'):
-        from beam_observer.ros.controller_node import ControllerDesign
-        ControllerDesign(Settings({**LONE, 'controller.max_delay': 3}, node='controller'))
-    design = ControllerDesign(Settings(LONE, node='controller'))
+        from beam_observer.core.command_policy import ControllerDesign
+        ControllerDesign.from_settings(Settings({**LONE, 'controller.max_delay': 3},
+                                                node='controller'))
+    design = ControllerDesign.from_settings(Settings(LONE, node='controller'))
     assert sorted(design.delay_abscissas) == [1, 2]
     assert all(a < 0 for a in design.delay_abscissas.values())
 
@@ -508,11 +510,11 @@ def test_a_delay_up_to_max_delay_predicted_unstable_is_refused_at_start(ros_envi
 def test_the_default_max_delay_is_the_longest_delay_the_default_design_survives():
     """Default design, 100 check modes, zeta 0.002: stable at delays 1 .. 3, not at 4."""
     from beam_observer.config.settings import param
-    from beam_observer.ros.controller_node import ControllerDesign
+    from beam_observer.core.command_policy import ControllerDesign
     assert param('controller.max_delay').default == 3
     st = Settings({'observer.publish': 'sample', 'plant.damping_ratio': 0.002},
                   node='controller')
-    design = ControllerDesign(st)               # checks 1 .. 3: stable
+    design = ControllerDesign.from_settings(st)     # checks 1 .. 3: stable
     assert sorted(design.delay_abscissas) == [1, 2, 3]
     assert max(design.delay_abscissas.values()) < -0.5
     with pytest.raises(ParameterError, match=r'controller\.max_delay = 4: .*at most 3'):
