@@ -7,8 +7,8 @@ seconds.  The gain is a small hand-made K, so the expected command
 """
 
 from beam_observer.core.command_policy import (
-    CommandPolicy, ControllerDesign, LOG_THROTTLE, mode_weight_vector, NS, per_input_values,
-    WALL_STALE)
+    CommandPolicy, ControllerDesign, LIMIT_MIN, LOG_THROTTLE, mode_weight_vector, NS,
+    per_input_values, WALL_STALE)
 from beam_observer.core.errors import ParameterError
 import numpy as np
 import pytest
@@ -170,3 +170,53 @@ def test_design_refuses_a_destabilising_weight_naming_the_parameter():
         ControllerDesign.from_settings(Settings({**lone, 'modes': 6, 'controller.check_modes': 100,
                                                  'controller.mode_weights': [1e8]},
                                                 node='controller'))
+
+
+# -- issue 19.9: once, in stamp order; not from the future; limits that mean something ------
+def test_each_estimate_is_answered_at_most_once_and_in_stamp_order():
+    p = _policy()
+    answered, newest = [], 0
+    for k in (0, 1, 5, 3, 5, 4, 6, 2, 7):
+        newest = max(newest, k)             # the clock moves on with the newest estimate
+        s = p.step(T0 + k * H_NS, 'corrected', XI, ETA, T0 + newest * H_NS, float(k))
+        if s.command is not None:
+            answered.append(k)
+        else:
+            assert s.status == 'out_of_order'
+    assert answered == [0, 1, 5, 6, 7]          # 3, 5 again, 4 and 2 not commanded
+    assert p.out_of_order == 4 and p.commands == 5 and p.estimates == 9
+    assert p.zeros_sent == 0 and p.active        # an old one stops nothing either
+
+
+def test_an_estimate_from_the_future_is_stale_and_does_not_hold_back_the_next():
+    """Stamped 1.9 s ahead with estimate_timeout 2 s: stale, zero once, counted."""
+    p = _policy(estimate_timeout=2.0)
+    _feed(p, 0)
+    s = _feed(p, 1, age_ns=-int(1.9 * NS))
+    assert s.status == 'future' and s.command[2] == 'zero: stale' and p.future == 1
+    assert not p.active and p.zeros_sent == 1 and p.stale_events == 1
+    # the timely estimate after it (an earlier stamp than the future one) is commanded
+    s = _feed(p, 2)
+    assert s.status == 'command' and p.active
+    # within the tolerance (one period h): fresh
+    assert _feed(p, 3, age_ns=-H_NS // 2).status == 'command'
+    assert _feed(p, 4, age_ns=-H_NS - 1).status == 'future'
+
+
+def test_a_clock_that_went_back_past_the_last_stamp_starts_afresh():
+    p = _policy()
+    _feed(p, 1000)
+    # the clock (and the stamps) back to T0: a replay restarted, not an old estimate
+    assert _feed(p, 0).status == 'command' and p.out_of_order == 0
+
+
+@pytest.mark.parametrize('limits', [[1e-320], [1e-7, 0.1], [0.0]])
+def test_limits_below_the_lower_bound_are_refused(limits):
+    from beam_observer.config.settings import coerce, Settings
+    with pytest.raises(ParameterError, match=r'controller\.limits'):
+        coerce('controller.limits', limits)
+    with pytest.raises(ParameterError, match=r'controller\.limits'):
+        Settings({'controller.limits': limits, 'observer.publish': 'sample'}, node='controller')
+    with pytest.raises(ValueError, match=r'controller\.limits'):
+        _policy(limits=per_input_values(limits, 2))
+    assert coerce('controller.limits', [LIMIT_MIN]) == [LIMIT_MIN]

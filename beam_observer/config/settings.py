@@ -21,6 +21,7 @@ import sys
 
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.checks import check_system, ERROR
+from beam_observer.core.command_policy import LIMIT_MIN
 from beam_observer.core.errors import ParameterError, translated
 from beam_observer.core.modal import build_system, validate_gains
 from beam_observer.core.observers import METHODS as OBSERVER_METHODS
@@ -884,9 +885,10 @@ CONTROLLER_SCHEMA = (
     Param('controller.limits', [44.5, 0.34], FLOATS,
           'limits |u_i| the controller clips its commands to (counted): body force, then each '
           'piezo patch; as plant.input_limits, and each at most that limit',
-          unit='N or N m', low=0.0, high=INPUT_LIMIT_MAX, low_open=True,
+          unit='N or N m', low=LIMIT_MIN, high=INPUT_LIMIT_MAX,
           owners=(CONTROLLER,), runtime=True, rebuilds='the clipping limits',
-          why='within the actuators (plant.input_limits, checked at start and on a change)'),
+          why='within the actuators (plant.input_limits, checked at start and on a change); '
+          'at least 1e-6: below it the clipped loop commands nothing while it says it does'),
     Param('controller.enabled', True, bool,
           'command u = -K zbar; false: publish zeros once, then nothing', owners=(CONTROLLER,),
           runtime=True),

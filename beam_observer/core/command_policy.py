@@ -13,9 +13,12 @@ The controller's design and command policy, without ROS (``controller_node`` is 
     (``test/test_command_policy.py``).  The rules are in docs/control.md
     ("The command policy"); in short:
 
-    - an estimate with the stamp of the last one is not answered again;
-    - fresh: status ``corrected`` or ``predicted``, stamp within
-      ``controller.estimate_timeout`` of the node clock;
+    - each estimate is answered at most once and in stamp order: one stamped
+      at or before the newest estimate taken is not commanded (counted
+      ``out_of_order``);
+    - fresh: status ``corrected`` or ``predicted``, stamp at most
+      ``controller.estimate_timeout`` behind the node clock and at most
+      `future_tolerance` (one sample period) ahead of it;
     - a command that would reach the plant more than ``max_delay`` periods
       after its output is not sent (``late``);
     - on going stale, late or disabled: zero once (the plant holds the last
@@ -38,6 +41,11 @@ FRESH_STATUSES = frozenset(('corrected', 'predicted'))
 WALL_STALE = 1.0
 #: Repeated warnings: at most one per this many wall seconds per kind.
 LOG_THROTTLE = 5.0
+#: Smallest ``controller.limits`` (and plant limit followed at run time), N or N m: one
+#: micro-newton (micro-newton metre) is 10^-7.6 of the default force limit 44.5 N and
+#: 10^-5.5 of the default moment limit 0.34 N m, far below what an amplifier of either
+#: actuator resolves; below it the clipped loop commands nothing while it says it commands.
+LIMIT_MIN = 1e-6
 
 
 def per_input_values(values, n_inputs) -> np.ndarray:
@@ -257,8 +265,8 @@ class Step:
         ``(stamp_ns, u, frame_id)`` to publish (``frame_id`` ``command`` or
         ``zero: <reason>``), or None: publish nothing.
     status : str
-        What happened: ``command``, ``stale``, ``late``, ``disabled``,
-        ``duplicate``, ``rejected``, ``enabled`` or ``idle``.
+        What happened: ``command``, ``stale``, ``future``, ``late``,
+        ``disabled``, ``out_of_order``, ``rejected``, ``enabled`` or ``idle``.
     logs : list of (str, str)
         ``(level, text)`` lines to log now (``info`` or ``warning``; repeated
         warnings already throttled to one per `LOG_THROTTLE` wall seconds).
@@ -291,6 +299,12 @@ class CommandPolicy:
     plant_limits : array_like, optional
         The plant's limits per input (``plant.input_limits``): commands are
         clipped to the smaller of the two.
+    future_tolerance : float, optional
+        How far (s) an estimate's stamp may be ahead of the node clock and
+        still be fresh; default one sample period h.  On one clock the stamp
+        (the sample time ``t_k``) is never ahead; on simulated time the
+        controller's ``/clock`` may trail the plant's by the one ``/clock``
+        message in flight, at most one plant period, which is at most h.
 
     Attributes
     ----------
@@ -299,19 +313,22 @@ class CommandPolicy:
     stop_reason : str
         Why not, when not active.
     counters
-        ``estimates``, ``commands``, ``zeros_sent``, ``clipped``, ``rejected``,
-        ``stale_events``, ``late``, ``behind``,
+        ``estimates`` (every well-formed one received), ``commands``,
+        ``zeros_sent``, ``clipped``, ``rejected``,
+        ``stale_events``, ``late``, ``behind``, ``out_of_order``, ``future``,
         and the ``*_in_period`` ones `take_period` resets.
 
     """
 
     def __init__(self, gain, dt, limits, estimate_timeout, max_delay, enabled=True,
-                 plant_limits=None):
+                 plant_limits=None, future_tolerance=None):
         self.gain = np.asarray(gain, dtype=float)
         self.n_inputs, n2 = self.gain.shape
         self.n_modes = n2 // 2
         self.dt = float(dt)
         self._dt_ns = max(1, int(round(self.dt * NS)))
+        tol = self.dt if future_tolerance is None else float(future_tolerance)
+        self.future_tolerance_ns = int(round(tol * NS))
         self.plant_limits = (np.full(self.n_inputs, np.inf) if plant_limits is None
                              else self._checked_limits(plant_limits, 'plant.input_limits'))
         self.set_limits(limits)
@@ -328,7 +345,7 @@ class CommandPolicy:
         for name in ('estimates', 'commands', 'zeros_sent', 'clipped', 'clipped_in_period',
                      'rejected', 'stale_events', 'late', 'late_in_period', 'behind',
                      'behind_in_period', 'max_periods', 'commands_in_period', 'max_lag_ns',
-                     'lag_sum_ns'):
+                     'lag_sum_ns', 'out_of_order', 'future'):
             setattr(self, name, 0)
         self.last_reject = ''
         self._last_log_wall = {}
@@ -339,9 +356,9 @@ class CommandPolicy:
     def _checked_limits(self, values, name):
         lim = np.asarray(values, dtype=float).reshape(-1)
         if lim.shape != (self.n_inputs,) or not np.all(np.isfinite(lim)) or np.any(
-                lim <= 0):
+                lim < LIMIT_MIN):
             raise ValueError(f'{name} {str(np.asarray(values).tolist())[:120]}: not '
-                             f'{self.n_inputs} positive limits (N, N m)')
+                             f'{self.n_inputs} finite limits >= {LIMIT_MIN:g} (N, N m)')
         return lim
 
     def set_limits(self, limits=None, plant_limits=None):
@@ -351,7 +368,7 @@ class CommandPolicy:
         Raises
         ------
         ValueError
-            A limit that is not finite and positive (nothing changes).
+            A limit that is not finite and at least `LIMIT_MIN` (nothing changes).
 
         """
         own = self.own_limits if limits is None else self._checked_limits(
@@ -436,8 +453,17 @@ class CommandPolicy:
         """
         step = Step()
         stamp = int(stamp_ns)
-        if stamp == self.last_stamp_ns:
-            step.status = 'duplicate'     # the same sample again (timer publishing): answered
+        self.estimates += 1
+        last = self.last_stamp_ns
+        if last is not None and last - now_ns > self.future_tolerance_ns:
+            last = self.last_stamp_ns = None      # the clock went back past it: start afresh
+        if last is not None and stamp <= last:
+            self.out_of_order += 1
+            step.status = 'out_of_order'
+            self._throttled(step, 'out_of_order', 'warning',
+                            f'an estimate stamped {stamp / NS:.6f} s, not after the last one '
+                            f'taken ({last / NS:.6f} s): not commanded ({self.out_of_order} '
+                            'so far)', wall)
             return step
         age = int(now_ns) - stamp
         if status not in FRESH_STATUSES:
@@ -446,8 +472,16 @@ class CommandPolicy:
                        'commanded zero once; no commands until a corrected estimate arrives',
                        wall)
             return step
+        if -age > self.future_tolerance_ns:
+            # not taken: a stamp from the future must not hold back the timely ones after it
+            self.future += 1
+            self._stop(step, 'stale', f'estimate {self.age_text(age)} (more than '
+                       f'{self.future_tolerance_ns / NS:g} s, one sample period, ahead): '
+                       'commanded zero once; no commands until a fresh estimate arrives',
+                       wall, status='future')
+            return step
         self._take(stamp, status, wall)
-        if abs(age) > self._timeout_ns:
+        if age > self._timeout_ns:
             self._stop(step, 'stale', f'estimate {self.age_text(age)} (controller.'
                        f'estimate_timeout {self.timeout:g} s): commanded zero once; no '
                        'commands until a fresh estimate arrives', wall)
@@ -465,7 +499,7 @@ class CommandPolicy:
         if clipped:
             np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
         # the plant applies it at its first step after arrival: d periods after the output
-        lag = age
+        lag = max(0, age)
         periods = lag // self._dt_ns + 1
         if periods > self.max_delay:
             self.late += 1
@@ -503,7 +537,6 @@ class CommandPolicy:
             gap = (stamp - self.last_stamp_ns) / NS
             self.estimate_period = gap if self.estimate_period is None else (
                 0.99 * self.estimate_period + 0.01 * gap)
-        self.estimates += 1
         self.last_stamp_ns = stamp
         self.last_status = status
         self.last_estimate_wall = wall
@@ -536,7 +569,7 @@ class CommandPolicy:
 
         Stale when there is none, when its status is not `FRESH_STATUSES`,
         when its stamp is more than ``estimate_timeout`` behind the node clock
-        or ahead, or when none arrived for
+        or more than the future tolerance ahead, or when none arrived for
         ``max(timeout, WALL_STALE)`` wall seconds.
         """
         if self.last_stamp_ns is None:
@@ -544,9 +577,11 @@ class CommandPolicy:
         age = int(now_ns) - self.last_stamp_ns
         if self.last_status not in FRESH_STATUSES:
             return False, f'last estimate is {str(self.last_status)[:40]!r} (sensors stale)'
-        if abs(age) > self._timeout_ns:
+        if age > self._timeout_ns:
             return False, (f'last estimate {self.age_text(age)} on the node clock (> '
                            f'controller.estimate_timeout {self.timeout:g} s)')
+        if -age > self.future_tolerance_ns:
+            return False, f'last estimate {self.age_text(age)} (the clock went back?)'
         wall_age = wall - self.last_estimate_wall
         if wall_age > max(self.timeout, WALL_STALE):
             return False, f'no estimate for {wall_age:.2f} wall seconds (the clock stopped?)'

@@ -47,13 +47,19 @@ of the two limits per input, and says so.  Clipped commands are counted and
 reported in ``/diagnostics``.
 
 The command policy (`beam_observer.core.command_policy.CommandPolicy`;
-docs/control.md "The command policy"): an estimate is fresh when its
-status is ``corrected`` or ``predicted`` and its stamp is within
-``controller.estimate_timeout`` of the node clock; a command that would reach the plant more than
+docs/control.md "The command policy"): each estimate is answered at most
+once and in stamp order (one stamped at or before the newest taken is not
+commanded: ``out_of_order``); it is fresh when its status is ``corrected``
+or ``predicted`` and its stamp is at most ``controller.estimate_timeout``
+behind the node clock and at most one sample period ahead (``future``
+otherwise); a command that would reach the plant more than
 ``controller.max_delay`` periods after its output is not sent (``late``);
 on going stale, late or disabled the node commands zero once (the plant
 holds the last command), then nothing until a fresh estimate.  The design
 (K and the spillover check) is `beam_observer.core.command_policy.ControllerDesign`.
+
+Any node may set the parameters or publish ``/parameter_events``:
+docs/control.md ("Who may change the controller") says how SROS2 closes that.
 """
 
 from array import array
@@ -83,7 +89,7 @@ CHECK_PERIOD = 0.02
 DEPTH = 10
 # What the node reads of its policy as its own attributes (the tests' and diagnostics' view).
 _POLICY_FACE = ('active', 'stop_reason', 'enabled', 'estimates', 'commands', 'zeros_sent',
-                'clipped', 'rejected', 'late', 'behind', 'limits',
+                'clipped', 'rejected', 'late', 'behind', 'out_of_order', 'future', 'limits',
                 'own_limits', 'plant_limits', 'max_delay', 'last_u', 'last_stamp_ns')
 
 
@@ -273,7 +279,7 @@ class ControllerNode(Node):
         period = p.estimate_period
         level = diagnostics.OK if fresh else diagnostics.STALE
         text = fresh_text
-        if fresh and p.rejected:
+        if fresh and (p.rejected or p.out_of_order or p.future):
             level = diagnostics.WARN
         if fresh and period is not None and abs(period - self.design.dt) > 0.05 * self.design.dt:
             level = diagnostics.WARN
@@ -286,7 +292,8 @@ class ControllerNode(Node):
              else f'{p.last_stamp_ns / NS:.6f}',
              'estimate_period_s': 'none' if period is None else f'{period:.6g}',
              'rejected': p.rejected, 'last_rejected': p.last_reject or 'none',
-             'stale_events': p.stale_events}))
+             'stale_events': p.stale_events, 'out_of_order': p.out_of_order,
+             'future': p.future}))
         period_counts = p.take_period()
         clipped_now, behind_now = period_counts['clipped'], period_counts['behind']
         level = diagnostics.WARN if clipped_now else diagnostics.OK

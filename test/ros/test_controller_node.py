@@ -406,14 +406,47 @@ def test_a_run_time_change_of_the_plants_limits_reaches_the_controller(ros_conte
         ctl = pipe.controller
         assert pipe.spin_until(lambda: ctl.limits.tolist() == [10.0, 0.1, 0.1], 10), ctl.limits
         assert ctl.own_limits.tolist() == [44.5, 0.34, 0.34]
-        # (wall clock here: stamped 1 s ahead, within controller.estimate_timeout, so
-        # that no delay of the loaded machine makes a command late)
-        feed.send(5, z=100 * Z, age=-1.0)
-        assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
-        u = np.array(feed.commands.messages)
+        # (wall clock here, stamped now: a command the loaded machine delays past
+        # controller.max_delay is a zero instead; the commanded ones are what is checked.
+        # A stamp far ahead of the clock is no longer fresh: issue 19.9)
+
+        def commanded():
+            return [np.array(m.effort) for m in feed.stamped if m.header.frame_id == 'command']
+        for _ in range(100):
+            feed.send(5, z=100 * Z)
+            if pipe.spin_until(lambda: len(commanded()) >= 5, 1):
+                break
+        u = np.array(commanded())
+        assert len(u) >= 5, len(feed.stamped)
         assert np.all(np.abs(u) <= [10.0, 0.1, 0.1]) and np.abs(u).max() == 10.0
         level, message, values = feed.status('commands')
         assert values['plant_limits'] == '[10.0, 0.1, 0.1]'
+
+
+# -- once, in stamp order, not from the future (issue 19.9) --------------------------------
+def test_an_older_or_future_estimate_is_not_commanded_and_is_counted(ros_context):
+    """Older than the last one answered: not commanded; 1.9 s ahead (timeout 2 s): stale."""
+    with _lone(ros_context, 'ctl_order') as pipe:
+        feed = Feed(pipe)
+        ctl = pipe.controller
+        feed.send(3)
+        assert pipe.spin_until(lambda: len(feed.stamped) >= 3, 10)
+        last = ctl.last_stamp_ns
+        # the clock moves on by 4 ms, the stamp is 8 ms back: older than the last answered
+        feed.send(1, age=0.008)
+        feed.settle(0.2)
+        assert len(feed.stamped) == 3 and ctl.commands == 3 and ctl.out_of_order == 1
+        assert ctl.last_stamp_ns == last
+        # stamped 1.9 s ahead of the clock, within controller.estimate_timeout (2 s)
+        feed.send(1, age=-1.9)
+        feed.settle(0.2)
+        assert ctl.future == 1 and ctl.commands == 3 and not ctl.active
+        assert [m.header.frame_id for m in feed.stamped][3:] == ['zero: stale']
+        level, message, values = feed.status('estimate')
+        assert values['out_of_order'] == '1' and values['future'] == '1', values
+        # the next timely estimate is commanded again
+        feed.send(1)
+        assert pipe.spin_until(lambda: ctl.commands == 4, 10) and ctl.active
 
 
 # -- fail safe on delay: controller.max_delay ---------------------------------------------
