@@ -220,3 +220,22 @@ def test_limits_below_the_lower_bound_are_refused(limits):
     with pytest.raises(ValueError, match=r'controller\.limits'):
         _policy(limits=per_input_values(limits, 2))
     assert coerce('controller.limits', [LIMIT_MIN]) == [LIMIT_MIN]
+
+
+# -- issue 23.10: never a negative age ---------------------------------------------------
+def test_no_log_or_status_says_a_negative_age():
+    """At start the clocks may disagree: "-0.107 s old" becomes "stamped 0.107 s ahead"."""
+    import re
+    p = _policy(estimate_timeout=2.0)
+    texts = []
+    for k, age in enumerate((-0.107, -1.9, 0.0, -0.0004, 3.0, -2.5)):
+        s = _feed(p, 10 * k, age_ns=int(age * NS), wall=0.001 * k)
+        texts += [text for _, text in s.logs]
+        texts.append(p.freshness(T0 + 10 * k * H_NS + int(age * NS), 0.001 * k)[1])
+    texts.append(p.freshness(T0 - int(0.5 * NS), 0.1)[1])
+    negative = re.compile(r'-\d[\d.e+-]*\s*m?s old')
+    assert not [t for t in texts if negative.search(t)], texts
+    assert any('stamped 0.107 s ahead of the node clock' in t for t in texts), texts
+    assert any('ms ahead of the node clock' in t for t in texts), texts     # fresh, 0.4 ms
+    assert p.age_text(-int(0.107 * NS)) == 'stamped 0.107 s ahead of the node clock'
+    assert p.age_text(int(0.25 * NS)) == '0.250 s old'

@@ -416,7 +416,9 @@ class CommandPolicy:
 
     # -- the loop ---------------------------------------------------------------------
     def age_text(self, age_ns):
-        """Say how old a stamp is against the clock."""
+        """Say how old a stamp is against the clock: never a negative age."""
+        if age_ns < 0:
+            return f'stamped {-age_ns / NS:.3f} s ahead of the node clock'
         return f'{age_ns / NS:.3f} s old'
 
     def reject(self, reason, wall) -> Step:
@@ -585,6 +587,8 @@ class CommandPolicy:
         wall_age = wall - self.last_estimate_wall
         if wall_age > max(self.timeout, WALL_STALE):
             return False, f'no estimate for {wall_age:.2f} wall seconds (the clock stopped?)'
+        if age < 0:
+            return True, f'last estimate stamped {-age / 1e6:.2f} ms ahead of the node clock'
         return True, f'last estimate {age / 1e6:.2f} ms old'
 
     def check(self, now_ns, wall) -> Step:

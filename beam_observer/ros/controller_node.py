@@ -58,7 +58,12 @@ on going stale, late or disabled the node commands zero once (the plant
 holds the last command), then nothing until a fresh estimate.  The design
 (K and the spillover check) is `beam_observer.core.command_policy.ControllerDesign`.
 
-Any node may set the parameters or publish ``/parameter_events``:
+Services.  ``~/enable`` (std_srvs/SetBool) sets ``controller.enabled``
+through the parameter, so the parameter always says what the node does:
+false commands zero once and stops, true resumes with the next fresh
+estimate; the calls are counted (``enable_calls``, ``disable_calls`` in the
+``commands`` status of ``/diagnostics``).
+Any node may call it, set the parameters or publish ``/parameter_events``:
 docs/control.md ("Who may change the controller") says how SROS2 closes that.
 """
 
@@ -79,9 +84,11 @@ import numpy as np
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
 
 # Wall period of the staleness check (s).
 CHECK_PERIOD = 0.02
@@ -133,6 +140,8 @@ class ControllerNode(Node):
         self.create_subscription(JointState, 'estimate', self.on_estimate, reliable)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.enable_calls = self.disable_calls = 0
+        self.srv_enable = self.create_service(SetBool, '~/enable', self.on_enable)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.check_timer = self.create_timer(CHECK_PERIOD, self.check_stale, clock=steady)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
@@ -154,7 +163,7 @@ class ControllerNode(Node):
             return getattr(self.__dict__['policy'], name)
         raise AttributeError(name)
 
-    # -- parameters ----------------------------------------------------------------------
+    # -- parameters and services ----------------------------------------------------------
     def on_parameter_event(self, msg):
         """Follow ``plant.input_limits`` of the plant node of this namespace."""
         if msg.node != self._plant_node:
@@ -175,6 +184,18 @@ class ControllerNode(Node):
             self.get_logger().warning(
                 f'{self._plant_node} changed plant.input_limits to {values}: clipping commands '
                 f'to {self.limits.tolist()}' + (' (below controller.limits)' if below else ''))
+
+    def on_enable(self, request, response):
+        """``~/enable`` (std_srvs/SetBool): set ``controller.enabled`` (the parameter follows)."""
+        if request.data:
+            self.enable_calls += 1
+        else:
+            self.disable_calls += 1
+        result = self.set_parameters([Parameter('controller.enabled', value=bool(request.data))])
+        response.success = bool(result[0].successful)
+        response.message = (f'controller.enabled: {str(self.enabled).lower()}'
+                            if response.success else result[0].reason)
+        return response
 
     def prepare_settings(self, new):
         """Check a run-time change (a larger ``controller.max_delay``: the check); return apply."""
@@ -305,6 +326,7 @@ class ControllerNode(Node):
             {'enabled': p.enabled, 'active': p.active, 'commands': p.commands,
              'clipped': p.clipped, 'clipped_in_period': clipped_now,
              'zeros_sent': p.zeros_sent, 'last_command': str(p.last_u.tolist())[:200],
+             'enable_calls': self.enable_calls, 'disable_calls': self.disable_calls,
              'limits': str(p.limits.tolist())[:200],
              'plant_limits': str(p.plant_limits.tolist())[:200]}))
         n = period_counts['commands']

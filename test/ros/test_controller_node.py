@@ -293,6 +293,41 @@ def test_disabled_publishes_zeros_once_then_nothing_and_resumes(ros_context):
         assert np.all(np.abs(feed.commands[-1]) > 0)
 
 
+def test_the_enable_service_stops_with_zero_once_resumes_and_is_counted(ros_context):
+    """``~/enable`` (std_srvs/SetBool, issue 23.8) sets controller.enabled."""
+    from std_srvs.srv import SetBool
+    with _lone(ros_context, 'ctl_enable_srv') as pipe:
+        feed = Feed(pipe)
+        ctl = pipe.controller
+        client = pipe.probe.create_client(SetBool,
+                                          f'{ctl.get_fully_qualified_name()}/enable')
+        assert pipe.spin_until(client.service_is_ready, 10)
+
+        def call(value):
+            fut = client.call_async(SetBool.Request(data=value))
+            assert pipe.spin_until(fut.done, 10)
+            return fut.result()
+
+        feed.send(5)
+        assert pipe.spin_until(lambda: ctl.commands == 5, 10)
+        r = call(False)
+        assert r.success and r.message == 'controller.enabled: false', r.message
+        assert ctl.get_parameter('controller.enabled').value is False
+        feed.settle()
+        feed.send(10)
+        feed.settle()
+        frames = [m.header.frame_id for m in feed.stamped]
+        assert frames == ['command'] * 5 + ['zero: disabled'], frames
+        level, message, values = feed.status('commands')
+        assert values['disable_calls'] == '1' and values['enable_calls'] == '0', values
+        r = call(True)
+        assert r.success and ctl.get_parameter('controller.enabled').value is True
+        feed.send(3)
+        assert pipe.spin_until(lambda: ctl.commands == 8, 10)
+        level, message, values = feed.status('commands')
+        assert values['enable_calls'] == '1' and values['zeros_sent'] == '1', values
+
+
 def test_clipped_commands_are_counted_and_reported(ros_context):
     with _lone(ros_context, 'ctl_clip', **{'controller.limits': [1e-6]}) as pipe:
         feed = Feed(pipe)
