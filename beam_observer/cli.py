@@ -15,6 +15,7 @@ import os
 import sys
 import time
 
+from beam_observer.config.options import check_cli
 from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.core.checks import check_system
 from beam_observer.core.errors import ParameterError, translated
@@ -985,6 +986,7 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_cli(args)                      # hostile options: one line, before any work
         with translated(MODEL_FLAGS):        # what the model names by argument, by flag
             return args.func(args)
     except ParameterError as err:

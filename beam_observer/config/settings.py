@@ -337,15 +337,17 @@ def load_parameter_file(path, node_name='observer_node'):
         If the file cannot be read or parsed or has no ``ros__parameters``.
 
     """
+    from beam_observer.config.options import read_parameter_text   # size, UTF-8, depth
+    text = read_parameter_text(path)
     try:
-        with open(path, encoding='utf-8') as fh:
-            doc = yaml.safe_load(fh)
-    except OSError as err:
-        raise ParameterError('--config', str(path), f'a readable file ({err.strerror})') from None
+        doc = yaml.safe_load(text)
     except yaml.YAMLError as err:
         line = getattr(getattr(err, 'problem_mark', None), 'line', None)
         where = f' (line {line + 1})' if line is not None else ''
         raise ParameterError('--config', str(path), f'valid YAML{where}') from None
+    except (ValueError, TypeError, RecursionError) as err:     # (e.g. an unhashable key)
+        raise ParameterError('--config', str(path), f'valid YAML ({type(err).__name__})'
+                             ) from None
     if not isinstance(doc, dict):
         raise ParameterError('--config', str(path), 'a mapping of node names to ros__parameters')
     wild, specific = {}, {}
