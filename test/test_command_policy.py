@@ -198,9 +198,13 @@ def test_an_estimate_from_the_future_is_stale_and_does_not_hold_back_the_next():
     # the timely estimate after it (an earlier stamp than the future one) is commanded
     s = _feed(p, 2)
     assert s.status == 'command' and p.active
-    # within the tolerance (one period h): fresh
-    assert _feed(p, 3, age_ns=-H_NS // 2).status == 'command'
-    assert _feed(p, 4, age_ns=-H_NS - 1).status == 'future'
+    # within the tolerance (controller.max_delay = 2 periods, what the check covers): fresh
+    assert p.future_tolerance_ns == 2 * H_NS
+    assert _feed(p, 3, age_ns=-2 * H_NS).status == 'command'
+    assert _feed(p, 4, age_ns=-2 * H_NS - 1).status == 'future'
+    p.max_delay = 3                                     # (a run-time change) follows
+    assert _feed(p, 5, age_ns=-3 * H_NS).status == 'command'
+    assert _policy(future_tolerance=0.0).future_tolerance_ns == 0
 
 
 def test_a_clock_that_went_back_past_the_last_stamp_starts_afresh():
@@ -239,3 +243,18 @@ def test_no_log_or_status_says_a_negative_age():
     assert any('ms ahead of the node clock' in t for t in texts), texts     # fresh, 0.4 ms
     assert p.age_text(-int(0.107 * NS)) == 'stamped 0.107 s ahead of the node clock'
     assert p.age_text(int(0.25 * NS)) == '0.250 s old'
+
+
+def test_the_node_shows_every_counter_its_readers_use():
+    """bench_control_live and test_controller_loop read these off the node."""
+    import ast
+    import os
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    src = open(os.path.join(root, 'beam_observer', 'ros', 'controller_node.py')).read()
+    face = next(ast.literal_eval(n.value) for n in ast.walk(ast.parse(src))
+                if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == '_POLICY_FACE')
+    p = _policy()
+    for name in ('estimates', 'commands', 'zeros_sent', 'behind', 'late', 'max_periods',
+                 'lag_sum_ns', 'max_lag_ns', 'stale_events', 'clipped', 'rejected',
+                 'out_of_order', 'future'):
+        assert name in face and hasattr(p, name), name

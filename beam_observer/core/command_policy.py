@@ -18,7 +18,7 @@ The controller's design and command policy, without ROS (``controller_node`` is 
       ``out_of_order``);
     - fresh: status ``corrected`` or ``predicted``, stamp at most
       ``controller.estimate_timeout`` behind the node clock and at most
-      `future_tolerance` (one sample period) ahead of it;
+      ``controller.max_delay`` sample periods ahead of it;
     - a command that would reach the plant more than ``max_delay`` periods
       after its output is not sent (``late``);
     - on going stale, late or disabled: zero once (the plant holds the last
@@ -301,10 +301,14 @@ class CommandPolicy:
         clipped to the smaller of the two.
     future_tolerance : float, optional
         How far (s) an estimate's stamp may be ahead of the node clock and
-        still be fresh; default one sample period h.  On one clock the stamp
-        (the sample time ``t_k``) is never ahead; on simulated time the
-        controller's ``/clock`` may trail the plant's by the one ``/clock``
-        message in flight, at most one plant period, which is at most h.
+        still be fresh; default ``max_delay`` sample periods (it follows a
+        change of `max_delay`).  On one clock the stamp (the sample time
+        ``t_k``) is never ahead.  On simulated time the controller's clock
+        is the last ``/clock`` it has read: it trails the plant's by the
+        message in flight, and by more when a best-effort ``/clock`` is lost
+        or read after the estimate; a stamp that far ahead is a command
+        delay of the same size the other way, so the tolerance is the delay
+        the spillover check covers.
 
     Attributes
     ----------
@@ -327,8 +331,8 @@ class CommandPolicy:
         self.n_modes = n2 // 2
         self.dt = float(dt)
         self._dt_ns = max(1, int(round(self.dt * NS)))
-        tol = self.dt if future_tolerance is None else float(future_tolerance)
-        self.future_tolerance_ns = int(round(tol * NS))
+        self._future_ns = (None if future_tolerance is None
+                           else int(round(float(future_tolerance) * NS)))
         self.plant_limits = (np.full(self.n_inputs, np.inf) if plant_limits is None
                              else self._checked_limits(plant_limits, 'plant.input_limits'))
         self.set_limits(limits)
@@ -382,6 +386,13 @@ class CommandPolicy:
     def set_timeout(self, estimate_timeout):
         """Set ``controller.estimate_timeout`` (s)."""
         self._timeout_ns = int(float(estimate_timeout) * NS)
+
+    @property
+    def future_tolerance_ns(self):
+        """How far (ns) a fresh stamp may be ahead of the node clock (``future_tolerance``)."""
+        if self._future_ns is not None:
+            return self._future_ns
+        return max(1, self.max_delay) * self._dt_ns
 
     @property
     def timeout(self):
@@ -478,7 +489,8 @@ class CommandPolicy:
             # not taken: a stamp from the future must not hold back the timely ones after it
             self.future += 1
             self._stop(step, 'stale', f'estimate {self.age_text(age)} (more than '
-                       f'{self.future_tolerance_ns / NS:g} s, one sample period, ahead): '
+                       f'{self.future_tolerance_ns / NS:g} s, controller.max_delay periods, '
+                       'ahead): '
                        'commanded zero once; no commands until a fresh estimate arrives',
                        wall, status='future')
             return step

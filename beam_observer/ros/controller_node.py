@@ -51,7 +51,7 @@ docs/control.md "The command policy"): each estimate is answered at most
 once and in stamp order (one stamped at or before the newest taken is not
 commanded: ``out_of_order``); it is fresh when its status is ``corrected``
 or ``predicted`` and its stamp is at most ``controller.estimate_timeout``
-behind the node clock and at most one sample period ahead (``future``
+behind the node clock and at most ``max_delay`` periods ahead (``future``
 otherwise); a command that would reach the plant more than
 ``controller.max_delay`` periods after its output is not sent (``late``);
 on going stale, late or disabled the node commands zero once (the plant
@@ -97,7 +97,9 @@ DEPTH = 10
 # What the node reads of its policy as its own attributes (the tests' and diagnostics' view).
 _POLICY_FACE = ('active', 'stop_reason', 'enabled', 'estimates', 'commands', 'zeros_sent',
                 'clipped', 'rejected', 'late', 'behind', 'out_of_order', 'future', 'limits',
-                'own_limits', 'plant_limits', 'max_delay', 'last_u', 'last_stamp_ns')
+                'own_limits', 'plant_limits', 'max_delay', 'last_u', 'last_stamp_ns',
+                'last_status', 'last_reject', 'stale_events', 'max_periods', 'max_lag_ns',
+                'lag_sum_ns', 'estimate_period')
 
 
 class ControllerNode(Node):
