@@ -1,19 +1,23 @@
 """
-The CDR codec of ``sensor_msgs/JointState`` (and ``std_msgs/Float64``), without ROS.
+The bag side of the CDR codec: ``sensor_msgs/JointState`` one by one or in blocks, without ROS.
 
-Little-endian CDR, one message (`decode_joint_state`, `encode_joint_state`)
-or a block of one layout (`decode_joint_states`, `encode_joint_states`);
+One message (`decode_joint_state`, `encode_joint_state`) or a block of one
+layout (`decode_joint_states`, `encode_joint_states`), and `encode_float64`;
 checked against rosbags' own codec in the tests.  Used by the bag readers
-and writers and by the nodes' hot path, because rosbags' generic
-deserialiser costs about 20 us a message.  See docs/replay.md.
+and writers, because rosbags' generic deserialiser costs about 20 us a
+message.  The layout itself (alignment, strings, where the arrays sit) is
+`cdr`'s, shared with the nodes' pre-encoded messages (`templates`).  See
+docs/replay.md and docs/codec.md.
 """
 
-from dataclasses import dataclass
-import struct
-
+from beam_observer.recorded.cdr import (encode_float64, encode_joint_state, JointStateReader,
+                                        JointStateSample, MalformedMessage, NS, parse_joint_state)
 import numpy as np
 
-NS = 1_000_000_000
+__all__ = ['decode_joint_state', 'decode_joint_states', 'encode_float64', 'encode_joint_state',
+           'encode_joint_states', 'FLOAT64', 'JOINT_STATE', 'JointStateDecoder',
+           'JointStateSample', 'MalformedMessage', 'NS', 'typestore']
+
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 FLOAT64 = 'std_msgs/msg/Float64'
 
@@ -29,101 +33,20 @@ def typestore():
     return _TYPESTORE
 
 
-_U32 = struct.Struct('<I')
-_HEAD = struct.Struct('<iII')
-_EMPTY = np.zeros(0)
-
-
-class MalformedMessage(ValueError):
-    """Serialised bytes that are not a JointState; ``reason`` is ``malformed``."""
-
-    reason = 'malformed'
-
-    def __init__(self, detail):
-        self.detail = detail
-        super().__init__(f'malformed: {detail}')
-
-
-@dataclass(slots=True)
-class JointStateSample:
-    """A decoded ``sensor_msgs/JointState`` (the fields `read_vector` reads)."""
-
-    stamp_ns: int
-    frame_id: str
-    name: list
-    position: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-
-
-def _align(off, n):
-    """Align `off` (absolute, the CDR body starting at byte 4) to `n`."""
-    return 4 + ((off - 4 + n - 1) & ~(n - 1))
-
-
-def _parse(buf):
-    if len(buf) < 16:
-        raise MalformedMessage(f'{len(buf)} bytes, shorter than a JointState header')
-    sec, nsec, flen = _HEAD.unpack_from(buf, 4)
-    end = 16 + flen
-    if flen < 1 or end > len(buf):
-        raise MalformedMessage('frame_id runs past the end')
-    frame = bytes(buf[16:end - 1]).decode('utf-8', 'replace')
-    off = _align(end, 4)
-    names_start = off
-    (count,) = _U32.unpack_from(buf, off)
-    off += 4
-    if count > len(buf):
-        raise MalformedMessage(f'{count} names in {len(buf)} bytes')
-    names = []
-    for _ in range(count):
-        off = _align(off, 4)
-        (n,) = _U32.unpack_from(buf, off)
-        if n < 1 or off + 4 + n > len(buf):
-            raise MalformedMessage('a name runs past the end')
-        names.append(bytes(buf[off + 4:off + 3 + n]).decode('utf-8', 'replace'))
-        off += 4 + n
-    names_end = off
-    arrays = []
-    for _ in range(3):
-        off = _align(off, 4)
-        (n,) = _U32.unpack_from(buf, off)
-        off += 4
-        if n:
-            off = _align(off, 8)
-            if off + 8 * n > len(buf):
-                raise MalformedMessage(f'an array of {n} values runs past the end')
-        arrays.append((off, n))
-        off += 8 * n
-    return sec * NS + nsec, frame, names, names_start, names_end, arrays
-
-
-def _count_offsets(names_end, arrays):
-    """Return where the counts of the three arrays sit (`_parse`'s ``names_end``, ``arrays``)."""
-    out, off = [], names_end
-    for _, n in arrays:
-        at = _align(off, 4)
-        out.append(at)
-        off = at + 4
-        if n:
-            off = _align(off, 8) + 8 * n
-    return out
-
-
-class JointStateDecoder:
+class JointStateDecoder(JointStateReader):
     """
-    Decode little-endian CDR ``sensor_msgs/JointState`` quickly.
+    Decode ``sensor_msgs/JointState`` from a bag quickly (`cdr.JointStateReader`, learning).
 
-    The layout of the last message (names and array offsets) is kept: a
-    message of the same length, frame length, name bytes and array counts
-    is decoded with two unpacks and three ``frombuffer`` views (about 2 us).
-    The counts are compared too, so a message that keeps the length and the
-    names but declares another count is parsed afresh (and refused if its
-    arrays run past the end), as a fresh decoder and rosbags do.
+    The name block of the last message that took the full decode is
+    expected next: a message that carries it is decoded with a few unpacks,
+    a byte compare and three aligned array copies (about 2 us).  The array
+    counts are read and checked against the length for every message.
+    Bytes in another encapsulation than little-endian CDR (big-endian CDR)
+    go through rosbags' generic deserialiser.
     """
 
     def __init__(self):
-        self._key = None
+        super().__init__(None, copy=True)
 
     def __call__(self, raw):
         """
@@ -136,31 +59,9 @@ class JointStateDecoder:
 
         """
         buf = raw if isinstance(raw, bytes) else bytes(raw)
-        try:
-            if len(buf) < 16:
-                raise MalformedMessage(f'{len(buf)} bytes, shorter than a JointState header')
-            if buf[1] != 1:
-                return self._generic(buf)
-            sec, nsec, flen = _HEAD.unpack_from(buf, 4)
-            key = self._key
-            if key is not None and key[0] == len(buf) and key[1] == flen \
-                    and buf[key[2]:key[3]] == key[4] \
-                    and all(buf[at:at + 4] == count for at, count in key[7]):
-                names, arrays = key[5], key[6]
-                stamp = sec * NS + nsec
-                frame = buf[16:15 + flen].decode('utf-8', 'replace') if flen > 1 else ''
-            else:
-                stamp, frame, names, start, end, arrays = _parse(buf)
-                counts = [(at, buf[at:at + 4]) for at in _count_offsets(end, arrays)]
-                self._key = (len(buf), flen, start, end, buf[start:end], names, arrays, counts)
-            # the slice is a new bytes object, so the view is 8-byte aligned: a CDR
-            # array sits at 4 mod 8 in the message, and copying an unaligned view
-            # (read_vector copies) costs 7x more
-            pos, vel, eff = (np.frombuffer(buf[off:off + 8 * n], '<f8') if n else _EMPTY
-                             for off, n in arrays)
-        except struct.error as err:
-            raise MalformedMessage(f'truncated ({err})') from None
-        return JointStateSample(stamp, frame, names, pos, vel, eff)
+        if len(buf) >= 16 and (buf[0] != 0 or buf[1] != 1):
+            return self._generic(buf)
+        return super().__call__(buf)
 
     @staticmethod
     def _generic(buf):
@@ -175,47 +76,6 @@ class JointStateDecoder:
 
 
 decode_joint_state = JointStateDecoder()
-
-
-def encode_joint_state(stamp_ns, names, position=(), velocity=(), effort=(), frame_id=''):
-    """
-    Serialise a ``sensor_msgs/JointState`` to little-endian CDR bytes.
-
-    Parameters
-    ----------
-    stamp_ns : int
-        ``header.stamp`` (ns).
-    names : sequence of str
-        ``name``.
-    position, velocity, effort : array_like
-        The three arrays (empty by default).
-    frame_id : str
-        ``header.frame_id``.
-
-    """
-    out = bytearray(b'\x00\x01\x00\x00')
-    sec, nsec = divmod(int(stamp_ns), NS)
-
-    def string(text):
-        data = text.encode('utf-8') + b'\x00'
-        out.extend(bytes(_align(len(out), 4) - len(out)))
-        out.extend(_U32.pack(len(data)))
-        out.extend(data)
-
-    out.extend(struct.pack('<iI', sec, nsec))
-    string(frame_id)
-    out.extend(bytes(_align(len(out), 4) - len(out)))
-    out.extend(_U32.pack(len(names)))
-    for name in names:
-        string(name)
-    for values in (position, velocity, effort):
-        values = np.ascontiguousarray(values, dtype='<f8')
-        out.extend(bytes(_align(len(out), 4) - len(out)))
-        out.extend(_U32.pack(values.size))
-        if values.size:
-            out.extend(bytes(_align(len(out), 8) - len(out)))
-            out.extend(values.tobytes())
-    return bytes(out)
 
 
 def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=None,
@@ -250,7 +110,7 @@ def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=N
         return []
     first = encode_joint_state(int(stamps[0]), names, *(b[0] for b in blocks),
                                frame_id=frame_id)
-    *_, arrays = _parse(first)
+    arrays = parse_joint_state(first).arrays[:3]
     rows = np.tile(np.frombuffer(first, dtype=np.uint8), (n, 1))
     sec, nsec = np.divmod(stamps, NS)
     rows[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
@@ -261,12 +121,6 @@ def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=N
     size = rows.shape[1]
     data = rows.tobytes()
     return [data[k * size:(k + 1) * size] for k in range(n)]
-
-
-def encode_float64(value):
-    """Serialise a ``std_msgs/Float64``."""
-    return b'\x00\x01\x00\x00\x00\x00\x00\x00' + struct.pack('<d', value)
-
 
 
 def decode_joint_states(rows):
@@ -303,10 +157,11 @@ def decode_joint_states(rows):
     if size < 16 or head[1] != 1:
         return None
     try:
-        _, frame, names, _, _, arrays = _parse(head)
-    except (MalformedMessage, struct.error):
+        _, frame, names, _, _, arrays = parse_joint_state(head)
+    except MalformedMessage:
         return None
     # every byte outside the stamp and the arrays, compared as runs of columns
+    arrays = arrays[:3]
     cuts = sorted([(4, 12), *((off, off + 8 * n) for off, n in arrays)])
     for a, b in zip([0, *(stop for _, stop in cuts)], [*(start for start, _ in cuts), size]):
         if b > a and len(rows) > 1 and np.any(rows[1:, a:b] != rows[0, a:b]):
@@ -317,4 +172,3 @@ def decode_joint_states(rows):
                    if n else np.zeros((len(rows), 0)) for off, n in arrays)
     sample = JointStateSample(int(stamps[0]), frame, names, *(b[0] for b in blocks))
     return stamps, sample, blocks
-
