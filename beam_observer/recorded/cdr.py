@@ -215,7 +215,7 @@ def parse_joint_state(buf) -> JointStateLayout:
         (count,) = U32.unpack_from(buf, off)
         off += 4
         if 4 * count > len(buf) - off:
-            raise MalformedMessage(f'{count} names in {len(buf)} bytes')
+            raise MalformedMessage(f'{count} names run past the end of {len(buf)} bytes')
         names = []
         for _ in range(count):
             name, off = read_string(buf, off, 'a name')
@@ -487,7 +487,7 @@ def parse_float64_multi_array(buf) -> MultiArray:
         (count,) = U32.unpack_from(buf, 4)
         off = 8
         if 12 * count > len(buf) - off:
-            raise MalformedMessage(f'{count} dims in {len(buf)} bytes')
+            raise MalformedMessage(f'{count} dims run past the end of {len(buf)} bytes')
         dims = []
         for _ in range(count):
             label, off = read_string(buf, off, 'a dim label')

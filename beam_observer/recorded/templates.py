@@ -33,6 +33,13 @@ __all__ = ['ClockTemplate', 'decode_clock', 'decode_float64', 'decode_float64_mu
            'JointStateSample', 'JointStateTemplate', 'MalformedMessage', 'TemplateSet']
 
 
+def _put(view: np.ndarray, values, what: str) -> None:
+    """Copy `values` into `view`: exactly its length (numpy alone would broadcast one value)."""
+    if len(values) != len(view):
+        raise ValueError(f'{what}: {len(values)} values, the template holds {len(view)}')
+    view[:] = values
+
+
 class _Template:
     """
     The bytes of one message in a preallocated store, with numpy views on its fields.
@@ -131,11 +138,11 @@ class JointStateTemplate(_Template):
         """
         self._stamp(stamp_ns)
         if position is not None:
-            self.position[...] = position          # numpy raises on a length mismatch
+            _put(self.position, position, 'position')
         if velocity is not None:
-            self.velocity[...] = velocity
+            _put(self.velocity, velocity, 'velocity')
         if effort is not None:
-            self.effort[...] = effort
+            _put(self.effort, effort, 'effort')
         return self.buffer.tobytes()
 
 
@@ -250,7 +257,7 @@ class Float64MultiArrayTemplate(_Template):
             A length that differs from the template's.
 
         """
-        self.data[...] = values
+        _put(self.data, values, 'data')
         return self.buffer.tobytes()
 
 
