@@ -148,18 +148,17 @@ def name_block(names: Sequence[str]) -> tuple[bytes, np.ndarray]:
     return bytes(out[4:]), mask
 
 
-class Arrays(NamedTuple):
-    """Where the three ``float64[]`` of a JointState sit, ``(offset, count)``, and their counts."""
-
-    position: tuple[int, int]
-    velocity: tuple[int, int]
-    effort: tuple[int, int]
-    counts: tuple[int, int, int]        # the offset of each count field
+_unpack_u32 = U32.unpack_from
 
 
-def read_arrays(buf, off: int) -> Arrays:
+def read_arrays(buf, off: int) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
     """
     Locate the three ``float64[]`` of a JointState, starting at `off` (after ``name``).
+
+    Returns
+    -------
+    tuple of (int, int)
+        ``(offset, count)`` of ``position``, ``velocity`` and ``effort``.
 
     Raises
     ------
@@ -169,19 +168,19 @@ def read_arrays(buf, off: int) -> Arrays:
         Bytes that end before a count.
 
     """
-    out, counts = [], []
+    size = len(buf)
+    out = []
     for _ in range(3):
-        off = align(off, 4)
-        counts.append(off)
-        (n,) = U32.unpack_from(buf, off)
+        off += -off % 4                  # 4 divides the body's start: absolute = relative
+        (n,) = _unpack_u32(buf, off)
         off += 4
         if n:
-            off = align(off, 8)
-            if off + 8 * n > len(buf):
+            off += (4 - off) % 8         # 8-aligned from the body's start (byte 4)
+            if off + 8 * n > size:
                 raise MalformedMessage(f'an array of {n} values runs past the end')
         out.append((off, n))
         off += 8 * n
-    return Arrays(*out, tuple(counts))
+    return tuple(out)
 
 
 class JointStateLayout(NamedTuple):
@@ -192,7 +191,7 @@ class JointStateLayout(NamedTuple):
     names: list
     names_start: int                   # the name block is buf[names_start:names_end]
     names_end: int
-    arrays: Arrays
+    arrays: tuple                      # `read_arrays`
 
 
 def parse_joint_state(buf) -> JointStateLayout:
@@ -377,10 +376,10 @@ class JointStateReader:
             raise MalformedMessage(f'truncated ({err})') from None
         if self._copy:
             pos, vel, eff = (np.frombuffer(buf[off:off + 8 * n], '<f8') if n else _EMPTY
-                             for off, n in arrays[:3])
+                             for off, n in arrays)
         else:
             pos, vel, eff = (np.frombuffer(buf, '<f8', n, off) if n else _EMPTY
-                             for off, n in arrays[:3])
+                             for off, n in arrays)
         return JointStateSample(stamp, frame, names, pos, vel, eff)
 
 

@@ -110,7 +110,7 @@ def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=N
         return []
     first = encode_joint_state(int(stamps[0]), names, *(b[0] for b in blocks),
                                frame_id=frame_id)
-    arrays = parse_joint_state(first).arrays[:3]
+    arrays = parse_joint_state(first).arrays
     rows = np.tile(np.frombuffer(first, dtype=np.uint8), (n, 1))
     sec, nsec = np.divmod(stamps, NS)
     rows[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
@@ -161,7 +161,6 @@ def decode_joint_states(rows):
     except MalformedMessage:
         return None
     # every byte outside the stamp and the arrays, compared as runs of columns
-    arrays = arrays[:3]
     cuts = sorted([(4, 12), *((off, off + 8 * n) for off, n in arrays)])
     for a, b in zip([0, *(stop for _, stop in cuts)], [*(start for start, _ in cuts), size]):
         if b > a and len(rows) > 1 and np.any(rows[1:, a:b] != rows[0, a:b]):

@@ -110,7 +110,7 @@ class JointStateTemplate(_Template):
                                   frame_id=frame_id)
         super().__init__(data)
         arrays = parse_joint_state(data).arrays
-        self.position, self.velocity, self.effort = (self._f64(off, n) for off, n in arrays[:3])
+        self.position, self.velocity, self.effort = (self._f64(off, n) for off, n in arrays)
 
     def fill(self, stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
         """
