@@ -64,7 +64,7 @@ def align(off: int, n: int) -> int:
     return 4 + ((off - 4 + n - 1) & ~(n - 1))
 
 
-def check_encapsulation(buf, what: str, minimum: int) -> None:
+def check_encapsulation(buf: bytes, what: str, minimum: int) -> None:
     """
     Refuse `buf` unless it is at least `minimum` bytes of little-endian plain CDR.
 
@@ -101,7 +101,7 @@ def put_f64_sequence(out: bytearray, values) -> None:
         out += values.tobytes()
 
 
-def read_string(buf, off: int, what: str) -> tuple[str, int]:
+def read_string(buf: bytes, off: int, what: str) -> tuple[str, int]:
     """
     Return the CDR string at `off` (aligned here) and the offset after it.
 
@@ -151,7 +151,7 @@ def name_block(names: Sequence[str]) -> tuple[bytes, np.ndarray]:
 _unpack_u32 = U32.unpack_from
 
 
-def read_arrays(buf, off: int) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
+def read_arrays(buf: bytes, off: int) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
     """
     Locate the three ``float64[]`` of a JointState, starting at `off` (after ``name``).
 
@@ -194,7 +194,7 @@ class JointStateLayout(NamedTuple):
     arrays: tuple                      # `read_arrays`
 
 
-def parse_joint_state(buf) -> JointStateLayout:
+def parse_joint_state(buf: bytes) -> JointStateLayout:
     """
     Parse little-endian CDR ``sensor_msgs/JointState`` bytes (the header is not checked here).
 
@@ -337,7 +337,7 @@ class JointStateReader:
         np.bitwise_and(got, self._mask, out=self._scratch)
         return self._scratch.tobytes() == self._block
 
-    def __call__(self, raw) -> JointStateSample:
+    def __call__(self, raw: bytes | memoryview) -> JointStateSample:
         """
         Return the `JointStateSample` of `raw` (bytes from a raw take or a bag).
 
@@ -393,7 +393,7 @@ def encode_float64(value: float) -> bytes:
     return HEADER + _F64.pack(value)
 
 
-def decode_float64(buf) -> float:
+def decode_float64(buf: bytes) -> float:
     """
     Return the value of a serialised ``std_msgs/Float64``.
 
@@ -416,7 +416,7 @@ def encode_clock(stamp_ns: int) -> bytes:
     return HEADER + pack_time(stamp_ns)
 
 
-def decode_clock(buf) -> int:
+def decode_clock(buf: bytes) -> int:
     """
     Return the time (ns) of a serialised ``rosgraph_msgs/Clock``.
 
@@ -470,7 +470,7 @@ def encode_float64_multi_array(values, dims: Sequence[tuple[str, int, int]] = ()
     return bytes(out)
 
 
-def parse_float64_multi_array(buf) -> MultiArray:
+def parse_float64_multi_array(buf: bytes) -> MultiArray:
     """
     Parse a serialised ``std_msgs/Float64MultiArray``.
 
@@ -507,7 +507,7 @@ def parse_float64_multi_array(buf) -> MultiArray:
     return MultiArray(dims, data_offset, (off, n))
 
 
-def decode_float64_multi_array(buf) -> np.ndarray:
+def decode_float64_multi_array(buf: bytes) -> np.ndarray:
     """
     Return ``data`` of a serialised ``std_msgs/Float64MultiArray`` (a read-only view).
 

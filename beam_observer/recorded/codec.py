@@ -10,6 +10,10 @@ message.  The layout itself (alignment, strings, where the arrays sit) is
 docs/replay.md and docs/codec.md.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+
 from beam_observer.recorded.cdr import (encode_float64, encode_joint_state, JointStateReader,
                                         JointStateSample, MalformedMessage, NS, parse_joint_state)
 import numpy as np
@@ -24,7 +28,7 @@ FLOAT64 = 'std_msgs/msg/Float64'
 _TYPESTORE = None
 
 
-def typestore():
+def typestore() -> object:
     """Return the Jazzy type store of rosbags (message definitions, RIHS01 hashes)."""
     global _TYPESTORE
     if _TYPESTORE is None:
@@ -45,10 +49,10 @@ class JointStateDecoder(JointStateReader):
     go through rosbags' generic deserialiser.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__(None, copy=True)
 
-    def __call__(self, raw):
+    def __call__(self, raw: bytes | memoryview) -> JointStateSample:
         """
         Return the `JointStateSample` of the serialised bytes `raw`.
 
@@ -78,8 +82,8 @@ class JointStateDecoder(JointStateReader):
 decode_joint_state = JointStateDecoder()
 
 
-def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=None,
-                        frame_id=''):
+def encode_joint_states(stamps_ns, names: Sequence[str], position=None, velocity=None,
+                        effort=None, frame_id: str = '') -> list[bytes]:
     """
     Serialise many ``sensor_msgs/JointState`` of one layout at once (`encode_joint_state`).
 
@@ -123,7 +127,7 @@ def encode_joint_states(stamps_ns, names, position=None, velocity=None, effort=N
     return [data[k * size:(k + 1) * size] for k in range(n)]
 
 
-def decode_joint_states(rows):
+def decode_joint_states(rows) -> tuple | None:
     """
     Decode serialised JointStates that share one layout at once, or return None.
 
