@@ -28,7 +28,7 @@ ROSDEP_KEYS = {
     'lz4': 'python3-lz4',
     **{name: name for name in (
         'rclpy', 'builtin_interfaces', 'std_msgs', 'sensor_msgs', 'geometry_msgs',
-        'diagnostic_msgs', 'visualization_msgs', 'rosgraph_msgs', 'rcl_interfaces',
+        'diagnostic_msgs', 'visualization_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'std_srvs',
         'ament_index_python', 'launch', 'launch_ros', 'ament_flake8', 'ament_pep257')},
 }
 
