@@ -10,6 +10,7 @@ from dataclasses import replace
 from beam_observer.config.schema.beam import BEAM_KEYS
 from beam_observer.config.schema.param import CONTROLLER, FLOATS, Param
 from beam_observer.config.schema.plant import INPUT_LIMIT_MAX, input_limits
+from beam_observer.core.command_policy import LIMIT_MIN
 from beam_observer.core.errors import ParameterError
 import numpy as np
 
@@ -49,9 +50,10 @@ SCHEMA = (
     Param('controller.limits', [44.5, 0.34], FLOATS,
           'limits |u_i| the controller clips its commands to (counted): body force, then each '
           'piezo patch; as plant.input_limits, and each at most that limit',
-          unit='N or N m', low=0.0, high=INPUT_LIMIT_MAX, low_open=True,
+          unit='N or N m', low=LIMIT_MIN, high=INPUT_LIMIT_MAX,
           owners=(CONTROLLER,), runtime=True, rebuilds='the clipping limits',
-          why='within the actuators (plant.input_limits, checked at start and on a change)'),
+          why='within the actuators (plant.input_limits, checked at start and on a change); '
+          'at least 1e-6: below it the clipped loop commands nothing while it says it does'),
     Param('controller.enabled', True, bool,
           'command u = -K zbar; false: publish zeros once, then nothing', owners=(CONTROLLER,),
           runtime=True),
@@ -116,13 +118,8 @@ def per_input(settings, name):
         Shape ``(settings.n_inputs,)``.
 
     """
-    values = list(settings[name])
-    n = settings.n_inputs
-    if len(values) == 1:
-        values = values * n
-    elif len(values) != n:
-        values = (values[:1] + values[1:2] * (n - 1))[:n]
-    return np.array(values, dtype=float)
+    from beam_observer.core.command_policy import per_input_values    # the one broadcast
+    return per_input_values(settings[name], settings.n_inputs)
 
 
 def controller_limits(settings):
@@ -132,10 +129,8 @@ def controller_limits(settings):
 
 def mode_weights(settings):
     """Return ``controller.mode_weights`` per observer mode: one value for all, else 0 after."""
-    n = settings['modes']
-    w = list(settings['controller.mode_weights'])
-    w = w * n if len(w) == 1 else (w + [0.0] * n)[:n]
-    return np.array(w, dtype=float)
+    from beam_observer.core.command_policy import mode_weight_vector
+    return mode_weight_vector(settings['controller.mode_weights'], settings['modes'])
 
 
 def check_controller(settings):

@@ -130,11 +130,8 @@ def input_limits(settings):
         moment limit (N m) per piezo patch.
 
     """
-    limits = list(settings['plant.input_limits'])
-    n = settings.n_inputs
-    if len(limits) != n:            # the two-value form: force, one value for every patch
-        limits = (limits[:1] + limits[1:2] * (n - 1))[:n]
-    return np.array(limits, dtype=float)
+    from beam_observer.core.command_policy import per_input_values    # the one broadcast
+    return per_input_values(settings['plant.input_limits'], settings.n_inputs)
 
 
 def check_plant_inputs(settings):
