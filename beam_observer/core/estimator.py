@@ -5,69 +5,18 @@ The observer node delivers samples as they arrive; this class folds them into
 the observer in stamp order, never arrival order, so the estimate does not
 depend on transport latency.  It knows nothing of ROS: stamps are integer
 nanoseconds and ``now`` is passed in, as robot_localization's filter core
-takes injected time, so it is tested without any middleware.
+takes injected time, so it is tested without any middleware.  The publishing
+policy is here too, so that the node only translates: `tick` returns an
+`Estimate` to publish with its status, the innovations and the events to
+log; `configure` sets every timing rule at once.  A recording whose samples
+arrive at their own stamps is folded in by `run_at_stamps` in one pass
+(`beam_observer.core.stamp_run`).
 
-Rules (see docs/ros_nodes.md, "The estimate"):
-
-- Outputs ``y`` and inputs ``u`` wait in queues until ``now - reorder_window``
-  has passed their stamp, so samples that arrive late by less than the window
-  are still used in order.
-- The input holds from its stamp until the next input (zero-order hold).
-- An output is folded in only once the input stream covers its stamp (an
-  input stamped at or after it has arrived), so the estimate is never
-  propagated with a stale input; after ``input_wait`` it proceeds with the
-  held input and counts an input gap.  Without any input stream it does not
-  wait.
-- An output stamped at or before the last folded-in output is dropped
-  (``old`` or ``duplicate``): there is no rewind.
-- An output stamped more than ``max_future`` after ``now`` is rejected
-  (``future``); one within it waits until due.
-- Between samples the estimate is propagated exactly through the observer's
-  interface (`beam_observer.core.observer_base.OBSERVER_INTERFACE`): the
-  estimator calls ``fold_in(y)`` and ``propagate(tau, u)`` whatever the
-  method; what the method does with them (correct, or hold ``y`` for one
-  nominal period: ``zoh``) is the observer's business.  `predict` gives the
-  open-loop prediction at any later time without changing the state.
-- While stale (no output has arrived for ``sensor_timeout``, `stale`), due
-  inputs are consumed by open-loop propagation, so no backlog builds up; an
-  output that comes back stamped before the estimate time is ``old``.
-- Every queue is bounded by count (``queue_limit``: the oldest stamp goes)
-  and by age (an entry that has waited longer than ``queue_age``, or than
-  the longest legitimate wait ``reorder_window + max_future + input_wait +
-  1 s`` if that is longer, goes); what is dropped is counted in ``dropped``
-  (per queue).
-- A method switch (`switch`) builds nothing itself: it takes a fresh observer
-  and copies the state over, nothing else.  It is refused while the running
-  observer has folded in fewer than its ``dwell`` samples (the Kalman filter:
-  see `beam_observer.core.kalman.dwell_samples`), so that any sequence of
-  accepted switches contracts the error.
-- A state that is not finite (or whose squared norm overflows) is reset to
-  the initial guess and counted (``nonfinite_resets``).
-
-The publishing policy is here too, so that the node only translates (`tick`
-returns an `Estimate` to publish with its status, the innovations and the
-events to log; `configure` sets every timing rule at once):
-
-- Statuses (`STATUSES`): ``corrected`` (the estimate at the stamp of the
-  last output folded in), ``predicted`` (``predict_to_current_time``),
-  ``open_loop`` / ``held`` (stale, or an output has waited for the inputs
-  longer than the sensor timeout: the open-loop prediction at now, or the
-  last estimate; ``stale_behavior``).  Nothing before the first output.
-- Stale: no output for ``sensor_timeout`` of the clock, or for
-  ``max(sensor_timeout, WALL_STALE_MIN)`` of wall time (a clock that
-  stopped; see `WALL_STALE_MIN` for why the floor).
-- The clock going back (simulation restarted, bag looped) resets everything
-  but the counters (`time_jumped_back`).
-- ``publish: sample``: `take_arrivals` (after each arrival) folds in the
-  next sample at once, without the reorder window, when the inputs cover it
-  (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
-
-A recording (`beam_observer.recorded.replay`) whose samples arrive at their own
-stamps is folded in by `run_at_stamps` in one pass: the same observer
-arithmetic as sample by sample, without the queues, when its conditions hold
-(one call per output through the observer's ``stamp_stepper``, which does
-``propagate``, ``fold_in`` and ``estimate`` at once; the three calls for an
-observer without it).
+The rules (reorder window, input coverage and waits, no rewind, the future
+bound, staleness on the node clock and the wall clock, bounded queues, method
+switches and their dwell, non-finite resets, the statuses and publishing
+modes, the clock going back) are listed in docs/ros_nodes.md, "The
+estimator's rules".
 """
 
 import heapq
