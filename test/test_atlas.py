@@ -20,7 +20,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
 DEFAULT = BeamParameters()
 H = 1e-3
-# docs/performance.md "Results": sigma of ||e|| (1/s), limiting mode; exact and sampled at h = 1 ms.
+# docs/performance.md "Results": sigma of ||e|| (1/s), limiting mode; exact, sampled at 1 ms.
 README = {
     (6, 0.8): (7.752, 1, 6.235, 1), (6, 6.0): (1.310, 4, 6.035, 1),
     (6, 12.0): (0.6549, 4, 4.139, 1), (16, 0.8): (0.2829, 12, 0.2699, 1),

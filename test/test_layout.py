@@ -167,5 +167,5 @@ def test_setup_installs_every_layer():
     found = sorted(os.path.relpath(os.path.dirname(f), ROOT).replace(os.sep, '.')
                    for f in glob.glob(os.path.join(PACKAGE, '**', '__init__.py'),
                                       recursive=True))
-    assert set(f'beam_observer.{layer}' for layer in ALLOWED) <= set(found)
+    assert {f'beam_observer.{layer}' for layer in ALLOWED} <= set(found)
     assert json.loads(proc.stdout) == found

@@ -42,7 +42,7 @@ def _info(seq, source_ns=None):
 
 
 def test_the_buffer_keeps_what_both_bounds_allow_as_a_list_would():
-    """Random stamps in order with gaps: the kept stamps equal a reference list's, drops counted."""
+    """Random stamps in order with gaps: the kept stamps are a reference list's, drops counted."""
     rng = np.random.default_rng(3)
     keep, keep_ns = 50, int(0.2 * NS)
     buf = MatchingBuffer('estimate', keep, keep_ns, clock=FakeClock())

@@ -102,8 +102,8 @@ class _Mapping:
 
 
 def _estimator_counters(**kw):
-    base = dict(stale_action=lambda: 'open-loop prediction', reset_count=0, last_reset='',
-                last_reset_wall=None, skipped_duplicates=0, input_gaps=0)
+    base = {'stale_action': lambda: 'open-loop prediction', 'reset_count': 0,
+            'last_reset': '', 'last_reset_wall': None, 'skipped_duplicates': 0, 'input_gaps': 0}
     base.update(kw)
     return SimpleNamespace(**base)
 

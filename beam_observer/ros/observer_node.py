@@ -47,7 +47,6 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker
 
 
-
 def clock_reader(clock):
     """
     Return a function that reads `clock` as integer nanoseconds.

@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 from beam_observer.config.settings import (
-    coerce, FLOATS, NODES, owned, runtime_names, SCHEMA, Settings)
+    coerce, FLOATS, owned, runtime_names, SCHEMA, Settings)
 from beam_observer.config.table import readme_block, readme_table
 from beam_observer.core.errors import ParameterError
 from beam_observer.ros.controller_node import ControllerNode
