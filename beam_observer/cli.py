@@ -513,7 +513,7 @@ def cmd_noise(args):
 # -- recorded data: replay, record, play --------------------------------------------
 def _topic_map(items, allowed):
     """``KEY=TOPIC`` items (``outputs=/beam/outputs``) as a dict, keys checked."""
-    from beam_observer.ros.bag import BagError
+    from beam_observer.recorded.errors import BagError
     out = {}
     for item in items or ():
         key, sep, topic = item.partition('=')
@@ -526,7 +526,7 @@ def _topic_map(items, allowed):
 
 def _bag_command(func):
     """Run a bag command: a `BagError`, `ParameterError` or `OSError` is one line, exit 2."""
-    from beam_observer.ros.bag import BagError
+    from beam_observer.recorded.errors import BagError
 
     def wrapped(args):
         try:
@@ -583,7 +583,7 @@ def rejection_line_of(res):
 def cmd_replay(args):
     """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
     from beam_observer.recorded.replay import DEFAULT_TOPICS, replay
-    from beam_observer.ros.bag import write_bag, write_csv
+    from beam_observer.recorded.writer import write_bag, write_csv
     topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
     for path in (args.csv, args.bag, args.plot):
         if path and os.path.exists(path):
@@ -670,7 +670,8 @@ def plot_replay(path, runs, title):
 @_bag_command
 def cmd_record(args):
     """Record the package's topics (or --topics) into a rosbag2 bag (MCAP)."""
-    from beam_observer.ros.bag import RECORD_TOPICS, record
+    from beam_observer.recorded.writer import RECORD_TOPICS
+    from beam_observer.ros.record_play import record
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise ParameterError('--duration', args.duration, 'seconds > 0')
     topics = RECORD_TOPICS
@@ -692,7 +693,7 @@ def cmd_record(args):
 @_bag_command
 def cmd_play(args):
     """Publish a bag's messages at their recorded times (and /clock with --clock)."""
-    from beam_observer.ros.bag import play
+    from beam_observer.ros.record_play import play
     if not (np.isfinite(args.delay) and args.delay >= 0):
         raise ParameterError('--delay', args.delay, 'seconds >= 0')
     sent = play(args.bag_in, args.rate, args.clock, topics=args.topics,

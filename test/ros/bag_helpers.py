@@ -1,7 +1,7 @@
 """Synthetic rosbag2 bags for the bag tests and the replay benchmark (no ROS needed)."""
 
 from beam_observer.recorded.codec import encode_joint_state, JOINT_STATE, typestore
-from beam_observer.ros.bag import METADATA_VERSION
+from beam_observer.recorded.writer import METADATA_VERSION
 import numpy as np
 from plant_samples import NS, plant_samples  # noqa: F401  (test/, ROS-free; re-exported)
 

@@ -11,7 +11,7 @@ from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.recorded import codec, scan
 from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
-from beam_observer.ros import bag
+from beam_observer.recorded import writer as wr
 import numpy as np
 import pytest
 import yaml
@@ -192,7 +192,7 @@ def test_metadata_is_rosbag2_version_8(plant_bag):
 def _bags_we_write(tmp_path, plant_bag, settings):
     """Return the synthetic bag (rosbags' writer, as `record` uses it) and one of `write_bag`."""
     out = str(tmp_path / 'estimates')
-    bag.write_bag(out, rp.replay(plant_bag, settings), method='sampled')
+    wr.write_bag(out, rp.replay(plant_bag, settings), method='sampled')
     return [plant_bag, out]
 
 

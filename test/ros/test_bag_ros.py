@@ -6,7 +6,7 @@ from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant
 from beam_observer.recorded import codec
 from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
-from beam_observer.ros import bag
+from beam_observer.ros import record_play as bag
 from beam_observer.ros.messages import joint_state
 from beam_observer.testing import Pipeline, spin_until
 import numpy as np

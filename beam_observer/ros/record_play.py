@@ -1,0 +1,213 @@
+"""
+``beam-observer record`` and ``play``: rosbag2 bags to and from live ROS topics.
+
+The only users of rclpy among the recorded-data modules: reading is
+`beam_observer.recorded.reader`, writing `beam_observer.recorded.writer`
+(docs/recorded.md).
+"""
+
+import importlib
+import math
+import time
+
+from beam_observer.recorded.codec import NS, typestore
+from beam_observer.recorded.errors import BagError
+from beam_observer.recorded.reader import iter_messages, open_bag
+from beam_observer.recorded.writer import _Staged, default_qos, METADATA_VERSION, RECORD_TOPICS
+
+
+def message_class(msgtype):
+    """Return the rclpy message class of ``pkg/msg/Name``."""
+    pkg, _, name = msgtype.split('/')
+    try:
+        return getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError):
+        raise BagError(f'message type {msgtype} is not installed here') from None
+
+
+def _resolve(topic, namespace):
+    return topic if topic.startswith('/') else f'{namespace.rstrip("/")}/{topic}'
+
+
+def record(path, topics=None, namespace='/beam', duration=None, context=None, executor=None,
+           use_sim_time=False, stop=None, log=print, discover=1.0):
+    """
+    Subscribe `topics` (serialised, no decoding) and write them to a rosbag2 bag.
+
+    Parameters
+    ----------
+    path : str
+        The bag directory to create (``<name>/<name>.mcap`` and ``metadata.yaml``).
+    topics : dict, optional
+        ``{topic: msgtype}``; relative names are under `namespace`
+        (`RECORD_TOPICS` by default).
+    namespace : str
+        Of the relative topic names.
+    duration : float, optional
+        Wall seconds to record (None: until `stop` or Ctrl-C).
+    context : rclpy.Context, optional
+        An initialised context (a new one otherwise).
+    executor : rclpy.executors.Executor, optional
+        Spin the recorder in this executor (beside other nodes, e.g. a
+        `beam_observer.testing.Pipeline`); a new one by default.
+    use_sim_time : bool
+        Receive times from ``/clock`` instead of the system clock.
+    stop : callable, optional
+        Returns True when recording must end.
+    log : callable
+        Takes the start line.
+    discover : float
+        Wall seconds to wait for the topics' publishers, whose QoS the
+        subscriptions follow (reliable only if every publisher is).
+
+    Returns
+    -------
+    dict
+        Messages written per topic.
+
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    wanted = {_resolve(t, namespace): ty for t, ty in (topics or RECORD_TOPICS).items()}
+    own = context is None
+    if own:
+        context = rclpy.Context()
+        context.init()
+    staged = _Staged(path, directory=True)
+    node = rclpy.create_node('beam_bag_recorder', context=context,
+                             parameter_overrides=[Parameter('use_sim_time',
+                                                            value=use_sim_time)])
+    own_executor = executor is None
+    if own_executor:
+        executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    writer = Writer(staged.target, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    ts = typestore()
+    conns, counts, subs = {}, {}, []
+    clock = node.get_clock()
+    ok = False
+    try:
+        wait = time.monotonic() + discover
+        while time.monotonic() < wait and not all(
+                node.get_publishers_info_by_topic(t) for t in wanted):
+            executor.spin_once(timeout_sec=0.02)
+        for topic, msgtype in wanted.items():
+            cls = message_class(msgtype)
+            infos = node.get_publishers_info_by_topic(topic)
+            # reliable only if every publisher is (a best-effort reader matches any)
+            reliable = bool(infos) and all(
+                i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            conns[topic] = writer.add_connection(
+                topic, msgtype, typestore=ts,
+                offered_qos_profiles=[default_qos(reliable)])
+            counts[topic] = 0
+
+            def on_message(raw, topic=topic):
+                writer.write(conns[topic], clock.now().nanoseconds, raw)
+                counts[topic] += 1
+
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT)
+            subs.append(node.create_subscription(cls, topic, on_message, qos, raw=True))
+        log(f'recording {len(wanted)} topics to {path}'
+            + (f' for {duration:g} s' if duration else ' (Ctrl-C to stop)'))
+        deadline = None if duration is None else time.monotonic() + duration
+        try:
+            while context.ok():
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                if stop is not None and stop():
+                    break
+                executor.spin_once(timeout_sec=0.05)
+        except KeyboardInterrupt:
+            pass
+        writer.close()
+        staged.commit()
+        ok = True
+    finally:
+        if not ok:
+            staged.abort()
+        executor.remove_node(node)
+        node.destroy_node()
+        if own_executor:
+            executor.shutdown()
+        if own:
+            context.try_shutdown()
+    return counts
+
+
+def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, log=print,
+         start_wait=0.5):
+    """
+    Publish a bag's messages at their recorded receive times (scaled by `rate`).
+
+    Messages are published as recorded (serialised bytes: stamps unchanged).
+    With `clock`, ``/clock`` carries the bag's time: before every message and
+    at `clock_hz` in between (``ros2 bag play --clock``).
+
+    Returns
+    -------
+    int
+        Messages published.
+
+    """
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    if not (math.isfinite(rate) and rate > 0):
+        raise BagError(f'--rate {rate}: expected a number > 0')
+    own = context is None
+    with open_bag(path) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            raise BagError(f'{path}: none of the topics {sorted(topics or [])} is in the bag')
+        classes = {c.msgtype: message_class(c.msgtype) for c in conns}
+        if own:
+            context = rclpy.Context()
+            context.init()
+        node = rclpy.create_node('beam_bag_player', context=context)
+        sent = 0
+        try:
+            pubs = {}
+            for c in conns:
+                if c.topic not in pubs:
+                    pubs[c.topic] = node.create_publisher(
+                        classes[c.msgtype], c.topic,
+                        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+            clock_pub = None
+            if clock:
+                from rosgraph_msgs.msg import Clock
+                from beam_observer.ros.messages import ns_to_stamp
+                clock_pub = node.create_publisher(Clock, '/clock', 10)
+            time.sleep(start_wait)         # let subscribers match
+            log(f'playing {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics '
+                f'at {rate:g}x' + (', publishing /clock' if clock else ''))
+            t0 = wall0 = None
+            next_clock = 0.0
+            for conn, t_ns, raw in iter_messages(reader, conns, path):
+                if t0 is None:
+                    t0, wall0 = t_ns, time.monotonic()
+                due = wall0 + (t_ns - t0) / NS / rate
+                while True:
+                    now = time.monotonic()
+                    if clock_pub is not None and now >= next_clock:
+                        bag_now = t0 + int((min(now, due) - wall0) * rate * NS)
+                        clock_pub.publish(Clock(clock=ns_to_stamp(bag_now)))
+                        next_clock = now + 1.0 / clock_hz
+                    if now >= due:
+                        break
+                    time.sleep(min(due - now, 1.0 / clock_hz))
+                if clock_pub is not None:
+                    clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
+                pubs[conn.topic].publish(bytes(raw))
+                sent += 1
+            return sent
+        except KeyboardInterrupt:
+            return sent
+        finally:
+            node.destroy_node()
+            if own:
+                context.try_shutdown()

@@ -1,0 +1,83 @@
+"""Writing recorded data without ROS: `beam_observer.recorded.writer` (docs/recorded.md)."""
+
+import os
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..'))
+NS = 10**9
+
+
+def replay_result(n_samples=50, modes=3, outputs=2, truth=True):
+    """Return a small replay result: what `write_bag` and `write_csv` take."""
+    rng = np.random.default_rng(7)
+    stamps = [NS + k * 1_000_000 for k in range(n_samples)]
+    return SimpleNamespace(
+        stamps=stamps, mode_names=[f'mode{i}' for i in range(modes)],
+        output_names=[f'y{i}' for i in range(outputs)],
+        states=list(rng.standard_normal((n_samples, 2 * modes))),
+        last_innovations=list(rng.standard_normal((n_samples, outputs))),
+        measures=[tuple(rng.random(3)) if truth else None for _ in range(n_samples)])
+
+
+def read_back(path):
+    """Decode every message of the bag at `path` with the mcap library (independent)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    files = [f for f in os.listdir(path) if f.endswith('.mcap')]
+    assert len(files) == 1, files
+    out = {}
+    with open(os.path.join(path, files[0]), 'rb') as fh:
+        for _, channel, message, ros_msg in make_reader(
+                fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, ros_msg))
+    return out
+
+
+def test_write_bag_runs_without_ros_and_reads_back(tmp_path):
+    """The replay's bag is written by the ROS-free layer; rclpy stays out of the process."""
+    out = tmp_path / 'res'
+    code = (
+        'import sys, pickle\n'
+        'from beam_observer.recorded.writer import write_bag\n'
+        f'res = pickle.load(open({str(tmp_path / "res.pkl")!r}, "rb"))\n'
+        f'write_bag({str(out)!r}, res, method="sampled")\n'
+        'bad = sorted(m for m in sys.modules if m.split(".")[0] in '
+        '("rclpy", "rosidl_runtime_py", "sensor_msgs", "std_msgs"))\n'
+        'print(bad)\n')
+    import pickle
+    res = replay_result()
+    with open(tmp_path / 'res.pkl', 'wb') as fh:
+        pickle.dump(res, fh)
+    run = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         cwd=ROOT, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == '[]', run.stdout
+    got = read_back(out)
+    est = got['/beam/estimate']
+    assert [t for t, _ in est] == res.stamps
+    for (_, msg), state in zip(est, res.states):
+        assert list(msg.position) == list(state[:3]) and list(msg.velocity) == list(state[3:])
+    assert [m.data for _, m in got['/beam/error_norm_sq']] == [m[0] for m in res.measures]
+    assert (out / 'metadata.yaml').is_file()
+
+
+def test_ros_bag_is_a_re_export_and_rclpy_is_used_by_record_play_only():
+    """``ros/bag.py`` defines nothing; of the recorded-data modules only record_play uses rclpy."""
+    import ast
+    bag = os.path.join(ROOT, 'beam_observer', 'ros', 'bag.py')
+    tree = ast.parse(open(bag).read())
+    defined = [n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
+    assert defined == []
+    users = []
+    for name in ('bag.py', 'record_play.py'):
+        src = open(os.path.join(ROOT, 'beam_observer', 'ros', name)).read()
+        if 'rclpy' in {a.name.split('.')[0] for node in ast.walk(ast.parse(src))
+                       if isinstance(node, (ast.Import, ast.ImportFrom))
+                       for a in ([SimpleNamespace(name=node.module or '')]
+                                 if isinstance(node, ast.ImportFrom) else node.names)}:
+            users.append(name)
+    assert users == ['record_play.py']
