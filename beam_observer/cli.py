@@ -670,8 +670,8 @@ def plot_replay(path, runs, title):
 @_bag_command
 def cmd_record(args):
     """Record the package's topics (or --topics) into a rosbag2 bag (MCAP)."""
+    from beam_observer.recorded.msgtypes import installed_interface
     from beam_observer.recorded.writer import RECORD_TOPICS
-    from beam_observer.ros.record_play import record
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise ParameterError('--duration', args.duration, 'seconds > 0')
     topics = RECORD_TOPICS
@@ -684,6 +684,9 @@ def cmd_record(args):
                 raise ParameterError('--topics', item, 'TOPIC:pkg/msg/Type for a topic that '
                                      "is not one of the package's")
             topics[topic] = msgtype or known
+    for msgtype in topics.values():
+        installed_interface(msgtype)        # a bad type: one line, before ROS starts
+    from beam_observer.ros.record_play import record
     counts = record(args.bag_out, topics, args.namespace, args.duration,
                     use_sim_time=args.use_sim_time)
     print(f'wrote {args.bag_out}: ' + ', '.join(f'{t} {n}' for t, n in counts.items()))

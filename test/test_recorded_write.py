@@ -6,6 +6,7 @@ import sys
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..'))
 NS = 10**9
@@ -81,3 +82,59 @@ def test_ros_bag_is_a_re_export_and_rclpy_is_used_by_record_play_only():
                                  if isinstance(node, ast.ImportFrom) else node.names)}:
             users.append(name)
     assert users == ['record_play.py']
+
+
+# -- message type names (issue 19.1) ---------------------------------------------------
+BAD_NAMES = ['a/b', '', '.x/msg/X', 'a/b/c/d', 'sensor_msgs/msg/Joint\x00State',
+             'sensor_msgs/msg/JointState\n', '../evil/msg/X', 'evil.sub/msg/X',
+             'sensor_msgs/srv/JointState', 'Sensor_msgs/msg/JointState', 'os/msg/system ']
+
+
+def assert_one_line(text):
+    assert text and '\n' not in text.rstrip('\n') and text.rstrip('\n').isprintable(), text
+
+
+@pytest.mark.parametrize('name', BAD_NAMES)
+def test_a_type_name_not_package_msg_name_is_refused_in_one_line(name):
+    from beam_observer.recorded.errors import BagError
+    from beam_observer.recorded.msgtypes import check_msgtype
+    with pytest.raises(BagError) as err:
+        check_msgtype(name)
+    assert_one_line(str(err.value))
+
+
+def test_only_installed_interfaces_are_accepted(tmp_path):
+    from beam_observer.recorded.errors import BagError
+    from beam_observer.recorded.msgtypes import installed_interface, interface_packages
+    # an ament index of one prefix: one package with one message
+    index = tmp_path / 'share' / 'ament_index' / 'resource_index' / 'rosidl_interfaces'
+    index.mkdir(parents=True)
+    (index / 'beam_msgs').write_text('msg/Beam.idl\nmsg/Beam.msg\nsrv/Do.srv\n')
+    found = interface_packages([str(tmp_path)])
+    assert found == {'beam_msgs': (str(tmp_path), {'Beam'})}
+    assert installed_interface('beam_msgs/msg/Beam', found)[:2] == ('beam_msgs', 'Beam')
+    for name in ('beam_msgs/msg/Do', 'sensor_msgs/msg/JointState', 'this/msg/JointState',
+                 'evil/msg/JointState'):
+        with pytest.raises(BagError) as err:
+            installed_interface(name, found)
+        assert_one_line(str(err.value))
+    # no index at all: the common_interfaces packages only
+    assert installed_interface('sensor_msgs/msg/JointState', {})[:2] == ('sensor_msgs',
+                                                                         'JointState')
+    with pytest.raises(BagError):
+        installed_interface('evil/msg/JointState', {})
+
+
+@pytest.mark.parametrize('item', ['x:a/b', 'x:evil/msg/JointState', 'x:this/msg/JointState',
+                                  'x:.x/msg/X', 'x:a/b/c/d', 'x:std_msgs/msg/Flo\x00at64',
+                                  'x:\x1b[2Jstd_msgs/msg/Float64'])
+def test_record_refuses_a_bad_topic_type_in_one_line_before_anything(
+        item, tmp_path, capsys, monkeypatch):
+    from beam_observer.cli import main
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'evil.py').write_text(f'open({str(tmp_path / "ran")!r}, "w").close()\n')
+    assert main(['record', str(tmp_path / 'out'), '--topics', item]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1, err
+    assert_one_line(err)
+    assert not (tmp_path / 'out').exists() and not (tmp_path / 'ran').exists()

@@ -7,22 +7,74 @@ The only users of rclpy among the recorded-data modules: reading is
 """
 
 import importlib
+import importlib.machinery
+import importlib.util
 import math
+import os
+import site
+import sys
+import sysconfig
 import time
 
 from beam_observer.recorded.codec import NS, typestore
-from beam_observer.recorded.errors import BagError
+from beam_observer.recorded.errors import BagError, one_line
+from beam_observer.recorded.msgtypes import installed_interface
 from beam_observer.recorded.reader import iter_messages, open_bag
 from beam_observer.recorded.writer import _Staged, default_qos, METADATA_VERSION, RECORD_TOPICS
 
 
+def _trusted_paths(prefix):
+    """Where an installed interface package's Python modules may lie (no cwd, no user site)."""
+    ver = f'python{sys.version_info[0]}.{sys.version_info[1]}'
+    paths = [os.path.join(prefix, 'lib', ver, 'site-packages'),
+             os.path.join(prefix, 'local', 'lib', ver, 'dist-packages'),
+             os.path.join(prefix, 'lib', ver, 'dist-packages')]
+    paths += site.getsitepackages() + [sysconfig.get_paths()[k] for k in ('purelib', 'platlib')]
+    return [os.path.realpath(p) for p in dict.fromkeys(paths) if os.path.isdir(p)]
+
+
+def _origin(spec):
+    where = spec.origin if spec.origin not in (None, 'namespace') else (
+        list(spec.submodule_search_locations or [''])[0])
+    return os.path.realpath(where) if where else ''
+
+
 def message_class(msgtype):
-    """Return the rclpy message class of ``pkg/msg/Name``."""
-    pkg, _, name = msgtype.split('/')
+    """
+    Return the rclpy message class of ``package/msg/Name``, imported only if installed.
+
+    The name must pass `beam_observer.recorded.msgtypes.installed_interface`
+    (``package/msg/Name`` of identifier characters, the package one of the
+    installed ROS interface packages that declares the message); its module
+    is then looked up in that install only (the prefix's or this Python's
+    site-packages), never in the working directory or another ``sys.path``
+    entry, and imported only if an import by name loads that same module.
+    Nothing a bag or a command line names is imported otherwise.
+
+    Raises
+    ------
+    BagError
+        One line, the name shown with its control characters escaped.
+
+    """
+    pkg, cls_name, prefix = installed_interface(msgtype)
+    spec = importlib.machinery.PathFinder.find_spec(pkg, _trusted_paths(prefix))
+    if spec is None:
+        raise BagError(f'message type {msgtype}: the Python module of {pkg} is not installed')
+    loaded = sys.modules.get(pkg)
+    normal = getattr(loaded, '__spec__', None) if loaded is not None else \
+        importlib.util.find_spec(pkg)        # (a top-level find runs no code)
+    if normal is None or _origin(normal) != _origin(spec):
+        where = one_line(_origin(normal) if normal is not None else '?', 120)
+        raise BagError(f'message type {msgtype}: {pkg} would be imported from {where}, not '
+                       'from the installed package: refused')
     try:
-        return getattr(importlib.import_module(f'{pkg}.msg'), name)
+        cls = getattr(importlib.import_module(f'{pkg}.msg'), cls_name)
     except (ImportError, AttributeError):
         raise BagError(f'message type {msgtype} is not installed here') from None
+    if not (isinstance(cls, type) and hasattr(cls, 'get_fields_and_field_types')):
+        raise BagError(f'message type {msgtype}: not a ROS message class')
+    return cls
 
 
 def _resolve(topic, namespace):
@@ -72,6 +124,7 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosbags.rosbag2 import StoragePlugin, Writer
     wanted = {_resolve(t, namespace): ty for t, ty in (topics or RECORD_TOPICS).items()}
+    classes = {topic: message_class(msgtype) for topic, msgtype in wanted.items()}
     own = context is None
     if own:
         context = rclpy.Context()
@@ -96,7 +149,7 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
                 node.get_publishers_info_by_topic(t) for t in wanted):
             executor.spin_once(timeout_sec=0.02)
         for topic, msgtype in wanted.items():
-            cls = message_class(msgtype)
+            cls = classes[topic]
             infos = node.get_publishers_info_by_topic(topic)
             # reliable only if every publisher is (a best-effort reader matches any)
             reliable = bool(infos) and all(
