@@ -66,22 +66,25 @@ def test_write_bag_runs_without_ros_and_reads_back(tmp_path):
     assert (out / 'metadata.yaml').is_file()
 
 
-def test_ros_bag_is_a_re_export_and_rclpy_is_used_by_record_play_only():
-    """``ros/bag.py`` defines nothing; of the recorded-data modules only record_play uses rclpy."""
+def test_record_play_is_the_only_recorded_data_module_that_uses_rclpy():
+    """``ros/bag.py`` is gone; of the recorded-data modules only record_play uses ROS."""
     import ast
-    bag = os.path.join(ROOT, 'beam_observer', 'ros', 'bag.py')
-    tree = ast.parse(open(bag).read())
-    defined = [n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
-    assert defined == []
+    assert not os.path.exists(os.path.join(ROOT, 'beam_observer', 'ros', 'bag.py'))
     users = []
-    for name in ('bag.py', 'record_play.py'):
-        src = open(os.path.join(ROOT, 'beam_observer', 'ros', name)).read()
-        if 'rclpy' in {a.name.split('.')[0] for node in ast.walk(ast.parse(src))
-                       if isinstance(node, (ast.Import, ast.ImportFrom))
-                       for a in ([SimpleNamespace(name=node.module or '')]
-                                 if isinstance(node, ast.ImportFrom) else node.names)}:
+    names = [os.path.join('recorded', n) for n in
+             sorted(os.listdir(os.path.join(ROOT, 'beam_observer', 'recorded')))
+             if n.endswith('.py')] + [os.path.join('ros', 'record_play.py')]
+    for name in names:
+        src = open(os.path.join(ROOT, 'beam_observer', name)).read()
+        imported = set()
+        for node in ast.walk(ast.parse(src)):
+            if isinstance(node, ast.ImportFrom):
+                imported.add((node.module or '').split('.')[0])
+            elif isinstance(node, ast.Import):
+                imported.update(a.name.split('.')[0] for a in node.names)
+        if 'rclpy' in imported:
             users.append(name)
-    assert users == ['record_play.py']
+    assert len(names) > 5 and users == [os.path.join('ros', 'record_play.py')]
 
 
 # -- message type names (issue 19.1) ---------------------------------------------------
