@@ -696,11 +696,14 @@ def cmd_record(args):
 @_bag_command
 def cmd_play(args):
     """Publish a bag's messages at their recorded times (and /clock with --clock)."""
-    from beam_observer.ros.record_play import play
+    from beam_observer.recorded.playback import check_max_gap, check_rate
     if not (np.isfinite(args.delay) and args.delay >= 0):
         raise ParameterError('--delay', args.delay, 'seconds >= 0')
+    check_rate(args.rate)                 # one line, before ROS starts
+    check_max_gap(args.max_gap)
+    from beam_observer.ros.record_play import play
     sent = play(args.bag_in, args.rate, args.clock, topics=args.topics,
-                start_wait=args.delay)
+                start_wait=args.delay, max_gap=args.max_gap)
     print(f'published {sent} messages')
     return 0
 
@@ -743,8 +746,14 @@ def _bag_parsers(sub, common):
 
     p = sub.add_parser('play', help="publish a bag's topics (ros2 bag play)")
     p.add_argument('bag_in', metavar='BAG')
-    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
-    p.add_argument('--clock', action='store_true', help='publish /clock with the bag time')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='speed factor, 0.001 to 1000 (default 1)')
+    p.add_argument('--clock', action='store_true',
+                   help='publish /clock with the bag time (integer ns: each message time '
+                   'exactly, never going back)')
+    p.add_argument('--max-gap', type=float, default=60.0, metavar='S',
+                   help='a jump of more than S seconds of bag time between two messages is '
+                   'reported and skipped (default 60)')
     p.add_argument('--topics', nargs='+', help='only these topics')
     p.add_argument('--delay', type=float, default=1.0,
                    help='seconds to wait for subscribers to match before the first message '

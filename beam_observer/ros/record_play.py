@@ -9,16 +9,16 @@ The only users of rclpy among the recorded-data modules: reading is
 import importlib
 import importlib.machinery
 import importlib.util
-import math
 import os
 import site
 import sys
 import sysconfig
 import time
 
-from beam_observer.recorded.codec import NS, typestore
+from beam_observer.recorded.codec import typestore
 from beam_observer.recorded.errors import BagError, one_line
 from beam_observer.recorded.msgtypes import installed_interface
+from beam_observer.recorded.playback import MAX_GAP, Pacer
 from beam_observer.recorded.reader import iter_messages, open_bag
 from beam_observer.recorded.writer import _Staged, default_qos, METADATA_VERSION, RECORD_TOPICS
 
@@ -193,25 +193,49 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     return counts
 
 
+def _clock_publisher(node):
+    """Return a function that publishes ``/clock`` at integer nanoseconds."""
+    from rosgraph_msgs.msg import Clock
+    from beam_observer.ros.messages import ns_to_stamp
+    pub = node.create_publisher(Clock, '/clock', 10)
+
+    def publish(t_ns):
+        pub.publish(Clock(clock=ns_to_stamp(t_ns)))
+    return publish
+
+
 def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, log=print,
-         start_wait=0.5):
+         start_wait=0.5, max_gap=MAX_GAP):
     """
     Publish a bag's messages at their recorded receive times (scaled by `rate`).
 
-    Messages are published as recorded (serialised bytes: stamps unchanged).
-    With `clock`, ``/clock`` carries the bag's time: before every message and
-    at `clock_hz` in between (``ros2 bag play --clock``).
+    Messages are published as recorded (serialised bytes: stamps unchanged),
+    paced by `beam_observer.recorded.playback.Pacer`: with `clock`,
+    ``/clock`` carries the bag's time in integer nanoseconds, exactly each
+    message's time before it and at `clock_hz` in between, never going back
+    (``ros2 bag play --clock``); a jump of more than `max_gap` seconds of
+    bag time between two messages is reported and skipped.
+
+    Parameters
+    ----------
+    rate : float
+        Speed factor, within `beam_observer.recorded.playback.RATE_RANGE`.
 
     Returns
     -------
     int
         Messages published.
 
+    Raises
+    ------
+    BagError
+        `rate` or `max_gap` out of range, no such topics, a message type that
+        `message_class` refuses.
+
     """
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    if not (math.isfinite(rate) and rate > 0):
-        raise BagError(f'--rate {rate}: expected a number > 0')
+    pacer = Pacer(rate, max_gap, clock_hz, log=log)        # checks rate and max_gap first
     own = context is None
     with open_bag(path) as reader:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
@@ -222,7 +246,7 @@ def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, 
             context = rclpy.Context()
             context.init()
         node = rclpy.create_node('beam_bag_player', context=context)
-        sent = 0
+        sent = [0]
         try:
             pubs = {}
             for c in conns:
@@ -230,36 +254,21 @@ def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, 
                     pubs[c.topic] = node.create_publisher(
                         classes[c.msgtype], c.topic,
                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-            clock_pub = None
-            if clock:
-                from rosgraph_msgs.msg import Clock
-                from beam_observer.ros.messages import ns_to_stamp
-                clock_pub = node.create_publisher(Clock, '/clock', 10)
+            clock_out = _clock_publisher(node) if clock else None
             time.sleep(start_wait)         # let subscribers match
             log(f'playing {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics '
                 f'at {rate:g}x' + (', publishing /clock' if clock else ''))
-            t0 = wall0 = None
-            next_clock = 0.0
-            for conn, t_ns, raw in iter_messages(reader, conns, path):
-                if t0 is None:
-                    t0, wall0 = t_ns, time.monotonic()
-                due = wall0 + (t_ns - t0) / NS / rate
-                while True:
-                    now = time.monotonic()
-                    if clock_pub is not None and now >= next_clock:
-                        bag_now = t0 + int((min(now, due) - wall0) * rate * NS)
-                        clock_pub.publish(Clock(clock=ns_to_stamp(bag_now)))
-                        next_clock = now + 1.0 / clock_hz
-                    if now >= due:
-                        break
-                    time.sleep(min(due - now, 1.0 / clock_hz))
-                if clock_pub is not None:
-                    clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
-                pubs[conn.topic].publish(bytes(raw))
-                sent += 1
-            return sent
+
+            def publish(item):
+                topic, raw = item
+                pubs[topic].publish(bytes(raw))
+                sent[0] += 1
+            pacer.run(((t_ns, (conn.topic, raw))
+                       for conn, t_ns, raw in iter_messages(reader, conns, path)),
+                      publish, clock_out)
+            return sent[0]
         except KeyboardInterrupt:
-            return sent
+            return sent[0]
         finally:
             node.destroy_node()
             if own:

@@ -7,12 +7,16 @@ from plant_samples import NS, plant_samples  # noqa: F401  (test/, ROS-free; re-
 
 
 def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=True,
-                    storage='mcap', latency_ns=50_000, compress=False, shuffle_block=0):
+                    storage='mcap', latency_ns=50_000, compress=False, shuffle_block=0,
+                    recv_quantum_ns=0):
     """
     Write a bag as `record` writes it: inputs, outputs (and true_state) per sample.
 
     ``shuffle_block > 1``: the samples arrive out of stamp order, shuffled
     within blocks of that many samples (receive times still increasing).
+    ``recv_quantum_ns > 0``: receive times rounded up to multiples of it, as a
+    recorder on simulated time writes them (many messages per log time, the
+    clock as coarse as ``/clock`` comes; up, so that no stamp is ahead of it).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     system = settings.system()
@@ -36,11 +40,14 @@ def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=T
                                                     rng.permutation(len(block))]
     for k, (stamp, u, y, xi, eta) in enumerate(samples):
         recv = samples[0][0] + k * int(round(dt * NS)) + latency_ns
+        step = 1000
+        if recv_quantum_ns:
+            recv, step = -(-recv // recv_quantum_ns) * recv_quantum_ns, 0
         writer.write(c_in, recv, encode_joint_state(stamp, system.input_names, effort=u))
-        writer.write(c_out, recv + 1000,
+        writer.write(c_out, recv + step,
                      encode_joint_state(stamp, system.output_names, position=y))
         if c_true is not None:
-            writer.write(c_true, recv + 2000, encode_joint_state(
+            writer.write(c_true, recv + 2 * step, encode_joint_state(
                 stamp, system.mode_names, position=xi, velocity=eta))
     writer.close()
     return path

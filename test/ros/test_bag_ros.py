@@ -159,3 +159,43 @@ def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_con
     assert all(t in by_stamp for t, _ in corrected)
     worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
     assert worst < 1e-12, worst
+
+
+def test_playing_a_bag_of_many_messages_per_log_time_resets_nothing(ros_context, tmp_path):
+    """
+    Issue 23.2: ``play --clock`` of a sim-time recording (15 messages per log time).
+
+    The clock never steps back, so the observer on simulated time never sees
+    time jump back and never resets its estimate; every /clock value is an
+    integer nanosecond, the message times among them.
+    """
+    from beam_observer.config.settings import load_parameter_file, Settings
+    import os
+    config = os.path.join(os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..')),
+                          'config', 'beam.yaml')
+    st = Settings({**load_parameter_file(config), 'modes': 8, 'observer.gains': [6.0] * 5})
+    path = write_plant_bag(str(tmp_path / 'p'), st, 1.5, recv_quantum_ns=5_000_000)
+    with rd.open_bag(path) as reader:
+        times = [t for _, t, _ in reader.messages()]
+    assert len(times) >= 10 * len(set(times)), (len(times), len(set(times)))
+    with Pipeline(ros_context, {'modes': 8, 'observer.gains': [6.0] * 5},
+                  nodes=('observer',)) as pipe:
+        clocks = pipe.record('/clock', Clock, transform=lambda m: m.clock.sec * 10**9
+                             + m.clock.nanosec)
+        published = pipe.record('estimate', JointState, transform=lambda m: m.header.frame_id)
+        thread = threading.Thread(target=lambda: bag.play(
+            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
+        thread.start()
+        try:
+            pipe.spin_until(lambda: not thread.is_alive(), 30)
+            pipe.spin_until(lambda: False, 0.5)
+        finally:
+            thread.join(30)
+        resets = pipe.observer.reset_count
+        values = list(clocks.messages)
+    back = [(a, b) for a, b in zip(values, values[1:]) if b < a]
+    assert back == [], f'/clock stepped back {len(back)} times, first {back[:1]}'
+    assert values == sorted(set(values)), 'a /clock value repeated'
+    assert set(times) <= set(values)
+    # the observer ticked on that clock (few ticks on a loaded machine) and never reset
+    assert 'corrected' in published.messages and resets == 0, (len(published.messages), resets)
