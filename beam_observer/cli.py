@@ -735,13 +735,16 @@ def _bag_parsers(sub, common):
 
     p = sub.add_parser('record', help="record the package's topics into a rosbag2 bag")
     p.add_argument('bag_out', metavar='BAG', help='bag directory to create')
-    p.add_argument('--duration', type=float, help='seconds (default: until Ctrl-C)')
+    p.add_argument('--duration', type=float,
+                   help='seconds (default: until Ctrl-C): wall seconds, or with '
+                   '--use-sim-time seconds of /clock time from its first valid time')
     p.add_argument('--namespace', default='/beam', help='of the relative topic names')
     p.add_argument('--topics', nargs='+', metavar='TOPIC[:TYPE]',
                    help='topics (default: outputs inputs true_state estimate innovation '
                    'error_norm_sq state_error_sq deflection_error commands)')
     p.add_argument('--use-sim-time', action='store_true',
-                   help='receive times from /clock')
+                   help='receive times from /clock; messages that come before /clock reads '
+                   'more than 0 are held and written at its first time (docs/recorded.md)')
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser('play', help="publish a bag's topics (ros2 bag play)")

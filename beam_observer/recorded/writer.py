@@ -13,11 +13,10 @@ The ROS side (``record``, ``play``) is `beam_observer.ros.record_play`.
 import os
 from pathlib import Path
 import shutil
-import struct
 import tempfile
 
-from beam_observer.recorded.codec import (encode_joint_states, FLOAT64, JOINT_STATE, NS,
-                                          typestore)
+from beam_observer.recorded.codec import (encode_float64, encode_joint_states, FLOAT64,
+                                          JOINT_STATE, NS, typestore)
 from beam_observer.recorded.errors import BagError
 import numpy as np
 
@@ -27,22 +26,6 @@ RECORD_TOPICS = {'outputs': JOINT_STATE, 'inputs': JOINT_STATE, 'true_state': JO
                  'estimate': JOINT_STATE, 'innovation': JOINT_STATE,
                  'error_norm_sq': FLOAT64, 'state_error_sq': FLOAT64,
                  'deflection_error': FLOAT64, 'commands': 'std_msgs/msg/Float64MultiArray'}
-
-
-def encode_float64(value):
-    """
-    Serialise a ``std_msgs/Float64``: the 4-byte CDR header, then the double (12 bytes).
-
-    CDR aligns to the start of the data after the header, so the double needs
-    no padding (what rclpy's ``serialize_message`` and rosbags write).
-    `beam_observer.recorded.codec.encode_float64` puts 4 bytes of padding
-    before it, which rclpy reads as the value (0.0); until that is mended
-    the writers take this one.
-    """
-    return _FLOAT64.pack(b'\x00\x01\x00\x00', value)
-
-
-_FLOAT64 = struct.Struct('<4sd')
 
 
 # -- writing results ------------------------------------------------------------------

@@ -6,6 +6,7 @@ The only users of rclpy among the recorded-data modules: reading is
 (docs/recorded.md).
 """
 
+from collections import deque
 import importlib
 import importlib.machinery
 import importlib.util
@@ -15,12 +16,14 @@ import sys
 import sysconfig
 import time
 
-from beam_observer.recorded.codec import typestore
+from beam_observer.recorded.codec import NS, typestore
 from beam_observer.recorded.errors import BagError, one_line
 from beam_observer.recorded.msgtypes import installed_interface
 from beam_observer.recorded.playback import MAX_GAP, Pacer
 from beam_observer.recorded.reader import iter_messages, open_bag
 from beam_observer.recorded.writer import _Staged, default_qos, METADATA_VERSION, RECORD_TOPICS
+
+HOLD_MAX = 100_000           # messages held before the first /clock (record --use-sim-time)
 
 
 def _trusted_paths(prefix):
@@ -82,7 +85,7 @@ def _resolve(topic, namespace):
 
 
 def record(path, topics=None, namespace='/beam', duration=None, context=None, executor=None,
-           use_sim_time=False, stop=None, log=print, discover=1.0):
+           use_sim_time=False, stop=None, log=print, discover=1.0, hold_max=HOLD_MAX):
     """
     Subscribe `topics` (serialised, no decoding) and write them to a rosbag2 bag.
 
@@ -92,25 +95,34 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
         The bag directory to create (``<name>/<name>.mcap`` and ``metadata.yaml``).
     topics : dict, optional
         ``{topic: msgtype}``; relative names are under `namespace`
-        (`RECORD_TOPICS` by default).
+        (`RECORD_TOPICS` by default).  Each type is checked by
+        `message_class` before anything is created.
     namespace : str
         Of the relative topic names.
     duration : float, optional
-        Wall seconds to record (None: until `stop` or Ctrl-C).
+        Seconds to record (None: until `stop` or Ctrl-C): wall seconds, or
+        with `use_sim_time` seconds of the recording's clock (``/clock``)
+        from its first valid time.
     context : rclpy.Context, optional
         An initialised context (a new one otherwise).
     executor : rclpy.executors.Executor, optional
         Spin the recorder in this executor (beside other nodes, e.g. a
         `beam_observer.testing.Pipeline`); a new one by default.
     use_sim_time : bool
-        Receive times from ``/clock`` instead of the system clock.
+        Receive times from ``/clock`` instead of the system clock.  Messages
+        that arrive before the clock reads more than 0 are held (up to
+        `hold_max`; the oldest dropped beyond, counted) and written at the
+        clock's first valid time, in their order of arrival; if no clock
+        comes they are dropped, and the end line says so.
     stop : callable, optional
         Returns True when recording must end.
     log : callable
-        Takes the start line.
+        Takes the start line (and the account of held or dropped messages).
     discover : float
         Wall seconds to wait for the topics' publishers, whose QoS the
         subscriptions follow (reliable only if every publisher is).
+    hold_max : int
+        See `use_sim_time`.
 
     Returns
     -------
@@ -140,16 +152,33 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     writer = Writer(staged.target, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     ts = typestore()
-    conns, counts, subs = {}, {}, []
+    conns, counts = {}, {}
     clock = node.get_clock()
+    held, state = deque(), {'dropped': 0, 'start': None}
     ok = False
+
+    def write(topic, t_ns, raw):
+        writer.write(conns[topic], t_ns, raw)
+        counts[topic] += 1
+
+    def valid_now():
+        """Return the clock's time, or None before it is valid (no /clock yet)."""
+        now = clock.now().nanoseconds
+        if use_sim_time and now <= 0:
+            return None
+        if state['start'] is None:
+            state['start'] = now
+        while held:                          # what came before the first /clock
+            topic, raw = held.popleft()
+            write(topic, now, raw)
+        return now
+
     try:
         wait = time.monotonic() + discover
         while time.monotonic() < wait and not all(
                 node.get_publishers_info_by_topic(t) for t in wanted):
             executor.spin_once(timeout_sec=0.02)
         for topic, msgtype in wanted.items():
-            cls = classes[topic]
             infos = node.get_publishers_info_by_topic(topic)
             # reliable only if every publisher is (a best-effort reader matches any)
             reliable = bool(infos) and all(
@@ -160,24 +189,41 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
             counts[topic] = 0
 
             def on_message(raw, topic=topic):
-                writer.write(conns[topic], clock.now().nanoseconds, raw)
-                counts[topic] += 1
+                now = valid_now()
+                if now is not None:
+                    write(topic, now, raw)
+                    return
+                if len(held) >= hold_max:
+                    held.popleft()
+                    state['dropped'] += 1
+                held.append((topic, raw))
 
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
                              else ReliabilityPolicy.BEST_EFFORT)
-            subs.append(node.create_subscription(cls, topic, on_message, qos, raw=True))
-        log(f'recording {len(wanted)} topics to {path}'
-            + (f' for {duration:g} s' if duration else ' (Ctrl-C to stop)'))
-        deadline = None if duration is None else time.monotonic() + duration
+            node.create_subscription(classes[topic], topic, on_message, qos, raw=True)
+        if duration:
+            span = f' for {duration:g} s' + (' of /clock time' if use_sim_time else '')
+        else:
+            span = ' (Ctrl-C to stop)'
+        log(f'recording {len(wanted)} topics to {path}{span}')
+        deadline = None if duration is None or use_sim_time else time.monotonic() + duration
         try:
             while context.ok():
                 if deadline is not None and time.monotonic() >= deadline:
                     break
+                if duration is not None and use_sim_time and state['start'] is not None \
+                        and clock.now().nanoseconds - state['start'] >= duration * NS:
+                    break
                 if stop is not None and stop():
                     break
                 executor.spin_once(timeout_sec=0.05)
+                if held:
+                    valid_now()
         except KeyboardInterrupt:
             pass
+        if held or state['dropped']:
+            log(f'{len(held) + state["dropped"]} messages received before the first /clock '
+                'dropped' + (' (no /clock came)' if held else f' (more than {hold_max} held)'))
         writer.close()
         staged.commit()
         ok = True

@@ -1,13 +1,14 @@
 """Record from a live pipeline, replay it offline (determinism); play a bag into ROS."""
 
 import threading
+import time
 
 from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant_bag
 from beam_observer.recorded import codec
 from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
 from beam_observer.ros import record_play as bag
-from beam_observer.ros.messages import joint_state
+from beam_observer.ros.messages import joint_state, ns_to_stamp
 from beam_observer.testing import Pipeline, spin_until
 import numpy as np
 import rclpy
@@ -199,3 +200,57 @@ def test_playing_a_bag_of_many_messages_per_log_time_resets_nothing(ros_context,
     assert set(times) <= set(values)
     # the observer ticked on that clock (few ticks on a loaded machine) and never reset
     assert 'corrected' in published.messages and resets == 0, (len(published.messages), resets)
+
+
+def test_a_sim_time_recording_holds_what_comes_before_the_clock_and_counts_its_duration_on_it(
+        ros_context, tmp_path):
+    """
+    Issue 23.3: nothing is stored at log time 0; ``duration`` is seconds of /clock.
+
+    Outputs flow for a while before /clock starts at 100 s, then /clock runs
+    at twice the wall clock: the bag starts at the clock's first time (the
+    early messages held and written there, in order), spans the 1.0 s asked
+    for on the clock, and took about 0.5 s of wall time to record.
+    """
+    node = rclpy.create_node('sim_source', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    out = node.create_publisher(JointState, '/rw/outputs', qos)
+    clock_pub = node.create_publisher(Clock, '/clock', 10)
+    t0 = 100 * 10**9
+    state = {'n': 0, 'clock': None, 'wall0': None, 'first_clock_wall': None}
+
+    def tick():
+        state['n'] += 1
+        out.publish(joint_state(state['n'], ['y0'], np.zeros(1)))   # stamp = sequence number
+        if state['n'] == 40:          # 40 messages (0.2 s) after the first: the clock starts
+            state['clock'], state['first_clock_wall'] = t0, time.monotonic()
+        if state['clock'] is not None:
+            state['clock'] += 10_000_000          # 10 ms of sim time per 5 ms of wall time
+            clock_pub.publish(Clock(clock=ns_to_stamp(state['clock'])))
+    node.create_timer(0.005, tick)
+    path = str(tmp_path / 'sim')
+    try:
+        counts = bag.record(path, {'/rw/outputs': codec.JOINT_STATE}, duration=1.0,
+                            context=ros_context, executor=executor, use_sim_time=True,
+                            log=lambda _: None)
+        end_wall = time.monotonic()
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    with rd.open_bag(path) as reader:
+        rows = [(t, codec.decode_joint_state(raw).stamp_ns) for _, t, raw in reader.messages()]
+        start, end = reader.start_time, reader.end_time
+    assert counts['/rw/outputs'] == len(rows) > 100
+    times = [t for t, _ in rows]
+    assert min(times) > t0 and start > t0, (start, min(times))      # never 0
+    seq = [s for _, s in rows]
+    assert seq == sorted(seq)                                      # held in arrival order
+    held = [s for t, s in rows if t == times[0]]
+    assert len(held) >= 20, len(held)                  # the ones before the first /clock
+    assert held[0] < 40 and held[-1] >= 40
+    # --duration on the recording's clock: 1.0 s of /clock, about 0.5 s of wall time
+    assert 0.95e9 <= end - times[0] <= 1.1e9, (end - times[0])
+    assert end_wall - state['first_clock_wall'] < 0.9
