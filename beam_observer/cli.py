@@ -708,6 +708,14 @@ def cmd_play(args):
     return 0
 
 
+@_bag_command
+def cmd_recover(args):
+    """Close a bag whose end is missing (a killed recorder): ``mcap recover`` in place."""
+    from beam_observer.recorded.recover import recover
+    print(recover(args.bag).line())
+    return 0
+
+
 def _bag_parsers(sub, common):
     """Add the parser entries of replay, record and play."""
     p = sub.add_parser('replay', help="run the observer node's estimator on a rosbag2 bag")
@@ -762,6 +770,11 @@ def _bag_parsers(sub, common):
                    help='seconds to wait for subscribers to match before the first message '
                    '(ros2 bag play --delay; default 1)')
     p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser('recover', help='close a bag whose end is missing (a killed '
+                       'recorder; what mcap recover and ros2 bag reindex do)')
+    p.add_argument('bag', metavar='BAG', help='rosbag2 directory of MCAP files, or a .mcap')
+    p.set_defaults(func=cmd_recover)
 
 
 # -- control (issue 14) ------------------------------------------------------

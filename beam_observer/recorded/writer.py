@@ -1,19 +1,32 @@
 """
-Writing rosbag2 bags without ROS: the replay's CSV and bag (docs/recorded.md).
+Writing rosbag2 bags without ROS: recordings, and the replay's CSV and bag (docs/recorded.md).
 
-rosbag2 directories through `rosbags <https://pypi.org/project/rosbags/>`_, an
-MCAP file (profile ``ros2``, ``ros2msg`` schemas with the full message
-definitions and ``cdr`` messages, which Foxglove and PlotJuggler decode)
-beside a ``metadata.yaml`` of format version 8, the version Jazzy's rosbag2
-writes and reads (``ros2 bag info``/``play``).  `write_csv` and `write_bag`
+`BagWriter` writes a recording so that it survives its recorder: the bag
+directory and its ``.mcap`` file exist from the first byte (no hidden
+temporary directory); messages go into chunks of at most `CHUNK_BYTES` or
+`CHUNK_SECONDS` of wall time, and each chunk is handed to the operating
+system (``os.write``) with its message indexes as it closes.  A recorder
+killed at any point leaves a file whose complete chunks
+`beam_observer.recorded.recover.recover` (``beam-observer recover BAG``)
+closes as a valid bag; a full disk (`DiskFull`) keeps the complete chunks,
+names the file and counts their messages.  The summary, the ``rosbag2``
+metadata record and ``metadata.yaml`` are written by `BagWriter.close`.
+
+The replay's results go through `rosbags <https://pypi.org/project/rosbags/>`_.
+Both write an MCAP file (profile ``ros2``, ``ros2msg`` schemas with the full
+message definitions and ``cdr`` messages, which Foxglove and PlotJuggler
+decode) beside a ``metadata.yaml`` of format version 8, the version Jazzy's
+rosbag2 writes and reads (``ros2 bag info``/``play``).  `write_csv` and `write_bag`
 stage their output under a temporary name and move it in place on success.
 The ROS side (``record``, ``play``) is `beam_observer.ros.record_play`.
 """
 
+import errno
 import os
 from pathlib import Path
 import shutil
 import tempfile
+import time
 
 from beam_observer.recorded.codec import (encode_float64, encode_joint_states, FLOAT64,
                                           JOINT_STATE, NS, typestore)
@@ -26,6 +39,291 @@ RECORD_TOPICS = {'outputs': JOINT_STATE, 'inputs': JOINT_STATE, 'true_state': JO
                  'estimate': JOINT_STATE, 'innovation': JOINT_STATE,
                  'error_norm_sq': FLOAT64, 'state_error_sq': FLOAT64,
                  'deflection_error': FLOAT64, 'commands': 'std_msgs/msg/Float64MultiArray'}
+
+
+# -- recording: a bag that survives its recorder ----------------------------------
+CHUNK_BYTES = 1 << 20        # a chunk closes past this many bytes ...
+CHUNK_SECONDS = 1.0          # ... or this many wall seconds after its first message
+LIBRARY = 'beam_observer'
+
+
+class DiskFull(BagError):
+    """The disk filled up while writing: what reached it is kept (``path``, ``messages``)."""
+
+    def __init__(self, path, messages, finished):
+        self.path, self.messages, self.finished = path, messages, finished
+        tail = ('closed as a valid bag' if finished else
+                f'run `beam-observer recover {Path(path).parent}` once there is space')
+        super().__init__(f'no space left on the device writing {path}: kept the {messages} '
+                         f'messages that reached it ({tail})')
+
+
+class _ChunkFile:
+    """
+    The stream `mcap.writer.Writer` writes to: held in memory, written out at `flush`.
+
+    ``complete`` is the length of the file after the last flush that
+    succeeded, always at a record boundary; after a failed one the file is
+    cut back to it (`cut_back`).
+    """
+
+    def __init__(self, path):
+        self.path = path
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self.pending = bytearray()
+        self.complete = 0
+
+    def write(self, data):
+        self.pending += data
+        return len(data)
+
+    def tell(self):
+        return self.complete + len(self.pending)
+
+    def flush(self):
+        data = bytes(self.pending)       # (a bytearray with a view on it cannot be cut back)
+        done = 0
+        while done < len(data):
+            done += _write(self.fd, memoryview(data)[done:])
+        self.complete += done
+        self.pending.clear()
+
+    def cut_back(self):
+        self.pending.clear()
+        os.ftruncate(self.fd, self.complete)
+
+    def close(self):
+        os.close(self.fd)
+
+
+def _write(fd, data):
+    """``os.write`` (a seam for the disk-full tests)."""
+    return os.write(fd, data)
+
+
+def qos_yaml(reliable=True, depth=1000):
+    """Return the ``offered_qos_profiles`` text of metadata version 8 (one profile)."""
+    from rosbags.rosbag2.metadata import dump_qos_v8
+    return dump_qos_v8([default_qos(reliable, depth)])
+
+
+def default_qos(reliable=True, depth=1000):
+    """Return a rosbags ``Qos`` (reliable or best effort, volatile, keep last `depth`)."""
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+    unset = QosTime(sec=0, nsec=0)        # RMW_DURATION_UNSPECIFIED: the default
+    return Qos(history=QosHistory.KEEP_LAST, depth=depth,
+               reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               durability=QosDurability.VOLATILE, deadline=unset, lifespan=unset,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=unset,
+               avoid_ros_namespace_conventions=False)
+
+
+def bag_metadata(file_names, topics, custom_data=None):
+    """
+    Return the ``rosbag2_bagfile_information`` of version 8 (as rosbags writes it).
+
+    Parameters
+    ----------
+    file_names : list of str
+        The MCAP files, plain names inside the bag directory.
+    topics : list of dict
+        Per channel: ``name``, ``type``, ``offered_qos_profiles`` (text),
+        ``type_description_hash``, ``message_count``, ``start`` and ``end``
+        (log times, ns; None without messages).
+    custom_data : dict, optional
+        ``custom_data`` (str to str).
+
+    """
+    starts = [t['start'] for t in topics if t['message_count']]
+    ends = [t['end'] for t in topics if t['message_count']]
+    start = min(starts) if starts else 0
+    duration = max(ends) - start if ends else 0
+    count = sum(t['message_count'] for t in topics)
+    return {'rosbag2_bagfile_information': {
+        'version': METADATA_VERSION, 'storage_identifier': 'mcap',
+        'relative_file_paths': list(file_names),
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': count,
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': t['name'], 'type': t['type'],
+                                'serialization_format': 'cdr',
+                                'offered_qos_profiles': t['offered_qos_profiles'],
+                                'type_description_hash': t['type_description_hash']},
+             'message_count': t['message_count']} for t in topics],
+        'compression_format': '', 'compression_mode': '',
+        'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}
+                  for name in file_names],
+        'custom_data': dict(custom_data) if custom_data else None,
+        'ros_distro': 'rosbags'}}
+
+
+def dump_metadata(metadata):
+    """Return the YAML text of `bag_metadata`'s dict."""
+    import yaml
+    return yaml.safe_dump(metadata, default_flow_style=False, sort_keys=True)
+
+
+def write_metadata(directory, metadata):
+    """Write ``metadata.yaml`` into `directory` (a temporary name, then renamed)."""
+    path = Path(directory) / 'metadata.yaml'
+    tmp = path.with_name('metadata.yaml.tmp')
+    tmp.write_text(dump_metadata(metadata), encoding='utf-8')
+    os.replace(tmp, path)
+
+
+class BagWriter:
+    """
+    A rosbag2 bag directory ``<name>/<name>.mcap`` + ``metadata.yaml``, written to survive.
+
+    Parameters
+    ----------
+    path : str
+        The bag directory to create (refused if it exists).
+    chunk_bytes, chunk_seconds : int, float
+        When the open chunk closes (and goes to disk).
+    clock : callable
+        Wall seconds (`time.monotonic`), for `chunk_seconds`.
+
+    Raises
+    ------
+    BagError
+        `path` exists.
+    DiskFull
+        From `write`, `tick` and `close`: the disk filled up; the file is
+        cut back to its last complete chunk and closed as a valid bag if
+        the space allows (``finished``).
+
+    """
+
+    def __init__(self, path, chunk_bytes=CHUNK_BYTES, chunk_seconds=CHUNK_SECONDS,
+                 clock=time.monotonic):
+        from mcap.writer import CompressionType, Writer
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{path} exists already: not overwriting it')
+        self.path.mkdir(parents=True)
+        self.file = self.path / f'{self.path.name}.mcap'
+        self._out = _ChunkFile(str(self.file))
+        self._mcap = Writer(self._out, chunk_size=chunk_bytes,
+                            compression=CompressionType.NONE)
+        self._chunk_seconds = chunk_seconds
+        self._clock = clock
+        self._opened = None                  # wall time of the open chunk's first message
+        self._schemas = {}
+        self.topics = []                     # per channel (id - 1): the metadata entries
+        self.written = 0                     # messages handed to the MCAP writer
+        self.on_disk = 0                     # ... of which in chunks on the disk
+        self._failed = False
+        self.closed = False
+        self._guard(lambda: (self._mcap.start(profile='ros2', library=LIBRARY),
+                             self._out.flush()))
+
+    def add_connection(self, topic, msgtype, reliable=True, msgdef=None, digest=None):
+        """
+        Add a channel: `topic` of `msgtype`, offered QoS reliable or best effort.
+
+        The definition and hash come from rosbags' Jazzy type store unless
+        given.  Returns the channel id for `write`.
+        """
+        if msgdef is None or digest is None:
+            ts = typestore()
+            try:
+                msgdef, _ = ts.generate_msgdef(msgtype, ros_version=2)
+                digest = ts.hash_rihs01(msgtype)
+            except Exception:         # rosbags' KeyError/TypesysError on an unknown type
+                raise BagError(f'message type {msgtype}: no definition known to write '
+                               'into the bag') from None
+        if msgtype not in self._schemas:
+            self._schemas[msgtype] = self._mcap.register_schema(msgtype, 'ros2msg',
+                                                                msgdef.encode())
+        qos = qos_yaml(reliable)
+        cid = self._mcap.register_channel(
+            topic, 'cdr', self._schemas[msgtype],
+            {'offered_qos_profiles': qos, 'topic_type_hash': digest})
+        self.topics.append({'name': topic, 'type': msgtype, 'offered_qos_profiles': qos,
+                            'type_description_hash': digest, 'message_count': 0,
+                            'start': None, 'end': None})
+        return cid
+
+    def write(self, channel, log_time, data):
+        """Write one message (serialised CDR) at `log_time` (ns)."""
+        if self._failed:
+            return
+        topic = self.topics[channel - 1]
+        if self._opened is None:
+            self._opened = self._clock()
+
+        def add():
+            self._mcap.add_message(channel, log_time, data, log_time)
+            self.written += 1
+            if self._out.pending:            # a chunk closed: out with it
+                self._out.flush()
+                self.on_disk = self.written
+                self._opened = None
+        self._guard(add)
+        topic['message_count'] += 1
+        topic['start'] = log_time if topic['start'] is None else min(topic['start'], log_time)
+        topic['end'] = log_time if topic['end'] is None else max(topic['end'], log_time)
+
+    def tick(self):
+        """Close the open chunk if it is older than `chunk_seconds` (call it now and then)."""
+        if (not self._failed and self._opened is not None
+                and self._clock() - self._opened >= self._chunk_seconds):
+            self._guard(self._close_chunk)
+
+    def _close_chunk(self):
+        self._mcap.flush()
+        self.on_disk = self.written
+        self._opened = None
+
+    def _guard(self, step):
+        try:
+            step()
+        except OSError as err:
+            if err.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+                raise
+            self._failed = self.closed = True
+            raise self._salvage() from None
+
+    def _salvage(self):
+        """Cut the file back to its last complete chunk; close it as a valid bag if we can."""
+        from beam_observer.recorded.recover import recover
+        self._out.cut_back()
+        self._out.close()
+        try:
+            report = recover(str(self.path))
+            return DiskFull(str(self.file), report.messages, True)
+        except (OSError, BagError):        # no room for the summary, or not even a header
+            return DiskFull(str(self.file), self.on_disk, False)
+
+    def close(self, custom_data=None):
+        """Write the summary and ``metadata.yaml``; return the messages per topic."""
+        if self._failed or self.closed:
+            return self.counts()
+        self.closed = True
+        metadata = bag_metadata([self.file.name], self.topics, custom_data)
+
+        def finish():
+            self._mcap.add_metadata('rosbag2', {
+                'serialized_metadata': dump_metadata(
+                    metadata['rosbag2_bagfile_information']).strip()})
+            self._mcap.finish()
+            self._out.flush()
+            self.on_disk = self.written
+            write_metadata(self.path, metadata)
+        self._guard(finish)
+        self._out.close()
+        return self.counts()
+
+    def counts(self):
+        """Messages written per topic."""
+        out = {}
+        for t in self.topics:
+            out[t['name']] = out.get(t['name'], 0) + t['message_count']
+        return out
 
 
 # -- writing results ------------------------------------------------------------------
@@ -142,15 +440,3 @@ def write_bag(path, res, namespace='/beam', method=''):
     except BaseException:
         staged.abort()
         raise
-
-
-def default_qos(reliable=True, depth=1000):
-    """Return a rosbags ``Qos`` (reliable or best effort, volatile, keep last `depth`)."""
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
-    unset = QosTime(sec=0, nsec=0)        # RMW_DURATION_UNSPECIFIED: the default
-    return Qos(history=QosHistory.KEEP_LAST, depth=depth,
-               reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-               durability=QosDurability.VOLATILE, deadline=unset, lifespan=unset,
-               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=unset,
-               avoid_ros_namespace_conventions=False)

@@ -11,17 +11,18 @@ import importlib
 import importlib.machinery
 import importlib.util
 import os
+from pathlib import Path
 import site
 import sys
 import sysconfig
 import time
 
-from beam_observer.recorded.codec import NS, typestore
+from beam_observer.recorded.codec import NS
 from beam_observer.recorded.errors import BagError, one_line
 from beam_observer.recorded.msgtypes import installed_interface
 from beam_observer.recorded.playback import MAX_GAP, Pacer
 from beam_observer.recorded.reader import iter_messages, open_bag
-from beam_observer.recorded.writer import _Staged, default_qos, METADATA_VERSION, RECORD_TOPICS
+from beam_observer.recorded.writer import BagWriter, RECORD_TOPICS
 
 HOLD_MAX = 100_000           # messages held before the first /clock (record --use-sim-time)
 
@@ -92,7 +93,11 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     Parameters
     ----------
     path : str
-        The bag directory to create (``<name>/<name>.mcap`` and ``metadata.yaml``).
+        The bag directory to create (``<name>/<name>.mcap``, and
+        ``metadata.yaml`` at the end), written by
+        `beam_observer.recorded.writer.BagWriter`: there from the start,
+        every chunk on the disk as it closes, ``beam-observer recover`` for
+        what a killed recorder leaves.
     topics : dict, optional
         ``{topic: msgtype}``; relative names are under `namespace`
         (`RECORD_TOPICS` by default).  Each type is checked by
@@ -129,19 +134,26 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     dict
         Messages written per topic.
 
+    Raises
+    ------
+    BagError
+        A bad type or an existing `path` (nothing created);
+        `beam_observer.recorded.writer.DiskFull` when the disk fills (the
+        complete chunks are kept, the file named, its messages counted).
+
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from rosbags.rosbag2 import StoragePlugin, Writer
     wanted = {_resolve(t, namespace): ty for t, ty in (topics or RECORD_TOPICS).items()}
     classes = {topic: message_class(msgtype) for topic, msgtype in wanted.items()}
+    if Path(path).exists():
+        raise BagError(f'{path} exists already: not overwriting it')
     own = context is None
     if own:
         context = rclpy.Context()
         context.init()
-    staged = _Staged(path, directory=True)
     node = rclpy.create_node('beam_bag_recorder', context=context,
                              parameter_overrides=[Parameter('use_sim_time',
                                                             value=use_sim_time)])
@@ -149,17 +161,10 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     if own_executor:
         executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    writer = Writer(staged.target, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    ts = typestore()
-    conns, counts = {}, {}
     clock = node.get_clock()
-    held, state = deque(), {'dropped': 0, 'start': None}
-    ok = False
-
-    def write(topic, t_ns, raw):
-        writer.write(conns[topic], t_ns, raw)
-        counts[topic] += 1
+    writer = None
+    conns = {}
+    held, state = deque(), {'dropped': 0, 'start': None, 'error': None}
 
     def valid_now():
         """Return the clock's time, or None before it is valid (no /clock yet)."""
@@ -170,7 +175,7 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
             state['start'] = now
         while held:                          # what came before the first /clock
             topic, raw = held.popleft()
-            write(topic, now, raw)
+            writer.write(conns[topic], now, raw)
         return now
 
     try:
@@ -178,20 +183,24 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
         while time.monotonic() < wait and not all(
                 node.get_publishers_info_by_topic(t) for t in wanted):
             executor.spin_once(timeout_sec=0.02)
+        writer = BagWriter(path)
         for topic, msgtype in wanted.items():
             infos = node.get_publishers_info_by_topic(topic)
             # reliable only if every publisher is (a best-effort reader matches any)
             reliable = bool(infos) and all(
                 i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-            conns[topic] = writer.add_connection(
-                topic, msgtype, typestore=ts,
-                offered_qos_profiles=[default_qos(reliable)])
-            counts[topic] = 0
+            conns[topic] = writer.add_connection(topic, msgtype, reliable)
 
             def on_message(raw, topic=topic):
-                now = valid_now()
-                if now is not None:
-                    write(topic, now, raw)
+                if state['error'] is not None:
+                    return
+                try:
+                    now = valid_now()
+                    if now is not None:
+                        writer.write(conns[topic], now, raw)
+                        return
+                except BagError as err:          # DiskFull: ends the recording
+                    state['error'] = err
                     return
                 if len(held) >= hold_max:
                     held.popleft()
@@ -208,7 +217,7 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
         log(f'recording {len(wanted)} topics to {path}{span}')
         deadline = None if duration is None or use_sim_time else time.monotonic() + duration
         try:
-            while context.ok():
+            while context.ok() and state['error'] is None:
                 if deadline is not None and time.monotonic() >= deadline:
                     break
                 if duration is not None and use_sim_time and state['start'] is not None \
@@ -217,26 +226,32 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
                 if stop is not None and stop():
                     break
                 executor.spin_once(timeout_sec=0.05)
-                if held:
-                    valid_now()
+                try:
+                    if held:
+                        valid_now()
+                    writer.tick()                # a chunk open for CHUNK_SECONDS: to disk
+                except BagError as err:
+                    state['error'] = err
         except KeyboardInterrupt:
             pass
+        if state['error'] is not None:
+            raise state['error']
         if held or state['dropped']:
             log(f'{len(held) + state["dropped"]} messages received before the first /clock '
                 'dropped' + (' (no /clock came)' if held else f' (more than {hold_max} held)'))
-        writer.close()
-        staged.commit()
-        ok = True
+        return writer.close()
     finally:
-        if not ok:
-            staged.abort()
+        if writer is not None and not writer.closed:
+            try:
+                writer.close()           # an error on the way: what was recorded is kept
+            except Exception:            # (a second error: the file stays recoverable)
+                pass
         executor.remove_node(node)
         node.destroy_node()
         if own_executor:
             executor.shutdown()
         if own:
             context.try_shutdown()
-    return counts
 
 
 def _clock_publisher(node):

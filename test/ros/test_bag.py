@@ -412,7 +412,7 @@ def test_direct_mcap_scan_and_sqlite3_read_the_same(tmp_path, plant_bag, setting
     assert os.path.exists(os.path.join(db, 'db.db3'))
     lite = rp.replay(db, settings)
     packed = rp.replay(write_plant_bag(str(tmp_path / 'zstd'), settings, SECONDS,
-                                        compress=True), settings)
+                                       compress=True), settings)
     assert fast.stamps == slow.stamps == lite.stamps == packed.stamps
     assert len(fast.stamps) == 1000
     for other in (slow, lite, packed):
@@ -426,7 +426,7 @@ def test_record_and_play_arguments_are_checked_before_ros(tmp_path, plant_bag, c
     rc, _, err = run_cli(capsys, 'record', str(tmp_path / 'r'), '--duration', '-1')
     assert rc == 2 and '--duration' in err
     rc, _, err = run_cli(capsys, 'play', plant_bag, '--rate', '0')
-    assert rc == 2 and '--rate 0.0: expected a number > 0' in err
+    assert rc == 2 and '--rate 0.0: expected a speed factor from 0.001 to 1000' in err
     rc, _, err = run_cli(capsys, 'play', str(tmp_path / 'none'))
     assert rc == 2 and 'no such bag' in err
     rc, _, err = run_cli(capsys, 'replay', plant_bag, '--sweep', '1', '6')

@@ -1,0 +1,229 @@
+"""A recording survives its recorder (issue 19.6): `BagWriter`, `recover`, disk full."""
+
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from beam_observer.recorded import codec
+from beam_observer.recorded import reader as rd
+from beam_observer.recorded import writer as wr
+from beam_observer.recorded.errors import BagError
+from beam_observer.recorded.recover import recover
+import numpy as np
+import pytest
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..'))
+NAMES = ['y0', 'y1', 'y2']
+
+
+def message(k):
+    """Return message `k` of a test recording: a JointState whose stamp is k ns."""
+    return codec.encode_joint_state(10**9 + k, NAMES, position=[k, 2.0 * k, -k])
+
+
+def mcap_library_messages(path):
+    """Return the (topic, log time, stamp) of every message, read by the mcap library."""
+    from mcap.reader import make_reader
+    with open(path, 'rb') as fh:
+        return [(ch.topic, m.log_time, codec.decode_joint_state(m.data).stamp_ns)
+                for _, ch, m in make_reader(fh).iter_messages(log_time_order=False)]
+
+
+def bag_messages(path):
+    """Return the (topic, log time, stamp) of every message, read through rosbags."""
+    with rd.open_bag(path) as reader:
+        return [(c.topic, t, codec.decode_joint_state(raw).stamp_ns)
+                for c, t, raw in reader.messages()]
+
+
+def write_bag(path, n, chunk_bytes=2048, finish=True):
+    writer = wr.BagWriter(path, chunk_bytes=chunk_bytes)
+    a = writer.add_connection('/beam/outputs', codec.JOINT_STATE)
+    b = writer.add_connection('/beam/inputs', codec.JOINT_STATE, reliable=False)
+    for k in range(n):
+        writer.write(a if k % 3 else b, 10**9 + 1000 * k, message(k))
+    if finish:
+        writer.close()
+    return writer
+
+
+def test_the_bag_directory_is_there_from_the_start_and_chunks_reach_the_disk(tmp_path):
+    path = tmp_path / 'rec'
+    ticks = [0.0]
+    writer = wr.BagWriter(str(path), chunk_bytes=1 << 20, chunk_seconds=1.0,
+                          clock=lambda: ticks[0])
+    assert path.is_dir() and (path / 'rec.mcap').is_file()
+    assert not (path / 'metadata.yaml').exists()
+    c = writer.add_connection('/beam/outputs', codec.JOINT_STATE)
+    start = os.path.getsize(path / 'rec.mcap')
+    for k in range(50):
+        writer.write(c, 10**9 + k, message(k))
+    assert os.path.getsize(path / 'rec.mcap') == start and writer.on_disk == 0
+    ticks[0] = 0.5
+    writer.tick()
+    assert writer.on_disk == 0            # younger than chunk_seconds: still open
+    ticks[0] = 1.0
+    writer.tick()                         # a second old: the chunk goes to the disk
+    assert writer.on_disk == 50 and os.path.getsize(path / 'rec.mcap') > start + 50 * 60
+    # what is on the disk now is what a recovery finds
+    writer._out.close()
+    report = recover(str(path))
+    assert report.messages == 50
+    assert [s for _, _, s in bag_messages(str(path))] == [10**9 + k for k in range(50)]
+
+
+def test_a_closed_bag_reads_back_by_rosbags_and_the_mcap_library(tmp_path):
+    path = str(tmp_path / 'b')
+    counts = write_bag(path, 400).counts()
+    assert counts == {'/beam/outputs': 266, '/beam/inputs': 134}
+    expected = [('/beam/outputs' if k % 3 else '/beam/inputs', 10**9 + 1000 * k, 10**9 + k)
+                for k in range(400)]
+    assert bag_messages(path) == expected
+    assert sorted(mcap_library_messages(os.path.join(path, 'b.mcap'))) == sorted(expected)
+    with rd.open_bag(path) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles[0].reliability.name
+               for c in reader.connections}
+    assert qos == {'/beam/outputs': 'RELIABLE', '/beam/inputs': 'BEST_EFFORT'}
+    before = open(os.path.join(path, 'b.mcap'), 'rb').read()
+    meta = open(os.path.join(path, 'metadata.yaml')).read()
+    report = recover(path)
+    assert report.line() == f'{path}: complete already, 400 messages: nothing changed'
+    assert open(os.path.join(path, 'b.mcap'), 'rb').read() == before
+    assert open(os.path.join(path, 'metadata.yaml')).read() == meta
+
+
+def chunk_ends(mcap_path):
+    """Return (end offset, last log time) of every chunk, from the complete file's summary."""
+    from mcap.reader import make_reader
+    with open(mcap_path, 'rb') as fh:
+        summary = make_reader(fh).get_summary()
+    return sorted((ci.chunk_start_offset + ci.chunk_length, ci.message_end_time)
+                  for ci in summary.chunk_indexes)
+
+
+def test_recovery_after_a_cut_at_any_byte_keeps_every_complete_chunk(tmp_path):
+    """Cut a closed bag anywhere: recovery keeps exactly the messages of the chunks before."""
+    ref = str(tmp_path / 'ref')
+    write_bag(ref, 300, chunk_bytes=1500)
+    data = open(os.path.join(ref, 'ref.mcap'), 'rb').read()
+    chunks = chunk_ends(os.path.join(ref, 'ref.mcap'))
+    ends, per_chunk = [e for e, _ in chunks], [t for _, t in chunks]
+    assert len(ends) >= 10
+    expected_all = bag_messages(ref)
+    rng = np.random.default_rng(5)
+    cuts = {int(c) for c in rng.integers(8, len(data), 40)}
+    cuts = sorted(cuts | {ends[0], ends[0] - 1, ends[3] + 1})
+    for i, cut in enumerate(cuts):
+        path = tmp_path / f'cut{i}'
+        path.mkdir()
+        (path / f'cut{i}.mcap').write_bytes(data[:cut])
+        complete = sum(1 for e in ends if e <= cut)
+        last_time = per_chunk[complete - 1] if complete else None
+        expected = [m for m in expected_all if last_time is not None and m[1] <= last_time]
+        if complete == 0:
+            # nothing complete: an empty but valid bag
+            report = recover(str(path))
+            assert report.messages == 0
+            continue
+        report = recover(str(path))
+        assert report.messages == len(expected), (cut, complete)
+        assert bag_messages(str(path)) == expected, cut
+        assert sorted(mcap_library_messages(str(path / f'cut{i}.mcap'))) == sorted(expected)
+        assert 'recovered' in report.line() and '\n' not in report.line()
+
+
+KILLED = r"""
+import sys, time
+sys.path.insert(0, {root!r})
+from beam_observer.recorded import codec, writer as wr
+w = wr.BagWriter({path!r}, chunk_bytes=1 << 30, chunk_seconds=0.05)
+c = w.add_connection('/beam/outputs', codec.JOINT_STATE)
+k = 0
+while True:
+    w.write(c, 10**9 + 1000 * k, codec.encode_joint_state(10**9 + k, ['y0'], position=[k]))
+    k += 1
+    before = w.on_disk
+    w.tick()
+    if w.on_disk != before:
+        print(w.on_disk, flush=True)
+    time.sleep(0.0005)
+"""
+
+
+def test_a_recorder_killed_with_sigkill_leaves_a_bag_that_recover_restores(tmp_path):
+    """SIGKILL mid-recording: every chunk that reached the disk is recovered."""
+    path = str(tmp_path / 'k1')
+    proc = subprocess.Popen([sys.executable, '-c', KILLED.format(root=ROOT, path=path)],
+                            stdout=subprocess.PIPE, text=True)
+    on_disk = 0
+    try:
+        deadline = time.monotonic() + 60
+        while on_disk < 400 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            on_disk = int(line)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert on_disk >= 400, on_disk
+    assert os.path.isdir(path) and not os.path.exists(os.path.join(path, 'metadata.yaml'))
+    with pytest.raises(BagError):           # not readable as it is
+        bag_messages(path)
+    from beam_observer.cli import main
+    assert main(['recover', path]) == 0
+    got = bag_messages(path)
+    # every message that was on the disk when its count was printed, and in order
+    assert len(got) >= on_disk
+    assert [s for _, _, s in got] == [10**9 + k for k in range(len(got))]
+    assert os.path.exists(os.path.join(path, 'metadata.yaml'))
+
+
+class Full:
+    """``os.write`` on a disk with `room` bytes left: ENOSPC after them (a partial write)."""
+
+    def __init__(self, room):
+        self.room = room
+
+    def __call__(self, fd, data):
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, 'No space left on device')
+        n = min(len(data), self.room)
+        self.room -= n
+        return os.write(fd, bytes(data[:n]))
+
+
+@pytest.mark.parametrize('room', [3000, 20_000, 20_001, 55_555])
+def test_a_full_disk_keeps_what_was_written_and_names_the_file(room, tmp_path, monkeypatch):
+    path = str(tmp_path / 'full')
+    monkeypatch.setattr(wr, '_write', Full(room))
+    writer = wr.BagWriter(path, chunk_bytes=2048)
+    c = writer.add_connection('/beam/outputs', codec.JOINT_STATE)
+    with pytest.raises(wr.DiskFull) as err:
+        for k in range(100_000):
+            writer.write(c, 10**9 + 1000 * k, message(k))
+    text = str(err.value)
+    assert '\n' not in text and os.path.join(path, 'full.mcap') in text, text
+    assert err.value.finished and f'kept the {err.value.messages} messages' in text
+    assert writer.closed
+    got = bag_messages(path)                 # a valid bag: the complete chunks
+    assert len(got) == err.value.messages > 0
+    assert [s for _, _, s in got] == [10**9 + k for k in range(len(got))]
+    assert os.path.getsize(os.path.join(path, 'full.mcap')) > room * 0.5
+    assert writer.close() == {'/beam/outputs': writer.topics[0]['message_count']}
+
+
+def test_recover_refuses_what_is_not_a_bag_in_one_line(tmp_path, capsys):
+    from beam_observer.cli import main
+    (tmp_path / 'junk.mcap').write_bytes(b'not mcap at all')
+    (tmp_path / 'empty').mkdir()
+    for arg in (str(tmp_path / 'none'), str(tmp_path / 'junk.mcap'), str(tmp_path / 'empty'),
+                str(tmp_path / 'x\x1b[2J')):
+        assert main(['recover', arg]) == 2
+        err = capsys.readouterr().err
+        assert err.count('\n') == 1 and err.rstrip('\n').isprintable(), err
