@@ -25,11 +25,24 @@ def message(k):
 
 
 def mcap_library_messages(path):
-    """Return the (topic, log time, stamp) of every message, read by the mcap library."""
-    from mcap.reader import make_reader
+    """
+    Return the (topic, log time, stamp) of every message, read by the mcap library.
+
+    Through the summary, as rosbag2's MCAP plugin reads: the footer's CRC, the
+    statistics and a chunk index per chunk must be right.
+    """
+    from mcap.reader import make_reader, SeekingReader
     with open(path, 'rb') as fh:
-        return [(ch.topic, m.log_time, codec.decode_joint_state(m.data).stamp_ns)
-                for _, ch, m in make_reader(fh).iter_messages(log_time_order=False)]
+        reader = make_reader(fh, validate_crcs=True)
+        assert isinstance(reader, SeekingReader)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, path
+        out = [(ch.topic, m.log_time, codec.decode_joint_state(m.data).stamp_ns)
+               for _, ch, m in reader.iter_messages(log_time_order=False)]
+        assert summary.statistics.message_count == len(out)
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 0
+        assert {m.name for m in summary.metadata_indexes} >= {'rosbag2'}
+    return out
 
 
 def bag_messages(path):
@@ -182,6 +195,7 @@ def test_a_recorder_killed_with_sigkill_leaves_a_bag_that_recover_restores(tmp_p
     assert len(got) >= on_disk
     assert [s for _, _, s in got] == [10**9 + k for k in range(len(got))]
     assert os.path.exists(os.path.join(path, 'metadata.yaml'))
+    assert sorted(mcap_library_messages(os.path.join(path, 'k1.mcap'))) == sorted(got)
 
 
 class Full:
@@ -213,6 +227,7 @@ def test_a_full_disk_keeps_what_was_written_and_names_the_file(room, tmp_path, m
     assert writer.closed
     got = bag_messages(path)                 # a valid bag: the complete chunks
     assert len(got) == err.value.messages > 0
+    assert sorted(mcap_library_messages(os.path.join(path, 'full.mcap'))) == sorted(got)
     assert [s for _, _, s in got] == [10**9 + k for k in range(len(got))]
     assert os.path.getsize(os.path.join(path, 'full.mcap')) > room * 0.5
     assert writer.close() == {'/beam/outputs': writer.topics[0]['message_count']}

@@ -284,12 +284,12 @@ def _finish(fh, scan, metadata_text):
     summary_offset_start = summary_start + summary.count
     for o in offsets:
         o.write(summary)
-    data = summary.end()
+    data = summary.end()             # (end() hands the bytes over and empties the builder)
     crc = zlib.crc32(struct.pack('<BQQQ', Opcode.FOOTER, 20, summary_start,
                                  summary_offset_start), zlib.crc32(data))
     Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
            summary_crc=crc).write(summary)
-    fh.write(out.end() + summary.end() + MAGIC)
+    fh.write(out.end() + data + summary.end() + MAGIC)
     fh.flush()
     os.fsync(fh.fileno())
 

@@ -254,3 +254,57 @@ def test_a_sim_time_recording_holds_what_comes_before_the_clock_and_counts_its_d
     # --duration on the recording's clock: 1.0 s of /clock, about 0.5 s of wall time
     assert 0.95e9 <= end - times[0] <= 1.1e9, (end - times[0])
     assert end_wall - state['first_clock_wall'] < 0.9
+
+
+def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_context,
+                                                                            tmp_path):
+    """Issue 19.6, live: ``beam-observer record`` killed with SIGKILL, then ``recover``."""
+    import signal
+    import subprocess
+    import sys
+    from beam_observer.cli import main
+    node = rclpy.create_node('kill_source', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    pub = node.create_publisher(JointState, '/rwk/outputs',
+                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    sent = {'n': 0}
+
+    def tick():
+        sent['n'] += 1
+        pub.publish(joint_state(sent['n'], ['y0'], np.full(1, float(sent['n']))))
+    node.create_timer(0.002, tick)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.01)
+                                               for _ in iter(stop.is_set, True)])
+    spinner.start()
+    path = tmp_path / 'k1'
+    mcap = path / 'k1.mcap'
+    proc = subprocess.Popen([sys.executable, '-m', 'beam_observer', 'record', str(path),
+                             '--topics', '/rwk/outputs'], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith('recording 1 topics to')
+        assert path.is_dir() and mcap.is_file()          # there from the start
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and mcap.stat().st_size < 30_000:
+            time.sleep(0.1)                              # chunks on the disk (1 s each)
+        on_disk = mcap.stat().st_size
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        stop.set()
+        spinner.join(10)
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    assert on_disk >= 30_000 and not (path / 'metadata.yaml').exists()
+    assert main(['recover', str(path)]) == 0
+    with rd.open_bag(str(path)) as reader:
+        stamps = [codec.decode_joint_state(raw).stamp_ns for _, _, raw in reader.messages()]
+        (conn,) = reader.connections
+    assert conn.topic == '/rwk/outputs' and conn.msgtype == codec.JOINT_STATE
+    assert len(stamps) > 200 and stamps == sorted(stamps)
+    assert stamps[-1] - stamps[0] == len(stamps) - 1         # none lost in between
+    assert_rosbag2_mcap_readable(str(path))
