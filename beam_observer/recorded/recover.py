@@ -67,9 +67,10 @@ class Report:
             return (f'{self.path}: complete already, {self.messages} messages'
                     + ('; metadata.yaml written' if self.metadata_written else
                        ': nothing changed'))
-        return (f'recovered {self.path}: {self.messages} messages on '
-                f'{len({t["name"] for f in self.files for t in f.topics})} topics in '
-                f'{sum(f.chunks for f in self.files)} chunks'
+        topics = len({t['name'] for f in self.files for t in f.topics})
+        chunks = sum(f.chunks for f in self.files)
+        return (f'recovered {self.path}: {self.messages} messages on {topics} '
+                f'topic{"s" if topics != 1 else ""} in {chunks} chunk{"s" if chunks != 1 else ""}'
                 + (f' ({cut} bytes of an unfinished end dropped)' if cut else ''))
 
 
