@@ -30,7 +30,7 @@ import time
 
 from beam_observer.recorded.codec import (encode_float64, encode_joint_states, FLOAT64,
                                           JOINT_STATE, NS, typestore)
-from beam_observer.recorded.errors import BagError
+from beam_observer.recorded.errors import BagError, one_line
 import numpy as np
 
 METADATA_VERSION = 8        # what Jazzy's rosbag2 writes (rosbag2_storage BagMetadata)
@@ -53,9 +53,10 @@ class DiskFull(BagError):
     def __init__(self, path, messages, finished):
         self.path, self.messages, self.finished = path, messages, finished
         tail = ('closed as a valid bag' if finished else
-                f'run `beam-observer recover {Path(path).parent}` once there is space')
-        super().__init__(f'no space left on the device writing {path}: kept the {messages} '
-                         f'messages that reached it ({tail})')
+                f'run `beam-observer recover {one_line(Path(path).parent, 120)}` once there '
+                'is space')
+        super().__init__(f'no space left on the device writing {one_line(path, 160)}: kept the '
+                         f'{messages} messages that reached it ({tail})')
 
 
 class _ChunkFile:

@@ -308,3 +308,54 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_
     assert len(stamps) > 200 and stamps == sorted(stamps)
     assert stamps[-1] - stamps[0] == len(stamps) - 1         # none lost in between
     assert_rosbag2_mcap_readable(str(path))
+
+
+def test_record_on_a_full_disk_says_so_in_one_line_and_keeps_the_bag(ros_context, tmp_path,
+                                                                      capsys, monkeypatch):
+    """Issue 19.6: ``record`` with ENOSPC after 150 kB: exit 2, the file named, a valid bag."""
+    import errno
+    import os
+    from beam_observer.cli import main
+    from beam_observer.recorded import writer as wr
+    room = {'left': 150_000}
+
+    def full_write(fd, data):
+        if room['left'] <= 0:
+            raise OSError(errno.ENOSPC, 'No space left on device')
+        n = min(len(data), room['left'])
+        room['left'] -= n
+        return os.write(fd, bytes(data[:n]))
+    monkeypatch.setattr(wr, '_write', full_write)
+    node = rclpy.create_node('full_source', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    pub = node.create_publisher(JointState, '/rwf/outputs',
+                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    sent = {'n': 0}
+
+    def tick():
+        sent['n'] += 1
+        pub.publish(joint_state(sent['n'], ['y0'], np.full(1, float(sent['n']))))
+    node.create_timer(0.001, tick)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.01)
+                                               for _ in iter(stop.is_set, True)])
+    spinner.start()
+    path = tmp_path / 'full'
+    try:
+        rc = main(['record', str(path), '--topics', '/rwf/outputs', '--duration', '20'])
+    finally:
+        stop.set()
+        spinner.join(10)
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count('\n') == 1, err
+    assert f'no space left on the device writing {path / "full.mcap"}: kept the ' in err
+    assert 'closed as a valid bag' in err
+    kept = int(err.split('kept the ')[1].split()[0])
+    with rd.open_bag(str(path)) as reader:
+        stamps = [codec.decode_joint_state(raw).stamp_ns for _, _, raw in reader.messages()]
+    assert len(stamps) == kept > 100 and stamps == sorted(stamps)
+    assert_rosbag2_mcap_readable(str(path))
