@@ -310,8 +310,8 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_
     assert_rosbag2_mcap_readable(str(path))
 
 
-def test_record_on_a_full_disk_says_so_in_one_line_and_keeps_the_bag(ros_context, tmp_path,
-                                                                      capsys, monkeypatch):
+def test_record_on_a_full_disk_says_so_in_one_line_and_keeps_the_bag(
+        ros_context, tmp_path, capsys, monkeypatch):
     """Issue 19.6: ``record`` with ENOSPC after 150 kB: exit 2, the file named, a valid bag."""
     import errno
     import os
