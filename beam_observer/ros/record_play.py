@@ -279,8 +279,24 @@ def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, 
 
     Parameters
     ----------
+    path : str
+        The bag (a rosbag2 directory or a ``.mcap`` file).
     rate : float
         Speed factor, within `beam_observer.recorded.playback.RATE_RANGE`.
+    clock : bool
+        Publish ``/clock``.
+    clock_hz : float
+        Rate of the ``/clock`` messages between two message times.
+    topics : collection of str, optional
+        Only these topics (all by default).
+    context : rclpy.Context, optional
+        An initialised context (a new one otherwise).
+    log : callable
+        Takes the start line and the lines of skipped jumps.
+    start_wait : float
+        Wall seconds to wait for subscribers to match before the first message.
+    max_gap : float
+        Seconds of bag time; see above.
 
     Returns
     -------
