@@ -253,21 +253,24 @@ class BagWriter:
         """Write one message (serialised CDR) at `log_time` (ns)."""
         if self._failed:
             return
-        topic = self.topics[channel - 1]
         if self._opened is None:
             self._opened = self._clock()
-
-        def add():
+        try:
             self._mcap.add_message(channel, log_time, data, log_time)
             self.written += 1
             if self._out.pending:            # a chunk closed: out with it
                 self._out.flush()
                 self.on_disk = self.written
                 self._opened = None
-        self._guard(add)
+        except OSError as err:
+            self._fail(err)
+        topic = self.topics[channel - 1]
         topic['message_count'] += 1
-        topic['start'] = log_time if topic['start'] is None else min(topic['start'], log_time)
-        topic['end'] = log_time if topic['end'] is None else max(topic['end'], log_time)
+        if topic['start'] is None:
+            topic['start'] = topic['end'] = log_time
+        elif not topic['start'] <= log_time <= topic['end']:
+            topic['start'] = min(topic['start'], log_time)
+            topic['end'] = max(topic['end'], log_time)
 
     def tick(self):
         """Close the open chunk if it is older than `chunk_seconds` (call it now and then)."""
@@ -284,10 +287,14 @@ class BagWriter:
         try:
             step()
         except OSError as err:
-            if err.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
-                raise
-            self._failed = self.closed = True
-            raise self._salvage() from None
+            self._fail(err)
+
+    def _fail(self, err):
+        """Raise `DiskFull` for a full disk (after `_salvage`), `err` itself otherwise."""
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            raise err
+        self._failed = self.closed = True
+        raise self._salvage() from None
 
     def _salvage(self):
         """Cut the file back to its last complete chunk; close it as a valid bag if we can."""
