@@ -35,6 +35,8 @@ from beam_observer.core.errors import ParameterError
 import numpy as np
 
 NS = 1_000_000_000
+#: ``header.frame_id`` of ``commands_stamped``: a command, or the reason of a zero.
+COMMAND_STATUSES = ('command', 'zero: disabled', 'zero: stale', 'zero: late')
 #: Statuses of ``estimate`` (observer_node's header.frame_id) that may be commanded on.
 FRESH_STATUSES = frozenset(('corrected', 'predicted'))
 #: Wall seconds without an estimate after which it is stale whatever the clock says.

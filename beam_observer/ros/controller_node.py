@@ -58,6 +58,16 @@ on going stale, late or disabled the node commands zero once (the plant
 holds the last command), then nothing until a fresh estimate.  The design
 (K and the spillover check) is `beam_observer.core.command_policy.ControllerDesign`.
 
+Messages on the wire.  ``estimate`` is taken as its serialized bytes
+(``raw=True``) and decoded by `beam_observer.recorded.cdr.JointStateReader`
+(the mode names compared as bytes, numpy views on the values; a message
+that is not little-endian CDR or runs short is rejected as ``malformed``),
+then validated by `read_vector` as before; ``commands`` and
+``commands_stamped`` are written into pre-encoded buffers
+(`beam_observer.recorded.templates`: one per ``header.frame_id`` status) and
+published as bytes, so no message object is built per sample
+(docs/codec.md).
+
 Services.  ``~/enable`` (std_srvs/SetBool) sets ``controller.enabled``
 through the parameter, so the parameter always says what the node does:
 false commands zero once and stops, true resumes with the next fresh
@@ -67,16 +77,18 @@ Any node may call it, set the parameters or publish ``/parameter_events``:
 docs/control.md ("Who may change the controller") says how SROS2 closes that.
 """
 
-from array import array
 import time
 
 from beam_observer.config.settings import controller_limits, input_limits
 from beam_observer.core.command_policy import (  # noqa: F401 (FRESH_STATUSES: the node's face)
-    CommandPolicy, ControllerDesign, FRESH_STATUSES, per_input_values, WALL_STALE)
+    COMMAND_STATUSES, CommandPolicy, ControllerDesign, FRESH_STATUSES, per_input_values,
+    WALL_STALE)
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.estimator import NS
 from beam_observer.ros import diagnostics
-from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
+from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
+from beam_observer.recorded.templates import Float64MultiArrayTemplate, TemplateSet
+from beam_observer.ros.messages import read_vector, SampleError
 from beam_observer.ros.params import create_publisher, declare_settings, set_parameters_callback
 from beam_observer.ros.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
@@ -125,11 +137,10 @@ class ControllerNode(Node):
                                     st['controller.max_delay'], st['controller.enabled'],
                                     plant_limits=input_limits(st))
         self.rate = diagnostics.RateMeter()
-        # the messages, built once and filled in place
-        self._command = Float64MultiArray()
-        self._command.data = array('d', bytes(8 * n_in))
-        self._command_view = np.frombuffer(self._command.data, dtype=float)
-        self._stamped = JointStateWriter(self.input_names, ('effort',))
+        # the messages, encoded once and filled in place (docs/codec.md)
+        self._command = Float64MultiArrayTemplate(n_in)
+        self._stamped = TemplateSet(self.input_names, n_effort=n_in, frame_ids=COMMAND_STATUSES)
+        self._reader = JointStateReader(self.mode_names)
 
         reliable = QoSProfile(depth=DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                               history=HistoryPolicy.KEEP_LAST)
@@ -139,7 +150,7 @@ class ControllerNode(Node):
                                                        reliability=ReliabilityPolicy.RELIABLE,
                                                        history=HistoryPolicy.KEEP_LAST))
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'estimate', self.on_estimate, reliable)
+        self.create_subscription(JointState, 'estimate', self.on_estimate, reliable, raw=True)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.enable_calls = self.disable_calls = 0
@@ -247,23 +258,33 @@ class ControllerNode(Node):
         if step.logs:
             self._logs(step)
 
-    def on_estimate(self, msg):
-        """Read the estimate, ask the policy, publish what it says (module docstring)."""
+    def on_estimate(self, raw):
+        """
+        Decode the estimate, ask the policy, publish what it says (module docstring).
+
+        Parameters
+        ----------
+        raw : bytes
+            The serialized ``sensor_msgs/JointState`` (a raw take).
+
+        """
         wall = time.monotonic()
         try:
+            msg = self._reader(raw)
             xi = read_vector(msg, 'position', self.mode_names)
             eta = read_vector(msg, 'velocity', self.mode_names)
+        except MalformedMessage as err:
+            self._act(self.policy.reject(SampleError('malformed', str(err)), wall))
+            return
         except SampleError as err:
             self._act(self.policy.reject(err, wall))
             return
-        self._act(self.policy.step(stamp_to_ns(msg.header.stamp), msg.header.frame_id,
-                                   xi, eta, self._now_ns(), wall))
+        self._act(self.policy.step(msg.stamp_ns, msg.frame_id, xi, eta, self._now_ns(), wall))
 
     def _publish(self, stamp, u, what):
-        self._command_view[:] = u
-        self.pub_commands.publish(self._command)
+        self.pub_commands.publish(self._command.fill(u))
         if self.pub_stamped.get_subscription_count():
-            self.pub_stamped.publish(self._stamped.fill(stamp, u, frame_id=what))
+            self.pub_stamped.publish(self._stamped.fill(what, stamp, effort=u))
 
     def freshness(self):
         """Return ``(fresh, text)`` of the last estimate now (`CommandPolicy.freshness`)."""

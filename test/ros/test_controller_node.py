@@ -16,6 +16,7 @@ import os
 from beam_observer.config.settings import coerce, runtime_names, Settings
 from beam_observer.core.errors import ParameterError
 from beam_observer.ros.controller_node import ControllerNode, WALL_STALE
+from beam_observer.recorded.cdr import encode_joint_state, parse_joint_state
 from beam_observer.ros.messages import joint_state
 from beam_observer.testing import node_executable, NodeProcess, parameters, Pipeline
 from diagnostic_msgs.msg import DiagnosticArray
@@ -23,6 +24,7 @@ import numpy as np
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -419,6 +421,36 @@ def test_bad_estimates_are_rejected_counted_and_the_node_keeps_running(ros_conte
         assert len(values['last_rejected']) <= 200
         feed.send(5)
         assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
+
+
+def test_malformed_serialized_estimates_are_rejected_with_the_reason(ros_context):
+    # The estimate is taken raw (serialized bytes): what a typed subscription
+    # would never hand over (big-endian CDR, a truncated message, lengths
+    # running past the end) is refused as ``malformed``, the node keeps running.
+    with _lone(ros_context, 'ctl_raw') as pipe:
+        feed = Feed(pipe)
+        good = bytes(serialize_message(joint_state(feed.now_ns, feed.names, Z[:N], Z[N:],
+                                                   frame_id='corrected')))
+        big_endian = b'\x00\x00' + good[2:]
+        truncated = good[:len(good) // 2]
+        lying = bytearray(encode_joint_state(feed.now_ns, feed.names, Z[:N], Z[N:],
+                                             frame_id='corrected'))
+        vel_off, n_vel = parse_joint_state(bytes(lying)).arrays[1]
+        end = vel_off + 8 * n_vel                                   # the effort count
+        lying[end:end + 4] = (10 ** 9).to_bytes(4, 'little')
+        for raw in (big_endian, truncated, bytes(lying)):
+            before = pipe.controller.rejected
+            feed.pub.publish(raw)
+            assert pipe.spin_until(lambda: pipe.controller.rejected > before, 10)
+            assert pipe.controller.last_reject.startswith('malformed'), \
+                pipe.controller.last_reject
+        assert len(feed.commands) == 0
+        feed.send(5)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
+        stamped = feed.stamped.messages[-1]
+        assert stamped.header.frame_id == 'command'
+        assert list(stamped.name) == pipe.controller.input_names
+        np.testing.assert_array_equal(np.array(stamped.effort), feed.commands[-1])
 
 
 def test_the_node_class_refuses_like_the_executable(ros_context):
