@@ -268,7 +268,6 @@ def encode_float64(value):
     return b'\x00\x01\x00\x00\x00\x00\x00\x00' + struct.pack('<d', value)
 
 
-
 def decode_joint_states(rows):
     """
     Decode serialised JointStates that share one layout at once, or return None.
@@ -317,4 +316,3 @@ def decode_joint_states(rows):
                    if n else np.zeros((len(rows), 0)) for off, n in arrays)
     sample = JointStateSample(int(stamps[0]), frame, names, *(b[0] for b in blocks))
     return stamps, sample, blocks
-

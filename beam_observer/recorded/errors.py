@@ -1,4 +1,4 @@
-"""The one error of recorded data, `BagError`, and `one_line` for what it echoes (docs/replay.md)."""
+"""The error of recorded data, `BagError`, and `one_line` for what it echoes (docs/replay.md)."""
 
 
 class BagError(Exception):

@@ -25,9 +25,8 @@ import os
 import struct
 import zlib
 
-import numpy as np
-
 from beam_observer.recorded.errors import BagError, one_line
+import numpy as np
 
 #: Largest uncompressed chunk accepted (bytes), declared or actual.  The package's
 #: writers (rosbags, the recorder) write chunks of about 1 MiB, rosbag2 of 4 MiB;
@@ -92,21 +91,48 @@ def _string(buf, off):
 
 
 class _Channels:
-    """The channels of one file: id -> topic; a redeclaration for another topic is an error."""
+    """
+    The channels of one file: id -> topic.
+
+    A channel (or schema) id declared again with other contents is an error
+    (the MCAP specification: records sharing an id must be identical);
+    rosbags keeps the first declaration, the mcap library the last.
+    """
 
     def __init__(self, path, topics):
         self.path, self.topics = path, topics
         self.seen, self.wanted = {}, {}
+        self.bodies, self.schemas = {}, {}
 
-    def add(self, buf, off):
+    def add(self, buf, off, stop=None):
+        """Take the channel record at `off` of `buf` (ending at `stop`, else the end)."""
+        stop = len(buf) if stop is None else stop
         cid = struct.unpack_from('<H', buf, off)[0]
-        topic, _ = _string(buf, off + 4)
-        old = self.seen.setdefault(cid, topic)
-        if old != topic:
-            raise BagError(f'{self.path}: channel {cid} is declared for {one_line(old, 80)} '
-                           f'and again for {one_line(topic, 80)}; nothing written')
+        topic, end = _string(buf, off + 4)
+        _, end = _string(buf, end)                     # message encoding
+        (n,) = _U32.unpack_from(buf, end)              # metadata map
+        if end + 4 + n > stop:
+            raise BagError(f'{self.path}: a channel record is damaged; nothing written')
+        body = bytes(buf[off:end + 4 + n])
+        old = self.bodies.setdefault(cid, body)
+        if old != body:
+            raise BagError(f'{self.path}: channel {cid} is declared for '
+                           f'{one_line(self.seen[cid], 80)} and again '
+                           + (f'for {one_line(topic, 80)}' if topic != self.seen[cid]
+                              else 'with other contents') + '; nothing written')
+        self.seen[cid] = topic
         if topic in self.topics:
             self.wanted[cid] = topic
+
+    def schema(self, body):
+        """Take a schema record's `body`."""
+        if len(body) < 2:
+            raise BagError(f'{self.path}: a schema record is damaged; nothing written')
+        sid = struct.unpack_from('<H', body, 0)[0]
+        old = self.schemas.setdefault(sid, bytes(body))
+        if old != body:
+            raise BagError(f'{self.path}: schema {sid} is declared twice with other '
+                           'contents; nothing written')
 
     def undeclared(self, cid):
         """Return the error of a message on channel `cid`, never declared before it."""
@@ -114,34 +140,43 @@ class _Channels:
                         'declared before it; nothing written')
 
 
-def mcap_blocks(files, topics):
+def mcap_blocks(files, topics, totals=None):
     """
     Yield ``(path, channels, data)``: runs of MCAP records that may hold messages on `topics`.
 
     `data` is a chunk's records (decompressed, `decompress`) or one message
     record outside chunks; ``channels.wanted`` maps the channel ids seen so
     far on `topics` to the topic, and scanning `data` (`block_messages`)
-    adds the channels it declares.
+    adds the channels it declares.  After the data section the summary is
+    walked too (`_check_summary`).  `totals`, a dict, gets ``'bytes'``: the
+    records' size once decompressed, summed over `files`.
 
     Raises
     ------
     BagError
         Not an MCAP file; a record longer than what is left of the file (cut
         short, or a length such as 2^63); a chunk's records longer than the
-        chunk; a chunk or data-section CRC that does not match; no data end
-        record; a channel id redeclared (`_Channels`); `decompress`'s errors.
+        chunk; a record beyond the cap (`MAX_CHUNK_BYTES`); a chunk,
+        attachment, data-section or summary CRC that does not match; no data
+        end record; a channel or schema id redeclared otherwise
+        (`_Channels`); `decompress`'s errors; `_check_summary`'s.
 
     """
     topics = set(topics)
+    totals = {} if totals is None else totals
+    totals.setdefault('bytes', 0)
+    limit = MAX_CHUNK_BYTES
     for path in files:
         size = os.path.getsize(path)
         channels = _Channels(path, topics)
+        chunks = {}                       # offset -> length of each chunk record (the index)
         with open(path, 'rb') as fh:
             head = fh.read(8)
             if head != _MAGIC:
                 raise BagError(f'{path}: not an MCAP file')
             crc = zlib.crc32(head)
             while True:
+                at = fh.tell()
                 head = fh.read(9)
                 if len(head) < 9:
                     raise BagError(f'{path}: cut short (no data end record); nothing written')
@@ -150,6 +185,13 @@ def mcap_blocks(files, topics):
                 if length > left:
                     raise BagError(f'{path}: a record declares {length} bytes, {left} are left '
                                    'in the file (cut short or corrupt); nothing written')
+                if op not in (0x04, 0x05, 0x06, _DATA_END, _FOOTER, 0x03) \
+                        and length > _PIECE:
+                    crc = _skip(fh, length, zlib.crc32(head, crc), path, op)  # streamed
+                    continue
+                if length > limit + limit // 8 + _PIECE:
+                    raise BagError(f'{path}: a record of {length} bytes, more than the limit '
+                                   f'of {limit} bytes (MAX_CHUNK_BYTES); nothing written')
                 body = fh.read(length)
                 if op == _DATA_END:
                     stored = _U32.unpack_from(body, 0)[0] if length >= 4 else 0
@@ -157,16 +199,107 @@ def mcap_blocks(files, topics):
                         raise BagError(f'{path}: data section checksum mismatch (stored '
                                        f'{stored:#010x}, computed {crc:#010x}); nothing '
                                        'written')
+                    _check_summary(path, fh, size, chunks)
                     break
                 if op == _FOOTER:
                     break
                 crc = zlib.crc32(body, zlib.crc32(head, crc))
-                if op == 0x04:
+                if op == 0x03:
+                    channels.schema(body)
+                elif op == 0x04:
                     channels.add(body, 0)
                 elif op == 0x05:
+                    totals['bytes'] += 9 + length
                     yield path, channels, head + body
                 elif op == 0x06:
-                    yield path, channels, _chunk_records(path, body)
+                    chunks[at] = 9 + length
+                    data = _chunk_records(path, body)
+                    totals['bytes'] += len(data)
+                    yield path, channels, data
+                elif op == 0x09:
+                    _check_attachment(path, body)
+
+
+_PIECE = 1 << 20      # records other than chunks and messages are read in pieces this long
+
+
+def _skip(fh, length, crc, path, op):
+    """Read a long record of no interest in pieces, for the data-section CRC only."""
+    if op == 0x09:                 # an attachment holds its own CRC: check it
+        body = fh.read(length)
+        _check_attachment(path, body)
+        return zlib.crc32(body, crc)
+    while length:
+        piece = fh.read(min(length, _PIECE))
+        crc = zlib.crc32(piece, crc)
+        length -= len(piece)
+    return crc
+
+
+def _check_attachment(path, body):
+    """Refuse an attachment whose CRC is present and does not match."""
+    try:
+        off = 16
+        for _ in range(2):               # name, media type
+            _, off = _string(body, off)
+        (n,) = _U64.unpack_from(body, off)
+        if off + 8 + n + 4 > len(body):
+            raise BagError('short')
+        (stored,) = _U32.unpack_from(body, off + 8 + n)
+    except (BagError, struct.error):
+        raise BagError(f'{path}: an attachment record is damaged; nothing written') from None
+    if stored and zlib.crc32(body[:off + 8 + n]) != stored:
+        raise BagError(f'{path}: attachment checksum mismatch; nothing written')
+
+
+def _check_summary(path, fh, size, chunks):
+    """
+    Walk the summary after the data end record: lengths, chunk indexes, the summary CRC.
+
+    Every record's length must fit the file; every chunk index must point at a
+    chunk record of the data section with its length (so that a reader
+    following the index reads only chunks the walk checked); the footer must
+    end the file (where the seeking readers look for it), and its CRC, when
+    present, must match.  Nothing after the data end record (a file cut
+    there): nothing to check, the seeking readers refuse it.
+    """
+    start = fh.tell()
+    if start == size:
+        return
+    crc = 0
+    while True:
+        at = fh.tell()
+        head = fh.read(9)
+        if len(head) < 9:
+            raise BagError(f'{path}: cut short in the summary (no footer); nothing written')
+        op, length = _REC.unpack(head)
+        left = size - fh.tell()
+        if length > left or length > MAX_CHUNK_BYTES:
+            raise BagError(f'{path}: a summary record declares {length} bytes, {left} are '
+                           'left in the file (cut short or corrupt); nothing written')
+        body = fh.read(length)
+        if op == _FOOTER:
+            if length != 20 or at + 9 + 20 + 8 != size or fh.read(8) != _MAGIC:
+                raise BagError(f'{path}: the footer is damaged or not at the end of the '
+                               'file; nothing written')
+            summary_start, _, stored = struct.unpack('<QQI', body)
+            crc = zlib.crc32(head + body[:16], crc)
+            if summary_start not in (0, start):
+                raise BagError(f'{path}: the footer points at {summary_start}, not at the '
+                               f'summary ({start}); nothing written')
+            if stored and summary_start and stored != crc:
+                raise BagError(f'{path}: summary checksum mismatch (stored {stored:#010x}, '
+                               f'computed {crc:#010x}); nothing written')
+            return
+        crc = zlib.crc32(body, zlib.crc32(head, crc))
+        if op == 0x08:
+            if length < 32:
+                raise BagError(f'{path}: a chunk index record is too short; nothing written')
+            offset, chunk_length = struct.unpack_from('<QQ', body, 16)
+            if chunks.get(offset) != chunk_length:
+                raise BagError(f'{path}: a chunk index points at {offset} ({chunk_length} '
+                               'bytes), where the data section has no such chunk; nothing '
+                               'written')
 
 
 def _chunk_records(path, body):
@@ -208,7 +341,9 @@ def block_messages(path, channels, data, off=0):
             elif cid not in channels.seen:
                 raise channels.undeclared(cid)
         elif op == 0x04:
-            channels.add(data, start)
+            channels.add(data, start, off)
+        elif op == 0x03:
+            channels.schema(data[start:off])
 
 
 def mcap_messages(files, topics):
@@ -400,7 +535,7 @@ def mcap_batch(files, kind_of, total, progress=None):
     rows = {k: out.rows(k) for k in kinds}          # (settles the loose messages)
     codes = np.concatenate(out.codes) if out.codes else np.zeros(0, dtype=np.int8)
     return Batch(rows, {k: np.flatnonzero(codes == i) for i, k in enumerate(kinds)},
-                  out.count, out.first, out.last)
+                 out.count, out.first, out.last)
 
 
 @dataclass
@@ -412,5 +547,3 @@ class Batch:
     count: int = 0
     first: int = None     # receive times (ns) of the first and last message
     last: int = None
-
-

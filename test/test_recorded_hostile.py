@@ -1,0 +1,204 @@
+"""
+Hostile and damaged bags (issue 19, items 2-5 and 8), without ROS.
+
+The bags are built here: with the mcap library's writer (which stores the
+chunk, data-section and summary CRCs, as rosbag2's does), then changed byte
+by byte with this file's own record walk (`records`, independent of
+`beam_observer.recorded.scan`), or with rosbags for rosbag2 directories.
+Every refusal is checked on every reading path (the scan, the mcap library,
+rosbags; clock stamp and receive) and by the CLI (exit 2, one line, no CSV).
+"""
+
+import os
+from pathlib import Path
+import struct
+import zlib
+
+from beam_observer.cli import main
+from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.recorded import codec
+from beam_observer.recorded import replay as rp
+from beam_observer.recorded.errors import BagError
+from plant_samples import plant_samples
+import pytest
+
+CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'beam.yaml'
+#: (reader, clock) of every path a replay can take through an MCAP file
+PATHS = [('auto', 'stamp'), ('mcap', 'stamp'), ('rosbags', 'stamp'), ('auto', 'receive'),
+         ('rosbags', 'receive')]
+
+
+@pytest.fixture(scope='module')
+def settings():
+    return Settings({**load_parameter_file(str(CONFIG)), 'modes': 8})
+
+
+def messages(settings, seconds=0.1, t0_ns=1000 * codec.NS):
+    """``[(topic, receive_ns, raw)]``: the plant's inputs and outputs, as `record` writes them."""
+    system = settings.system()
+    out = []
+    for t, u, y, _, _ in plant_samples(settings, seconds, t0_ns=t0_ns):
+        out.append(('/beam/inputs', t + 50_000,
+                    codec.encode_joint_state(t, system.input_names, effort=u)))
+        out.append(('/beam/outputs', t + 51_000,
+                    codec.encode_joint_state(t, system.output_names, position=y)))
+    return out
+
+
+def write_mcap(path, msgs, compression='none', chunk_size=1 << 20, topics=()):
+    """Write `msgs` to a bare .mcap with the mcap library (CRCs stored), `topics` first."""
+    from mcap.writer import CompressionType, Writer
+    msgdef, _ = codec.typestore().generate_msgdef(codec.JOINT_STATE, ros_version=2)
+    with open(path, 'wb') as fh:
+        writer = Writer(fh, chunk_size=chunk_size, enable_data_crcs=True,
+                        compression=CompressionType[compression.upper()])
+        writer.start(profile='ros2', library='test')
+        sid = writer.register_schema(codec.JOINT_STATE, 'ros2msg', msgdef.encode())
+        ids = {}
+        for topic in [*topics, *(m[0] for m in msgs)]:
+            if topic not in ids:
+                ids[topic] = writer.register_channel(topic, 'cdr', sid)
+        for topic, t, raw in msgs:
+            writer.add_message(ids[topic], log_time=t, data=raw, publish_time=t)
+        writer.finish()
+    return str(path)
+
+
+def records(data, start=8, stop=None):
+    """``[(offset, opcode, length)]`` of the records in ``data[start:stop]`` (the body at +9)."""
+    stop = len(data) - 8 if stop is None else stop
+    out, off = [], start
+    while off + 9 <= stop:
+        op, n = struct.unpack_from('<BQ', data, off)
+        out.append((off, op, n))
+        off += 9 + n
+    return out
+
+
+def chunk_parts(data, off):
+    """Return ``(records_start, records_length)`` of the chunk record at `off` (uncompressed)."""
+    body = off + 9
+    (n,) = struct.unpack_from('<I', data, body + 28)           # compression string
+    (length,) = struct.unpack_from('<Q', data, body + 32 + n)
+    return body + 40 + n, length
+
+
+def fix_crcs(data):
+    """Recompute the chunk (uncompressed), data-section and summary CRCs of changed bytes."""
+    recs = records(data)
+    for off, op, _ in recs:
+        if op == 0x06:
+            start, n = chunk_parts(data, off)
+            struct.pack_into('<I', data, off + 9 + 24, zlib.crc32(data[start:start + n]))
+    end = next(off for off, op, _ in recs if op == 0x0F)
+    struct.pack_into('<I', data, end + 9, zlib.crc32(data[:end]))
+    foot = next(off for off, op, _ in recs if op == 0x02)
+    (summary,) = struct.unpack_from('<Q', data, foot + 9)
+    if summary:
+        struct.pack_into('<I', data, foot + 9 + 16, zlib.crc32(data[summary:foot + 9 + 16]))
+    return data
+
+
+def replay_line(path, settings, reader, clock):
+    """Return the one line of the `BagError` a replay raises, or the result."""
+    try:
+        return rp.replay(str(path), settings, reader=reader, clock=clock)
+    except BagError as err:
+        return str(err)
+
+
+def assert_refused(path, settings, capsys, tmp_path, expect):
+    """Check that every path refuses `path` with one line holding `expect`, the CLI too."""
+    lines = {replay_line(path, settings, r, c) for r, c in PATHS}
+    assert len(lines) == 1, lines
+    line = lines.pop()
+    assert isinstance(line, str) and expect in line and '\n' not in line, line
+    before = set(os.listdir(tmp_path))
+    out_csv = tmp_path / 'e.csv'
+    rc = main(['replay', str(path), '--modes', '8', '--csv', str(out_csv), '--quiet'])
+    out, err = capsys.readouterr()
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and expect in err, (out, err)
+    assert set(os.listdir(tmp_path)) == before         # no CSV, no temporary file
+    return line
+
+
+def changed(tmp_path, good, change, name='bad.mcap', crcs=True):
+    """Write a copy of the file `good` with ``change(bytearray)`` applied (CRCs recomputed)."""
+    data = bytearray(Path(good).read_bytes())
+    change(data)
+    if crcs:
+        fix_crcs(data)
+    path = tmp_path / name
+    path.write_bytes(bytes(data))
+    return path
+
+
+@pytest.fixture
+def good(tmp_path, settings):
+    """Return a bag of the mcap library: a few uncompressed chunks, CRCs stored."""
+    (tmp_path / 'src').mkdir()
+    path = write_mcap(tmp_path / 'src' / 'good.mcap', messages(settings), chunk_size=16 << 10)
+    res = rp.replay(path, settings)
+    assert res.outputs == 100 and len(res.stamps) == 100 and not res.rejected
+    return path
+
+
+def first(data, op):
+    return next(r for r in records(data) if r[1] == op)
+
+
+# -- 19.4: every CRC that is present, every length against the file ---------------------
+
+def test_a_flipped_bit_in_a_chunk_is_refused_by_every_path(tmp_path, good, settings, capsys):
+    def flip(data):
+        off, _, n = first(data, 0x06)
+        data[off + 9 + n - 30] ^= 0x04          # inside the last message's values
+
+    assert_refused(changed(tmp_path, good, flip, crcs=False), settings, capsys, tmp_path,
+                   'chunk checksum mismatch')
+
+    def flip_no_data_crc(data):                 # only the chunk's own CRC can tell
+        flip(data)
+        struct.pack_into('<I', data, first(data, 0x0F)[0] + 9, 0)
+
+    assert_refused(changed(tmp_path, good, flip_no_data_crc, 'b2.mcap', crcs=False), settings,
+                   capsys, tmp_path, 'chunk checksum mismatch')
+
+
+def test_data_section_and_summary_crcs_are_checked(tmp_path, good, settings, capsys):
+    def chunk_time(data):                       # a chunk's start time: not in its own CRC
+        data[first(data, 0x06)[0] + 9] ^= 0x01
+
+    assert_refused(changed(tmp_path, good, chunk_time, crcs=False), settings, capsys, tmp_path,
+                   'data section checksum mismatch')
+
+    def statistics(data):                       # the summary's message count
+        data[first(data, 0x0B)[0] + 9] ^= 0x01
+
+    assert_refused(changed(tmp_path, good, statistics, 's.mcap', crcs=False), settings,
+                   capsys, tmp_path, 'summary checksum mismatch')
+
+
+@pytest.mark.parametrize('what, value, expect', [
+    ('record', 1 << 63, 'a record declares 9223372036854775808 bytes'),
+    ('records', 1 << 63, 'declares 9223372036854775808 bytes of records'),
+    ('uncompressed', 1 << 62, 'declares 4611686018427387904 bytes uncompressed, more than '
+     'the limit of 268435456 bytes'),
+    ('index', 12345, 'a chunk index points at 12345'),
+])
+def test_lengths_are_checked_against_the_file(tmp_path, good, settings, capsys, what, value,
+                                              expect):
+    def change(data):
+        off, _, n = first(data, 0x06)
+        if what == 'record':
+            struct.pack_into('<Q', data, off + 1, value)
+        elif what == 'records':
+            start, _ = chunk_parts(data, off)
+            struct.pack_into('<Q', data, start - 8, value)
+        elif what == 'uncompressed':
+            struct.pack_into('<Q', data, off + 9 + 16, value)
+        else:
+            struct.pack_into('<Q', data, first(data, 0x08)[0] + 9 + 16, value)
+
+    assert_refused(changed(tmp_path, good, change, crcs=what != 'record'), settings, capsys,
+                   tmp_path, expect)
