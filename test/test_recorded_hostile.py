@@ -16,7 +16,7 @@ import zlib
 
 from beam_observer.cli import main
 from beam_observer.config.settings import load_parameter_file, Settings
-from beam_observer.recorded import codec
+from beam_observer.recorded import codec, scan
 from beam_observer.recorded import replay as rp
 from beam_observer.recorded.errors import BagError
 from plant_samples import plant_samples
@@ -202,3 +202,102 @@ def test_lengths_are_checked_against_the_file(tmp_path, good, settings, capsys, 
 
     assert_refused(changed(tmp_path, good, change, crcs=what != 'record'), settings, capsys,
                    tmp_path, expect)
+
+
+# -- 19.3: a chunk's uncompressed size is capped, decompressed as a stream --------------
+
+def bomb(tmp_path, good, compression, declared, actual, name='bomb.mcap'):
+    """Return `good` with its first chunk replaced: `declared` bytes that expand to `actual`."""
+    piece = bytes(8 << 20)
+    if compression == 'zstd':
+        import zstandard
+        comp = zstandard.ZstdCompressor().compressobj()        # no content size in the frame
+        packed = b''.join(comp.compress(piece) for _ in range(actual // len(piece)))
+        packed += comp.flush()
+    else:
+        import lz4.frame
+        comp = lz4.frame.LZ4FrameCompressor()
+        packed = comp.begin() + b''.join(comp.compress(piece)
+                                         for _ in range(actual // len(piece))) + comp.flush()
+    data = Path(good).read_bytes()
+    off, _, n = first(data, 0x06)
+    body = (struct.pack('<QQQI', 0, 0, declared, 0) + struct.pack('<I', len(compression))
+            + compression.encode() + struct.pack('<Q', len(packed)) + packed)
+    data = bytearray(data[:off] + b'\x06' + struct.pack('<Q', len(body)) + body
+                     + data[off + 9 + n:])
+    struct.pack_into('<I', data, first(data, 0x0F)[0] + 9, 0)           # no data CRC
+    path = tmp_path / name
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_a_zstd_chunk_beyond_a_small_cap_is_refused(tmp_path, settings, capsys, monkeypatch):
+    (tmp_path / 'src').mkdir()
+    path = write_mcap(tmp_path / 'src' / 'z.mcap', messages(settings), 'zstd',
+                      chunk_size=64 << 10)
+    assert rp.replay(path, settings).outputs == 100          # under the default cap
+    monkeypatch.setattr(scan, 'MAX_CHUNK_BYTES', 32 << 10)
+    assert_refused(path, settings, capsys, tmp_path, 'more than the limit of 32768 bytes')
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4'])
+def test_a_chunk_that_expands_past_what_it_declares_is_refused(tmp_path, good, settings,
+                                                               capsys, compression):
+    path = bomb(tmp_path, good, compression, 1 << 16, 64 << 20)
+    assert_refused(path, settings, capsys, tmp_path,
+                   'a chunk expands to more than the 65536 bytes it declares')
+
+
+MEMORY_PROBE = """
+import json, resource, sys
+from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.recorded import replay as rp, scan
+from beam_observer.recorded.errors import BagError
+config, good, bad, cap = sys.argv[1:5]
+scan.MAX_CHUNK_BYTES = int(cap)
+settings = Settings({**load_parameter_file(config), 'modes': 8})
+for reader in rp.READERS:              # every lazy import and the estimator, before the baseline
+    rp.replay(good, settings, reader=reader)
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+lines = []
+for reader, clock in [('auto', 'stamp'), ('mcap', 'stamp'), ('rosbags', 'receive')]:
+    try:
+        rp.replay(bad, settings, reader=reader, clock=clock)
+        lines.append('accepted')
+    except BagError as err:
+        lines.append(str(err))
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({'kib': peak - base, 'lines': lines}))
+"""
+
+
+@pytest.mark.parametrize('compression, declared', [('zstd', 8 << 20), ('lz4', 8 << 20),
+                                                   ('zstd', 512 << 20)])
+def test_a_decompression_bomb_costs_at_most_the_cap(tmp_path, good, compression, declared):
+    """512 MiB of zeros (a few kB packed) behind a chunk: the peak RSS grows by the cap at most."""
+    import json
+    import subprocess
+    import sys
+    cap = 16 << 20
+    path = bomb(tmp_path, good, compression, declared, 512 << 20)
+    assert path.stat().st_size < 4 << 20
+    out = subprocess.run([sys.executable, '-c', MEMORY_PROBE, str(CONFIG), good, str(path),
+                          str(cap)], capture_output=True, text=True, timeout=300, check=True)
+    probe = json.loads(out.stdout)
+    expect = ('more than the limit of 16777216 bytes' if declared > cap
+              else f'more than the {declared} bytes it declares')
+    assert all(expect in line for line in probe['lines']), probe
+    # ru_maxrss in KiB (Linux): what the refusals added to the peak, at most twice the cap
+    assert probe['kib'] * 1024 < 2 * cap, probe
+
+
+def test_a_bag_too_large_once_decompressed_is_streamed(tmp_path, settings, monkeypatch):
+    (tmp_path / 'src').mkdir()
+    path = write_mcap(tmp_path / 'src' / 'z.mcap', messages(settings, 0.5), 'zstd',
+                      chunk_size=64 << 10)
+    whole = rp.replay(path, settings)
+    assert whole.one_pass
+    size = os.path.getsize(path)
+    monkeypatch.setattr(rp, 'ONE_PASS_MAX_BYTES', 2 * size)      # the file fits, its records not
+    streamed = rp.replay(path, settings)
+    assert not streamed.one_pass and streamed.stamps == whole.stamps

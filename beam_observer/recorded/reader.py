@@ -11,21 +11,21 @@ sqlite3 bags through rosbags (`iter_messages`).
 
 Before any library reads an MCAP file, `check_mcap` walks it
 (`beam_observer.recorded.scan.mcap_blocks`): lengths against the file, the
-chunk size cap `beam_observer.recorded.scan.MAX_CHUNK_BYTES`, the CRCs, and
-redeclared channel ids.  The linear reader, not the seeking one, because
-a summary's chunk indexes could point at a chunk the walk never saw.  A
+chunk size cap `beam_observer.recorded.scan.MAX_CHUNK_BYTES`, the CRCs, the
+summary's chunk indexes and redeclared channel ids.  The linear reader, not
+the seeking one, reads the messages: it reads the chunks the walk checked.  A
 ``metadata.yaml`` may name only plain files inside the bag directory
 (`check_metadata`).
 """
 
 import contextlib
+import os
 from pathlib import Path
-
-from mcap.decoder import DecoderFactory
 
 from beam_observer.recorded.codec import JOINT_STATE, JointStateDecoder, MalformedMessage
 from beam_observer.recorded.errors import BagError, one_line
 from beam_observer.recorded.scan import mcap_blocks
+from mcap.decoder import DecoderFactory
 
 
 def check_metadata(path):
@@ -59,7 +59,7 @@ def check_metadata(path):
         raise BagError(f'{meta}: relative_file_paths is not a list of file names')
     for name in files:
         if not isinstance(name, str) or name in ('', '.', '..') or '/' in name \
-                or '\\' in name or not name.isprintable():
+                or '\\' in name or not name.isprintable() or os.path.isabs(name):
             raise BagError(f'{meta}: relative_file_paths names {one_line(repr(name), 80)}: '
                            'only plain file names inside the bag directory are allowed')
 
@@ -183,14 +183,22 @@ def check_mcap(files):
     """
     Walk MCAP `files` once and refuse a hostile or damaged one before any library reads it.
 
+    Returns
+    -------
+    int
+        The bytes of their records once decompressed (what a reader holding
+        them all would hold).
+
     Raises
     ------
     BagError
         What `beam_observer.recorded.scan.mcap_blocks` refuses.
 
     """
-    for _ in mcap_blocks(files, ()):
+    totals = {}
+    for _ in mcap_blocks(files, (), totals):
         pass
+    return totals['bytes']
 
 
 class JointStateDecoderFactory(DecoderFactory):

@@ -21,8 +21,6 @@ import bisect
 from collections import deque
 import time
 
-import numpy as np
-
 from beam_observer.core.samples import MAX_ABS, read_vector, SampleError
 from beam_observer.recorded.codec import (decode_joint_states, JointStateDecoder,
                                           MalformedMessage, NS)
@@ -31,10 +29,12 @@ from beam_observer.recorded.reader import (check_mcap, connections_of, damaged, 
                                            iter_messages, mcap_files, mcap_library_messages,
                                            open_bag)
 from beam_observer.recorded.scan import Batch, mcap_batch
+import numpy as np
 
 SORT_WINDOW = NS            # stamp order restored within 1 s of stamp time
-# The one-pass replay holds the selected messages in memory: bags whose MCAP files are
-# larger than this are replayed sample by sample (streamed), whatever their shape.
+# The one-pass replay holds the selected messages in memory: bags whose MCAP records
+# are larger than this once decompressed are replayed sample by sample (streamed),
+# whatever their shape.
 ONE_PASS_MAX_BYTES = 2 << 30
 DEFAULT_TOPICS = {'outputs': '/beam/outputs', 'inputs': '/beam/inputs',
                   'true_state': '/beam/true_state'}
@@ -327,7 +327,7 @@ class Replay:
 
     # -- results -------------------------------------------------------------
     def reject(self, kind, err):
-        """Count a message that the node would reject (`ReplayResult.rejected`)."""
+        """Count a message that the node would refuse, in `ReplayResult.rejected`."""
         key = (kind, err.reason)
         self.res.rejected[key] = self.res.rejected.get(key, 0) + 1
         self.res.last_reject = f'{kind}: {err.reason}: {getattr(err, "detail", err)}'
@@ -451,7 +451,7 @@ class Replay:
 
 
 def _decoded(stream, kind_of):
-    """``(kind, receive_ns, sample or MalformedMessage)`` of ``(topic, receive_ns, raw)``."""
+    """Yield ``(kind, receive_ns, sample or MalformedMessage)`` of ``(topic, receive_ns, raw)``."""
     decoders = {k: JointStateDecoder() for k in set(kind_of.values())}
     for topic, t, raw in stream:
         kind = kind_of[topic]
@@ -463,7 +463,7 @@ def _decoded(stream, kind_of):
 
 
 def _build(settings):
-    """The observer, the estimator and the names, exactly as the observer node builds them."""
+    """Return the system and the estimator, built exactly as the observer node builds them."""
     from beam_observer.config.settings import OBSERVER_ARGUMENTS
     from beam_observer.core.errors import translated
     from beam_observer.core.estimator import make_observer, StreamingEstimator
@@ -502,8 +502,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     one_pass : bool
         With ``clock='stamp'`` and MCAP files, replay a regular bag in one
         pass (`StreamingEstimator.run_at_stamps`: the same result, bit for
-        bit, see `ReplayResult.one_pass`), if its MCAP files hold at most
-        `ONE_PASS_MAX_BYTES` (they are read into memory); False: always
+        bit, see `ReplayResult.one_pass`), if its MCAP records hold at most
+        `ONE_PASS_MAX_BYTES` decompressed (they are read into memory); False: always
         sample by sample.
 
     Returns
@@ -531,8 +531,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     res = ReplayResult(list(system.mode_names), out_names)
     t_start = time.perf_counter()
     files = mcap_files(bag)
+    held = None
     if files is not None:
-        check_mcap(files)                # before rosbags or the mcap library read them
+        held = check_mcap(files)         # before rosbags or the mcap library read them
     with open_bag(bag) as bag_reader:
         conns = {'outputs': connections_of(bag_reader, names['outputs']),
                  'inputs': connections_of(bag_reader, names['inputs'], required=False),
@@ -546,7 +547,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
         run = Replay(est, res, clock, tracker, out_names, in_names,
                      int(round(NS / settings['observer.rate'])))
         if files is not None and clock == 'stamp' and one_pass \
-                and sum(f.stat().st_size for f in files) <= ONE_PASS_MAX_BYTES:
+                and held <= ONE_PASS_MAX_BYTES:
             # progress: reading the first fifth, folding in the rest
             read = mcap_batch if reader == 'auto' else library_batch
             try:
@@ -560,8 +561,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                 run.first, run.last = batch.first, batch.last
         if not res.one_pass:             # irregular, or not one pass: sample by sample
             if files is not None:
-                stream = ((kind_of[t], r, s) for t, r, s in mcap_library_messages(files,
-                                                                                   kind_of))
+                stream = ((kind_of[t], r, s)
+                          for t, r, s in mcap_library_messages(files, kind_of))
             else:
                 selected = [c for cs in conns.values() for c in cs]
                 stream = _decoded(((c.topic, t, raw) for c, t, raw in
@@ -592,4 +593,3 @@ def rejection_line(res):
     return (f'{total} messages rejected' + (f' ({", ".join(parts)})' if parts else '')
             + (f'; {", ".join(extra)}' if extra else '')
             + (f'; last: {res.last_reject}' if total else ''))
-

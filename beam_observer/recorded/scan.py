@@ -77,9 +77,12 @@ def decompress(path, compression, data, size, limit=None):
     except Exception as err:                 # zstandard.ZstdError, RuntimeError (lz4)
         raise BagError(f'{path}: a chunk does not decompress ({type(err).__name__}: '
                        f'{one_line(err)}); nothing written') from None
-    if len(out) != size:
-        raise BagError(f'{path}: a chunk expands to {"more than " if len(out) > size else ""}'
-                       f'{len(out)} bytes, not the {size} it declares; nothing written')
+    if len(out) > size:
+        raise BagError(f'{path}: a chunk expands to more than the {size} bytes it declares '
+                       '(decompression stopped there); nothing written')
+    if len(out) < size:
+        raise BagError(f'{path}: a chunk expands to {len(out)} bytes, not the {size} it '
+                       'declares; nothing written')
     return out
 
 
