@@ -11,6 +11,7 @@ rosbags; clock stamp and receive) and by the CLI (exit 2, one line, no CSV).
 
 import os
 from pathlib import Path
+import shutil
 import struct
 import zlib
 
@@ -301,3 +302,66 @@ def test_a_bag_too_large_once_decompressed_is_streamed(tmp_path, settings, monke
     monkeypatch.setattr(rp, 'ONE_PASS_MAX_BYTES', 2 * size)      # the file fits, its records not
     streamed = rp.replay(path, settings)
     assert not streamed.one_pass and streamed.stamps == whole.stamps
+
+
+# -- 19.5: metadata.yaml names plain files inside the bag directory only ---------------
+
+def write_rosbag2(path, msgs):
+    """Write a rosbag2 directory (MCAP storage, metadata.yaml) with rosbags; return its file."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conns = {}
+    for topic, t, raw in msgs:
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, codec.JOINT_STATE,
+                                                 typestore=codec.typestore())
+        writer.write(conns[topic], t, raw)
+    writer.close()
+    return next(Path(path).glob('*.mcap'))
+
+
+def set_files(bag, names):
+    import yaml
+    meta = Path(bag) / 'metadata.yaml'
+    info = yaml.safe_load(meta.read_text())
+    info['rosbag2_bagfile_information']['relative_file_paths'] = names
+    meta.write_text(yaml.safe_dump(info))
+
+
+@pytest.fixture
+def two_bags(tmp_path, settings):
+    """Return a rosbag2 bag of 0.1 s and, outside it, the file of another of 0.2 s."""
+    bag = tmp_path / 'bag'
+    inner = write_rosbag2(bag, messages(settings, 0.1))
+    outer = write_rosbag2(tmp_path / 'secret', messages(settings, 0.2))
+    assert rp.replay(str(bag), settings).outputs == 100
+    return bag, inner, outer
+
+
+@pytest.mark.parametrize('name', ['../secret/secret.mcap', 'ABS', 'sub/bag.mcap', '..',
+                                  'a\nb.mcap', 'a\\b.mcap'])
+def test_metadata_naming_files_elsewhere_is_refused(tmp_path, settings, capsys, two_bags,
+                                                    name):
+    bag, inner, outer = two_bags
+    name = str(outer) if name == 'ABS' else name
+    (bag / 'sub').mkdir()
+    shutil.copy(inner, bag / 'sub' / 'bag.mcap')
+    decoy = bag / Path(name).name                  # what rosbags would read: the basename
+    if not decoy.exists() and Path(name).name not in ('', '..'):
+        inner.rename(decoy)
+    set_files(bag, [name])
+    line = assert_refused(bag, settings, capsys, tmp_path,
+                          'only plain file names inside the bag directory are allowed')
+    assert repr(name)[1:40] in line                       # escaped, cut short
+
+
+def test_a_symbolic_link_out_of_the_bag_is_refused(tmp_path, settings, capsys, two_bags):
+    bag, inner, outer = two_bags
+    (bag / 'link.mcap').symlink_to(outer)
+    set_files(bag, ['link.mcap'])
+    assert_refused(bag, settings, capsys, tmp_path, 'a symbolic link out of the bag directory')
+    # a link to a file of the bag itself is the bag's file
+    (bag / 'link.mcap').unlink()
+    (bag / 'link.mcap').symlink_to(inner.name)
+    assert rp.replay(str(bag), settings).outputs == 100

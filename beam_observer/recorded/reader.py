@@ -33,9 +33,11 @@ def check_metadata(path):
     Refuse a ``metadata.yaml`` whose ``relative_file_paths`` leave the bag directory.
 
     Only plain file names are allowed: no ``..``, no absolute path, no
-    separator, no control character.  Nothing to check for a bare file or a
-    directory without (or with an unreadable) ``metadata.yaml``: rosbags
-    reports those.
+    separator, no control character, no symbolic link to a file outside the
+    directory (rosbags reads the base name inside the directory, the MCAP
+    readers would follow the path: both must read the same file).  Nothing to
+    check for a bare file or a directory without (or with an unreadable)
+    ``metadata.yaml``: rosbags reports those.
 
     Raises
     ------
@@ -57,11 +59,16 @@ def check_metadata(path):
         return
     if not isinstance(files, list):
         raise BagError(f'{meta}: relative_file_paths is not a list of file names')
+    inside = p.resolve()
     for name in files:
         if not isinstance(name, str) or name in ('', '.', '..') or '/' in name \
                 or '\\' in name or not name.isprintable() or os.path.isabs(name):
             raise BagError(f'{meta}: relative_file_paths names {one_line(repr(name), 80)}: '
                            'only plain file names inside the bag directory are allowed')
+        if (p / name).is_symlink() and (p / name).resolve().parent != inside:
+            raise BagError(f'{meta}: relative_file_paths names {one_line(repr(name), 80)}, '
+                           'a symbolic link out of the bag directory: only files inside it '
+                           'are allowed')
 
 
 def open_bag(path):
