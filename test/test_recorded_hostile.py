@@ -365,3 +365,93 @@ def test_a_symbolic_link_out_of_the_bag_is_refused(tmp_path, settings, capsys, t
     (bag / 'link.mcap').unlink()
     (bag / 'link.mcap').symlink_to(inner.name)
     assert rp.replay(str(bag), settings).outputs == 100
+
+
+# -- 19.8: every path gives the same answer --------------------------------------------
+
+def results(path, settings):
+    """Return ``{(reader, clock): (estimates, rejected, counters) or the error line}``."""
+    out = {}
+    for reader, clock in PATHS:
+        res = replay_line(path, settings, reader, clock)
+        out[reader, clock] = res if isinstance(res, str) else (
+            res.stamps, [s.tolist() for s in res.states], res.rejected, res.counters)
+    return out
+
+
+def assert_same_everywhere(path, settings):
+    """Check that every reader gives the same replay of `path`, per clock; return one."""
+    got = results(path, settings)
+    for clock in ('stamp', 'receive'):
+        ones = [v for (_, c), v in got.items() if c == clock]
+        assert all(v == ones[0] for v in ones), clock
+    return got
+
+
+def effort_count_at(raw, n):
+    """Return the offset of the effort count of an input JointState of `n` values."""
+    ats = [at for at in (len(raw) - 8 * n - 4, len(raw) - 8 * n - 8)
+           if struct.unpack_from('<I', raw, at)[0] == n]
+    assert len(ats) == 1
+    return ats[0]
+
+
+def test_the_layout_cache_still_checks_the_array_counts(tmp_path, settings):
+    msgs = messages(settings, 0.1)
+    n = settings.system().n_inputs
+    k = 20                                          # an input, the tenth
+    assert msgs[k][0] == '/beam/inputs' and len(msgs[k][2]) == len(msgs[k - 2][2])
+    hostile = bytearray(msgs[k][2])
+    struct.pack_into('<I', hostile, effort_count_at(hostile, n), 10**9)
+    hostile = bytes(hostile)
+    # the previous input's length and names: a decoder that has seen it refuses it as a
+    # fresh one does, and as rosbags does
+    warm = codec.JointStateDecoder()
+    warm(msgs[k - 2][2])
+    for decode in (warm, codec.JointStateDecoder()):
+        with pytest.raises(codec.MalformedMessage):
+            decode(hostile)
+    with pytest.raises(Exception):
+        codec.typestore().deserialize_cdr(hostile, codec.JOINT_STATE)
+    msgs[k] = (msgs[k][0], msgs[k][1], hostile)
+    (tmp_path / 'src').mkdir()
+    got = assert_same_everywhere(write_mcap(tmp_path / 'src' / 'c.mcap', msgs), settings)
+    for (_, clock), value in got.items():
+        # one estimate per output (stamp); per tick that folded outputs in (receive)
+        assert value[2] == {('inputs', 'malformed'): 1}
+        assert len(value[0]) == 100 or clock == 'receive' and len(value[0]) > 90, clock
+
+
+def test_a_channel_id_declared_again_for_another_topic_is_refused(tmp_path, settings,
+                                                                  capsys):
+    msgs = messages(settings, 0.2)
+    half = len(msgs) // 2
+    ghost = [('/beam/ghost', t + 500, raw) for topic, t, raw in msgs[half:]
+             if topic == '/beam/outputs']
+    msgs = sorted(msgs + ghost, key=lambda m: m[1])
+    (tmp_path / 'src').mkdir()
+    good = write_mcap(tmp_path / 'src' / 'g.mcap', msgs, chunk_size=16 << 10)
+    assert rp.replay(good, settings).outputs == 200
+
+    def redeclare(data):
+        ids = {}
+        for off, op, _ in records(data):
+            if op != 0x06:
+                continue
+            start, n = chunk_parts(data, off)
+            for at, inner, _ in records(data, start, start + n):
+                if inner == 0x04:
+                    (size,) = struct.unpack_from('<I', data, at + 13)
+                    topic = bytes(data[at + 17:at + 17 + size]).decode()
+                    ids[topic] = struct.unpack_from('<H', data, at + 9)[0]
+                    if topic == '/beam/ghost':
+                        struct.pack_into('<H', data, at + 9, ids['/beam/outputs'])
+                elif inner == 0x05 and '/beam/ghost' in ids and \
+                        struct.unpack_from('<H', data, at + 9)[0] == ids['/beam/ghost']:
+                    struct.pack_into('<H', data, at + 9, ids['/beam/outputs'])
+        assert '/beam/ghost' in ids
+
+    bad = changed(tmp_path, good, redeclare)
+    line = assert_refused(bad, settings, capsys, tmp_path, 'is declared for /beam/outputs and '
+                          'again for /beam/ghost')
+    assert line == assert_same_everywhere(bad, settings)['auto', 'stamp']

@@ -186,9 +186,13 @@ def mcap_files(path):
     return files if all(f.suffix == '.mcap' and f.is_file() for f in files) else None
 
 
-def check_mcap(files):
+def check_mcap(files, inner=True):
     """
     Walk MCAP `files` once and refuse a hostile or damaged one before any library reads it.
+
+    `inner`: the records inside the chunks too (a channel id redeclared, a
+    message on an undeclared channel); False for a caller that scans them
+    itself (`beam_observer.recorded.scan.mcap_batch`).
 
     Returns
     -------
@@ -203,7 +207,7 @@ def check_mcap(files):
 
     """
     totals = {}
-    for _ in mcap_blocks(files, (), totals):
+    for _ in mcap_blocks(files, (), totals, inner):
         pass
     return totals['bytes']
 

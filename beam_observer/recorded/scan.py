@@ -143,7 +143,7 @@ class _Channels:
                         'declared before it; nothing written')
 
 
-def mcap_blocks(files, topics, totals=None):
+def mcap_blocks(files, topics, totals=None, inner=False):
     """
     Yield ``(path, channels, data)``: runs of MCAP records that may hold messages on `topics`.
 
@@ -152,7 +152,10 @@ def mcap_blocks(files, topics, totals=None):
     far on `topics` to the topic, and scanning `data` (`block_messages`)
     adds the channels it declares.  After the data section the summary is
     walked too (`_check_summary`).  `totals`, a dict, gets ``'bytes'``: the
-    records' size once decompressed, summed over `files`.
+    records' size once decompressed, summed over `files`.  `inner`: also
+    walk the records inside each block (`block_messages`: the channel and
+    schema records, a message on an undeclared channel) before yielding it,
+    for a caller that does not scan the blocks itself.
 
     Raises
     ------
@@ -213,11 +216,15 @@ def mcap_blocks(files, topics, totals=None):
                     channels.add(body, 0)
                 elif op == 0x05:
                     totals['bytes'] += 9 + length
+                    if inner:
+                        _walk(path, channels, head + body)
                     yield path, channels, head + body
                 elif op == 0x06:
                     chunks[at] = 9 + length
                     data = _chunk_records(path, body)
                     totals['bytes'] += len(data)
+                    if inner:
+                        _walk(path, channels, data)
                     yield path, channels, data
                 elif op == 0x09:
                     _check_attachment(path, body)
@@ -322,6 +329,16 @@ def _chunk_records(path, body):
         raise BagError(f'{path}: chunk checksum mismatch (stored {stored:#010x}, computed '
                        f'{zlib.crc32(data):#010x}); nothing written')
     return data
+
+
+def _walk(path, channels, data):
+    """Walk the records of a block for their checks alone (`block_messages`)."""
+    wanted, channels.wanted = channels.wanted, {}
+    try:
+        for _ in block_messages(path, channels, data):
+            pass
+    finally:
+        channels.wanted = {**wanted, **channels.wanted}
 
 
 def block_messages(path, channels, data, off=0):
