@@ -20,6 +20,7 @@ from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.recorded import codec, scan
 from beam_observer.recorded import replay as rp
 from beam_observer.recorded.errors import BagError
+import numpy as np
 from plant_samples import plant_samples
 import pytest
 
@@ -254,6 +255,7 @@ import json, resource, sys
 from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.recorded import replay as rp, scan
 from beam_observer.recorded.errors import BagError
+import numpy as np
 config, good, bad, cap = sys.argv[1:5]
 scan.MAX_CHUNK_BYTES = int(cap)
 settings = Settings({**load_parameter_file(config), 'modes': 8})
@@ -455,3 +457,50 @@ def test_a_channel_id_declared_again_for_another_topic_is_refused(tmp_path, sett
     line = assert_refused(bad, settings, capsys, tmp_path, 'is declared for /beam/outputs and '
                           'again for /beam/ghost')
     assert line == assert_same_everywhere(bad, settings)['auto', 'stamp']
+
+
+# -- 19.2: receive-time jumps ----------------------------------------------------------
+
+def same_estimates(a, b):
+    return a.stamps == b.stamps and all(np.array_equal(x, y) for x, y in zip(a.states, b.states))
+
+
+@pytest.mark.timeout(120)
+def test_a_receive_time_of_2_63_is_skipped_and_reported(tmp_path, settings, capsys):
+    msgs = messages(settings, 0.2)
+    k = 101                                           # an output in the middle
+    assert msgs[k][0] == '/beam/outputs'
+    (tmp_path / 'src').mkdir()
+    ordinary = write_mcap(tmp_path / 'src' / 'ordinary.mcap', msgs)
+    clean = write_mcap(tmp_path / 'src' / 'clean.mcap', msgs[:k] + msgs[k + 1:])
+    msgs[k] = (msgs[k][0], (1 << 63) - 1, msgs[k][2])
+    path = write_mcap(tmp_path / 'src' / 'jump.mcap', msgs)
+    for reader, clock in PATHS:
+        res = rp.replay(path, settings, reader=reader, clock=clock)
+        if clock == 'receive':
+            # skipped, as if it were not in the bag (rosbags reads it last: the same)
+            assert res.rejected == {('outputs', 'receive_time_jump'): 1}, reader
+            assert same_estimates(res, rp.replay(clean, settings, clock='receive'))
+        else:
+            # the stamp clock does not use receive times: the message is an ordinary one
+            assert not res.rejected
+            assert same_estimates(res, rp.replay(ordinary, settings))
+    rc = main(['replay', path, '--modes', '8', '--clock', 'receive', '--quiet'])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert 'outputs.receive_time_jump 1' in out and 'skipped' in out, out
+
+
+@pytest.mark.timeout(120)
+def test_a_pause_of_a_year_costs_no_ticks(tmp_path, settings):
+    """Stamps and receive times one year apart halfway (a paused recording)."""
+    year = 365 * 86400 * codec.NS
+    before = messages(settings, 0.1)
+    after = messages(settings, 0.1, t0_ns=1000 * codec.NS + year)
+    (tmp_path / 'src').mkdir()
+    path = write_mcap(tmp_path / 'src' / 'pause.mcap', before + after)
+    for reader in ('auto', 'rosbags'):
+        res = rp.replay(path, settings, reader=reader, clock='receive')
+        assert not res.rejected and res.counters['receive_time_jumps'] == 1
+        assert res.outputs == 200 and len(res.stamps) > 180
+        assert res.wall_seconds < 30

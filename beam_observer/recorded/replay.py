@@ -9,8 +9,11 @@ samples taken in stamp order (a sort window of `SORT_WINDOW` of stamp
 time; inputs before outputs of the same stamp); with ``clock='receive'``
 "now" is the bag's receive time and the estimator is advanced on a grid of
 ticks at ``observer.rate``, as the node's timer does.  A tick with nothing
-queued changes nothing, so the grid skips ahead to the next message; a
-receive-time jump beyond `jump_bound` is counted (``receive_time_jumps``).
+queued changes nothing, so the grid skips ahead to the next message.  A
+receive-time jump beyond `jump_bound` (``max(JUMP_FACTOR x`` the median
+spacing, `JUMP_MIN_NS`)) that the next message confirms is a pause, counted
+(``receive_time_jumps``); one that it does not (a receive time of 2^63 - 1
+between ordinary ones) is skipped and rejected (``receive_time_jump``).
 
 A regular bag is replayed in one pass (`replay_batch`, with
 `StreamingEstimator.run_at_stamps`: the same result to the bit), anything
@@ -286,6 +289,18 @@ def library_batch(files, kind_of, total, progress=None):
                  len(codes), first, last)
 
 
+class ReceiveTimeJump(ValueError):
+    """A message whose receive time jumped beyond `jump_bound` and did not come back."""
+
+    reason = 'receive_time_jump'
+
+    def __init__(self, receive_ns, last_ns, bound_ns):
+        self.detail = (f'received at {receive_ns / NS:.9g} s, {abs(receive_ns - last_ns) / NS:.3g}'
+                       f' s from the message before it (bound {bound_ns / NS:g} s) and not '
+                       'followed by messages near it: skipped')
+        super().__init__(self.detail)
+
+
 def jump_bound(receive_ns):
     """
     Return the receive-time jump (ns) beyond which `Replay` counts a jump.
@@ -324,6 +339,7 @@ class Replay:
         self.early = []                  # receive times of the first messages (`jump_bound`)
         self.bound = None
         self.jumps = 0
+        self.held = None                 # a message whose receive time jumped (`add`)
 
     # -- results -------------------------------------------------------------
     def reject(self, kind, err):
@@ -380,15 +396,47 @@ class Replay:
             self.record(self.est.advance(queued.popleft() + reorder))
 
     def add(self, kind, receive_ns, sample):
-        """Take one message of the bag (`sample` decoded, or its `MalformedMessage`)."""
+        """
+        Take one message of the bag (`sample` decoded, or its `MalformedMessage`).
+
+        With ``clock='receive'``, a message whose receive time jumps from the
+        last one's by more than the bound (`jump_bound`) is held until the
+        next message tells: if the next one is within the bound of it, the
+        bag's clock moved on (a pause: counted in ``receive_time_jumps`` and
+        taken); if not, it is an outlier, skipped and counted as rejected
+        (``receive_time_jump``), as is a jump at the end of the bag.
+        """
         self.res.messages += 1
+        if self.clock != 'receive':
+            self.take(kind, receive_ns, sample)
+            return
+        bound = self.bound or JUMP_MIN_NS
+        held = self.held
+        if held is not None:
+            self.held = None
+            if abs(receive_ns - held[1]) <= bound:
+                self.jumps += 1
+                if held[1] < self.last:            # the clock went back: so does the grid
+                    self.next_tick = held[1]
+                self.take(*held)
+            else:
+                self.skip(held)
+        if self.last is not None and abs(receive_ns - self.last) > bound:
+            self.held = (kind, receive_ns, sample)
+        else:
+            self.take(kind, receive_ns, sample)
+
+    def skip(self, held):
+        """Count a held message whose receive time jumped and did not come back as rejected."""
+        kind, receive_ns, _ = held
+        self.reject(kind, ReceiveTimeJump(receive_ns, self.last, self.bound or JUMP_MIN_NS))
+
+    def take(self, kind, receive_ns, sample):
+        """Step the estimator with one message at its receive time (`add`)."""
         if self.first is None:
             self.first = receive_ns
         elif self.bound is None and len(self.early) <= JUMP_SPACINGS:
             self.early.append(receive_ns)
-        if self.clock == 'receive' and self.last is not None \
-                and abs(receive_ns - self.last) > (self.bound or JUMP_MIN_NS):
-            self.jumps += 1
         self.last = receive_ns
         if len(self.early) > JUMP_SPACINGS and self.bound is None:
             self.bound = jump_bound([self.first, *self.early])
@@ -434,6 +482,9 @@ class Replay:
 
     def finish(self):
         """Fold in what is still queued, then advance past every wait."""
+        if self.held is not None:         # a jump at the end: nothing after it to confirm it
+            self.skip(self.held)
+            self.held = None
         est, queued, reorder = self.est, self.queued, self.reorder
         while self.buf:
             t, _, _, k, s = self.buf.popleft()
