@@ -5,7 +5,12 @@ A synthetic bag (`test/ros/bag_helpers.write_plant_bag`: the modal plant at
 1 kHz, ``inputs``, ``outputs`` and ``true_state`` per sample, MCAP) is
 replayed with `beam_observer.recorded.replay.replay` (clock ``stamp``, with and without
 the error measures, in one pass, and sample by sample as an irregular bag
-is); its cost per output sample is compared with the observer node's own
+is), and in one pass read by the mcap library instead of the package's
+scan (``reader='mcap'``: the same replay, the reading is the difference,
+which says whether the hand-written scan earns its place); the hostile-file
+check that every replay makes first (`beam_observer.recorded.reader.check_mcap`:
+lengths, CRCs, caps, the summary; with and without the records inside the
+chunks) is timed alone.  The cost per output sample is compared with the observer node's own
 callbacks per sample, in this process and the same run (``on_inputs`` +
 ``on_outputs`` + ``on_timer``: validate, queue, fold in, publish the
 estimate and the innovation to a subscriber in this process; no executor,
@@ -121,6 +126,19 @@ def estimator_cases(settings, samples):
             'observer_calls': observer_calls}
 
 
+def mcap_library_goal(mcpu):
+    """Return the goal that keeps the hand-written scan: the mcap library path misses 100x."""
+    from harness import Goal
+    ratio = mcpu['replay_library'] / mcpu['replay']
+    return Goal('the scan is kept only while the mcap library path misses 100x real time '
+                '(one pass, 3 measures, CPU time)', 1e-3 / mcpu['replay_library'] < 100,
+                f'mcap library {1e-3 / mcpu["replay_library"]:.0f}x real time against the '
+                f'scan\'s {1e-3 / mcpu["replay"]:.0f}x: the library path costs {ratio:.2f}x the '
+                f'scan; the check before every replay {mcpu["check"] * 1e6:.2f} us per output '
+                f'sample ({mcpu["check_inner"] * 1e6:.2f} us with the records inside the '
+                f'chunks); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.')
+
+
 NAME = 'replay'
 TITLE = "7. Replay of a bag: `beam-observer replay` against the node's per-sample cost (N = 16)"
 
@@ -131,6 +149,7 @@ def run(quick=False, seconds=None, rounds=None):
     import rclpy
     from bag_helpers import plant_samples, write_plant_bag
     from beam_observer.recorded import replay as rp
+    from beam_observer.recorded.reader import check_mcap, mcap_files
     from beam_observer.config.settings import load_parameter_file, Settings
     from harness import Cell, Goal, Section, Table
     start = time.perf_counter()
@@ -141,26 +160,36 @@ def run(quick=False, seconds=None, rounds=None):
     tmp = tempfile.mkdtemp(prefix='bench_replay_')
     path = write_plant_bag(os.path.join(tmp, 'plant'), st, seconds)
     samples = list(plant_samples(st, min(seconds, 5.0)))
+    files = mcap_files(path)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
     context.init(domain_id=random.randint(101, 160))
     cases = estimator_cases(st, samples)
-    times = {k: [] for k in ('replay', 'replay_no_truth', 'replay_per_sample', 'node', *cases)}
+    times = {k: [] for k in ('replay', 'replay_library', 'replay_no_truth',
+                             'replay_per_sample', 'check', 'check_inner', 'node', *cases)}
     cpu = {k: [] for k in times}
     passes = set()
     gen = node_cost(samples, context)
     node_run = next(gen)
     try:
         for _ in range(rounds):
-            for key, truth, one in (('replay', True, True), ('replay_no_truth', False, True),
-                                    ('replay_per_sample', True, False)):
+            for key, truth, one, reader in (
+                    ('replay', True, True, 'auto'), ('replay_library', True, True, 'mcap'),
+                    ('replay_no_truth', False, True, 'auto'),
+                    ('replay_per_sample', True, False, 'auto')):
                 res = None                 # the last case's result is freed outside the clock
                 gc.collect()
                 c0 = time.process_time()
-                res = rp.replay(path, st, truth=truth, one_pass=one)
+                res = rp.replay(path, st, truth=truth, one_pass=one, reader=reader)
                 cpu[key].append((time.process_time() - c0) / res.outputs)
                 times[key].append(res.wall_seconds / res.outputs)
                 passes.add((key, res.one_pass))
+            for key, inner in (('check', False), ('check_inner', True)):
+                gc.collect()
+                w0, c0 = time.perf_counter(), time.process_time()
+                check_mcap(files, inner)
+                times[key].append((time.perf_counter() - w0) / res.outputs)
+                cpu[key].append((time.process_time() - c0) / res.outputs)
             gc.collect()
             wall, c = node_run()
             times['node'].append(wall)
@@ -180,12 +209,17 @@ def run(quick=False, seconds=None, rounds=None):
     table = Table([f'case (N = {MODES}, 1 kHz bag of {seconds:g} s)', 'wall per output sample',
                    'real time factor (wall)', 'CPU per output sample',
                    'real time factor (CPU)', 'node / this (CPU)'])
-    assert passes == {('replay', True), ('replay_no_truth', True),
+    assert passes == {('replay', True), ('replay_library', True), ('replay_no_truth', True),
                       ('replay_per_sample', False)}, passes
     for key, label in (('replay', 'replay, outputs + inputs + true_state (3 measures)'),
+                       ('replay_library', 'the same, read by the mcap library '
+                        "(reader='mcap')"),
                        ('replay_no_truth', 'replay, outputs + inputs (--no-truth)'),
                        ('replay_per_sample', 'replay sample by sample (an irregular bag), '
                         '3 measures'),
+                       ('check', 'the check before every replay (check_mcap), alone'),
+                       ('check_inner', 'the same with the records inside the chunks '
+                        '(the library and rosbags paths)'),
                        ('node', 'observer node callbacks (inputs + outputs + timer)'),
                        ('estimator', 'StreamingEstimator per sample, as the node drives it'),
                        ('estimator_one_pass', 'StreamingEstimator.run_at_stamps (the replay)'),
@@ -194,7 +228,8 @@ def run(quick=False, seconds=None, rounds=None):
         table.add(label, Cell.time(med[key]), Cell.ratio(1e-3 / med[key]),
                   Cell.time(mcpu[key]), Cell.ratio(1e-3 / mcpu[key]),
                   Cell.ratio(mcpu['node'] / mcpu[key]))
-    goals = [] if quick else [Goal(
+    library = mcap_library_goal(mcpu)
+    goals = [] if quick else [library, Goal(
         'at least 100x real time at N = 16 (replay with the three measures, CPU time)',
         1e-3 / mcpu['replay'] >= 100,
         f'{1e-3 / mcpu["replay"]:.0f}x ({1e-3 / mcpu["replay_no_truth"]:.0f}x without '

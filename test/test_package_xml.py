@@ -41,7 +41,11 @@ NOT_DECLARED = {
                     'smoke test never profiles, bench_profiles.py runs without it)',
     'rosbags': 'beam-observer replay/record/play: no rosdep key exists (rosdistro has none); '
                'pip install rosbags (requirements.txt)',
-    'mcap': 'the bag tests only (the independent MCAP reader and writer); no rosdep key',
+    'mcap': 'beam-observer replay reads MCAP through it (recorded/reader.py): no rosdep key '
+            'exists, as for rosbags; pip install mcap (requirements.txt)',
+    'zstandard': 'the capped, streamed decompression of MCAP chunks (recorded/scan.py): '
+                 'installed with mcap by pip (requirements.txt); no rosdep key declared',
+    'lz4': 'as zstandard, for lz4 chunks',
     'mcap_ros2': 'the bag tests only (mcap-ros2-support); no rosdep key',
 }
 

@@ -13,10 +13,10 @@ decompresses a chunk in one call to the size the chunk declares (zstd) or
 to whatever it expands to (lz4).
 
 `mcap_batch` reads the messages of a regular bag at once (runs of repeated
-records cut into rows with numpy): kept because the mcap library path
-misses the replay goal, measured in the same run by bench/bench_replay.py
-(bench/RESULTS.md, "Replay: the mcap library against the scan").  See
-docs/replay.md.
+records cut into rows with numpy): kept for the one-pass replay because the
+mcap library path costs 2.4x as much there and misses the replay goal,
+measured in the same run by bench/bench_replay.py (bench/RESULTS.md, "7
+(issue 20.1)").  See docs/replay.md.
 """
 
 from dataclasses import dataclass
