@@ -38,7 +38,6 @@
   <exec_depend>python3-lz4</exec_depend>
   <!-- rosbags (beam-observer replay/record/play): no rosdep key exists (rosdistro rosdep/python.yaml has none); pip install rosbags, see requirements.txt -->
   <!-- mcap (beam-observer replay reads MCAP files through it): no rosdep key exists, as for rosbags; pip install mcap, see requirements.txt -->
-  <!-- zstandard, lz4 (the capped decompression of MCAP chunks): installed with mcap by pip; no rosdep key declared here (none checked), see requirements.txt -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -45,9 +45,6 @@ NOT_DECLARED = {
                'pip install rosbags (requirements.txt)',
     'mcap': 'beam-observer replay reads MCAP through it (recorded/reader.py): no rosdep key '
             'exists, as for rosbags; pip install mcap (requirements.txt)',
-    'zstandard': 'the capped, streamed decompression of MCAP chunks (recorded/scan.py): '
-                 'installed with mcap by pip (requirements.txt); no rosdep key declared',
-    'lz4': 'as zstandard, for lz4 chunks',
     'mcap_ros2': 'the bag tests only (mcap-ros2-support); no rosdep key',
 }
 
