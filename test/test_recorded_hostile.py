@@ -251,7 +251,7 @@ def test_a_chunk_that_expands_past_what_it_declares_is_refused(tmp_path, good, s
 
 
 MEMORY_PROBE = """
-import json, resource, sys
+import json, resource, sys, tracemalloc
 from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.recorded import replay as rp, scan
 from beam_observer.recorded.errors import BagError
@@ -262,6 +262,7 @@ settings = Settings({**load_parameter_file(config), 'modes': 8})
 for reader in rp.READERS:              # every lazy import and the estimator, before the baseline
     rp.replay(good, settings, reader=reader)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+tracemalloc.start()
 lines = []
 for reader, clock in [('auto', 'stamp'), ('mcap', 'stamp'), ('rosbags', 'receive')]:
     try:
@@ -269,8 +270,9 @@ for reader, clock in [('auto', 'stamp'), ('mcap', 'stamp'), ('rosbags', 'receive
         lines.append('accepted')
     except BagError as err:
         lines.append(str(err))
+traced = tracemalloc.get_traced_memory()[1]
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({'kib': peak - base, 'lines': lines}))
+print(json.dumps({'kib': peak - base, 'traced': traced, 'lines': lines}))
 """
 
 
@@ -290,8 +292,11 @@ def test_a_decompression_bomb_costs_at_most_the_cap(tmp_path, good, compression,
     expect = ('more than the limit of 16777216 bytes' if declared > cap
               else f'more than the {declared} bytes it declares')
     assert all(expect in line for line in probe['lines']), probe
-    # ru_maxrss in KiB (Linux): what the refusals added to the peak, at most twice the cap
-    assert probe['kib'] * 1024 < 2 * cap, probe
+    # at most twice the cap (the 512 MiB decompressed would be 32 times it): the peak of
+    # what Python, numpy and the decompressors' bytes allocated during the refusals
+    # (tracemalloc), and the process's peak resident size (ru_maxrss, KiB on Linux) beyond
+    # the warm-up's
+    assert probe['traced'] < 2 * cap and probe['kib'] * 1024 < 2 * cap, probe
 
 
 def test_a_bag_too_large_once_decompressed_is_streamed(tmp_path, settings, monkeypatch):
