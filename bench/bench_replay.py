@@ -9,8 +9,8 @@ is), and in one pass read by the mcap library instead of the package's
 scan (``reader='mcap'``: the same replay, the reading is the difference,
 which says whether the hand-written scan earns its place); the hostile-file
 check that every replay makes first (`beam_observer.recorded.reader.check_mcap`:
-lengths, CRCs, caps, the summary; with and without the records inside the
-chunks) is timed alone.  The cost per output sample is compared with the observer node's own
+lengths, CRCs, caps, the records inside the chunks, the summary's indexes
+against them) is timed alone.  The cost per output sample is compared with the observer node's own
 callbacks per sample, in this process and the same run (``on_inputs`` +
 ``on_outputs`` + ``on_timer``: validate, queue, fold in, publish the
 estimate and the innovation to a subscriber in this process; no executor,
@@ -135,8 +135,8 @@ def mcap_library_goal(mcpu):
                 f'mcap library {1e-3 / mcpu["replay_library"]:.0f}x real time against the '
                 f'scan\'s {1e-3 / mcpu["replay"]:.0f}x: the library path costs {ratio:.2f}x the '
                 f'scan; the check before every replay {mcpu["check"] * 1e6:.2f} us per output '
-                f'sample ({mcpu["check_inner"] * 1e6:.2f} us with the records inside the '
-                f'chunks); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.')
+                f'sample ({100 * mcpu["check"] / mcpu["replay"]:.0f} % of the replay); load '
+                f'average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores.')
 
 
 NAME = 'replay'
@@ -166,7 +166,7 @@ def run(quick=False, seconds=None, rounds=None):
     context.init(domain_id=random.randint(101, 160))
     cases = estimator_cases(st, samples)
     times = {k: [] for k in ('replay', 'replay_library', 'replay_no_truth',
-                             'replay_per_sample', 'check', 'check_inner', 'node', *cases)}
+                             'replay_per_sample', 'check', 'node', *cases)}
     cpu = {k: [] for k in times}
     passes = set()
     gen = node_cost(samples, context)
@@ -184,12 +184,11 @@ def run(quick=False, seconds=None, rounds=None):
                 cpu[key].append((time.process_time() - c0) / res.outputs)
                 times[key].append(res.wall_seconds / res.outputs)
                 passes.add((key, res.one_pass))
-            for key, inner in (('check', False), ('check_inner', True)):
-                gc.collect()
-                w0, c0 = time.perf_counter(), time.process_time()
-                check_mcap(files, inner)
-                times[key].append((time.perf_counter() - w0) / res.outputs)
-                cpu[key].append((time.process_time() - c0) / res.outputs)
+            gc.collect()
+            w0, c0 = time.perf_counter(), time.process_time()
+            check_mcap(files)
+            times['check'].append((time.perf_counter() - w0) / res.outputs)
+            cpu['check'].append((time.process_time() - c0) / res.outputs)
             gc.collect()
             wall, c = node_run()
             times['node'].append(wall)
@@ -218,8 +217,6 @@ def run(quick=False, seconds=None, rounds=None):
                        ('replay_per_sample', 'replay sample by sample (an irregular bag), '
                         '3 measures'),
                        ('check', 'the check before every replay (check_mcap), alone'),
-                       ('check_inner', 'the same with the records inside the chunks '
-                        '(the library and rosbags paths)'),
                        ('node', 'observer node callbacks (inputs + outputs + timer)'),
                        ('estimator', 'StreamingEstimator per sample, as the node drives it'),
                        ('estimator_one_pass', 'StreamingEstimator.run_at_stamps (the replay)'),

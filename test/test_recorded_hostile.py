@@ -168,10 +168,10 @@ def test_a_flipped_bit_in_a_chunk_is_refused_by_every_path(tmp_path, good, setti
 
 
 def test_data_section_and_summary_crcs_are_checked(tmp_path, good, settings, capsys):
-    def chunk_time(data):                       # a chunk's start time: not in its own CRC
-        data[first(data, 0x06)[0] + 9] ^= 0x01
+    def library(data):                          # the header's library name: in no other CRC
+        data[first(data, 0x01)[0] + 9 + 4 + 4 + 4] ^= 0x01
 
-    assert_refused(changed(tmp_path, good, chunk_time, crcs=False), settings, capsys, tmp_path,
+    assert_refused(changed(tmp_path, good, library, crcs=False), settings, capsys, tmp_path,
                    'data section checksum mismatch')
 
     def statistics(data):                       # the summary's message count
@@ -204,6 +204,44 @@ def test_lengths_are_checked_against_the_file(tmp_path, good, settings, capsys, 
 
     assert_refused(changed(tmp_path, good, change, crcs=what != 'record'), settings, capsys,
                    tmp_path, expect)
+
+
+def chunk_index_pairs(data, off):
+    """Return ``(at, channel, offset)`` of each message index pair of the chunk index at `off`."""
+    (n,) = struct.unpack_from('<I', data, off + 9 + 32)
+    return [(off + 9 + 36 + 10 * k, *struct.unpack_from('<HQ', data, off + 9 + 36 + 10 * k))
+            for k in range(n // 10)]
+
+
+@pytest.mark.parametrize('lie', ['compressed', 'uncompressed', 'times', 'message_time',
+                                 'indexes'])
+def test_the_indexes_rosbags_follows_must_be_the_chunks(tmp_path, good, settings, capsys, lie):
+    """Check that what the index says (which rosbags follows) must be what the chunk holds."""
+    def change(data):
+        index = first(data, 0x08)[0]
+        (n,) = struct.unpack_from('<I', data, index + 9 + 32)
+        comp = index + 9 + 36 + n + 8                  # the compression string
+        if lie == 'compressed':                        # rosbags reads that many bytes
+            struct.pack_into('<Q', data, comp + 4, struct.unpack_from('<Q', data, comp + 4)[0]
+                             - 100)
+        elif lie == 'uncompressed':
+            struct.pack_into('<Q', data, comp + 4 + 8, 12345)
+        elif lie == 'times':                           # the index ends before the chunk does
+            struct.pack_into('<Q', data, index + 9 + 8,
+                             struct.unpack_from('<Q', data, index + 9 + 8)[0] - 1)
+        elif lie == 'message_time':                    # a message after its chunk's end
+            off, _, _ = first(data, 0x06)
+            start, length = chunk_parts(data, off)
+            last = [r for r in records(data, start, start + length) if r[1] == 0x05][-1]
+            struct.pack_into('<Q', data, last[0] + 9 + 6, 1 << 62)
+        else:                                          # the indexes list another channel
+            for at, _, offset in chunk_index_pairs(data, index):
+                struct.pack_into('<H', data, at, 99)
+                struct.pack_into('<H', data, offset + 9, 99)
+
+    expect = {'message_time': 'a message logged outside the time range its chunk declares',
+              'indexes': 'do not list its messages'}.get(lie, 'does not match the chunk')
+    assert_refused(changed(tmp_path, good, change), settings, capsys, tmp_path, expect)
 
 
 # -- 19.3: a chunk's uncompressed size is capped, decompressed as a stream --------------

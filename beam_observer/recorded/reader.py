@@ -186,13 +186,13 @@ def mcap_files(path):
     return files if all(f.suffix == '.mcap' and f.is_file() for f in files) else None
 
 
-def check_mcap(files, inner=True):
+def check_mcap(files):
     """
     Walk MCAP `files` once and refuse a hostile or damaged one before any library reads it.
 
-    `inner`: the records inside the chunks too (a channel id redeclared, a
-    message on an undeclared channel); False for a caller that scans them
-    itself (`beam_observer.recorded.scan.mcap_batch`).
+    The records inside the chunks too, and the summary's indexes against
+    them, so that every reader (the scan, the mcap library, rosbags) reads
+    the same messages or none.
 
     Returns
     -------
@@ -207,7 +207,7 @@ def check_mcap(files, inner=True):
 
     """
     totals = {}
-    for _ in mcap_blocks(files, (), totals, inner):
+    for _ in mcap_blocks(files, (), totals):
         pass
     return totals['bytes']
 

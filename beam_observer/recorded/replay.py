@@ -583,13 +583,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     t_start = time.perf_counter()
     files = mcap_files(bag)
     held = None
-    # before rosbags or the mcap library read them; the records inside the chunks too,
-    # unless the one-pass scan (`mcap_batch`) walks them before any other reader
-    scanned = reader == 'auto' and clock == 'stamp' and one_pass
     if files is not None:
-        held = check_mcap(files, inner=not scanned)
-        if scanned and held > ONE_PASS_MAX_BYTES:
-            check_mcap(files)
+        held = check_mcap(files)         # before rosbags or the mcap library read them
     with open_bag(bag) as bag_reader:
         conns = {'outputs': connections_of(bag_reader, names['outputs']),
                  'inputs': connections_of(bag_reader, names['inputs'], required=False),

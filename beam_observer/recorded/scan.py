@@ -143,7 +143,7 @@ class _Channels:
                         'declared before it; nothing written')
 
 
-def mcap_blocks(files, topics, totals=None, inner=False):
+def mcap_blocks(files, topics, totals=None, inner=True):
     """
     Yield ``(path, channels, data)``: runs of MCAP records that may hold messages on `topics`.
 
@@ -152,10 +152,13 @@ def mcap_blocks(files, topics, totals=None, inner=False):
     far on `topics` to the topic, and scanning `data` (`block_messages`)
     adds the channels it declares.  After the data section the summary is
     walked too (`_check_summary`).  `totals`, a dict, gets ``'bytes'``: the
-    records' size once decompressed, summed over `files`.  `inner`: also
-    walk the records inside each block (`block_messages`: the channel and
-    schema records, a message on an undeclared channel) before yielding it,
-    for a caller that does not scan the blocks itself.
+    records' size once decompressed, summed over `files`.  `inner` (the
+    default): also walk the records inside each block before yielding it
+    (`_walk`: the channel and schema records, a message on an undeclared
+    channel or outside its chunk's time range) and check the summary's
+    chunk indexes against what the chunks and their message indexes hold
+    (what rosbags follows); False only for a caller that needs the blocks
+    and none of that.
 
     Raises
     ------
@@ -175,7 +178,8 @@ def mcap_blocks(files, topics, totals=None, inner=False):
     for path in files:
         size = os.path.getsize(path)
         channels = _Channels(path, topics)
-        chunks = {}                       # offset -> length of each chunk record (the index)
+        chunks = {}                       # offset -> facts of each chunk record (`_Chunk`)
+        indexes = {}                      # offset -> (channel, entries) of message indexes
         with open(path, 'rb') as fh:
             head = fh.read(8)
             if head != _MAGIC:
@@ -205,7 +209,7 @@ def mcap_blocks(files, topics, totals=None, inner=False):
                         raise BagError(f'{path}: data section checksum mismatch (stored '
                                        f'{stored:#010x}, computed {crc:#010x}); nothing '
                                        'written')
-                    _check_summary(path, fh, size, chunks)
+                    _check_summary(path, fh, size, chunks, indexes if inner else None)
                     break
                 if op == _FOOTER:
                     break
@@ -220,12 +224,18 @@ def mcap_blocks(files, topics, totals=None, inner=False):
                         _walk(path, channels, head + body)
                     yield path, channels, head + body
                 elif op == 0x06:
-                    chunks[at] = 9 + length
+                    chunk = chunks[at] = _chunk_facts(path, body, 9 + length)
                     data = _chunk_records(path, body)
                     totals['bytes'] += len(data)
                     if inner:
-                        _walk(path, channels, data)
+                        chunk.counts = _walk(path, channels, data, chunk.times)
                     yield path, channels, data
+                elif op == 0x07:
+                    if length < 6 or (length - 6) % 16 \
+                            or _U32.unpack_from(body, 2)[0] != length - 6:
+                        raise BagError(f'{path}: a message index record is damaged; nothing '
+                                       'written')
+                    indexes[at] = (struct.unpack_from('<H', body)[0], (length - 6) // 16)
                 elif op == 0x09:
                     _check_attachment(path, body)
 
@@ -262,13 +272,13 @@ def _check_attachment(path, body):
         raise BagError(f'{path}: attachment checksum mismatch; nothing written')
 
 
-def _check_summary(path, fh, size, chunks):
+def _check_summary(path, fh, size, chunks, indexes=None):
     """
     Walk the summary after the data end record: lengths, chunk indexes, the summary CRC.
 
-    Every record's length must fit the file; every chunk index must point at a
-    chunk record of the data section with its length (so that a reader
-    following the index reads only chunks the walk checked); the footer must
+    Every record's length must fit the file; every chunk index must be what
+    the chunk record it points at says and holds (`_check_chunk_index`: so
+    that a reader following the index reads what the walk checked); the footer must
     end the file (where the seeking readers look for it), and its CRC, when
     present, must match.  Nothing after the data end record (a file cut
     there): nothing to check, the seeking readers refuse it.
@@ -303,13 +313,76 @@ def _check_summary(path, fh, size, chunks):
             return
         crc = zlib.crc32(body, zlib.crc32(head, crc))
         if op == 0x08:
-            if length < 32:
-                raise BagError(f'{path}: a chunk index record is too short; nothing written')
-            offset, chunk_length = struct.unpack_from('<QQ', body, 16)
-            if chunks.get(offset) != chunk_length:
-                raise BagError(f'{path}: a chunk index points at {offset} ({chunk_length} '
-                               'bytes), where the data section has no such chunk; nothing '
-                               'written')
+            _check_chunk_index(path, body, chunks, indexes)
+
+
+@dataclass
+class _Chunk:
+    """What a chunk record says of itself, and what it holds (`counts`, from `_walk`)."""
+
+    length: int                   # of the whole record
+    times: tuple                  # (message_start_time, message_end_time)
+    uncompressed: int
+    compression: str
+    compressed: int
+    counts: dict = None           # channel -> messages
+
+
+def _chunk_facts(path, body, length):
+    """Return the `_Chunk` of a chunk record's `body` (`_chunk_records` checks the rest)."""
+    if len(body) < _CHUNK.size + 12:
+        raise BagError(f'{path}: a chunk record is too short; nothing written')
+    t0, t1, size, _ = _CHUNK.unpack_from(body, 0)
+    comp, off = _string(body, _CHUNK.size)
+    (n,) = _U64.unpack_from(body, off) if off + 8 <= len(body) else (None,)
+    return _Chunk(length, (t0, t1), size, comp, n)
+
+
+def _check_chunk_index(path, body, chunks, indexes):
+    """
+    Refuse a chunk index that is not what the chunk it points at says and holds.
+
+    rosbags follows the index: it reads the chunk at its offset with the
+    index's sizes and compression, keeps the messages within the index's
+    times and skips a chunk whose message indexes list none of the wanted
+    channels.  So the index must agree with the chunk record (offset,
+    length, times, sizes, compression) and, when `indexes` is given (the
+    chunk's records were walked), its message indexes must be the chunk's:
+    each a message index record of that channel, with one entry per message
+    of the channel in the chunk.
+    """
+    try:
+        t0, t1, offset, length = struct.unpack_from('<QQQQ', body, 0)
+        (n,) = _U32.unpack_from(body, 32)
+        pairs = [struct.unpack_from('<HQ', body, 36 + 10 * k) for k in range(n // 10)]
+        off = 36 + n
+        (index_length,) = _U64.unpack_from(body, off)
+        comp, off = _string(body, off + 8)
+        compressed, uncompressed = struct.unpack_from('<QQ', body, off)
+    except (struct.error, BagError):
+        raise BagError(f'{path}: a chunk index record is damaged; nothing written') from None
+    chunk = chunks.get(offset)
+    if chunk is None or chunk.length != length:
+        raise BagError(f'{path}: a chunk index points at {offset} ({length} bytes), where the '
+                       'data section has no such chunk; nothing written')
+    if (t0, t1) != chunk.times or comp != chunk.compression \
+            or compressed != chunk.compressed or uncompressed != chunk.uncompressed:
+        raise BagError(f'{path}: the chunk index of the chunk at {offset} does not match the '
+                       'chunk (times, sizes or compression); nothing written')
+    if indexes is None or chunk.counts is None:
+        return
+    listed = {}
+    for cid, at in pairs:
+        entry = indexes.get(at)
+        if entry is None or entry[0] != cid:
+            raise BagError(f'{path}: the chunk index of the chunk at {offset} points at no '
+                           f'message index of channel {cid}; nothing written')
+        listed[cid] = entry[1]
+    held = {cid: k for cid, k in chunk.counts.items() if k}
+    if {cid: k for cid, k in listed.items() if k} != held:
+        raise BagError(f'{path}: the message indexes of the chunk at {offset} do not list its '
+                       f'messages (listed {one_line(listed, 80)}, held {one_line(held, 80)}); '
+                       'nothing written')
 
 
 def _chunk_records(path, body):
@@ -331,14 +404,58 @@ def _chunk_records(path, body):
     return data
 
 
-def _walk(path, channels, data):
-    """Walk the records of a block for their checks alone (`block_messages`)."""
-    wanted, channels.wanted = channels.wanted, {}
-    try:
-        for _ in block_messages(path, channels, data):
-            pass
-    finally:
-        channels.wanted = {**wanted, **channels.wanted}
+def _walk(path, channels, data, times=(0, (1 << 64) - 1)):
+    """
+    Walk the records of a block for their checks alone; return messages per channel.
+
+    A record that runs past the block, a channel or schema record declared
+    again otherwise (`_Channels`), a message on a channel not declared
+    before it, or with a log time outside the chunk's `times`, is refused.
+    """
+    counts = {}
+    end, off = len(data), 0
+    unpack, msg = _REC.unpack_from, _MSG.unpack_from
+    t0, t1 = times
+    arr = np.frombuffer(data, dtype=np.uint8)
+    retry = 0 if end > 4096 else end              # small blocks: record by record
+    while off < end:
+        if off >= retry:                          # a run of repeated records at once
+            found = _periodic_run(data, arr, off)
+            if found is None:
+                retry = off + 64 * 32
+            else:
+                count, size, first = found
+                for cid, inner, _ in first:
+                    if cid not in channels.seen:
+                        raise channels.undeclared(cid)
+                    logged = _ints(arr, off + inner + 15, count, size, 8, '<u8')
+                    if logged.min() < t0 or logged.max() > t1:
+                        raise BagError(f'{path}: a message logged outside the time range '
+                                       f'its chunk declares ({t0} .. {t1}); nothing written')
+                    counts[cid] = counts.get(cid, 0) + count
+                off += count * size
+                continue
+        if off + 9 > end:
+            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        op, length = unpack(data, off)
+        start, off = off + 9, off + 9 + length
+        if off > end:
+            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        if op == 0x05:
+            if length < 22:
+                raise BagError(f'{path}: a message record is too short; nothing written')
+            cid, _, log_time = msg(data, start)
+            if cid not in channels.seen:
+                raise channels.undeclared(cid)
+            if not t0 <= log_time <= t1:
+                raise BagError(f'{path}: a message logged at {log_time} in a chunk that '
+                               f'declares {t0} .. {t1}; nothing written')
+            counts[cid] = counts.get(cid, 0) + 1
+        elif op == 0x04:
+            channels.add(data, start, off)
+        elif op == 0x03:
+            channels.schema(data[start:off])
+    return counts
 
 
 def block_messages(path, channels, data, off=0):
@@ -374,7 +491,7 @@ def mcap_messages(files, topics):
     `mcap_batch` in the tests).
     """
     topics = set(topics)
-    for path, channels, data in mcap_blocks(files, topics):
+    for path, channels, data in mcap_blocks(files, topics, inner=False):
         for topic, log_time, start, stop in block_messages(path, channels, data):
             yield topic, log_time, data[start:stop]
 
@@ -515,7 +632,7 @@ def mcap_batch(files, kind_of, total, progress=None):
     kinds = sorted(set(kind_of.values()))
     out = _Collector(kinds)
     topics = set(kind_of)
-    for path, channels, data in mcap_blocks(files, topics):
+    for path, channels, data in mcap_blocks(files, topics, inner=False):
         wanted = channels.wanted
         arr = np.frombuffer(data, dtype=np.uint8)
         off, end = 0, len(data)
