@@ -381,8 +381,8 @@ def _check_chunk_index(path, body, chunks, indexes):
     held = {cid: k for cid, k in chunk.counts.items() if k}
     if {cid: k for cid, k in listed.items() if k} != held:
         raise BagError(f'{path}: the message indexes of the chunk at {offset} do not list its '
-                       f'messages (listed {one_line(listed, 80)}, held {one_line(held, 80)}); '
-                       'nothing written')
+                       f'messages (listed {one_line(listed, 80)}, held {one_line(held, 80)}): '
+                       'a reader that follows them would miss some; nothing written')
 
 
 def _chunk_records(path, body):
