@@ -6,11 +6,13 @@ refused, for every reader (`beam_observer.recorded.reader.check_mcap` runs
 it before the mcap library or rosbags read a file): every length against
 the file and the chunk, a chunk's declared and actual uncompressed size
 against `MAX_CHUNK_BYTES` (decompressed as a stream, never past the cap),
-every CRC that is present (a chunk's ``uncompressed_crc``, the data
-section's ``data_section_crc``), and a channel id declared again for
-another topic.  The mcap library does none of the size checks: it
-decompresses a chunk in one call to the size the chunk declares (zstd) or
-to whatever it expands to (lz4).
+every CRC that is present (chunk, data section, attachment, summary),
+the records inside every chunk (a channel or schema id declared again
+otherwise, a message on no channel or outside its chunk's times), and the
+summary's chunk indexes against the chunks (what rosbags follows).  The
+mcap library does none of the size checks: it decompresses a chunk in one
+call to the size the chunk declares (zstd) or to whatever it expands to
+(lz4).
 
 `mcap_batch` reads the messages of a regular bag at once (runs of repeated
 records cut into rows with numpy): kept for the one-pass replay because the
