@@ -18,6 +18,7 @@ import zlib
 from beam_observer.cli import main
 from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.recorded import codec, scan
+from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
 from beam_observer.recorded.errors import BagError
 import numpy as np
@@ -547,3 +548,62 @@ def test_a_pause_of_a_year_costs_no_ticks(tmp_path, settings):
         assert not res.rejected and res.counters['receive_time_jumps'] == 1
         assert res.outputs == 200 and len(res.stamps) > 180
         assert res.wall_seconds < 30
+
+
+# -- 19.3 (continued): a file-compressed bag is decompressed capped, then checked ------
+
+def write_compressed(path, msgs, mode):
+    """Write a rosbag2 bag with rosbags' file or per-message zstd compression."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode[mode.upper()], CompressionFormat.ZSTD)
+    writer.open()
+    conns = {}
+    for topic, t, raw in msgs:
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, codec.JOINT_STATE,
+                                                 typestore=codec.typestore())
+        writer.write(conns[topic], t, raw)
+    writer.close()
+    return Path(path)
+
+
+def leftovers():
+    import tempfile
+    return {p for p in Path(tempfile.gettempdir()).iterdir()
+            if p.name.startswith('beam_observer_bag_')}
+
+
+def test_a_file_compressed_bag_is_read_as_a_checked_one(tmp_path, settings):
+    msgs = messages(settings, 0.2)
+    plain = rp.replay(str(write_rosbag2(tmp_path / 'plain', msgs)), settings)
+    before = leftovers()
+    bag = write_compressed(tmp_path / 'packed', msgs, 'file')
+    assert list(bag.glob('*.zstd'))
+    for reader, clock in PATHS:
+        res = rp.replay(str(bag), settings, reader=reader, clock=clock)
+        assert same_estimates(res, rp.replay(str(tmp_path / 'plain'), settings, reader=reader,
+                                             clock=clock))
+    assert rp.replay(str(bag), settings).one_pass and plain.one_pass  # the MCAP path
+    assert leftovers() == before
+
+
+def test_a_file_compressed_bomb_is_refused_at_the_cap(tmp_path, settings, capsys,
+                                                      monkeypatch):
+    import zstandard
+    bag = write_compressed(tmp_path / 'bomb', messages(settings, 0.1), 'file')
+    packed = next(bag.glob('*.zstd'))
+    comp = zstandard.ZstdCompressor().compressobj()
+    packed.write_bytes(b''.join(comp.compress(bytes(8 << 20)) for _ in range(8))
+                       + comp.flush())                          # 64 MiB of zeros
+    monkeypatch.setattr(rd, 'MAX_FILE_BYTES', 1 << 20)
+    before = leftovers()
+    assert_refused(bag, settings, capsys, tmp_path,
+                   'decompresses to more than 1048576 bytes, the limit (MAX_FILE_BYTES)')
+    assert leftovers() == before
+
+
+def test_per_message_compression_is_refused(tmp_path, settings, capsys):
+    bag = write_compressed(tmp_path / 'messages', messages(settings, 0.1), 'message')
+    assert_refused(bag, settings, capsys, tmp_path,
+                   'compression_mode message is not supported')

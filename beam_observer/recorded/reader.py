@@ -71,6 +71,103 @@ def check_metadata(path):
                            'are allowed')
 
 
+#: Largest file of a file-compressed bag accepted once decompressed (bytes): `uncompressed`
+#: writes the decompressed copy to a temporary directory and stops there.
+MAX_FILE_BYTES = 16 << 30
+
+
+@contextlib.contextmanager
+def uncompressed(path):
+    """
+    Yield `path`, or for a file-compressed rosbag2 bag a checked decompressed copy of it.
+
+    rosbags decompresses a bag of ``compression_mode: file`` into a temporary
+    directory without a bound, and then reads what it wrote unchecked; a
+    bag of ``compression_mode: message`` it decompresses message by message
+    without a bound.  So the files of a file-compressed bag are decompressed
+    here, as a stream, into a temporary directory, each to at most
+    `MAX_FILE_BYTES`, with a ``metadata.yaml`` that says so: the copy is an
+    ordinary bag, read and checked as any other.  Per-message compression is
+    refused.
+
+    Raises
+    ------
+    BagError
+        A file beyond the cap or that does not decompress, no space left,
+        per-message compression (and `check_metadata`'s errors).
+
+    """
+    import shutil
+    import tempfile
+
+    import yaml
+    p = Path(path)
+    meta = p / 'metadata.yaml'
+    info = None
+    if p.is_dir() and meta.is_file():
+        check_metadata(p)
+        try:
+            with open(meta, 'rb') as fh:
+                info = yaml.load(fh.read(1 << 20), Loader=getattr(yaml, 'CSafeLoader',
+                                                                  yaml.SafeLoader))
+            mode = str(info['rosbag2_bagfile_information'].get('compression_mode')
+                       or '').lower()
+        except Exception:           # unreadable: rosbags says why
+            mode = ''
+    else:
+        mode = ''
+    if mode in ('', 'none'):
+        yield path
+        return
+    if mode != 'file':
+        raise BagError(f'{path}: compression_mode {one_line(mode, 40)} is not supported '
+                       '(rosbags would decompress every message without a bound): '
+                       'decompress the bag first')
+    bag = info['rosbag2_bagfile_information']
+    with tempfile.TemporaryDirectory(prefix='beam_observer_bag_') as tmp:
+        names = []
+        for name in bag['relative_file_paths']:
+            src = p / name
+            dst = Path(tmp) / Path(name).stem
+            names.append(dst.name)
+            try:
+                _decompress_file(src, dst)
+            except OSError as err:
+                raise BagError(f'{src}: cannot be decompressed into {tmp} '
+                               f'({one_line(err.strerror or err)}); nothing written') from None
+        bag = {**bag, 'compression_mode': '', 'compression_format': '',
+               'relative_file_paths': names,
+               'files': [{**f, 'path': Path(f['path']).stem} for f in bag.get('files') or []
+                         if isinstance(f, dict) and isinstance(f.get('path'), str)]}
+        with open(Path(tmp) / 'metadata.yaml', 'w') as fh:
+            yaml.safe_dump({'rosbag2_bagfile_information': bag}, fh)
+        try:
+            yield tmp
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _decompress_file(src, dst, piece=1 << 20):
+    """Decompress the zstd file `src` to `dst` as a stream, refused past `MAX_FILE_BYTES`."""
+    import zstandard
+    limit, written = MAX_FILE_BYTES, 0
+    try:
+        with open(src, 'rb') as fh, open(dst, 'wb') as out, \
+                zstandard.ZstdDecompressor().stream_reader(fh) as reader:
+            while True:
+                data = reader.read(piece)
+                if not data:
+                    break
+                written += len(data)
+                if written > limit:
+                    raise BagError(f'{src}: decompresses to more than {limit} bytes, the limit '
+                                   '(MAX_FILE_BYTES); nothing written')
+                out.write(data)
+    except zstandard.ZstdError as err:
+        raise BagError(f'{src}: does not decompress ({one_line(err)}); nothing '
+                       'written') from None
+
+
 def open_bag(path):
     """
     Open a rosbag2 directory (sqlite3 or MCAP) or a bare ``.mcap`` file for reading.

@@ -30,7 +30,7 @@ from beam_observer.recorded.codec import (decode_joint_states, JointStateDecoder
 from beam_observer.recorded.errors import BagError
 from beam_observer.recorded.reader import (check_mcap, connections_of, damaged, guard,
                                            iter_messages, mcap_files, mcap_library_messages,
-                                           open_bag)
+                                           open_bag, uncompressed)
 from beam_observer.recorded.scan import Batch, mcap_batch
 import numpy as np
 
@@ -529,6 +529,19 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     """
     Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
 
+    A file-compressed bag is decompressed first, capped, and read as any
+    other (`beam_observer.recorded.reader.uncompressed`); see `_replay` for
+    the parameters, the result and the errors.
+    """
+    with uncompressed(bag) as plain:
+        return _replay(plain, settings, topics, clock, progress, truth, reader, one_pass)
+
+
+def _replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
+            reader='auto', one_pass=True):
+    """
+    Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
+
     Parameters
     ----------
     bag : str
@@ -547,8 +560,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
         How MCAP files are read: ``auto``, the one-pass scan
         (`beam_observer.recorded.scan.mcap_batch`) for a regular bag and the
         mcap library sample by sample; ``mcap``, the mcap library for both;
-        ``rosbags``, rosbags sample by sample (always so for sqlite3 and
-        file-compressed bags).  Every MCAP file is checked first
+        ``rosbags``, rosbags sample by sample (always so for sqlite3
+        bags; a file-compressed bag is decompressed first, `uncompressed`).
+        Every MCAP file is checked first
         (`beam_observer.recorded.reader.check_mcap`), whatever the reader.
     one_pass : bool
         With ``clock='stamp'`` and MCAP files, replay a regular bag in one
