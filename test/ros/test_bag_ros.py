@@ -1,13 +1,14 @@
 """Record from a live pipeline, replay it offline (determinism); play a bag into ROS."""
 
 import threading
+import time
 
 from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant_bag
 from beam_observer.recorded import codec
 from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
-from beam_observer.ros import bag
-from beam_observer.ros.messages import joint_state
+from beam_observer.ros import record_play as bag
+from beam_observer.ros.messages import joint_state, ns_to_stamp
 from beam_observer.testing import Pipeline, spin_until
 import numpy as np
 import rclpy
@@ -159,3 +160,202 @@ def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_con
     assert all(t in by_stamp for t, _ in corrected)
     worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
     assert worst < 1e-12, worst
+
+
+def test_playing_a_bag_of_many_messages_per_log_time_resets_nothing(ros_context, tmp_path):
+    """
+    Issue 23.2: ``play --clock`` of a sim-time recording (15 messages per log time).
+
+    The clock never steps back, so the observer on simulated time never sees
+    time jump back and never resets its estimate; every /clock value is an
+    integer nanosecond, the message times among them.
+    """
+    from beam_observer.config.settings import load_parameter_file, Settings
+    import os
+    config = os.path.join(os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..')),
+                          'config', 'beam.yaml')
+    st = Settings({**load_parameter_file(config), 'modes': 8, 'observer.gains': [6.0] * 5})
+    path = write_plant_bag(str(tmp_path / 'p'), st, 1.5, recv_quantum_ns=5_000_000)
+    with rd.open_bag(path) as reader:
+        times = [t for _, t, _ in reader.messages()]
+    assert len(times) >= 10 * len(set(times)), (len(times), len(set(times)))
+    with Pipeline(ros_context, {'modes': 8, 'observer.gains': [6.0] * 5},
+                  nodes=('observer',)) as pipe:
+        clocks = pipe.record('/clock', Clock, transform=lambda m: m.clock.sec * 10**9
+                             + m.clock.nanosec)
+        published = pipe.record('estimate', JointState, transform=lambda m: m.header.frame_id)
+        thread = threading.Thread(target=lambda: bag.play(
+            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
+        thread.start()
+        try:
+            pipe.spin_until(lambda: not thread.is_alive(), 30)
+            pipe.spin_until(lambda: False, 0.5)
+        finally:
+            thread.join(30)
+        resets = pipe.observer.reset_count
+        values = list(clocks.messages)
+    back = [(a, b) for a, b in zip(values, values[1:]) if b < a]
+    assert back == [], f'/clock stepped back {len(back)} times, first {back[:1]}'
+    assert values == sorted(set(values)), 'a /clock value repeated'
+    assert set(times) <= set(values)
+    # the observer ticked on that clock (few ticks on a loaded machine) and never reset
+    assert 'corrected' in published.messages and resets == 0, (len(published.messages), resets)
+
+
+def test_a_sim_time_recording_holds_what_comes_before_the_clock_and_counts_its_duration_on_it(
+        ros_context, tmp_path):
+    """
+    Issue 23.3: nothing is stored at log time 0; ``duration`` is seconds of /clock.
+
+    Outputs flow for a while before /clock starts at 100 s, then /clock runs
+    at twice the wall clock: the bag starts at the clock's first time (the
+    early messages held and written there, in order), spans the 1.0 s asked
+    for on the clock, and took about 0.5 s of wall time to record.
+    """
+    node = rclpy.create_node('sim_source', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    out = node.create_publisher(JointState, '/rw/outputs', qos)
+    clock_pub = node.create_publisher(Clock, '/clock', 10)
+    t0 = 100 * 10**9
+    state = {'n': 0, 'clock': None, 'wall0': None, 'first_clock_wall': None}
+
+    def tick():
+        state['n'] += 1
+        out.publish(joint_state(state['n'], ['y0'], np.zeros(1)))   # stamp = sequence number
+        if state['n'] == 40:          # 40 messages (0.2 s) after the first: the clock starts
+            state['clock'], state['first_clock_wall'] = t0, time.monotonic()
+        if state['clock'] is not None:
+            state['clock'] += 10_000_000          # 10 ms of sim time per 5 ms of wall time
+            clock_pub.publish(Clock(clock=ns_to_stamp(state['clock'])))
+    node.create_timer(0.005, tick)
+    path = str(tmp_path / 'sim')
+    try:
+        counts = bag.record(path, {'/rw/outputs': codec.JOINT_STATE}, duration=1.0,
+                            context=ros_context, executor=executor, use_sim_time=True,
+                            log=lambda _: None)
+        end_wall = time.monotonic()
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    with rd.open_bag(path) as reader:
+        rows = [(t, codec.decode_joint_state(raw).stamp_ns) for _, t, raw in reader.messages()]
+        start, end = reader.start_time, reader.end_time
+    assert counts['/rw/outputs'] == len(rows) > 100
+    times = [t for t, _ in rows]
+    assert min(times) > t0 and start > t0, (start, min(times))      # never 0
+    seq = [s for _, s in rows]
+    assert seq == sorted(seq)                                      # held in arrival order
+    held = [s for t, s in rows if t == times[0]]
+    assert len(held) >= 20, len(held)                  # the ones before the first /clock
+    assert held[0] < 40 and held[-1] >= 40
+    # --duration on the recording's clock: 1.0 s of /clock, about 0.5 s of wall time
+    assert 0.95e9 <= end - times[0] <= 1.1e9, (end - times[0])
+    assert end_wall - state['first_clock_wall'] < 0.9
+
+
+def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_context,
+                                                                            tmp_path):
+    """Issue 19.6, live: ``beam-observer record`` killed with SIGKILL, then ``recover``."""
+    import signal
+    import subprocess
+    import sys
+    from beam_observer.cli import main
+    node = rclpy.create_node('kill_source', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    pub = node.create_publisher(JointState, '/rwk/outputs',
+                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    sent = {'n': 0}
+
+    def tick():
+        sent['n'] += 1
+        pub.publish(joint_state(sent['n'], ['y0'], np.full(1, float(sent['n']))))
+    node.create_timer(0.002, tick)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.01)
+                                               for _ in iter(stop.is_set, True)])
+    spinner.start()
+    path = tmp_path / 'k1'
+    mcap = path / 'k1.mcap'
+    proc = subprocess.Popen([sys.executable, '-m', 'beam_observer', 'record', str(path),
+                             '--topics', '/rwk/outputs'], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith('recording 1 topics to')
+        assert path.is_dir() and mcap.is_file()          # there from the start
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and mcap.stat().st_size < 30_000:
+            time.sleep(0.1)                              # chunks on the disk (1 s each)
+        on_disk = mcap.stat().st_size
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        stop.set()
+        spinner.join(10)
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    assert on_disk >= 30_000 and not (path / 'metadata.yaml').exists()
+    assert main(['recover', str(path)]) == 0
+    with rd.open_bag(str(path)) as reader:
+        stamps = [codec.decode_joint_state(raw).stamp_ns for _, _, raw in reader.messages()]
+        (conn,) = reader.connections
+    assert conn.topic == '/rwk/outputs' and conn.msgtype == codec.JOINT_STATE
+    assert len(stamps) > 200 and stamps == sorted(stamps)
+    assert stamps[-1] - stamps[0] == len(stamps) - 1         # none lost in between
+    assert_rosbag2_mcap_readable(str(path))
+
+
+def test_record_on_a_full_disk_says_so_in_one_line_and_keeps_the_bag(
+        ros_context, tmp_path, capsys, monkeypatch):
+    """Issue 19.6: ``record`` with ENOSPC after 150 kB: exit 2, the file named, a valid bag."""
+    import errno
+    import os
+    from beam_observer.cli import main
+    from beam_observer.recorded import writer as wr
+    room = {'left': 150_000}
+
+    def full_write(fd, data):
+        if room['left'] <= 0:
+            raise OSError(errno.ENOSPC, 'No space left on device')
+        n = min(len(data), room['left'])
+        room['left'] -= n
+        return os.write(fd, bytes(data[:n]))
+    monkeypatch.setattr(wr, '_write', full_write)
+    node = rclpy.create_node('full_source', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    pub = node.create_publisher(JointState, '/rwf/outputs',
+                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    sent = {'n': 0}
+
+    def tick():
+        sent['n'] += 1
+        pub.publish(joint_state(sent['n'], ['y0'], np.full(1, float(sent['n']))))
+    node.create_timer(0.001, tick)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.01)
+                                               for _ in iter(stop.is_set, True)])
+    spinner.start()
+    path = tmp_path / 'full'
+    try:
+        rc = main(['record', str(path), '--topics', '/rwf/outputs', '--duration', '20'])
+    finally:
+        stop.set()
+        spinner.join(10)
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count('\n') == 1, err
+    assert f'no space left on the device writing {path / "full.mcap"}: kept the ' in err
+    assert 'closed as a valid bag' in err
+    kept = int(err.split('kept the ')[1].split()[0])
+    with rd.open_bag(str(path)) as reader:
+        stamps = [codec.decode_joint_state(raw).stamp_ns for _, _, raw in reader.messages()]
+    assert len(stamps) == kept > 100 and stamps == sorted(stamps)
+    assert_rosbag2_mcap_readable(str(path))
