@@ -9,8 +9,11 @@ samples taken in stamp order (a sort window of `SORT_WINDOW` of stamp
 time; inputs before outputs of the same stamp); with ``clock='receive'``
 "now" is the bag's receive time and the estimator is advanced on a grid of
 ticks at ``observer.rate``, as the node's timer does.  A tick with nothing
-queued changes nothing, so the grid skips ahead to the next message; a
-receive-time jump beyond `jump_bound` is counted (``receive_time_jumps``).
+queued changes nothing, so the grid skips ahead to the next message.  A
+receive-time jump beyond `jump_bound` (``max(JUMP_FACTOR x`` the median
+spacing, `JUMP_MIN_NS`)) that the next message confirms is a pause, counted
+(``receive_time_jumps``); one that it does not (a receive time of 2^63 - 1
+between ordinary ones) is skipped and rejected (``receive_time_jump``).
 
 A regular bag is replayed in one pass (`replay_batch`, with
 `StreamingEstimator.run_at_stamps`: the same result to the bit), anything
@@ -21,20 +24,20 @@ import bisect
 from collections import deque
 import time
 
-import numpy as np
-
 from beam_observer.core.samples import MAX_ABS, read_vector, SampleError
 from beam_observer.recorded.codec import (decode_joint_states, JointStateDecoder,
                                           MalformedMessage, NS)
 from beam_observer.recorded.errors import BagError
 from beam_observer.recorded.reader import (check_mcap, connections_of, damaged, guard,
                                            iter_messages, mcap_files, mcap_library_messages,
-                                           open_bag)
+                                           open_bag, uncompressed)
 from beam_observer.recorded.scan import Batch, mcap_batch
+import numpy as np
 
 SORT_WINDOW = NS            # stamp order restored within 1 s of stamp time
-# The one-pass replay holds the selected messages in memory: bags whose MCAP files are
-# larger than this are replayed sample by sample (streamed), whatever their shape.
+# The one-pass replay holds the selected messages in memory: bags whose MCAP records
+# are larger than this once decompressed are replayed sample by sample (streamed),
+# whatever their shape.
 ONE_PASS_MAX_BYTES = 2 << 30
 DEFAULT_TOPICS = {'outputs': '/beam/outputs', 'inputs': '/beam/inputs',
                   'true_state': '/beam/true_state'}
@@ -286,6 +289,18 @@ def library_batch(files, kind_of, total, progress=None):
                  len(codes), first, last)
 
 
+class ReceiveTimeJump(ValueError):
+    """A message whose receive time jumped beyond `jump_bound` and did not come back."""
+
+    reason = 'receive_time_jump'
+
+    def __init__(self, receive_ns, last_ns, bound_ns):
+        self.detail = (f'received at {receive_ns / NS:.9g} s, {abs(receive_ns - last_ns) / NS:.3g}'
+                       f' s from the message before it (bound {bound_ns / NS:g} s) and not '
+                       'followed by messages near it: skipped')
+        super().__init__(self.detail)
+
+
 def jump_bound(receive_ns):
     """
     Return the receive-time jump (ns) beyond which `Replay` counts a jump.
@@ -324,10 +339,11 @@ class Replay:
         self.early = []                  # receive times of the first messages (`jump_bound`)
         self.bound = None
         self.jumps = 0
+        self.held = None                 # a message whose receive time jumped (`add`)
 
     # -- results -------------------------------------------------------------
     def reject(self, kind, err):
-        """Count a message that the node would reject (`ReplayResult.rejected`)."""
+        """Count a message that the node would refuse, in `ReplayResult.rejected`."""
         key = (kind, err.reason)
         self.res.rejected[key] = self.res.rejected.get(key, 0) + 1
         self.res.last_reject = f'{kind}: {err.reason}: {getattr(err, "detail", err)}'
@@ -380,15 +396,47 @@ class Replay:
             self.record(self.est.advance(queued.popleft() + reorder))
 
     def add(self, kind, receive_ns, sample):
-        """Take one message of the bag (`sample` decoded, or its `MalformedMessage`)."""
+        """
+        Take one message of the bag (`sample` decoded, or its `MalformedMessage`).
+
+        With ``clock='receive'``, a message whose receive time jumps from the
+        last one's by more than the bound (`jump_bound`) is held until the
+        next message tells: if the next one is within the bound of it, the
+        bag's clock moved on (a pause: counted in ``receive_time_jumps`` and
+        taken); if not, it is an outlier, skipped and counted as rejected
+        (``receive_time_jump``), as is a jump at the end of the bag.
+        """
         self.res.messages += 1
+        if self.clock != 'receive':
+            self.take(kind, receive_ns, sample)
+            return
+        bound = self.bound or JUMP_MIN_NS
+        held = self.held
+        if held is not None:
+            self.held = None
+            if abs(receive_ns - held[1]) <= bound:
+                self.jumps += 1
+                if held[1] < self.last:            # the clock went back: so does the grid
+                    self.next_tick = held[1]
+                self.take(*held)
+            else:
+                self.skip(held)
+        if self.last is not None and abs(receive_ns - self.last) > bound:
+            self.held = (kind, receive_ns, sample)
+        else:
+            self.take(kind, receive_ns, sample)
+
+    def skip(self, held):
+        """Count a held message whose receive time jumped and did not come back as rejected."""
+        kind, receive_ns, _ = held
+        self.reject(kind, ReceiveTimeJump(receive_ns, self.last, self.bound or JUMP_MIN_NS))
+
+    def take(self, kind, receive_ns, sample):
+        """Step the estimator with one message at its receive time (`add`)."""
         if self.first is None:
             self.first = receive_ns
         elif self.bound is None and len(self.early) <= JUMP_SPACINGS:
             self.early.append(receive_ns)
-        if self.clock == 'receive' and self.last is not None \
-                and abs(receive_ns - self.last) > (self.bound or JUMP_MIN_NS):
-            self.jumps += 1
         self.last = receive_ns
         if len(self.early) > JUMP_SPACINGS and self.bound is None:
             self.bound = jump_bound([self.first, *self.early])
@@ -434,6 +482,9 @@ class Replay:
 
     def finish(self):
         """Fold in what is still queued, then advance past every wait."""
+        if self.held is not None:         # a jump at the end: nothing after it to confirm it
+            self.skip(self.held)
+            self.held = None
         est, queued, reorder = self.est, self.queued, self.reorder
         while self.buf:
             t, _, _, k, s = self.buf.popleft()
@@ -451,7 +502,7 @@ class Replay:
 
 
 def _decoded(stream, kind_of):
-    """``(kind, receive_ns, sample or MalformedMessage)`` of ``(topic, receive_ns, raw)``."""
+    """Yield ``(kind, receive_ns, sample or MalformedMessage)`` of ``(topic, receive_ns, raw)``."""
     decoders = {k: JointStateDecoder() for k in set(kind_of.values())}
     for topic, t, raw in stream:
         kind = kind_of[topic]
@@ -463,7 +514,7 @@ def _decoded(stream, kind_of):
 
 
 def _build(settings):
-    """The observer, the estimator and the names, exactly as the observer node builds them."""
+    """Return the system and the estimator, built exactly as the observer node builds them."""
     from beam_observer.config.settings import OBSERVER_ARGUMENTS
     from beam_observer.core.errors import translated
     from beam_observer.core.estimator import make_observer, StreamingEstimator
@@ -475,6 +526,19 @@ def _build(settings):
 
 def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
            reader='auto', one_pass=True):
+    """
+    Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
+
+    A file-compressed bag is decompressed first, capped, and read as any
+    other (`beam_observer.recorded.reader.uncompressed`); see `_replay` for
+    the parameters, the result and the errors.
+    """
+    with uncompressed(bag) as plain:
+        return _replay(plain, settings, topics, clock, progress, truth, reader, one_pass)
+
+
+def _replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
+            reader='auto', one_pass=True):
     """
     Run the observer node's estimator on a bag's ``outputs`` and ``inputs``.
 
@@ -496,14 +560,15 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
         How MCAP files are read: ``auto``, the one-pass scan
         (`beam_observer.recorded.scan.mcap_batch`) for a regular bag and the
         mcap library sample by sample; ``mcap``, the mcap library for both;
-        ``rosbags``, rosbags sample by sample (always so for sqlite3 and
-        file-compressed bags).  Every MCAP file is checked first
+        ``rosbags``, rosbags sample by sample (always so for sqlite3
+        bags; a file-compressed bag is decompressed first, `uncompressed`).
+        Every MCAP file is checked first
         (`beam_observer.recorded.reader.check_mcap`), whatever the reader.
     one_pass : bool
         With ``clock='stamp'`` and MCAP files, replay a regular bag in one
         pass (`StreamingEstimator.run_at_stamps`: the same result, bit for
-        bit, see `ReplayResult.one_pass`), if its MCAP files hold at most
-        `ONE_PASS_MAX_BYTES` (they are read into memory); False: always
+        bit, see `ReplayResult.one_pass`), if its MCAP records hold at most
+        `ONE_PASS_MAX_BYTES` decompressed (they are read into memory); False: always
         sample by sample.
 
     Returns
@@ -531,8 +596,9 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
     res = ReplayResult(list(system.mode_names), out_names)
     t_start = time.perf_counter()
     files = mcap_files(bag)
+    held = None
     if files is not None:
-        check_mcap(files)                # before rosbags or the mcap library read them
+        held = check_mcap(files)         # before rosbags or the mcap library read them
     with open_bag(bag) as bag_reader:
         conns = {'outputs': connections_of(bag_reader, names['outputs']),
                  'inputs': connections_of(bag_reader, names['inputs'], required=False),
@@ -546,7 +612,7 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
         run = Replay(est, res, clock, tracker, out_names, in_names,
                      int(round(NS / settings['observer.rate'])))
         if files is not None and clock == 'stamp' and one_pass \
-                and sum(f.stat().st_size for f in files) <= ONE_PASS_MAX_BYTES:
+                and held <= ONE_PASS_MAX_BYTES:
             # progress: reading the first fifth, folding in the rest
             read = mcap_batch if reader == 'auto' else library_batch
             try:
@@ -560,8 +626,8 @@ def replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True,
                 run.first, run.last = batch.first, batch.last
         if not res.one_pass:             # irregular, or not one pass: sample by sample
             if files is not None:
-                stream = ((kind_of[t], r, s) for t, r, s in mcap_library_messages(files,
-                                                                                   kind_of))
+                stream = ((kind_of[t], r, s)
+                          for t, r, s in mcap_library_messages(files, kind_of))
             else:
                 selected = [c for cs in conns.values() for c in cs]
                 stream = _decoded(((c.topic, t, raw) for c, t, raw in
@@ -592,4 +658,3 @@ def rejection_line(res):
     return (f'{total} messages rejected' + (f' ({", ".join(parts)})' if parts else '')
             + (f'; {", ".join(extra)}' if extra else '')
             + (f'; last: {res.last_reject}' if total else ''))
-
