@@ -400,6 +400,10 @@ class StreamingEstimator:
         self.last_reset = ''
         self.last_reset_wall = None       # wall time (s) of the last such reset
         self.stale_since = None           # clock time the estimator became stale
+        self._stale_logged = False        # that stale spell was logged (then: flowing again)
+        self.requested_resets = 0         # `request_reset` (the node's ~/reset)
+        self.states_set = 0               # `set_state` (the node's ~/set_state)
+        self.last_request = ''            # a short account of the last of those two
         self._last_now_ns = None
         self._seen_nonfinite = 0
         self._seen_dropped = 0
@@ -539,6 +543,70 @@ class StreamingEstimator:
         self.input_gaps = 0              # outputs folded in without input coverage
         self.folded_since_switch = 0     # samples the current observer has folded in
         self.open_loop_inputs = 0        # inputs consumed open loop while stale
+
+    # -- requests from outside (the node's ~/reset and ~/set_state) ---------------
+    def request_reset(self) -> str:
+        """
+        Return the estimate to the initial guess on request; return the log line.
+
+        Unlike `reset` (the clock jumped back: every queued sample is
+        forgotten), the time line is kept: the estimate at ``time_ns`` becomes
+        the initial guess, and the samples that follow are folded in from it,
+        so the error starts again from its initial value (the paper's start
+        when the initial guess is zero).  Counted in ``requested_resets``; the
+        samples folded in since the last switch start again from 0 (a switch
+        right after it must wait the running method's dwell, as after a
+        start).
+        """
+        self.observer.reset()
+        self.folded_since_switch = 0
+        self.requested_resets += 1
+        at = 'before any sample' if self.time_ns is None else f'at {self.time_ns / NS:.6f} s'
+        self.last_request = f'reset to the initial guess {at}'
+        return (f'estimate reset to the initial guess on request {at} '
+                f'({self.requested_resets} requested resets)')
+
+    def set_state(self, xi, eta) -> str:
+        """
+        Set the estimate to ``(xi, eta)`` (robot_localization's ``set_pose``); return the log line.
+
+        Parameters
+        ----------
+        xi, eta : array_like, shape (N,)
+            ``xibar`` and ``etabar`` on the observer's N modes; finite.
+
+        Raises
+        ------
+        SampleRejected
+            ``wrong_length`` or ``non_finite``; the estimate is unchanged.
+
+        Notes
+        -----
+        The state replaces the estimate at its current time ``time_ns`` (the
+        stamp of the last sample folded in; the samples after it are folded in
+        from the new state), as `request_reset` does with the initial guess.
+        Counted in ``states_set``.
+        """
+        n = self.observer.system.n_modes
+        values = []
+        for name, v in (('position', xi), ('velocity', eta)):
+            try:
+                a = np.array(v, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise SampleRejected('not_numbers', f'{name} is not a list of numbers') from None
+            if a.shape != (n,):
+                raise SampleRejected('wrong_length', f'{name} has {a.size} values, expected {n}')
+            if not np.all(np.isfinite(a)):
+                raise SampleRejected('non_finite', f'{name} contains NaN or Inf')
+            values.append(a)
+        self.observer.xi = values[0]
+        self.observer.eta = values[1]
+        self.folded_since_switch = 0
+        self.states_set += 1
+        at = 'before any sample' if self.time_ns is None else f'at {self.time_ns / NS:.6f} s'
+        norm = float(values[0] @ values[0] + values[1] @ values[1])
+        self.last_request = f'state set {at} (|zbar|^2 = {norm:.6g})'
+        return f'estimate set on request {at} ({self.states_set} states set)'
 
     # -- method switches -----------------------------------------------------
     def switch(self, observer, name='observer.method', value=None):
@@ -1012,7 +1080,9 @@ class StreamingEstimator:
         Return ``(stale, event)``: `stale` now, and ``(kind, text)`` if that changed, else None.
 
         ``stale`` is logged only once some output was folded in (before that
-        nothing is published anyway); ``flowing`` when outputs come back.
+        nothing is published anyway); ``flowing`` when outputs come back
+        after a ``stale`` that was logged (not on the first sample: nothing
+        had flowed before it).
         """
         stale = self.stale(now_ns, wall_s)
         event = None
@@ -1022,9 +1092,11 @@ class StreamingEstimator:
                 event = ('stale', f'no output sample for more than '
                          f'{self.sensor_timeout_ns / NS:g} s: stale, publishing the '
                          + self.stale_action())
+            self._stale_logged = event is not None
         elif not stale and self.stale_since is not None:
             self.stale_since = None
-            event = ('flowing', 'outputs flowing again')
+            if self._stale_logged:
+                event = ('flowing', 'outputs flowing again')
         return stale, event
 
     def waiting_for_inputs(self, now_ns):

@@ -38,7 +38,8 @@ from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.ros.params import (
-    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
+    AppliedLog, create_publisher, declare_settings, result_qos, sample_qos,
+    set_parameters_callback)
 from beam_observer.ros.runner import run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
@@ -120,7 +121,10 @@ class ObserverNode(Node):
         self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.applied_log = AppliedLog(self, lambda new: f'gains {new.gains.tolist()}, '
+                                      f'method {new["observer.method"]}')
         set_parameters_callback(self, lambda: self.settings, prepare=self.prepare_settings)
+        self._create_requests()      # ~/reset (service) and ~/set_state (topic)
         # Simulated time restarted or a bag looped: /clock jumps back.
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),
@@ -167,9 +171,47 @@ class ObserverNode(Node):
             if new['diagnostics.period'] != old['diagnostics.period']:
                 self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
             self.settings = new
-            self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
-                                   f'method {new["observer.method"]}')
+            self.applied_log.note(old, new)     # one line per service call (AppliedLog)
         return apply
+
+    # -- requests: ~/reset and ~/set_state -------------------------------------------
+    def _create_requests(self):
+        """Create ``~/reset`` (std_srvs/Trigger) and the ``~/set_state`` subscription."""
+        from std_srvs.srv import Trigger
+        self.srv_reset = self.create_service(Trigger, '~/reset', self.on_reset)
+        # reliable, as for any command: a state sent once must arrive
+        self.sub_set_state = self.create_subscription(JointState, '~/set_state',
+                                                      self.on_set_state, 10)
+
+    def on_reset(self, request, response):
+        """``~/reset``: back to the initial guess (`StreamingEstimator.request_reset`)."""
+        text = self.estimator.request_reset()
+        self.get_logger().info(text)
+        response.success = True
+        response.message = text
+        return response
+
+    def on_set_state(self, msg):
+        """``~/set_state``: ``mode_1..mode_N``, xi in position, eta in velocity."""
+        try:
+            xi = read_vector(msg, 'position', self.mode_names)
+            eta = read_vector(msg, 'velocity', self.mode_names)
+            text = self.estimator.set_state(xi, eta)
+        except (SampleError, SampleRejected) as err:
+            self._reject('set_state', err)
+            return
+        self.get_logger().info(text)
+
+    def _requests_status(self, name):
+        """The ``requests`` status of /diagnostics: resets and states set on request."""
+        est = self.estimator
+        message = (f'{est.requested_resets} resets (~/reset), {est.states_set} states set '
+                   '(~/set_state)')
+        if est.last_request:
+            message += f'; last: {est.last_request}'
+        return diagnostics.status(name, 'requests', diagnostics.OK, message,
+                                  {'requested_resets': est.requested_resets,
+                                   'states_set': est.states_set})
 
     # -- state kept in the estimator ------------------------------------------------
     @property
@@ -349,6 +391,7 @@ class ObserverNode(Node):
                 worst, diagnostics.ERROR),
             '; '.join(f'{c.name}: {c.level}' for c in self.report.checks),
             {c.name: c.message for c in self.report.checks}))
+        statuses.append(self._requests_status(name))
         self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
 
 

@@ -396,3 +396,63 @@ def create_publisher(node, msg_type, topic, qos):
             msg_type, topic, profile,
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
     return node.create_publisher(msg_type, topic, profile)
+
+
+class AppliedLog:
+    """
+    Log one "parameters applied" line per parameter-service call, not one per parameter.
+
+    rclpy's ``set_parameters`` (the service behind ``ros2 param set`` and
+    ``ros2 param load``) sets a list one parameter at a time, each through
+    the on-set and post-set callbacks: a node that logged in its post-set
+    callback logged once per parameter of a loaded dump.  `note` collects
+    what each post-set callback changed and arms a one-shot timer of period
+    zero; it fires on the executor's next turn, after the service call has
+    set the whole list, and logs one line naming the changed parameters.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node whose logger says it.
+    summary : callable, optional
+        ``summary(settings) -> str``, appended to the line (e.g. the gains
+        and the method in force).
+
+    """
+
+    def __init__(self, node, summary=None):
+        from rclpy.clock import Clock, ClockType
+        self.node = node
+        self.summary = summary
+        self._clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._changed = []
+        self._settings = None
+        self._timer = None
+        self.lines = 0          # lines logged (one per call)
+
+    def note(self, old: Settings, new: Settings) -> None:
+        """Record the change from `old` to `new`; the line follows on the next executor turn."""
+        for name, value in new.values.items():
+            if repr(old.values.get(name)) != repr(value) and name not in self._changed:
+                self._changed.append(name)
+        self._settings = new
+        if self._timer is None:
+            self._timer = self.node.create_timer(0.0, self.flush, clock=self._clock)
+
+    def flush(self) -> None:
+        """Log the collected change in one line (the timer's callback; also callable)."""
+        timer, self._timer = self._timer, None
+        if timer is not None:
+            timer.cancel()
+            self.node.destroy_timer(timer)
+        new, changed = self._settings, self._changed
+        self._settings, self._changed = None, []
+        if new is None:
+            return
+        what = ', '.join(f'{name} = {shorten(new.values[name])}' for name in changed[:8])
+        if len(changed) > 8:
+            what += f' and {len(changed) - 8} more'
+        if self.summary is not None:
+            what = f'{what or "no value changed"}; {self.summary(new)}'
+        self.lines += 1
+        self.node.get_logger().info(f'parameters applied: {what or "no value changed"}')
