@@ -38,6 +38,8 @@
       input_limits: [44.5, 0.34] # |u|: shaker body force N, then each piezo patch N m
       command_timeout: 0.0       # s of plant time a command holds (0 = until the next)
       max_catch_up: 1            # samples a late tick may publish (wall clock; 1 = none)
+      wait_for_subscribers: 1    # first sample only once outputs, inputs, true_state have one each
+      wait_timeout: 10.0         # s (wall): then start anyway, with a warning
       damping_ratio: 0.0         # zeta: modal damping 2 zeta omega_j (0: the paper's lossless beam)
       input:
         kind: sine               # zero | step | sine | chirp (added to commands) | command

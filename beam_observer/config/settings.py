@@ -676,6 +676,21 @@ ACTUATOR_SCHEMA = (
 SCHEMA = SCHEMA + ACTUATOR_SCHEMA
 BY_NAME.update({p.name: p for p in ACTUATOR_SCHEMA})
 
+# The plant's start (issue 23.1): simulated time waits for the subscribers of
+# the per-sample topics, as a simulator starts paused (beam_observer.ros.plant_node).
+START_SCHEMA = (
+    Param('plant.wait_for_subscribers', 0, int,
+          'before its first sample the plant waits until each of outputs, inputs and '
+          'true_state has at least this many matched subscriptions (0 = start at once)',
+          low=0, high=100,
+          why='1 for the observer and the monitor of the launch file and the demo'),
+    Param('plant.wait_timeout', 10.0, float,
+          'most wall seconds the plant waits for plant.wait_for_subscribers; then it logs '
+          'which topics lack subscribers and starts anyway', unit='s', low=0.1, high=3600.0),
+)
+SCHEMA = SCHEMA + START_SCHEMA
+BY_NAME.update({p.name: p for p in START_SCHEMA})
+
 
 def input_limits(settings):
     """

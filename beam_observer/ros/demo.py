@@ -74,8 +74,11 @@ def main(argv=None):
 
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config,
                 '-p', 'use_sim_time:=true']
+    # The plant waits for the observer's and the monitor's subscriptions before its first
+    # sample (plant.wait_for_subscribers): the error is seen from t = 0, the paper's start.
     extra = {'plant_node': ['-p', 'plant.publish_clock:=true',
-                            '-p', f'plant.real_time_factor:={args.rtf}']}
+                            '-p', f'plant.real_time_factor:={args.rtf}',
+                            '-p', 'plant.wait_for_subscribers:=1']}
     print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; starting '
           + ', '.join(EXECUTABLES) + f' (sim time at {args.rtf:g}x real time)', flush=True)
     try:
@@ -128,7 +131,7 @@ def main(argv=None):
                 and node.count_publishers('error') >= 1)
 
     start = time.monotonic()
-    next_report = 1.0
+    next_report = 0.0              # a line at the first match (t = 0: the paper's start)
     status = 0
     n_end = 0
     try:
@@ -175,19 +178,81 @@ def main(argv=None):
     e = np.array([s[1] for s in series[:n_end]])
     span = t[-1] - t[0]
     obs = next((v for k, v in diag.items() if k.endswith('observer_node: rate')), {})
+    offline = offline_run(args.config, t[-1])
     print('--- summary ---')
     print(f'simulated {span:.2f} s in {wall:.1f} s wall; {len(e)} matched estimates')
+    _print_start(t, e, offline)
     print(f'||e||^2: {e[0]:.3e} -> {e[-1]:.3e}, {math.log10(e[0] / e[-1]):.1f} orders of '
-          'magnitude')
+          f'magnitude from the first matched error (t = {t[0]:.3f} s)')
     _print_floor(e, np.array(state_sq[:n_end]), diag)
+    if offline is not None:
+        orders = math.log10(offline['e'][0] / offline['floor'])
+        print(f'offline (the same plant and observer in one process, no DDS): floor '
+              f'||e||^2 = {offline["floor"]:.3e}, {orders:.1f} orders below the start')
     if obs:
         print(f'observer rate: {float(obs["achieved_hz"]):.1f} Hz achieved (sim time), '
               f'{float(obs["achieved_wall_hz"]):.1f} Hz wall, {obs["requested_hz"]} Hz '
               f'requested; {obs["samples_processed"]} samples processed')
     print(f'processes stopped with exit codes {codes}')
-    _plot(args.plot, t, e)
+    _plot(args.plot, t, e, offline)
     print(f'wrote {args.plot}')
     return status if all(c == 0 for c in codes) else 1
+
+
+def offline_run(config, t_end, record_every=10):
+    """
+    Run the demo's plant and observer offline (`simulate_spillover`): the live run's reference.
+
+    The settings of `config` (the observer node's view: ``beam.*``,
+    ``modes``, ``observer.*``, ``plant.*``), the same paper's start, input
+    and rates, stepped in one process without DDS.
+
+    Returns
+    -------
+    dict or None
+        ``t`` (s), ``e`` (``||e_N||^2``; ``e[0]`` is the initial guess's
+        error ``|z_N(0)|^2``, before the first correction), ``first`` (the
+        error after the first sample is folded in: what the monitor's first
+        match at ``t = 0`` shows) and ``floor`` (median of the last third);
+        None if the settings do not build (the live run still reports).
+
+    """
+    import numpy as np
+    from beam_observer.config.settings import load_parameter_file, Settings
+    from beam_observer.core.errors import ParameterError
+    from beam_observer.core.estimator import make_observer
+    from beam_observer.core.projection import build_plant
+    from beam_observer.studies.spillover import floor, simulate_spillover
+    try:
+        st = Settings(load_parameter_file(config, 'plant_node'))
+        dt = 1.0 / st['plant.rate']
+        if abs(st['observer.rate'] * dt - 1.0) > 1e-9:
+            return None              # the offline twin steps both at one rate
+        setup = build_plant(st, dt, st['plant.initial_condition'])
+        system = st.system()
+        observer = make_observer(system, st)
+        first = make_observer(system, st)
+        n = system.n_modes
+        z = setup.true_state()
+        half = z.size // 2
+        first.correct(setup.plant.output())
+        e1 = np.concatenate([z[:n], z[half:half + n]]) - first.state
+        t, e, _, _ = simulate_spillover(setup, observer, int(round(t_end / dt)),
+                                        [st.input_signal()], record_every)
+    except (ParameterError, ValueError, KeyError):
+        return None
+    return {'t': t, 'e': e, 'first': float(e1 @ e1), 'floor': floor(e)}
+
+
+def _print_start(t, e, offline):
+    """Say where the live record starts: at t = 0 with the initial error, or later."""
+    if offline is None:
+        print(f'first matched error at t = {t[0]:.3f} s: ||e||^2 = {e[0]:.3e}')
+        return
+    print(f"first matched error at t = {t[0]:.3f} s: ||e||^2 = {e[0]:.3e}; the paper's start "
+          f'(the initial guess) has {offline["e"][0]:.3e}, {offline["first"]:.3e} once the '
+          'sample at t = 0 is folded in'
+          + ('' if t[0] == 0 else " (the live record misses the start: see the plant's log)"))
 
 
 def _print_floor(e, state_sq, diag):
@@ -204,11 +269,17 @@ def _print_floor(e, state_sq, diag):
           'falls to round-off)')
 
 
-def _plot(path, t, e):
+def _plot(path, t, e, offline=None):
     from beam_observer.studies.figures import pyplot
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    ax.semilogy(t, e)
+    ax.semilogy(t, e, label='live: error_norm_sq over DDS')
+    if offline is not None:
+        ax.semilogy(offline['t'], offline['e'], color='0.5', ls='--', lw=1,
+                    label='offline: the same plant and observer, one process')
+        ax.axhline(offline['floor'], color='tab:red', ls=':', lw=1,
+                   label=f'offline floor {offline["floor"]:.2e}')
+        ax.legend(fontsize=8)
     ax.set_xlabel('t (s, simulated)')
     ax.set_ylabel('||z - zbar||^2')
     ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')

@@ -53,6 +53,17 @@ the previous, possibly opposite command in force), counted and warned about
 at most once per 5 s.  The generator's amplitude must be within the limit of
 its channel (refused at start and at run time otherwise).
 
+Start.  As a simulator starts paused, with ``plant.wait_for_subscribers: n``
+(``n > 0``; ``config/beam.yaml`` has 1) the plant publishes nothing, not even
+``/clock``, until each of ``outputs``, ``inputs`` and ``true_state`` has at
+least ``n`` matched subscriptions (for `WAIT_SETTLE` s), so that the first
+sample, ``t = 0`` (the paper's start), reaches the observer and the monitor
+whatever the order and speed of discovery; after ``plant.wait_timeout`` wall
+seconds without them it logs one warning naming the topics and starts anyway
+(it does not exit: a plant run alone, or with a recorder only, still runs).
+On the wall clock (no ``/clock``) the wait only delays the first sample: the
+samples are stamped from the clock time of that first sample on, as before.
+
 Time.  With ``plant.publish_clock: true`` the plant owns simulated time: it
 publishes ``/clock`` at ``t_k`` before each sample, at
 ``plant.real_time_factor`` simulated seconds per wall second (all nodes then
@@ -95,6 +106,13 @@ LAG_WARN = 1.0
 # Warnings about rejected or clipped commands: at most one per this many wall seconds.
 LOG_THROTTLE = 5.0
 STALE = DiagnosticStatus.STALE[0]
+# The per-sample topics whose subscribers the plant waits for (publisher attributes).
+WAIT_TOPICS = {'outputs': 'pub_outputs', 'inputs': 'pub_inputs', 'true_state': 'pub_true'}
+# Wall seconds every topic must keep its subscribers before the first sample: the
+# publisher sees a subscription before the subscription has matched the publisher, and
+# a best-effort sample (outputs, true_state) sent in between is lost; on a loaded machine
+# (load 9 on 2 cores) 0.1 s lost the sample at t = 0 of the demo.
+WAIT_SETTLE = 0.5
 
 
 class PlantNode(Node):
@@ -130,6 +148,9 @@ class PlantNode(Node):
         self.behind = False             # lag beyond LAG_WARN (warned once, until recovered)
         self.max_lag = 0.0
         self._wall0 = None              # monotonic wall time of the first tick
+        self._started = False           # simulated time started (`ready_to_start`)
+        self._wait_since = None         # wall time the wait for subscribers began
+        self._matched_since = None      # wall time every topic had its subscribers
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         # true_state: the first plant.modes modes of the observer's beam
@@ -284,8 +305,57 @@ class PlantNode(Node):
             return 'commands' if commanded else 'commands (none yet: zero)'
         return 'generator + commands' if commanded else 'generator'
 
+    def ready_to_start(self):
+        """
+        Return True once simulated time may start (``plant.wait_for_subscribers``).
+
+        Polled from the sample timer before the first sample: each of
+        ``outputs``, ``inputs`` and ``true_state`` must have at least
+        ``plant.wait_for_subscribers`` matched subscriptions
+        (``get_subscription_count``), and keep them for `WAIT_SETTLE` wall
+        seconds (the subscription's own side of discovery completes a moment
+        after the publisher's); after ``plant.wait_timeout`` wall seconds the
+        plant logs which topics lack subscribers and starts anyway.
+        """
+        if self._started:
+            return True
+        st = self.settings
+        need = st['plant.wait_for_subscribers']
+        wall = time.monotonic()
+        if self._wait_since is None:
+            self._wait_since = wall
+            if need > 0:
+                self.get_logger().info(
+                    f'waiting for {need} subscriber(s) on each of {", ".join(WAIT_TOPICS)} '
+                    f'before simulated time starts (plant.wait_for_subscribers; at most '
+                    f'{st["plant.wait_timeout"]:g} s, plant.wait_timeout)')
+        counts = {name: getattr(self, attr).get_subscription_count()
+                  for name, attr in WAIT_TOPICS.items()}
+        missing = [f'{name} ({n})' for name, n in counts.items() if n < need]
+        if missing:
+            self._matched_since = None
+            if wall - self._wait_since < st['plant.wait_timeout']:
+                return False
+            self.get_logger().warning(
+                f'no {need} subscriber(s) on {", ".join(missing)} after '
+                f'{st["plant.wait_timeout"]:g} s (plant.wait_for_subscribers, '
+                'plant.wait_timeout): starting anyway; samples before they are matched reach '
+                'no one')
+        elif need > 0:
+            if self._matched_since is None:
+                self._matched_since = wall
+            if wall - self._matched_since < WAIT_SETTLE:
+                return False
+            self.get_logger().info(
+                f'subscribers matched after {wall - self._wait_since:.2f} s '
+                f'({", ".join(f"{k} {n}" for k, n in counts.items())}): starting at t = 0')
+        self._started = True
+        return True
+
     def on_timer(self):
         """Publish the sample at ``t_k`` and advance the plant (see ``plant.max_catch_up``)."""
+        if not self._started and not self.ready_to_start():
+            return              # paused: no sample, no /clock (plant.wait_for_subscribers)
         if self._wall0 is None:
             self._wall0 = time.monotonic()
         if self.t0_ns is None:

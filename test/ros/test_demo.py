@@ -14,7 +14,7 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
     proc = subprocess.run(
         [sys.executable, '-m', 'beam_observer.ros.demo', '--config',
          os.path.join(ROOT, 'config', 'beam.yaml'), '--t-end', '4', '--plot', str(plot)],
-        capture_output=True, text=True, timeout=120, cwd=ROOT)
+        capture_output=True, text=True, timeout=240, cwd=ROOT)
     out = proc.stdout
     assert proc.returncode == 0, out + proc.stderr
     assert f'ROS_DOMAIN_ID={ros_environment}' in out
@@ -26,6 +26,9 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
     # repair (first match at 2.8 s in one CI run), and the observer for its inputs.
     times = [float(t) for t, _, _ in progress]
     assert len(times) >= 2 and times[-1] >= 4.0, out
+    # the plant starts only once the observer and the monitor subscribe (issue 23.1,
+    # plant.wait_for_subscribers): the first line is the paper's start, t = 0
+    assert times[0] == 0.0, out
     assert all(math.floor(t) <= t < math.floor(t) + 0.5 for t in times[1:]), out
     assert [math.floor(t) for t in times] == list(range(math.floor(times[0]),
                                                         math.floor(times[-1]) + 1)), out
@@ -48,4 +51,11 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
     assert re.search(r'observer rate: [\d.]+ Hz achieved \(sim time\), [\d.]+ Hz wall, '
                      r'1000(\.0)? Hz requested', summary), summary
     assert 'processes stopped with exit codes [0, 0, 0]' in summary
+    # the summary counts the orders from the true start, beside the offline twin's floor
+    assert re.search(r'first matched error at t = 0\.000 s: \|\|e\|\|\^2 = [\d.e+-]+; the '
+                     r"paper's start", summary), summary
+    assert 'the live record misses the start' not in summary, summary
+    offline = re.search(r'offline \(.*\): floor \|\|e\|\|\^2 = ([\d.e+-]+), ([\d.]+) orders',
+                        summary)
+    assert offline and float(offline.group(1)) > 0, summary
     assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
