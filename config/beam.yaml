@@ -21,7 +21,11 @@
       rate: 1000.0               # Hz
       gains: [6.0, 6.0, 6.0, 6.0, 6.0]   # gamma_s, one per output
       kalman:                    # used when method: kalman
-        measurement_sigma: [0.001]   # per output (one value: all), in output units
+        # per output (one value: all), in output units.  Not only sensor noise: the plant's
+        # modes beyond `modes` put 0.03 RMS into curvature_1..4 under the 1 N sine and 0.08
+        # after a 2 N step (1e-5 into body_displacement); a filter told 1e-3 there feeds that
+        # spillover into the estimate (issue 23.4, docs/noise.md)
+        measurement_sigma: [0.001, 0.3, 0.3, 0.3, 0.3]
         process_sigma: 0.1       # random body force held over each sample, N
     plant:
       # The simulated beam is richer than the observer's model: 100 exact modes

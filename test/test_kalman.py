@@ -203,3 +203,87 @@ def test_noise_cli_table_and_plot(tmp_path, capsys):
     assert float(kalman[2]) == pytest.approx(float(kalman[3]), rel=0.3)
     assert png.stat().st_size > 10000
     assert main(['noise', '--config', config, '--modes', '3', '--sigma', '0', '--quiet']) == 2
+
+
+CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'config',
+                      'beam.yaml')
+
+
+def test_kalman_after_a_step_command_is_back_at_its_floor_before_the_sampled_observer():
+    """
+    Issue 23.4: the shipped noise model on the shipped 100-mode lossless plant, a 2 N step.
+
+    The plant (``plant.modes: 100``, the 1 N 2 Hz sine), the sampled observer
+    and the Kalman filter of ``config/beam.yaml`` on the same samples and
+    inputs; at ``T1`` the known command ``[2, 0, 0]`` is added (on
+    ``inputs``, as the plant publishes it).  On the matched plant the filter
+    does not notice the step at all (the known input is propagated through
+    ``B1`` exactly); on the 100-mode plant the unmodelled modes put about
+    0.03 (before) and 0.08 (after the step) RMS into the curvature outputs,
+    30 to 80 times the old ``measurement_sigma`` of 1e-3: a filter told
+    those outputs are exact fed the spillover into the estimate (``||e||^2``
+    1e-5..1e-4 before the step, 1.5e-3 after, for good).  With the shipped
+    noise model the filter must reach, within the time the sampled observer
+    needs to settle after the step, the sampled observer's post-step floor;
+    and its pre-step floor must be no worse than the sampled one's.
+    """
+    from beam_observer.config.settings import load_parameter_file
+    from beam_observer.core.estimator import make_observer
+    from beam_observer.core.plant import input_vector
+    from beam_observer.core.projection import build_plant
+    from beam_observer.studies.spillover import floor
+    values = load_parameter_file(CONFIG, 'observer_node')
+    assert values['plant.modes'] == 100 and values['plant.damping_ratio'] == 0
+    st = Settings(values)
+    dt = 1.0 / st['plant.rate']
+    setup = build_plant(st, dt, st['plant.initial_condition'])
+    plant, system = setup.plant, st.system()
+    sampled = make_observer(system, Settings({**values, 'observer.method': 'sampled'}))
+    kalman = make_observer(system, Settings({**values, 'observer.method': 'kalman'}))
+    assert isinstance(kalman, KalmanObserver)
+    signals = [st.input_signal()]
+    t1, t2, every = 4.0, 7.0, 10
+    step = np.array([2.0, 0.0, 0.0])
+    rows = []
+    for k in range(int(round(t2 / dt))):
+        u = input_vector(signals, plant.system.n_inputs, plant.time)
+        if plant.time >= t1 - 1e-12:
+            u = u + step
+        y = plant.output()
+        sampled.step(y, u)
+        kalman.step(y, u)
+        plant.step(u)
+        if (k + 1) % every == 0:
+            truth = setup.true_state()
+            rows.append((plant.time, setup.measures(truth, sampled.state).e_norm_sq,
+                         setup.measures(truth, kalman.state).e_norm_sq))
+    t, e_s, e_k = np.array(rows).T
+    before = (t > t1 - 1.0) & (t <= t1)
+    assert np.median(e_k[before]) <= np.median(e_s[before]), (e_k[before], e_s[before])
+    after = t > t1
+    floor_s = floor(e_s[after])
+    # the sampled observer's settling: from the step to the last excursion above 3x its floor
+    above = t[after][e_s[after] > 3 * floor_s]
+    settle = (above[-1] if above.size else t1) - t1
+    assert settle < t2 - t1 - 1.0, settle          # it does settle inside the record
+    late = t > t1 + settle
+    assert np.max(e_k[late]) <= 3 * floor_s, (settle, floor_s, np.max(e_k[late]))
+    # the filter saw the step: its error rose, then came back (not only the floor)
+    assert np.max(e_k[after]) > 2 * np.median(e_k[before])
+
+
+def test_kalman_on_the_matched_plant_ignores_a_known_step_command():
+    """The known input goes through ``B1`` in the prediction: a step leaves the error falling."""
+    system = build_system(BeamParameters(), 8, 'paper')
+    plant = ModalPlant(system, H, paper_initial_error(system))
+    kf = KalmanObserver(system, H, [1e-3], 0.1)
+    errors = []
+    for k in range(3000):
+        u = np.array([2.0, 0.0, 0.0]) if k >= 1000 else np.zeros(3)
+        kf.step(plant.output(), u)
+        plant.step(u)
+        e = plant.state - kf.state
+        errors.append(e @ e)
+    assert errors[999] < 1e-9 * errors[0]
+    assert errors[-1] < 1e-6 * errors[999]        # no jump at the step: it keeps falling
+    assert max(errors[1000:1100]) <= errors[999]
