@@ -58,3 +58,19 @@
       check_modes: 100           # plant modes of the spillover check at start
       estimate_timeout: 0.05     # s: older estimates are stale (command zero once)
       max_delay: 3               # periods: later commands are replaced by zero (checked 1 .. 3)
+# What controller_node alone needs from this file (`ros2 run beam_observer controller_node
+# --ros-args --params-file config/beam.yaml`; `ros2 launch ... controller:=true` sets the
+# same for it and for the observer and the plant, issue 23.5): the observer answering each
+# sample at once, and the beam's damping its spillover check assumes.  On the lossless
+# beam above (plant.damping_ratio 0) the check refuses every design.  The plant must then
+# run with the same damping: `ros2 run beam_observer plant_node --ros-args --params-file
+# config/beam.yaml -p plant.damping_ratio:=0.002` (and the observer with
+# -p observer.publish:=sample).  rcl applies a node's own block after /** and after every
+# -p: to change these two for the controller, edit this block or give a later
+# --params-file with its own /**/controller_node block (the launch file does that).
+/**/controller_node:
+  ros__parameters:
+    observer:
+      publish: sample
+    plant:
+      damping_ratio: 0.002

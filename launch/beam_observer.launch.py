@@ -22,89 +22,81 @@ Usage (ROS 2 Jazzy)::
     ros2 launch beam_observer beam_observer.launch.py params_file:=/path/to/beam.yaml
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true publish_clock:=false
     ros2 launch beam_observer beam_observer.launch.py controller:=true
+    ros2 launch beam_observer beam_observer.launch.py controller:=true damping_ratio:=0.005
 
 With ``use_sim_time:=true`` the plant publishes ``/clock`` itself (``publish_clock``
 follows ``use_sim_time`` unless given); set ``publish_clock:=false`` when something
 else (a bag, a simulator) owns ``/clock``.
 
+The arguments are checked before any node starts
+(`beam_observer.config.launching.launch_plan`): a ``params_file`` that does not
+exist or does not parse stops the launch at once with one line (the nodes would
+otherwise run on their built-in defaults).
+
 With ``controller:=true`` a fourth node, ``controller_node``, closes the loop:
 it reads ``estimate`` and publishes ``commands`` (u = -K zbar, the
-``controller.*`` parameters of the same file), and the observer publishes
+``controller.*`` parameters of the same file), the observer publishes
 each corrected estimate as its sample arrives (``observer.publish: sample``,
 set here for the observer and the controller: the timer's reorder window
-would delay every command by samples).  The controller refuses to start
-(exit 2, one line) a design whose predicted closed loop with
-``controller.check_modes`` plant modes is unstable: on the paper's lossless
-beam (``plant.damping_ratio: 0``) give the beam's damping, e.g.
-``plant.damping_ratio: 0.002`` in the parameter file.
+would delay every command by samples), and the plant and the controller's
+spillover check share one modal damping: ``damping_ratio:=Z``, else the
+file's plant damping if above 0, else 0.002 (the controller refuses every
+design on the paper's lossless beam).  If the controller cannot start (exit 2,
+one line) the launch says so when it exits and again at the end.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition, UnlessCondition
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 PACKAGE = 'beam_observer'
 NAMESPACE = 'beam'
-NODES = ('plant_node', 'observer_node', 'monitor_node', 'controller_node')
+
+
+def _start(context, *args, **kwargs):
+    """Check the arguments (one line and no node on a bad one) and return the nodes."""
+    from beam_observer.config.launching import ARGUMENTS, controller_exit_note, launch_plan
+    plan = launch_plan({name: context.launch_configurations.get(name, '')
+                        for name, _, _ in ARGUMENTS})
+    actions = [LogInfo(msg=note) for note in plan.notes]
+    exits = []
+    for executable, overrides in plan.nodes.items():
+        node = Node(package=PACKAGE, executable=executable, name=executable,
+                    namespace=NAMESPACE, parameters=[plan.params_file, overrides],
+                    output='screen')
+        actions.append(node)
+        if executable == 'controller_node':
+            def on_exit(event, _context):
+                note = controller_exit_note(event.returncode)
+                if note is None:
+                    return None
+                exits.append(note)
+                return [LogInfo(msg=note)]
+
+            def on_shutdown(_event, _context):
+                return [LogInfo(msg=note) for note in exits]
+
+            actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
+                                                              on_exit=on_exit)))
+            actions.append(RegisterEventHandler(OnShutdown(on_shutdown=on_shutdown)))
+    return actions
 
 
 def generate_launch_description():
-    """Return the launch description: four arguments, the three nodes and the controller."""
-    default_params_file = os.path.join(
-        get_package_share_directory(PACKAGE), 'config', 'beam.yaml')
-
-    use_sim_time = LaunchConfiguration('use_sim_time')
-    params_file = LaunchConfiguration('params_file')
-    publish_clock = LaunchConfiguration('publish_clock')
-    controller = LaunchConfiguration('controller')
-
-    actions = [
-        DeclareLaunchArgument(
-            'use_sim_time',
-            default_value='false',
-            description='Use simulated time from /clock (true/false).'),
-        DeclareLaunchArgument(
-            'params_file',
-            default_value=default_params_file,
-            description='Parameter file for all nodes (ros__parameters under /**).'),
-        DeclareLaunchArgument(
-            'publish_clock',
-            default_value=use_sim_time,
-            description='The plant drives /clock (default: the value of use_sim_time).'),
-        DeclareLaunchArgument(
-            'controller',
-            default_value='false',
-            description='Also start controller_node: u = -K zbar on commands (true/false).'),
-    ]
-    for executable in NODES:
-        overrides = {'use_sim_time': use_sim_time}
-        if executable == 'plant_node':
-            # Under sim time somebody must publish /clock: by default the plant.
-            overrides['plant.publish_clock'] = publish_clock
-        if executable == 'observer_node':
-            # without the controller as the file says; with it, one estimate per sample
-            variants = [(UnlessCondition(controller), overrides),
-                        (IfCondition(controller), {**overrides, 'observer.publish': 'sample'})]
-        elif executable == 'controller_node':
-            # only with controller:=true (IfCondition reads 'true'/'false')
-            variants = [(IfCondition(controller), {**overrides, 'observer.publish': 'sample'})]
-        else:
-            variants = [(None, overrides)]
-        for condition, values in variants:
-            actions.append(Node(
-                package=PACKAGE,
-                executable=executable,
-                name=executable,
-                namespace=NAMESPACE,
-                # The value of use_sim_time is a substitution: launch_ros evaluates
-                # it and loads it as YAML, so 'false'/'true' become booleans.
-                parameters=[params_file, values],
-                output='screen',
-                **({'condition': condition} if condition is not None else {}),
-            ))
+    """Return the launch description: the arguments, then the checked nodes."""
+    from beam_observer.config.launching import ARGUMENTS
+    defaults = {
+        'params_file': os.path.join(get_package_share_directory(PACKAGE), 'config',
+                                    'beam.yaml'),
+        'publish_clock': LaunchConfiguration('use_sim_time'),
+    }
+    actions = [DeclareLaunchArgument(name, default_value=defaults.get(name, default),
+                                     description=description)
+               for name, default, description in ARGUMENTS]
+    actions.append(OpaqueFunction(function=_start))
     return LaunchDescription(actions)

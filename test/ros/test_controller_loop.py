@@ -66,3 +66,48 @@ def test_controller_on_makes_the_energy_fall_much_faster_than_off(ros_context):
     # 30x asked, and 20x more than with the controller off
     assert fell_on > 30 and fell_on > 20 * fell_off, (fell_on, fell_off)
     assert on['commands'] > 1000
+
+
+def test_controller_true_with_the_shipped_config_closes_a_working_loop(ros_context):
+    """
+    Issue 23.5: what ``ros2 launch ... controller:=true`` starts, with ``config/beam.yaml``.
+
+    Each node gets the shipped file's view for it and the launch's overrides for it
+    (`beam_observer.config.launching.launch_plan`: the observer on ``sample``, the plant
+    and the controller's check on one damping).  Before, the controller refused to start
+    (exit 2: the lossless beam's spillover check).  Now it starts, commands, and the
+    loop damps modes 1-4 (the shipped 1 N sine still drives the beam): their energy
+    falls at least tenfold in the first simulated second and a half.
+    """
+    import os
+    from beam_observer.config.launching import ARGUMENTS, launch_plan
+    from beam_observer.config.settings import load_parameter_file
+    config = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__)))), 'config', 'beam.yaml')
+    arguments = {name: default for name, default, _ in ARGUMENTS}
+    arguments.update(params_file=config, controller='true', use_sim_time='true',
+                     publish_clock='true')
+    plan = launch_plan(arguments)
+    views = {}
+    for executable, overrides in plan.nodes.items():
+        values = load_parameter_file(config, executable)
+        values.update({k: v for k, v in overrides.items() if k != 'use_sim_time'})
+        views[executable.removesuffix('_node')] = values
+    views['plant']['plant.real_time_factor'] = 0.25
+    horizon = 1.5
+    with Pipeline(ros_context, {}, namespace='loop_shipped', nodes=FOUR, **views) as pipe:
+        assert pipe.plant.settings['plant.damping_ratio'] == 0.002
+        assert pipe.controller.settings['plant.damping_ratio'] == 0.002
+        rec = pipe.record('true_state', JointState, QoSProfile(
+            depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT), transform=lambda m: (
+                m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
+                0.5 * float(np.dot(m.position[:4], m.position[:4])
+                            + np.dot(m.velocity[:4], m.velocity[:4]))))
+        assert pipe.spin_until(lambda: len(rec) and rec[-1][0] >= horizon, 300), \
+            f'sim time reached {rec[-1][0] if len(rec) else None}'
+        commands, verdict = pipe.controller.commands, pipe.controller.design.verdict()
+    t, low = (np.array(x) for x in zip(*rec.messages))
+    print(f'modes 1-4: {low[0]:.3g} J at {t[0]:g} s, {_at(t, low, horizon):.3g} J at '
+          f'{horizon:g} s; {commands} commands; {verdict}')
+    assert commands > 100, commands
+    assert _at(t, low, horizon) < 0.1 * low[0], (low[0], _at(t, low, horizon))

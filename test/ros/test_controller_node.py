@@ -110,7 +110,12 @@ def _one_line_exit_2(args, name, tmp_path, words=()):
 
 
 def test_bad_controller_parameters_exit_2_with_one_line(ros_environment, tmp_path):
-    _one_line_exit_2(['-p', 'observer.publish:=timer'], 'observer.publish', tmp_path)
+    # config/beam.yaml's /**/controller_node block sets observer.publish: sample, and a
+    # node's own block wins over -p (rcl applies it after /**): a later file's block wins
+    timer = tmp_path / 'timer.yaml'
+    timer.write_text('/**/controller_node:\n  ros__parameters:\n    observer:\n'
+                     '      publish: timer\n')
+    _one_line_exit_2(['--params-file', str(timer)], 'observer.publish', tmp_path)
     _one_line_exit_2(['-p', 'controller.limits:=[50.0, 0.34]'], 'controller.limits', tmp_path,
                      ('plant.input_limits',))
     _one_line_exit_2(['-p', 'controller.check_modes:=0'], 'controller.check_modes', tmp_path)
@@ -517,3 +522,28 @@ def test_the_default_max_delay_is_the_longest_delay_the_default_design_survives(
     assert max(design.delay_abscissas.values()) < -0.5
     with pytest.raises(ParameterError, match=r'controller\.max_delay = 4: .*at most 3'):
         design.check_delays(4)
+
+
+def test_the_shipped_config_starts_the_controller(ros_environment, tmp_path):
+    """
+    ``ros2 run beam_observer controller_node --ros-args --params-file config/beam.yaml``.
+
+    Issue 23.5: it exited 2 ("observer.publish = 'timer': expected sample", then the
+    lossless beam's spillover check).  The file's ``/**/controller_node`` block gives it
+    the observer's per-sample publishing and the damping its check assumes: it starts,
+    logs its design, runs and stops cleanly.
+    """
+    import time
+    p = NodeProcess(node_executable('controller_node'), ['--params-file', CONFIG],
+                    log_path=str(tmp_path / 'shipped.log'))
+    try:
+        deadline = time.monotonic() + 120
+        while ('u = -K zbar on' not in p.output() and p.proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.2)
+        assert p.proc.poll() is None, p.output()
+        assert 'u = -K zbar on 16 observer modes' in p.output(), p.output()
+        assert '0 destabilised' in p.output(), p.output()
+    finally:
+        code = p.stop()
+    assert code == 0, p.output()

@@ -123,15 +123,17 @@ class _Recorded:
 def _fake_launch_modules():
     """``launch`` and ``launch_ros`` are not on PyPI: record what the file builds."""
     import types
-    kinds = {'launch': {'LaunchDescription': type('LaunchDescription', (_Recorded,), {})},
-             'launch.actions': {'DeclareLaunchArgument':
-                                type('DeclareLaunchArgument', (_Recorded,), {})},
-             'launch.substitutions': {'LaunchConfiguration':
-                                      type('LaunchConfiguration', (_Recorded,), {})},
-             'launch.conditions': {'IfCondition': type('IfCondition', (_Recorded,), {}),
-                                   'UnlessCondition': type('UnlessCondition', (_Recorded,), {})},
+
+    def kind(name):
+        return type(name, (_Recorded,), {})
+    kinds = {'launch': {'LaunchDescription': kind('LaunchDescription')},
+             'launch.actions': {name: kind(name) for name in (
+                 'DeclareLaunchArgument', 'LogInfo', 'OpaqueFunction', 'RegisterEventHandler')},
+             'launch.event_handlers': {'OnProcessExit': kind('OnProcessExit'),
+                                       'OnShutdown': kind('OnShutdown')},
+             'launch.substitutions': {'LaunchConfiguration': kind('LaunchConfiguration')},
              'launch_ros': {},
-             'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})}}
+             'launch_ros.actions': {'Node': kind('Node')}}
     modules = {}
     for name, attrs in kinds.items():
         module = types.ModuleType(name)
@@ -140,7 +142,24 @@ def _fake_launch_modules():
     return modules
 
 
-def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
+def _launch(arguments, given):
+    """
+    Run the file's OpaqueFunction as ``ros2 launch`` would, with `given` over the defaults.
+
+    The launch configurations are the arguments' default values (a default that is a
+    LaunchConfiguration is that configuration's value) with `given` over them.
+    """
+    import types
+    values = {}
+    for name, kwargs in arguments.items():
+        default = kwargs['default_value']
+        if type(default).__name__ == 'LaunchConfiguration':
+            default = given.get(default.args[0], values.get(default.args[0]))
+        values[name] = given.get(name, default)
+    return values, types.SimpleNamespace(launch_configurations=values)
+
+
+def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, tmp_path):
     """
     The installed launch file, evaluated against recording stand-ins for launch/launch_ros.
 
@@ -148,10 +167,13 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
     /beam, the installed params file, use_sim_time on every node, and under sim time a
     plant that publishes /clock (otherwise every node would wait for a clock nobody drives);
     the controller only with ``controller:=true`` (default false), and then an observer that
-    publishes each sample's estimate at once (the other observer only without it).
+    publishes each sample's estimate at once and a damped plant shared with the controller's
+    check (issue 23.5); a params_file that does not exist stops it before any node, in one
+    line (issue 23.6).
     """
     import importlib.util
     import sys
+    from beam_observer.config.launching import LaunchArgumentError
     for name, module in _fake_launch_modules().items():
         monkeypatch.setitem(sys.modules, name, module)
     monkeypatch.setenv('AMENT_PREFIX_PATH', install_prefix)
@@ -164,33 +186,59 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch):
     (actions,) = description.args
     arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
                  for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
-    nodes = [a.kwargs for a in actions if type(a).__name__ == 'Node']
-    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock', 'controller'}
+    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock', 'controller',
+                              'damping_ratio'}
     assert arguments['controller']['default_value'] == 'false'
     assert arguments['use_sim_time']['default_value'] == 'false'
+    assert arguments['damping_ratio']['default_value'] == ''
     params_file = arguments['params_file']['default_value']
     assert params_file == os.path.join(install_prefix, 'share', 'beam_observer', 'config',
                                        'beam.yaml') and os.path.exists(params_file)
     # publish_clock defaults to the value of use_sim_time
     assert arguments['publish_clock']['default_value'].args == ('use_sim_time',)
-    # the observer twice: one for controller:=false, one for controller:=true
-    assert sorted(n['executable'] for n in nodes) == sorted(EXECUTABLES + ('observer_node',))
-    for node in nodes:
-        assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
-        assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
-                                      node['executable']), os.X_OK)
-        file_param, overrides = node['parameters']
-        assert file_param.args == ('params_file',)
-        assert overrides['use_sim_time'].args == ('use_sim_time',)
-        if node['executable'] == 'plant_node':
-            assert overrides['plant.publish_clock'].args == ('publish_clock',)
-        if node['executable'] in ('controller_node', 'observer_node'):
-            (condition,) = node['condition'].args
-            assert condition.args == ('controller',)
-            kind = type(node['condition']).__name__
-            assert kind in ('IfCondition', 'UnlessCondition')
-            assert overrides.get('observer.publish') == ('sample' if kind == 'IfCondition'
-                                                         else None)
-            assert kind == 'IfCondition' or node['executable'] == 'observer_node'
-        else:
-            assert 'condition' not in node
+    (opaque,) = [a for a in actions if type(a).__name__ == 'OpaqueFunction']
+    start = opaque.kwargs['function']
+    for given in ({}, {'use_sim_time': 'true'}, {'controller': 'true'},
+                  {'controller': 'true', 'use_sim_time': 'true', 'damping_ratio': '0.004'}):
+        values, context = _launch(arguments, given)
+        built = start(context)
+        nodes = [a.kwargs for a in built if type(a).__name__ == 'Node']
+        controller = values['controller'] == 'true'
+        expected = EXECUTABLES if controller else PIPELINE
+        assert [n['executable'] for n in nodes] == list(expected), given
+        handlers = [a.args[0] for a in built if type(a).__name__ == 'RegisterEventHandler']
+        assert sorted(type(h).__name__ for h in handlers) == (
+            ['OnProcessExit', 'OnShutdown'] if controller else []), given
+        sim = values['use_sim_time'] == 'true'
+        for node in nodes:
+            assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
+            assert node['name'] == node['executable'] and 'condition' not in node
+            assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
+                                          node['executable']), os.X_OK)
+            file_param, overrides = node['parameters']
+            assert file_param == params_file
+            assert overrides['use_sim_time'] is sim
+            if node['executable'] == 'plant_node':
+                assert overrides['plant.publish_clock'] is sim
+            if node['executable'] in ('controller_node', 'observer_node'):
+                assert overrides.get('observer.publish') == ('sample' if controller else None)
+            if node['executable'] in ('controller_node', 'plant_node'):
+                damping = float(given.get('damping_ratio', 0.002)) if controller else None
+                assert overrides.get('plant.damping_ratio') == damping, given
+        notes = [a.kwargs['msg'] for a in built if type(a).__name__ == 'LogInfo']
+        assert len(notes) == (1 if controller and 'damping_ratio' not in given else 0), notes
+        if controller:
+            (on_exit,) = [h for h in handlers if type(h).__name__ == 'OnProcessExit']
+            assert on_exit.kwargs['target_action'].kwargs['executable'] == 'controller_node'
+            event = type('Exited', (), {'returncode': 2})()
+            (said,) = on_exit.kwargs['on_exit'](event, context)
+            assert 'status 2' in said.kwargs['msg']
+            (on_shutdown,) = [h for h in handlers if type(h).__name__ == 'OnShutdown']
+            (again,) = on_shutdown.kwargs['on_shutdown'](None, context)
+            assert again.kwargs['msg'] == said.kwargs['msg']       # said again at the end
+    # a mistyped params_file: one line, no node
+    _, context = _launch(arguments, {'params_file': str(tmp_path / 'bean.yaml')})
+    with pytest.raises(LaunchArgumentError) as err:
+        start(context)
+    assert 'params_file:=' in str(err.value) and 'bean.yaml' in str(err.value)
+    assert '\n' not in str(err.value)

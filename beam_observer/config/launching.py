@@ -1,0 +1,203 @@
+"""
+What ``launch/beam_observer.launch.py`` starts, decided without launch (issue 23.5, 23.6).
+
+``ros2 launch beam_observer beam_observer.launch.py ARG:=VALUE ...`` hands
+its arguments (strings) to `launch_plan`, which checks them and returns the
+nodes to start with their parameter overrides and the lines to log; the
+launch file only turns the plan into ``launch_ros`` actions.  Everything
+that can be wrong is refused here, at once, in one line (`LaunchArgumentError`,
+which ``ros2 launch`` prints as ``Caught exception in launch ...: <line>``
+and exits 1 before any node starts):
+
+* ``params_file``: a file that does not exist, cannot be read, is not YAML
+  or is not a ROS 2 parameter file (node names over ``ros__parameters``).
+  Without this check the nodes started on their built-in defaults, which
+  differ from ``config/beam.yaml`` (issue 23.6).
+* ``use_sim_time``, ``publish_clock``, ``controller``: ``true`` or ``false``.
+* ``damping_ratio``: empty, or a number in the range of ``plant.damping_ratio``.
+
+With ``controller:=true`` the controller gets what it needs (issue 23.5):
+the observer publishes on each sample (``observer.publish: sample``, for the
+observer and the controller, which checks it), and the plant and the
+controller share one modal damping: ``damping_ratio:=Z`` if given, else the
+file's ``plant.damping_ratio`` of ``plant_node`` if it is above 0, else
+`CONTROLLER_DAMPING` (on the paper's lossless beam the controller's spillover
+check refuses every design: it would destabilise residual modes).  Without
+the controller, ``damping_ratio:=Z`` sets the plant's damping only.
+
+This module is ROS-free (the ``config`` layer): ``test/test_launching.py``
+tests it, and ``test/ros/test_install.py`` evaluates the installed launch
+file against stand-ins for ``launch`` and ``launch_ros``.
+"""
+
+from typing import Dict, Mapping, NamedTuple, Optional, Tuple
+
+from beam_observer.config.settings import coerce, load_parameter_file
+from beam_observer.core.errors import ParameterError
+
+#: The launch arguments, their defaults (None: computed) and descriptions.
+ARGUMENTS = (
+    ('use_sim_time', 'false', 'Use simulated time from /clock (true/false).'),
+    ('params_file', None, 'Parameter file for all nodes (ros__parameters under /**); '
+                          'checked at once: a missing or unparsable file stops the launch.'),
+    ('publish_clock', None, 'The plant drives /clock (default: the value of use_sim_time).'),
+    ('controller', 'false', 'Also start controller_node: u = -K zbar on commands (true/false).'),
+    ('damping_ratio', '', "Modal damping zeta of the plant (and of the controller's check); "
+                          "empty: the file's, or 0.002 with controller:=true on a lossless "
+                          'file.'),
+)
+#: The nodes, in start order; the controller only with ``controller:=true``.
+NODES = ('plant_node', 'observer_node', 'monitor_node', 'controller_node')
+#: The damping the controller is given on a lossless parameter file (docs/control.md:
+#: the default design against 100 plant modes is predicted stable at 0.002 for delays 1-3).
+CONTROLLER_DAMPING = 0.002
+_TRUE, _FALSE = ('true', '1', 'yes', 'on'), ('false', '0', 'no', 'off')
+
+
+class LaunchArgumentError(ValueError):
+    """A launch argument that cannot work; ``str()`` is one line naming it."""
+
+
+class LaunchPlan(NamedTuple):
+    """
+    What the launch file starts.
+
+    Attributes
+    ----------
+    params_file : str
+        The checked parameter file, given to every node.
+    nodes : dict
+        ``{executable: overrides}`` in start order; the overrides are given
+        after the file (they win).
+    notes : tuple of str
+        Lines to log at start (what the launch chose for the user).
+
+    """
+
+    params_file: str
+    nodes: Dict[str, Dict[str, object]]
+    notes: Tuple[str, ...]
+
+
+def _short(text, limit=200):
+    """Return `text` as one printable line of at most `limit` characters (controls escaped)."""
+    text = ''.join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
+def check_params_file(path: str) -> Dict[str, Dict[str, object]]:
+    """
+    Read the parameter file `path`; return each launched node's flat view of it.
+
+    Parameters
+    ----------
+    path : str
+        ``params_file:=``.
+
+    Returns
+    -------
+    dict
+        ``{executable: {dotted name: value}}`` for every executable in
+        `NODES` (the wildcard blocks, then the node's own).
+
+    Raises
+    ------
+    LaunchArgumentError
+        One line: the file does not exist, cannot be read, is not YAML, or
+        is not a mapping of node names over ``ros__parameters``.
+
+    """
+    shown = _short(path)
+    if not str(path).strip():
+        raise LaunchArgumentError('params_file:= is empty: give a ROS 2 parameter file '
+                                  '(default: the installed config/beam.yaml)')
+    try:
+        views = {node: load_parameter_file(path, node) for node in NODES}
+    except ParameterError as err:
+        allowed = _short(err.allowed, 160)
+        if err.name == '--config':
+            raise LaunchArgumentError(f'params_file:={shown}: expected {allowed}') from None
+        raise LaunchArgumentError(f'params_file:={shown}: block {_short(err.name, 60)}: '
+                                  f'expected {allowed}') from None
+    return views
+
+
+def _flag(name, value):
+    text = str(value).strip().lower()
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    raise LaunchArgumentError(f'{name}:={_short(value, 60)}: expected true or false')
+
+
+def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
+    """
+    Check the launch arguments and return what to start (module docstring).
+
+    Parameters
+    ----------
+    arguments : mapping
+        The launch configurations by name (strings, as ``ros2 launch``
+        gives them): ``use_sim_time``, ``params_file``, ``publish_clock``
+        (default: ``use_sim_time``), ``controller``, ``damping_ratio``.
+
+    Raises
+    ------
+    LaunchArgumentError
+        One line naming the first argument that cannot work.
+
+    """
+    params_file = str(arguments['params_file'])
+    views = check_params_file(params_file)
+    use_sim_time = _flag('use_sim_time', arguments.get('use_sim_time', 'false'))
+    publish_clock = _flag('publish_clock', arguments.get('publish_clock') or use_sim_time)
+    controller = _flag('controller', arguments.get('controller', 'false'))
+    damping_text = str(arguments.get('damping_ratio') or '').strip()
+    damping: Optional[float] = None
+    if damping_text:
+        try:
+            damping = coerce('plant.damping_ratio', float(damping_text))
+        except ValueError as err:    # float() or the range (ParameterError)
+            allowed = err.allowed if isinstance(err, ParameterError) else 'a number'
+            raise LaunchArgumentError(f'damping_ratio:={_short(damping_text, 60)}: expected '
+                                      f'{_short(allowed, 160)}') from None
+    nodes = {name: {'use_sim_time': use_sim_time} for name in NODES
+             if controller or name != 'controller_node'}
+    nodes['plant_node']['plant.publish_clock'] = publish_clock
+    notes = []
+    if controller:
+        for name in ('observer_node', 'controller_node'):
+            nodes[name]['observer.publish'] = 'sample'
+        if damping is None:
+            in_file = views['plant_node'].get('plant.damping_ratio', 0.0)
+            try:
+                in_file = coerce('plant.damping_ratio', in_file)
+            except ParameterError:
+                in_file = 0.0            # the plant itself refuses it, in one line
+            damping = in_file if in_file > 0 else CONTROLLER_DAMPING
+            if in_file <= 0:
+                notes.append(
+                    f'controller:=true: plant.damping_ratio {damping:g} for plant_node and '
+                    f'controller_node ({_short(params_file, 120)} has the lossless beam, on '
+                    'which the controller refuses every design; damping_ratio:=Z to choose)')
+        nodes['controller_node']['plant.damping_ratio'] = damping
+    if damping is not None:
+        nodes['plant_node']['plant.damping_ratio'] = damping
+    return LaunchPlan(params_file, nodes, tuple(notes))
+
+
+def controller_exit_note(returncode: Optional[int]) -> Optional[str]:
+    """
+    Return the line the launch logs when ``controller_node`` has exited, or None (exit 0).
+
+    Logged when it exits and again at the end of the launch: the controller
+    refuses at start (exit 2, its one line: an unstable predicted loop, a
+    bad ``controller.*`` value) while the other nodes keep running, and that
+    line has scrolled away by the time the user stops the launch.
+    """
+    if returncode == 0:
+        return None
+    return (f'controller_node exited with status {returncode} at start: the loop is OPEN '
+            '(plant, observer and monitor ran without it); its one line above says why '
+            '(e.g. damping_ratio:=0.002, or the controller.* values of params_file)')

@@ -1,0 +1,142 @@
+"""
+The launch file's decisions, without launch (issue 23.5, 23.6): `beam_observer.config.launching`.
+
+A bad ``params_file`` stops the launch at once with one line (it used to be
+ignored: the nodes ran on their built-in defaults); ``controller:=true`` gives
+the observer, the controller and the plant what the controller needs with the
+shipped ``config/beam.yaml``.
+"""
+
+import os
+
+from beam_observer.config.launching import (
+    ARGUMENTS, CONTROLLER_DAMPING, controller_exit_note, launch_plan, LaunchArgumentError)
+from beam_observer.config.settings import load_parameter_file, Settings
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
+
+
+def _arguments(**given):
+    """Return the launch configurations as ``ros2 launch`` fills them from the defaults."""
+    out = {name: default for name, default, _ in ARGUMENTS}
+    out['params_file'] = CONFIG
+    out.update(given)
+    if out['publish_clock'] is None:
+        out['publish_clock'] = out['use_sim_time']
+    return out
+
+
+def _one_line(err, *words):
+    text = str(err.value)
+    assert '\n' not in text and len(text) < 300, text
+    for word in words:
+        assert word in text, text
+    return text
+
+
+@pytest.mark.parametrize('content, words', [
+    (None, ('params_file:=', 'missing.yaml', 'readable file', 'No such file')),
+    ('/**:\n  ros__parameters:\n    modes: [16\n', ('params_file:=', 'valid YAML', 'line')),
+    ('just a string\n', ('params_file:=', 'a mapping of node names')),
+    ('/**:\n  parameters:\n    modes: 16\n',
+     ('params_file:=', 'block /**', 'ros__parameters')),
+])
+def test_a_params_file_that_is_missing_or_does_not_parse_stops_the_launch(tmp_path, content,
+                                                                          words):
+    path = tmp_path / 'missing.yaml'
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(params_file=str(path)))
+    _one_line(err, *words)
+
+
+def test_the_path_is_shown_on_one_line_escaped_and_cut(tmp_path):
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(params_file=str(tmp_path / ('x\n[ERROR] forged' + 'y' * 400))))
+    text = _one_line(err, 'params_file:=', '\\n[ERROR] forged')
+    assert text.count('y') < 250
+
+
+def test_an_empty_params_file_argument_is_refused():
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(params_file=''))
+    _one_line(err, 'params_file:= is empty')
+
+
+@pytest.mark.parametrize('name', ['use_sim_time', 'publish_clock', 'controller'])
+def test_flags_are_true_or_false(name):
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(**{name: 'ture'}))
+    _one_line(err, f'{name}:=ture', 'true or false')
+
+
+@pytest.mark.parametrize('value, words', [('abc', ('a number',)), ('1.5', ('[0, 1)',)),
+                                          ('-0.1', ('[0, 1)',))])
+def test_a_bad_damping_ratio_is_refused(value, words):
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(damping_ratio=value))
+    _one_line(err, f'damping_ratio:={value}: expected', *words)
+
+
+def test_defaults_start_three_nodes_on_the_file_as_it_is():
+    plan = launch_plan(_arguments())
+    assert list(plan.nodes) == ['plant_node', 'observer_node', 'monitor_node']
+    assert plan.params_file == CONFIG and plan.notes == ()
+    assert all(o['use_sim_time'] is False for o in plan.nodes.values())
+    assert plan.nodes['plant_node'] == {'use_sim_time': False, 'plant.publish_clock': False}
+    assert 'observer.publish' not in plan.nodes['observer_node']
+    sim = launch_plan(_arguments(use_sim_time='true'))
+    assert sim.nodes['plant_node']['plant.publish_clock'] is True
+    assert launch_plan(_arguments(use_sim_time='true', publish_clock='false')).nodes[
+        'plant_node']['plant.publish_clock'] is False
+
+
+def _controller_view(plan):
+    """Return the controller's settings as the launch gives them: file, then overrides."""
+    values = load_parameter_file(plan.params_file, 'controller_node')
+    values.update({k: v for k, v in plan.nodes['controller_node'].items()
+                   if k != 'use_sim_time'})
+    return Settings(values, node='controller')
+
+
+def test_controller_true_gives_the_loop_what_it_needs_with_the_shipped_file():
+    # the file's plant is the paper's lossless beam
+    assert load_parameter_file(CONFIG, 'plant_node')['plant.damping_ratio'] == 0.0
+    plan = launch_plan(_arguments(controller='true'))
+    assert list(plan.nodes) == ['plant_node', 'observer_node', 'monitor_node',
+                                'controller_node']
+    for name in ('observer_node', 'controller_node'):
+        assert plan.nodes[name]['observer.publish'] == 'sample'
+    # one damping for the plant and the controller's check
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == CONTROLLER_DAMPING
+    assert plan.nodes['controller_node']['plant.damping_ratio'] == CONTROLLER_DAMPING
+    (note,) = plan.notes
+    assert 'plant.damping_ratio 0.002' in note and 'damping_ratio:=' in note
+    st = _controller_view(plan)          # the controller's own validation passes
+    assert st['observer.publish'] == 'sample' and st['plant.damping_ratio'] == 0.002
+
+
+def test_damping_ratio_argument_is_shared_and_a_damped_file_is_kept(tmp_path):
+    plan = launch_plan(_arguments(controller='true', damping_ratio='0.005'))
+    assert plan.notes == ()
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.005
+    assert plan.nodes['controller_node']['plant.damping_ratio'] == 0.005
+    # without the controller the argument is the plant's damping alone
+    alone = launch_plan(_arguments(damping_ratio='0.01'))
+    assert alone.nodes['plant_node']['plant.damping_ratio'] == 0.01
+    assert 'controller_node' not in alone.nodes
+    damped = tmp_path / 'damped.yaml'
+    damped.write_text(open(CONFIG).read().replace('damping_ratio: 0.0 ', 'damping_ratio: 0.004 '))
+    assert load_parameter_file(str(damped), 'plant_node')['plant.damping_ratio'] == 0.004
+    plan = launch_plan(_arguments(params_file=str(damped), controller='true'))
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004
+    assert plan.nodes['controller_node']['plant.damping_ratio'] == 0.004 and plan.notes == ()
+
+
+def test_the_controller_exit_note():
+    assert controller_exit_note(0) is None
+    note = controller_exit_note(2)
+    assert 'status 2' in note and 'OPEN' in note and '\n' not in note
