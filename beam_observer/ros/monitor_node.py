@@ -80,7 +80,8 @@ from beam_observer.ros import diagnostics
 from beam_observer.ros.messages import (
     cut, describe_names, JointStateWriter, read_vector, SampleError, stamp_to_ns)
 from beam_observer.ros.params import (
-    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
+    create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
+    set_parameters_callback)
 from beam_observer.ros.runner import message_info_callback, run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -358,14 +359,17 @@ class MonitorNode(Node):
         self._reported_drops = 0
         qos = sample_qos(self.settings)
         # (msg, info) callbacks that the events executor can call too
-        sub_true = self.create_subscription(JointState, 'true_state',
-                                            message_info_callback(self.on_true), qos)
-        sub_est = self.create_subscription(JointState, 'estimate',
-                                           message_info_callback(self.on_estimate), qos)
+        # the hot topics: qos_overrides.<topic>.<publisher|subscription>.<policy> apply
+        sub_true = create_subscription(self, JointState, 'true_state',
+                                       message_info_callback(self.on_true), qos)
+        sub_est = create_subscription(self, JointState, 'estimate',
+                                      message_info_callback(self.on_estimate), qos)
         self.sources = {'true_state': SingleSource('true_state', sub_true),
                         'estimate': SingleSource('estimate', sub_est)}
-        self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings))
-        self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings))
+        self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings),
+                                         overridable=True)
+        self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings),
+                                          overridable=True)
         self.pub_state = create_publisher(self, Float64, 'state_error_sq',
                                           result_qos(self.settings))
         self.pub_deflection = create_publisher(self, Float64, 'deflection_error',

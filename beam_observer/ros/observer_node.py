@@ -38,7 +38,7 @@ from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.ros.params import (
-    AppliedLog, create_publisher, declare_settings, result_qos, sample_qos,
+    AppliedLog, create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
     set_parameters_callback)
 from beam_observer.ros.runner import run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -105,11 +105,14 @@ class ObserverNode(Node):
         self.last_publish_status = None
 
         qos = sample_qos(st)
-        self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
-        self.create_subscription(JointState, 'inputs', self.on_inputs,
-                                 sample_qos(st, 'qos.inputs'))
-        self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st))
-        self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st))
+        # the hot topics: qos_overrides.<topic>.<publisher|subscription>.<policy> apply
+        create_subscription(self, JointState, 'outputs', self.on_outputs, qos)
+        create_subscription(self, JointState, 'inputs', self.on_inputs,
+                            sample_qos(st, 'qos.inputs'))
+        self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st),
+                                             overridable=True)
+        self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st),
+                                               overridable=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         # subscriber checks for skipping unsubscribed publishes (cheap: runner.Subscribed)
@@ -203,7 +206,7 @@ class ObserverNode(Node):
         self.get_logger().info(text)
 
     def _requests_status(self, name):
-        """The ``requests`` status of /diagnostics: resets and states set on request."""
+        """Return the ``requests`` status of /diagnostics: resets and states set on request."""
         est = self.estimator
         message = (f'{est.requested_resets} resets (~/reset), {est.states_set} states set '
                    '(~/set_state)')

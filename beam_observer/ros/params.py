@@ -16,6 +16,8 @@ which raise a `ParameterError` naming the parameter, its value and what is
 allowed.
 """
 
+import copy
+
 from beam_observer.config.settings import (
     coerce, FLOATS, NODES, owned, runtime_names, Settings, shorten)
 from beam_observer.core.errors import ParameterError
@@ -26,6 +28,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
              float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING,
@@ -365,7 +368,30 @@ def sample_qos(settings, key='qos.samples'):
                       history=HistoryPolicy.KEEP_LAST)
 
 
-def create_publisher(node, msg_type, topic, qos):
+def qos_overrides() -> QoSOverridingOptions:
+    """
+    Return the standard QoS overrides of a hot topic (issue 23.9): history, depth, reliability.
+
+    Given to ``create_publisher`` / ``create_subscription`` as
+    ``qos_overriding_options``, rclpy declares the read-only parameters
+    ``qos_overrides.<fully qualified topic>.<publisher|subscription>.<policy>``
+    with the profile the package computed (``qos.samples``, ``qos.inputs``,
+    ``qos.depth``, ``qos.inputs_depth``) as their defaults, and a value given
+    at start (``--ros-args -p``, a params file, the launch file) replaces that
+    policy: ``ros2 param describe`` lists them.
+    """
+    return QoSOverridingOptions.with_default_policies()
+
+
+def create_subscription(node, msg_type, topic, callback, qos):
+    """Create a subscription of a hot topic: `qos`, overridable (`qos_overrides`)."""
+    # rclpy applies the overrides to the profile in place: a copy, or they leak into the
+    # other topics the caller gives the same profile
+    return node.create_subscription(msg_type, topic, callback, copy.copy(qos),
+                                    qos_overriding_options=qos_overrides())
+
+
+def create_publisher(node, msg_type, topic, qos, overridable=False):
     """
     Create a publisher; a reliable one without rclpy's default QoS event handlers.
 
@@ -388,14 +414,20 @@ def create_publisher(node, msg_type, topic, qos):
         Topic name.
     qos : QoSProfile or int
         As for ``Node.create_publisher`` (an int is a reliable keep-last depth).
+    overridable : bool
+        A hot topic: the standard QoS overrides apply (`qos_overrides`).  A
+        reliable profile overridden to best effort keeps no handlers either
+        (the handlers are chosen on `qos`, before the override).
 
     """
-    profile = qos if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
+    profile = copy.copy(qos) if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
+    # (a copy: rclpy applies the overrides to the profile in place)
+    extra = {'qos_overriding_options': qos_overrides()} if overridable else {}
     if profile.reliability == ReliabilityPolicy.RELIABLE:
         return node.create_publisher(
             msg_type, topic, profile,
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
-    return node.create_publisher(msg_type, topic, profile)
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra)
+    return node.create_publisher(msg_type, topic, profile, **extra)
 
 
 class AppliedLog:

@@ -165,10 +165,11 @@ class PlantNode(Node):
         self.rate = diagnostics.RateMeter()
 
         qos = sample_qos(st)
-        self.pub_outputs = create_publisher(self, JointState, 'outputs', qos)
+        # the hot topics: qos_overrides.<topic>.publisher.<policy> apply (params.qos_overrides)
+        self.pub_outputs = create_publisher(self, JointState, 'outputs', qos, overridable=True)
         self.pub_inputs = create_publisher(self, JointState, 'inputs',
-                                           sample_qos(st, 'qos.inputs'))
-        self.pub_true = create_publisher(self, JointState, 'true_state', qos)
+                                           sample_qos(st, 'qos.inputs'), overridable=True)
+        self.pub_true = create_publisher(self, JointState, 'true_state', qos, overridable=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',

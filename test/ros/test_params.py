@@ -213,7 +213,9 @@ def test_each_node_declares_only_its_own_parameters(context):
     try:
         for name, node in nodes.items():
             mine = {p.name for p in owned(name)}
-            declared = set(node._parameters) - {'use_sim_time', 'start_type_description_service'}
+            # besides rclpy's standard QoS overrides of the hot topics (test_qos_overrides)
+            declared = {n for n in node._parameters if not n.startswith('qos_overrides.')}
+            declared -= {'use_sim_time', 'start_type_description_service'}
             assert declared == mine, name
         assert not nodes['monitor'].has_parameter('observer.gains')
         assert not nodes['plant'].has_parameter('observer.gains')
