@@ -35,6 +35,8 @@ ROSDEP_KEYS = {
 #: Declared without an import, and why.
 NOT_IMPORTED = {
     'ros2launch': 'the `ros2 launch` command that runs launch/*.launch.py',
+    'python3-pytest-timeout': "the plugin behind setup.cfg's per-test timeout (never "
+                              'imported: pytest loads it)',
 }
 
 #: Imported but deliberately not declared, and why.

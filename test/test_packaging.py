@@ -125,6 +125,24 @@ def test_slow_tests_run_only_when_selected(tmp_path):
     assert slow and 'make soak' in slow[0] and 'left out by make test' in slow[0], slow
 
 
+def test_a_hanging_test_fails_at_the_timeout_instead_of_holding_the_run(tmp_path):
+    """
+    setup.cfg's ``timeout`` (pytest-timeout) bounds every test, ``colcon test``'s too.
+
+    The plugin must be loaded (else pytest ignores the option with a warning), the
+    configured bound must leave the longest tests room and stay below a quarter of an
+    hour, and a test that hangs must fail at it (here with ``-o timeout=2``).
+    """
+    cfg = configparser.ConfigParser()
+    cfg.read(os.path.join(ROOT, 'setup.cfg'))
+    assert 300 <= float(cfg['tool:pytest']['timeout']) <= 900
+    (tmp_path / 'test_hang.py').write_text(
+        'import time\n\n\ndef test_hangs():\n    time.sleep(60)\n')
+    code, out = _pytest(tmp_path, '-o', 'timeout=2')
+    assert code != 0 and 'Timeout' in out and 'test_hangs FAILED' in out, out
+    assert 'Unknown config option: timeout' not in out, out
+
+
 def test_changelog_has_this_version():
     """``CHANGELOG.rst`` as ROS packages keep it: a title, then one section per version."""
     with open(os.path.join(ROOT, 'CHANGELOG.rst')) as fh:
