@@ -587,6 +587,7 @@ class StreamingEstimator:
         stamp of the last sample folded in; the samples after it are folded in
         from the new state), as `request_reset` does with the initial guess.
         Counted in ``states_set``.
+
         """
         n = self.observer.system.n_modes
         values = []

@@ -1,5 +1,5 @@
 """
-observer_node's ``~/reset`` and ``~/set_state`` (issue 23.8) and one log line per parameter call (23.10).
+observer_node's ``~/reset`` and ``~/set_state`` (issue 23.8), one log line per call (23.10).
 
 Driven through the middleware from a client node: the observer-only
 pipeline of `observer_feeder` (simulated time from the test).
