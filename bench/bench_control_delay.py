@@ -141,7 +141,10 @@ def main(argv=None):
     params += ['plant.input.kind:=command', 'observer.publish:=sample',
                f'plant.rate:={args.rate}', f'observer.rate:={args.rate}',
                'use_sim_time:=true', 'plant.publish_clock:=true',
-               f'plant.real_time_factor:={args.rtf}']
+               f'plant.real_time_factor:={args.rtf}',
+               # no monitor here: nobody subscribes true_state, the plant would wait
+               # plant.wait_timeout for it (config/beam.yaml waits for one subscriber)
+               'plant.wait_for_subscribers:=0']
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config]
     for item in params:
         ros_args += ['-p', item]
