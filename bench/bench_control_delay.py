@@ -53,8 +53,8 @@ import sys
 import time
 
 import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
-from beam_observer.ros.executables import find_executable
 from beam_observer.ros.demo import stop_processes
+from beam_observer.ros.executables import find_executable
 from beam_observer.ros.messages import stamp_to_ns
 from harness import cpu_seconds
 import numpy as np
