@@ -21,7 +21,11 @@
       rate: 1000.0               # Hz
       gains: [6.0, 6.0, 6.0, 6.0, 6.0]   # gamma_s, one per output
       kalman:                    # used when method: kalman
-        measurement_sigma: [0.001]   # per output (one value: all), in output units
+        # per output (one value: all), in output units.  Not only sensor noise: the plant's
+        # modes beyond `modes` put 0.03 RMS into curvature_1..4 under the 1 N sine and 0.08
+        # after a 2 N step (1e-5 into body_displacement); a filter told 1e-3 there feeds that
+        # spillover into the estimate (issue 23.4, docs/noise.md)
+        measurement_sigma: [0.001, 0.3, 0.3, 0.3, 0.3]
         process_sigma: 0.1       # random body force held over each sample, N
     plant:
       # The simulated beam is richer than the observer's model: 100 exact modes
@@ -38,6 +42,8 @@
       input_limits: [44.5, 0.34] # |u|: shaker body force N, then each piezo patch N m
       command_timeout: 0.0       # s of plant time a command holds (0 = until the next)
       max_catch_up: 1            # samples a late tick may publish (wall clock; 1 = none)
+      wait_for_subscribers: 1    # first sample only once outputs, inputs, true_state have one each
+      wait_timeout: 10.0         # s (wall): then start anyway, with a warning
       damping_ratio: 0.0         # zeta: modal damping 2 zeta omega_j (0: the paper's lossless beam)
       input:
         kind: sine               # zero | step | sine | chirp (added to commands) | command
@@ -52,3 +58,19 @@
       check_modes: 100           # plant modes of the spillover check at start
       estimate_timeout: 0.05     # s: older estimates are stale (command zero once)
       max_delay: 3               # periods: later commands are replaced by zero (checked 1 .. 3)
+# What controller_node alone needs from this file (`ros2 run beam_observer controller_node
+# --ros-args --params-file config/beam.yaml`; `ros2 launch ... controller:=true` sets the
+# same for it and for the observer and the plant, issue 23.5): the observer answering each
+# sample at once, and the beam's damping its spillover check assumes.  On the lossless
+# beam above (plant.damping_ratio 0) the check refuses every design.  The plant must then
+# run with the same damping: `ros2 run beam_observer plant_node --ros-args --params-file
+# config/beam.yaml -p plant.damping_ratio:=0.002` (and the observer with
+# -p observer.publish:=sample).  rcl applies a node's own block after /** and after every
+# -p: to change these two for the controller, edit this block or give a later
+# --params-file with its own /**/controller_node block (the launch file does that).
+/**/controller_node:
+  ros__parameters:
+    observer:
+      publish: sample
+    plant:
+      damping_ratio: 0.002

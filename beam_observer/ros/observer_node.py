@@ -37,7 +37,8 @@ from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
 from beam_observer.ros.params import (
-    create_publisher, declare_settings, result_qos, sample_qos, set_parameters_callback)
+    AppliedLog, create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
+    set_parameters_callback)
 from beam_observer.ros.runner import run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
@@ -94,11 +95,14 @@ class ObserverNode(Node):
         self.last_publish_status = None
 
         qos = sample_qos(st)
-        self.create_subscription(JointState, 'outputs', self.on_outputs, qos)
-        self.create_subscription(JointState, 'inputs', self.on_inputs,
-                                 sample_qos(st, 'qos.inputs'))
-        self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st))
-        self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st))
+        # the hot topics: qos_overrides.<topic>.<publisher|subscription>.<policy> apply
+        create_subscription(self, JointState, 'outputs', self.on_outputs, qos)
+        create_subscription(self, JointState, 'inputs', self.on_inputs,
+                            sample_qos(st, 'qos.inputs'))
+        self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st),
+                                             overridable=True)
+        self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st),
+                                               overridable=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         # subscriber checks for skipping unsubscribed publishes (cheap: runner.Subscribed)
@@ -110,7 +114,10 @@ class ObserverNode(Node):
         self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.applied_log = AppliedLog(self, lambda new: f'gains {new.gains.tolist()}, '
+                                      f'method {new["observer.method"]}')
         set_parameters_callback(self, lambda: self.settings, prepare=self.prepare_settings)
+        self._create_requests()      # ~/reset (service) and ~/set_state (topic)
         # Simulated time restarted or a bag looped: /clock jumps back.
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),
@@ -137,9 +144,47 @@ class ObserverNode(Node):
             if new['diagnostics.period'] != old['diagnostics.period']:
                 self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
             self.settings = new
-            self.get_logger().info(f'parameters applied: gains {new.gains.tolist()}, '
-                                   f'method {new["observer.method"]}')
+            self.applied_log.note(old, new)     # one line per service call (AppliedLog)
         return apply
+
+    # -- requests: ~/reset and ~/set_state -------------------------------------------
+    def _create_requests(self):
+        """Create ``~/reset`` (std_srvs/Trigger) and the ``~/set_state`` subscription."""
+        from std_srvs.srv import Trigger
+        self.srv_reset = self.create_service(Trigger, '~/reset', self.on_reset)
+        # reliable, as for any command: a state sent once must arrive
+        self.sub_set_state = self.create_subscription(JointState, '~/set_state',
+                                                      self.on_set_state, 10)
+
+    def on_reset(self, request, response):
+        """``~/reset``: back to the initial guess (`StreamingEstimator.request_reset`)."""
+        text = self.estimator.request_reset()
+        self.get_logger().info(text)
+        response.success = True
+        response.message = text
+        return response
+
+    def on_set_state(self, msg):
+        """``~/set_state``: ``mode_1..mode_N``, xi in position, eta in velocity."""
+        try:
+            xi = read_vector(msg, 'position', self.mode_names)
+            eta = read_vector(msg, 'velocity', self.mode_names)
+            text = self.estimator.set_state(xi, eta)
+        except (SampleError, SampleRejected) as err:
+            self._reject('set_state', err)
+            return
+        self.get_logger().info(text)
+
+    def _requests_status(self, name):
+        """Return the ``requests`` status of /diagnostics: resets and states set on request."""
+        est = self.estimator
+        message = (f'{est.requested_resets} resets (~/reset), {est.states_set} states set '
+                   '(~/set_state)')
+        if est.last_request:
+            message += f'; last: {est.last_request}'
+        return diagnostics.status(name, 'requests', diagnostics.OK, message,
+                                  {'requested_resets': est.requested_resets,
+                                   'states_set': est.states_set})
 
     # -- state kept in the estimator ------------------------------------------------
     @property
@@ -272,6 +317,7 @@ class ObserverNode(Node):
                         self.estimator, st, now, wall, rate, ticks, stale, age,
                         self.last_publish_status, self.rejected, self.last_reject_reason,
                         self.report.checks)]
+        statuses.append(self._requests_status(name))
         self.pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), statuses))
 
 

@@ -16,6 +16,8 @@ which raise a `ParameterError` naming the parameter, its value and what is
 allowed.
 """
 
+import copy
+
 from beam_observer.config.settings import (
     coerce, FLOATS, NODES, owned, runtime_names, Settings, shorten)
 from beam_observer.core.errors import ParameterError
@@ -26,6 +28,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
              float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING,
@@ -365,7 +368,30 @@ def sample_qos(settings, key='qos.samples'):
                       history=HistoryPolicy.KEEP_LAST)
 
 
-def create_publisher(node, msg_type, topic, qos):
+def qos_overrides() -> QoSOverridingOptions:
+    """
+    Return the standard QoS overrides of a hot topic (issue 23.9): history, depth, reliability.
+
+    Given to ``create_publisher`` / ``create_subscription`` as
+    ``qos_overriding_options``, rclpy declares the read-only parameters
+    ``qos_overrides.<fully qualified topic>.<publisher|subscription>.<policy>``
+    with the profile the package computed (``qos.samples``, ``qos.inputs``,
+    ``qos.depth``, ``qos.inputs_depth``) as their defaults, and a value given
+    at start (``--ros-args -p``, a params file, the launch file) replaces that
+    policy: ``ros2 param describe`` lists them.
+    """
+    return QoSOverridingOptions.with_default_policies()
+
+
+def create_subscription(node, msg_type, topic, callback, qos):
+    """Create a subscription of a hot topic: `qos`, overridable (`qos_overrides`)."""
+    # rclpy applies the overrides to the profile in place: a copy, or they leak into the
+    # other topics the caller gives the same profile
+    return node.create_subscription(msg_type, topic, callback, copy.copy(qos),
+                                    qos_overriding_options=qos_overrides())
+
+
+def create_publisher(node, msg_type, topic, qos, overridable=False):
     """
     Create a publisher; a reliable one without rclpy's default QoS event handlers.
 
@@ -388,11 +414,77 @@ def create_publisher(node, msg_type, topic, qos):
         Topic name.
     qos : QoSProfile or int
         As for ``Node.create_publisher`` (an int is a reliable keep-last depth).
+    overridable : bool
+        A hot topic: the standard QoS overrides apply (`qos_overrides`).  A
+        reliable profile overridden to best effort keeps no handlers either
+        (the handlers are chosen on `qos`, before the override).
 
     """
-    profile = qos if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
+    profile = copy.copy(qos) if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
+    # (a copy: rclpy applies the overrides to the profile in place)
+    extra = {'qos_overriding_options': qos_overrides()} if overridable else {}
     if profile.reliability == ReliabilityPolicy.RELIABLE:
         return node.create_publisher(
             msg_type, topic, profile,
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
-    return node.create_publisher(msg_type, topic, profile)
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra)
+    return node.create_publisher(msg_type, topic, profile, **extra)
+
+
+class AppliedLog:
+    """
+    Log one "parameters applied" line per parameter-service call, not one per parameter.
+
+    rclpy's ``set_parameters`` (the service behind ``ros2 param set`` and
+    ``ros2 param load``) sets a list one parameter at a time, each through
+    the on-set and post-set callbacks: a node that logged in its post-set
+    callback logged once per parameter of a loaded dump.  `note` collects
+    what each post-set callback changed and arms a one-shot timer of period
+    zero; it fires on the executor's next turn, after the service call has
+    set the whole list, and logs one line naming the changed parameters.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node whose logger says it.
+    summary : callable, optional
+        ``summary(settings) -> str``, appended to the line (e.g. the gains
+        and the method in force).
+
+    """
+
+    def __init__(self, node, summary=None):
+        from rclpy.clock import Clock, ClockType
+        self.node = node
+        self.summary = summary
+        self._clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._changed = []
+        self._settings = None
+        self._timer = None
+        self.lines = 0          # lines logged (one per call)
+
+    def note(self, old: Settings, new: Settings) -> None:
+        """Record the change from `old` to `new`; the line follows on the next executor turn."""
+        for name, value in new.values.items():
+            if repr(old.values.get(name)) != repr(value) and name not in self._changed:
+                self._changed.append(name)
+        self._settings = new
+        if self._timer is None:
+            self._timer = self.node.create_timer(0.0, self.flush, clock=self._clock)
+
+    def flush(self) -> None:
+        """Log the collected change in one line (the timer's callback; also callable)."""
+        timer, self._timer = self._timer, None
+        if timer is not None:
+            timer.cancel()
+            self.node.destroy_timer(timer)
+        new, changed = self._settings, self._changed
+        self._settings, self._changed = None, []
+        if new is None:
+            return
+        what = ', '.join(f'{name} = {shorten(new.values[name])}' for name in changed[:8])
+        if len(changed) > 8:
+            what += f' and {len(changed) - 8} more'
+        if self.summary is not None:
+            what = f'{what or "no value changed"}; {self.summary(new)}'
+        self.lines += 1
+        self.node.get_logger().info(f'parameters applied: {what or "no value changed"}')

@@ -81,6 +81,19 @@ ACTUATORS = (
           runtime=True),
 )
 
+# The plant's start: simulated time waits for the subscribers of the per-sample
+# topics, as a simulator starts paused (beam_observer.ros.plant_node).
+START = (
+    Param('plant.wait_for_subscribers', 0, int,
+          'before its first sample the plant waits until each of outputs, inputs and '
+          'true_state has at least this many matched subscriptions (0 = start at once)',
+          low=0, high=100,
+          why='1 for the observer and the monitor of the launch file and the demo'),
+    Param('plant.wait_timeout', 10.0, float,
+          'most wall seconds the plant waits for plant.wait_for_subscribers; then it logs '
+          'which topics lack subscribers and starts anyway', unit='s', low=0.1, high=3600.0),
+)
+
 # -- the simulated plant: richer than the observer's model
 # plant.beam.* default to NaN (a list: [NaN]), meaning "the same as beam.*"; a
 # given value overrides beam.* for the plant only.
@@ -111,7 +124,7 @@ DAMPING = (
           why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
 )
 
-SCHEMA = SAMPLING + ACTUATORS + SIMULATED + DAMPING
+SCHEMA = SAMPLING + ACTUATORS + START + SIMULATED + DAMPING
 
 
 def input_limits(settings):
