@@ -11,6 +11,7 @@
       bending_stiffness: 36.46   # EI, N m^2
       body_mass: 0.5             # m, kg
       spring_stiffness: 100.0    # kappa, N/m
+      damping_ratio: 0.0         # zeta of the model, modal damping 2 zeta omega_j (identify writes it)
       sensor_positions: [0.075, 0.716, 1.128, 1.555]   # l_1..l_4, m
       patch_starts: [0.20, 1.60] # a_p, m
       patch_ends: [0.35, 1.75]   # e_p, m

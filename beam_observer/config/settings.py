@@ -40,6 +40,7 @@ _KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string', FLOATS: 
 # refusal is translated to the key the user set (`beam_observer.core.errors.translated`).
 OBSERVER_ARGUMENTS = {
     'gains': 'observer.gains',
+    'damping_ratio': 'beam.damping_ratio',
     'method': 'observer.method',
     'measurement_sigma': 'observer.kalman.measurement_sigma',
     'sigma_v': 'observer.kalman.measurement_sigma',
@@ -920,6 +921,12 @@ DAMPING_SCHEMA = (
     Param('plant.damping_ratio', 0.0, float,
           'structural damping: modal damping 2 zeta omega_j on every plant mode (0: the '
           "paper's lossless beam)", low=0.0, high=1.0, high_open=True, owners=(PLANT,),
+          why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
+    Param('beam.damping_ratio', 0.0, float,
+          "the model's modal damping: 2 zeta omega_j on every model mode, used by every "
+          "observer method (0: the paper's lossless beam; identify writes it); the plant's "
+          'own damping is plant.damping_ratio', low=0.0, high=1.0, high_open=True,
+          owners=(OBSERVER,),
           why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
 )
 SCHEMA = SCHEMA + CONTROLLER_SCHEMA + DAMPING_SCHEMA

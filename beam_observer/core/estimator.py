@@ -118,8 +118,9 @@ def make_observer(system, settings, initial_state=None):
     system : ModalSystem
         The model.
     settings : beam_observer.config.settings.Settings
-        ``observer.method``, ``observer.rate``, ``observer.gains`` and the
-        ``observer.kalman.*`` noise model are read.
+        ``observer.method``, ``observer.rate``, ``observer.gains``, the
+        ``observer.kalman.*`` noise model and the model's damping
+        ``beam.damping_ratio`` are read.
     initial_state : ndarray, shape (2N,), optional
         The initial guess; zero by default.
 
@@ -131,7 +132,8 @@ def make_observer(system, settings, initial_state=None):
     """
     return build_observer(system, settings['observer.method'], 1.0 / settings['observer.rate'],
                           settings.gains, settings['observer.kalman.measurement_sigma'],
-                          settings['observer.kalman.process_sigma'], initial_state)
+                          settings['observer.kalman.process_sigma'], initial_state,
+                          settings['beam.damping_ratio'])
 
 
 class Estimate(NamedTuple):

@@ -15,14 +15,26 @@ In complex form, with ``w_j = xi_j + i eta_j``, the rotation is one product
 ``w_j <- exp(-i omega_j tau) w_j``: `ModalFlow.advance` works on such a
 vector in a few vectorised operations (the observer's hot path), `apply` on
 separate ``xi`` and ``eta`` arrays.
+
+With modal damping ``2 zeta omega_j`` on every mode (``beam.damping_ratio``
+for the observer's model, ``plant.damping_ratio`` for the simulated plant)
+the exact flow is `DampedFlow`, the one implementation both use: per mode a
+real 2 x 2 map, in complex form ``w_j <- a_j w_j + b_j conj(w_j)`` (``b_j =
+0`` without damping).  `flow_for` picks `ModalFlow` at ``zeta = 0`` (the
+lossless code path, bit for bit) and `DampedFlow` otherwise.
 """
 
+from beam_observer.core.errors import ParameterError
 import numpy as np
 
 
 class ModalFlow:
     """
     Precomputed exact flow ``exp(A tau)`` (and its input response) for one `tau`.
+
+    The lossless flow (``zeta = 0``); `DampedFlow` is the damped one with the
+    same interface.  `conj` is None here: the complex form is one product
+    by `phase`.
 
     Parameters
     ----------
@@ -34,6 +46,9 @@ class ModalFlow:
         Step length (s), ``>= 0``.
 
     """
+
+    conj = None             # DampedFlow: b of w <- a w + b conj(w)
+    damping_ratio = 0.0
 
     def __init__(self, omega, b1, tau):
         self.tau = float(tau)
@@ -100,6 +115,26 @@ class ModalFlow:
         m[:, k.shape[1]:] = self._input_w
         return m
 
+    def blocks(self):
+        """``(m11, m12, m21, m22)``: the 2 x 2 map of each mode on ``(xi_j, eta_j)``."""
+        return self.cos, self.sin, -self.sin, self.cos
+
+    def matrix(self):
+        """
+        Return ``exp(A tau)`` dense, shape (2N, 2N), ordered ``(xi, eta)``, and ``[G_xi; G_eta]``.
+
+        ``G`` (shape (2N, k + 1)) is the zero-order-hold input response.
+        """
+        m11, m12, m21, m22 = self.blocks()
+        n = m11.size
+        phi = np.zeros((2 * n, 2 * n))
+        idx = np.arange(n)
+        phi[idx, idx] = m11
+        phi[idx, n + idx] = m12
+        phi[n + idx, idx] = m21
+        phi[n + idx, n + idx] = m22
+        return phi, np.vstack([self.input_xi, self.input_eta])
+
     def advance(self, w, u=None):
         """
         Advance ``w = xi + i eta`` in place by `tau` with input `u` held.
@@ -118,6 +153,151 @@ class ModalFlow:
         if u is not None:
             flat = w.view(np.float64)
             flat += np.dot(self._input_w, u)
+
+    def rotate(self, w):
+        """``w <- phase w`` in place: the free flow on the complex form."""
+        np.multiply(w, self.phase, out=w)
+
+
+class DampedFlow(ModalFlow):
+    """
+    Exact flow of ``linsys`` with modal damping ``2 zeta omega_j`` over a step, input held.
+
+    Each mode obeys ``q_j'' + 2 zeta omega_j q_j' + omega_j^2 q_j = (B1 u)_j``,
+    i.e. with ``xi_j = omega_j q_j``, ``eta_j = q_j'``::
+
+        xi_j'  = omega_j eta_j
+        eta_j' = -omega_j xi_j - 2 zeta omega_j eta_j + (B1 u)_j
+
+    With ``s = zeta w``, ``wd = w sqrt(1 - zeta^2)`` (``w = omega_j``) the
+    step is ``exp(A_j tau) = exp(-s tau) (cos(wd tau) I + sin(wd tau) / wd
+    (A_j + s I))`` and the held-input response ``A_j^-1 (exp(A_j tau) - I)
+    (0, 1)^T (B1 u)_j``.  The free energy ``(xi_j^2 + eta_j^2) / 2`` decays
+    as ``exp(-2 zeta w t)`` (exactly so at whole damped periods ``2 pi /
+    wd``).  ``0 <= zeta < 1`` (underdamped); ``zeta = 0`` is `ModalFlow`'s
+    map (up to rounding: `flow_for` keeps `ModalFlow` itself then).
+
+    The one damped flow of the package: the plant's (``plant.damping_ratio``,
+    `beam_observer.core.plant.ModalPlant`) and the observer's model's
+    (``beam.damping_ratio``, `beam_observer.core.observer_base.ModalObserver`).
+    In complex form ``w = xi + i eta`` the map is ``w <- a w + b conj(w)``
+    with ``a = exp(-s tau) (cos(wd tau) - i w sin(wd tau) / wd)`` (`phase`)
+    and ``b = exp(-s tau) s sin(wd tau) / wd`` (`conj`, real): `advance`,
+    `rotate` and `step_matrix` are those of `ModalFlow` with that extra term.
+
+    Parameters
+    ----------
+    omega, b1, tau
+        As in `ModalFlow` (rad/s, ``B1``, s).
+    damping_ratio : float
+        ``zeta``.
+
+    """
+
+    def __init__(self, omega, b1, tau, damping_ratio):
+        self.tau = float(tau)
+        w = np.asarray(omega, dtype=float)
+        zeta = self.damping_ratio = float(damping_ratio)
+        s = zeta * w
+        wd = w * np.sqrt(1.0 - zeta * zeta)
+        decay = np.exp(-s * tau)
+        cos, sin_wd = np.cos(wd * tau), np.sin(wd * tau) / wd
+        # exp(A tau) = decay (cos I + sin_wd (A + s I)), A + s I = [[s, w], [-w, -s]]
+        self.m11 = decay * (cos + sin_wd * s)
+        self.m12 = decay * sin_wd * w
+        self.m21 = -decay * sin_wd * w
+        self.m22 = decay * (cos - sin_wd * s)
+        # A^-1 (exp(A tau) - I) (0, 1)^T with A^-1 = [[-2 zeta / w, -1 / w], [1 / w, 0]]
+        g_xi = (-2.0 * zeta * self.m12 - (self.m22 - 1.0)) / w
+        g_eta = self.m12 / w
+        self.input_xi = g_xi[:, None] * b1
+        self.input_eta = g_eta[:, None] * b1
+        # complex form: w <- a w + b conj(w), a = ((m11 + m22) + i (m21 - m12)) / 2,
+        # b = ((m11 - m22) + i (m21 + m12)) / 2 = decay sin_wd s (m21 = -m12)
+        self.phase = decay * (cos - 1j * sin_wd * w)
+        self.conj = decay * sin_wd * s
+        self._tmp_w = np.empty(w.size, dtype=complex)
+        self._input_w = np.empty((2 * w.size, self.input_xi.shape[1]))
+        self._input_w[0::2] = self.input_xi
+        self._input_w[1::2] = self.input_eta
+
+    def blocks(self):
+        """``(m11, m12, m21, m22)``: the 2 x 2 map of each mode on ``(xi_j, eta_j)``."""
+        return self.m11, self.m12, self.m21, self.m22
+
+    def rotate(self, w):
+        """``w <- a w + b conj(w)`` in place: the free flow on the complex form."""
+        tmp = self._tmp_w
+        np.conjugate(w, out=tmp)
+        tmp *= self.conj
+        w *= self.phase
+        w += tmp
+
+    def advance(self, w, u=None):
+        """Advance ``w = xi + i eta`` in place by `tau` with `u` held (`apply`'s map)."""
+        self.rotate(w)
+        if u is not None:
+            flat = w.view(np.float64)
+            flat += np.dot(self._input_w, u)
+
+    def step_matrix(self, k):
+        """
+        Return ``M``: ``w.view(float) += M @ [d; u]`` adds ``R K d`` and the input response.
+
+        As `ModalFlow.step_matrix` with the damped ``R``: a real `k` acts on
+        ``xi``, the imaginary part of a complex one on ``eta``.
+        """
+        k = np.asarray(k)
+        kr, ki = k.real, (k.imag if np.iscomplexobj(k) else np.zeros_like(k.real))
+        r = k.shape[1]
+        m = np.empty((self._input_w.shape[0], r + self._input_w.shape[1]))
+        m[0::2, :r] = self.m11[:, None] * kr + self.m12[:, None] * ki
+        m[1::2, :r] = self.m21[:, None] * kr + self.m22[:, None] * ki
+        m[:, r:] = self._input_w
+        return m
+
+    def apply(self, xi, eta, u=None):
+        """Advance ``(xi, eta)`` in place by the step with `u` held (None: zero)."""
+        new_xi = self.m11 * xi + self.m12 * eta
+        eta *= self.m22
+        eta += self.m21 * xi
+        xi[:] = new_xi
+        if u is not None:
+            xi += np.dot(self.input_xi, u)
+            eta += np.dot(self.input_eta, u)
+
+
+def check_damping_ratio(damping_ratio, name='plant.damping_ratio'):
+    """
+    Return `damping_ratio` as a float if ``0 <= zeta < 1``, else raise `ParameterError`.
+
+    `name` is the parameter named in the refusal (``plant.damping_ratio`` for
+    the plant, ``beam.damping_ratio`` for the observer's model).
+    """
+    try:
+        zeta = float(damping_ratio)
+    except (TypeError, ValueError):
+        raise ParameterError(name, damping_ratio, '0 <= zeta < 1') from None
+    if not (np.isfinite(zeta) and 0 <= zeta < 1):
+        raise ParameterError(name, damping_ratio, '0 <= zeta < 1')
+    return zeta
+
+
+def flow_for(omega, b1, tau, damping_ratio=0.0):
+    """
+    Return the exact flow over `tau`: `ModalFlow` at ``damping_ratio == 0``, else `DampedFlow`.
+
+    Parameters
+    ----------
+    omega, b1, tau
+        As in `ModalFlow`.
+    damping_ratio : float
+        ``zeta``, ``0 <= zeta < 1`` (checked by the caller).
+
+    """
+    if damping_ratio == 0:
+        return ModalFlow(omega, b1, tau)
+    return DampedFlow(omega, b1, tau, damping_ratio)
 
 
 class StepCache:
@@ -193,15 +373,17 @@ class FlowCache(StepCache):
         As in `ModalFlow`.
     limit : int
         Most step lengths kept.
+    damping_ratio : float
+        ``zeta`` of the model (`flow_for`): `DampedFlow` objects when ``> 0``.
 
     """
 
-    def __init__(self, omega, b1, limit=64):
-        self.omega, self.b1 = omega, b1
-        super().__init__(lambda tau: ModalFlow(omega, b1, tau), limit)
+    def __init__(self, omega, b1, limit=64, damping_ratio=0.0):
+        self.omega, self.b1, self.damping_ratio = omega, b1, damping_ratio
+        super().__init__(lambda tau: flow_for(omega, b1, tau, damping_ratio), limit)
 
 
-def advance_once(w, omega, b1, tau, u=None):
+def advance_once(w, omega, b1, tau, u=None, damping_ratio=0.0):
     """
     Advance ``w = xi + i eta`` in place by `tau`, keeping nothing for later.
 
@@ -218,8 +400,13 @@ def advance_once(w, omega, b1, tau, u=None):
         As in `ModalFlow`.
     u : ndarray, shape (k + 1,), optional
         Input held over the step; ``None`` means zero.
+    damping_ratio : float
+        ``zeta > 0``: the damped map of `DampedFlow` (built for the one step).
 
     """
+    if damping_ratio != 0:
+        DampedFlow(omega, b1, tau, damping_ratio).advance(w, u)
+        return
     theta = omega * tau
     phase = np.exp(-1j * theta)            # cos(theta) - i sin(theta)
     np.multiply(w, phase, out=w)

@@ -28,7 +28,7 @@ when the noise model is right.
 """
 
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.flow import ModalFlow
+from beam_observer.core.flow import flow_for
 from beam_observer.core.modal import validate_gains
 from beam_observer.core.observer_base import ModalObserver
 import numpy as np
@@ -78,7 +78,7 @@ def noise_parameters(measurement_sigma, process_sigma, n_outputs):
     return np.broadcast_to(sv, (n_outputs,)).copy(), sw
 
 
-def discrete_model(system, tau):
+def discrete_model(system, tau, damping_ratio=0.0):
     """
     Return ``Phi = exp(A tau)`` and ``g``, the body-force column of the ZOH input matrix.
 
@@ -88,26 +88,24 @@ def discrete_model(system, tau):
         The truncated model (``linsys``).
     tau : float
         Step (s).
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``): ``A`` with modal
+        damping ``2 zeta omega_j`` (`beam_observer.core.flow.DampedFlow`).
 
     Returns
     -------
     phi : ndarray, shape (2N, 2N)
-        One rotation by ``omega_j tau`` per mode, ordered ``(xi, eta)``.
+        One rotation by ``omega_j tau`` per mode (damped: one 2 x 2 map),
+        ordered ``(xi, eta)``.
     g : ndarray, shape (2N,)
         Response of ``(xi, eta)`` to a unit body force held over `tau`.
 
     """
-    n = system.n_modes
-    flow = ModalFlow(system.omega, system.b1, tau)
-    phi = np.zeros((2 * n, 2 * n))
-    phi[:n, :n] = np.diag(flow.cos)
-    phi[:n, n:] = np.diag(flow.sin)
-    phi[n:, :n] = -np.diag(flow.sin)
-    phi[n:, n:] = np.diag(flow.cos)
-    return phi, np.concatenate([flow.input_xi[:, 0], flow.input_eta[:, 0]])
+    phi, g = flow_for(system.omega, system.b1, tau, damping_ratio).matrix()
+    return phi, g[:, 0].copy()
 
 
-def kalman_design(system, tau, sigma_v, sigma_w):
+def kalman_design(system, tau, sigma_v, sigma_w, damping_ratio=0.0):
     """
     Steady-state filter for step `tau`: ``Phi``, ``g``, ``P`` and ``K`` (see module docstring).
 
@@ -121,6 +119,8 @@ def kalman_design(system, tau, sigma_v, sigma_w):
         Measurement noise per output.
     sigma_w : float
         Body-force noise (N).
+    damping_ratio : float
+        ``zeta`` of the model (`discrete_model`).
 
     Returns
     -------
@@ -140,7 +140,7 @@ def kalman_design(system, tau, sigma_v, sigma_w):
         neither the body force excites nor a sensor sees).
 
     """
-    phi, g = discrete_model(system, tau)
+    phi, g = discrete_model(system, tau, damping_ratio)
     c = system.c_matrix()
     q = sigma_w ** 2 * np.outer(g, g)
     r = np.diag(sigma_v ** 2)
@@ -213,6 +213,9 @@ class KalmanObserver(ModalObserver):
         Body-force noise (N) held over each step.
     initial_state : ndarray, shape (2N,), optional
         ``zbar(0)``; zero by default.
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``): ``Phi`` and the flow
+        are damped (`beam_observer.core.observer_base.ModalObserver`).
 
     Notes
     -----
@@ -236,8 +239,9 @@ class KalmanObserver(ModalObserver):
 
     method = 'kalman'
 
-    def __init__(self, system, dt, measurement_sigma, process_sigma, initial_state=None):
-        super().__init__(system, dt, initial_state)
+    def __init__(self, system, dt, measurement_sigma, process_sigma, initial_state=None,
+                 damping_ratio=0.0):
+        super().__init__(system, dt, initial_state, damping_ratio)
         self.set_noise(measurement_sigma, process_sigma)
         self.reset()
 
@@ -260,7 +264,7 @@ class KalmanObserver(ModalObserver):
 
         """
         sv, sw = noise_parameters(measurement_sigma, process_sigma, self.system.n_outputs)
-        phi, g, p, k = kalman_design(self.system, self.dt, sv, sw)
+        phi, g, p, k = kalman_design(self.system, self.dt, sv, sw, self.damping_ratio)
         n = self.system.n_modes
         fused = self.flow.step_matrix(k[:n] + 1j * k[n:])
         self.measurement_sigma, self.process_sigma = sv, sw
@@ -286,7 +290,7 @@ class KalmanObserver(ModalObserver):
 
     def _design_gain(self, weight):
         return kalman_design(self.system, float(weight), self.measurement_sigma,
-                             self.process_sigma)[3]
+                             self.process_sigma, self.damping_ratio)[3]
 
     def _inject(self, k, d, xi, eta):
         dz = np.dot(k, d)

@@ -79,7 +79,6 @@ def check_injection(c1, gamma, weight):
     return k
 
 
-
 class Observer(ModalObserver):
     """
     Sampled-data Luenberger observer for a `ModalSystem`.
@@ -94,6 +93,9 @@ class Observer(ModalObserver):
     method : {'sampled', 'zoh'}
     initial_state : ndarray, shape (2N,), optional
         ``zbar(0) = (xibar, etabar)``; zero by default.
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``): see `ModalObserver`;
+        ``zoh`` integrates the continuous observer with the damped ``A``.
 
     Notes
     -----
@@ -113,10 +115,11 @@ class Observer(ModalObserver):
 
     dwell = 0       # sampled and zoh maps are non-expansive: a switch away is always safe
 
-    def __init__(self, system, gains, dt, method='sampled', initial_state=None):
+    def __init__(self, system, gains, dt, method='sampled', initial_state=None,
+                 damping_ratio=0.0):
         if method not in METHODS:
             raise ParameterError('method', method, ' or '.join(METHODS))
-        super().__init__(system, dt, initial_state)
+        super().__init__(system, dt, initial_state, damping_ratio)
         self.method = method
         self._fusable = method == 'sampled'
         self._y_held = None       # zoh: the sample folded in last
@@ -141,7 +144,8 @@ class Observer(ModalObserver):
         gamma = validate_gains(gains, self.system.n_outputs)
         k = check_injection(self.system.c1, gamma, self.dt)
         with np.errstate(over='ignore', invalid='ignore'):
-            flow = ZohFlow(self.system, gamma) if self.method == 'zoh' else None
+            flow = ZohFlow(self.system, gamma, self.damping_ratio) if self.method == 'zoh' \
+                else None
             zoh = flow.matrices(self.dt) if flow is not None else None
             fused = self.flow.step_matrix(k)
         if not np.all(np.isfinite(fused)) or (

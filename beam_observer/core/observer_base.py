@@ -35,7 +35,7 @@ import math
 from typing import Callable, Optional, Protocol, runtime_checkable, Tuple
 
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.flow import advance_once, FlowCache, StepCache
+from beam_observer.core.flow import advance_once, check_damping_ratio, FlowCache, StepCache
 import numpy as np
 
 # What `core.estimator.StreamingEstimator` calls on every method (`ObserverInterface`).
@@ -44,7 +44,7 @@ OBSERVER_INTERFACE = ('reset', 'innovation', 'fold_in', 'propagate', 'predict', 
                       'system')
 
 
-def predict_open_loop(w, system, tau, u):
+def predict_open_loop(w, system, tau, u, damping_ratio=0.0):
     """
     Return ``(xibar, etabar)`` advanced by the exact flow of ``A`` over `tau`, `w` untouched.
 
@@ -58,11 +58,13 @@ def predict_open_loop(w, system, tau, u):
         Step (s); ``<= 0`` returns the state as it is.
     u : ndarray, shape (k + 1,), optional
         Input held over the step.
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``): the damped flow.
 
     """
     w = np.array(w, dtype=complex)
     if tau > 0:
-        advance_once(w, system.omega, system.b1, tau, u)
+        advance_once(w, system.omega, system.b1, tau, u, damping_ratio)
     return w.real.copy(), w.imag.copy()
 
 
@@ -73,7 +75,6 @@ def _finite_vector(v, shape, name):
         if v.shape != shape or not np.all(np.isfinite(v)):
             raise ValueError(f'{name} must be {shape[0]} finite values, got {v!r}')
     return v
-
 
 
 @runtime_checkable
@@ -185,18 +186,26 @@ class ModalObserver:
         Nominal step ``h`` (s): the sample period.
     initial_state : ndarray, shape (2N,), optional
         ``zbar(0) = (xibar, etabar)``; zero by default.
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``, ``0 <= zeta < 1``):
+        modal damping ``2 zeta omega_j`` on every model mode, so that ``A``
+        is the damped ``A_d`` (``eta_j' = -omega_j xi_j - 2 zeta omega_j
+        eta_j + ...``) and the exact flow `beam_observer.core.flow.DampedFlow`.
+        0 (the default): the paper's lossless beam, the code path of
+        `beam_observer.core.flow.ModalFlow` bit for bit.
 
     """
 
     method = ''
     dwell = 0       # samples to fold in before a switch away is safe (see the module docstring)
 
-    def __init__(self, system, dt, initial_state=None):
+    def __init__(self, system, dt, initial_state=None, damping_ratio=0.0):
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError('dt', dt, 'a finite step > 0 s')
         self.system = system
         self.dt = float(dt)
-        self._flows = FlowCache(system.omega, system.b1)
+        self.damping_ratio = check_damping_ratio(damping_ratio, 'damping_ratio')
+        self._flows = FlowCache(system.omega, system.b1, damping_ratio=self.damping_ratio)
         self.flow = self._flows(self.dt)
         self._gains = StepCache(self._design_gain)
         self._c1 = system.c1
@@ -379,7 +388,7 @@ class ModalObserver:
         u = self._valid_u(u)
         xi, eta = self.estimate()
         return predict_open_loop(xi + 1j * eta if self._pending else self._w, self.system, tau,
-                                 u)
+                                 u, self.damping_ratio)
 
     def _check_tau(self, tau):
         if not (math.isfinite(tau) and tau > 0):
@@ -428,7 +437,10 @@ class ModalObserver:
                 self._valid_y(y)   # raise with the culprit named; the estimate is untouched
             self._valid_u(u)
         w = self._w
-        np.multiply(w, self.flow.phase, out=w)
+        if self.flow.conj is None:
+            np.multiply(w, self.flow.phase, out=w)
+        else:
+            self.flow.rotate(w)                     # damped model: w <- a w + b conj(w)
         self._w_flat += np.dot(self._fused, buf)
 
     def _flow(self, tau, u):
@@ -439,7 +451,8 @@ class ModalObserver:
             # new one per sample) is applied without building a ModalFlow; one
             # that comes back is cached.
             if not self._flows.seen_before(tau):
-                advance_once(self._w, self.system.omega, self.system.b1, tau, u)
+                advance_once(self._w, self.system.omega, self.system.b1, tau, u,
+                             self.damping_ratio)
                 return
             flow = self._flows(tau)
         flow.advance(self._w, u)
@@ -472,6 +485,7 @@ class ModalObserver:
         dt, w, w_flat, buf, buf_u, d = (self.dt, self._w, self._w_flat, self._buf,
                                         self._buf_u, self._buf_y)
         phase, fused, gain, c1, xi_w = self.flow.phase, self._fused, self._k, self._c1, self._xi
+        conj, rotate = self.flow.conj, self.flow.rotate
         w_est = self._w_est
         est_re, est_im, est_flat = w_est.real, w_est.imag, w_est.view(np.float64)
         inject, propagate = self._inject, self.propagate
@@ -486,7 +500,10 @@ class ModalObserver:
                         buf_u.fill(0.0)
                     else:
                         buf_u[:] = u
-                    multiply(w, phase, out=w)
+                    if conj is None:
+                        multiply(w, phase, out=w)
+                    else:
+                        rotate(w)
                     add(w_flat, dot(fused, buf), out=w_flat)
                     self._pending = False
                 else:

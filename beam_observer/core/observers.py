@@ -17,18 +17,22 @@ from beam_observer.core.observer_base import ObserverInterface
 
 
 def _luenberger(method):
-    def build(system, dt, gains, measurement_sigma, process_sigma, initial_state):
-        return Observer(system, gains, dt, method, initial_state)
+    def build(system, dt, gains, measurement_sigma, process_sigma, initial_state,
+              damping_ratio=0.0):
+        return Observer(system, gains, dt, method, initial_state, damping_ratio)
     return build
 
 
-def _kalman(system, dt, gains, measurement_sigma, process_sigma, initial_state):
-    kf = KalmanObserver(system, dt, measurement_sigma, process_sigma, initial_state)
+def _kalman(system, dt, gains, measurement_sigma, process_sigma, initial_state,
+            damping_ratio=0.0):
+    kf = KalmanObserver(system, dt, measurement_sigma, process_sigma, initial_state,
+                        damping_ratio)
     kf.dwell            # computed now, not in a parameter callback that switches away
     return kf
 
 
-# method -> builder(system, dt, gains, measurement_sigma, process_sigma, initial_state)
+# method -> builder(system, dt, gains, measurement_sigma, process_sigma, initial_state,
+#                   damping_ratio)
 OBSERVERS: Dict[str, Callable[..., ObserverInterface]] = {
     'sampled': _luenberger('sampled'),
     'zoh': _luenberger('zoh'),
@@ -38,7 +42,8 @@ METHODS = tuple(OBSERVERS)
 
 
 def build_observer(system, method: str, dt: float, gains, measurement_sigma=None,
-                   process_sigma=None, initial_state=None) -> ObserverInterface:
+                   process_sigma=None, initial_state=None,
+                   damping_ratio: float = 0.0) -> ObserverInterface:
     """
     Build the observer that `method` names (a key of `OBSERVERS`).
 
@@ -57,6 +62,8 @@ def build_observer(system, method: str, dt: float, gains, measurement_sigma=None
         The Kalman filter's noise model (``kalman`` only).
     initial_state : ndarray, shape (2N,), optional
         The initial guess; zero by default.
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``), every method.
 
     Returns
     -------
@@ -74,4 +81,5 @@ def build_observer(system, method: str, dt: float, gains, measurement_sigma=None
         build = OBSERVERS[method]
     except (KeyError, TypeError):
         raise ParameterError('method', method, ' or '.join(METHODS)) from None
-    return build(system, dt, gains, measurement_sigma, process_sigma, initial_state)
+    return build(system, dt, gains, measurement_sigma, process_sigma, initial_state,
+                 damping_ratio)

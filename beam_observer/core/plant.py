@@ -10,7 +10,8 @@ the start of each step.
 from dataclasses import dataclass
 
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.flow import ModalFlow
+from beam_observer.core.flow import (  # noqa: F401 (DampedFlow re-exported)
+    check_damping_ratio, DampedFlow, ModalFlow)
 import numpy as np
 
 # 'command': the generator is off and the plant node's input comes from its
@@ -111,73 +112,6 @@ class MeasurementNoise:
     def sample(self):
         """One noise vector."""
         return self.sigma * self.rng.standard_normal(self.sigma.size)
-
-
-class DampedFlow:
-    """
-    Exact flow of ``linsys`` with modal damping ``2 zeta omega_j`` over a step, input held.
-
-    Each mode obeys ``q_j'' + 2 zeta omega_j q_j' + omega_j^2 q_j = (B1 u)_j``,
-    i.e. with ``xi_j = omega_j q_j``, ``eta_j = q_j'``::
-
-        xi_j'  = omega_j eta_j
-        eta_j' = -omega_j xi_j - 2 zeta omega_j eta_j + (B1 u)_j
-
-    With ``s = zeta w``, ``wd = w sqrt(1 - zeta^2)`` (``w = omega_j``) the
-    step is ``exp(A_j tau) = exp(-s tau) (cos(wd tau) I + sin(wd tau) / wd
-    (A_j + s I))`` and the held-input response ``A_j^-1 (exp(A_j tau) - I)
-    (0, 1)^T (B1 u)_j``.  The free energy ``(xi_j^2 + eta_j^2) / 2`` decays
-    as ``exp(-2 zeta w t)`` (exactly so at whole damped periods ``2 pi /
-    wd``).  ``0 <= zeta < 1`` (underdamped); ``zeta = 0`` is `ModalFlow`'s
-    map (up to rounding: `ModalPlant` keeps `ModalFlow` itself then).
-
-    Parameters
-    ----------
-    omega, b1, tau
-        As in `ModalFlow` (rad/s, ``B1``, s).
-    damping_ratio : float
-        ``zeta``.
-
-    """
-
-    def __init__(self, omega, b1, tau, damping_ratio):
-        w = np.asarray(omega, dtype=float)
-        zeta = float(damping_ratio)
-        s = zeta * w
-        wd = w * np.sqrt(1.0 - zeta * zeta)
-        decay = np.exp(-s * tau)
-        cos, sin_wd = np.cos(wd * tau), np.sin(wd * tau) / wd
-        # exp(A tau) = decay (cos I + sin_wd (A + s I)), A + s I = [[s, w], [-w, -s]]
-        self.m11 = decay * (cos + sin_wd * s)
-        self.m12 = decay * sin_wd * w
-        self.m21 = -decay * sin_wd * w
-        self.m22 = decay * (cos - sin_wd * s)
-        # A^-1 (exp(A tau) - I) (0, 1)^T with A^-1 = [[-2 zeta / w, -1 / w], [1 / w, 0]]
-        g_xi = (-2.0 * zeta * self.m12 - (self.m22 - 1.0)) / w
-        g_eta = self.m12 / w
-        self.input_xi = g_xi[:, None] * b1
-        self.input_eta = g_eta[:, None] * b1
-
-    def apply(self, xi, eta, u=None):
-        """Advance ``(xi, eta)`` in place by the step with `u` held (None: zero)."""
-        new_xi = self.m11 * xi + self.m12 * eta
-        eta *= self.m22
-        eta += self.m21 * xi
-        xi[:] = new_xi
-        if u is not None:
-            xi += np.dot(self.input_xi, u)
-            eta += np.dot(self.input_eta, u)
-
-
-def check_damping_ratio(damping_ratio):
-    """Return `damping_ratio` as a float if ``0 <= zeta < 1``, else raise `ParameterError`."""
-    try:
-        zeta = float(damping_ratio)
-    except (TypeError, ValueError):
-        raise ParameterError('plant.damping_ratio', damping_ratio, '0 <= zeta < 1') from None
-    if not (np.isfinite(zeta) and 0 <= zeta < 1):
-        raise ParameterError('plant.damping_ratio', damping_ratio, '0 <= zeta < 1')
-    return zeta
 
 
 class ModalPlant:

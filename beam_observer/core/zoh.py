@@ -27,6 +27,14 @@ decomposition is not usable (an ill-conditioned eigenvector matrix, two
 eigenvalues too close, a mode no output sees), `ZohFlow` falls back on
 `van_loan` for each ``tau``.
 
+With the model's modal damping ``beam.damping_ratio`` (``zeta > 0``) ``A``
+is the damped ``A_d`` (``eta_j' = -omega_j xi_j - 2 zeta omega_j eta_j``,
+`error_generator`); ``J M J = M^T`` still holds (the damping block is
+diagonal), so the left eigenvectors are ``J v`` as before, but the secular
+polish is that of the lossless beam: the eigenpairs come from a dense
+eigendecomposition of ``M`` (`dense_error_modes`), checked by the same
+reconstruction ``V V^-1 = I``, else `van_loan`.
+
 Accuracy (default beam, ``output_model: paper``, gamma = 6, tau = 0.1 ms ..
 10 ms).  Against a 30-digit mpmath eigendecomposition of ``M``
 (``test/test_exact_error.py::test_zoh_step_matches_a_30_digit_reference``)
@@ -41,7 +49,7 @@ agree to 4e-13 (N = 6), 1.3e-11 (N = 16) and 1.2e-9 (N = 40, tau up to
 """
 
 from beam_observer.core.flow import StepCache
-from beam_observer.core.secular import error_modes
+from beam_observer.core.secular import error_modes, ErrorModes, MODAL_DISTINCT
 import numpy as np
 from scipy.linalg import expm
 
@@ -56,11 +64,52 @@ def held_input_matrix(system, gamma):
     return np.hstack([system.b_matrix(), f])
 
 
-def van_loan(system, gamma, tau):
+def error_generator(system, gamma, damping_ratio=0.0):
+    """
+    Dense ``M = A_d - F C``: `ModalSystem.error_generator` with ``-2 zeta Omega`` on ``eta``.
+
+    ``damping_ratio`` 0 gives ``system.error_generator(gamma)`` itself.
+    """
+    m = system.error_generator(gamma)
+    if damping_ratio:
+        n = system.n_modes
+        idx = np.arange(n, 2 * n)
+        m[idx, idx] -= 2.0 * damping_ratio * system.omega
+    return m
+
+
+def dense_error_modes(generator):
+    """
+    `ErrorModes` of ``M`` from ``numpy.linalg.eig`` (no secular polish), for the damped model.
+
+    One entry per eigenvalue with ``Im >= 0`` (weight 2 for a complex pair, 1
+    for a real one); ``reason`` is set when the count is not ``2N`` or two
+    eigenvalues nearly coincide.
+    """
+    values, right = np.linalg.eig(generator)
+    keep = values.imag >= 0
+    lam, vec = values[keep], right[:, keep].T
+    real = lam.imag == 0
+    vec = np.where(real[:, None], vec.real + 0j, vec)
+    vec /= np.linalg.norm(vec, axis=1)[:, None]
+    weights = np.where(real, 1.0, 2.0)
+    spectrum = np.concatenate([lam, lam[~real].conj()])
+    gap = np.abs(spectrum[:, None] - spectrum[None, :]) + np.diag(np.full(spectrum.size, np.inf))
+    reason = ''
+    if spectrum.size != generator.shape[0]:
+        reason = f'{spectrum.size} eigenvalues for 2N = {generator.shape[0]}'
+    elif np.any(gap <= MODAL_DISTINCT * np.maximum(np.abs(spectrum), 1.0)[:, None]):
+        reason = f'two eigenvalues within {MODAL_DISTINCT:g} (relative) of each other'
+    elif not np.all(np.isfinite(vec)):
+        reason = 'an eigenvector is not finite'
+    return ErrorModes(lam, vec, weights, float('nan'), float('nan'), False, reason)
+
+
+def van_loan(system, gamma, tau, damping_ratio=0.0):
     """
     ``Phi``, ``Gamma_u``, ``Gamma_y`` from ``expm`` of the Van Loan block (O(N^3)).
 
-    `system` and `gamma` as for `ZohFlow`; `tau` is the step (s).
+    `system`, `gamma` and `damping_ratio` as for `ZohFlow`; `tau` is the step (s).
 
     Returns
     -------
@@ -73,7 +122,7 @@ def van_loan(system, gamma, tau):
     n2, k1 = 2 * system.n_modes, system.n_inputs
     bf = held_input_matrix(system, gamma)
     big = np.zeros((n2 + bf.shape[1], n2 + bf.shape[1]))
-    big[:n2, :n2] = system.error_generator(gamma)
+    big[:n2, :n2] = error_generator(system, gamma, damping_ratio)
     big[:n2, n2:] = bf
     e = expm(big * tau)
     return e[:n2, :n2], e[:n2, n2:n2 + k1], e[:n2, n2 + k1:]
@@ -98,6 +147,8 @@ class ZohFlow:
         The model.
     gamma : ndarray, shape (r,)
         ``gamma_s > 0`` (validated by the caller).
+    damping_ratio : float
+        ``zeta`` of the model (``beam.damping_ratio``): ``M = A_d - F C``.
 
     Attributes
     ----------
@@ -111,12 +162,16 @@ class ZohFlow:
 
     """
 
-    def __init__(self, system, gamma):
+    def __init__(self, system, gamma, damping_ratio=0.0):
         self.system = system
         self.gamma = np.asarray(gamma, dtype=float)
+        self.damping_ratio = float(damping_ratio)
         self.expm_calls = 0
         self._fallback = StepCache(self._build_van_loan)     # the one step-length cache
-        modes = error_modes(system, self.gamma)
+        if self.damping_ratio:
+            modes = dense_error_modes(error_generator(system, self.gamma, self.damping_ratio))
+        else:
+            modes = error_modes(system, self.gamma)
         self.reason = modes.reason
         if not self.reason:
             self._set_modes(modes)
@@ -154,7 +209,7 @@ class ZohFlow:
 
     def _build_van_loan(self, tau):
         self.expm_calls += 1
-        return van_loan(self.system, self.gamma, tau)
+        return van_loan(self.system, self.gamma, tau, self.damping_ratio)
 
     def _van_loan(self, tau):
         return self._fallback(tau)
@@ -206,7 +261,7 @@ class ZohFlow:
         return np.dot(self._r2, s.view(float))
 
 
-def zoh_matrices(system, gamma, tau):
+def zoh_matrices(system, gamma, tau, damping_ratio=0.0):
     """
     Exact discretisation of ``observer`` with ``u`` and ``y`` held over `tau`.
 
@@ -214,4 +269,4 @@ def zoh_matrices(system, gamma, tau):
     keep the `ZohFlow`.  Returns ``(phi, gam_u, gam_y)`` as `van_loan` does.
 
     """
-    return ZohFlow(system, np.asarray(gamma, dtype=float)).matrices(tau)
+    return ZohFlow(system, np.asarray(gamma, dtype=float), damping_ratio).matrices(tau)
