@@ -1,7 +1,7 @@
 """
 Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover | control``.
 
-Recorded data: ``beam-observer replay | record | play`` (rosbag2 bags).
+Recorded data: ``beam-observer replay | record | play | synthesize`` (rosbag2 bags).
 
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
 ``/**`` block, then an ``observer_node`` block if any); flags override it.
@@ -701,8 +701,27 @@ def cmd_play(args):
     return 0
 
 
+@_bag_command
+def cmd_synthesize(args):
+    """Run the plant of --config offline (faster than real time) into a bag as record writes."""
+    from beam_observer.recorded.synthesize import synthesize
+    st = _settings(args)
+    res = synthesize(st, args.t_end, args.bag_out, args.seed, args.namespace,
+                     Progress('synthesize', args.quiet))
+    sigma = st['plant.noise.sigma']
+    print(f'wrote {args.bag_out}: {res.samples} samples of ' + ', '.join(res.topics)
+          + f' over {res.plant_seconds:g} s of plant time at {st["plant.rate"]:g} Hz in '
+          f'{res.wall_seconds:.2f} s; plant {st["plant.model"]}, {st["plant.modes"]} modes, '
+          f'damping ratio {st["plant.damping_ratio"]:g}, input {st["plant.input.kind"]}, '
+          + (f'noise sigma {sigma} seed {res.seed}' if any(s > 0 for s in sigma)
+             else 'no noise')
+          + (f'; {res.saturated} samples clipped to plant.input_limits' if res.saturated
+             else ''))
+    return 0
+
+
 def _bag_parsers(sub, common):
-    """Add the parser entries of replay, record and play."""
+    """Add the parser entries of replay, record, play and synthesize."""
     p = sub.add_parser('replay', help="run the observer node's estimator on a rosbag2 bag")
     common(p)
     p.add_argument('bag_in', metavar='BAG', help='rosbag2 directory (mcap or sqlite3) or '
@@ -746,6 +765,16 @@ def _bag_parsers(sub, common):
                    help='seconds to wait for subscribers to match before the first message '
                    '(ros2 bag play --delay; default 1)')
     p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser('synthesize', help='run the plant of --config offline into a rosbag2 '
+                       'bag (inputs, outputs, true_state, as record writes them)')
+    common(p)
+    p.add_argument('--t-end', type=float, required=True, help='plant time to simulate (s)')
+    p.add_argument('-o', '--output', dest='bag_out', required=True, metavar='BAG',
+                   help='bag directory to create')
+    p.add_argument('--seed', type=int, help='noise seed (default: plant.noise.seed)')
+    p.add_argument('--namespace', default='/beam', help='of the topics (default /beam)')
+    p.set_defaults(func=cmd_synthesize)
 
 
 # -- control (issue 14) ------------------------------------------------------

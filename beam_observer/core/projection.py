@@ -315,7 +315,23 @@ class PlantSetup:
         return self.projection(self.plant.state)
 
 
-def build_plant(settings, dt, initial='paper'):
+def plant_noise(settings, n_outputs, seed=None):
+    """
+    Return the plant's `MeasurementNoise` (``plant.noise.sigma``, ``plant.noise.seed``), or None.
+
+    None when every sigma is 0 (no noise generator: the outputs are exact).
+    `seed` replaces ``plant.noise.seed`` if given.  The plant node and
+    `build_plant` (``noise=True``) draw the same sequence for the same seed.
+    """
+    from beam_observer.core.plant import MeasurementNoise
+    sigma = settings['plant.noise.sigma']
+    if not any(s > 0 for s in sigma):
+        return None
+    return MeasurementNoise(sigma, n_outputs,
+                            settings['plant.noise.seed'] if seed is None else seed)
+
+
+def build_plant(settings, dt, initial='paper', noise=False, seed=None):
     """
     Build the plant that `settings` describe and its projection on the observer's modes.
 
@@ -332,6 +348,11 @@ def build_plant(settings, dt, initial='paper'):
     initial : {'paper', 'zero'}
         ``paper``: ``Delta_j = delta_j = 1 / (j omega_j)`` on the first
         ``plant.modes`` modes of the plant (its own frequencies).
+    noise : bool
+        Add the measurement noise ``plant.noise.sigma`` to the outputs (as
+        the plant node does; `plant_noise`).  False: noise-free outputs.
+    seed : int, optional
+        The noise seed instead of ``plant.noise.seed``.
 
     Raises
     ------
@@ -350,6 +371,8 @@ def build_plant(settings, dt, initial='paper'):
     observer_system = settings.system(n_plant)
     z0 = paper_start(plant_system.omega, n_plant) if initial == 'paper' else None
     zeta = settings.values.get('plant.damping_ratio', 0.0)
-    plant = ModalPlant(plant_system, dt, z0, damping_ratio=zeta)
+    plant = ModalPlant(plant_system, dt, z0, damping_ratio=zeta,
+                       noise=plant_noise(settings, plant_system.n_outputs, seed) if noise
+                       else None)
     return PlantSetup(plant, Projection(observer_system.spectrum, plant_system),
                       observer_system, ErrorMeasures(observer_system.spectrum), z0)

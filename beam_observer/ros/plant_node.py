@@ -72,7 +72,7 @@ import time
 
 from beam_observer.config.settings import inherits, input_limits
 from beam_observer.core.estimator import NS
-from beam_observer.core.plant import input_vector, MeasurementNoise
+from beam_observer.core.plant import input_vector
 from beam_observer.core.projection import build_plant
 from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
@@ -108,14 +108,11 @@ class PlantNode(Node):
         self.dt_ns = int(round(NS / st['plant.rate']))
         dt = self.dt_ns / NS
         # the plant (modal or finite elements) and its projection on the observer's modes
-        self.setup = build_plant(st, dt, st['plant.initial_condition'])
+        # (and plant.noise.*: the same noise as `beam-observer synthesize`)
+        self.setup = build_plant(st, dt, st['plant.initial_condition'], noise=True)
         self.plant = self.setup.plant
         self.system = self.plant.system
         self.projection = self.setup.projection
-        sigma = st['plant.noise.sigma']
-        if any(s > 0 for s in sigma):
-            self.plant.noise = MeasurementNoise(sigma, self.system.n_outputs,
-                                                st['plant.noise.seed'])
         self.signals = [st.input_signal()]
         self.limits = input_limits(st)
         self._limit_list = self.limits.tolist()
