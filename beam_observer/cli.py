@@ -113,11 +113,12 @@ def _run(system, st, gamma, method, dt, n_steps, progress):
 
 def cmd_simulate(args):
     """Run the paper's experiment: ||e_N(t)||^2 for each gain (--plant-modes: a richer plant)."""
-    if args.plant_modes is not None:
+    if args.plant_modes is not None or args.plant:
         return cmd_simulate_plant(args)
-    if args.plant_model or args.plant_set or args.output_model:
-        raise ParameterError('--plant-model/--plant-set/--output-model', '...',
-                             "only with --plant-modes (without it: the paper's experiment)")
+    if args.plant_model or args.plant_set or args.output_model or args.seed is not None:
+        raise ParameterError('--plant-model/--plant-set/--output-model/--seed', '...',
+                             "only with --plant or --plant-modes (without them: the paper's "
+                             'experiment)')
     st = _settings(args, modes=args.modes)
     if args.dt <= 0 or args.t_end <= 0:
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
@@ -172,7 +173,9 @@ def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=Non
     """Return the checked settings of a run with a richer plant (refusals name the parameter)."""
     path = args.config or _default_config()
     values = load_parameter_file(path) if path else {}
-    values.update({'modes': modes, 'plant.modes': n_plant})
+    values['modes'] = modes
+    if n_plant is not None:              # None: plant.modes of the file
+        values['plant.modes'] = n_plant
     if output_model:
         values['output_model'] = output_model
     if plant_model:
@@ -194,30 +197,55 @@ def _check_run(args):
 
 
 def cmd_simulate_plant(args):
-    """Plant of --plant-modes modes and the observer side by side: the three error measures."""
+    """
+    Run the plant of --config (or of --plant-modes modes) and the observer side by side.
+
+    Every ``plant.*`` key of the file counts, as in ``plant_node`` and
+    ``synthesize``: ``plant.beam.*``, ``plant.model``, ``plant.modes`` (unless
+    --plant-modes), ``plant.damping_ratio``, ``plant.initial_condition``, the
+    input ``plant.input.*`` clipped to ``plant.input_limits``, the noise
+    ``plant.noise.*`` (--seed replaces the seed) and ``plant.rate`` (the step,
+    unless --dt); the observer's model takes ``beam.damping_ratio``.
+    """
+    from beam_observer.config.settings import input_limits
     from beam_observer.core.observer import Observer
     from beam_observer.core.projection import build_plant
+    from beam_observer.recorded.synthesize import check_seed
     from beam_observer.studies.spillover import simulate_spillover
     if args.method not in ('sampled', 'zoh'):
-        raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
-    _check_run(args)
+        raise ParameterError('--method', args.method,
+                             'sampled or zoh with --plant or --plant-modes')
     st = _spillover_settings(args, args.plant_modes, args.modes, args.output_model,
                              args.plant_model, args.plant_set)
+    if not isinstance(args.dt, _DtArg):             # no --dt: the plant's own step
+        args.dt = 1.0 / st['plant.rate']
+    _check_run(args)
+    seed = check_seed(args.seed)
+    n_plant = st['plant.modes']
     n_steps = int(round(args.t_end / args.dt))
     signals = [st.input_signal()]
+    limits = input_limits(st)
     rows = {}
     for g in args.gains:
-        setup = build_plant(st, args.dt)
+        setup = build_plant(st, args.dt, st['plant.initial_condition'], noise=True, seed=seed)
         system = setup.observer_system.truncated(args.modes)
-        obs = Observer(system, [g] * system.n_outputs, args.dt, args.method)
+        obs = Observer(system, [g] * system.n_outputs, args.dt, args.method,
+                       damping_ratio=st['beam.damping_ratio'])
         label = (f'N={args.modes} gamma={g:g} {args.method} plant {st["plant.model"]} '
-                 f'{args.plant_modes}')
+                 f'{n_plant}')
         t, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals,
-                                           progress=Progress(label, args.quiet))
+                                           progress=Progress(label, args.quiet), limits=limits)
         rows[g] = (t, e2, s2, dw)
         print(f'gamma = {g:g}: ||e_N(0)||^2 = {e2[0]:.6e}, at {t[-1]:g} s: ||e_N||^2 = '
               f'{e2[-1]:.6e}, state_error_sq = {s2[-1]:.6e}, deflection_error = '
               f'{dw[-1]:.3e} m')
+    sigma = st['plant.noise.sigma']
+    print(f'plant {st["plant.model"]} {n_plant} modes, damping ratio '
+          f'{st["plant.damping_ratio"]:g} (model {st["beam.damping_ratio"]:g}), input '
+          f'{st["plant.input.kind"]}, initial condition {st["plant.initial_condition"]}, '
+          + (f'noise sigma {sigma} seed {st["plant.noise.seed"] if seed is None else seed}'
+             if any(s > 0 for s in sigma) else 'no noise')
+          + f', h = {args.dt:g} s')
     if args.csv:
         with open(args.csv, 'w', newline='') as fh:
             w = csv.writer(fh)
@@ -230,7 +258,7 @@ def cmd_simulate_plant(args):
         system = st.system()
         plot_simulation(args.plot, rows[args.gains[0]][0],
                         {g: (r[1], None) for g, r in rows.items()}, system,
-                        f'{args.method}, plant {st["plant.model"]} {args.plant_modes} modes')
+                        f'{args.method}, plant {st["plant.model"]} {n_plant} modes')
         print(f'wrote {args.plot}')
     return 0
 
@@ -914,13 +942,21 @@ def build_parser():
                    help='one run per value; each applies to every output')
     p.add_argument('--t-end', type=float, required=True, help='s')
     p.add_argument('--method', choices=('exact', 'sampled', 'zoh'), default='exact')
-    p.add_argument('--dt', type=float, default=1e-3, help='output grid / sample step (s)')
-    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form; with --plant-modes also '
-                   'state_error_sq,deflection_error)')
+    p.add_argument('--dt', type=_DtArg, default=1e-3,
+                   help='output grid / sample step (s); with --plant or --plant-modes '
+                   'default 1 / plant.rate')
+    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form; with --plant or '
+                   '--plant-modes also state_error_sq,deflection_error)')
     p.add_argument('--plot', help='write a PNG')
-    g = p.add_argument_group('a plant richer than the observer (sampled and zoh)')
+    g = p.add_argument_group('the plant of --config beside the observer (sampled and zoh): '
+                             'every plant.* key of the file (beam, model, modes, damping, '
+                             'noise, input, limits, initial condition, rate)')
+    g.add_argument('--plant', action='store_true',
+                   help="simulate the file's plant (plant.modes from the file; without "
+                   "--plant and --plant-modes: the paper's truncated experiment)")
     g.add_argument('--plant-modes', type=int, help='plant.modes: the plant simulates NP >= N '
-                   "modes (without it: the paper's truncated experiment)")
+                   'modes (implies --plant)')
+    g.add_argument('--seed', type=int, help="plant.noise.seed instead of the file's")
     g.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
     g.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
                    help='plant.beam.KEY override, repeatable (beam.bending_stiffness=38.0)')

@@ -88,6 +88,49 @@ def input_vector(signals, n_inputs, t):
     return u
 
 
+class PlantDrive:
+    """
+    The plant's input ``u(t)``: the generator (`input_vector`) plus a command, clipped.
+
+    What ``plant_node`` applies (``raw_input`` then the clipping to
+    ``plant.input_limits``), for the offline runs (``synthesize``,
+    ``simulate --plant-modes``).
+
+    Parameters
+    ----------
+    signals : sequence of InputSignal
+    n_inputs : int
+        ``k + 1``.
+    limits : array_like, shape (k + 1,), optional
+        ``|u_i| <= limits_i`` (body force N, patch moments N m); None: no limits.
+
+    Attributes
+    ----------
+    saturated : int
+        Calls whose input was clipped.
+
+    """
+
+    def __init__(self, signals, n_inputs, limits=None):
+        self.signals = list(signals)
+        self.n_inputs = int(n_inputs)
+        self.limits = None if limits is None else np.asarray(limits, dtype=float)
+        self._limit_list = None if limits is None else self.limits.tolist()
+        self.saturated = 0
+
+    def __call__(self, t, command=None):
+        """Return ``u(t)`` (a new array): the generator at `t` (s) plus `command`, clipped."""
+        u = input_vector(self.signals, self.n_inputs, t)
+        if command is not None:
+            u += command
+        # a Python-level test first: on 3 values it is several times faster than np.clip
+        if self._limit_list is not None and any(
+                abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
+            np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
+            self.saturated += 1
+        return u
+
+
 class MeasurementNoise:
     """
     Independent Gaussian noise on each output.

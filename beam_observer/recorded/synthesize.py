@@ -42,7 +42,7 @@ import time
 
 from beam_observer.config.settings import input_limits
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.plant import input_vector
+from beam_observer.core.plant import PlantDrive
 from beam_observer.core.projection import build_plant
 from beam_observer.recorded.codec import encode_joint_states, JOINT_STATE, NS, typestore
 from beam_observer.recorded.errors import BagError
@@ -154,8 +154,8 @@ class PlantRun:
         The noise seed used.
     input_names, output_names, mode_names : list of str
         The names of the node's ``inputs``, ``outputs`` and ``true_state``.
-    saturated : int
-        Samples so far whose input was clipped to ``plant.input_limits``.
+    drive : beam_observer.core.plant.PlantDrive
+        ``plant.input.*`` clipped to ``plant.input_limits``.
 
     Raises
     ------
@@ -174,9 +174,13 @@ class PlantRun:
         self.input_names, self.output_names = list(system.input_names), \
             list(system.output_names)
         self.mode_names = list(self.setup.observer_system.mode_names)
-        self.signals = [settings.input_signal()]
-        self.limits = input_limits(settings)
-        self.saturated = 0
+        self.drive = PlantDrive([settings.input_signal()], len(self.input_names),
+                                input_limits(settings))
+
+    @property
+    def saturated(self):
+        """Samples so far whose input was clipped to ``plant.input_limits``."""
+        return self.drive.saturated
 
     def blocks(self, block=BLOCK, progress=None):
         """
@@ -187,17 +191,14 @@ class PlantRun:
         plant, projection = self.setup.plant, self.setup.projection
         n, n_true = self.samples, len(self.mode_names)
         n_in, n_out = len(self.input_names), len(self.output_names)
-        signals, limits, limit_list = self.signals, self.limits, self.limits.tolist()
+        drive = self.drive
         for start in range(0, n, block):
             m = min(block, n - start)
             u, y = np.empty((m, n_in)), np.empty((m, n_out))
             xi, eta = np.empty((m, n_true)), np.empty((m, n_true))
             for i in range(m):
                 # plant_node._sample: input at t_k (clipped), output, true state, the step
-                uk = input_vector(signals, n_in, plant.time)
-                if any(abs(x) > lim for x, lim in zip(uk.tolist(), limit_list)):
-                    np.minimum(np.maximum(uk, -limits, out=uk), limits, out=uk)
-                    self.saturated += 1
+                uk = drive(plant.time)
                 u[i] = uk
                 y[i] = plant.output()
                 if projection.matched:

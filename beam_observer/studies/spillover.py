@@ -12,7 +12,8 @@ from beam_observer.core.projection import build_plant
 import numpy as np
 
 
-def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, progress=None):
+def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, progress=None,
+                       limits=None):
     """
     Step the plant and an observer side by side and record the three measures.
 
@@ -26,11 +27,17 @@ def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, pro
     n_steps : int
         Number of steps.
     signals : sequence of InputSignal
-        The plant's input (also given to the observer).
+        The plant's input (also given to the observer).  The observer sees
+        the plant's `output`, with its measurement noise if the plant has one
+        (`build_plant` with ``noise=True``); the measures are against the
+        plant's true state.
     record_every : int
         Record every this many steps (and at step 0).
     progress : callable, optional
         ``progress(fraction)`` about 20 times.
+    limits : array_like, optional
+        The actuator limits (``plant.input_limits``): the input is clipped to
+        them as the plant node clips it (`PlantDrive`); None: not clipped.
 
     Returns
     -------
@@ -38,9 +45,9 @@ def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, pro
         At the recorded steps.
 
     """
-    from beam_observer.core.plant import input_vector
+    from beam_observer.core.plant import PlantDrive
     plant = setup.plant
-    n_inputs = plant.system.n_inputs
+    drive = PlantDrive(signals, plant.system.n_inputs, limits)
     n_rec = n_steps // record_every + 1
     out = np.empty((4, n_rec))
     every = max(1, n_steps // 20)
@@ -51,7 +58,7 @@ def simulate_spillover(setup, observer, n_steps, signals=(), record_every=1, pro
 
     record(0)
     for k in range(n_steps):
-        u = input_vector(signals, n_inputs, plant.time)
+        u = drive(plant.time)
         observer.step(plant.output(), u)
         plant.step(u)
         if (k + 1) % record_every == 0:
