@@ -49,3 +49,37 @@ def test_synthesize_is_the_plant_node_sample_for_sample(ros_context):
                 assert np.array_equal(got, ref[name][k]), (name, k)
             compared += 1
     assert compared > 600
+
+
+def test_a_synthesized_bag_plays_into_the_observer_node(ros_context, tmp_path):
+    """``play --clock`` of a synthesized bag (stamps from t = 0): the node estimates as replay."""
+    import threading
+
+    from beam_observer.recorded import replay as rp
+    from beam_observer.recorded.synthesize import synthesize
+    from beam_observer.ros import bag
+    values = {'modes': 8, 'plant.modes': 8, 'observer.gains': [6.0] * 5}
+    st = Settings(values)
+    path = str(tmp_path / 'synth')
+    synthesize(st, 1.0, path)
+    with Pipeline(ros_context, values, namespace='beam', nodes=('observer',)) as pipe:
+        published = pipe.record('estimate', JointState, transform=lambda m: (
+            m.header.frame_id, m.header.stamp.sec * NS + m.header.stamp.nanosec,
+            np.concatenate([m.position, m.velocity])))
+        thread = threading.Thread(target=lambda: bag.play(
+            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
+        thread.start()
+        try:
+            pipe.spin_until(lambda: not thread.is_alive(), 30)
+            pipe.spin_until(lambda: False, 0.5)
+        finally:
+            thread.join(30)
+        counters = (dict(pipe.observer.rejected), pipe.observer.estimator.input_gaps)
+    res = rp.replay(path, st)
+    by_stamp = dict(zip(res.stamps, res.states))
+    corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
+    assert len(corrected) > 100, (len(published), counters)
+    assert counters == ({}, 0)
+    assert all(t in by_stamp for t, _ in corrected)
+    worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
+    assert worst < 1e-12, worst
