@@ -226,3 +226,14 @@ def test_the_command_writes_and_refuses_to_overwrite(tmp_path, capsys):
     assert sorted(os.listdir(out)) == ['bag.mcap', 'metadata.yaml']
     assert main(['synthesize', '--t-end', '0.05', '-o', out, '--quiet']) == 2
     assert 'exists already' in capsys.readouterr().err
+
+
+def test_the_drive_clips_generator_plus_command_to_the_limits():
+    """The drive of synthesize and simulate --plant saturates as the plant node, per input."""
+    from beam_observer.core.plant import PlantDrive
+    sig = InputSignal('step', 0, 40.0)
+    drive = PlantDrive([sig], 3, [44.5, 0.34, 0.34])
+    assert np.array_equal(drive(1.0), [40.0, 0.0, 0.0]) and drive.saturated == 0
+    assert np.array_equal(drive(1.0, np.array([10.0, -1.0, 0.2])), [44.5, -0.34, 0.2])
+    assert drive.saturated == 1
+    assert np.array_equal(PlantDrive([sig], 3)(1.0, np.array([1e15, 0, 0])), [1e15 + 40, 0, 0])

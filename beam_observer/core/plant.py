@@ -88,6 +88,23 @@ def input_vector(signals, n_inputs, t):
     return u
 
 
+def clip_to_limits(u, limits, limit_list=None):
+    """
+    Clip `u` in place to ``-limits .. limits``; return whether anything was clipped.
+
+    The actuators' saturation (``plant.input_limits``), of the plant node and
+    `PlantDrive`.  `limit_list` (``limits.tolist()``, optional) makes the
+    usual case, nothing to clip, a Python-level test: on 3 values several
+    times faster than ``np.clip``.
+    """
+    if limit_list is None:
+        limit_list = limits.tolist()
+    if any(abs(x) > lim for x, lim in zip(u.tolist(), limit_list)):
+        np.minimum(np.maximum(u, -limits, out=u), limits, out=u)
+        return True
+    return False
+
+
 class PlantDrive:
     """
     The plant's input ``u(t)``: the generator (`input_vector`) plus a command, clipped.
@@ -123,10 +140,7 @@ class PlantDrive:
         u = input_vector(self.signals, self.n_inputs, t)
         if command is not None:
             u += command
-        # a Python-level test first: on 3 values it is several times faster than np.clip
-        if self._limit_list is not None and any(
-                abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
-            np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
+        if self.limits is not None and clip_to_limits(u, self.limits, self._limit_list):
             self.saturated += 1
         return u
 

@@ -72,7 +72,7 @@ import time
 
 from beam_observer.config.settings import inherits, input_limits
 from beam_observer.core.estimator import NS
-from beam_observer.core.plant import input_vector
+from beam_observer.core.plant import clip_to_limits, input_vector
 from beam_observer.core.projection import build_plant
 from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
@@ -262,11 +262,7 @@ class PlantNode(Node):
 
     def _clip(self, u):
         """Clip `u` in place to the limits; return whether anything was clipped."""
-        # a Python-level test first: on 3 values it is several times faster than np.clip
-        if any(abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
-            np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
-            return True
-        return False
+        return clip_to_limits(u, self.limits, self._limit_list)
 
     def current_input(self, t):
         """Return the input applied at time `t` (s): `raw_input` clipped to the limits."""

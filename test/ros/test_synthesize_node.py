@@ -78,7 +78,9 @@ def test_a_synthesized_bag_plays_into_the_observer_node(ros_context, tmp_path):
     res = rp.replay(path, st)
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
-    assert len(corrected) > 100, (len(published), counters)
+    # one estimate per timer tick that folded samples in: /clock comes at 40 Hz, and a
+    # loaded machine batches even those (11 .. 214 estimates seen at load 7-9)
+    assert len(corrected) > 5, (len(published), counters)
     assert counters == ({}, 0)
     assert all(t in by_stamp for t, _ in corrected)
     worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
