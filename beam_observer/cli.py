@@ -542,7 +542,7 @@ def cmd_noise(args):
 # -- recorded data: replay, record, play --------------------------------------------
 def _topic_map(items, allowed):
     """``KEY=TOPIC`` items (``outputs=/beam/outputs``) as a dict, keys checked."""
-    from beam_observer.ros.bag import BagError
+    from beam_observer.recorded.errors import BagError
     out = {}
     for item in items or ():
         key, sep, topic = item.partition('=')
@@ -555,7 +555,7 @@ def _topic_map(items, allowed):
 
 def _bag_command(func):
     """Run a bag command: a `BagError`, `ParameterError` or `OSError` is one line, exit 2."""
-    from beam_observer.ros.bag import BagError
+    from beam_observer.recorded.errors import BagError
 
     def wrapped(args):
         try:
@@ -612,7 +612,7 @@ def rejection_line_of(res):
 def cmd_replay(args):
     """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
     from beam_observer.recorded.replay import DEFAULT_TOPICS, replay
-    from beam_observer.ros.bag import write_bag, write_csv
+    from beam_observer.recorded.writer import write_bag, write_csv
     topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
     for path in (args.csv, args.bag, args.plot):
         if path and os.path.exists(path):
@@ -699,7 +699,8 @@ def plot_replay(path, runs, title):
 @_bag_command
 def cmd_record(args):
     """Record the package's topics (or --topics) into a rosbag2 bag (MCAP)."""
-    from beam_observer.ros.bag import RECORD_TOPICS, record
+    from beam_observer.recorded.msgtypes import installed_interface
+    from beam_observer.recorded.writer import RECORD_TOPICS
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise ParameterError('--duration', args.duration, 'seconds > 0')
     topics = RECORD_TOPICS
@@ -712,6 +713,9 @@ def cmd_record(args):
                 raise ParameterError('--topics', item, 'TOPIC:pkg/msg/Type for a topic that '
                                      "is not one of the package's")
             topics[topic] = msgtype or known
+    for msgtype in topics.values():
+        installed_interface(msgtype)        # a bad type: one line, before ROS starts
+    from beam_observer.ros.record_play import record
     counts = record(args.bag_out, topics, args.namespace, args.duration,
                     use_sim_time=args.use_sim_time)
     print(f'wrote {args.bag_out}: ' + ', '.join(f'{t} {n}' for t, n in counts.items()))
@@ -721,11 +725,14 @@ def cmd_record(args):
 @_bag_command
 def cmd_play(args):
     """Publish a bag's messages at their recorded times (and /clock with --clock)."""
-    from beam_observer.ros.bag import play
+    from beam_observer.recorded.playback import check_max_gap, check_rate
     if not (np.isfinite(args.delay) and args.delay >= 0):
         raise ParameterError('--delay', args.delay, 'seconds >= 0')
+    check_rate(args.rate)                 # one line, before ROS starts
+    check_max_gap(args.max_gap)
+    from beam_observer.ros.record_play import play
     sent = play(args.bag_in, args.rate, args.clock, topics=args.topics,
-                start_wait=args.delay)
+                start_wait=args.delay, max_gap=args.max_gap)
     print(f'published {sent} messages')
     return 0
 
@@ -746,6 +753,14 @@ def cmd_synthesize(args):
              else 'no noise')
           + (f'; {res.saturated} samples clipped to plant.input_limits' if res.saturated
              else ''))
+    return 0
+
+
+@_bag_command
+def cmd_recover(args):
+    """Close a bag whose end is missing (a killed recorder): ``mcap recover`` in place."""
+    from beam_observer.recorded.recover import recover
+    print(recover(args.bag).line())
     return 0
 
 
@@ -776,19 +791,28 @@ def _bag_parsers(sub, common):
 
     p = sub.add_parser('record', help="record the package's topics into a rosbag2 bag")
     p.add_argument('bag_out', metavar='BAG', help='bag directory to create')
-    p.add_argument('--duration', type=float, help='seconds (default: until Ctrl-C)')
+    p.add_argument('--duration', type=float,
+                   help='seconds (default: until Ctrl-C): wall seconds, or with '
+                   '--use-sim-time seconds of /clock time from its first valid time')
     p.add_argument('--namespace', default='/beam', help='of the relative topic names')
     p.add_argument('--topics', nargs='+', metavar='TOPIC[:TYPE]',
                    help='topics (default: outputs inputs true_state estimate innovation '
                    'error_norm_sq state_error_sq deflection_error commands)')
     p.add_argument('--use-sim-time', action='store_true',
-                   help='receive times from /clock')
+                   help='receive times from /clock; messages that come before /clock reads '
+                   'more than 0 are held and written at its first time (docs/recorded.md)')
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser('play', help="publish a bag's topics (ros2 bag play)")
     p.add_argument('bag_in', metavar='BAG')
-    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
-    p.add_argument('--clock', action='store_true', help='publish /clock with the bag time')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='speed factor, 0.001 to 1000 (default 1)')
+    p.add_argument('--clock', action='store_true',
+                   help='publish /clock with the bag time (integer ns: each message time '
+                   'exactly, never going back)')
+    p.add_argument('--max-gap', type=float, default=60.0, metavar='S',
+                   help='a jump of more than S seconds of bag time between two messages is '
+                   'reported and skipped (default 60)')
     p.add_argument('--topics', nargs='+', help='only these topics')
     p.add_argument('--delay', type=float, default=1.0,
                    help='seconds to wait for subscribers to match before the first message '
@@ -804,6 +828,11 @@ def _bag_parsers(sub, common):
     p.add_argument('--seed', type=int, help='noise seed (default: plant.noise.seed)')
     p.add_argument('--namespace', default='/beam', help='of the topics (default /beam)')
     p.set_defaults(func=cmd_synthesize)
+
+    p = sub.add_parser('recover', help='close a bag whose end is missing (a killed '
+                       'recorder; what mcap recover and ros2 bag reindex do)')
+    p.add_argument('bag', metavar='BAG', help='rosbag2 directory of MCAP files, or a .mcap')
+    p.set_defaults(func=cmd_recover)
 
 
 # -- control (issue 14) ------------------------------------------------------

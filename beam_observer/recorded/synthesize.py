@@ -26,11 +26,10 @@ QoS is what ``record`` offers for the node's ``qos.samples`` and
 recorded bag.  Deterministic: the same settings and seed give the same
 messages, bit for bit.
 
-The writer is rosbags' (`rosbags.rosbag2.Writer`), as in
-`beam_observer.ros.bag.write_bag`; the staging (a temporary directory moved
-in place on success, nothing left on failure) and the QoS record repeat that
-module's ``_Staged`` and ``default_qos`` because ``recorded`` may not import
-``ros``.  See docs/synthesize.md.
+The writer is ``record``'s, `beam_observer.recorded.writer.BagWriter` (its
+chunks close by size only here: no `BagWriter.tick`, so the file does not
+depend on the wall clock), in a temporary directory moved in place on
+success: a refused or failed run leaves nothing.  See docs/synthesize.md.
 """
 
 from dataclasses import dataclass, field
@@ -44,11 +43,11 @@ from beam_observer.config.settings import input_limits
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.plant import PlantDrive
 from beam_observer.core.projection import build_plant
-from beam_observer.recorded.codec import encode_joint_states, JOINT_STATE, NS, typestore
+from beam_observer.recorded.codec import encode_joint_states, JOINT_STATE, NS
 from beam_observer.recorded.errors import BagError
+from beam_observer.recorded.writer import BagWriter
 import numpy as np
 
-METADATA_VERSION = 8        # what Jazzy's rosbag2 writes (as beam_observer.ros.bag)
 #: Samples encoded and written per block.
 BLOCK = 4096
 #: Most samples one call writes (about 26 GB of bag with the default 100 plant modes).
@@ -212,18 +211,6 @@ class PlantRun:
                 progress((start + m) / n)
 
 
-def _qos(reliable, depth=1000):
-    """Return the offered QoS ``record`` writes (`beam_observer.ros.bag.default_qos`)."""
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
-    unset = QosTime(sec=0, nsec=0)
-    return Qos(history=QosHistory.KEEP_LAST, depth=depth,
-               reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-               durability=QosDurability.VOLATILE, deadline=unset, lifespan=unset,
-               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=unset,
-               avoid_ros_namespace_conventions=False)
-
-
 def synthesize(settings, t_end, path, seed=None, namespace='/beam', progress=None):
     """
     Run the plant of `settings` for `t_end` s of plant time and write it as a rosbag2 bag.
@@ -256,7 +243,6 @@ def synthesize(settings, t_end, path, seed=None, namespace='/beam', progress=Non
         `path` exists already.
 
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
     t0 = time.perf_counter()
     run = PlantRun(settings, t_end, seed)          # every refusal before anything is created
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
@@ -266,19 +252,12 @@ def synthesize(settings, t_end, path, seed=None, namespace='/beam', progress=Non
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', dir=target.parent))
     try:
-        writer = Writer(tmp / target.name, version=METADATA_VERSION,
-                        storage_plugin=StoragePlugin.MCAP)
-        writer.open()
-        ts = typestore()
+        writer = BagWriter(tmp / target.name)
         samples_reliable = settings['qos.samples'] == 'reliable'
         reliable = {'inputs': settings['qos.inputs'] == 'reliable',
                     'outputs': samples_reliable, 'true_state': samples_reliable}
-        conns = {t: writer.add_connection(f'{ns}/{t}', JOINT_STATE, typestore=ts,
-                                          offered_qos_profiles=[_qos(reliable[t])])
+        conns = {t: writer.add_connection(f'{ns}/{t}', JOINT_STATE, reliable[t])
                  for t in TOPICS}
-        writer.set_custom_data('beam_observer.synthesize',
-                               f'plant.rate {settings["plant.rate"]:g} Hz, {run.samples} '
-                               f'samples, noise seed {run.seed}')
         for b in run.blocks(progress=progress):
             raws = (encode_joint_states(b.stamps, run.input_names, effort=b.u),
                     encode_joint_states(b.stamps, run.output_names, position=b.y),
@@ -287,7 +266,9 @@ def synthesize(settings, t_end, path, seed=None, namespace='/beam', progress=Non
             for k, stamp in enumerate(b.stamps.tolist()):
                 for topic, raw in zip(TOPICS, raws):
                     writer.write(conns[topic], stamp, raw[k])
-        writer.close()
+        writer.close({'beam_observer.synthesize':
+                      f'plant.rate {settings["plant.rate"]:g} Hz, {run.samples} samples, '
+                      f'noise seed {run.seed}'})
         os.replace(tmp / target.name, target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -57,7 +57,7 @@ def test_a_synthesized_bag_plays_into_the_observer_node(ros_context, tmp_path):
 
     from beam_observer.recorded import replay as rp
     from beam_observer.recorded.synthesize import synthesize
-    from beam_observer.ros import bag
+    from beam_observer.ros.record_play import play
     values = {'modes': 8, 'plant.modes': 8, 'observer.gains': [6.0] * 5}
     st = Settings(values)
     path = str(tmp_path / 'synth')
@@ -66,7 +66,7 @@ def test_a_synthesized_bag_plays_into_the_observer_node(ros_context, tmp_path):
         published = pipe.record('estimate', JointState, transform=lambda m: (
             m.header.frame_id, m.header.stamp.sec * NS + m.header.stamp.nanosec,
             np.concatenate([m.position, m.velocity])))
-        thread = threading.Thread(target=lambda: bag.play(
+        thread = threading.Thread(target=lambda: play(
             path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
         thread.start()
         try:
