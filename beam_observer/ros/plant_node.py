@@ -83,7 +83,7 @@ import time
 
 from beam_observer.config.settings import inherits, input_limits
 from beam_observer.core.estimator import NS
-from beam_observer.core.plant import input_vector, MeasurementNoise
+from beam_observer.core.plant import clip_to_limits, input_vector
 from beam_observer.core.projection import build_plant
 from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
@@ -126,14 +126,11 @@ class PlantNode(Node):
         self.dt_ns = int(round(NS / st['plant.rate']))
         dt = self.dt_ns / NS
         # the plant (modal or finite elements) and its projection on the observer's modes
-        self.setup = build_plant(st, dt, st['plant.initial_condition'])
+        # (and plant.noise.*: the same noise as `beam-observer synthesize`)
+        self.setup = build_plant(st, dt, st['plant.initial_condition'], noise=True)
         self.plant = self.setup.plant
         self.system = self.plant.system
         self.projection = self.setup.projection
-        sigma = st['plant.noise.sigma']
-        if any(s > 0 for s in sigma):
-            self.plant.noise = MeasurementNoise(sigma, self.system.n_outputs,
-                                                st['plant.noise.seed'])
         self.signals = [st.input_signal()]
         self.limits = input_limits(st)
         self._limit_list = self.limits.tolist()
@@ -287,11 +284,7 @@ class PlantNode(Node):
 
     def _clip(self, u):
         """Clip `u` in place to the limits; return whether anything was clipped."""
-        # a Python-level test first: on 3 values it is several times faster than np.clip
-        if any(abs(x) > lim for x, lim in zip(u.tolist(), self._limit_list)):
-            np.minimum(np.maximum(u, -self.limits, out=u), self.limits, out=u)
-            return True
-        return False
+        return clip_to_limits(u, self.limits, self._limit_list)
 
     def current_input(self, t):
         """Return the input applied at time `t` (s): `raw_input` clipped to the limits."""

@@ -12,6 +12,7 @@ _B = BeamParameters()
 # refusal is translated to the key the user set (`beam_observer.core.errors.translated`).
 OBSERVER_ARGUMENTS = {
     'gains': 'observer.gains',
+    'damping_ratio': 'beam.damping_ratio',
     'method': 'observer.method',
     'measurement_sigma': 'observer.kalman.measurement_sigma',
     'sigma_v': 'observer.kalman.measurement_sigma',
