@@ -22,6 +22,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
@@ -38,10 +39,12 @@
   <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-lz4</exec_depend>
   <!-- rosbags (beam-observer replay/record/play): no rosdep key exists (rosdistro rosdep/python.yaml has none); pip install rosbags, see requirements.txt -->
+  <!-- mcap (beam-observer replay reads MCAP files through it): no rosdep key exists, as for rosbags; pip install mcap, see requirements.txt -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <!-- extended-precision references of the tests and benchmarks -->
   <test_depend>python3-mpmath</test_depend>

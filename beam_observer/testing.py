@@ -412,7 +412,8 @@ class NodeProcess(Process):
 
 
 def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=True,
-                    storage='mcap', latency_ns=50_000, compress=False, shuffle_block=0):
+                    storage='mcap', latency_ns=50_000, compress=False, shuffle_block=0,
+                    recv_quantum_ns=0):
     """
     Write a bag of the modal plant as `record` writes it: inputs, outputs (and true_state).
 
@@ -422,11 +423,14 @@ def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=T
 
     ``shuffle_block > 1``: the samples arrive out of stamp order, shuffled
     within blocks of that many samples (receive times still increasing).
+    ``recv_quantum_ns > 0``: receive times rounded up to multiples of it, as a
+    recorder on simulated time writes them (many messages per log time, the
+    clock as coarse as ``/clock`` comes; up, so that no stamp is ahead of it).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from beam_observer.core.units import NS
     from beam_observer.recorded.codec import encode_joint_state, JOINT_STATE, typestore
-    from beam_observer.ros.bag import METADATA_VERSION
+    from beam_observer.recorded.writer import METADATA_VERSION
     from beam_observer.studies.samples import plant_samples
     import numpy as np
     system = settings.system()
@@ -450,11 +454,14 @@ def write_plant_bag(path, settings, seconds, dt=1e-3, namespace='/beam', truth=T
                                                     rng.permutation(len(block))]
     for k, (stamp, u, y, xi, eta) in enumerate(samples):
         recv = samples[0][0] + k * int(round(dt * NS)) + latency_ns
+        step = 1000
+        if recv_quantum_ns:
+            recv, step = -(-recv // recv_quantum_ns) * recv_quantum_ns, 0
         writer.write(c_in, recv, encode_joint_state(stamp, system.input_names, effort=u))
-        writer.write(c_out, recv + 1000,
+        writer.write(c_out, recv + step,
                      encode_joint_state(stamp, system.output_names, position=y))
         if c_true is not None:
-            writer.write(c_true, recv + 2000, encode_joint_state(
+            writer.write(c_true, recv + 2 * step, encode_joint_state(
                 stamp, system.mode_names, position=xi, velocity=eta))
     writer.close()
     return path

@@ -35,6 +35,8 @@ ROSDEP_KEYS = {
 #: Declared without an import, and why.
 NOT_IMPORTED = {
     'ros2launch': 'the `ros2 launch` command that runs launch/*.launch.py',
+    'python3-pytest-timeout': "the plugin behind setup.cfg's per-test timeout (never "
+                              'imported: pytest loads it)',
 }
 
 #: Imported but deliberately not declared, and why.
@@ -43,7 +45,8 @@ NOT_DECLARED = {
                     'smoke test never profiles, bench_profiles.py runs without it)',
     'rosbags': 'beam-observer replay/record/play: no rosdep key exists (rosdistro has none); '
                'pip install rosbags (requirements.txt)',
-    'mcap': 'the bag tests only (the independent MCAP reader and writer); no rosdep key',
+    'mcap': 'beam-observer replay reads MCAP through it (recorded/reader.py): no rosdep key '
+            'exists, as for rosbags; pip install mcap (requirements.txt)',
     'mcap_ros2': 'the bag tests only (mcap-ros2-support); no rosdep key',
 }
 

@@ -10,7 +10,7 @@ calls for the plant.
 
 from beam_observer.config.schema import beam
 from beam_observer.config.schema.beam import BEAM_KEYS
-from beam_observer.config.schema.param import FLOATS, MONITOR, Param, PLANT, RATE
+from beam_observer.config.schema.param import FLOATS, MONITOR, OBSERVER, Param, PLANT, RATE
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.plant import SIGNAL_KINDS
 import numpy as np
@@ -81,6 +81,19 @@ ACTUATORS = (
           runtime=True),
 )
 
+# The plant's start: simulated time waits for the subscribers of the per-sample
+# topics, as a simulator starts paused (beam_observer.ros.plant_node).
+START = (
+    Param('plant.wait_for_subscribers', 0, int,
+          'before its first sample the plant waits until each of outputs, inputs and '
+          'true_state has at least this many matched subscriptions (0 = start at once)',
+          low=0, high=100,
+          why='1 for the observer and the monitor of the launch file and the demo'),
+    Param('plant.wait_timeout', 10.0, float,
+          'most wall seconds the plant waits for plant.wait_for_subscribers; then it logs '
+          'which topics lack subscribers and starts anyway', unit='s', low=0.1, high=3600.0),
+)
+
 # -- the simulated plant: richer than the observer's model
 # plant.beam.* default to NaN (a list: [NaN]), meaning "the same as beam.*"; a
 # given value overrides beam.* for the plant only.
@@ -109,9 +122,15 @@ DAMPING = (
           'structural damping: modal damping 2 zeta omega_j on every plant mode (0: the '
           "paper's lossless beam)", low=0.0, high=1.0, high_open=True, owners=(PLANT,),
           why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
+    Param('beam.damping_ratio', 0.0, float,
+          "the model's modal damping: 2 zeta omega_j on every model mode, used by every "
+          "observer method (0: the paper's lossless beam; identify writes it); the plant's "
+          'own damping is plant.damping_ratio', low=0.0, high=1.0, high_open=True,
+          owners=(OBSERVER,),
+          why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
 )
 
-SCHEMA = SAMPLING + ACTUATORS + SIMULATED + DAMPING
+SCHEMA = SAMPLING + ACTUATORS + START + SIMULATED + DAMPING
 
 
 def input_limits(settings):
