@@ -132,7 +132,7 @@ def loaded_ros_modules(modules):
 
 
 def ros_free_modules():
-    """Every module of core, config, studies and recorded, the package, the CLI and ``__main__``'s."""
+    """Every module of core, config, studies, recorded, the package, CLI and ``__main__``."""
     names = ['beam_observer', 'beam_observer.cli', 'beam_observer.entry', 'beam_observer.blas']
     for layer in ROS_FREE:
         names += [f'beam_observer.{layer}.' + os.path.splitext(os.path.basename(p))[0]
