@@ -1,9 +1,14 @@
 """Synthetic rosbag2 bags for the bag tests and the replay benchmark (no ROS needed)."""
 
+import threading
+
 from beam_observer.core.units import NS
+from beam_observer.recorded import replay as rp
+from beam_observer.ros.record_play import play
 from beam_observer.studies.samples import plant_samples
 from beam_observer.testing import write_plant_bag  # noqa: F401  (for the bag tests)
 import numpy as np
+from sensor_msgs.msg import JointState
 
 
 def offline_estimates(settings, seconds, dt=1e-3):
@@ -64,3 +69,40 @@ def assert_rosbag2_mcap_readable(path, offered_qos=True):
         records = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
         assert len(records) == 1
         assert yaml.safe_load(records[0].metadata['serialized_metadata']) == info
+
+
+def play_into(pipe, ros_context, path):
+    """``play --clock`` the bag at `path` in a thread while `pipe` spins, then 0.5 s more."""
+    thread = threading.Thread(target=lambda: play(
+        path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
+    thread.start()
+    try:
+        pipe.spin_until(lambda: not thread.is_alive(), 30)
+        pipe.spin_until(lambda: False, 0.5)
+    finally:
+        thread.join(30)
+
+
+def assert_played_bag_gives_the_replay(pipe, ros_context, path, settings, at_least):
+    """
+    ``play --clock`` the bag at `path` into `pipe`'s observer; its estimates are the replay's.
+
+    Every ``corrected`` estimate the node publishes (at least `at_least`:
+    one per timer tick that folded samples in, fewer than the samples when
+    the executor takes several ``/clock`` messages before a tick) is the
+    replay's of `settings` at its stamp, to 1e-12; nothing is rejected and
+    no input gap counted.
+    """
+    published = pipe.record('estimate', JointState, transform=lambda m: (
+        m.header.frame_id, m.header.stamp.sec * NS + m.header.stamp.nanosec,
+        np.concatenate([m.position, m.velocity])))
+    play_into(pipe, ros_context, path)
+    counters = (dict(pipe.observer.rejected), pipe.observer.estimator.input_gaps)
+    res = rp.replay(path, settings)
+    by_stamp = dict(zip(res.stamps, res.states))
+    corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
+    assert len(corrected) > at_least, (len(published), counters)
+    assert counters == ({}, 0)
+    assert all(t in by_stamp for t, _ in corrected)
+    worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
+    assert worst < 1e-12, worst

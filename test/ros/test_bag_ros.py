@@ -3,7 +3,8 @@
 import threading
 import time
 
-from bag_helpers import assert_rosbag2_mcap_readable, plant_samples, write_plant_bag
+from bag_helpers import (assert_played_bag_gives_the_replay, assert_rosbag2_mcap_readable,
+                         plant_samples, play_into, write_plant_bag)
 from beam_observer.recorded import codec
 from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
@@ -138,28 +139,7 @@ def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_con
     path = write_plant_bag(str(tmp_path / 'p'), st, 1.0)
     with Pipeline(ros_context, {'modes': 8, 'observer.gains': [6.0] * 5},
                   nodes=('observer',)) as pipe:
-        published = pipe.record('estimate', JointState, transform=lambda m: (
-            m.header.frame_id, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
-            np.concatenate([m.position, m.velocity])))
-        thread = threading.Thread(target=lambda: bag.play(
-            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
-        thread.start()
-        try:
-            pipe.spin_until(lambda: not thread.is_alive(), 30)
-            pipe.spin_until(lambda: False, 0.5)
-        finally:
-            thread.join(30)
-        counters = (dict(pipe.observer.rejected), pipe.observer.estimator.input_gaps)
-    res = rp.replay(path, st)
-    by_stamp = dict(zip(res.stamps, res.states))
-    corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
-    # one estimate per timer tick that folded samples in: fewer than the samples when the
-    # executor takes several /clock messages before a tick (a loaded machine)
-    assert len(corrected) > 100, (len(published), counters)
-    assert counters == ({}, 0)
-    assert all(t in by_stamp for t, _ in corrected)
-    worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
-    assert worst < 1e-12, worst
+        assert_played_bag_gives_the_replay(pipe, ros_context, path, st, 100)
 
 
 def test_playing_a_bag_of_many_messages_per_log_time_resets_nothing(ros_context, tmp_path):
@@ -184,14 +164,7 @@ def test_playing_a_bag_of_many_messages_per_log_time_resets_nothing(ros_context,
         clocks = pipe.record('/clock', Clock, transform=lambda m: m.clock.sec * 10**9
                              + m.clock.nanosec)
         published = pipe.record('estimate', JointState, transform=lambda m: m.header.frame_id)
-        thread = threading.Thread(target=lambda: bag.play(
-            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
-        thread.start()
-        try:
-            pipe.spin_until(lambda: not thread.is_alive(), 30)
-            pipe.spin_until(lambda: False, 0.5)
-        finally:
-            thread.join(30)
+        play_into(pipe, ros_context, path)
         resets = pipe.observer.reset_count
         values = list(clocks.messages)
     back = [(a, b) for a, b in zip(values, values[1:]) if b < a]
@@ -256,6 +229,35 @@ def test_a_sim_time_recording_holds_what_comes_before_the_clock_and_counts_its_d
     assert end_wall - state['first_clock_wall'] < 0.9
 
 
+class _CountingSource:
+    """A node publishing JointState 1, 2, 3, ... on `topic` every `period` s, spun in a thread."""
+
+    def __init__(self, ros_context, name, topic, period):
+        self.node = rclpy.create_node(name, context=ros_context)
+        self.executor = SingleThreadedExecutor(context=ros_context)
+        self.executor.add_node(self.node)
+        pub = self.node.create_publisher(
+            JointState, topic, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.sent = 0
+
+        def tick():
+            self.sent += 1
+            pub.publish(joint_state(self.sent, ['y0'], np.full(1, float(self.sent))))
+        self.node.create_timer(period, tick)
+        self.stop = threading.Event()
+        self.spinner = threading.Thread(target=lambda: [
+            self.executor.spin_once(timeout_sec=0.01) for _ in iter(self.stop.is_set, True)])
+        self.spinner.start()
+
+    def close(self):
+        """Stop spinning and destroy the node."""
+        self.stop.set()
+        self.spinner.join(10)
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown()
+
+
 def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_context,
                                                                             tmp_path):
     """Issue 19.6, live: ``beam-observer record`` killed with SIGKILL, then ``recover``."""
@@ -263,21 +265,7 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_
     import subprocess
     import sys
     from beam_observer.cli import main
-    node = rclpy.create_node('kill_source', context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    pub = node.create_publisher(JointState, '/rwk/outputs',
-                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    sent = {'n': 0}
-
-    def tick():
-        sent['n'] += 1
-        pub.publish(joint_state(sent['n'], ['y0'], np.full(1, float(sent['n']))))
-    node.create_timer(0.002, tick)
-    stop = threading.Event()
-    spinner = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.01)
-                                               for _ in iter(stop.is_set, True)])
-    spinner.start()
+    source = _CountingSource(ros_context, 'kill_source', '/rwk/outputs', 0.002)
     path = tmp_path / 'k1'
     mcap = path / 'k1.mcap'
     proc = subprocess.Popen([sys.executable, '-m', 'beam_observer', 'record', str(path),
@@ -294,11 +282,7 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_that_recover_restores(ros_
     finally:
         if proc.poll() is None:
             proc.kill()
-        stop.set()
-        spinner.join(10)
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
+        source.close()
     assert on_disk >= 30_000 and not (path / 'metadata.yaml').exists()
     assert main(['recover', str(path)]) == 0
     with rd.open_bag(str(path)) as reader:
@@ -326,30 +310,12 @@ def test_record_on_a_full_disk_says_so_in_one_line_and_keeps_the_bag(
         room['left'] -= n
         return os.write(fd, bytes(data[:n]))
     monkeypatch.setattr(wr, '_write', full_write)
-    node = rclpy.create_node('full_source', context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    pub = node.create_publisher(JointState, '/rwf/outputs',
-                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    sent = {'n': 0}
-
-    def tick():
-        sent['n'] += 1
-        pub.publish(joint_state(sent['n'], ['y0'], np.full(1, float(sent['n']))))
-    node.create_timer(0.001, tick)
-    stop = threading.Event()
-    spinner = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.01)
-                                               for _ in iter(stop.is_set, True)])
-    spinner.start()
+    source = _CountingSource(ros_context, 'full_source', '/rwf/outputs', 0.001)
     path = tmp_path / 'full'
     try:
         rc = main(['record', str(path), '--topics', '/rwf/outputs', '--duration', '20'])
     finally:
-        stop.set()
-        spinner.join(10)
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
+        source.close()
     err = capsys.readouterr().err
     assert rc == 2 and err.count('\n') == 1, err
     assert f'no space left on the device writing {path / "full.mcap"}: kept the ' in err

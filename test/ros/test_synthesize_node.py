@@ -53,35 +53,13 @@ def test_synthesize_is_the_plant_node_sample_for_sample(ros_context):
 
 def test_a_synthesized_bag_plays_into_the_observer_node(ros_context, tmp_path):
     """``play --clock`` of a synthesized bag (stamps from t = 0): the node estimates as replay."""
-    import threading
-
-    from beam_observer.recorded import replay as rp
+    from bag_helpers import assert_played_bag_gives_the_replay
     from beam_observer.recorded.synthesize import synthesize
-    from beam_observer.ros.record_play import play
     values = {'modes': 8, 'plant.modes': 8, 'observer.gains': [6.0] * 5}
     st = Settings(values)
     path = str(tmp_path / 'synth')
     synthesize(st, 1.0, path)
     with Pipeline(ros_context, values, namespace='beam', nodes=('observer',)) as pipe:
-        published = pipe.record('estimate', JointState, transform=lambda m: (
-            m.header.frame_id, m.header.stamp.sec * NS + m.header.stamp.nanosec,
-            np.concatenate([m.position, m.velocity])))
-        thread = threading.Thread(target=lambda: play(
-            path, clock=True, context=ros_context, log=lambda _: None, start_wait=1.0))
-        thread.start()
-        try:
-            pipe.spin_until(lambda: not thread.is_alive(), 30)
-            pipe.spin_until(lambda: False, 0.5)
-        finally:
-            thread.join(30)
-        counters = (dict(pipe.observer.rejected), pipe.observer.estimator.input_gaps)
-    res = rp.replay(path, st)
-    by_stamp = dict(zip(res.stamps, res.states))
-    corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
-    # one estimate per timer tick that folded samples in: /clock comes at 40 Hz, and a
-    # loaded machine batches even those (11 .. 214 estimates seen at load 7-9)
-    assert len(corrected) > 5, (len(published), counters)
-    assert counters == ({}, 0)
-    assert all(t in by_stamp for t, _ in corrected)
-    worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)
-    assert worst < 1e-12, worst
+        # /clock comes at 40 Hz, and a loaded machine batches even those (11 .. 214
+        # estimates seen at load 7-9)
+        assert_played_bag_gives_the_replay(pipe, ros_context, path, st, 5)
