@@ -11,9 +11,9 @@ from beam_observer.config.settings import Settings
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.estimator import NS, SampleRejected, StreamingEstimator
 from beam_observer.core.modal import build_system
-from beam_observer.core.observer import build_observer
+from beam_observer.core.observers import build_observer
+from beam_observer.studies.samples import plant_samples
 import numpy as np
-from plant_samples import plant_samples
 import pytest
 
 DT_NS = 1_000_000

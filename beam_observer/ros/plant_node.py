@@ -77,6 +77,19 @@ due since, so that a short stall is caught up.  Either way the
 ``lag`` status in /diagnostics reports how far simulated time is behind the
 schedule and the steps per wall second achieved against those requested; a
 lag beyond `LAG_WARN` seconds is warned about once, and its recovery logged.
+
+Messages on the wire.  ``/clock``, ``inputs``, ``outputs`` and
+``true_state`` are written into pre-encoded buffers
+(`beam_observer.recorded.templates`) and published as serialized bytes;
+``commands`` is taken raw and decoded by
+`beam_observer.recorded.cdr.decode_float64_multi_array` (a message that is
+not little-endian CDR or runs short is rejected as ``malformed``, the
+previous command held).  ``inputs``, ``outputs`` and ``true_state`` are
+published only while they have a subscriber (the matched count, read per
+sample, is current from the first matched sample on, so a late ``record``
+or ``ros2 topic echo`` gets every sample from then); without one the
+projection of ``true_state`` is not computed either.  The skipped messages
+are counted (``unsubscribed_skips`` in the ``rate`` status).
 """
 
 import time
@@ -87,7 +100,9 @@ from beam_observer.core.plant import clip_to_limits, input_vector
 from beam_observer.core.projection import build_plant
 from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
-from beam_observer.ros.messages import JointStateWriter, ns_to_stamp
+from beam_observer.recorded.cdr import decode_float64_multi_array, MalformedMessage
+from beam_observer.recorded.templates import ClockTemplate, JointStateTemplate
+from beam_observer.ros.messages import ns_to_stamp
 from beam_observer.ros.params import (
     create_publisher, declare_settings, sample_qos, set_parameters_callback)
 from beam_observer.ros.runner import run
@@ -152,10 +167,15 @@ class PlantNode(Node):
         self.input_names = list(self.system.input_names)
         # true_state: the first plant.modes modes of the observer's beam
         self.mode_names = list(self.setup.observer_system.mode_names)
-        # Built once, filled in place per sample (no per-message allocation).
-        self._inputs_msg = JointStateWriter(self.input_names, ('effort',))
-        self._outputs_msg = JointStateWriter(self.output_names)
-        self._true_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        # Encoded once, filled in place per sample and published as bytes (docs/codec.md).
+        self._inputs_msg = JointStateTemplate(self.input_names, n_effort=len(self.input_names))
+        self._outputs_msg = JointStateTemplate(self.output_names,
+                                               n_position=len(self.output_names))
+        n_true = len(self.mode_names)
+        self._true_msg = JointStateTemplate(self.mode_names, n_position=n_true,
+                                            n_velocity=n_true)
+        self._clock_msg = ClockTemplate()
+        self.unsubscribed_skips = 0     # per-sample messages not published: no subscriber
         self._n_true = len(self.mode_names)
         self.step_index = 0
         self.t0_ns = None
@@ -170,7 +190,7 @@ class PlantNode(Node):
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
-                                                     self.on_command, 10)
+                                                     self.on_command, 10, raw=True)
         self.marker = DeflectionMarker(self.setup.observer_system, st['marker.points'], 'true',
                                        (0.1, 0.5, 0.9, 1.0))
         self._next_marker_ns = 0
@@ -246,12 +266,28 @@ class PlantNode(Node):
             self._last_log_wall[reason] = wall
             self.get_logger().warning(text)
 
-    def on_command(self, msg):
-        """Take a command vector u (one value per input), held until the next (or timeout)."""
-        u = np.asarray(msg.data, dtype=float)
+    def on_command(self, raw):
+        """
+        Take a command vector u (one value per input), held until the next (or timeout).
+
+        Parameters
+        ----------
+        raw : bytes
+            The serialized ``std_msgs/Float64MultiArray`` (a raw take; its
+            layout is checked and ignored).
+
+        """
+        try:
+            data = decode_float64_multi_array(raw)
+        except MalformedMessage as err:
+            self.rejected_commands += 1
+            self._warn('rejected', f'rejected command: malformed: {str(err)[:200]}; holding '
+                       f'the previous input ({self.rejected_commands} rejected)')
+            return
+        u = np.array(data, dtype=float)
         if u.shape != (self.system.n_inputs,) or not np.all(np.isfinite(u)):
             self.rejected_commands += 1
-            self._warn('rejected', f'rejected command {str(list(msg.data[:8]))[:200]}: '
+            self._warn('rejected', f'rejected command {str(data[:8].tolist())[:200]}: '
                        f'expected {self.system.n_inputs} finite values {self.input_names}; '
                        f'holding the previous input ({self.rejected_commands} rejected)')
             return
@@ -366,27 +402,42 @@ class PlantNode(Node):
     def _sample(self):
         """Publish the sample at ``t_k`` and advance the plant to ``t_{k+1}``."""
         t_ns = self.t0_ns + self.step_index * self.dt_ns
-        stamp = ns_to_stamp(t_ns)
         if self.pub_clock is not None:
-            self.pub_clock.publish(ClockMsg(clock=stamp))
+            self.pub_clock.publish(self._clock_msg.fill(t_ns))
         plant = self.plant
         self._expire_command(plant.time)
         u = self.raw_input(plant.time)
         if self._clip(u):
             self.saturated_steps += 1
-        self.pub_inputs.publish(self._inputs_msg.fill(t_ns, u))
-        self.pub_outputs.publish(self._outputs_msg.fill(t_ns, plant.output()))
-        if self.projection.matched:
-            xi, eta = plant.xi, plant.eta
+        # A per-sample topic nobody subscribes to is not published (the count is
+        # current from the first matched sample on: a late `record` gets every
+        # sample from then); true_state's projection is not even computed.
+        if self.pub_inputs.get_subscription_count():
+            self.pub_inputs.publish(self._inputs_msg.fill(t_ns, effort=u))
         else:
-            z = self.projection(plant.state)
-            xi, eta = z[:self._n_true], z[self._n_true:]
-        self.pub_true.publish(self._true_msg.fill(t_ns, xi, eta))
+            self.unsubscribed_skips += 1
+        if self.pub_outputs.get_subscription_count():
+            self.pub_outputs.publish(self._outputs_msg.fill(t_ns, position=plant.output()))
+        else:
+            self.unsubscribed_skips += 1
         rate = self.settings['marker.rate']
-        if rate > 0 and t_ns >= self._next_marker_ns:
-            self._next_marker_ns = t_ns + int(NS / rate)
-            if self.pub_marker.get_subscription_count():    # volatile: no one would get it
-                self.pub_marker.publish(self.marker.fill(stamp, xi))
+        marker = (rate > 0 and t_ns >= self._next_marker_ns
+                  and self.pub_marker.get_subscription_count())   # volatile: no one would get it
+        if self.pub_true.get_subscription_count() or marker:
+            if self.projection.matched:
+                xi, eta = plant.xi, plant.eta
+            else:
+                z = self.projection(plant.state)
+                xi, eta = z[:self._n_true], z[self._n_true:]
+            if self.pub_true.get_subscription_count():
+                self.pub_true.publish(self._true_msg.fill(t_ns, position=xi, velocity=eta))
+            else:
+                self.unsubscribed_skips += 1
+            if marker:
+                self._next_marker_ns = t_ns + int(NS / rate)
+                self.pub_marker.publish(self.marker.fill(ns_to_stamp(t_ns), xi))
+        else:
+            self.unsubscribed_skips += 1
         plant.step(u)
         self.step_index += 1
         self.rate.tick()
@@ -468,7 +519,8 @@ class PlantNode(Node):
                                'requested',
                                {'requested_hz': st['plant.rate'], 'achieved_wall_hz':
                                 f'{wall_rate:.3f}', 'sim_time': f'{t_sim:.6f}',
-                                'steps': self.step_index, 'energy': f'{self.plant.energy():.6g}'}),
+                                'steps': self.step_index, 'energy': f'{self.plant.energy():.6g}',
+                                'unsubscribed_skips': self.unsubscribed_skips}),
             diagnostics.status(name, 'lag', lag_level, lag_text,
                                {'lag_s': f'{lag:.6f}', 'max_lag_s': f'{self.max_lag:.6f}',
                                 'sim_time_s': f'{t_sim:.6f}', 'wall_time_s': f'{wall:.6f}',

@@ -22,6 +22,7 @@ import pytest
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -377,3 +378,41 @@ def test_a_change_refused_after_the_validation_changes_nothing(ros_context):
         assert node.settings['plant.input.amplitude'] == 2.0
     finally:
         node.destroy_node()
+
+
+# -- 22.2: the plant on serialized messages ------------------------------------------
+def test_malformed_serialized_commands_are_rejected_and_the_previous_one_holds(ros_context):
+    # `commands` is taken raw: bytes a typed subscription would never hand over
+    # (big-endian CDR, truncated, a data length past the end) are rejected as
+    # malformed, counted, and the command in force holds.
+    with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace='rawcmd',
+                  plant={'plant.input.kind': 'command',
+                         'plant.real_time_factor': 5.0}) as pipe:
+        _publish_once(pipe, [1.5, 0.0, 0.0])
+        good = bytes(serialize_message(Float64MultiArray(data=[9.0, 0.0, 0.0])))
+        lying = bytearray(good)
+        lying[12:16] = (10 ** 6).to_bytes(4, 'little')     # no dims; data count: 1e6
+        with _command_publisher(pipe, 'raw_pub') as (node, pub):
+            for raw in (b'\x00\x00' + good[2:], good[:10], bytes(lying)):
+                before = pipe.plant.rejected_commands
+                pub.publish(raw)
+                assert pipe.spin_until(lambda: pipe.plant.rejected_commands > before, 10)
+        np.testing.assert_array_equal(pipe.plant.command, [1.5, 0.0, 0.0])
+
+
+def test_per_sample_topics_without_subscribers_are_skipped_then_sent_to_a_late_one(
+        ros_context):
+    with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace='skip',
+                  plant={'plant.real_time_factor': 5.0}) as pipe:
+        _run_for(pipe, 0.2)
+        skipped = pipe.plant.unsubscribed_skips
+        assert skipped >= 3 * 150              # three topics, nobody listening
+        inputs = _inputs(pipe)
+        assert pipe.spin_until(lambda: pipe.plant.pub_inputs.get_subscription_count() > 0, 10)
+        _run_for(pipe, 0.5)
+        t = np.array([m[0] for m in inputs.messages])
+        assert len(t) > 400
+        # from the first sample it got on, every sample: consecutive stamps
+        np.testing.assert_allclose(np.diff(t), DT, atol=1e-7)
+        # outputs and true_state still have no subscriber and are still skipped
+        assert pipe.plant.unsubscribed_skips >= skipped + 2 * 400
