@@ -53,8 +53,8 @@ import sys
 import time
 
 import beam_observer.blas  # noqa: F401  (first: one BLAS thread)
-from beam_observer.ros.executables import find_executable
 from beam_observer.ros.demo import stop_processes
+from beam_observer.ros.executables import find_executable
 from beam_observer.ros.messages import stamp_to_ns
 from harness import cpu_seconds
 import numpy as np
@@ -141,7 +141,10 @@ def main(argv=None):
     params += ['plant.input.kind:=command', 'observer.publish:=sample',
                f'plant.rate:={args.rate}', f'observer.rate:={args.rate}',
                'use_sim_time:=true', 'plant.publish_clock:=true',
-               f'plant.real_time_factor:={args.rtf}']
+               f'plant.real_time_factor:={args.rtf}',
+               # no monitor here: nobody subscribes true_state, the plant would wait
+               # plant.wait_timeout for it (config/beam.yaml waits for one subscriber)
+               'plant.wait_for_subscribers:=0']
     ros_args = ['-r', '__ns:=/beam', '--params-file', args.config]
     for item in params:
         ros_args += ['-p', item]

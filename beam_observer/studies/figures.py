@@ -325,11 +325,22 @@ def plot_replay(path, runs, title):
     save(fig, path)
 
 
-def plot_demo(path, t, e):
-    """``make demo``: ``||e||^2`` of the three nodes against simulated time."""
+def plot_demo(path, t, e, offline=None):
+    """
+    ``make demo``: ``||e||^2`` of the three nodes against simulated time.
+
+    `offline` (a dict with ``t``, ``e`` and ``floor``): the same plant and
+    observer run in one process, drawn dashed, with its floor.
+    """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    ax.semilogy(t, e)
+    ax.semilogy(t, e, label='live: error_norm_sq over DDS')
+    if offline is not None:
+        ax.semilogy(offline['t'], offline['e'], color='0.5', ls='--', lw=1,
+                    label='offline: the same plant and observer, one process')
+        ax.axhline(offline['floor'], color='tab:red', ls=':', lw=1,
+                   label=f'offline floor {offline["floor"]:.2e}')
+        ax.legend(fontsize=8)
     ax.set_xlabel('t (s, simulated)')
     ax.set_ylabel('||z - zbar||^2')
     ax.set_title('beam_observer demo: three ROS 2 nodes over DDS (error_norm_sq)')
