@@ -607,3 +607,22 @@ def test_per_message_compression_is_refused(tmp_path, settings, capsys):
     bag = write_compressed(tmp_path / 'messages', messages(settings, 0.1), 'message')
     assert_refused(bag, settings, capsys, tmp_path,
                    'compression_mode message is not supported')
+
+
+def test_open_bag_refuses_what_replay_refuses(tmp_path, good, settings):
+    """``play`` (and every other caller) opens bags with `open_bag`: the same checks."""
+    def flip(data):
+        off, _, n = first(data, 0x06)
+        data[off + 9 + n - 30] ^= 0x04
+
+    bad = changed(tmp_path, good, flip, crcs=False)
+    with pytest.raises(BagError, match='chunk checksum mismatch'):
+        with rd.open_bag(str(bad)):
+            pass
+    bag = write_compressed(tmp_path / 'packed', messages(settings, 0.1), 'file')
+    with rd.open_bag(str(bag)) as reader:
+        assert sum(1 for _ in reader.messages()) == 200
+    with pytest.raises(BagError, match='compression_mode message is not supported'):
+        with rd.open_bag(str(write_compressed(tmp_path / 'm', messages(settings, 0.1),
+                                              'message'))):
+            pass

@@ -168,20 +168,27 @@ def _decompress_file(src, dst, piece=1 << 20):
                        'written') from None
 
 
-def open_bag(path):
+@contextlib.contextmanager
+def open_bag(path, checked=False):
     """
     Open a rosbag2 directory (sqlite3 or MCAP) or a bare ``.mcap`` file for reading.
 
-    Returns
-    -------
-    contextlib.closing
-        Of the opened ``rosbags.rosbag2.Reader``: ``with open_bag(p) as reader``.
+    Unless `checked` (the caller did both already), a file-compressed bag is
+    decompressed first (`uncompressed`) and every MCAP file is checked
+    (`check_mcap`) before rosbags reads anything: ``play`` and the tests get
+    the same refusals as ``replay``.
+
+    Yields
+    ------
+    rosbags.rosbag2.Reader
+        Opened, closed at the end: ``with open_bag(p) as reader``.
 
     Raises
     ------
     BagError
         Not there, not a bag, unreadable metadata or storage, truncated, a
-        ``metadata.yaml`` naming files outside the bag (`check_metadata`).
+        ``metadata.yaml`` naming files outside the bag (`check_metadata`),
+        what `uncompressed` and `check_mcap` refuse.
 
     """
     from rosbags.rosbag2 import Reader
@@ -189,16 +196,23 @@ def open_bag(path):
     p = Path(path)
     if not p.exists():
         raise BagError(f'{path}: no such bag (a rosbag2 directory or a .mcap file)')
-    check_metadata(p)
-    try:
-        reader = Reader(p)
-        reader.open()
-    except ReaderError as err:
-        raise BagError(f'{path}: not a readable rosbag2 bag: {one_line(err)}') from None
-    except Exception as err:       # rosbags' storage layers raise their own kinds
-        raise BagError(f'{path}: not a readable rosbag2 bag ({type(err).__name__}: '
-                       f'{one_line(err)})') from None
-    return contextlib.closing(reader)
+    with contextlib.ExitStack() as stack:
+        if not checked:
+            p = Path(stack.enter_context(uncompressed(p)))
+            files = mcap_files(p)
+            if files is not None:
+                check_mcap(files)
+        check_metadata(p)
+        try:
+            reader = Reader(p)
+            reader.open()
+        except ReaderError as err:
+            raise BagError(f'{path}: not a readable rosbag2 bag: {one_line(err)}') from None
+        except Exception as err:       # rosbags' storage layers raise their own kinds
+            raise BagError(f'{path}: not a readable rosbag2 bag ({type(err).__name__}: '
+                           f'{one_line(err)})') from None
+        stack.callback(reader.close)
+        yield reader
 
 
 def connections_of(reader, topic, msgtype=JOINT_STATE, required=True):

@@ -599,7 +599,7 @@ def _replay(bag, settings, topics=None, clock='stamp', progress=None, truth=True
     held = None
     if files is not None:
         held = check_mcap(files)         # before rosbags or the mcap library read them
-    with open_bag(bag) as bag_reader:
+    with open_bag(bag, checked=True) as bag_reader:
         conns = {'outputs': connections_of(bag_reader, names['outputs']),
                  'inputs': connections_of(bag_reader, names['inputs'], required=False),
                  'true_state': (connections_of(bag_reader, names['true_state'],
