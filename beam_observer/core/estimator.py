@@ -5,69 +5,18 @@ The observer node delivers samples as they arrive; this class folds them into
 the observer in stamp order, never arrival order, so the estimate does not
 depend on transport latency.  It knows nothing of ROS: stamps are integer
 nanoseconds and ``now`` is passed in, as robot_localization's filter core
-takes injected time, so it is tested without any middleware.
+takes injected time, so it is tested without any middleware.  The publishing
+policy is here too, so that the node only translates: `tick` returns an
+`Estimate` to publish with its status, the innovations and the events to
+log; `configure` sets every timing rule at once.  A recording whose samples
+arrive at their own stamps is folded in by `run_at_stamps` in one pass
+(`beam_observer.core.stamp_run`).
 
-Rules (see README, "Observer node"):
-
-- Outputs ``y`` and inputs ``u`` wait in queues until ``now - reorder_window``
-  has passed their stamp, so samples that arrive late by less than the window
-  are still used in order.
-- The input holds from its stamp until the next input (zero-order hold).
-- An output is folded in only once the input stream covers its stamp (an
-  input stamped at or after it has arrived), so the estimate is never
-  propagated with a stale input; after ``input_wait`` it proceeds with the
-  held input and counts an input gap.  Without any input stream it does not
-  wait.
-- An output stamped at or before the last folded-in output is dropped
-  (``old`` or ``duplicate``): there is no rewind.
-- An output stamped more than ``max_future`` after ``now`` is rejected
-  (``future``); one within it waits until due.
-- Between samples the estimate is propagated exactly through the observer's
-  interface (`beam_observer.core.observer_base.OBSERVER_INTERFACE`): the
-  estimator calls ``fold_in(y)`` and ``propagate(tau, u)`` whatever the
-  method; what the method does with them (correct, or hold ``y`` for one
-  nominal period: ``zoh``) is the observer's business.  `predict` gives the
-  open-loop prediction at any later time without changing the state.
-- While stale (no output has arrived for ``sensor_timeout``, `stale`), due
-  inputs are consumed by open-loop propagation, so no backlog builds up; an
-  output that comes back stamped before the estimate time is ``old``.
-- Every queue is bounded by count (``queue_limit``: the oldest stamp goes)
-  and by age (an entry that has waited longer than ``queue_age``, or than
-  the longest legitimate wait ``reorder_window + max_future + input_wait +
-  1 s`` if that is longer, goes); what is dropped is counted in ``dropped``
-  (per queue).
-- A method switch (`switch`) builds nothing itself: it takes a fresh observer
-  and copies the state over, nothing else.  It is refused while the running
-  observer has folded in fewer than its ``dwell`` samples (the Kalman filter:
-  see `beam_observer.core.kalman.dwell_samples`), so that any sequence of
-  accepted switches contracts the error.
-- A state that is not finite (or whose squared norm overflows) is reset to
-  the initial guess and counted (``nonfinite_resets``).
-
-The publishing policy is here too, so that the node only translates (`tick`
-returns an `Estimate` to publish with its status, the innovations and the
-events to log; `configure` sets every timing rule at once):
-
-- Statuses (`STATUSES`): ``corrected`` (the estimate at the stamp of the
-  last output folded in), ``predicted`` (``predict_to_current_time``),
-  ``open_loop`` / ``held`` (stale, or an output has waited for the inputs
-  longer than the sensor timeout: the open-loop prediction at now, or the
-  last estimate; ``stale_behavior``).  Nothing before the first output.
-- Stale: no output for ``sensor_timeout`` of the clock, or for
-  ``max(sensor_timeout, WALL_STALE_MIN)`` of wall time (a clock that
-  stopped; see `WALL_STALE_MIN` for why the floor).
-- The clock going back (simulation restarted, bag looped) resets everything
-  but the counters (`time_jumped_back`).
-- ``publish: sample``: `take_arrivals` (after each arrival) folds in the
-  next sample at once, without the reorder window, when the inputs cover it
-  (`PUBLISH_MODES`); ``timer``: only `tick` folds in.
-
-A recording (`beam_observer.ros.bag.replay`) whose samples arrive at their own
-stamps is folded in by `run_at_stamps` in one pass: the same observer
-arithmetic as sample by sample, without the queues, when its conditions hold
-(one call per output through the observer's ``stamp_stepper``, which does
-``propagate``, ``fold_in`` and ``estimate`` at once; the three calls for an
-observer without it).
+The rules (reorder window, input coverage and waits, no rewind, the future
+bound, staleness on the node clock and the wall clock, bounded queues, method
+switches and their dwell, non-finite resets, the statuses and publishing
+modes, the clock going back) are listed in docs/ros_nodes.md, "The
+estimator's rules".
 """
 
 import heapq
@@ -77,16 +26,13 @@ import time
 from typing import List, NamedTuple, Optional, Tuple
 
 from beam_observer.core.errors import ParameterError
-from beam_observer.core.observer_base import three_call_stepper
 from beam_observer.core.observers import build_observer
+from beam_observer.core.stamp_run import StampRun, StampRunner  # noqa: F401 (StampRun)
+from beam_observer.core.units import NS
 import numpy as np
 
-NS = 1_000_000_000
 QUEUE_LIMIT = 100_000        # entries per queue (outputs, inputs)
 QUEUE_AGE = 10.0             # s: entries queued longer than this (at least) are dropped
-
-# Status levels, numerically those of diagnostic_msgs/DiagnosticStatus.
-OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 # What a published estimate is (its header.frame_id): see `StreamingEstimator.tick`.
 STATUSES = ('corrected', 'predicted', 'open_loop', 'held')
@@ -104,10 +50,6 @@ STALE_BEHAVIORS = ('predict', 'hold')    # observer.stale_behavior
 # for nothing.  Half a second keeps a stopped clock detected within a second.
 WALL_STALE_MIN = 0.5
 
-# Changing these settings builds a new model observer (the state carries over,
-# nothing else; refused while the running one has not run its dwell: `switch`).
-REBUILD = ('observer.method', 'observer.kalman.measurement_sigma', 'observer.kalman.process_sigma')
-
 
 def make_observer(system, settings, initial_state=None):
     """
@@ -118,8 +60,9 @@ def make_observer(system, settings, initial_state=None):
     system : ModalSystem
         The model.
     settings : beam_observer.config.settings.Settings
-        ``observer.method``, ``observer.rate``, ``observer.gains`` and the
-        ``observer.kalman.*`` noise model are read.
+        ``observer.method``, ``observer.rate``, ``observer.gains``, the
+        ``observer.kalman.*`` noise model and the model's damping
+        ``beam.damping_ratio`` are read.
     initial_state : ndarray, shape (2N,), optional
         The initial guess; zero by default.
 
@@ -131,7 +74,8 @@ def make_observer(system, settings, initial_state=None):
     """
     return build_observer(system, settings['observer.method'], 1.0 / settings['observer.rate'],
                           settings.gains, settings['observer.kalman.measurement_sigma'],
-                          settings['observer.kalman.process_sigma'], initial_state)
+                          settings['observer.kalman.process_sigma'], initial_state,
+                          settings['beam.damping_ratio'])
 
 
 class Estimate(NamedTuple):
@@ -157,23 +101,6 @@ class Tick(NamedTuple):
     estimate: Optional[Estimate]
     innovations: List[Tuple[int, np.ndarray]]
     events: List[Tuple[str, str]]
-
-
-class StampRun(NamedTuple):
-    """
-    What `StreamingEstimator.run_at_stamps` folded in: one row per output, in stamp order.
-
-    ``stamps`` (int64 ns) of the outputs, ``fold_ns`` the clock time each
-    was folded in at (its stamp plus the reorder window), ``innovations``
-    ``y - C1 xibar`` before each correction (arrays of length r), ``states``
-    ``(xibar, etabar)`` after it (shape ``(n, 2N)``, the estimate the node
-    publishes as ``corrected``).
-    """
-
-    stamps: np.ndarray
-    fold_ns: np.ndarray
-    innovations: list
-    states: np.ndarray
 
 
 class SampleRejected(ValueError):
@@ -224,137 +151,7 @@ def settings_timing(settings):
             'publish': settings['observer.publish']}
 
 
-class LogThrottle:
-    """
-    Allow one log line per `period` seconds and kind; count the suppressed ones.
-
-    Parameters
-    ----------
-    period : float
-        Seconds between two lines of the same kind.
-    clock : callable
-        Returns seconds (monotonic wall time by default).
-
-    """
-
-    def __init__(self, period=5.0, clock=time.monotonic):
-        self.period, self.clock = period, clock
-        self._last = {}
-        self.suppressed = {}
-
-    def __call__(self, kind):
-        """
-        Return None if a line of `kind` must be suppressed now, else the count suppressed since.
-
-        The caller logs when the result is not None, mentioning the count if it
-        is positive.
-        """
-        now = self.clock()
-        last = self._last.get(kind)
-        if last is not None and now - last < self.period:
-            self.suppressed[kind] = self.suppressed.get(kind, 0) + 1
-            return None
-        self._last[kind] = now
-        return self.suppressed.pop(kind, 0)
-
-
-def rate_status(achieved, requested, ticks):
-    """
-    Level and message of an update rate measured over the last period.
-
-    Parameters
-    ----------
-    achieved : float
-        Updates per second of the node's clock (nan when the clock did not
-        advance).
-    requested : float
-        The configured rate (Hz).
-    ticks : int
-        Updates counted in the period.
-
-    Returns
-    -------
-    (int, str)
-        STALE when nothing ran or the rate is unknown (a clock that stopped
-        says nothing about the rate), WARN below 90 % of `requested`, else OK.
-
-    """
-    if ticks == 0:
-        return STALE, ('no update in the last period: the clock did not advance (/clock '
-                       'stopped?); nothing is published')
-    if not math.isfinite(achieved):
-        return STALE, f'rate not measured yet ({ticks} updates so far)'
-    text = f'{achieved:.1f} Hz of {requested:g} Hz requested'
-    return (WARN if achieved < 0.9 * requested else OK), text
-
-
-def estimate_status(stale, action, publish_age, fresh_within):
-    """
-    Level and message of the estimate stream.
-
-    Parameters
-    ----------
-    stale : bool
-        No output sample has arrived for the sensor timeout (`StreamingEstimator.stale`).
-    action : str
-        What the node publishes while stale (``open-loop prediction`` or
-        ``held estimate``).
-    publish_age : float or None
-        Wall seconds since the last estimate was published (None: never).
-    fresh_within : float
-        Wall seconds within which an estimate must have been published for
-        the stream to count as live.
-
-    Returns
-    -------
-    (int, str)
-        WARN and what is really published when stale or when nothing has
-        been published within `fresh_within` (a stopped clock stops the
-        update timer: then nothing is published, whatever the stale
-        behaviour says), else OK.
-
-    """
-    if publish_age is None or publish_age > fresh_within:
-        since = 'yet' if publish_age is None else f'for {publish_age:.1f} s'
-        why = ('stale: no output samples' if stale else 'no estimate due')
-        return WARN, (f'{why}; nothing published {since} (no output sample folded in yet, '
-                      'or the clock does not advance)')
-    if stale:
-        return WARN, f'stale: no output samples, publishing the {action}'
-    return OK, 'outputs flowing'
-
-
-def fault_status(nonfinite_resets, since_last, recent=10.0):
-    """
-    Level and message of the non-finite resets: ERROR within `recent` s of the last one.
-
-    Parameters
-    ----------
-    nonfinite_resets : int
-        `StreamingEstimator.nonfinite_resets`.
-    since_last : float or None
-        Seconds since the last reset (None: never).
-    recent : float
-        Seconds the ERROR is shown after a reset.
-
-    """
-    if not nonfinite_resets:
-        return OK, 'estimate finite'
-    text = (f'{nonfinite_resets} non-finite estimates reset to the initial guess, the last '
-            f'{since_last:.1f} s ago')
-    return (ERROR if since_last is not None and since_last < recent else WARN), text
-
-
-def queue_status(lengths, dropped, limit, age_s):
-    """Level and message of the sample queues: WARN once anything was dropped."""
-    text = ', '.join(f'{k} {n}' for k, n in lengths.items()) + ' queued'
-    if any(dropped.values()):
-        return WARN, (text + '; dropped ' + ', '.join(f'{k} {n}' for k, n in dropped.items())
-                      + f' (bounds: {limit} entries, {age_s:g} s)')
-    return OK, text
-
-
-class StreamingEstimator:
+class StreamingEstimator(StampRunner):
     """
     Feed an observer from streams of stamped samples.
 
@@ -401,6 +198,10 @@ class StreamingEstimator:
         self.last_reset = ''
         self.last_reset_wall = None       # wall time (s) of the last such reset
         self.stale_since = None           # clock time the estimator became stale
+        self._stale_logged = False        # that stale spell was logged (then: flowing again)
+        self.requested_resets = 0         # `request_reset` (the node's ~/reset)
+        self.states_set = 0               # `set_state` (the node's ~/set_state)
+        self.last_request = ''            # a short account of the last of those two
         self._last_now_ns = None
         self._seen_nonfinite = 0
         self._seen_dropped = 0
@@ -486,31 +287,6 @@ class StreamingEstimator:
             _seconds_to_ns('wall_timeout', wall_timeout)
         return timing
 
-    def apply_observer_settings(self, system, new, old):
-        """
-        Apply changed observer settings: a new observer (`REBUILD`) or new gains.
-
-        Parameters
-        ----------
-        system : ModalSystem
-            The model the new observer is built for.
-        new : beam_observer.config.settings.Settings
-            The settings to apply.
-        old : beam_observer.config.settings.Settings
-            The settings in force.
-
-        Raises
-        ------
-        SwitchRefused, ParameterError
-            Nothing is changed.
-
-        """
-        changed = [k for k in REBUILD if new.values.get(k) != old.values.get(k)]
-        if changed:
-            self.switch(make_observer(system, new), changed[0], new.values.get(changed[0]))
-        elif list(new.gains) != list(old.gains):
-            self.observer.set_gains(new.gains)     # validates before changing anything
-
     def set_timing(self, reorder_window, max_future, input_wait, sensor_timeout=None):
         """
         Set the timing rules (seconds), all or nothing (`configure` with these four).
@@ -541,6 +317,71 @@ class StreamingEstimator:
         self.folded_since_switch = 0     # samples the current observer has folded in
         self.open_loop_inputs = 0        # inputs consumed open loop while stale
 
+    # -- requests from outside (the node's ~/reset and ~/set_state) ---------------
+    def request_reset(self) -> str:
+        """
+        Return the estimate to the initial guess on request; return the log line.
+
+        Unlike `reset` (the clock jumped back: every queued sample is
+        forgotten), the time line is kept: the estimate at ``time_ns`` becomes
+        the initial guess, and the samples that follow are folded in from it,
+        so the error starts again from its initial value (the paper's start
+        when the initial guess is zero).  Counted in ``requested_resets``; the
+        samples folded in since the last switch start again from 0 (a switch
+        right after it must wait the running method's dwell, as after a
+        start).
+        """
+        self.observer.reset()
+        self.folded_since_switch = 0
+        self.requested_resets += 1
+        at = 'before any sample' if self.time_ns is None else f'at {self.time_ns / NS:.6f} s'
+        self.last_request = f'reset to the initial guess {at}'
+        return (f'estimate reset to the initial guess on request {at} '
+                f'({self.requested_resets} requested resets)')
+
+    def set_state(self, xi, eta) -> str:
+        """
+        Set the estimate to ``(xi, eta)`` (robot_localization's ``set_pose``); return the log line.
+
+        Parameters
+        ----------
+        xi, eta : array_like, shape (N,)
+            ``xibar`` and ``etabar`` on the observer's N modes; finite.
+
+        Raises
+        ------
+        SampleRejected
+            ``wrong_length`` or ``non_finite``; the estimate is unchanged.
+
+        Notes
+        -----
+        The state replaces the estimate at its current time ``time_ns`` (the
+        stamp of the last sample folded in; the samples after it are folded in
+        from the new state), as `request_reset` does with the initial guess.
+        Counted in ``states_set``.
+
+        """
+        n = self.observer.system.n_modes
+        values = []
+        for name, v in (('position', xi), ('velocity', eta)):
+            try:
+                a = np.array(v, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise SampleRejected('not_numbers', f'{name} is not a list of numbers') from None
+            if a.shape != (n,):
+                raise SampleRejected('wrong_length', f'{name} has {a.size} values, expected {n}')
+            if not np.all(np.isfinite(a)):
+                raise SampleRejected('non_finite', f'{name} contains NaN or Inf')
+            values.append(a)
+        self.observer.xi = values[0]
+        self.observer.eta = values[1]
+        self.folded_since_switch = 0
+        self.states_set += 1
+        at = 'before any sample' if self.time_ns is None else f'at {self.time_ns / NS:.6f} s'
+        norm = float(values[0] @ values[0] + values[1] @ values[1])
+        self.last_request = f'state set {at} (|zbar|^2 = {norm:.6g})'
+        return f'estimate set on request {at} ({self.states_set} states set)'
+
     # -- method switches -----------------------------------------------------
     def switch(self, observer, name='observer.method', value=None):
         """
@@ -562,6 +403,19 @@ class StreamingEstimator:
             how long to wait).  Nothing is changed.
 
         """
+        self.check_switch(observer, name, value)
+        old = self.observer
+        observer.xi[:] = old.xi
+        observer.eta[:] = old.eta
+        self.observer = observer
+        self.folded_since_switch = 0
+
+    def check_switch(self, observer, name='observer.method', value=None):
+        """
+        Raise `SwitchRefused` if `switch` would refuse `observer` now; change nothing.
+
+        The running observer must have folded in its ``dwell`` samples.
+        """
         old = self.observer
         wait = old.dwell - self.folded_since_switch
         if wait > 0:
@@ -571,10 +425,6 @@ class StreamingEstimator:
                 f'{old.dwell} samples (its error map needs that many to contract the error '
                 f'by half; it has folded in {self.folded_since_switch}): try again in {wait} '
                 f'samples ({wait * old.dt:.3g} s at the nominal rate)')
-        observer.xi[:] = old.xi
-        observer.eta[:] = old.eta
-        self.observer = observer
-        self.folded_since_switch = 0
 
     # -- intake ------------------------------------------------------------
     def add_output(self, stamp_ns, y, now_ns, wall_s=None):
@@ -765,182 +615,11 @@ class StreamingEstimator:
         events = self._fault_events(now_ns)
         return Tick(self._estimate_now(now_ns), done, events)
 
-    # -- a whole recording at once (replay) -----------------------------------
-    def run_at_stamps(self, out_stamps, ys, in_stamps, us, progress=None):
-        """
-        Fold in a recording whose samples arrive at their own stamps, in one pass.
-
-        Computes what `add_input` and `add_output` with ``now`` = each
-        sample's stamp (in stamp order, inputs before outputs of the same
-        stamp), and `advance` at ``q + reorder_window`` for each output ``q``
-        (before the first sample stamped at or after that arrives, or after
-        the last one) compute: the same observer calls with the same
-        arguments, in the same order, so the same estimates bit for bit, and
-        the same state and counters afterwards (the inputs stamped after the
-        last output stay queued), without the per-sample queue work.  This is
-        `beam_observer.ros.bag.replay` with ``clock='stamp'``.
-
-        Only a regular run takes this path; for anything else it returns
-        None and changes nothing, and the caller feeds the samples one by
-        one: the estimator not fresh (`reset`), no output, stamps not
-        strictly increasing per stream, outputs or inputs not finite or not
-        of the model's lengths (checked here on the blocks, once; the
-        per-sample path then counts them), a reorder window longer than the
-        sensor timeout (stale between folds), an output the inputs do not
-        cover when it is due (an input wait or gap), a queue that would
-        reach its bound by count or age.
-
-        Parameters
-        ----------
-        out_stamps : array_like of int, shape (n,)
-            Output stamps (ns), increasing.
-        ys : ndarray, shape (n, r)
-            The outputs (finite, else None).
-        in_stamps : array_like of int, shape (m,)
-            Input stamps (ns), increasing.
-        us : ndarray, shape (m, k)
-            The inputs (finite, else None).
-        progress : callable, optional
-            ``progress(fraction)`` of the outputs folded in, 50 times a run.
-
-        Returns
-        -------
-        StampRun or None
-
-        """
-        out = np.asarray(out_stamps, dtype=np.int64)
-        ins = np.asarray(in_stamps, dtype=np.int64)
-        n, m = len(out), len(ins)
-        if (n == 0 or self._outputs or self._inputs or self.time_ns is not None
-                or self.last_output_ns is not None or self.latest_input_ns is not None
-                or np.any(np.diff(out) <= 0) or np.any(np.diff(ins) <= 0)):
-            return None
-        rw = self.reorder_window_ns
-        if rw > self.sensor_timeout_ns:
-            return None
-        limit = self.queue_limit
-        longest = max(self.queue_age_ns, rw + self.max_future_ns + self.input_wait_ns + NS)
-        upto = np.searchsorted(ins, out, 'right')          # inputs stamped at or before q_k
-        k_all = np.arange(n)
-        # samples arrived when output k is folded in: stamped before q_k + rw (rw > 0), or up
-        # to output k itself (rw = 0: folded as soon as it arrives)
-        if rw:
-            in_before = np.searchsorted(ins, out + rw, 'left')
-            folded_before_out = np.searchsorted(out + rw, out, 'right')
-        else:
-            in_before = upto
-            folded_before_out = k_all
-        # coverage (`_covered`): no input yet, or one stamped at or after q_k
-        if m and np.any((in_before > 0) & (ins[np.maximum(in_before - 1, 0)] < out)):
-            return None
-        # queue bounds by count, before each push (`_push`)
-        if n and np.max(k_all - folded_before_out) >= limit:
-            return None
-        if m:
-            folded = (np.searchsorted(out + rw, ins, 'right') if rw
-                      else np.searchsorted(out, ins, 'left'))
-            consumed = np.where(folded > 0, upto[np.maximum(folded - 1, 0)], 0)
-            if np.max(np.arange(m) - consumed) >= limit:
-                return None
-            # by age (`_drop_aged`) at each fold: the oldest queued input, if it has arrived
-            head = np.concatenate([[0], upto[:-1]])
-            there = head < in_before
-            if np.any(there & (out + rw - ins[np.minimum(head, m - 1)] > longest)):
-                return None
-        # the lengths and values (`add_output`, `add_input`; the observer's checks in its calls)
-        ys, us = np.asarray(ys, dtype=float), np.asarray(us, dtype=float)
-        system = self.observer.system
-        if (ys.shape != (n, system.n_outputs) or not np.all(np.isfinite(ys))
-                or (m and (us.shape != (m, system.n_inputs) or not np.all(np.isfinite(us))))):
-            return None
-        return self._run_checked(out, ys, ins, us, upto, progress)
-
-    def _run_checked(self, out, ys, ins, us, upto, progress=None):
-        """Make the observer calls of `run_at_stamps` (its conditions hold)."""
-        obs = self.observer
-        n, n_modes = len(out), obs.system.n_modes
-        innovations = np.empty((n, ys.shape[1]))
-        estimates = np.empty((n, n_modes), dtype=complex)      # xibar + i etabar
-        make = getattr(obs, 'stamp_stepper', None)
-        step = (make(innovations, estimates) if make is not None
-                else three_call_stepper(obs, innovations, estimates))
-        propagate, estimate = obs.propagate, obs.estimate
-        dot, isfinite = np.dot, math.isfinite
-        rw = self.reorder_window_ns
-        outs, in_list, upto_list = out.tolist(), ins.tolist(), upto.tolist()
-        # the usual output (`kinds` 1 and 2): the last one folded in at the stamp before, and
-        # no input (1) or one stamped with it (2) since, so that the per-sample path makes one
-        # propagation over the stamp difference with the input held, then the fold
-        new = np.diff(upto)
-        kinds = np.zeros(n, dtype=np.int64)
-        if n > 1:
-            at_q = (new == 1) & (ins[np.maximum(upto[1:] - 1, 0)] == out[1:]) if len(ins) \
-                else np.zeros(n - 1, dtype=bool)
-            kinds[1:] = np.where(new == 0, 1, np.where(at_q, 2, 0))
-        taus = [0.0, *(np.diff(out) / NS).tolist()]     # (q - t) / NS, the same division
-        u = self.u_held
-        i = 0
-        every = max(1, n // 50)
-        mark = every if progress is not None else n
-        for k, (kind, tau, y) in enumerate(zip(kinds.tolist(), taus, ys)):
-            if k == mark:
-                progress(k / n)
-                mark += every
-            if kind:
-                s = step(tau, u, y, k)
-                if kind == 2:
-                    u = us[i]
-                    i += 1
-            else:
-                q = outs[k]
-                hi = upto_list[k]
-                if k == 0:                   # the first output: the inputs before it only held
-                    if hi:
-                        u, i = us[hi - 1], hi
-                else:
-                    time_ns = outs[k - 1]
-                    while i < hi:            # `_advance_inputs_to`
-                        t_u = in_list[i]
-                        if t_u > time_ns:
-                            propagate((t_u - time_ns) / NS, u)
-                            time_ns = t_u
-                        u = us[i]
-                        i += 1
-                    if q > time_ns:
-                        propagate((q - time_ns) / NS, u)
-                s = step(0.0, None, y, k)
-            # `_check_finite`: a sum of squares below 1e300 implies its test passes (both
-            # halves are smaller still); only otherwise is that test itself run
-            if not s < 1e300:
-                xi, eta = estimate()
-                if not isfinite(dot(xi, xi) + dot(eta, eta)):
-                    obs.reset()
-                    self.nonfinite_resets += 1
-                    self.last_nonfinite_ns = outs[k] + rw
-                    estimates.real[k], estimates.imag[k] = estimate()
-        states = np.empty((n, 2 * n_modes))
-        states[:, :n_modes] = estimates.real
-        states[:, n_modes:] = estimates.imag
-        time_ns = outs[-1]
-        # the state the per-sample path leaves: inputs after the last output still queued
-        self.time_ns = time_ns
-        self.u_held = u
-        self.last_output_ns = self.last_arrival_ns = outs[-1]
-        if n > 1:
-            self.spacing_ns = outs[-1] - outs[-2]
-        self.processed += n
-        self.folded_since_switch += n
-        if len(in_list):
-            self.latest_input_ns = in_list[-1]
-            self._inputs = [(t, next(self._seq), us[j].copy(), t)
-                            for j, t in enumerate(in_list[i:], i)]
-        return StampRun(out, out + rw, list(innovations), states)
-
     def tick(self, now_ns, wall_s=None):
         """
         Run the fixed-rate update: fold in what is due, say what to publish and log.
 
-        Rules (README, "Observer node"): the clock going back (`now_ns`
+        Rules (docs/ros_nodes.md): the clock going back (`now_ns`
         before the last tick: simulation restarted, bag looped) resets the
         estimator (event ``time_jump``).  When outputs were folded in, the
         estimate is published: ``corrected`` at the last stamp folded in, or
@@ -1013,7 +692,9 @@ class StreamingEstimator:
         Return ``(stale, event)``: `stale` now, and ``(kind, text)`` if that changed, else None.
 
         ``stale`` is logged only once some output was folded in (before that
-        nothing is published anyway); ``flowing`` when outputs come back.
+        nothing is published anyway); ``flowing`` when outputs come back
+        after a ``stale`` that was logged (not on the first sample: nothing
+        had flowed before it).
         """
         stale = self.stale(now_ns, wall_s)
         event = None
@@ -1023,9 +704,11 @@ class StreamingEstimator:
                 event = ('stale', f'no output sample for more than '
                          f'{self.sensor_timeout_ns / NS:g} s: stale, publishing the '
                          + self.stale_action())
+            self._stale_logged = event is not None
         elif not stale and self.stale_since is not None:
             self.stale_since = None
-            event = ('flowing', 'outputs flowing again')
+            if self._stale_logged:
+                event = ('flowing', 'outputs flowing again')
         return stale, event
 
     def waiting_for_inputs(self, now_ns):

@@ -16,6 +16,7 @@ import os
 from beam_observer.config.settings import coerce, runtime_names, Settings
 from beam_observer.core.errors import ParameterError
 from beam_observer.ros.controller_node import ControllerNode, WALL_STALE
+from beam_observer.recorded.cdr import encode_joint_state, parse_joint_state
 from beam_observer.ros.messages import joint_state
 from beam_observer.testing import node_executable, NodeProcess, parameters, Pipeline
 from diagnostic_msgs.msg import DiagnosticArray
@@ -23,6 +24,7 @@ import numpy as np
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -110,7 +112,12 @@ def _one_line_exit_2(args, name, tmp_path, words=()):
 
 
 def test_bad_controller_parameters_exit_2_with_one_line(ros_environment, tmp_path):
-    _one_line_exit_2(['-p', 'observer.publish:=timer'], 'observer.publish', tmp_path)
+    # config/beam.yaml's /**/controller_node block sets observer.publish: sample, and a
+    # node's own block wins over -p (rcl applies it after /**): a later file's block wins
+    timer = tmp_path / 'timer.yaml'
+    timer.write_text('/**/controller_node:\n  ros__parameters:\n    observer:\n'
+                     '      publish: timer\n')
+    _one_line_exit_2(['--params-file', str(timer)], 'observer.publish', tmp_path)
     _one_line_exit_2(['-p', 'controller.limits:=[50.0, 0.34]'], 'controller.limits', tmp_path,
                      ('plant.input_limits',))
     _one_line_exit_2(['-p', 'controller.check_modes:=0'], 'controller.check_modes', tmp_path)
@@ -421,6 +428,36 @@ def test_bad_estimates_are_rejected_counted_and_the_node_keeps_running(ros_conte
         assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
 
 
+def test_malformed_serialized_estimates_are_rejected_with_the_reason(ros_context):
+    # The estimate is taken raw (serialized bytes): what a typed subscription
+    # would never hand over (big-endian CDR, a truncated message, lengths
+    # running past the end) is refused as ``malformed``, the node keeps running.
+    with _lone(ros_context, 'ctl_raw') as pipe:
+        feed = Feed(pipe)
+        good = bytes(serialize_message(joint_state(feed.now_ns, feed.names, Z[:N], Z[N:],
+                                                   frame_id='corrected')))
+        big_endian = b'\x00\x00' + good[2:]
+        truncated = good[:len(good) // 2]
+        lying = bytearray(encode_joint_state(feed.now_ns, feed.names, Z[:N], Z[N:],
+                                             frame_id='corrected'))
+        vel_off, n_vel = parse_joint_state(bytes(lying)).arrays[1]
+        end = vel_off + 8 * n_vel                                   # the effort count
+        lying[end:end + 4] = (10 ** 9).to_bytes(4, 'little')
+        for raw in (big_endian, truncated, bytes(lying)):
+            before = pipe.controller.rejected
+            feed.pub.publish(raw)
+            assert pipe.spin_until(lambda: pipe.controller.rejected > before, 10)
+            assert pipe.controller.last_reject.startswith('malformed'), \
+                pipe.controller.last_reject
+        assert len(feed.commands) == 0
+        feed.send(5)
+        assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
+        stamped = feed.stamped.messages[-1]
+        assert stamped.header.frame_id == 'command'
+        assert list(stamped.name) == pipe.controller.input_names
+        np.testing.assert_array_equal(np.array(stamped.effort), feed.commands[-1])
+
+
 def test_the_node_class_refuses_like_the_executable(ros_context):
     with pytest.raises(ParameterError, match=r'controller\.limits'):
         ControllerNode(context=ros_context, namespace='ctl_cls', parameter_overrides=parameters(
@@ -587,3 +624,28 @@ def test_the_default_max_delay_is_the_longest_delay_the_default_design_survives(
     assert max(design.delay_abscissas.values()) < -0.5
     with pytest.raises(ParameterError, match=r'controller\.max_delay = 4: .*at most 3'):
         design.check_delays(4)
+
+
+def test_the_shipped_config_starts_the_controller(ros_environment, tmp_path):
+    """
+    ``ros2 run beam_observer controller_node --ros-args --params-file config/beam.yaml``.
+
+    Issue 23.5: it exited 2 ("observer.publish = 'timer': expected sample", then the
+    lossless beam's spillover check).  The file's ``/**/controller_node`` block gives it
+    the observer's per-sample publishing and the damping its check assumes: it starts,
+    logs its design, runs and stops cleanly.
+    """
+    import time
+    p = NodeProcess(node_executable('controller_node'), ['--params-file', CONFIG],
+                    log_path=str(tmp_path / 'shipped.log'))
+    try:
+        deadline = time.monotonic() + 120
+        while ('u = -K zbar on' not in p.output() and p.proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.2)
+        assert p.proc.poll() is None, p.output()
+        assert 'u = -K zbar on 16 observer modes' in p.output(), p.output()
+        assert '0 destabilised' in p.output(), p.output()
+    finally:
+        code = p.stop()
+    assert code == 0, p.output()

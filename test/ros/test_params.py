@@ -1,5 +1,5 @@
 """
-The parameter schema: ranges, types, descriptors, ownership, the README table.
+The parameter schema: ranges, types, descriptors, ownership, the parameter table.
 
 Every numeric parameter is driven to its extremes (0, tiny, huge, inf, nan,
 a wrong type) at start-up and at run time; the cases are generated from
@@ -12,7 +12,8 @@ import subprocess
 import sys
 
 from beam_observer.config.settings import (
-    coerce, FLOATS, NODES, owned, readme_block, readme_table, runtime_names, SCHEMA, Settings)
+    coerce, FLOATS, NODES, owned, runtime_names, SCHEMA, Settings)
+from beam_observer.config.table import readme_block, readme_table
 from beam_observer.core.errors import ParameterError
 from beam_observer.ros.controller_node import ControllerNode
 from beam_observer.ros.monitor_node import MonitorNode
@@ -91,9 +92,9 @@ def test_every_numeric_parameter_has_a_stated_finite_range():
         assert not _outside(p, p.default[0] if p.kind is FLOATS else p.default), p.name
 
 
-def test_readme_table_is_the_schema():
-    """README "Parameters" is generated (python -m beam_observer.config.settings README.md)."""
-    with open(os.path.join(ROOT, 'README.md'), encoding='utf-8') as fh:
+def test_parameter_table_is_the_schema():
+    """docs/parameters.md is generated (``python -m beam_observer.config.table PATH``)."""
+    with open(os.path.join(ROOT, 'docs', 'parameters.md'), encoding='utf-8') as fh:
         text = fh.read()
     assert readme_block(text) == readme_table()
     for p in SCHEMA:
@@ -118,11 +119,12 @@ def test_runtime_sets_are_the_former_hand_written_ones():
 
 
 def test_old_positional_form_still_builds():
-    from beam_observer.config.settings import Param
+    from beam_observer.config.schema import ESTIMATION_NODES, Param
     p = Param('plant.example', 1.0, float, 'an example')
     assert p.owners == ('plant',) and not p.runtime and p.choices == ()
     q = Param('executor', 'single', str, 'executor', ('single', 'events'))
-    assert q.owners == NODES
+    # a name of no node: plant, observer and monitor (the controller declares what it reads)
+    assert q.owners == ESTIMATION_NODES == ('plant', 'observer', 'monitor')
 
 
 # -- one value: coerce (the CLI and the nodes) --------------------------------------------
@@ -213,7 +215,9 @@ def test_each_node_declares_only_its_own_parameters(context):
     try:
         for name, node in nodes.items():
             mine = {p.name for p in owned(name)}
-            declared = set(node._parameters) - {'use_sim_time', 'start_type_description_service'}
+            # besides rclpy's standard QoS overrides of the hot topics (test_qos_overrides)
+            declared = {n for n in node._parameters if not n.startswith('qos_overrides.')}
+            declared -= {'use_sim_time', 'start_type_description_service'}
             assert declared == mine, name
         assert not nodes['monitor'].has_parameter('observer.gains')
         assert not nodes['plant'].has_parameter('observer.gains')
