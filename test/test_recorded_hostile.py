@@ -21,8 +21,8 @@ from beam_observer.recorded import codec, scan
 from beam_observer.recorded import reader as rd
 from beam_observer.recorded import replay as rp
 from beam_observer.recorded.errors import BagError
+from beam_observer.studies.samples import plant_samples
 import numpy as np
-from plant_samples import plant_samples
 import pytest
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'beam.yaml'
