@@ -568,16 +568,19 @@ def write_compressed(path, msgs, mode):
     return Path(path)
 
 
-def leftovers():
+@pytest.fixture
+def own_tmp(tmp_path, monkeypatch):
+    """Return a temporary directory of this test's own for `uncompressed` (checked empty)."""
     import tempfile
-    return {p for p in Path(tempfile.gettempdir()).iterdir()
-            if p.name.startswith('beam_observer_bag_')}
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, 'tempdir', str(tmp))
+    return tmp
 
 
-def test_a_file_compressed_bag_is_read_as_a_checked_one(tmp_path, settings):
+def test_a_file_compressed_bag_is_read_as_a_checked_one(tmp_path, settings, own_tmp):
     msgs = messages(settings, 0.2)
     plain = rp.replay(str(write_rosbag2(tmp_path / 'plain', msgs)), settings)
-    before = leftovers()
     bag = write_compressed(tmp_path / 'packed', msgs, 'file')
     assert list(bag.glob('*.zstd'))
     for reader, clock in PATHS:
@@ -585,11 +588,11 @@ def test_a_file_compressed_bag_is_read_as_a_checked_one(tmp_path, settings):
         assert same_estimates(res, rp.replay(str(tmp_path / 'plain'), settings, reader=reader,
                                              clock=clock))
     assert rp.replay(str(bag), settings).one_pass and plain.one_pass  # the MCAP path
-    assert leftovers() == before
+    assert not list(own_tmp.iterdir())
 
 
 def test_a_file_compressed_bomb_is_refused_at_the_cap(tmp_path, settings, capsys,
-                                                      monkeypatch):
+                                                      monkeypatch, own_tmp):
     import zstandard
     bag = write_compressed(tmp_path / 'bomb', messages(settings, 0.1), 'file')
     packed = next(bag.glob('*.zstd'))
@@ -597,10 +600,9 @@ def test_a_file_compressed_bomb_is_refused_at_the_cap(tmp_path, settings, capsys
     packed.write_bytes(b''.join(comp.compress(bytes(8 << 20)) for _ in range(8))
                        + comp.flush())                          # 64 MiB of zeros
     monkeypatch.setattr(rd, 'MAX_FILE_BYTES', 1 << 20)
-    before = leftovers()
     assert_refused(bag, settings, capsys, tmp_path,
                    'decompresses to more than 1048576 bytes, the limit (MAX_FILE_BYTES)')
-    assert leftovers() == before
+    assert not list(own_tmp.iterdir())
 
 
 def test_per_message_compression_is_refused(tmp_path, settings, capsys):
