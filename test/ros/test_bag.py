@@ -393,7 +393,8 @@ def test_bad_messages_in_a_good_bag_are_counted_as_the_node_counts_them(
 def test_outputs_that_do_not_fit_the_config_exit_2(tmp_path, capsys):
     three = Settings({**load_parameter_file(CONFIG), 'modes': 8,
                       'beam.sensor_positions': [0.075, 0.716, 1.128],
-                      'observer.gains': [6.0] * 4})
+                      'observer.gains': [6.0] * 4,
+                      'observer.kalman.measurement_sigma': [0.001, 0.3, 0.3, 0.3]})
     path = write_plant_bag(str(tmp_path / 'three'), three, 0.05, truth=False)
     out_csv = tmp_path / 'e.csv'
     # recorded with three curvature sensors, replayed with the four of config/beam.yaml
