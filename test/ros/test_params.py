@@ -85,6 +85,12 @@ def _id(case):
 
 
 # -- the schema itself --------------------------------------------------------------------
+def test_every_parameter_is_in_the_schema_once():
+    """One entry per name: the sections are joined once (a second entry shadowed the first)."""
+    names = [p.name for p in SCHEMA]
+    assert sorted(names) == sorted(set(names))
+
+
 def test_every_numeric_parameter_has_a_stated_finite_range():
     for p in NUMERIC:
         assert p.low is not None and p.high is not None, p.name
