@@ -85,9 +85,9 @@ from beam_observer.core.command_policy import (  # noqa: F401 (FRESH_STATUSES: t
     WALL_STALE)
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.estimator import NS
-from beam_observer.ros import diagnostics
 from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
 from beam_observer.recorded.templates import Float64MultiArrayTemplate, TemplateSet
+from beam_observer.ros import diagnostics
 from beam_observer.ros.messages import read_vector, SampleError
 from beam_observer.ros.params import create_publisher, declare_settings, set_parameters_callback
 from beam_observer.ros.runner import run

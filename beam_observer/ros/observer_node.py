@@ -26,16 +26,27 @@ bounds and the non-finite reset are in `beam_observer.core.estimator`
 (built by `beam_observer.core.estimator.make_observer`) in `beam_observer.core`.
 Repeated log lines (refusals, stale, outputs flowing again, drops, resets)
 are throttled to one per 5 s per kind, with the number suppressed.
+
+On the wire: ``outputs`` and ``inputs`` are taken as serialized bytes
+(``raw=True``) and decoded by `beam_observer.recorded.cdr.JointStateReader`
+(the expected names compared as bytes, numpy views on the values); bytes that
+are not little-endian CDR, run short, or carry an array count past their end
+are rejected as ``malformed``; the names and values are then validated by
+`read_vector` as before.  ``estimate`` (one pre-encoded buffer per status) and
+``innovation`` are written in place and published as bytes (docs/codec.md).
 """
 
 import time
 
-from beam_observer.core.estimator import make_observer, NS, SampleRejected, StreamingEstimator
+from beam_observer.core.estimator import (
+    make_observer, NS, SampleRejected, STATUSES, StreamingEstimator)
 from beam_observer.core.reconfigure import prepare_settings
 from beam_observer.core.status import LogThrottle, observer_statuses
+from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
+from beam_observer.recorded.templates import JointStateTemplate, TemplateSet
 from beam_observer.ros import diagnostics
 from beam_observer.ros.markers import DeflectionMarker
-from beam_observer.ros.messages import JointStateWriter, read_vector, SampleError, stamp_to_ns
+from beam_observer.ros.messages import read_vector, SampleError
 from beam_observer.ros.params import (
     AppliedLog, create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
     set_parameters_callback)
@@ -62,6 +73,14 @@ def clock_reader(clock):
     return lambda: get_now().nanoseconds
 
 
+
+def _decode(reader, raw):
+    """Return `reader`'s decode of `raw`; bytes that are not a JointState: ``malformed``."""
+    try:
+        return reader(raw)
+    except MalformedMessage as err:
+        raise SampleError('malformed', str(err)) from None
+
 class ObserverNode(Node):
     """The observer node (see the module docstring)."""
 
@@ -82,9 +101,14 @@ class ObserverNode(Node):
         self.output_names = list(self.system.output_names)
         self.input_names = list(self.system.input_names)
         self.mode_names = list(self.system.mode_names)
-        # Built once, filled in place per publish (no per-message allocation).
-        self._estimate_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
-        self._innovation_msg = JointStateWriter(self.output_names)
+        # Encoded once, filled in place per publish and published as bytes; the
+        # samples are taken as bytes and decoded with numpy views (docs/codec.md).
+        n, n_out = len(self.mode_names), len(self.output_names)
+        self._estimate_msg = TemplateSet(self.mode_names, n_position=n, n_velocity=n,
+                                         frame_ids=STATUSES)
+        self._innovation_msg = JointStateTemplate(self.output_names, n_position=n_out)
+        self._read_outputs = JointStateReader(self.output_names)
+        self._read_inputs = JointStateReader(self.input_names)
         self._now_ns = clock_reader(self.get_clock())
         self.rejected = {}
         self.last_reject_reason = ''
@@ -95,9 +119,9 @@ class ObserverNode(Node):
 
         qos = sample_qos(st)
         # the hot topics: qos_overrides.<topic>.<publisher|subscription>.<policy> apply
-        create_subscription(self, JointState, 'outputs', self.on_outputs, qos)
+        create_subscription(self, JointState, 'outputs', self.on_outputs, qos, raw=True)
         create_subscription(self, JointState, 'inputs', self.on_inputs,
-                            sample_qos(st, 'qos.inputs'))
+                            sample_qos(st, 'qos.inputs'), raw=True)
         self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st),
                                              overridable=True)
         self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st),
@@ -223,24 +247,26 @@ class ObserverNode(Node):
         self._log(('rejected', topic, reason),
                   f'rejected a message on {topic}: {reason}: {detail}')
 
-    def on_outputs(self, msg):
-        """Validate and queue an output sample."""
+    def on_outputs(self, raw):
+        """Decode, validate and queue an output sample (`raw`: the serialized JointState)."""
         try:
+            msg = _decode(self._read_outputs, raw)
             y = read_vector(msg, 'position', self.output_names)
             now, wall = self._now_ns(), time.monotonic()
-            self.estimator.add_output(stamp_to_ns(msg.header.stamp), y, now, wall)
+            self.estimator.add_output(msg.stamp_ns, y, now, wall)
         except (SampleError, SampleRejected) as err:
             self._reject('outputs', err)
             return
         if self.estimator.publish == 'sample':
             self._publish(self.estimator.take_arrivals(now, wall))
 
-    def on_inputs(self, msg):
-        """Validate and queue an input sample (zero-order hold from its stamp)."""
+    def on_inputs(self, raw):
+        """Decode, validate and queue an input sample (zero-order hold from its stamp)."""
         try:
+            msg = _decode(self._read_inputs, raw)
             u = read_vector(msg, 'effort', self.input_names)
             now = self._now_ns()
-            self.estimator.add_input(stamp_to_ns(msg.header.stamp), u, now)
+            self.estimator.add_input(msg.stamp_ns, u, now)
         except (SampleError, SampleRejected) as err:
             self._reject('inputs', err)
             return
@@ -270,7 +296,8 @@ class ObserverNode(Node):
             # Unsubscribed topics are skipped (their QoS is volatile: no one
             # could ever receive those messages); a publish costs tens of us.
             if self._innovation_subscribed():
-                self.pub_innovation.publish(self._innovation_msg.fill(stamp, innovation))
+                self.pub_innovation.publish(self._innovation_msg.fill(stamp,
+                                                                      position=innovation))
         estimate = tick.estimate
         if estimate is not None:
             self._publish_estimate(*estimate)
@@ -279,8 +306,7 @@ class ObserverNode(Node):
         self.last_publish_wall = time.monotonic()
         self.last_publish_status = status
         if self._estimate_subscribed():
-            self.pub_estimate.publish(self._estimate_msg.fill(stamp_ns, xi, eta,
-                                                              frame_id=status))
+            self.pub_estimate.publish(self._estimate_msg.fill(status, stamp_ns, xi, eta))
         rate = self.settings['marker.rate']
         if rate > 0 and stamp_ns >= self._next_marker_ns:
             self._next_marker_ns = stamp_ns + int(NS / rate)

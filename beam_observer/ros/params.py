@@ -383,12 +383,17 @@ def qos_overrides() -> QoSOverridingOptions:
     return QoSOverridingOptions.with_default_policies()
 
 
-def create_subscription(node, msg_type, topic, callback, qos):
-    """Create a subscription of a hot topic: `qos`, overridable (`qos_overrides`)."""
+def create_subscription(node, msg_type, topic, callback, qos, raw=False):
+    """
+    Create a subscription of a hot topic: `qos`, overridable (`qos_overrides`).
+
+    `raw`: the callback gets the serialized bytes (rclpy's raw take; decoded
+    by `beam_observer.recorded.cdr`).
+    """
     # rclpy applies the overrides to the profile in place: a copy, or they leak into the
     # other topics the caller gives the same profile
     return node.create_subscription(msg_type, topic, callback, copy.copy(qos),
-                                    qos_overriding_options=qos_overrides())
+                                    qos_overriding_options=qos_overrides(), raw=raw)
 
 
 def create_publisher(node, msg_type, topic, qos, overridable=False):

@@ -98,10 +98,10 @@ from beam_observer.config.settings import inherits, input_limits
 from beam_observer.core.estimator import NS
 from beam_observer.core.plant import clip_to_limits, input_vector
 from beam_observer.core.projection import build_plant
-from beam_observer.ros import diagnostics
-from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.recorded.cdr import decode_float64_multi_array, MalformedMessage
 from beam_observer.recorded.templates import ClockTemplate, JointStateTemplate
+from beam_observer.ros import diagnostics
+from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import ns_to_stamp
 from beam_observer.ros.params import (
     create_publisher, declare_settings, sample_qos, set_parameters_callback)

@@ -4,6 +4,7 @@ from beam_observer.core.beam import BeamParameters
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.modal import build_system
 from beam_observer.core.plant import ModalPlant
+from beam_observer.recorded.cdr import encode_joint_state, parse_joint_state
 from beam_observer.ros.messages import joint_state
 from beam_observer.ros.observer_node import ObserverNode
 from beam_observer.ros.plant_node import PlantNode
@@ -16,6 +17,7 @@ from observer_feeder import feeding
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -49,7 +51,20 @@ BAD = [
     ('non_finite', lambda n, t: joint_state(t, n, [0.0, np.nan, 0.0, 0.0, 0.0])),
     ('non_finite', lambda n, t: joint_state(t, n, [0.0, 0.0, np.inf, 0.0, 0.0])),
     ('out_of_range', lambda n, t: joint_state(t, n, [1e300, 0.0, 0.0, 0.0, 0.0])),
+    # the observer takes serialized bytes: what no typed publisher would send
+    ('malformed', lambda n, t: b'\x00\x00' + encode_joint_state(t, n, np.zeros(5))[2:]),
+    ('malformed', lambda n, t: encode_joint_state(t, n, np.zeros(5))[:30]),
+    ('malformed', lambda n, t: _lying_count(encode_joint_state(t, n, np.zeros(5)))),
 ]
+
+
+def _lying_count(data):
+    """`data` (a JointState) with its velocity count 10^9: past the end of the bytes."""
+    out = bytearray(data)
+    off, n = parse_joint_state(data).arrays[0]      # position; the velocity count follows
+    end = off + 8 * n
+    out[end:end + 4] = (10 ** 9).to_bytes(4, 'little')
+    return bytes(out)
 
 
 @pytest.mark.parametrize('reason, make', BAD)
@@ -260,12 +275,27 @@ def test_arbitrary_joint_states_never_raise_or_corrupt(lone_observer, messages, 
         msg.name = good_names if (nm == [] and len(vals) == 5) else nm
         if is_output:
             msg.position = vals
-            node.on_outputs(msg)
+            node.on_outputs(serialize_message(msg))     # (the node takes bytes)
         else:
             msg.effort = vals
-            node.on_inputs(msg)
+            node.on_inputs(serialize_message(msg))
     node.estimator.advance(now_s * NS)
     obs = node.estimator.observer
     assert np.all(np.isfinite(obs.xi)) and np.all(np.isfinite(obs.eta))
     assert np.all(np.isfinite(node.estimator.u_held))
     node.estimator.reset()
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.booleans(), st.binary(max_size=200)), min_size=1, max_size=12))
+def test_arbitrary_bytes_never_raise_or_corrupt(lone_observer, blobs):
+    """Any bytes on ``outputs`` or ``inputs`` (a raw take hands them over as they came)."""
+    node = lone_observer
+    before = sum(node.rejected.values())
+    for is_output, blob in blobs:
+        (node.on_outputs if is_output else node.on_inputs)(blob)
+    # nothing is a valid sample of the right names: every blob is refused, and counted
+    assert sum(node.rejected.values()) == before + len(blobs)
+    assert node.estimator.pending == 0
+    obs = node.estimator.observer
+    assert np.all(np.isfinite(obs.xi)) and np.all(np.isfinite(obs.eta))
