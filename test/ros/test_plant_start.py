@@ -70,8 +70,13 @@ def test_the_first_matched_error_is_the_initial_one(ros_context):
             m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
             float(np.sum(np.square(m.position)) + np.sum(np.square(m.velocity)))))
         assert pipe.spin_until(lambda: len(errors.messages) >= 50, 60)
+        # the monitor's own first match (what it and the demo count the orders from)
+        mon_stamp, mon_first = pipe.monitor.first_stamp, pipe.monitor.first
     start, first = _initial_errors(values)
+    assert mon_stamp == 0, mon_stamp                          # t = 0: nothing lost
+    np.testing.assert_allclose(mon_first, first, rtol=1e-9)   # the paper's start, corrected once
+    assert 0.99 * start < mon_first <= start                  # the initial guess's error
+    # the test's own subscription to `error` (created with the nodes) got it too
     stamp, e2 = errors.messages[0]
-    assert stamp == 0, errors.messages[:3]                # t = 0: nothing lost
-    np.testing.assert_allclose(e2, first, rtol=1e-9)      # the paper's start, corrected once
-    assert 0.99 * start < e2 <= start                     # the initial guess's error
+    assert stamp == 0, errors.messages[:3]
+    np.testing.assert_allclose(e2, first, rtol=1e-9)

@@ -10,7 +10,7 @@ calls for the plant.
 
 from beam_observer.config.schema import beam
 from beam_observer.config.schema.beam import BEAM_KEYS
-from beam_observer.config.schema.param import FLOATS, MONITOR, OBSERVER, Param, PLANT, RATE
+from beam_observer.config.schema.param import FLOATS, MONITOR, Param, PLANT, RATE
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.plant import SIGNAL_KINDS
 import numpy as np
@@ -122,12 +122,7 @@ DAMPING = (
           'structural damping: modal damping 2 zeta omega_j on every plant mode (0: the '
           "paper's lossless beam)", low=0.0, high=1.0, high_open=True, owners=(PLANT,),
           why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
-    Param('beam.damping_ratio', 0.0, float,
-          "the model's modal damping: 2 zeta omega_j on every model mode, used by every "
-          "observer method (0: the paper's lossless beam; identify writes it); the plant's "
-          'own damping is plant.damping_ratio', low=0.0, high=1.0, high_open=True,
-          owners=(OBSERVER,),
-          why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
+    # (beam.damping_ratio, the model's damping, is in schema/beam.py)
 )
 
 SCHEMA = SAMPLING + ACTUATORS + START + SIMULATED + DAMPING
