@@ -132,7 +132,7 @@ def loaded_ros_modules(modules):
 
 
 def ros_free_modules():
-    """Every module of core, config, studies and recorded, the package, the CLI and ``__main__``'s."""
+    """Every module of core, config, studies, recorded, the package, CLI and ``__main__``."""
     names = ['beam_observer', 'beam_observer.cli', 'beam_observer.entry', 'beam_observer.blas']
     for layer in ROS_FREE:
         names += [f'beam_observer.{layer}.' + os.path.splitext(os.path.basename(p))[0]
@@ -167,5 +167,5 @@ def test_setup_installs_every_layer():
     found = sorted(os.path.relpath(os.path.dirname(f), ROOT).replace(os.sep, '.')
                    for f in glob.glob(os.path.join(PACKAGE, '**', '__init__.py'),
                                       recursive=True))
-    assert set(f'beam_observer.{layer}' for layer in ALLOWED) <= set(found)
+    assert {f'beam_observer.{layer}' for layer in ALLOWED} <= set(found)
     assert json.loads(proc.stdout) == found

@@ -122,7 +122,6 @@ DAMPING = (
           'structural damping: modal damping 2 zeta omega_j on every plant mode (0: the '
           "paper's lossless beam)", low=0.0, high=1.0, high_open=True, owners=(PLANT,),
           why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
-    # (beam.damping_ratio, the model's damping, is in schema/beam.py)
 )
 
 SCHEMA = SAMPLING + ACTUATORS + START + SIMULATED + DAMPING
