@@ -1,7 +1,8 @@
 """
 Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover | control``.
 
-Recorded data: ``beam-observer replay | record | play`` (rosbag2 bags).
+Recorded data: ``beam-observer replay | record | play`` (rosbag2 bags),
+``beam-observer identify`` (the beam's parameters from a recording).
 
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
 ``/**`` block, then an ``observer_node`` block if any); flags override it.
@@ -41,9 +42,31 @@ def _default_config():
     return share if os.path.exists(share) else None
 
 
-def _settings(args, **overrides):
+def _config_values(args):
+    """Return the values of ``--config`` (else config/beam.yaml), each ``--params-file`` on top."""
     path = args.config or _default_config()
     values = load_parameter_file(path) if path else {}
+    for extra in getattr(args, 'params_file', None) or ():
+        values.update(load_parameter_file(extra))
+    if 'beam.damping_ratio' in values and not _known('beam.damping_ratio') \
+            and getattr(args, 'func', None) is not cmd_identify:
+        # identify writes the model's damping ratio; an observer without one ignores it
+        print(f'beam-observer: note: beam.damping_ratio {values.pop("beam.damping_ratio")} '
+              'is not used: this observer models no damping', file=sys.stderr)
+    return values
+
+
+def _known(name):
+    from beam_observer.config.settings import param
+    try:
+        param(name)
+    except ParameterError:
+        return False
+    return True
+
+
+def _settings(args, **overrides):
+    values = _config_values(args)
     for name, value in overrides.items():
         if value is not None:
             values[name] = value
@@ -170,8 +193,7 @@ def _plant_set(items):
 def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=None,
                         plant_set=()):
     """Return the checked settings of a run with a richer plant (refusals name the parameter)."""
-    path = args.config or _default_config()
-    values = load_parameter_file(path) if path else {}
+    values = _config_values(args)
     values.update({'modes': modes, 'plant.modes': n_plant})
     if output_model:
         values['output_model'] = output_model
@@ -863,6 +885,88 @@ def _control_parser(sub, common):
     p.set_defaults(func=cmd_control)
 
 
+# -- identify: the beam's parameters from recorded inputs and outputs (docs/identify.md) ----
+def _identify_record(args):
+    """Return the `Record` of a bag (``inputs``, ``outputs``) or a CSV (``t, u_..., y_...``)."""
+    from beam_observer.studies.identify import read_csv, Record
+    if args.data.lower().endswith('.csv'):
+        return read_csv(args.data)
+    from beam_observer.recorded.signals import held_inputs, read_signals, TOPICS
+    topics = {**TOPICS, **_topic_map(args.topics, tuple(TOPICS))}
+    sig = read_signals(args.data, topics)
+    keep, u = held_inputs(sig['outputs'], sig['inputs'])
+    t = (sig['outputs'].stamps[keep] - sig['outputs'].stamps[keep[0]]) / 1e9
+    return Record(t, u, sig['outputs'].values[keep], sig['inputs'].names,
+                  sig['outputs'].names, str(args.data))
+
+
+@_bag_command
+def cmd_identify(args):
+    """Identify the beam's parameters from a recording; write them as a parameter file."""
+    from beam_observer.studies import identify as ident
+    if os.path.exists(args.output) or (args.plot and os.path.exists(args.plot)):
+        raise ParameterError('-o/--plot', args.output if os.path.exists(args.output)
+                             else args.plot, 'a path that does not exist yet (nothing is '
+                             'overwritten)')
+    values = _config_values(args)
+    zeta = values.pop('beam.damping_ratio', None)     # the model's key (not in every schema)
+    st = Settings(values)
+    values = dict(st.values)
+    if zeta is not None:
+        values['beam.damping_ratio'] = float(zeta)
+    free = tuple(args.free or ident.DEFAULT_FREE)
+    say = (lambda text: None) if args.quiet else (
+        lambda text: print(text, file=sys.stderr, flush=True))
+    try:
+        record = _identify_record(args)
+        record = ident.check_record(record, values, free, rate=args.rate,
+                                    input_limits=list(st.input_limits()))
+        say(f'identify: {record.t.size} samples at {1 / record.dt:g} Hz '
+            f'({record.duration:.3g} s), free: {", ".join(free)}')
+        res = ident.identify(record, values, free, modes=args.fit_modes, skip=args.skip,
+                             progress=say)
+    except ident.IdentifyError as err:
+        print(f'beam-observer: error: {args.data}: {err}', file=sys.stderr)
+        return 2
+    if args.json:
+        json.dump({**res.as_dict(), 'data': record.source, 'output': args.output},
+                  sys.stdout, indent=1)
+        print()
+    else:
+        print(res.to_text())
+    ident.write_parameter_file(args.output, res, record, args.config or _default_config())
+    print(f'wrote {args.output}', file=sys.stderr if args.json else sys.stdout)
+    if args.plot:
+        ident.plot_report(args.plot, res, record)
+        print(f'wrote {args.plot}', file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def _identify_parser(sub, common):
+    from beam_observer.studies.identify import DEFAULT_FREE, FIT_MODES
+    p = sub.add_parser('identify', help="the beam's parameters from a recording of its "
+                       'inputs and outputs (docs/identify.md)')
+    common(p)
+    p.add_argument('data', metavar='BAG', help='rosbag2 bag (inputs, outputs) or a CSV of '
+                   't, u_<input>..., y_<output>...')
+    p.add_argument('-o', '--output', required=True, help='parameter file to write (the '
+                   'identified keys only)')
+    p.add_argument('--free', nargs='+', metavar='KEY', help='the keys to identify (default: '
+                   + ' '.join(DEFAULT_FREE) + '; also beam.body_position, '
+                   'beam.sensor_positions[i], ...)')
+    p.add_argument('--skip', type=float, default=0.0, help='seconds at the start left out '
+                   'of the fit (default 0: the initial state is fitted)')
+    p.add_argument('--fit-modes', type=int, default=FIT_MODES, help='modes of the fitting '
+                   f'model (default {FIT_MODES})')
+    p.add_argument('--rate', type=float, help='the rate the data must have (Hz; default: '
+                   'any even rate)')
+    p.add_argument('--topics', nargs='+', metavar='KEY=TOPIC',
+                   help='outputs=/beam/outputs inputs=/beam/inputs')
+    p.add_argument('--plot', help='write the report PNG')
+    p.add_argument('--json', action='store_true', help='the result as JSON on stdout')
+    p.set_defaults(func=cmd_identify)
+
+
 def build_parser():
     """Build the argparse parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(prog='beam-observer', description=__doc__.split('\n')[0])
@@ -870,6 +974,9 @@ def build_parser():
 
     def common(p):
         p.add_argument('--config', help='ROS 2 parameter file (default: config/beam.yaml)')
+        p.add_argument('--params-file', action='append', metavar='FILE',
+                       help='a parameter file on top of --config (repeatable, later wins): '
+                       'e.g. the calibrated.yaml of identify')
         p.add_argument('--quiet', action='store_true', help='no progress on stderr')
 
     p = sub.add_parser('modes', help='frequencies, B1, C1 and the assumption checks')
@@ -973,6 +1080,7 @@ def build_parser():
     p.set_defaults(func=cmd_noise)
     _bag_parsers(sub, common)
     _control_parser(sub, common)
+    _identify_parser(sub, common)
     return parser
 
 
