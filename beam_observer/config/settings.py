@@ -21,6 +21,7 @@ import sys
 
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.checks import check_system, ERROR
+from beam_observer.core.command_policy import LIMIT_MIN
 from beam_observer.core.errors import ParameterError, translated
 from beam_observer.core.modal import build_system, validate_gains
 from beam_observer.core.observers import METHODS as OBSERVER_METHODS
@@ -336,15 +337,17 @@ def load_parameter_file(path, node_name='observer_node'):
         If the file cannot be read or parsed or has no ``ros__parameters``.
 
     """
+    from beam_observer.config.options import read_parameter_text   # size, UTF-8, depth
+    text = read_parameter_text(path)
     try:
-        with open(path, encoding='utf-8') as fh:
-            doc = yaml.safe_load(fh)
-    except OSError as err:
-        raise ParameterError('--config', str(path), f'a readable file ({err.strerror})') from None
+        doc = yaml.safe_load(text)
     except yaml.YAMLError as err:
         line = getattr(getattr(err, 'problem_mark', None), 'line', None)
         where = f' (line {line + 1})' if line is not None else ''
         raise ParameterError('--config', str(path), f'valid YAML{where}') from None
+    except (ValueError, TypeError, RecursionError) as err:     # (e.g. an unhashable key)
+        raise ParameterError('--config', str(path), f'valid YAML ({type(err).__name__})'
+                             ) from None
     if not isinstance(doc, dict):
         raise ParameterError('--config', str(path), 'a mapping of node names to ros__parameters')
     wild, specific = {}, {}
@@ -693,11 +696,8 @@ def input_limits(settings):
         moment limit (N m) per piezo patch.
 
     """
-    limits = list(settings['plant.input_limits'])
-    n = settings.n_inputs
-    if len(limits) != n:            # the two-value form: force, one value for every patch
-        limits = (limits[:1] + limits[1:2] * (n - 1))[:n]
-    return np.array(limits, dtype=float)
+    from beam_observer.core.command_policy import per_input_values    # the one broadcast
+    return per_input_values(settings['plant.input_limits'], settings.n_inputs)
 
 
 def check_plant_inputs(settings):
@@ -887,9 +887,10 @@ CONTROLLER_SCHEMA = (
     Param('controller.limits', [44.5, 0.34], FLOATS,
           'limits |u_i| the controller clips its commands to (counted): body force, then each '
           'piezo patch; as plant.input_limits, and each at most that limit',
-          unit='N or N m', low=0.0, high=INPUT_LIMIT_MAX, low_open=True,
+          unit='N or N m', low=LIMIT_MIN, high=INPUT_LIMIT_MAX,
           owners=(CONTROLLER,), runtime=True, rebuilds='the clipping limits',
-          why='within the actuators (plant.input_limits, checked at start and on a change)'),
+          why='within the actuators (plant.input_limits, checked at start and on a change); '
+          'at least 1e-6: below it the clipped loop commands nothing while it says it does'),
     Param('controller.enabled', True, bool,
           'command u = -K zbar; false: publish zeros once, then nothing', owners=(CONTROLLER,),
           runtime=True),
@@ -956,13 +957,8 @@ def per_input(settings, name):
         Shape ``(settings.n_inputs,)``.
 
     """
-    values = list(settings[name])
-    n = settings.n_inputs
-    if len(values) == 1:
-        values = values * n
-    elif len(values) != n:
-        values = (values[:1] + values[1:2] * (n - 1))[:n]
-    return np.array(values, dtype=float)
+    from beam_observer.core.command_policy import per_input_values    # the one broadcast
+    return per_input_values(settings[name], settings.n_inputs)
 
 
 def controller_limits(settings):
@@ -972,10 +968,8 @@ def controller_limits(settings):
 
 def mode_weights(settings):
     """Return ``controller.mode_weights`` per observer mode: one value for all, else 0 after."""
-    n = settings['modes']
-    w = list(settings['controller.mode_weights'])
-    w = w * n if len(w) == 1 else (w + [0.0] * n)[:n]
-    return np.array(w, dtype=float)
+    from beam_observer.core.command_policy import mode_weight_vector
+    return mode_weight_vector(settings['controller.mode_weights'], settings['modes'])
 
 
 def check_controller(settings):

@@ -133,12 +133,13 @@ def test_destabilising_design_is_refused_at_start_with_one_line(ros_environment,
     abscissa = float(line.split('spectral abscissa ')[1].split(' ')[0])
     assert abscissa > 1.0, line
     # in-process, the same refusal (what Pipeline raises), naming the modes it found
-    from beam_observer.ros.controller_node import ControllerDesign
+    from beam_observer.core.command_policy import ControllerDesign
     with pytest.raises(ParameterError, match=r'controller\.mode_weights.*\d+ destabilised \('):
-        ControllerDesign(Settings({'modes': 6, 'controller.mode_weights': [1e8],
-                                   'observer.publish': 'sample'}, node='controller'))
+        ControllerDesign.from_settings(Settings({'modes': 6, 'controller.mode_weights': [1e8],
+                                                 'observer.publish': 'sample'},
+                                                node='controller'))
     # the low-gain design of the other tests passes on the matched plant
-    design = ControllerDesign(Settings(LONE, node='controller'))
+    design = ControllerDesign.from_settings(Settings(LONE, node='controller'))
     assert design.report.stable and design.report.spectral_abscissa < 0
 
 
@@ -292,6 +293,41 @@ def test_disabled_publishes_zeros_once_then_nothing_and_resumes(ros_context):
         assert np.all(np.abs(feed.commands[-1]) > 0)
 
 
+def test_the_enable_service_stops_with_zero_once_resumes_and_is_counted(ros_context):
+    """``~/enable`` (std_srvs/SetBool, issue 23.8) sets controller.enabled."""
+    from std_srvs.srv import SetBool
+    with _lone(ros_context, 'ctl_enable_srv') as pipe:
+        feed = Feed(pipe)
+        ctl = pipe.controller
+        client = pipe.probe.create_client(SetBool,
+                                          f'{ctl.get_fully_qualified_name()}/enable')
+        assert pipe.spin_until(client.service_is_ready, 10)
+
+        def call(value):
+            fut = client.call_async(SetBool.Request(data=value))
+            assert pipe.spin_until(fut.done, 10)
+            return fut.result()
+
+        feed.send(5)
+        assert pipe.spin_until(lambda: ctl.commands == 5, 10)
+        r = call(False)
+        assert r.success and r.message == 'controller.enabled: false', r.message
+        assert ctl.get_parameter('controller.enabled').value is False
+        feed.settle()
+        feed.send(10)
+        feed.settle()
+        frames = [m.header.frame_id for m in feed.stamped]
+        assert frames == ['command'] * 5 + ['zero: disabled'], frames
+        level, message, values = feed.status('commands')
+        assert values['disable_calls'] == '1' and values['enable_calls'] == '0', values
+        r = call(True)
+        assert r.success and ctl.get_parameter('controller.enabled').value is True
+        feed.send(3)
+        assert pipe.spin_until(lambda: ctl.commands == 8, 10)
+        level, message, values = feed.status('commands')
+        assert values['enable_calls'] == '1' and values['zeros_sent'] == '1', values
+
+
 def test_clipped_commands_are_counted_and_reported(ros_context):
     with _lone(ros_context, 'ctl_clip', **{'controller.limits': [1e-6]}) as pipe:
         feed = Feed(pipe)
@@ -405,14 +441,47 @@ def test_a_run_time_change_of_the_plants_limits_reaches_the_controller(ros_conte
         ctl = pipe.controller
         assert pipe.spin_until(lambda: ctl.limits.tolist() == [10.0, 0.1, 0.1], 10), ctl.limits
         assert ctl.own_limits.tolist() == [44.5, 0.34, 0.34]
-        # (wall clock here: stamped 1 s ahead, within controller.estimate_timeout, so
-        # that no delay of the loaded machine makes a command late)
-        feed.send(5, z=100 * Z, age=-1.0)
-        assert pipe.spin_until(lambda: len(feed.commands) >= 5, 10)
-        u = np.array(feed.commands.messages)
+        # (wall clock here, stamped now: a command the loaded machine delays past
+        # controller.max_delay is a zero instead; the commanded ones are what is checked.
+        # A stamp far ahead of the clock is no longer fresh: issue 19.9)
+
+        def commanded():
+            return [np.array(m.effort) for m in feed.stamped if m.header.frame_id == 'command']
+        for _ in range(100):
+            feed.send(5, z=100 * Z)
+            if pipe.spin_until(lambda: len(commanded()) >= 5, 1):
+                break
+        u = np.array(commanded())
+        assert len(u) >= 5, len(feed.stamped)
         assert np.all(np.abs(u) <= [10.0, 0.1, 0.1]) and np.abs(u).max() == 10.0
         level, message, values = feed.status('commands')
         assert values['plant_limits'] == '[10.0, 0.1, 0.1]'
+
+
+# -- once, in stamp order, not from the future (issue 19.9) --------------------------------
+def test_an_older_or_future_estimate_is_not_commanded_and_is_counted(ros_context):
+    """Older than the last one answered: not commanded; 1.9 s ahead (timeout 2 s): stale."""
+    with _lone(ros_context, 'ctl_order') as pipe:
+        feed = Feed(pipe)
+        ctl = pipe.controller
+        feed.send(3)
+        assert pipe.spin_until(lambda: len(feed.stamped) >= 3, 10)
+        last = ctl.last_stamp_ns
+        # the clock moves on by 4 ms, the stamp is 8 ms back: older than the last answered
+        feed.send(1, age=0.008)
+        feed.settle(0.2)
+        assert len(feed.stamped) == 3 and ctl.commands == 3 and ctl.out_of_order == 1
+        assert ctl.last_stamp_ns == last
+        # stamped 1.9 s ahead of the clock, within controller.estimate_timeout (2 s)
+        feed.send(1, age=-1.9)
+        feed.settle(0.2)
+        assert ctl.future == 1 and ctl.commands == 3 and not ctl.active
+        assert [m.header.frame_id for m in feed.stamped][3:] == ['zero: stale']
+        level, message, values = feed.status('estimate')
+        assert values['out_of_order'] == '1' and values['future'] == '1', values
+        # the next timely estimate is commanded again
+        feed.send(1)
+        assert pipe.spin_until(lambda: ctl.commands == 4, 10) and ctl.active
 
 
 # -- fail safe on delay: controller.max_delay ---------------------------------------------
@@ -498,9 +567,10 @@ def test_a_delay_up_to_max_delay_predicted_unstable_is_refused_at_start(ros_envi
                             ('at most 2', '3 periods after its output', 'spectral abscissa'))
     assert float(line.split('spectral abscissa ')[1].split(' ')[0]) > 1.0, line
     with pytest.raises(ParameterError, match=r'controller\.max_delay = 3: .*at most 2'):
-        from beam_observer.ros.controller_node import ControllerDesign
-        ControllerDesign(Settings({**LONE, 'controller.max_delay': 3}, node='controller'))
-    design = ControllerDesign(Settings(LONE, node='controller'))
+        from beam_observer.core.command_policy import ControllerDesign
+        ControllerDesign.from_settings(Settings({**LONE, 'controller.max_delay': 3},
+                                                node='controller'))
+    design = ControllerDesign.from_settings(Settings(LONE, node='controller'))
     assert sorted(design.delay_abscissas) == [1, 2]
     assert all(a < 0 for a in design.delay_abscissas.values())
 
@@ -508,11 +578,11 @@ def test_a_delay_up_to_max_delay_predicted_unstable_is_refused_at_start(ros_envi
 def test_the_default_max_delay_is_the_longest_delay_the_default_design_survives():
     """Default design, 100 check modes, zeta 0.002: stable at delays 1 .. 3, not at 4."""
     from beam_observer.config.settings import param
-    from beam_observer.ros.controller_node import ControllerDesign
+    from beam_observer.core.command_policy import ControllerDesign
     assert param('controller.max_delay').default == 3
     st = Settings({'observer.publish': 'sample', 'plant.damping_ratio': 0.002},
                   node='controller')
-    design = ControllerDesign(st)               # checks 1 .. 3: stable
+    design = ControllerDesign.from_settings(st)     # checks 1 .. 3: stable
     assert sorted(design.delay_abscissas) == [1, 2, 3]
     assert max(design.delay_abscissas.values()) < -0.5
     with pytest.raises(ParameterError, match=r'controller\.max_delay = 4: .*at most 3'):
