@@ -17,6 +17,6 @@
         kind: chirp
         channel: 0
         amplitude: 1.0
-        frequency: 1.0           # Hz: the sweep starts below mode 1 (3 Hz)
+        frequency: 2.0           # Hz: the sweep starts below mode 1 (3 Hz); spillover: its sine
         frequency_end: 120.0     # Hz: above mode 6 (108 Hz): modes 1-6 excited
         duration: 10.0           # s per sweep

@@ -634,34 +634,44 @@ def identify(record, settings, free=DEFAULT_FREE, modes=FIT_MODES, skip=0.0, pro
     n_all = record.t.size
     first = int(round(skip / record.dt)) if skip else 0
 
-    def problem(stop):
+    def problem(stop, names=free):
         n = stop - first
-        return _Problem(record, values, free, modes, skip,
+        return _Problem(record, values, names, modes, skip,
                         every or max(1, math.ceil(n / MAX_SAMPLES)), stop)
+
+    def fit(prob, x, mask, lower, upper, tol):
+        sol = least_squares(lambda a: prob.residual(_put(x, mask, a)), x[mask],
+                            bounds=(lower[mask], upper[mask]), method='trf', x_scale=1.0,
+                            max_nfev=max_nfev, diff_step=1e-7, xtol=tol, ftol=tol, gtol=tol)
+        x = _put(x, mask, sol.x)
+        say(f'identify: {(prob.used[-1] + 1 - first) * record.dt:7.3g} s of data, residual '
+            f'{_rms(prob, x) / _norm(prob):.3e} of the outputs, {prob.nfev} evaluations, '
+            f'{time.monotonic() - t0:.1f} s')
+        return x, sol
 
     full = problem(n_all)
     r0 = full.residual(np.zeros(p))
     rms_start = float(np.sqrt(np.mean(r0 ** 2))) / _norm(full)
     lower, upper = full.bounds()
+    # Continuation in the record's length: the output error of a lightly damped beam is
+    # rippled in its frequencies (a phase error grows with time), so each window, 1.6x
+    # longer than the last, starts inside the basin the previous one found.  The damping
+    # ratio is free in these windows even when it is not in `free` (then a nuisance that
+    # the final fit sets back to the config's value): a larger damping smooths the
+    # ripples while the frequencies are still far off (without it a lossless beam's fit
+    # from the config's values is lost in the first window).
+    names = free if 'beam.damping_ratio' in free else free + ('beam.damping_ratio',)
+    xc = np.zeros(len(names))
+    for stop in _windows(record, first)[:-1]:
+        prob = problem(stop, names)
+        lo, hi = prob.bounds()
+        xc, _ = fit(prob, xc, np.ones(len(names), bool), lo, hi, 1e-8)
     fixed = np.zeros(p, bool)
-    unident, x = [], np.zeros(p)
-    for attempt in range(p):
+    unident, x = [], xc[:p].copy()
+    for _ in range(p):
         mask = ~fixed
         x[fixed] = 0.0
-        # Continuation in the record's length: the output error of a lightly damped beam
-        # is rippled in its frequencies (a phase error grows with time), so each window,
-        # 1.6x longer than the last, starts inside the basin the previous one found.
-        for stop in _windows(record, first):
-            prob = full if stop == n_all else problem(stop)
-            tol = 1e-10 if stop == n_all else 1e-8
-            sol = least_squares(lambda a: prob.residual(_put(x, mask, a)), x[mask],
-                                bounds=(lower[mask], upper[mask]), method='trf',
-                                x_scale=1.0, max_nfev=max_nfev, diff_step=1e-7,
-                                xtol=tol, ftol=tol, gtol=tol)
-            x = _put(x, mask, sol.x)
-            say(f'identify: {(stop - first) * record.dt:7.3g} s of data, residual '
-                f'{_rms(prob, x) / _norm(prob):.3e} of the outputs, {full.nfev + prob.nfev} '
-                f'evaluations, {time.monotonic() - t0:.1f} s')
+        x, sol = fit(full, x, mask, lower, upper, 1e-10)
         # What the data determine, at the solution.
         jac = full.jacobian(x)[:, mask]
         r = full.residual(x)

@@ -1,0 +1,247 @@
+"""
+``beam-observer identify``: the beam's parameters from recorded inputs and outputs (issue 21.2).
+
+The forward model is checked against the plant it reuses (`ModalPlant` with
+`DampedFlow`, stepped sample by sample), the closed-form Gram matrix against
+the explicit one, the fit against a modal truth it can match exactly, and, in
+the slow tests, against the independent finite-element plant (docs/identify.md).
+"""
+
+import json
+import os
+
+from beam_observer.cli import main
+from beam_observer.config.settings import load_parameter_file, Settings
+from beam_observer.core.modal import build_system
+from beam_observer.core.plant import ModalPlant
+from beam_observer.recorded.signals import held_inputs, read_signals, write_signals
+from beam_observer.studies import identify as ident
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
+STRUCTURAL = ('beam.bending_stiffness', 'beam.linear_density', 'beam.body_mass',
+              'beam.spring_stiffness')
+
+
+@pytest.fixture(scope='module')
+def values():
+    v = load_parameter_file(CONFIG)
+    v['output_model'] = 'physical'
+    return v
+
+
+def _truth(values, n_modes=20):
+    return build_system(ident.true_beam(values), n_modes, 'physical')
+
+
+@pytest.fixture(scope='module')
+def matched(values):
+    """8 s of a 1-60 Hz chirp (modes 1-4) on a 20-mode truth, the issue's offsets, zeta 0.002."""
+    return ident.record_plant(_truth(values), 1e-3, 8.0, ident.chirp(1.0, 1.0, 60.0, 8.0),
+                              damping_ratio=ident.TRUTH_DAMPING)
+
+
+def _true_values(values):
+    beam = ident.true_beam(values)
+    return {'beam.bending_stiffness': beam.bending_stiffness,
+            'beam.linear_density': beam.linear_density, 'beam.body_mass': beam.body_mass,
+            'beam.spring_stiffness': beam.spring_stiffness,
+            'beam.damping_ratio': ident.TRUTH_DAMPING}
+
+
+# -- the forward model ------------------------------------------------------------------
+@pytest.mark.parametrize('zeta', [0.0, 0.01])
+def test_forward_model_is_the_plants_flow(values, zeta):
+    """The per-mode filters and the free response give what ModalPlant's loop gives."""
+    system = build_system(ident.base_beam(values), 12, 'physical')
+    rng = np.random.default_rng(1)
+    z0 = rng.standard_normal(2 * system.n_modes) * 1e-3
+    u = rng.standard_normal((400, system.n_inputs))
+    plant = ModalPlant(system, 1e-3, z0, damping_ratio=zeta)
+    y = np.empty((400, system.n_outputs))
+    for k in range(400):
+        y[k] = plant.output()
+        plant.step(u[k])
+    model = ident.simulate_outputs(system, zeta, 1e-3, u, z0)
+    assert np.max(np.abs(model - y)) < 1e-9 * np.max(np.abs(y))
+
+
+def test_closed_form_gram_is_the_explicit_one(values):
+    """The geometric-sum Gram matrix of the free response equals the sum over samples."""
+    system = build_system(ident.base_beam(values), 8, 'physical')
+    n, zeta, step = 700, 0.003, 2e-3
+    w = np.ones(system.n_outputs)
+    proj = ident._Projector(system.c1, w, ident.free_poles(system.omega, zeta, step), n)
+    cos, sin = ident.free_basis(system.omega, zeta, step, n)
+    rng = np.random.default_rng(2)
+    coef = rng.standard_normal(2 * system.n_modes)
+    xi = cos * coef[:8] + sin * coef[8:]
+    res, fitted = proj(xi @ system.c1.T)              # a pure free response: removed
+    assert np.max(np.abs(res)) < 1e-9 * np.max(np.abs(xi @ system.c1.T))
+    assert np.allclose(fitted, coef, rtol=1e-6, atol=1e-9)
+
+
+# -- the fit ----------------------------------------------------------------------------
+def test_matched_modal_truth_is_found(values, matched):
+    """From config/beam.yaml's values to the truth (EI +3 %, rho -2 %, m -8 %, kappa +6 %)."""
+    rec = ident.check_record(matched, values)
+    res = ident.identify(rec, values, modes=20)
+    truth = _true_values(values)
+    assert res.identified.all()
+    for name, value, err in zip(res.names, res.value, res.stderr):
+        assert abs(value / truth[name] - 1) < 1e-6, (name, value, truth[name])
+        assert np.isfinite(err) and err > 0
+    assert res.residual_rms < 1e-6 < res.residual_rms_start
+    # the four structural parameters move together (frequencies fix their ratios)
+    assert any(abs(r) > 0.9 for _, _, r in res.correlations())
+
+
+def test_unexcited_parameter_is_named_and_left_at_start(values, matched):
+    """A patch position with no piezo input: named, left at its start, no standard error."""
+    rec = ident.check_record(matched, values, free=('beam.bending_stiffness',
+                                                    'beam.patch_starts[0]'))
+    res = ident.identify(rec, values, free=('beam.bending_stiffness', 'beam.patch_starts[0]'),
+                         modes=20)
+    start = ident.start_values(values, ['beam.patch_starts[0]'])[0]
+    assert res.identified.tolist() == [True, False]
+    assert res.value[1] == start and np.isnan(res.stderr[1])
+    assert any('patch_starts[0]' in line and 'not determined' in line
+               for line in res.unidentified)
+    assert 'beam.patch_starts[0]' not in res.values()
+    text = ident.parameter_file_text(res, rec)
+    assert 'patch_starts' not in text.split('/**:')[1]
+
+
+# -- bad data ---------------------------------------------------------------------------
+def _bad(values, record, **kw):
+    with pytest.raises(ident.IdentifyError) as info:
+        ident.check_record(record, values, **kw)
+    text = str(info.value)
+    assert '\n' not in text and len(text) < 400
+    return text
+
+
+def test_bad_data_gets_one_line(values, matched):
+    rec = matched
+    short = ident.Record(rec.t[:500], rec.u[:500], rec.y[:500], rec.input_names,
+                         rec.output_names)
+    assert 'too short' in _bad(values, short)
+    zero = ident.Record(rec.t, 0 * rec.u, rec.y, rec.input_names, rec.output_names)
+    assert 'every input is zero' in _bad(values, zero)
+    y = rec.y.copy()
+    y[1234, 2] = np.nan
+    nan = ident.Record(rec.t, rec.u, y, rec.input_names, rec.output_names)
+    assert 'curvature_2 is nan at sample 1234' in _bad(values, nan)
+    fewer = ident.Record(rec.t, rec.u, rec.y[:, :3], rec.input_names, rec.output_names[:3])
+    assert 'the data has 3 outputs, the config 5' in _bad(values, fewer)
+    gap = ident.Record(np.delete(rec.t, 100), np.delete(rec.u, 100, 0),
+                       np.delete(rec.y, 100, 0), rec.input_names, rec.output_names)
+    assert 'a gap of' in _bad(values, gap)
+    assert 'observer.rate' in _bad(values, rec, rate=2000.0)
+    low = ident.record_plant(_truth(values), 1e-3, 8.0, ident.chirp(1.0, 1.0, 8.0, 8.0))
+    assert 'modes 2 and up are not excited' in _bad(values, low)
+
+
+def _csv(tmp_path, record):
+    path = str(tmp_path / 'data.csv')
+    ident.write_csv(path, record)
+    return path
+
+
+def test_cli_bad_data_exit_2_nothing_written(tmp_path, values, matched, capsys):
+    rec = matched
+    zero = ident.Record(rec.t, 0 * rec.u, rec.y, rec.input_names, rec.output_names)
+    out = tmp_path / 'cal.yaml'
+    overlay = tmp_path / 'physical.yaml'
+    overlay.write_text('/**:\n  ros__parameters:\n    output_model: physical\n')
+    rc = main(['identify', _csv(tmp_path, zero), '--config', CONFIG, '--params-file',
+               str(overlay), '-o', str(out), '--quiet'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not out.exists()
+    assert len(err) == 1 and 'every input is zero' in err[0]
+    assert main(['identify', str(tmp_path / 'missing.bag'), '--config', CONFIG,
+                 '-o', str(out), '--quiet']) == 2
+    assert not out.exists()
+
+
+# -- the data paths and the parameter file ---------------------------------------------
+def test_bag_round_trip(tmp_path, matched):
+    bag = str(tmp_path / 'rec')
+    write_signals(bag, matched.t, matched.u, matched.y, matched.input_names,
+                  matched.output_names)
+    sig = read_signals(bag)
+    keep, u = held_inputs(sig['outputs'], sig['inputs'])
+    assert keep.size == matched.t.size
+    assert np.array_equal(u, matched.u) and np.array_equal(sig['outputs'].values, matched.y)
+    assert sig['outputs'].names == matched.output_names
+    assert np.allclose((sig['outputs'].stamps - sig['outputs'].stamps[0]) / 1e9, matched.t,
+                       atol=1e-9)
+
+
+def test_cli_writes_a_parameter_file_every_command_takes(tmp_path, matched, capsys):
+    bag = str(tmp_path / 'rec')
+    write_signals(bag, matched.t, matched.u, matched.y, matched.input_names,
+                  matched.output_names)
+    overlay = tmp_path / 'physical.yaml'
+    overlay.write_text('/**:\n  ros__parameters:\n    output_model: physical\n')
+    out = tmp_path / 'cal.yaml'
+    rc = main(['identify', bag, '--config', CONFIG, '--params-file', str(overlay), '-o',
+               str(out), '--free', *STRUCTURAL, '--fit-modes', '20', '--json', '--quiet'])
+    assert rc == 0
+    report = json.loads(capsys.readouterr().out)
+    got = {p['name']: p['value'] for p in report['parameters']}
+    cal = load_parameter_file(str(out))
+    assert sorted(cal) == sorted(STRUCTURAL)             # the identified keys only
+    for key in STRUCTURAL:
+        assert cal[key] == got[key]
+    st = Settings({**load_parameter_file(CONFIG), **cal})
+    assert st.beam.bending_stiffness == got['beam.bending_stiffness']
+    text = out.read_text()
+    assert '# data: ' + bag in text and 'residual RMS' in text
+    # a CLI command takes it on top of the usual config
+    assert main(['modes', '--config', CONFIG, '--params-file', str(out), '--json']) == 0
+    omega = json.loads(capsys.readouterr().out)['omega']
+    assert omega[0] == pytest.approx(float(st.system(1).omega[0]), rel=1e-12)
+
+
+# -- against the independent finite-element plant (slow) -------------------------------
+@pytest.mark.slow
+def test_finite_element_truth_and_the_floor(values):
+    """
+    30 s chirp on the FEM beam (the issue's offsets, zeta 0.002): within 0.1 % / 5 %.
+
+    Then the observer (N = 16, physical, gamma 100, sine) on that plant: its floor with
+    the calibrated values within 3x of the floor with the true ones, and far below the
+    floor with the config's.
+    """
+    from beam_observer.core.fem import build_fem_system
+    from beam_observer.core.observer import Observer
+    from beam_observer.core.projection import build_plant
+    from beam_observer.studies.spillover import floor, simulate_spillover
+    system = build_fem_system(ident.true_beam(values), 200)
+    rec = ident.record_plant(system, 1e-3, 30.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
+                             damping_ratio=ident.TRUTH_DAMPING)
+    res = ident.identify(ident.check_record(rec, values), values)
+    truth = _true_values(values)
+    for name, value in zip(res.names, res.value):
+        tol = 0.05 if name == 'beam.damping_ratio' else 1e-3
+        assert abs(value / truth[name] - 1) < tol, (name, value, truth[name])
+    plant_keys = {f'plant.{k}': v for k, v in truth.items() if k != 'beam.damping_ratio'}
+    base = {**values, **plant_keys, 'plant.model': 'fem', 'modes': 16,
+            'plant.damping_ratio': ident.TRUTH_DAMPING}
+    floors = {}
+    for label, model in (('config', {}), ('truth', {k: v for k, v in truth.items()
+                                                    if k != 'beam.damping_ratio'}),
+                         ('calibrated', {k: v for k, v in res.values().items()
+                                         if k != 'beam.damping_ratio'})):
+        st = Settings({**base, **model})
+        setup = build_plant(st, 1e-3)
+        obs = Observer(setup.observer_system.truncated(16), [100.0] * 5, 1e-3, 'sampled')
+        from beam_observer.core.plant import InputSignal
+        _, e2, _, _ = simulate_spillover(setup, obs, 10000, [InputSignal('sine', 0, 1.0, 2.0)],
+                                         10)
+        floors[label] = floor(e2)
+    assert floors['calibrated'] < 3 * floors['truth']
+    assert floors['config'] > 100 * floors['truth']
