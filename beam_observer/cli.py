@@ -1,7 +1,7 @@
 """
 Command line: ``beam-observer modes | simulate | decay | tune | noise | spillover | control``.
 
-Recorded data: ``beam-observer replay | record | play`` (rosbag2 bags),
+Recorded data: ``beam-observer replay | record | play | synthesize`` (rosbag2 bags),
 ``beam-observer identify`` (the beam's parameters from a recording).
 
 Reads the same ROS 2 parameter file as the nodes (``config/beam.yaml``: the
@@ -21,9 +21,10 @@ from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.core.checks import check_system
 from beam_observer.core.errors import ParameterError, translated
 from beam_observer.core.paper import PAPER_GAINS, PAPER_GAMMA, paper_initial_error, PAPER_MODES
-from beam_observer.studies.analysis import exact_error, sampled_error, simulate_observer
+from beam_observer.studies.analysis import paper_experiment
 from beam_observer.studies.atlas import slowest_eigenvalue
-from beam_observer.studies.figures import plot_simulation
+from beam_observer.studies.figures import (
+    plot_replay, plot_simulation, plot_spillover, plot_tune)
 import numpy as np
 import yaml
 
@@ -49,21 +50,7 @@ def _config_values(args):
     values = load_parameter_file(path) if path else {}
     for extra in getattr(args, 'params_file', None) or ():
         values.update(load_parameter_file(extra))
-    if 'beam.damping_ratio' in values and not _known('beam.damping_ratio') \
-            and getattr(args, 'func', None) is not cmd_identify:
-        # identify writes the model's damping ratio; an observer without one ignores it
-        print(f'beam-observer: note: beam.damping_ratio {values.pop("beam.damping_ratio")} '
-              'is not used: this observer models no damping', file=sys.stderr)
     return values
-
-
-def _known(name):
-    from beam_observer.config.settings import param
-    try:
-        param(name)
-    except ParameterError:
-        return False
-    return True
 
 
 def _settings(args, **overrides):
@@ -113,35 +100,20 @@ def cmd_modes(args):
               + ' '.join(f'{v:13.5g}' for v in system.b1[j]) + '   '
               + ' '.join(f'{v:17.5g}' for v in system.c1[:, j]))
     print('B1 columns: body_force per N (kg^-1/2), piezo per N m (kg^-1/2 m^-1); '
-          'C1 rows per unit xi_j, see README "Conventions and units".')
+          'C1 rows per unit xi_j, see docs/derivation.md.')
     print(report.to_text())
     return 0
 
 
 # -- simulate --------------------------------------------------------------
-def _run(system, st, gamma, method, dt, n_steps, progress):
-    e0 = paper_initial_error(system)
-    gains = [gamma] * system.n_outputs
-    if method == 'exact':
-        e = exact_error(system, gains, e0, dt, n_steps, progress)
-    elif method == 'sampled':
-        e = sampled_error(system, gains, dt, e0, n_steps, progress)
-    else:
-        # zoh's error depends on the plant's motion: plant at e0, observer at 0,
-        # driven by plant.input.* from the configuration.
-        _, norm = simulate_observer(system, gains, dt, n_steps, 'zoh', plant_state=e0,
-                                    signals=[st.input_signal()], progress=progress)
-        return norm, None
-    return np.sum(e ** 2, axis=1), e
-
-
 def cmd_simulate(args):
     """Run the paper's experiment: ||e_N(t)||^2 for each gain (--plant-modes: a richer plant)."""
-    if args.plant_modes is not None:
+    if args.plant_modes is not None or args.plant:
         return cmd_simulate_plant(args)
-    if args.plant_model or args.plant_set or args.output_model:
-        raise ParameterError('--plant-model/--plant-set/--output-model', '...',
-                             "only with --plant-modes (without it: the paper's experiment)")
+    if args.plant_model or args.plant_set or args.output_model or args.seed is not None:
+        raise ParameterError('--plant-model/--plant-set/--output-model/--seed', '...',
+                             "only with --plant or --plant-modes (without them: the paper's "
+                             'experiment)')
     st = _settings(args, modes=args.modes)
     if args.dt <= 0 or args.t_end <= 0:
         raise ParameterError('--dt/--t-end', [args.dt, args.t_end], 'positive seconds')
@@ -153,8 +125,9 @@ def cmd_simulate(args):
     t = np.arange(n_steps + 1) * args.dt
     results = {}
     for g in args.gains:
-        norm, e = _run(system, st, g, args.method, args.dt, n_steps,
-                       Progress(f'N={system.n_modes} gamma={g:g} {args.method}', args.quiet))
+        norm, e = paper_experiment(
+            system, g, args.method, args.dt, n_steps, st.input_signal(),
+            Progress(f'N={system.n_modes} gamma={g:g} {args.method}', args.quiet))
         results[g] = (norm, e)
         print(f'gamma = {g:g}: ||e(0)||^2 = {norm[0]:.6e}, ||e({t[-1]:g} s)||^2 = {norm[-1]:.6e}'
               f' (ratio {norm[-1] / norm[0]:.3e})')
@@ -195,7 +168,9 @@ def _spillover_settings(args, n_plant, modes, output_model=None, plant_model=Non
                         plant_set=()):
     """Return the checked settings of a run with a richer plant (refusals name the parameter)."""
     values = _config_values(args)
-    values.update({'modes': modes, 'plant.modes': n_plant})
+    values['modes'] = modes
+    if n_plant is not None:              # None: plant.modes of the file
+        values['plant.modes'] = n_plant
     if output_model:
         values['output_model'] = output_model
     if plant_model:
@@ -217,30 +192,55 @@ def _check_run(args):
 
 
 def cmd_simulate_plant(args):
-    """Plant of --plant-modes modes and the observer side by side: the three error measures."""
+    """
+    Run the plant of --config (or of --plant-modes modes) and the observer side by side.
+
+    Every ``plant.*`` key of the file counts, as in ``plant_node`` and
+    ``synthesize``: ``plant.beam.*``, ``plant.model``, ``plant.modes`` (unless
+    --plant-modes), ``plant.damping_ratio``, ``plant.initial_condition``, the
+    input ``plant.input.*`` clipped to ``plant.input_limits``, the noise
+    ``plant.noise.*`` (--seed replaces the seed) and ``plant.rate`` (the step,
+    unless --dt); the observer's model takes ``beam.damping_ratio``.
+    """
+    from beam_observer.config.settings import input_limits
     from beam_observer.core.observer import Observer
     from beam_observer.core.projection import build_plant
+    from beam_observer.recorded.synthesize import check_seed
     from beam_observer.studies.spillover import simulate_spillover
     if args.method not in ('sampled', 'zoh'):
-        raise ParameterError('--method', args.method, 'sampled or zoh with --plant-modes')
-    _check_run(args)
+        raise ParameterError('--method', args.method,
+                             'sampled or zoh with --plant or --plant-modes')
     st = _spillover_settings(args, args.plant_modes, args.modes, args.output_model,
                              args.plant_model, args.plant_set)
+    if not isinstance(args.dt, _DtArg):             # no --dt: the plant's own step
+        args.dt = 1.0 / st['plant.rate']
+    _check_run(args)
+    seed = check_seed(args.seed)
+    n_plant = st['plant.modes']
     n_steps = int(round(args.t_end / args.dt))
     signals = [st.input_signal()]
+    limits = input_limits(st)
     rows = {}
     for g in args.gains:
-        setup = build_plant(st, args.dt)
+        setup = build_plant(st, args.dt, st['plant.initial_condition'], noise=True, seed=seed)
         system = setup.observer_system.truncated(args.modes)
-        obs = Observer(system, [g] * system.n_outputs, args.dt, args.method)
+        obs = Observer(system, [g] * system.n_outputs, args.dt, args.method,
+                       damping_ratio=st['beam.damping_ratio'])
         label = (f'N={args.modes} gamma={g:g} {args.method} plant {st["plant.model"]} '
-                 f'{args.plant_modes}')
+                 f'{n_plant}')
         t, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals,
-                                           progress=Progress(label, args.quiet))
+                                           progress=Progress(label, args.quiet), limits=limits)
         rows[g] = (t, e2, s2, dw)
         print(f'gamma = {g:g}: ||e_N(0)||^2 = {e2[0]:.6e}, at {t[-1]:g} s: ||e_N||^2 = '
               f'{e2[-1]:.6e}, state_error_sq = {s2[-1]:.6e}, deflection_error = '
               f'{dw[-1]:.3e} m')
+    sigma = st['plant.noise.sigma']
+    print(f'plant {st["plant.model"]} {n_plant} modes, damping ratio '
+          f'{st["plant.damping_ratio"]:g} (model {st["beam.damping_ratio"]:g}), input '
+          f'{st["plant.input.kind"]}, initial condition {st["plant.initial_condition"]}, '
+          + (f'noise sigma {sigma} seed {st["plant.noise.seed"] if seed is None else seed}'
+             if any(s > 0 for s in sigma) else 'no noise')
+          + f', h = {args.dt:g} s')
     if args.csv:
         with open(args.csv, 'w', newline='') as fh:
             w = csv.writer(fh)
@@ -253,7 +253,7 @@ def cmd_simulate_plant(args):
         system = st.system()
         plot_simulation(args.plot, rows[args.gains[0]][0],
                         {g: (r[1], None) for g, r in rows.items()}, system,
-                        f'{args.method}, plant {st["plant.model"]} {args.plant_modes} modes')
+                        f'{args.method}, plant {st["plant.model"]} {n_plant} modes')
         print(f'wrote {args.plot}')
     return 0
 
@@ -295,39 +295,6 @@ def cmd_spillover(args):
         plot_spillover(args.plot, rows, st)
         print(f'wrote {args.plot}')
     return 0
-
-
-def plot_spillover(path, rows, st):
-    """Floors against gamma, one line per (N, input): ||e_N||^2, state_error_sq, deflection."""
-    from beam_observer.studies.figures import pyplot
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-    nominal = [r for r in rows if r['case'] == 'nominal']
-    styles = {'sine': '-o', 'chirp': '--s'}
-    sizes = sorted({r['modes'] for r in nominal})
-    colors = {n: f'C{i}' for i, n in enumerate(sizes)}
-    for kind in sorted({r['input'] for r in nominal}, reverse=True):
-        for n in sizes:
-            sel = sorted((r for r in nominal if r['input'] == kind and r['modes'] == n),
-                         key=lambda r: r['gamma'])
-            g = [r['gamma'] for r in sel]
-            for ax, key in zip(axes, ('e_norm_sq', 'state_error_sq', 'deflection_error')):
-                ax.loglog(g, [r[key] for r in sel], styles.get(kind, '-'), color=colors[n],
-                          label=f'N = {n}, {kind}')
-                falling = [r for r in sel if not 0.5 <= r['settling'] <= 2.0]
-                ax.loglog([r['gamma'] for r in falling], [r[key] for r in falling], 'o',
-                          ms=12, mfc='none', mec='k')
-    for ax, title in zip(axes, ('||e_N||^2 floor', 'state_error_sq floor',
-                                'deflection_error floor (m)')):
-        ax.set_xlabel('gamma')
-        ax.set_title(title)
-        ax.grid(True, which='both', alpha=0.3)
-    axes[0].legend(fontsize=8, title='ringed: not settled')
-    fig.suptitle(f'Spillover floors, plant {st["plant.model"]} {st["plant.modes"]} modes, '
-                 f'output model {st["output_model"]}')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # -- decay -----------------------------------------------------------------
@@ -453,7 +420,7 @@ def cmd_tune(args):
           f'(x{result.rate / result.paper_rate:.3g})')
     print('starts (rate, 1/s): ' + ', '.join(f'{v:.4g}' for _, v in result.starts))
     if args.plot:
-        _plot_tune(args.plot, st, system, args.method, dt, result)
+        plot_tune(args.plot, st, system, args.method, dt, result)
         print(f'wrote {args.plot}')
     snippet = yaml_snippet(result, system, args.method, dt)
     print(snippet, end='')
@@ -461,24 +428,6 @@ def cmd_tune(args):
         fh.write(snippet)
     print(f'wrote {args.output}')
     return 0
-
-
-def _plot_tune(path, st, system, method, dt, result):
-    """Rate against uniform gamma for this N (and the paper's N = 6, 16, 40 when smaller)."""
-    from beam_observer.studies.figures import plot_gain_sweep
-    gammas = np.geomspace(1e-4, 1e5, 91)
-    curves = []
-    full = st.system(max(max(PAPER_MODES), system.n_modes))
-    for n in sorted({*PAPER_MODES, system.n_modes}):
-        sub = full.truncated(n)
-        rate = [slowest_eigenvalue(sub, [g] * sub.n_outputs, method, dt).rate for g in gammas]
-        small = 0.5 * np.min(np.sum(sub.c1 ** 2, axis=0))
-        curves.append({'label': f'N = {n}', 'gamma': gammas, 'rate': np.array(rate),
-                       'small': small,
-                       'tuned': result.rate if n == system.n_modes else None})
-    how = 'continuous' if method == 'exact' else f'sampled, h = {dt:g} s'
-    plot_gain_sweep(path, curves, f'Decay rate vs uniform gamma ({how}, output model '
-                    f'{system.output_model}); dotted: gamma min_j sum_s c_sj^2 / 2')
 
 
 # -- noise -------------------------------------------------------------------
@@ -536,7 +485,7 @@ def cmd_noise(args):
 # -- recorded data: replay, record, play --------------------------------------------
 def _topic_map(items, allowed):
     """``KEY=TOPIC`` items (``outputs=/beam/outputs``) as a dict, keys checked."""
-    from beam_observer.ros.bag import BagError
+    from beam_observer.recorded.errors import BagError
     out = {}
     for item in items or ():
         key, sep, topic = item.partition('=')
@@ -549,7 +498,7 @@ def _topic_map(items, allowed):
 
 def _bag_command(func):
     """Run a bag command: a `BagError`, `ParameterError` or `OSError` is one line, exit 2."""
-    from beam_observer.ros.bag import BagError
+    from beam_observer.recorded.errors import BagError
 
     def wrapped(args):
         try:
@@ -606,7 +555,7 @@ def rejection_line_of(res):
 def cmd_replay(args):
     """Run the observer node's estimator on a bag's outputs and inputs; write the estimates."""
     from beam_observer.recorded.replay import DEFAULT_TOPICS, replay
-    from beam_observer.ros.bag import write_bag, write_csv
+    from beam_observer.recorded.writer import write_bag, write_csv
     topics = {**DEFAULT_TOPICS, **_topic_map(args.topics, tuple(DEFAULT_TOPICS))}
     for path in (args.csv, args.bag, args.plot):
         if path and os.path.exists(path):
@@ -646,54 +595,11 @@ def cmd_replay(args):
     return 0
 
 
-def plot_replay(path, runs, title):
-    """
-    Plot the error measures (or, without a truth, the innovation) of replays against time.
-
-    Parameters
-    ----------
-    path : str
-        PNG to write.
-    runs : list of (Settings, ReplayResult)
-        One line per run (e.g. one per gain).
-    title : str
-        The bag.
-
-    """
-    from beam_observer.studies.figures import pyplot
-    plt = pyplot()
-    truth = all(any(m is not None for m in res.measures) for _, res in runs)
-    keys = (('error_norm_sq', '||e_N||^2'), ('state_error_sq', 'state_error_sq'),
-            ('deflection_error', 'deflection_error (m)')) if truth else \
-        (('innovation', '|y - C1 xibar|^2 (innovation)'),)
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.8 * len(keys), 4.0), squeeze=False)
-    for st, res in runs:
-        label = (f'{st["observer.method"]}, gains '
-                 + ('/'.join(f'{g:g}' for g in sorted(set(st.gains.tolist())))))
-        if truth:
-            pairs = [(t, m) for t, m in zip(res.stamps, res.measures) if m is not None]
-            t = np.array([p[0] for p in pairs]) / 1e9
-            vals = np.array([p[1] for p in pairs])
-        else:
-            t = np.array(res.innovation_stamps) / 1e9
-            vals = np.array([[float(np.dot(v, v))] for v in res.innovations])
-        for k, ax in enumerate(axes[0]):
-            ax.semilogy(t - t[0], vals[:, k], label=label)
-    for ax, (_, name) in zip(axes[0], keys):
-        ax.set_xlabel('t - t_0 (s, stamps)')
-        ax.set_title(name)
-        ax.grid(True, which='both', alpha=0.3)
-    axes[0][0].legend(fontsize=8)
-    fig.suptitle(f'replay of {title}')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 @_bag_command
 def cmd_record(args):
     """Record the package's topics (or --topics) into a rosbag2 bag (MCAP)."""
-    from beam_observer.ros.bag import RECORD_TOPICS, record
+    from beam_observer.recorded.msgtypes import installed_interface
+    from beam_observer.recorded.writer import RECORD_TOPICS
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise ParameterError('--duration', args.duration, 'seconds > 0')
     topics = RECORD_TOPICS
@@ -706,6 +612,9 @@ def cmd_record(args):
                 raise ParameterError('--topics', item, 'TOPIC:pkg/msg/Type for a topic that '
                                      "is not one of the package's")
             topics[topic] = msgtype or known
+    for msgtype in topics.values():
+        installed_interface(msgtype)        # a bad type: one line, before ROS starts
+    from beam_observer.ros.record_play import record
     counts = record(args.bag_out, topics, args.namespace, args.duration,
                     use_sim_time=args.use_sim_time)
     print(f'wrote {args.bag_out}: ' + ', '.join(f'{t} {n}' for t, n in counts.items()))
@@ -715,17 +624,47 @@ def cmd_record(args):
 @_bag_command
 def cmd_play(args):
     """Publish a bag's messages at their recorded times (and /clock with --clock)."""
-    from beam_observer.ros.bag import play
+    from beam_observer.recorded.playback import check_max_gap, check_rate
     if not (np.isfinite(args.delay) and args.delay >= 0):
         raise ParameterError('--delay', args.delay, 'seconds >= 0')
+    check_rate(args.rate)                 # one line, before ROS starts
+    check_max_gap(args.max_gap)
+    from beam_observer.ros.record_play import play
     sent = play(args.bag_in, args.rate, args.clock, topics=args.topics,
-                start_wait=args.delay)
+                start_wait=args.delay, max_gap=args.max_gap)
     print(f'published {sent} messages')
     return 0
 
 
+@_bag_command
+def cmd_synthesize(args):
+    """Run the plant of --config offline (faster than real time) into a bag as record writes."""
+    from beam_observer.recorded.synthesize import synthesize
+    st = _settings(args)
+    res = synthesize(st, args.t_end, args.bag_out, args.seed, args.namespace,
+                     Progress('synthesize', args.quiet))
+    sigma = st['plant.noise.sigma']
+    print(f'wrote {args.bag_out}: {res.samples} samples of ' + ', '.join(res.topics)
+          + f' over {res.plant_seconds:g} s of plant time at {st["plant.rate"]:g} Hz in '
+          f'{res.wall_seconds:.2f} s; plant {st["plant.model"]}, {st["plant.modes"]} modes, '
+          f'damping ratio {st["plant.damping_ratio"]:g}, input {st["plant.input.kind"]}, '
+          + (f'noise sigma {sigma} seed {res.seed}' if any(s > 0 for s in sigma)
+             else 'no noise')
+          + (f'; {res.saturated} samples clipped to plant.input_limits' if res.saturated
+             else ''))
+    return 0
+
+
+@_bag_command
+def cmd_recover(args):
+    """Close a bag whose end is missing (a killed recorder): ``mcap recover`` in place."""
+    from beam_observer.recorded.recover import recover
+    print(recover(args.bag).line())
+    return 0
+
+
 def _bag_parsers(sub, common):
-    """Add the parser entries of replay, record and play."""
+    """Add the parser entries of replay, record, play and synthesize."""
     p = sub.add_parser('replay', help="run the observer node's estimator on a rosbag2 bag")
     common(p)
     p.add_argument('bag_in', metavar='BAG', help='rosbag2 directory (mcap or sqlite3) or '
@@ -751,24 +690,48 @@ def _bag_parsers(sub, common):
 
     p = sub.add_parser('record', help="record the package's topics into a rosbag2 bag")
     p.add_argument('bag_out', metavar='BAG', help='bag directory to create')
-    p.add_argument('--duration', type=float, help='seconds (default: until Ctrl-C)')
+    p.add_argument('--duration', type=float,
+                   help='seconds (default: until Ctrl-C): wall seconds, or with '
+                   '--use-sim-time seconds of /clock time from its first valid time')
     p.add_argument('--namespace', default='/beam', help='of the relative topic names')
     p.add_argument('--topics', nargs='+', metavar='TOPIC[:TYPE]',
                    help='topics (default: outputs inputs true_state estimate innovation '
                    'error_norm_sq state_error_sq deflection_error commands)')
     p.add_argument('--use-sim-time', action='store_true',
-                   help='receive times from /clock')
+                   help='receive times from /clock; messages that come before /clock reads '
+                   'more than 0 are held and written at its first time (docs/recorded.md)')
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser('play', help="publish a bag's topics (ros2 bag play)")
     p.add_argument('bag_in', metavar='BAG')
-    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
-    p.add_argument('--clock', action='store_true', help='publish /clock with the bag time')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='speed factor, 0.001 to 1000 (default 1)')
+    p.add_argument('--clock', action='store_true',
+                   help='publish /clock with the bag time (integer ns: each message time '
+                   'exactly, never going back)')
+    p.add_argument('--max-gap', type=float, default=60.0, metavar='S',
+                   help='a jump of more than S seconds of bag time between two messages is '
+                   'reported and skipped (default 60)')
     p.add_argument('--topics', nargs='+', help='only these topics')
     p.add_argument('--delay', type=float, default=1.0,
                    help='seconds to wait for subscribers to match before the first message '
                    '(ros2 bag play --delay; default 1)')
     p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser('synthesize', help='run the plant of --config offline into a rosbag2 '
+                       'bag (inputs, outputs, true_state, as record writes them)')
+    common(p)
+    p.add_argument('--t-end', type=float, required=True, help='plant time to simulate (s)')
+    p.add_argument('-o', '--output', dest='bag_out', required=True, metavar='BAG',
+                   help='bag directory to create')
+    p.add_argument('--seed', type=int, help='noise seed (default: plant.noise.seed)')
+    p.add_argument('--namespace', default='/beam', help='of the topics (default /beam)')
+    p.set_defaults(func=cmd_synthesize)
+
+    p = sub.add_parser('recover', help='close a bag whose end is missing (a killed '
+                       'recorder; what mcap recover and ros2 bag reindex do)')
+    p.add_argument('bag', metavar='BAG', help='rosbag2 directory of MCAP files, or a .mcap')
+    p.set_defaults(func=cmd_recover)
 
 
 # -- control (issue 14) ------------------------------------------------------
@@ -909,12 +872,8 @@ def cmd_identify(args):
         raise ParameterError('-o/--plot', args.output if os.path.exists(args.output)
                              else args.plot, 'a path that does not exist yet (nothing is '
                              'overwritten)')
-    values = _config_values(args)
-    zeta = values.pop('beam.damping_ratio', None)     # the model's key (not in every schema)
-    st = Settings(values)
+    st = Settings(_config_values(args))
     values = dict(st.values)
-    if zeta is not None:
-        values['beam.damping_ratio'] = float(zeta)
     free = tuple(args.free or ident.DEFAULT_FREE)
     say = (lambda text: None) if args.quiet else (
         lambda text: print(text, file=sys.stderr, flush=True))
@@ -993,13 +952,21 @@ def build_parser():
                    help='one run per value; each applies to every output')
     p.add_argument('--t-end', type=float, required=True, help='s')
     p.add_argument('--method', choices=('exact', 'sampled', 'zoh'), default='exact')
-    p.add_argument('--dt', type=float, default=1e-3, help='output grid / sample step (s)')
-    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form; with --plant-modes also '
-                   'state_error_sq,deflection_error)')
+    p.add_argument('--dt', type=_DtArg, default=1e-3,
+                   help='output grid / sample step (s); with --plant or --plant-modes '
+                   'default 1 / plant.rate')
+    p.add_argument('--csv', help='write gamma,t,e_norm_sq (long form; with --plant or '
+                   '--plant-modes also state_error_sq,deflection_error)')
     p.add_argument('--plot', help='write a PNG')
-    g = p.add_argument_group('a plant richer than the observer (sampled and zoh)')
+    g = p.add_argument_group('the plant of --config beside the observer (sampled and zoh): '
+                             'every plant.* key of the file (beam, model, modes, damping, '
+                             'noise, input, limits, initial condition, rate)')
+    g.add_argument('--plant', action='store_true',
+                   help="simulate the file's plant (plant.modes from the file; without "
+                   "--plant and --plant-modes: the paper's truncated experiment)")
     g.add_argument('--plant-modes', type=int, help='plant.modes: the plant simulates NP >= N '
-                   "modes (without it: the paper's truncated experiment)")
+                   'modes (implies --plant)')
+    g.add_argument('--seed', type=int, help="plant.noise.seed instead of the file's")
     g.add_argument('--plant-model', choices=('modal', 'fem'), help='plant.model')
     g.add_argument('--plant-set', action='append', metavar='beam.KEY=VALUE',
                    help='plant.beam.KEY override, repeatable (beam.bending_stiffness=38.0)')

@@ -6,17 +6,19 @@ refused, for every reader (`beam_observer.recorded.reader.check_mcap` runs
 it before the mcap library or rosbags read a file): every length against
 the file and the chunk, a chunk's declared and actual uncompressed size
 against `MAX_CHUNK_BYTES` (decompressed as a stream, never past the cap),
-every CRC that is present (a chunk's ``uncompressed_crc``, the data
-section's ``data_section_crc``), and a channel id declared again for
-another topic.  The mcap library does none of the size checks: it
-decompresses a chunk in one call to the size the chunk declares (zstd) or
-to whatever it expands to (lz4).
+every CRC that is present (chunk, data section, attachment, summary),
+the records inside every chunk (a channel or schema id declared again
+otherwise, a message on no channel or outside its chunk's times), and the
+summary's chunk indexes against the chunks (what rosbags follows).  The
+mcap library does none of the size checks: it decompresses a chunk in one
+call to the size the chunk declares (zstd) or to whatever it expands to
+(lz4).
 
 `mcap_batch` reads the messages of a regular bag at once (runs of repeated
-records cut into rows with numpy): kept because the mcap library path
-misses the replay goal, measured in the same run by bench/bench_replay.py
-(bench/RESULTS.md, "Replay: the mcap library against the scan").  See
-docs/replay.md.
+records cut into rows with numpy): kept for the one-pass replay because the
+mcap library path costs 2.4x as much there and misses the replay goal,
+measured in the same run by bench/bench_replay.py (bench/RESULTS.md, "7
+(issue 20.1)").  See docs/replay.md.
 """
 
 from dataclasses import dataclass
@@ -25,9 +27,8 @@ import os
 import struct
 import zlib
 
-import numpy as np
-
 from beam_observer.recorded.errors import BagError, one_line
+import numpy as np
 
 #: Largest uncompressed chunk accepted (bytes), declared or actual.  The package's
 #: writers (rosbags, the recorder) write chunks of about 1 MiB, rosbag2 of 4 MiB;
@@ -78,9 +79,12 @@ def decompress(path, compression, data, size, limit=None):
     except Exception as err:                 # zstandard.ZstdError, RuntimeError (lz4)
         raise BagError(f'{path}: a chunk does not decompress ({type(err).__name__}: '
                        f'{one_line(err)}); nothing written') from None
-    if len(out) != size:
-        raise BagError(f'{path}: a chunk expands to {"more than " if len(out) > size else ""}'
-                       f'{len(out)} bytes, not the {size} it declares; nothing written')
+    if len(out) > size:
+        raise BagError(f'{path}: a chunk expands to more than the {size} bytes it declares '
+                       '(decompression stopped there); nothing written')
+    if len(out) < size:
+        raise BagError(f'{path}: a chunk expands to {len(out)} bytes, not the {size} it '
+                       'declares; nothing written')
     return out
 
 
@@ -92,21 +96,48 @@ def _string(buf, off):
 
 
 class _Channels:
-    """The channels of one file: id -> topic; a redeclaration for another topic is an error."""
+    """
+    The channels of one file: id -> topic.
+
+    A channel (or schema) id declared again with other contents is an error
+    (the MCAP specification: records sharing an id must be identical);
+    rosbags keeps the first declaration, the mcap library the last.
+    """
 
     def __init__(self, path, topics):
         self.path, self.topics = path, topics
         self.seen, self.wanted = {}, {}
+        self.bodies, self.schemas = {}, {}
 
-    def add(self, buf, off):
+    def add(self, buf, off, stop=None):
+        """Take the channel record at `off` of `buf` (ending at `stop`, else the end)."""
+        stop = len(buf) if stop is None else stop
         cid = struct.unpack_from('<H', buf, off)[0]
-        topic, _ = _string(buf, off + 4)
-        old = self.seen.setdefault(cid, topic)
-        if old != topic:
-            raise BagError(f'{self.path}: channel {cid} is declared for {one_line(old, 80)} '
-                           f'and again for {one_line(topic, 80)}; nothing written')
+        topic, end = _string(buf, off + 4)
+        _, end = _string(buf, end)                     # message encoding
+        (n,) = _U32.unpack_from(buf, end)              # metadata map
+        if end + 4 + n > stop:
+            raise BagError(f'{self.path}: a channel record is damaged; nothing written')
+        body = bytes(buf[off:end + 4 + n])
+        old = self.bodies.setdefault(cid, body)
+        if old != body:
+            raise BagError(f'{self.path}: channel {cid} is declared for '
+                           f'{one_line(self.seen[cid], 80)} and again '
+                           + (f'for {one_line(topic, 80)}' if topic != self.seen[cid]
+                              else 'with other contents') + '; nothing written')
+        self.seen[cid] = topic
         if topic in self.topics:
             self.wanted[cid] = topic
+
+    def schema(self, body):
+        """Take a schema record's `body`."""
+        if len(body) < 2:
+            raise BagError(f'{self.path}: a schema record is damaged; nothing written')
+        sid = struct.unpack_from('<H', body, 0)[0]
+        old = self.schemas.setdefault(sid, bytes(body))
+        if old != body:
+            raise BagError(f'{self.path}: schema {sid} is declared twice with other '
+                           'contents; nothing written')
 
     def undeclared(self, cid):
         """Return the error of a message on channel `cid`, never declared before it."""
@@ -114,34 +145,50 @@ class _Channels:
                         'declared before it; nothing written')
 
 
-def mcap_blocks(files, topics):
+def mcap_blocks(files, topics, totals=None, inner=True):
     """
     Yield ``(path, channels, data)``: runs of MCAP records that may hold messages on `topics`.
 
     `data` is a chunk's records (decompressed, `decompress`) or one message
     record outside chunks; ``channels.wanted`` maps the channel ids seen so
     far on `topics` to the topic, and scanning `data` (`block_messages`)
-    adds the channels it declares.
+    adds the channels it declares.  After the data section the summary is
+    walked too (`_check_summary`).  `totals`, a dict, gets ``'bytes'``: the
+    records' size once decompressed, summed over `files`.  `inner` (the
+    default): also walk the records inside each block before yielding it
+    (`_walk`: the channel and schema records, a message on an undeclared
+    channel or outside its chunk's time range) and check the summary's
+    chunk indexes against what the chunks and their message indexes hold
+    (what rosbags follows); False only for a caller that needs the blocks
+    and none of that.
 
     Raises
     ------
     BagError
         Not an MCAP file; a record longer than what is left of the file (cut
         short, or a length such as 2^63); a chunk's records longer than the
-        chunk; a chunk or data-section CRC that does not match; no data end
-        record; a channel id redeclared (`_Channels`); `decompress`'s errors.
+        chunk; a record beyond the cap (`MAX_CHUNK_BYTES`); a chunk,
+        attachment, data-section or summary CRC that does not match; no data
+        end record; a channel or schema id redeclared otherwise
+        (`_Channels`); `decompress`'s errors; `_check_summary`'s.
 
     """
     topics = set(topics)
+    totals = {} if totals is None else totals
+    totals.setdefault('bytes', 0)
+    limit = MAX_CHUNK_BYTES
     for path in files:
         size = os.path.getsize(path)
         channels = _Channels(path, topics)
+        chunks = {}                       # offset -> facts of each chunk record (`_Chunk`)
+        indexes = {}                      # offset -> (channel, entries) of message indexes
         with open(path, 'rb') as fh:
             head = fh.read(8)
             if head != _MAGIC:
                 raise BagError(f'{path}: not an MCAP file')
             crc = zlib.crc32(head)
             while True:
+                at = fh.tell()
                 head = fh.read(9)
                 if len(head) < 9:
                     raise BagError(f'{path}: cut short (no data end record); nothing written')
@@ -150,6 +197,13 @@ def mcap_blocks(files, topics):
                 if length > left:
                     raise BagError(f'{path}: a record declares {length} bytes, {left} are left '
                                    'in the file (cut short or corrupt); nothing written')
+                if op not in (0x04, 0x05, 0x06, _DATA_END, _FOOTER, 0x03) \
+                        and length > _PIECE:
+                    crc = _skip(fh, length, zlib.crc32(head, crc), path, op)  # streamed
+                    continue
+                if length > limit + limit // 8 + _PIECE:
+                    raise BagError(f'{path}: a record of {length} bytes, more than the limit '
+                                   f'of {limit} bytes (MAX_CHUNK_BYTES); nothing written')
                 body = fh.read(length)
                 if op == _DATA_END:
                     stored = _U32.unpack_from(body, 0)[0] if length >= 4 else 0
@@ -157,16 +211,180 @@ def mcap_blocks(files, topics):
                         raise BagError(f'{path}: data section checksum mismatch (stored '
                                        f'{stored:#010x}, computed {crc:#010x}); nothing '
                                        'written')
+                    _check_summary(path, fh, size, chunks, indexes if inner else None)
                     break
                 if op == _FOOTER:
                     break
                 crc = zlib.crc32(body, zlib.crc32(head, crc))
-                if op == 0x04:
+                if op == 0x03:
+                    channels.schema(body)
+                elif op == 0x04:
                     channels.add(body, 0)
                 elif op == 0x05:
+                    totals['bytes'] += 9 + length
+                    if inner:
+                        _walk(path, channels, head + body)
                     yield path, channels, head + body
                 elif op == 0x06:
-                    yield path, channels, _chunk_records(path, body)
+                    chunk = chunks[at] = _chunk_facts(path, body, 9 + length)
+                    data = _chunk_records(path, body)
+                    totals['bytes'] += len(data)
+                    if inner:
+                        chunk.counts = _walk(path, channels, data, chunk.times)
+                    yield path, channels, data
+                elif op == 0x07:
+                    if length < 6 or (length - 6) % 16 \
+                            or _U32.unpack_from(body, 2)[0] != length - 6:
+                        raise BagError(f'{path}: a message index record is damaged; nothing '
+                                       'written')
+                    indexes[at] = (struct.unpack_from('<H', body)[0], (length - 6) // 16)
+                elif op == 0x09:
+                    _check_attachment(path, body)
+
+
+_PIECE = 1 << 20      # records other than chunks and messages are read in pieces this long
+
+
+def _skip(fh, length, crc, path, op):
+    """Read a long record of no interest in pieces, for the data-section CRC only."""
+    if op == 0x09:                 # an attachment holds its own CRC: check it
+        body = fh.read(length)
+        _check_attachment(path, body)
+        return zlib.crc32(body, crc)
+    while length:
+        piece = fh.read(min(length, _PIECE))
+        crc = zlib.crc32(piece, crc)
+        length -= len(piece)
+    return crc
+
+
+def _check_attachment(path, body):
+    """Refuse an attachment whose CRC is present and does not match."""
+    try:
+        off = 16
+        for _ in range(2):               # name, media type
+            _, off = _string(body, off)
+        (n,) = _U64.unpack_from(body, off)
+        if off + 8 + n + 4 > len(body):
+            raise BagError('short')
+        (stored,) = _U32.unpack_from(body, off + 8 + n)
+    except (BagError, struct.error):
+        raise BagError(f'{path}: an attachment record is damaged; nothing written') from None
+    if stored and zlib.crc32(body[:off + 8 + n]) != stored:
+        raise BagError(f'{path}: attachment checksum mismatch; nothing written')
+
+
+def _check_summary(path, fh, size, chunks, indexes=None):
+    """
+    Walk the summary after the data end record: lengths, chunk indexes, the summary CRC.
+
+    Every record's length must fit the file; every chunk index must be what
+    the chunk record it points at says and holds (`_check_chunk_index`: so
+    that a reader following the index reads what the walk checked); the footer must
+    end the file (where the seeking readers look for it), and its CRC, when
+    present, must match.  Nothing after the data end record (a file cut
+    there): nothing to check, the seeking readers refuse it.
+    """
+    start = fh.tell()
+    if start == size:
+        return
+    crc = 0
+    while True:
+        at = fh.tell()
+        head = fh.read(9)
+        if len(head) < 9:
+            raise BagError(f'{path}: cut short in the summary (no footer); nothing written')
+        op, length = _REC.unpack(head)
+        left = size - fh.tell()
+        if length > left or length > MAX_CHUNK_BYTES:
+            raise BagError(f'{path}: a summary record declares {length} bytes, {left} are '
+                           'left in the file (cut short or corrupt); nothing written')
+        body = fh.read(length)
+        if op == _FOOTER:
+            if length != 20 or at + 9 + 20 + 8 != size or fh.read(8) != _MAGIC:
+                raise BagError(f'{path}: the footer is damaged or not at the end of the '
+                               'file; nothing written')
+            summary_start, _, stored = struct.unpack('<QQI', body)
+            crc = zlib.crc32(head + body[:16], crc)
+            if summary_start not in (0, start):
+                raise BagError(f'{path}: the footer points at {summary_start}, not at the '
+                               f'summary ({start}); nothing written')
+            if stored and summary_start and stored != crc:
+                raise BagError(f'{path}: summary checksum mismatch (stored {stored:#010x}, '
+                               f'computed {crc:#010x}); nothing written')
+            return
+        crc = zlib.crc32(body, zlib.crc32(head, crc))
+        if op == 0x08:
+            _check_chunk_index(path, body, chunks, indexes)
+
+
+@dataclass
+class _Chunk:
+    """What a chunk record says of itself, and what it holds (`counts`, from `_walk`)."""
+
+    length: int                   # of the whole record
+    times: tuple                  # (message_start_time, message_end_time)
+    uncompressed: int
+    compression: str
+    compressed: int
+    counts: dict = None           # channel -> messages
+
+
+def _chunk_facts(path, body, length):
+    """Return the `_Chunk` of a chunk record's `body` (`_chunk_records` checks the rest)."""
+    if len(body) < _CHUNK.size + 12:
+        raise BagError(f'{path}: a chunk record is too short; nothing written')
+    t0, t1, size, _ = _CHUNK.unpack_from(body, 0)
+    comp, off = _string(body, _CHUNK.size)
+    (n,) = _U64.unpack_from(body, off) if off + 8 <= len(body) else (None,)
+    return _Chunk(length, (t0, t1), size, comp, n)
+
+
+def _check_chunk_index(path, body, chunks, indexes):
+    """
+    Refuse a chunk index that is not what the chunk it points at says and holds.
+
+    rosbags follows the index: it reads the chunk at its offset with the
+    index's sizes and compression, keeps the messages within the index's
+    times and skips a chunk whose message indexes list none of the wanted
+    channels.  So the index must agree with the chunk record (offset,
+    length, times, sizes, compression) and, when `indexes` is given (the
+    chunk's records were walked), its message indexes must be the chunk's:
+    each a message index record of that channel, with one entry per message
+    of the channel in the chunk.
+    """
+    try:
+        t0, t1, offset, length = struct.unpack_from('<QQQQ', body, 0)
+        (n,) = _U32.unpack_from(body, 32)
+        pairs = [struct.unpack_from('<HQ', body, 36 + 10 * k) for k in range(n // 10)]
+        off = 36 + n
+        (index_length,) = _U64.unpack_from(body, off)
+        comp, off = _string(body, off + 8)
+        compressed, uncompressed = struct.unpack_from('<QQ', body, off)
+    except (struct.error, BagError):
+        raise BagError(f'{path}: a chunk index record is damaged; nothing written') from None
+    chunk = chunks.get(offset)
+    if chunk is None or chunk.length != length:
+        raise BagError(f'{path}: a chunk index points at {offset} ({length} bytes), where the '
+                       'data section has no such chunk; nothing written')
+    if (t0, t1) != chunk.times or comp != chunk.compression \
+            or compressed != chunk.compressed or uncompressed != chunk.uncompressed:
+        raise BagError(f'{path}: the chunk index of the chunk at {offset} does not match the '
+                       'chunk (times, sizes or compression); nothing written')
+    if indexes is None or chunk.counts is None:
+        return
+    listed = {}
+    for cid, at in pairs:
+        entry = indexes.get(at)
+        if entry is None or entry[0] != cid:
+            raise BagError(f'{path}: the chunk index of the chunk at {offset} points at no '
+                           f'message index of channel {cid}; nothing written')
+        listed[cid] = entry[1]
+    held = {cid: k for cid, k in chunk.counts.items() if k}
+    if {cid: k for cid, k in listed.items() if k} != held:
+        raise BagError(f'{path}: the message indexes of the chunk at {offset} do not list its '
+                       f'messages (listed {one_line(listed, 80)}, held {one_line(held, 80)}): '
+                       'a reader that follows them would miss some; nothing written')
 
 
 def _chunk_records(path, body):
@@ -186,6 +404,60 @@ def _chunk_records(path, body):
         raise BagError(f'{path}: chunk checksum mismatch (stored {stored:#010x}, computed '
                        f'{zlib.crc32(data):#010x}); nothing written')
     return data
+
+
+def _walk(path, channels, data, times=(0, (1 << 64) - 1)):
+    """
+    Walk the records of a block for their checks alone; return messages per channel.
+
+    A record that runs past the block, a channel or schema record declared
+    again otherwise (`_Channels`), a message on a channel not declared
+    before it, or with a log time outside the chunk's `times`, is refused.
+    """
+    counts = {}
+    end, off = len(data), 0
+    unpack, msg = _REC.unpack_from, _MSG.unpack_from
+    t0, t1 = times
+    arr = np.frombuffer(data, dtype=np.uint8)
+    retry = 0 if end > 4096 else end              # small blocks: record by record
+    while off < end:
+        if off >= retry:                          # a run of repeated records at once
+            found = _periodic_run(data, arr, off)
+            if found is None:
+                retry = off + 64 * 32
+            else:
+                count, size, first = found
+                for cid, inner, _ in first:
+                    if cid not in channels.seen:
+                        raise channels.undeclared(cid)
+                    logged = _ints(arr, off + inner + 15, count, size, 8, '<u8')
+                    if logged.min() < t0 or logged.max() > t1:
+                        raise BagError(f'{path}: a message logged outside the time range '
+                                       f'its chunk declares ({t0} .. {t1}); nothing written')
+                    counts[cid] = counts.get(cid, 0) + count
+                off += count * size
+                continue
+        if off + 9 > end:
+            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        op, length = unpack(data, off)
+        start, off = off + 9, off + 9 + length
+        if off > end:
+            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        if op == 0x05:
+            if length < 22:
+                raise BagError(f'{path}: a message record is too short; nothing written')
+            cid, _, log_time = msg(data, start)
+            if cid not in channels.seen:
+                raise channels.undeclared(cid)
+            if not t0 <= log_time <= t1:
+                raise BagError(f'{path}: a message logged at {log_time} in a chunk that '
+                               f'declares {t0} .. {t1}; nothing written')
+            counts[cid] = counts.get(cid, 0) + 1
+        elif op == 0x04:
+            channels.add(data, start, off)
+        elif op == 0x03:
+            channels.schema(data[start:off])
+    return counts
 
 
 def block_messages(path, channels, data, off=0):
@@ -208,7 +480,9 @@ def block_messages(path, channels, data, off=0):
             elif cid not in channels.seen:
                 raise channels.undeclared(cid)
         elif op == 0x04:
-            channels.add(data, start)
+            channels.add(data, start, off)
+        elif op == 0x03:
+            channels.schema(data[start:off])
 
 
 def mcap_messages(files, topics):
@@ -219,7 +493,7 @@ def mcap_messages(files, topics):
     `mcap_batch` in the tests).
     """
     topics = set(topics)
-    for path, channels, data in mcap_blocks(files, topics):
+    for path, channels, data in mcap_blocks(files, topics, inner=False):
         for topic, log_time, start, stop in block_messages(path, channels, data):
             yield topic, log_time, data[start:stop]
 
@@ -360,7 +634,7 @@ def mcap_batch(files, kind_of, total, progress=None):
     kinds = sorted(set(kind_of.values()))
     out = _Collector(kinds)
     topics = set(kind_of)
-    for path, channels, data in mcap_blocks(files, topics):
+    for path, channels, data in mcap_blocks(files, topics, inner=False):
         wanted = channels.wanted
         arr = np.frombuffer(data, dtype=np.uint8)
         off, end = 0, len(data)
@@ -400,7 +674,7 @@ def mcap_batch(files, kind_of, total, progress=None):
     rows = {k: out.rows(k) for k in kinds}          # (settles the loose messages)
     codes = np.concatenate(out.codes) if out.codes else np.zeros(0, dtype=np.int8)
     return Batch(rows, {k: np.flatnonzero(codes == i) for i, k in enumerate(kinds)},
-                  out.count, out.first, out.last)
+                 out.count, out.first, out.last)
 
 
 @dataclass
@@ -412,5 +686,3 @@ class Batch:
     count: int = 0
     first: int = None     # receive times (ns) of the first and last message
     last: int = None
-
-
