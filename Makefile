@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-control paper test test-core soak colcon-test bench lint clean constraints
+.PHONY: demo demo-control paper calibrate test test-core soak colcon-test bench lint clean constraints
 
 # Tested versions: constraints.txt pins every package of .venv to what CI last passed
 # with, so a fresh machine installs what was tested, not whatever is newest today.
@@ -44,6 +44,27 @@ demo-control: $(STAMP)
 paper: $(STAMP)
 	$(PY) -m beam_observer simulate --config config/beam.yaml --modes 16 \
 	    --gains 0.8 6 12 --t-end 20 --method sampled --dt 1e-3 --plot paper_error.png
+
+# Calibrating the model (docs/identify.md): a finite-element beam whose parameters differ
+# from config/beam.yaml (config/calibrate_plant.yaml: EI +3 %, rho -2 %, m -8 %, kappa
+# +6 %, damping 0.002, a 2-120 Hz chirp on the body force) recorded for 30 s
+# (synthesize), identified from config/beam.yaml's values (identify, calibrate/report.png),
+# then the observer (N = 16, physical, gamma 100, sine) on a fresh run of that plant with
+# the config's, the calibrated and the true values: the three floors.  About 3 min.
+CAL := calibrate
+CAL_PLANT := --config config/beam.yaml --params-file config/calibrate_plant.yaml
+CAL_FLOOR := --modes 16 --gains 100 --input sine --no-sensitivity --plant-modes 100 --t-end 10 --quiet
+calibrate: $(STAMP)
+	rm -rf $(CAL) && mkdir -p $(CAL)
+	$(PY) -m beam_observer synthesize $(CAL_PLANT) --t-end 30 -o $(CAL)/fem.bag --quiet
+	$(PY) -m beam_observer identify $(CAL)/fem.bag $(CAL_PLANT) -o $(CAL)/calibrated.yaml \
+	    --plot $(CAL)/report.png
+	@echo 'observer floor (||e_N||^2) with the config values:'
+	@$(PY) -m beam_observer spillover $(CAL_PLANT) $(CAL_FLOOR) | tail -1
+	@echo 'with the calibrated file:'
+	@$(PY) -m beam_observer spillover $(CAL_PLANT) --params-file $(CAL)/calibrated.yaml $(CAL_FLOOR) | tail -1
+	@echo 'with the true values:'
+	@$(PY) -m beam_observer spillover $(CAL_PLANT) --params-file config/calibrate_true_model.yaml $(CAL_FLOOR) | tail -1
 
 # Everything but the long soak and load runs (a few minutes).  setup.cfg's
 # addopts leave the slow tests out of every run that does not select them
@@ -93,7 +114,7 @@ lint: $(STAMP)
 	$(PY) -m pytest -q -m linter
 
 clean:
-	rm -rf build install log .pytest_cache $(CORE_VENV) demo_error.png demo_control.png paper_error.png
+	rm -rf build install log .pytest_cache $(CORE_VENV) $(CAL) demo_error.png demo_control.png paper_error.png
 
 # Rewrite constraints.txt from .venv (after `make test CONSTRAINTS=` passed on newer wheels).
 constraints: $(STAMP)

@@ -7,3 +7,4 @@
       linear_density: 0.6615
       body_mass: 0.46
       spring_stiffness: 106.0
+      damping_ratio: 0.002

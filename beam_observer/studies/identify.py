@@ -1043,7 +1043,7 @@ def write_parameter_file(path, result, record, config=''):
         fh.write(parameter_file_text(result, record, config))
 
 
-def plot_report(path, result, record, window=2.0):
+def plot_report(path, result, record, window=0.5):
     """
     Write the report PNG: measured and modelled outputs, the residual, the parameters.
 

@@ -177,7 +177,9 @@ def spillover_study(settings, modes, gains, dt, t_end, inputs=('sine', 'chirp'),
             system = setup.observer_system.truncated(n)
             for g in gains:
                 setup.restart()
-                obs = Observer(system, [g] * system.n_outputs, dt, method)
+                # the model's damping (beam.damping_ratio, e.g. identified), not the plant's
+                obs = Observer(system, [g] * system.n_outputs, dt, method,
+                               damping_ratio=st['beam.damping_ratio'])
                 _, e2, s2, dw = simulate_spillover(setup, obs, n_steps, signals, record_every)
                 rows.append({'input': kind, 'case': case, 'modes': n, 'gamma': g,
                              'e_norm_sq': floor(e2), 'state_error_sq': floor(s2),
