@@ -1,6 +1,6 @@
 """The beam the observer models (``beam.*``), the number of modes and the output model."""
 
-from beam_observer.config.schema.param import ESTIMATION_NODES, FLOATS, Param
+from beam_observer.config.schema.param import ESTIMATION_NODES, FLOATS, OBSERVER, Param
 from beam_observer.core.beam import BeamParameters
 
 _B = BeamParameters()
@@ -31,6 +31,12 @@ SCHEMA = (
           unit='m', low=0.0, high=100.0, low_open=True, owners=NODES),
     Param('beam.patch_ends', list(_B.patch_ends), FLOATS, 'piezo patch ends e_p', unit='m',
           low=0.0, high=100.0, low_open=True, owners=NODES),
+    Param('beam.damping_ratio', 0.0, float,
+          "the model's modal damping: 2 zeta omega_j on every model mode, used by every "
+          "observer method (0: the paper's lossless beam; identify writes it); the plant's "
+          'own damping is plant.damping_ratio', low=0.0, high=1.0, high_open=True,
+          owners=(OBSERVER,),
+          why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
     Param('modes', 16, int, 'number of modes N', low=1, high=1000),
     Param('output_model', 'paper', str, 'paper: y = C1 xi as printed; physical: y in m and 1/m',
           ('paper', 'physical'), owners=NODES),
