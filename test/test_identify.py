@@ -38,8 +38,8 @@ def _truth(values, n_modes=20):
 
 @pytest.fixture(scope='module')
 def matched(values):
-    """8 s of a 1-60 Hz chirp (modes 1-4) on a 20-mode truth, the issue's offsets, zeta 0.002."""
-    return ident.record_plant(_truth(values), 1e-3, 8.0, ident.chirp(1.0, 1.0, 60.0, 8.0),
+    """5 s at 500 Hz of a 1-60 Hz chirp (modes 1-4): a 20-mode truth, the issue's offsets."""
+    return ident.record_plant(_truth(values), 2e-3, 5.0, ident.chirp(1.0, 1.0, 60.0, 5.0),
                               damping_ratio=ident.TRUTH_DAMPING)
 
 
@@ -125,13 +125,13 @@ def _bad(values, record, **kw):
 
 def test_bad_data_gets_one_line(values, matched):
     rec = matched
-    short = ident.Record(rec.t[:500], rec.u[:500], rec.y[:500], rec.input_names,
+    short = ident.Record(rec.t[:250], rec.u[:250], rec.y[:250], rec.input_names,
                          rec.output_names)
     assert 'too short' in _bad(values, short)
     zero = ident.Record(rec.t, 0 * rec.u, rec.y, rec.input_names, rec.output_names)
     assert 'every input is zero' in _bad(values, zero)
     y = rec.y.copy()
-    y[1234, 2] = np.nan
+    y[1234, 2] = np.nan          # t = 2.468 s
     nan = ident.Record(rec.t, rec.u, y, rec.input_names, rec.output_names)
     assert 'curvature_2 is nan at sample 1234' in _bad(values, nan)
     fewer = ident.Record(rec.t, rec.u, rec.y[:, :3], rec.input_names, rec.output_names[:3])
@@ -139,8 +139,8 @@ def test_bad_data_gets_one_line(values, matched):
     gap = ident.Record(np.delete(rec.t, 100), np.delete(rec.u, 100, 0),
                        np.delete(rec.y, 100, 0), rec.input_names, rec.output_names)
     assert 'a gap of' in _bad(values, gap)
-    assert 'observer.rate' in _bad(values, rec, rate=2000.0)
-    low = ident.record_plant(_truth(values), 1e-3, 8.0, ident.chirp(1.0, 1.0, 8.0, 8.0))
+    assert 'observer.rate' in _bad(values, rec, rate=1000.0)
+    low = ident.record_plant(_truth(values), 2e-3, 5.0, ident.chirp(1.0, 1.0, 8.0, 5.0))
     assert 'modes 2 and up are not excited' in _bad(values, low)
 
 
@@ -259,3 +259,14 @@ def test_spillover_observer_takes_the_models_damping(values):
         floors.append(rows[0]['e_norm_sq'])
     # the matched damped model decays on (2e-9 after 3 s); the lossless one stops (2e-5)
     assert floors[1] < 1e-2 * floors[0]
+
+
+def test_cli_bag_without_inputs(tmp_path, matched, capsys):
+    bag = str(tmp_path / 'rec')
+    write_signals(bag, matched.t, matched.u, matched.y, matched.input_names,
+                  matched.output_names, topics={'inputs': '/other/inputs'})
+    out = tmp_path / 'cal.yaml'
+    assert main(['identify', bag, '--config', CONFIG, '-o', str(out), '--quiet']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'topic /beam/inputs is not in the bag' in err[0]
+    assert not out.exists()
