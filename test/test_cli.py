@@ -20,6 +20,16 @@ def test_config_file_matches_the_schema_defaults():
     """config/beam.yaml holds the default beam of DESIGN.md; every key is known."""
     values = load_parameter_file(CONFIG)
     defaults = {p.name: p.default for p in SCHEMA}
+    # Deliberate differences, each with its reason (and a check that it is still there):
+    # the Kalman filter's measurement noise of the shipped five outputs includes the
+    # spillover of the unmodelled modes on curvature_1..4 (docs/noise.md); the built-in
+    # default, one value for any set of outputs, cannot know the outputs.  The shipped
+    # plant waits for one subscriber per per-sample topic (the launch file's observer and
+    # monitor, issue 23.1); a plant node run alone starts at once by default.
+    shipped = {'observer.kalman.measurement_sigma': [0.001, 0.3, 0.3, 0.3, 0.3],
+               'plant.wait_for_subscribers': 1}
+    for name, value in shipped.items():
+        assert values.pop(name) == value and defaults[name] != value, name
     for name, value in values.items():
         assert name in defaults, name
         assert np.allclose(value, defaults[name]) if not isinstance(value, str) \
