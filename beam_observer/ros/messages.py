@@ -14,14 +14,13 @@ The validation (`read_vector`, `SampleError`, `cut`) is the core's,
 
 from array import array
 
-from builtin_interfaces.msg import Time
-import numpy as np
-from sensor_msgs.msg import JointState
-
 # the validation is the core's (shared with replay): re-exported for the nodes
 from beam_observer.core.samples import (  # noqa: F401
     cut, describe_names, MAX_ABS, MAX_ECHO, MAX_ECHO_NAME, MAX_ECHO_NAMES, read_vector,
     SampleError)
+from builtin_interfaces.msg import Time
+import numpy as np
+from sensor_msgs.msg import JointState
 
 
 def stamp_to_ns(stamp):

@@ -73,13 +73,13 @@ def clock_reader(clock):
     return lambda: get_now().nanoseconds
 
 
-
 def _decode(reader, raw):
     """Return `reader`'s decode of `raw`; bytes that are not a JointState: ``malformed``."""
     try:
         return reader(raw)
     except MalformedMessage as err:
         raise SampleError('malformed', str(err)) from None
+
 
 class ObserverNode(Node):
     """The observer node (see the module docstring)."""

@@ -59,7 +59,7 @@ BAD = [
 
 
 def _lying_count(data):
-    """`data` (a JointState) with its velocity count 10^9: past the end of the bytes."""
+    """Return `data` (a JointState) with its velocity count 10^9: past the end of the bytes."""
     out = bytearray(data)
     off, n = parse_joint_state(data).arrays[0]      # position; the velocity count follows
     end = off + 8 * n

@@ -15,8 +15,8 @@ import os
 
 from beam_observer.config.settings import coerce, runtime_names, Settings
 from beam_observer.core.errors import ParameterError
-from beam_observer.ros.controller_node import ControllerNode, WALL_STALE
 from beam_observer.recorded.cdr import encode_joint_state, parse_joint_state
+from beam_observer.ros.controller_node import ControllerNode, WALL_STALE
 from beam_observer.ros.messages import joint_state
 from beam_observer.testing import node_executable, NodeProcess, parameters, Pipeline
 from diagnostic_msgs.msg import DiagnosticArray
