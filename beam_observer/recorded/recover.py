@@ -25,7 +25,7 @@ import struct
 import zlib
 
 from beam_observer.recorded.errors import BagError, one_line
-from beam_observer.recorded.writer import bag_metadata, dump_metadata, write_metadata
+from beam_observer.recorded.metadata import bag_metadata, dump_metadata, write_metadata
 
 MAGIC = b'\x89MCAP0\r\n'
 MAX_CHUNK = 256 << 20        # the largest chunk (uncompressed) recovery decodes

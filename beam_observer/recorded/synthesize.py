@@ -178,7 +178,7 @@ class PlantRun:
 
     @property
     def saturated(self):
-        """Samples so far whose input was clipped to ``plant.input_limits``."""
+        """Count the samples so far whose input was clipped to ``plant.input_limits``."""
         return self.drive.saturated
 
     def blocks(self, block=BLOCK, progress=None):

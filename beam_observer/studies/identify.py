@@ -111,7 +111,7 @@ class Record:
 
     @property
     def dt(self):
-        """The sample period (s): the median spacing."""
+        """Return the sample period (s): the median spacing."""
         return float(np.median(np.diff(self.t))) if self.t.size > 1 else float('nan')
 
     @property
@@ -801,9 +801,11 @@ def check_record(record, settings, free=DEFAULT_FREE, rate=None, input_limits=No
     Parameters
     ----------
     record : Record
+        The data: stamps, inputs and outputs.
     settings : Settings or dict
         The assumed model (the numbers of inputs and outputs, the start modes).
     free : sequence of str
+        The parameter keys to fit.
     rate : float, optional
         The rate the data must have (Hz; the config's ``observer.rate``).
     input_limits : sequence of float, optional
