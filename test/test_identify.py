@@ -261,12 +261,91 @@ def test_spillover_observer_takes_the_models_damping(values):
     assert floors[1] < 1e-2 * floors[0]
 
 
-def test_cli_bag_without_inputs(tmp_path, matched, capsys):
+# -- part 3: every kind of bad data through the command line ---------------------------
+def _edit(rec, t=None, u=None, y=None, outputs=None):
+    return ident.Record(rec.t if t is None else t, rec.u if u is None else u,
+                        rec.y if y is None else y, rec.input_names,
+                        rec.output_names if outputs is None else outputs)
+
+
+def _short(rec):
+    return _edit(rec, rec.t[:250], rec.u[:250], rec.y[:250])
+
+
+def _nan(rec):
+    y = rec.y.copy()
+    y[1234, 2] = np.nan
+    return _edit(rec, y=y)
+
+
+def _gap(rec):
+    return _edit(rec, np.delete(rec.t, 100), np.delete(rec.u, 100, 0),
+                 np.delete(rec.y, 100, 0))
+
+
+def _clipped_input(rec):
+    u = rec.u.copy()
+    u[:, 0] = np.clip(100 * u[:, 0], -44.5, 44.5)       # config/beam.yaml's input_limits
+    return _edit(rec, u=u)
+
+
+def _saturated_output(rec):
+    y = rec.y.copy()
+    y[:, 1] = np.minimum(y[:, 1], 0.5 * y[:, 1].max())
+    return _edit(rec, y=y)
+
+
+def _low_band(values):
+    def make(rec):
+        # a 1-25 Hz chirp passes modes 1-2 (3.0, 10.6 Hz): 4 structural parameters need 4
+        return ident.record_plant(_truth(values), 2e-3, 5.0, ident.chirp(1.0, 1.0, 25.0, 5.0))
+    return make
+
+
+BAD_DATA = [
+    ('too short', _short, [], '0.498 s of data is too short: at least'),
+    ('zero input', lambda r: _edit(r, u=0 * r.u), [], 'every input is zero: nothing excites'),
+    ('modes not excited', 'low', [], 'modes 3 and up are not excited'),
+    ('clipped input', _clipped_input, [], 'input body_force is clipped at its limit 44.5'),
+    ('saturated output', _saturated_output, [], 'output curvature_1 is saturated at'),
+    ('nan', _nan, [], 'output curvature_2 is nan at sample 1234 (t = 2.468 s)'),
+    ('gap', _gap, [], 'a gap of 0.004 s after t = 0.198 s'),
+    ('wrong rate', lambda r: r, ['--rate', '1000'],
+     "the samples come at 500 Hz, the config's observer.rate is 1000 Hz"),
+    ('sensors in number', lambda r: _edit(r, y=r.y[:, :3], outputs=r.output_names[:3]), [],
+     'the data has 3 outputs, the config 5 (beam.sensor_positions has 4 curvature sensors)'),
+]
+
+
+@pytest.mark.parametrize('case, edit, extra, line', BAD_DATA, ids=[c[0] for c in BAD_DATA])
+def test_cli_every_bad_data_case_one_line_exit_2(tmp_path, values, matched, capsys, case,
+                                                 edit, extra, line):
+    """Issue 21.3: one specific line on stderr, exit 2, nothing on stdout, no file written."""
+    rec = (_low_band(values) if edit == 'low' else edit)(matched)
+    data = _csv(tmp_path, rec)
+    out, plot = tmp_path / 'cal.yaml', tmp_path / 'report.png'
+    overlay = tmp_path / 'physical.yaml'
+    overlay.write_text('/**:\n  ros__parameters:\n    output_model: physical\n')
+    rc = main(['identify', data, '--config', CONFIG, '--params-file', str(overlay), '-o',
+               str(out), '--plot', str(plot), *extra])
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and line in err[0], (case, cap.err)
+    assert err[0].startswith(f'beam-observer: error: {data}: ')
+    assert 'Traceback' not in cap.err and cap.out == ''
+    assert not out.exists() and not plot.exists()
+
+
+@pytest.mark.parametrize('topic', ['inputs', 'outputs'])
+def test_cli_bag_without_a_topic(tmp_path, matched, capsys, topic):
+    """A bag without inputs or without outputs: named, exit 2, nothing written."""
     bag = str(tmp_path / 'rec')
     write_signals(bag, matched.t, matched.u, matched.y, matched.input_names,
-                  matched.output_names, topics={'inputs': '/other/inputs'})
+                  matched.output_names, topics={topic: f'/other/{topic}'})
     out = tmp_path / 'cal.yaml'
-    assert main(['identify', bag, '--config', CONFIG, '-o', str(out), '--quiet']) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and 'topic /beam/inputs is not in the bag' in err[0]
-    assert not out.exists()
+    assert main(['identify', bag, '--config', CONFIG, '-o', str(out)]) == 2
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
+    assert len(err) == 1 and f'topic /beam/{topic} is not in the bag' in err[0], cap.err
+    assert 'Traceback' not in cap.err and cap.out == '' and not out.exists()
