@@ -247,6 +247,33 @@ def test_finite_element_truth_and_the_floor(values):
     assert floors['config'] > 1e5 * floors['calibrated']
 
 
+@pytest.mark.slow
+def test_stated_standard_errors_cover_the_truth_under_noise(values):
+    """
+    Sensor noise at 1 % of each output's RMS, exact modal truth, 10 s: 4 seeds.
+
+    Every value within 3 stated standard errors of the truth, and the errors
+    neither far smaller nor far larger than stated (the 20-seed study with the
+    floors: ``bench/identify_noise.py``, docs/identify.md).
+    """
+    system = build_system(ident.true_beam(values), 100, 'physical')
+    clean = ident.record_plant(system, 1e-3, 10.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
+                               damping_ratio=ident.TRUTH_DAMPING)
+    sigma = 0.01 * np.sqrt(np.mean((clean.y - clean.y.mean(axis=0)) ** 2, axis=0))
+    truth = _true_values(values)
+    z = []
+    for seed in range(1, 5):
+        y = clean.y + np.random.default_rng(seed).standard_normal(clean.y.shape) * sigma
+        rec = ident.Record(clean.t, clean.u, y, clean.input_names, clean.output_names)
+        res = ident.identify(ident.check_record(rec, values), values)
+        assert res.identified.all()
+        assert abs(res.residual_rms / 0.01 - 1) < 0.05        # the fit leaves the noise
+        z.append([(v - truth[n]) / e for n, v, e in zip(res.names, res.value, res.stderr)])
+    z = np.array(z)
+    assert np.all(np.abs(z) < 3), z
+    assert 0.05 < np.sqrt(np.mean(z ** 2)) < 2, z            # errors of the stated size
+
+
 def test_spillover_observer_takes_the_models_damping(values):
     """spillover_study gives the observer beam.damping_ratio (the identified damping)."""
     from beam_observer.studies.spillover import spillover_study
