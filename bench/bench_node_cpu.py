@@ -1,0 +1,337 @@
+"""
+Issue 22, the per-node goals: CPU per node against the previous main and a bare talker.
+
+Usage::
+
+    .venv/bin/python bench/bench_node_cpu.py [--old-tree /tmp/oldmain] [--old-rev aeda403]
+                                             [--rounds 3] [--window 6]
+
+Not a ``run.py`` row: it needs a checkout of the previous revision (made
+with ``git worktree add --detach OLD_TREE OLD_REV`` if ``--old-tree`` does
+not exist), and its results go into ``RESULTS_MANUAL.md``.  It still has
+``NAME``, ``TITLE`` and ``run()`` for `run.py`.
+
+Three cases per round, each as separate processes on a private domain on
+the wall clock:
+
+- **new**: ``plant_node``, ``observer_node`` and ``monitor_node`` of this
+  checkout (``modes`` 40, ``plant.modes`` 100, plant and observer at 1 kHz,
+  ``diagnostics.period`` 0.5 s, each node's default executor);
+- **old**: the same three nodes, same parameters, of the previous revision:
+  the same Python (this venv's packages) with ``PYTHONPATH`` set to the old
+  checkout, so ``beam_observer`` is imported from there; every node prints
+  the file it imported ``beam_observer`` from and the run fails if that is
+  not the old checkout (resp. this one for **new**).  Both are started the
+  same way: ``python -P -c`` calling ``beam_observer.entry.<node>()``, what
+  the console scripts call (``-P``: no current directory on ``sys.path``,
+  which would shadow ``PYTHONPATH``);
+- **talker**: the bare tutorial talker of ``executor_cpu.py`` (``rclpy.spin``,
+  i.e. a ``SingleThreadedExecutor``, one 1 kHz timer building and publishing
+  a typed ``JointState`` with 40 names), with one subscriber (this process).
+
+CPU per process is user + system time from ``/proc/PID/stat`` over the
+window divided by the wall time; rates from the nodes' ``/diagnostics``
+counters (plant steps, observer samples folded in, monitor matches; talker
+messages received).  The order of the cases is reversed every other round
+and every ratio is taken within one round; the tables show the median over
+the rounds [min - max] and the 1-minute load average at each case.
+"""
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+if HERE not in sys.path:
+    sys.path.insert(0, HERE)
+
+import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
+from harness import Cell, cpu_seconds, Goal, machine_busy, REPO, Section, Table  # noqa: E402
+import numpy as np  # noqa: E402
+
+NAME = 'node_cpu'
+TITLE = 'issue 22. CPU per node at 1 kHz against the previous main and a bare talker'
+NODES = ('plant_node', 'observer_node', 'monitor_node')
+OLD_REV = 'aeda403'
+OLD_TREE = '/tmp/oldmain'
+CASES = ('old', 'new', 'talker')
+RATE = 1000.0
+HELD = 0.95       # a node "holds 1 kHz" at this share of it
+LAUNCH = ('import sys, beam_observer, beam_observer.entry as e; '
+          'print("beam_observer from", beam_observer.__file__, flush=True); '
+          'sys.exit(e.{node}())')
+
+
+def revision(tree):
+    """Return ``git rev-parse --short HEAD`` of `tree` (``'?'`` if that fails)."""
+    try:
+        return subprocess.run(['git', '-C', tree, 'rev-parse', '--short', 'HEAD'],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return '?'
+
+
+def ensure_tree(tree, rev):
+    """Make `tree` a detached worktree of `rev` unless it exists; return its revision."""
+    if not os.path.isdir(os.path.join(tree, 'beam_observer')):
+        subprocess.run(['git', '-C', REPO, 'worktree', 'add', '--detach', tree, rev], check=True)
+    return revision(tree)
+
+
+def measure_pipeline(tree, window, modes=40, warmup=1.0):
+    """
+    Run plant, observer and monitor of checkout `tree`; return CPU and rate per node.
+
+    Returns
+    -------
+    dict
+        Per node ``cpu`` (fraction of one core), ``rate`` (counter per wall
+        second), ``imported`` (the ``beam_observer/__init__.py`` it ran);
+        ``load`` (1-minute load average at the end) and ``other`` (cores used
+        meanwhile by every other process, from ``/proc/stat``).
+
+    """
+    from bench_pipeline_scaling import Listener
+    from beam_observer.testing import Process
+    from ros_run import environment
+    work = tempfile.mkdtemp(prefix='beam_nodecpu_')
+    env = environment(work)
+    env['PYTHONPATH'] = tree + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
+    ros_args = ['--ros-args', '-r', '__ns:=/beam', '-p', f'modes:={modes}',
+                '-p', f'plant.modes:={max(100, modes)}', '-p', 'diagnostics.period:=0.5',
+                '-p', 'use_sim_time:=false']
+    procs = {}
+    listener = Listener(int(env['ROS_DOMAIN_ID']))
+    try:
+        for name in ('observer_node', 'monitor_node', 'plant_node'):
+            argv = [sys.executable, '-P', '-c', LAUNCH.format(node=name), *ros_args]
+            procs[name] = Process(argv, env, os.path.join(work, f'{name}.log'))
+        ok = listener.spin_for(60.0, lambda: all(len(listener.records[n]) >= 2 for n in NODES))
+        if not ok:
+            logs = '\n'.join(p.output()[-1500:] for p in procs.values())
+            raise RuntimeError(f'pipeline of {tree} did not report:\n{logs}')
+        imported = {}
+        for name, proc in procs.items():
+            line = [ln for ln in proc.output().splitlines() if ln.startswith('beam_observer from')]
+            path = line[0].split(' ', 2)[2] if line else '?'
+            if not os.path.realpath(path).startswith(os.path.realpath(tree) + os.sep):
+                raise RuntimeError(f'{name} imported beam_observer from {path}, not from {tree}')
+            imported[name] = path
+        listener.spin_for(warmup)
+        cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        busy0, me0 = machine_busy(), time.process_time()
+        t0 = time.monotonic()
+        listener.spin_for(window)
+        t1 = time.monotonic()
+        cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        busy1, me1 = machine_busy(), time.process_time()
+        ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
+        out = {'load': os.getloadavg()[0], 'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0)}
+        from bench_pipeline_scaling import _rate
+        for n in NODES:
+            out[n] = {'cpu': (cpu1[n] - cpu0[n]) / (t1 - t0),
+                      'rate': _rate(listener.records[n], t0, t1), 'imported': imported[n]}
+        return out
+    finally:
+        for p in procs.values():
+            p.stop()
+        listener.close()
+
+
+def measure_rounds(rounds, window, old_tree, log=None):
+    """Run old, new and talker `rounds` times, the order reversed every other round."""
+    from executor_cpu import measure_talker
+    cases = {'old': lambda: measure_pipeline(old_tree, window),
+             'new': lambda: measure_pipeline(REPO, window),
+             'talker': lambda: measure_talker(window)}
+    results = []
+    for rnd in range(rounds):
+        order = list(CASES) if rnd % 2 == 0 else list(CASES)[::-1]
+        out = {}
+        for name in order:
+            if log is not None:
+                print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
+                      flush=True)
+            out[name] = cases[name]()
+        out['order'] = order
+        results.append(out)
+    return results
+
+
+def _spread(values, fmt):
+    """``median [min - max]`` of the finite `values`, as a cell."""
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return Cell('n/a')
+    med = float(np.median(v))
+    return Cell(fmt(med) if len(v) == 1 else f'{fmt(med)} [{fmt(min(v))} - {fmt(max(v))}]', med)
+
+
+def _pct(x):
+    return f'{100 * x:.0f} %'
+
+
+def _ratio(x):
+    return f'{x:.2f}x'
+
+
+def _us(x):
+    return f'{1e6 * x:.0f} us'
+
+
+def _loads(values):
+    return Cell(', '.join(f'{v:.1f}' for v in values), float(np.median(values)))
+
+
+def tables_and_goals(results):
+    """Turn the rounds into the per-node and pipeline tables and the goal verdicts."""
+    rounds = len(results)
+    per_node = Table(
+        ['node', 'CPU new', 'CPU old', 'new / old', 'new / talker', 'rate new / old (per s)',
+         'CPU per event new', 'CPU per event: new / old', 'CPU per event: new / talker',
+         'load new; old (per round)'],
+        caption=f'CPU per node at 1 kHz, N = 40, plant 100 modes, in % of one core: median '
+                f'over {rounds} round(s) [min - max], ratios within each round; rate: plant '
+                'steps, observer samples folded in, monitor matches, talker messages '
+                'received, per wall second; CPU per event = CPU / rate:')
+    verdict = {}
+    tk = [r['talker']['cpu'] for r in results]
+    tk_per = [r['talker']['cpu'] / max(r['talker']['rate'], 1.0) for r in results]
+    for node in NODES:
+        new = [r['new'][node]['cpu'] for r in results]
+        old = [r['old'][node]['cpu'] for r in results]
+        per_new = [r['new'][node]['cpu'] / r['new'][node]['rate']
+                   if r['new'][node]['rate'] > 0 else math.nan for r in results]
+        per_old = [r['old'][node]['cpu'] / r['old'][node]['rate']
+                   if r['old'][node]['rate'] > 0 else math.nan for r in results]
+        r_old = [a / b for a, b in zip(new, old)]
+        r_tk = [a / b for a, b in zip(new, tk)]
+        verdict[node] = (float(np.median(r_old)), float(np.median(r_tk)),
+                         float(np.nanmedian([a / b for a, b in zip(per_new, per_old)])),
+                         float(np.nanmedian([a / b for a, b in zip(per_new, tk_per)])))
+        rates = ', '.join(f"{r['new'][node]['rate']:.0f} / {r['old'][node]['rate']:.0f}"
+                          for r in results)
+        per_node.add(node.replace('_node', ''), _spread(new, _pct), _spread(old, _pct),
+                     _spread(r_old, _ratio), _spread(r_tk, _ratio), Cell(rates),
+                     _spread(per_new, _us), _spread([a / b for a, b in zip(per_new, per_old)],
+                                                    _ratio),
+                     _spread([a / b for a, b in zip(per_new, tk_per)], _ratio),
+                     Cell('; '.join(f"{r['new']['load']:.1f}, {r['old']['load']:.1f}"
+                                    for r in results)))
+    per_node.add('bare talker', _spread(tk, _pct), '-', '-', '1x',
+                 Cell(', '.join(f"{r['talker']['rate']:.0f}" for r in results)),
+                 _spread(tk_per, _us), '-', '1x', _loads([r['talker']['load'] for r in results]))
+    pipe = Table(['code', 'total CPU (cores)', 'plant / observer / monitor',
+                  'at 1 kHz from the CPU per event (cores)', 'other processes (cores)',
+                  'load (per round)'],
+                 caption='The three-node pipeline at 1 kHz, total CPU of the three processes, '
+                         'median [min - max]:')
+    totals, per_event_total = {}, {}
+    for case in ('new', 'old'):
+        tot = [sum(r[case][n]['cpu'] for n in NODES) for r in results]
+        totals[case] = float(np.median(tot))
+        # at 1 kHz: plant and observer one event per period, the monitor one match
+        ext = [sum(r[case][n]['cpu'] / r[case][n]['rate'] * RATE if r[case][n]['rate'] > 0
+                   else math.nan for n in NODES) for r in results]
+        per_event_total[case] = float(np.nanmedian(ext))
+        parts = ' / '.join(_pct(float(np.median([r[case][n]['cpu'] for r in results])))
+                           for n in NODES)
+        pipe.add(case, _spread(tot, lambda x: f'{x:.2f}'), parts,
+                 _spread(ext, lambda x: f'{x:.2f}'),
+                 _spread([r[case]['other'] for r in results], lambda x: f'{x:.2f}'),
+                 _loads([r[case]['load'] for r in results]))
+    pipe.add('new / old', _spread([sum(r['new'][n]['cpu'] for n in NODES)
+                                   / sum(r['old'][n]['cpu'] for n in NODES) for r in results],
+                                  _ratio), '', '', '', '')
+    held = all(r[c][n]['rate'] >= HELD * RATE for r in results for c in ('new', 'old')
+               for n in NODES[:2]) and all(r['talker']['rate'] >= HELD * RATE for r in results)
+    basis = ('CPU per wall second (every plant, observer and the talker held 1 kHz)' if held
+             else 'CPU per event (plant, observer or talker below '
+             f'{HELD * RATE:.0f} per s in some round: the machine could not give them '
+             'the time, so CPU per second measures the scheduler share, not the code)')
+    i_old, i_tk = (0, 1) if held else (2, 3)
+    pipe_new = totals['new'] if held else per_event_total['new']
+    goals = [
+        Goal('each node at most 0.7x the same node on the previous main',
+             all(v[i_old] <= 0.7 for v in verdict.values()),
+             f'On {basis}. New / old per second: '
+             + ', '.join(f'{n} {v[0]:.2f}x' for n, v in verdict.items())
+             + '; per event: ' + ', '.join(f'{n} {v[2]:.2f}x' for n, v in verdict.items())),
+        Goal('each node at most 0.6x a bare rclpy talker at 1 kHz',
+             all(v[i_tk] <= 0.6 for v in verdict.values()),
+             'New / talker per second: '
+             + ', '.join(f'{n} {v[1]:.2f}x' for n, v in verdict.items())
+             + '; per event: ' + ', '.join(f'{n} {v[3]:.2f}x' for n, v in verdict.items())),
+        Goal('the three-node pipeline at 1 kHz at most 0.7 of a core', pipe_new <= 0.7,
+             f"new {totals['new']:.2f} cores measured (old {totals['old']:.2f}); at 1 kHz "
+             f"from the CPU per event: new {per_event_total['new']:.2f} "
+             f"(old {per_event_total['old']:.2f})")]
+    return [per_node, pipe], goals
+
+
+def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_REV, log=None):
+    """
+    Run the benchmark.
+
+    Parameters
+    ----------
+    quick : bool
+        One round, a 2 s window, no verdicts.
+    rounds : int, optional
+        Rounds (default 3; 1 in quick mode).
+    window : float, optional
+        Seconds measured per case (default 6).
+    old_tree, old_rev : str
+        Checkout of the previous main, made from `old_rev` if missing.
+    log : file, optional
+        Progress lines (default stderr).
+
+    Returns
+    -------
+    Section
+
+    """
+    start = time.perf_counter()
+    log = sys.stderr if log is None else log
+    rounds = rounds or (1 if quick else 3)
+    window = window or (2.0 if quick else 6.0)
+    old = ensure_tree(old_tree, old_rev)
+    load0 = os.getloadavg()
+    results = measure_rounds(rounds, window, old_tree, log)
+    tables, goals = tables_and_goals(results)
+    if quick:
+        goals = [Goal('quick mode: no verdicts', None)]
+    notes = [__doc__.split('\n\n', 1)[1].strip(),
+             f'New: {revision(REPO)} (with uncommitted changes if any), {REPO}; old: {old}, '
+             f'{old_tree}; order per round: '
+             + '; '.join(' -> '.join(r['order']) for r in results) + '.',
+             'Load average (1, 5, 15 min) at the start: '
+             + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
+             + ', '.join(f'{v:.2f}' for v in os.getloadavg())
+             + f'; {os.cpu_count()} cores shared with other sessions.']
+    section = Section(NAME, TITLE, tables=tables, goals=goals, notes=notes)
+    section.seconds = time.perf_counter() - start
+    return section
+
+
+def main(argv=None):
+    """Command line (see the module docstring)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--rounds', type=int)
+    parser.add_argument('--window', type=float)
+    parser.add_argument('--old-tree', default=OLD_TREE)
+    parser.add_argument('--old-rev', default=OLD_REV)
+    parser.add_argument('--quick', action='store_true')
+    args = parser.parse_args(argv)
+    section = run(args.quick, args.rounds, args.window, args.old_tree, args.old_rev,
+                  log=sys.stderr)
+    print(section.markdown())
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
