@@ -187,6 +187,18 @@ def _loads(values):
     return Cell(', '.join(f'{v:.1f}' for v in values), float(np.median(values)))
 
 
+def events(result, node):
+    """
+    Events per wall second that `node` handled in one case's `result`.
+
+    Plant: steps; observer: samples folded in; monitor: the plant's steps
+    (it takes one ``true_state`` per step and one ``estimate`` per observer
+    tick; its own counter, matches, drops when it is starved of CPU and
+    pairs late, so it would count the same work as fewer events).
+    """
+    return result['plant_node' if node == 'monitor_node' else node]['rate']
+
+
 def tables_and_goals(results):
     """Turn the rounds into the per-node and pipeline tables and the goal verdicts."""
     rounds = len(results)
@@ -197,17 +209,18 @@ def tables_and_goals(results):
         caption=f'CPU per node at 1 kHz, N = 40, plant 100 modes, in % of one core: median '
                 f'over {rounds} round(s) [min - max], ratios within each round; rate: plant '
                 'steps, observer samples folded in, monitor matches, talker messages '
-                'received, per wall second; CPU per event = CPU / rate:')
+                'received, per wall second; CPU per event = CPU / events per s, '
+                "the monitor's events being the plant's steps (see `events`):")
     verdict = {}
     tk = [r['talker']['cpu'] for r in results]
     tk_per = [r['talker']['cpu'] / max(r['talker']['rate'], 1.0) for r in results]
     for node in NODES:
         new = [r['new'][node]['cpu'] for r in results]
         old = [r['old'][node]['cpu'] for r in results]
-        per_new = [r['new'][node]['cpu'] / r['new'][node]['rate']
-                   if r['new'][node]['rate'] > 0 else math.nan for r in results]
-        per_old = [r['old'][node]['cpu'] / r['old'][node]['rate']
-                   if r['old'][node]['rate'] > 0 else math.nan for r in results]
+        per_new = [r['new'][node]['cpu'] / events(r['new'], node)
+                   if events(r['new'], node) > 0 else math.nan for r in results]
+        per_old = [r['old'][node]['cpu'] / events(r['old'], node)
+                   if events(r['old'], node) > 0 else math.nan for r in results]
         r_old = [a / b for a, b in zip(new, old)]
         r_tk = [a / b for a, b in zip(new, tk)]
         verdict[node] = (float(np.median(r_old)), float(np.median(r_tk)),
@@ -234,8 +247,8 @@ def tables_and_goals(results):
     for case in ('new', 'old'):
         tot = [sum(r[case][n]['cpu'] for n in NODES) for r in results]
         totals[case] = float(np.median(tot))
-        # at 1 kHz: plant and observer one event per period, the monitor one match
-        ext = [sum(r[case][n]['cpu'] / r[case][n]['rate'] * RATE if r[case][n]['rate'] > 0
+        # at 1 kHz: one event of each node per period
+        ext = [sum(r[case][n]['cpu'] / events(r[case], n) * RATE if events(r[case], n) > 0
                    else math.nan for n in NODES) for r in results]
         per_event_total[case] = float(np.nanmedian(ext))
         parts = ' / '.join(_pct(float(np.median([r[case][n]['cpu'] for r in results])))
