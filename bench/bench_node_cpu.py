@@ -5,6 +5,7 @@ Usage::
 
     .venv/bin/python bench/bench_node_cpu.py [--old-tree /tmp/oldmain] [--old-rev aeda403]
                                              [--rounds 3] [--window 6]
+    .venv/bin/python bench/bench_node_cpu.py split NODE [SECONDS]
 
 Not a ``run.py`` row: it needs a checkout of the previous revision (made
 with ``git worktree add --detach OLD_TREE OLD_REV`` if ``--old-tree`` does
@@ -331,8 +332,130 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
     return section
 
 
+class Clock:
+    """CPU time of this thread (``time.thread_time``) inside wrapped functions, by label."""
+
+    def __init__(self):
+        """Start with no labels."""
+        self.seconds = {}
+
+    def wrap(self, owner, name, label):
+        """Replace ``owner.name`` by a timed copy (signature kept for rclpy's inspection)."""
+        import functools
+        func = getattr(owner, name)
+        clock, seconds = time.thread_time, self.seconds
+        seconds.setdefault(label, 0.0)
+
+        @functools.wraps(func)
+        def timed(*args, **kwargs):
+            start = clock()
+            try:
+                return func(*args, **kwargs)
+            finally:
+                seconds[label] += clock() - start
+        setattr(owner, name, timed)
+
+
+def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
+    """
+    Split one node's CPU at 1 kHz: its callbacks, their publishes and decodes, the rest.
+
+    The node of this checkout runs in this process on the events executor
+    (`beam_observer.ros.runner.spin_for`), the other two of the pipeline as
+    the installed executables, parameters as in `measure_pipeline`.  Its
+    ``on_*`` callbacks, ``rclpy`` ``Publisher.publish`` and the codec's
+    ``JointStateReader.__call__`` are wrapped with ``time.thread_time``
+    (a fraction of a microsecond per call), so the parts are CPU time of
+    the spinning thread, unaffected by the time it waits for a core.
+
+    Returns
+    -------
+    dict
+        Fractions of one core: ``process`` (all threads), ``thread`` (the
+        spinning thread), ``callbacks``, ``publish``, ``decode``, one entry
+        per callback, ``outside`` (thread less callbacks: the executor's
+        wait, take and dispatch); ``rate`` of the node's events and ``load``.
+
+    """
+    import importlib
+
+    import rclpy
+    import rclpy.publisher
+    from beam_observer.recorded.cdr import JointStateReader
+    from beam_observer.ros.runner import make_executor, spin_for
+    from beam_observer.testing import node_executable, NodeProcess
+    from executor_cpu import PROFILED
+    from rclpy.parameter import Parameter
+    from ros_run import environment
+    work = tempfile.mkdtemp(prefix='beam_split_')
+    env = environment(work)
+    values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
+              'use_sim_time': False}
+    ros_args = ['-r', '__ns:=/beam']
+    for k, v in values.items():
+        ros_args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
+    procs = [NodeProcess(node_executable(n), ros_args, env, os.path.join(work, f'{n}.log'))
+             for n in NODES if n != node]
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    module, cls_name = PROFILED[node]
+    cls = getattr(importlib.import_module(module), cls_name)
+    clock = Clock()
+    callbacks = [n for n in vars(cls) if n.startswith('on_') and callable(getattr(cls, n))]
+    for name in callbacks:
+        clock.wrap(cls, name, name)
+    clock.wrap(rclpy.publisher.Publisher, 'publish', 'publish')
+    clock.wrap(JointStateReader, '__call__', 'decode')
+    context = rclpy.Context()
+    context.init(domain_id=int(env['ROS_DOMAIN_ID']))
+    instance = cls(context=context, namespace='beam',
+                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+    ex = make_executor('events', context)
+    ex.add_node(instance)
+
+    def count():
+        if node == 'observer_node':
+            return instance.estimator.processed
+        if node == 'plant_node':
+            return instance.step_index
+        return instance.matches
+    try:
+        end = time.monotonic() + warmup
+        while time.monotonic() < end:
+            spin_for(ex, 0.2)
+        s0, n0 = dict(clock.seconds), count()
+        p0, t0, w0 = time.process_time(), time.thread_time(), time.monotonic()
+        end = w0 + seconds
+        while time.monotonic() < end:
+            spin_for(ex, 0.2)
+        wall = time.monotonic() - w0
+        out = {k: (clock.seconds[k] - s0[k]) / wall for k in clock.seconds}
+        out['callbacks'] = sum(out[k] for k in callbacks)
+        out['process'] = (time.process_time() - p0) / wall
+        out['thread'] = (time.thread_time() - t0) / wall
+        out['outside'] = out['thread'] - out['callbacks']
+        out['rate'] = (count() - n0) / wall
+        out['load'] = os.getloadavg()[0]
+        return out
+    finally:
+        for p in procs:
+            p.stop()
+        ex.shutdown(timeout_sec=1.0)
+        instance.destroy_node()
+        context.try_shutdown()
+
+
 def main(argv=None):
     """Command line (see the module docstring)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ['split']:
+        # split NODE [SECONDS]: the node's CPU by part (callbacks, publish, decode, rest)
+        out = cpu_split(argv[1], float(argv[2]) if len(argv) > 2 else 8.0)
+        rate, load = out.pop('rate'), out.pop('load')
+        print(f'{argv[1]}: {rate:.0f} events per s, load {load:.1f}; CPU in % of one core '
+              '(publish and decode are inside the callbacks):')
+        for k, v in sorted(out.items(), key=lambda kv: -kv[1]):
+            print(f'  {k}: {100 * v:.1f} %  ({1e6 * v / max(rate, 1.0):.0f} us per event)')
+        return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--rounds', type=int)
     parser.add_argument('--window', type=float)
