@@ -62,7 +62,11 @@ OLD_TREE = '/tmp/oldmain'
 CASES = ('old', 'new', 'talker')
 RATE = 1000.0
 HELD = 0.95       # a node "holds 1 kHz" at this share of it
-LAUNCH = ('import sys, beam_observer, beam_observer.entry as e; '
+# The venv's editable install of this checkout adds a finder after sys.path's: it would
+# serve a module missing from the old checkout from this one; dropped, so nothing mixes.
+ISOLATE = ('import sys; sys.meta_path[:] = [f for f in sys.meta_path if "Editable" not in '
+           'getattr(f, "__name__", type(f).__name__)]; ')
+LAUNCH = (ISOLATE + 'import beam_observer, beam_observer.entry as e; '
           'print("beam_observer from", beam_observer.__file__, flush=True); '
           'sys.exit(e.{node}())')
 
@@ -338,13 +342,15 @@ class Clock:
     def __init__(self):
         """Start with no labels."""
         self.seconds = {}
+        self.calls = {}
 
     def wrap(self, owner, name, label):
         """Replace ``owner.name`` by a timed copy (signature kept for rclpy's inspection)."""
         import functools
         func = getattr(owner, name)
-        clock, seconds = time.thread_time, self.seconds
+        clock, seconds, calls = time.thread_time, self.seconds, self.calls
         seconds.setdefault(label, 0.0)
+        calls.setdefault(label, 0)
 
         @functools.wraps(func)
         def timed(*args, **kwargs):
@@ -353,6 +359,7 @@ class Clock:
                 return func(*args, **kwargs)
             finally:
                 seconds[label] += clock() - start
+                calls[label] += 1
         setattr(owner, name, timed)
 
 
@@ -366,7 +373,10 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
     ``on_*`` callbacks, ``rclpy`` ``Publisher.publish`` and the codec's
     ``JointStateReader.__call__`` are wrapped with ``time.thread_time``
     (a fraction of a microsecond per call), so the parts are CPU time of
-    the spinning thread, unaffected by the time it waits for a core.
+    the spinning thread, unaffected by the time it waits for a core.  With
+    ``PYTHONPATH`` pointing at the previous main (and ``python -P``), the
+    same split of its node (its partners, the installed executables, then
+    run the old code too).
 
     Returns
     -------
@@ -374,14 +384,14 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         Fractions of one core: ``process`` (all threads), ``thread`` (the
         spinning thread), ``callbacks``, ``publish``, ``decode``, one entry
         per callback, ``outside`` (thread less callbacks: the executor's
-        wait, take and dispatch); ``rate`` of the node's events and ``load``.
+        wait, take and dispatch); ``rate`` of the node's events and ``load``;
+        ``per_call`` (s per call) and ``calls`` (per s) of each wrapped function.
 
     """
     import importlib
 
     import rclpy
     import rclpy.publisher
-    from beam_observer.recorded.cdr import JointStateReader
     from beam_observer.ros.runner import make_executor, spin_for
     from beam_observer.testing import node_executable, NodeProcess
     from executor_cpu import PROFILED
@@ -404,7 +414,12 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
     for name in callbacks:
         clock.wrap(cls, name, name)
     clock.wrap(rclpy.publisher.Publisher, 'publish', 'publish')
-    clock.wrap(JointStateReader, '__call__', 'decode')
+    try:
+        from beam_observer.recorded.cdr import JointStateReader
+    except ImportError:         # the previous main (``PYTHONPATH``): no codec
+        JointStateReader = None
+    if JointStateReader is not None:
+        clock.wrap(JointStateReader, '__call__', 'decode')
     context = rclpy.Context()
     context.init(domain_id=int(env['ROS_DOMAIN_ID']))
     instance = cls(context=context, namespace='beam',
@@ -422,7 +437,7 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         end = time.monotonic() + warmup
         while time.monotonic() < end:
             spin_for(ex, 0.2)
-        s0, n0 = dict(clock.seconds), count()
+        s0, c0, n0 = dict(clock.seconds), dict(clock.calls), count()
         p0, t0, w0 = time.process_time(), time.thread_time(), time.monotonic()
         end = w0 + seconds
         while time.monotonic() < end:
@@ -435,6 +450,9 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         out['outside'] = out['thread'] - out['callbacks']
         out['rate'] = (count() - n0) / wall
         out['load'] = os.getloadavg()[0]
+        out['per_call'] = {k: (clock.seconds[k] - s0[k]) / max(clock.calls[k] - c0[k], 1)
+                           for k in clock.seconds if clock.calls[k] > c0[k]}
+        out['calls'] = {k: (clock.calls[k] - c0[k]) / wall for k in clock.seconds}
         return out
     finally:
         for p in procs:
@@ -448,13 +466,20 @@ def main(argv=None):
     """Command line (see the module docstring)."""
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ['split']:
+        if os.environ.get('PYTHONPATH'):
+            exec(ISOLATE)       # the checkout on PYTHONPATH alone (see ISOLATE)
         # split NODE [SECONDS]: the node's CPU by part (callbacks, publish, decode, rest)
         out = cpu_split(argv[1], float(argv[2]) if len(argv) > 2 else 8.0)
         rate, load = out.pop('rate'), out.pop('load')
-        print(f'{argv[1]}: {rate:.0f} events per s, load {load:.1f}; CPU in % of one core '
+        per_call, calls = out.pop('per_call'), out.pop('calls')
+        import beam_observer
+        print(f'{argv[1]} of {os.path.dirname(os.path.dirname(beam_observer.__file__))}: '
+              f'{rate:.0f} events per s, load {load:.1f}; CPU in % of one core '
               '(publish and decode are inside the callbacks):')
         for k, v in sorted(out.items(), key=lambda kv: -kv[1]):
-            print(f'  {k}: {100 * v:.1f} %  ({1e6 * v / max(rate, 1.0):.0f} us per event)')
+            call = (f', {calls[k]:.0f} calls per s, {1e6 * per_call[k]:.1f} us per call'
+                    if k in per_call else '')
+            print(f'  {k}: {100 * v:.1f} %  ({1e6 * v / max(rate, 1.0):.0f} us per event{call})')
         return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--rounds', type=int)
