@@ -34,6 +34,13 @@ once per 5 s per reason, cut short (see `beam_observer.ros.messages.cut`).
 Matching and the one-source guard (`MatchingBuffer`, `SingleSource`) are
 in the core, `beam_observer.core.matching`, which says how they work.
 
+On the wire: ``true_state`` and ``estimate`` are taken as serialized bytes
+(with their message info, for the one-source guard) and decoded by
+`beam_observer.recorded.cdr.JointStateReader`; bytes that are not a
+little-endian CDR JointState are rejected as ``malformed``.  The four
+results are written into pre-encoded buffers and published as bytes, each
+only while it has a subscriber (docs/codec.md).
+
 Freshness
     ``||e||^2`` is fresh while a match happened within `STALE_AFTER` seconds
     in the node clock (simulated time under ``use_sim_time``) and in wall
@@ -50,9 +57,10 @@ from beam_observer.core.matching import (
     arrive, buffers_status, CLEAN_RUN, error_status, MatchingBuffer, orders_fallen,
     publishers_status, QUIET, share_beyond_n, SingleSource, why_stale)
 from beam_observer.core.projection import deflection_grid, error_blocks, GRID_POINTS
+from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
+from beam_observer.recorded.templates import Float64Template, JointStateTemplate
 from beam_observer.ros import diagnostics
-from beam_observer.ros.messages import (
-    cut, describe_names, JointStateWriter, read_vector, SampleError, stamp_to_ns)
+from beam_observer.ros.messages import cut, describe_names, read_vector, SampleError
 from beam_observer.ros.params import (
     create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
     set_parameters_callback)
@@ -88,7 +96,13 @@ class MonitorNode(Node):
         self.last_state = None          # state_error_sq at the last match
         self.last_deflection = None     # deflection_error at the last match (m)
         self.truth_modes = None         # M of the last true_state used
-        self._error_msg = JointStateWriter(self.mode_names, ('position', 'velocity'))
+        n = len(self.mode_names)
+        self._error_msg = JointStateTemplate(self.mode_names, n_position=n, n_velocity=n)
+        self._norm_msg, self._state_msg, self._deflection_msg = (
+            Float64Template(), Float64Template(), Float64Template())
+        # the truth's names (mode_1 .. mode_M) are learned from its messages
+        self._readers = {'true_state': JointStateReader(),
+                         'estimate': JointStateReader(self.mode_names)}
         self.true = MatchingBuffer('true_state')
         self.estimates = MatchingBuffer('estimate')
         self.first = None
@@ -109,9 +123,9 @@ class MonitorNode(Node):
         # (msg, info) callbacks that the events executor can call too
         # the hot topics: qos_overrides.<topic>.<publisher|subscription>.<policy> apply
         sub_true = create_subscription(self, JointState, 'true_state',
-                                       message_info_callback(self.on_true), qos)
+                                       message_info_callback(self.on_true), qos, raw=True)
         sub_est = create_subscription(self, JointState, 'estimate',
-                                      message_info_callback(self.on_estimate), qos)
+                                      message_info_callback(self.on_estimate), qos, raw=True)
         self.sources = {'true_state': SingleSource('true_state', sub_true),
                         'estimate': SingleSource('estimate', sub_est)}
         self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings),
@@ -162,8 +176,12 @@ class MonitorNode(Node):
             names = self._truth_names[m] = self.truth_names[:m]
         return names
 
-    def _read(self, msg, topic):
+    def _read(self, raw, topic):
         try:
+            try:
+                msg = self._readers[topic](raw)
+            except MalformedMessage as err:
+                raise SampleError('malformed', str(err)) from None
             names = self._names_of(msg, topic)
             xi = read_vector(msg, 'position', names)
             eta = read_vector(msg, 'velocity', names)
@@ -173,7 +191,7 @@ class MonitorNode(Node):
             self.last_reject = f'{topic}: {err}'
             self._warn(key, f'rejected a message on {topic}: {err}')
             return None
-        return stamp_to_ns(msg.header.stamp), xi, eta
+        return msg.stamp_ns, xi, eta
 
     def _admit(self, topic, info):
         source = self.sources[topic]
@@ -204,11 +222,11 @@ class MonitorNode(Node):
             for i in infos) or 'none', 600)
 
     def on_true(self, msg, info):
-        """Store the true state; match a waiting estimate."""
+        """Store the true state (`msg`: its serialized bytes); match a waiting estimate."""
         self._receive(msg, info, 'true_state', self.true, self.estimates)
 
     def on_estimate(self, msg, info):
-        """Match the estimate with the true state of the same stamp."""
+        """Match the estimate (`msg`: its serialized bytes) with the true state of its stamp."""
         self._receive(msg, info, 'estimate', self.estimates, self.true)
 
     def _receive(self, msg, info, topic, mine, other):
@@ -271,13 +289,14 @@ class MonitorNode(Node):
         # publish costs tens of us (the error JointState most).
         norm, error, state_sq, defl = self._subscribed
         if norm():
-            self.pub_norm.publish(Float64(data=e2))
+            self.pub_norm.publish(self._norm_msg.fill(e2))
         if error():
-            self.pub_error.publish(self._error_msg.fill(stamp, delta, small_delta))
+            self.pub_error.publish(self._error_msg.fill(stamp, position=delta,
+                                                        velocity=small_delta))
         if state_sq():
-            self.pub_state.publish(Float64(data=state))
+            self.pub_state.publish(self._state_msg.fill(state))
         if defl():
-            self.pub_deflection.publish(Float64(data=deflection))
+            self.pub_deflection.publish(self._deflection_msg.fill(deflection))
         period_ns = int(self.settings['monitor.log_period'] * NS)
         if self._next_log_ns is None or stamp >= self._next_log_ns:
             self._next_log_ns = stamp + period_ns

@@ -29,7 +29,9 @@ def _names(n=4):
 
 
 def _state(stamp, value, n=4):
-    return joint_state(stamp, _names(n), np.full(n, value), np.full(n, value))
+    """Return the serialized JointState of `n` modes at `value` (the monitor takes bytes)."""
+    return serialize_message(joint_state(stamp, _names(n), np.full(n, value),
+                                         np.full(n, value)))
 
 
 def _status(statuses, concern):
@@ -112,6 +114,20 @@ def test_matched_error_is_fresh_then_stale_in_node_time_and_in_wall_time(lone_mo
 def test_nothing_received_is_stale_not_ok(lone_monitor):
     error = _status(lone_monitor.monitor.diagnostic_statuses(), 'error')
     assert error.level == STALE and 'no matched stamps yet' in error.message
+
+
+def test_malformed_bytes_are_rejected_by_reason_and_matching_goes_on(lone_monitor):
+    # true_state and estimate are taken raw: bytes no typed publisher would send
+    mon = lone_monitor.monitor
+    good = _state(3 * NS, 1.0)
+    for k, raw in enumerate((b'\x00\x00' + good[2:], good[:20], b'', b'\x00\x01\x00\x00')):
+        mon.on_true(raw, {'publication_sequence_number': k + 1})
+        mon.on_estimate(raw, {'publication_sequence_number': k + 1})
+    assert mon.rejected == {('true_state', 'malformed'): 4, ('estimate', 'malformed'): 4}
+    assert mon.last_reject.startswith('estimate: malformed'), mon.last_reject
+    mon.on_true(good, {'publication_sequence_number': 5})
+    mon.on_estimate(_state(3 * NS, 0.5), {'publication_sequence_number': 5})
+    assert mon.matches == 1 and mon.last == pytest.approx(8 * 0.25)
 
 
 def _info(seq):

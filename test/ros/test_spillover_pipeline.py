@@ -160,6 +160,7 @@ def test_impossible_plants_are_refused_through_the_parameter_service(ros_context
 def test_monitor_measures_agree_with_the_model_and_odd_truths_are_rejected(ros_context):
     """A truth of M = 40 modes, an estimate of N = 6: the three measures of `spillover`."""
     from beam_observer.ros.messages import joint_state
+    from rclpy.serialization import serialize_message
     from beam_observer.core.projection import deflection_error, deflection_grid
     from beam_observer.core.projection import error_norm_sq, state_error_sq
     with Pipeline(ros_context, {'modes': 6, 'plant.modes': 40}, nodes=('monitor',),
@@ -168,8 +169,9 @@ def test_monitor_measures_agree_with_the_model_and_odd_truths_are_rejected(ros_c
         rng = np.random.default_rng(3)
         truth, est = rng.standard_normal(80), rng.standard_normal(12)
         names = [f'mode_{j + 1}' for j in range(40)]
-        mon.on_true(joint_state(NS, names, truth[:40], truth[40:]), None)
-        mon.on_estimate(joint_state(NS, names[:6], est[:6], est[6:]), None)
+        # (the monitor takes serialized bytes)
+        mon.on_true(serialize_message(joint_state(NS, names, truth[:40], truth[40:])), None)
+        mon.on_estimate(serialize_message(joint_state(NS, names[:6], est[:6], est[6:])), None)
         assert mon.matches == 1
         grid = deflection_grid(Settings({'modes': 6}).system(40).spectrum)
         assert mon.last == pytest.approx(error_norm_sq(truth, est), rel=1e-12)
@@ -179,7 +181,7 @@ def test_monitor_measures_agree_with_the_model_and_odd_truths_are_rejected(ros_c
         assert mon.share_beyond_n() == pytest.approx(1 - mon.last / mon.last_state)
         # a truth of fewer than N modes, or more than plant.modes: rejected, named
         for m in (5, 41):
-            mon.on_true(joint_state(2 * NS, [f'mode_{j + 1}' for j in range(m)],
-                                    np.zeros(m), np.zeros(m)), None)
+            mon.on_true(serialize_message(joint_state(
+                2 * NS, [f'mode_{j + 1}' for j in range(m)], np.zeros(m), np.zeros(m))), None)
         assert mon.rejected == {('true_state', 'wrong_names'): 2}
         assert '6 <= M <= 40 (plant.modes)' in mon.last_reject, mon.last_reject
