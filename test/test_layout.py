@@ -4,9 +4,9 @@ The folders are the layers, and imports go down only (README.md, "Layout").
 ``core`` (real-time mathematics) imports nothing of the package above it;
 ``config`` imports the core; ``studies`` import the core; ``recorded``
 (bags without ROS) imports the core and the config; ``ros`` may import all
-four.  Nothing but ``ros`` and the top-level programs and pytest
-plugin (``cli``, ``entry``, ``testing``) imports ROS, not even inside a
-function.  Checked twice: statically (every ``import`` statement of every
+four.  Nothing but ``ros`` and the programs and pytest plugin (``cli``,
+a package by command family; ``entry``; ``testing``) imports ROS, and the
+CLI only inside the function of a ROS command.  Checked twice: statically (every ``import`` statement of every
 module, read with `ast`, so a lazy import counts), and by importing the
 ROS-free layers and the CLI in a fresh interpreter and looking at
 ``sys.modules`` (so an import done by an earlier test cannot hide one).
@@ -40,6 +40,10 @@ ROS_MODULES = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs',
                'rpyutils', 'ament_flake8', 'ament_pep257'}
 #: What importing the ROS-free layers and the CLI must leave out of ``sys.modules``.
 ROS_FREE = ('core', 'config', 'studies', 'recorded')
+#: The programs that are packages (``cli``: one module per command family).  A program sits
+#: above every layer, like the top-level modules: it may import any of them (``ros`` only
+#: inside the function that runs a ROS command), and no layer imports it.
+PROGRAMS = ('cli',)
 
 
 def _is_ros(module):
@@ -87,10 +91,44 @@ def _modules(layer):
 def test_every_module_is_in_a_layer():
     """Only the programs and the plugin stay at the top; no other folder appears."""
     top = sorted(os.path.basename(p) for p in glob.glob(os.path.join(PACKAGE, '*.py')))
-    assert top == ['__init__.py', '__main__.py', 'blas.py', 'cli.py', 'entry.py', 'testing.py']
+    assert top == ['__init__.py', '__main__.py', 'blas.py', 'entry.py', 'testing.py']
     folders = sorted(d for d in os.listdir(PACKAGE) if os.path.isfile(
         os.path.join(PACKAGE, d, '__init__.py')))
-    assert folders == sorted(ALLOWED)
+    assert folders == sorted([*ALLOWED, *PROGRAMS])
+
+
+def test_no_layer_imports_a_program(tmp_path):
+    """``cli`` is a program, not a layer: no layer, not even ``ros``, may import it."""
+    assert layer_of('beam_observer.cli.model') == 'cli'
+    bad = tmp_path / 'bad.py'
+    bad.write_text('from beam_observer.cli import main\nimport beam_observer.cli.recorded\n')
+    for layer in ALLOWED:
+        assert len(violations(str(bad), layer)) == 2, layer
+
+
+def module_level_ros_imports(path):
+    """Return the ROS modules (and ``beam_observer.ros``) `path` imports at module level."""
+    with open(path, encoding='utf-8') as fh:
+        tree = ast.parse(fh.read(), path)
+    names = []
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.append(node.module)
+    return [n for n in names if _is_ros(n) or n.startswith('beam_observer.ros')]
+
+
+def test_the_cli_imports_ros_only_inside_a_function(tmp_path):
+    """A ROS import of ``cli/`` sits in the function of its command (record, play)."""
+    found = [f'{os.path.basename(p)}: {n}' for p in _modules('cli')
+             for n in module_level_ros_imports(p)]
+    assert len(_modules('cli')) >= 4 and found == [], '\n'.join(found)
+    probe = tmp_path / 'probe.py'
+    probe.write_text('import rclpy\nfrom beam_observer.ros import runner\n'
+                     'def f():\n    from beam_observer.ros import record_play\n')
+    assert module_level_ros_imports(str(probe)) == ['rclpy', 'beam_observer.ros']
+
 
 
 @pytest.mark.parametrize('layer', sorted(ALLOWED))
@@ -134,7 +172,7 @@ def loaded_ros_modules(modules):
 def ros_free_modules():
     """Every module of core, config, studies, recorded, the package, CLI and ``__main__``."""
     names = ['beam_observer', 'beam_observer.cli', 'beam_observer.entry', 'beam_observer.blas']
-    for layer in ROS_FREE:
+    for layer in (*ROS_FREE, *PROGRAMS):
         names += [f'beam_observer.{layer}.' + os.path.splitext(os.path.basename(p))[0]
                   for p in _modules(layer) if not p.endswith('__init__.py')]
     return names
@@ -143,6 +181,7 @@ def ros_free_modules():
 def test_importing_core_studies_config_and_cli_loads_no_rclpy():
     modules = ros_free_modules()
     assert 'beam_observer.core.observer' in modules and 'beam_observer.config.settings' in modules
+    assert 'beam_observer.cli.recorded' in modules
     assert len(modules) >= 25
     assert loaded_ros_modules(modules) == []
 
