@@ -6,8 +6,8 @@ The folders are the layers, and imports go down only (README.md, "Layout").
 (bags without ROS) imports the core and the config; ``ros`` may import all
 four.  Nothing but ``ros`` and the programs and pytest plugin (``cli``,
 a package by command family; ``entry``; ``testing``) imports ROS, and the
-CLI only inside the function of a ROS command.  Checked twice: statically (every ``import`` statement of every
-module, read with `ast`, so a lazy import counts), and by importing the
+CLI only inside the function of a ROS command.  Checked twice:
+statically (every ``import`` statement of every module, read with `ast`, so a lazy import counts), and by importing the
 ROS-free layers and the CLI in a fresh interpreter and looking at
 ``sys.modules`` (so an import done by an earlier test cannot hide one).
 These tests need no ROS themselves: they run in ``make test-core`` too.
@@ -128,7 +128,6 @@ def test_the_cli_imports_ros_only_inside_a_function(tmp_path):
     probe.write_text('import rclpy\nfrom beam_observer.ros import runner\n'
                      'def f():\n    from beam_observer.ros import record_play\n')
     assert module_level_ros_imports(str(probe)) == ['rclpy', 'beam_observer.ros']
-
 
 
 @pytest.mark.parametrize('layer', sorted(ALLOWED))
