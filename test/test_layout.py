@@ -2,14 +2,14 @@
 The folders are the layers, and imports go down only (README.md, "Layout").
 
 ``core`` (real-time mathematics) imports nothing of the package above it;
-``config`` imports the core; ``studies`` import the core; ``recorded``
-(bags without ROS) imports the core and the config; ``ros`` may import all
-four.  Nothing but ``ros`` and the programs and pytest plugin (``cli``,
-a package by command family; ``entry``; ``testing``) imports ROS, and the
-CLI only inside the function of a ROS command.  Checked twice:
-statically (every ``import`` statement of every module, read with `ast`,
-so a lazy import counts), and by importing the ROS-free layers and the CLI in a fresh interpreter and looking at
-``sys.modules`` (so an import done by an earlier test cannot hide one).
+``config`` imports the core; ``studies`` import the core; ``recorded`` (bags
+without ROS) imports the core and the config; ``ros`` may import all four.
+Nothing but ``ros`` and the programs and pytest plugin (``cli``, a package by
+command family; ``entry``; ``testing``) imports ROS, and the CLI only inside
+the function of a ROS command. Checked twice: statically (every ``import``
+statement of every module, read with `ast`, so a lazy import counts), and by
+importing the ROS-free layers and the CLI in a fresh interpreter and looking
+at ``sys.modules`` (so an import done by an earlier test cannot hide one).
 These tests need no ROS themselves: they run in ``make test-core`` too.
 """
 
