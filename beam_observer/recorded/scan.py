@@ -188,15 +188,7 @@ def mcap_blocks(files, topics, totals=None, inner=True):
                 raise BagError(f'{path}: not an MCAP file')
             crc = zlib.crc32(head)
             while True:
-                at = fh.tell()
-                head = fh.read(9)
-                if len(head) < 9:
-                    raise BagError(f'{path}: cut short (no data end record); nothing written')
-                op, length = _REC.unpack(head)
-                left = size - fh.tell()
-                if length > left:
-                    raise BagError(f'{path}: a record declares {length} bytes, {left} are left '
-                                   'in the file (cut short or corrupt); nothing written')
+                at, head, op, length = _record_head(fh, path, size, '(no data end record)')
                 if op not in (0x04, 0x05, 0x06, _DATA_END, _FOOTER, 0x03) \
                         and length > _PIECE:
                     crc = _skip(fh, length, zlib.crc32(head, crc), path, op)  # streamed
@@ -245,6 +237,30 @@ def mcap_blocks(files, topics, totals=None, inner=True):
 _PIECE = 1 << 20      # records other than chunks and messages are read in pieces this long
 
 
+def _record_head(fh, path, size, missing, what='', cap=None):
+    """
+    Read the 9-byte head of the record at ``fh.tell()``: ``(at, head, opcode, length)``.
+
+    Raises
+    ------
+    BagError
+        Fewer than 9 bytes left (``cut short`` `missing`); a length longer
+        than what is left of the file (``a`` `what` ``record declares``), or
+        than `cap`.
+
+    """
+    at = fh.tell()
+    head = fh.read(9)
+    if len(head) < 9:
+        raise BagError(f'{path}: cut short {missing}; nothing written')
+    op, length = _REC.unpack(head)
+    left = size - at - 9
+    if length > left or cap is not None and length > cap:
+        raise BagError(f'{path}: a {what}record declares {length} bytes, {left} are left in '
+                       'the file (cut short or corrupt); nothing written')
+    return at, head, op, length
+
+
 def _skip(fh, length, crc, path, op):
     """Read a long record of no interest in pieces, for the data-section CRC only."""
     if op == 0x09:                 # an attachment holds its own CRC: check it
@@ -290,15 +306,8 @@ def _check_summary(path, fh, size, chunks, indexes=None):
         return
     crc = 0
     while True:
-        at = fh.tell()
-        head = fh.read(9)
-        if len(head) < 9:
-            raise BagError(f'{path}: cut short in the summary (no footer); nothing written')
-        op, length = _REC.unpack(head)
-        left = size - fh.tell()
-        if length > left or length > MAX_CHUNK_BYTES:
-            raise BagError(f'{path}: a summary record declares {length} bytes, {left} are '
-                           'left in the file (cut short or corrupt); nothing written')
+        at, head, op, length = _record_head(fh, path, size, 'in the summary (no footer)',
+                                            'summary ', MAX_CHUNK_BYTES)
         body = fh.read(length)
         if op == _FOOTER:
             if length != 20 or at + 9 + 20 + 8 != size or fh.read(8) != _MAGIC:
