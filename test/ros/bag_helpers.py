@@ -87,11 +87,12 @@ def assert_played_bag_gives_the_replay(pipe, ros_context, path, settings, at_lea
     """
     ``play --clock`` the bag at `path` into `pipe`'s observer; its estimates are the replay's.
 
-    Every ``corrected`` estimate the node publishes (at least `at_least`:
+    Every ``corrected`` estimate the node publishes (more than `at_least`:
     one per timer tick that folded samples in, fewer than the samples when
-    the executor takes several ``/clock`` messages before a tick) is the
-    replay's of `settings` at its stamp, to 1e-12; nothing is rejected and
-    no input gap counted.
+    the executor takes several ``/clock`` messages before a tick, far fewer
+    on a loaded machine) is the replay's of `settings` at its stamp, to
+    1e-12; the last is within 50 ms of the bag's end; nothing is rejected
+    and no input gap counted.
     """
     published = pipe.record('estimate', JointState, transform=lambda m: (
         m.header.frame_id, m.header.stamp.sec * NS + m.header.stamp.nanosec,
@@ -102,6 +103,10 @@ def assert_played_bag_gives_the_replay(pipe, ros_context, path, settings, at_lea
     by_stamp = dict(zip(res.stamps, res.states))
     corrected = [(t, z) for f, t, z in published.messages if f == 'corrected']
     assert len(corrected) > at_least, (len(published), counters)
+    # the estimates follow the bag to its end (how many there are depends on how many
+    # /clock messages the loaded executor takes before a tick; where they end does not)
+    assert max(t for t, _ in corrected) >= res.stamps[-1] - 50_000_000, \
+        (max(t for t, _ in corrected), res.stamps[-1])
     assert counters == ({}, 0)
     assert all(t in by_stamp for t, _ in corrected)
     worst = max(float(np.max(np.abs(z - by_stamp[t])) / np.max(np.abs(z))) for t, z in corrected)

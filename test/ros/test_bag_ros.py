@@ -139,7 +139,7 @@ def test_a_played_bag_drives_the_observer_node_to_the_replayed_estimates(ros_con
     path = write_plant_bag(str(tmp_path / 'p'), st, 1.0)
     with Pipeline(ros_context, {'modes': 8, 'observer.gains': [6.0] * 5},
                   nodes=('observer',)) as pipe:
-        assert_played_bag_gives_the_replay(pipe, ros_context, path, st, 100)
+        assert_played_bag_gives_the_replay(pipe, ros_context, path, st, 5)
 
 
 def test_playing_a_bag_of_many_messages_per_log_time_resets_nothing(ros_context, tmp_path):
