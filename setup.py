@@ -39,6 +39,7 @@ setup(
             'observer_node = beam_observer.entry:observer_node',
             'monitor_node = beam_observer.entry:monitor_node',
             'controller_node = beam_observer.entry:controller_node',
+            'composed_node = beam_observer.entry:composed_node',
             'beam-observer = beam_observer.entry:cli',
         ],
     },

@@ -47,6 +47,11 @@ def controller_node() -> Optional[int]:
     return _node('controller_node')
 
 
+def composed_node() -> Optional[int]:
+    """``composed_node``: `beam_observer.ros.composed.main` through `ros.runner`."""
+    return _node('composed_node')
+
+
 def cli() -> Optional[int]:
     """``beam-observer``: `beam_observer.cli.main`."""
     return _run('beam_observer.cli')

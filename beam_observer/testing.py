@@ -190,6 +190,10 @@ class Pipeline:
     executor : {'events', 'single'}, optional
         The executor (`beam_observer.ros.runner.make_executor`); by default the
         ``executor`` parameter's value in `overrides`, else its default.
+    composed : bool
+        As ``composed_node`` runs them: the observer hands its estimates to
+        the controller directly, which takes none over DDS
+        (`beam_observer.ros.composed.connect_estimate`).
 
     """
 
@@ -201,7 +205,7 @@ class Pipeline:
                  monitor: Optional[Mapping[str, Any]] = None,
                  controller: Optional[Mapping[str, Any]] = None,
                  remap: Optional[Mapping[str, Mapping[str, str]]] = None,
-                 executor: Optional[str] = None) -> None:
+                 executor: Optional[str] = None, composed: bool = False) -> None:
         from beam_observer.ros.controller_node import ControllerNode
         from beam_observer.ros.monitor_node import MonitorNode
         from beam_observer.ros.observer_node import ObserverNode
@@ -234,6 +238,9 @@ class Pipeline:
             for node in self.nodes.values():    # the nodes already built: none left behind
                 node.destroy_node()
             raise
+        if composed and 'observer' in self.nodes and 'controller' in self.nodes:
+            from beam_observer.ros.composed import connect_estimate
+            connect_estimate(self.nodes['observer'], self.nodes['controller'])
         # (events falls back to single for nodes it cannot serve: runner.effective_executor)
         self.executor_kind = effective_executor(common['executor'], self.nodes.values())
         self.executor = make_executor(self.executor_kind, context)

@@ -63,6 +63,7 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
             '                       ("observer_node", "beam_observer.ros.observer_node"),\n'
             '                       ("monitor_node", "beam_observer.ros.monitor_node"),\n'
             '                       ("controller_node", "beam_observer.ros.controller_node"),\n'
+            '                       ("composed_node", "beam_observer.ros.composed"),\n'
             '                       ("cli", "beam_observer.cli")):\n'
             '    fake = types.ModuleType(module)\n'
             '    fake.main = lambda s=script: seen.setdefault(s, [\n'
@@ -72,7 +73,7 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
             'print(json.dumps(seen))\n')
     seen = _python(code, _clean_env())
     assert seen == {s: ['1', False] for s in ('plant_node', 'observer_node', 'monitor_node',
-                                              'controller_node', 'cli')}
+                                              'controller_node', 'composed_node', 'cli')}
     with open(os.path.join(ROOT, 'setup.py')) as fh:
         scripts = re.findall(r"'([\w-]+) = ([\w.]+):(\w+)'", fh.read())
     assert sorted(scripts) == sorted([('plant_node', 'beam_observer.entry', 'plant_node'),
@@ -80,6 +81,7 @@ def test_console_scripts_set_one_thread_before_the_program_imports_numpy():
                                       ('monitor_node', 'beam_observer.entry', 'monitor_node'),
                                       ('controller_node', 'beam_observer.entry',
                                        'controller_node'),
+                                      ('composed_node', 'beam_observer.entry', 'composed_node'),
                                       ('beam-observer', 'beam_observer.entry', 'cli')])
 
 

@@ -131,6 +131,8 @@ class ObserverNode(Node):
         # subscriber checks for skipping unsubscribed publishes (cheap: runner.Subscribed)
         self._estimate_subscribed = Subscribed(self.pub_estimate)
         self._innovation_subscribed = Subscribed(self.pub_innovation)
+        # in-process consumers of the estimate's bytes (composed_node: the controller)
+        self.estimate_consumers = []
         self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
                                        (0.9, 0.4, 0.1, 1.0))
         self._next_marker_ns = 0
@@ -305,8 +307,13 @@ class ObserverNode(Node):
     def _publish_estimate(self, stamp_ns, xi, eta, status):
         self.last_publish_wall = time.monotonic()
         self.last_publish_status = status
-        if self._estimate_subscribed():
-            self.pub_estimate.publish(self._estimate_msg.fill(status, stamp_ns, xi, eta))
+        consumers = self.estimate_consumers
+        if consumers or self._estimate_subscribed():
+            raw = self._estimate_msg.fill(status, stamp_ns, xi, eta)
+            for consume in consumers:       # first: the command leaves before the publish
+                consume(raw)
+            if not consumers or self._estimate_subscribed():
+                self.pub_estimate.publish(raw)
         rate = self.settings['marker.rate']
         if rate > 0 and stamp_ns >= self._next_marker_ns:
             self._next_marker_ns = stamp_ns + int(NS / rate)

@@ -243,6 +243,11 @@ def controller_node():
     return _entry('beam_observer.ros.controller_node', 'controller_node')
 
 
+def composed_node():
+    """Console entry point of ``composed_node`` (`beam_observer.ros.composed`)."""
+    return _entry('beam_observer.ros.composed', 'composed_node')
+
+
 def _restore_python_handlers(saved):
     if threading.current_thread() is threading.main_thread():
         for signo, handler in saved.items():
@@ -486,11 +491,37 @@ def run(node_class, prog, args=None):
         invalid parameters.
 
     """
+    return run_nodes(lambda nodes: nodes.append(node_class()), prog, args)
+
+
+def run_nodes(build, prog, args=None):
+    """
+    Create several nodes and spin them on one executor; as `run` for one node.
+
+    Parameters
+    ----------
+    build : callable
+        ``build(nodes)`` constructs the nodes (after ``rclpy.init``) and
+        appends each to the list `nodes` as soon as it exists, so that the
+        ones already built are destroyed if a later one fails.  It may
+        raise `ParameterError` (exit 2 and one line).
+    prog : str
+        Executable name for messages.
+    args : list of str, optional
+        Command line (``--ros-args ...``); ``sys.argv`` by default.
+
+    Returns
+    -------
+    int
+        0 after a normal shutdown (SIGINT, SIGTERM), 2 on invalid
+        parameters (or nodes that ask for different executors).
+
+    """
     own = _STOP is None
     stop = StopSignals(prog) if own else _STOP
-    held = {}
+    held = {'nodes': []}
     try:
-        status = _start_and_spin(node_class, prog, args, stop, held)
+        status = _start_and_spin(build, prog, args, stop, held)
     except BaseException:      # noqa: B902
         # Interrupted while the node was being built: a KeyboardInterrupt,
         # or whatever error it became inside a C extension.
@@ -518,7 +549,27 @@ def _cleanup(stop, held, own):
         _STOP = None
 
 
-def _start_and_spin(node_class, prog, args, stop, held):
+def executor_kind(nodes):
+    """
+    Return the ``executor`` parameter that `nodes` agree on.
+
+    Raises
+    ------
+    ParameterError
+        Two nodes name different executors (one executor serves them all).
+
+    """
+    from beam_observer.core.errors import ParameterError
+    kinds = {node.get_name(): node.settings['executor'] for node in nodes}
+    if len(set(kinds.values())) > 1:
+        said = ', '.join(f'{name}: {kind}' for name, kind in kinds.items())
+        raise ParameterError('executor', said,
+                             'one value for every node of the process (one executor serves '
+                             'them all)')
+    return next(iter(kinds.values()))
+
+
+def _start_and_spin(build, prog, args, stop, held):
     stop.starting()
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -526,18 +577,22 @@ def _start_and_spin(node_class, prog, args, stop, held):
     from beam_observer.core.errors import ParameterError
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     held['rclpy'] = rclpy
+    nodes = held['nodes']
     try:
-        held['node'] = node = node_class()
+        build(nodes)
+        wanted = executor_kind(nodes)
     except ParameterError as err:
         print(f'{prog}: error: {err}', file=sys.stderr, flush=True)
         return 2
-    kind = effective_executor(node.settings['executor'], [node])
-    if kind != node.settings['executor']:
+    node = nodes[0]
+    kind = effective_executor(wanted, nodes)
+    if kind != wanted:
         node.get_logger().info(
             f'executor: {kind} (the events executor of rclpy 7.1.6 cannot serve this node: '
             'a plain (msg, info) callback, or /clock published faster than real time)')
     held['executor'] = executor = make_executor(kind, node.context)
-    executor.add_node(node)
+    for each in nodes:
+        executor.add_node(each)
     try:
         spin(executor, stop, node.context)
     except ExternalShutdownException:
@@ -552,19 +607,18 @@ def _start_and_spin(node_class, prog, args, stop, held):
 
 
 def _shutdown(held):
-    """Shut the executor down, destroy the node, shut rclpy down (each once)."""
+    """Shut the executor down, destroy the nodes, shut rclpy down (each once)."""
     if 'executor' in held:
         try:
             held['executor'].shutdown(timeout_sec=1.0)
         except Exception:          # noqa: B902
             pass
         del held['executor']
-    if 'node' in held:
+    while held.get('nodes'):
         try:
-            held['node'].destroy_node()
+            held['nodes'].pop().destroy_node()       # the last built first
         except Exception:          # noqa: B902
             pass
-        del held['node']
     if 'rclpy' in held:
         held['rclpy'].try_shutdown()
         del held['rclpy']
