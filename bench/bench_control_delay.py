@@ -36,10 +36,15 @@ never applied and counted as such.
 executor (`beam_observer.testing.Pipeline`: the harness a user tests their
 gains with), so that a sample goes plant -> observer -> controller -> plant
 on one thread without a process switch; the recording process and the
-measures are the same.  Usage::
+measures are the same.  ``--composed`` runs them as the installed
+``composed_node plant observer controller`` (one process, one executor,
+the estimate handed to the controller without DDS).  ``--compare`` runs
+the three processes, then ``--composed``, one after the other in this run,
+each with the load average beside it.  Usage::
 
     .venv/bin/python bench/bench_control_delay.py --duration 20
     .venv/bin/python bench/bench_control_delay.py --duration 20 --one-process
+    .venv/bin/python bench/bench_control_delay.py --duration 20 --compare
     .venv/bin/python bench/bench_control_delay.py -p modes:=16 -p plant.modes:=16
 
 The machine is shared (other agents' jobs): say so beside any number.
@@ -78,6 +83,10 @@ def _parse(argv):
                    help="this recording process's executor")
     p.add_argument('--one-process', action='store_true',
                    help='the three nodes in one process on one executor (testing.Pipeline)')
+    p.add_argument('--composed', action='store_true',
+                   help='the three nodes as one composed_node process')
+    p.add_argument('--compare', action='store_true',
+                   help='three processes, then --composed, in this run')
     return p.parse_args(argv)
 
 
@@ -118,6 +127,12 @@ def one_process_main(argv):
     return 0
 
 
+def _mode(args):
+    if args.composed:
+        return 'one composed_node'
+    return 'one process (Pipeline)' if args.one_process else 'three processes'
+
+
 def _load():
     try:
         return os.getloadavg()
@@ -128,6 +143,9 @@ def _load():
 def main(argv=None):
     """Run the three nodes, record, print the delay distribution; 0 on success."""
     args = _parse(argv)
+    if args.compare:
+        rest = [a for a in (sys.argv[1:] if argv is None else argv) if a != '--compare']
+        return max(main(rest), main(rest + ['--composed']))
     from beam_observer.ros.demo import private_environment
     domain, logdir, env = private_environment(
         int(os.environ.get('BEAM_OBSERVER_TEST_DOMAIN') or random.randint(101, 160)),
@@ -153,7 +171,7 @@ def main(argv=None):
     print(f'bench_control_delay: domain {domain}, logs in {logdir}; load average '
           f'{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} on {os.cpu_count()} CPUs (shared '
           f'machine); parameters {" ".join(params)}; '
-          f'{"one process" if args.one_process else "three processes"}; recorder on '
+          f'{_mode(args)}; recorder on '
           f'{args.probe_executor}', flush=True)
     rclpy.init()
     node = rclpy.create_node('delay_probe', namespace='/beam')
@@ -187,6 +205,9 @@ def main(argv=None):
     if args.one_process:
         commands_to_start = [('one_process', [sys.executable, os.path.abspath(__file__),
                                               '--child-one-process', args.config, *params])]
+    elif args.composed:
+        commands_to_start = [('composed', [find_executable('composed_node'), 'plant',
+                                           'observer', 'controller', '--ros-args', *ros_args])]
     else:
         commands_to_start = [(name, [find_executable(name), '--ros-args', *ros_args])
                              for name in NODES]
@@ -197,8 +218,10 @@ def main(argv=None):
             procs.append(subprocess.Popen(command, env=env, stdout=log,
                                           stderr=subprocess.STDOUT))
         deadline = time.monotonic() + 120
+        # composed: the controller takes the estimate in process (no DDS subscription)
         while node.count_publishers('commands_stamped') < 1 or node.count_publishers(
-                'inputs') < 1 or node.count_subscribers('estimate') < 1:
+                'inputs') < 1 or (node.count_publishers('estimate') if args.composed
+                                  else node.count_subscribers('estimate')) < 1:
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
                 print('bench_control_delay: the nodes did not start; see ' + logdir,
@@ -225,10 +248,12 @@ def main(argv=None):
         rclpy.try_shutdown()
     load1 = _load()
     report(commands, outputs, inputs, h_ns, args.duration)
-    names = ['plant, observer, controller'] if args.one_process else NODES
+    names = (['plant, observer, controller'] if args.one_process or args.composed
+             else NODES)
     print('CPU over the record (fraction of one core): ' + ', '.join(
         f'{name} {c:.2f}' for name, c in zip(names, node_cpu)))
-    print(f'(this process: {cpu:.1f} s CPU recording; load average at the end {load1[0]:.1f}; '
+    print(f'({_mode(args)}; this process: {cpu:.1f} s CPU recording; load average at the '
+          f'start {load0[0]:.1f}, at the end {load1[0]:.1f}; '
           'the machine is shared with other agents: timings are upper bounds)')
     return 0
 

@@ -23,6 +23,7 @@ Usage (ROS 2 Jazzy)::
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true publish_clock:=false
     ros2 launch beam_observer beam_observer.launch.py controller:=true
     ros2 launch beam_observer beam_observer.launch.py controller:=true damping_ratio:=0.005
+    ros2 launch beam_observer beam_observer.launch.py controller:=true composed:=true
 
 With ``use_sim_time:=true`` the plant publishes ``/clock`` itself (``publish_clock``
 follows ``use_sim_time`` unless given); set ``publish_clock:=false`` when something
@@ -43,6 +44,12 @@ spillover check share one modal damping: ``damping_ratio:=Z``, else the
 file's plant damping if above 0, else 0.002 (the controller refuses every
 design on the paper's lossless beam).  If the controller cannot start (exit 2,
 one line) the launch says so when it exits and again at the end.
+
+With ``composed:=true`` the same nodes, with the same parameters, run as one
+``composed_node`` process on one executor (the estimate handed to the
+controller in process): the file, then a generated file with each node's
+overrides in its own ``/**/<node>`` block; if that process cannot start, the
+launch says so as for the controller.
 """
 
 import os
@@ -60,30 +67,45 @@ NAMESPACE = 'beam'
 
 def _start(context, *args, **kwargs):
     """Check the arguments (one line and no node on a bad one) and return the nodes."""
-    from beam_observer.config.launching import ARGUMENTS, controller_exit_note, launch_plan
+    from beam_observer.config.launching import (
+        ARGUMENTS, composed_exit_note, controller_exit_note, launch_plan,
+        write_composed_parameters)
     plan = launch_plan({name: context.launch_configurations.get(name, '')
                         for name, _, _ in ARGUMENTS})
     actions = [LogInfo(msg=note) for note in plan.notes]
     exits = []
+
+    def watch(node, exit_note):
+        def on_exit(event, _context):
+            note = exit_note(event.returncode)
+            if note is None:
+                return None
+            exits.append(note)
+            return [LogInfo(msg=note)]
+
+        def on_shutdown(_event, _context):
+            return [LogInfo(msg=note) for note in exits]
+
+        actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
+                                                          on_exit=on_exit)))
+        actions.append(RegisterEventHandler(OnShutdown(on_shutdown=on_shutdown)))
+
+    if plan.composed:
+        # one process; no name= (it would rename every node of it to one name)
+        node = Node(package=PACKAGE, executable='composed_node', namespace=NAMESPACE,
+                    arguments=list(plan.nodes),
+                    parameters=[plan.params_file, write_composed_parameters(plan)],
+                    output='screen')
+        actions.append(node)
+        watch(node, composed_exit_note)
+        return actions
     for executable, overrides in plan.nodes.items():
         node = Node(package=PACKAGE, executable=executable, name=executable,
                     namespace=NAMESPACE, parameters=[plan.params_file, overrides],
                     output='screen')
         actions.append(node)
         if executable == 'controller_node':
-            def on_exit(event, _context):
-                note = controller_exit_note(event.returncode)
-                if note is None:
-                    return None
-                exits.append(note)
-                return [LogInfo(msg=note)]
-
-            def on_shutdown(_event, _context):
-                return [LogInfo(msg=note) for note in exits]
-
-            actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
-                                                              on_exit=on_exit)))
-            actions.append(RegisterEventHandler(OnShutdown(on_shutdown=on_shutdown)))
+            watch(node, controller_exit_note)
     return actions
 
 

@@ -10,7 +10,8 @@ shipped ``config/beam.yaml``.
 import os
 
 from beam_observer.config.launching import (
-    ARGUMENTS, CONTROLLER_DAMPING, controller_exit_note, launch_plan, LaunchArgumentError)
+    ARGUMENTS, composed_exit_note, CONTROLLER_DAMPING, controller_exit_note, launch_plan,
+    LaunchArgumentError, write_composed_parameters)
 from beam_observer.config.settings import load_parameter_file, Settings
 import pytest
 
@@ -66,7 +67,7 @@ def test_an_empty_params_file_argument_is_refused():
     _one_line(err, 'params_file:= is empty')
 
 
-@pytest.mark.parametrize('name', ['use_sim_time', 'publish_clock', 'controller'])
+@pytest.mark.parametrize('name', ['use_sim_time', 'publish_clock', 'controller', 'composed'])
 def test_flags_are_true_or_false(name):
     with pytest.raises(LaunchArgumentError) as err:
         launch_plan(_arguments(**{name: 'ture'}))
@@ -140,3 +141,32 @@ def test_the_controller_exit_note():
     assert controller_exit_note(0) is None
     note = controller_exit_note(2)
     assert 'status 2' in note and 'OPEN' in note and '\n' not in note
+
+
+@pytest.mark.parametrize('controller', ['false', 'true'])
+def test_composed_gives_each_node_what_it_gets_alone(tmp_path, controller):
+    """
+    ``composed:=true``: the file, then one block per node: each node's view as when alone.
+
+    The overrides differ per node (``plant.publish_clock`` for the plant only,
+    ``observer.publish`` for the observer and the controller): one launch ``parameters``
+    dict for the one process would give every node all of them.
+    """
+    alone = launch_plan(_arguments(controller=controller, use_sim_time='true'))
+    plan = launch_plan(_arguments(controller=controller, use_sim_time='true',
+                                  composed='true'))
+    assert plan.composed and not alone.composed and plan.nodes == alone.nodes
+    path = write_composed_parameters(plan, str(tmp_path))
+    for name, overrides in alone.nodes.items():
+        separate = {**load_parameter_file(CONFIG, name), **overrides}
+        composed = {**load_parameter_file(CONFIG, name), **load_parameter_file(path, name)}
+        assert composed == separate, name
+    others = load_parameter_file(path, 'observer_node')
+    assert 'plant.publish_clock' not in others
+    assert ('observer.publish' in others) == (controller == 'true')
+
+
+def test_the_composed_exit_note():
+    assert composed_exit_note(0) is None
+    note = composed_exit_note(2)
+    assert 'status 2' in note and 'composed_node' in note and '\n' not in note

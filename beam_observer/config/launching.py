@@ -13,7 +13,8 @@ and exits 1 before any node starts):
   or is not a ROS 2 parameter file (node names over ``ros__parameters``).
   Without this check the nodes started on their built-in defaults, which
   differ from ``config/beam.yaml`` (issue 23.6).
-* ``use_sim_time``, ``publish_clock``, ``controller``: ``true`` or ``false``.
+* ``use_sim_time``, ``publish_clock``, ``controller``, ``composed``: ``true``
+  or ``false``.
 * ``damping_ratio``: empty, or a number in the range of ``plant.damping_ratio``.
 
 With ``controller:=true`` the controller gets what it needs (issue 23.5):
@@ -24,6 +25,11 @@ file's ``plant.damping_ratio`` of ``plant_node`` if it is above 0, else
 `CONTROLLER_DAMPING` (on the paper's lossless beam the controller's spillover
 check refuses every design: it would destabilise residual modes).  Without
 the controller, ``damping_ratio:=Z`` sets the plant's damping only.
+
+With ``composed:=true`` the same nodes run as one ``composed_node``
+process (`beam_observer.ros.composed`) with the same parameters: the file,
+then each node's overrides in a block of its own (`composed_parameters`,
+``/**/<node>``), so that every node gets what it would get alone.
 
 This module is ROS-free (the ``config`` layer): ``test/test_launching.py``
 tests it, and ``test/ros/test_install.py`` evaluates the installed launch
@@ -45,6 +51,8 @@ ARGUMENTS = (
     ('damping_ratio', '', "Modal damping zeta of the plant (and of the controller's check); "
                           "empty: the file's, or 0.002 with controller:=true on a lossless "
                           'file.'),
+    ('composed', 'false', 'Run the nodes as one composed_node process, one executor, the '
+                          'estimate handed to the controller in process (true/false).'),
 )
 #: The nodes, in start order; the controller only with ``controller:=true``.
 NODES = ('plant_node', 'observer_node', 'monitor_node', 'controller_node')
@@ -71,12 +79,15 @@ class LaunchPlan(NamedTuple):
         after the file (they win).
     notes : tuple of str
         Lines to log at start (what the launch chose for the user).
+    composed : bool
+        Start `nodes` as one ``composed_node`` (`composed_parameters`).
 
     """
 
     params_file: str
     nodes: Dict[str, Dict[str, object]]
     notes: Tuple[str, ...]
+    composed: bool = False
 
 
 def _short(text, limit=200):
@@ -153,6 +164,7 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     use_sim_time = _flag('use_sim_time', arguments.get('use_sim_time', 'false'))
     publish_clock = _flag('publish_clock', arguments.get('publish_clock') or use_sim_time)
     controller = _flag('controller', arguments.get('controller', 'false'))
+    composed = _flag('composed', arguments.get('composed', 'false'))
     damping_text = str(arguments.get('damping_ratio') or '').strip()
     damping: Optional[float] = None
     if damping_text:
@@ -184,7 +196,39 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
         nodes['controller_node']['plant.damping_ratio'] = damping
     if damping is not None:
         nodes['plant_node']['plant.damping_ratio'] = damping
-    return LaunchPlan(params_file, nodes, tuple(notes))
+    return LaunchPlan(params_file, nodes, tuple(notes), composed)
+
+
+def composed_parameters(plan: LaunchPlan) -> Dict[str, Dict[str, Dict[str, object]]]:
+    """
+    Return the parameter file (as a mapping) of `plan`'s overrides, one block per node.
+
+    Given to ``composed_node`` after ``plan.params_file``: ``/**/<node>``
+    blocks, so that each node of the one process gets its own overrides (a
+    launch ``parameters`` dict would give every node all of them).
+    """
+    return {f'/**/{name}': {'ros__parameters': dict(overrides)}
+            for name, overrides in plan.nodes.items()}
+
+
+def write_composed_parameters(plan: LaunchPlan, directory: Optional[str] = None) -> str:
+    """Write `composed_parameters` of `plan` to a new YAML file (in `directory`); its path."""
+    import os
+    import tempfile
+    import yaml
+    fd, path = tempfile.mkstemp(prefix='beam_observer_composed_', suffix='.yaml', dir=directory)
+    with os.fdopen(fd, 'w') as fh:
+        yaml.safe_dump(composed_parameters(plan), fh, default_flow_style=False)
+    return path
+
+
+def composed_exit_note(returncode: Optional[int]) -> Optional[str]:
+    """Return the line the launch logs when ``composed_node`` has exited, or None (exit 0)."""
+    if returncode == 0:
+        return None
+    return (f'composed_node exited with status {returncode}: no node of the loop runs (one '
+            'of them refused to start: its one line above says why, e.g. '
+            'damping_ratio:=0.002 or the controller.* values of params_file)')
 
 
 def controller_exit_note(returncode: Optional[int]) -> Optional[str]:

@@ -22,7 +22,10 @@ beam's vibration energy ``E = |z|^2 / 2`` (from ``true_state``: every plant
 mode, in J for the mass-normalised modes) and the energy of plant modes 1-4
 once per simulated second, then both side by side, the controller's
 diagnostics (commands, clipped, its spillover check) and writes
-``demo_control.png`` with both energies.
+``demo_control.png`` with both energies.  With ``--composed`` each run is
+one ``composed_node`` process (`beam_observer.ros.composed`: the nodes on
+one executor, the estimate handed to the controller without DDS) instead
+of one process per node.
 """
 
 import argparse
@@ -52,6 +55,8 @@ def _parse(argv):
     p.add_argument('--timeout', type=float, default=180.0, help='wall seconds before giving up')
     p.add_argument('--control', action='store_true',
                    help='free vibration without, then with controller_node (make demo-control)')
+    p.add_argument('--composed', action='store_true',
+                   help='--control: the nodes of each run as one composed_node process')
     p.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                    help='--control: a parameter for every node (e.g. controller.limits:=[20.0])')
     return p.parse_args(argv)
@@ -386,11 +391,16 @@ def _control_run(args, exes, env, logdir, label, with_controller):
     def launch(name):
         log = open(os.path.join(logdir, f'{label}_{name}.log'), 'w')
         logs.append(log)
-        procs.append(subprocess.Popen([exes[name], '--ros-args', *ros_args,
-                                       *extra.get(name, [])],
-                                      env=env, stdout=log, stderr=subprocess.STDOUT))
+        if name == 'composed_node':     # every node, the plant's -p too (only it reads them)
+            command = [exes[name], *(n.removesuffix('_node') for n in names), '--ros-args',
+                       *ros_args, *extra['plant_node']]
+        else:
+            command = [exes[name], '--ros-args', *ros_args, *extra.get(name, [])]
+        procs.append(subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT))
 
     def ready():
+        if args.composed:       # the plant is built last: its publisher says all are up
+            return node.count_publishers('true_state') >= 1
         return (node.count_subscribers('outputs') >= 1
                 and node.count_publishers('estimate') >= 1
                 and (not with_controller or node.count_subscribers('estimate') >= 2))
@@ -400,7 +410,7 @@ def _control_run(args, exes, env, logdir, label, with_controller):
     start = time.monotonic()
     ok = True
     try:
-        for name in names:
+        for name in ['composed_node'] if args.composed else names:
             if name != 'plant_node':
                 launch(name)
         while not ready():     # the plant (and simulated time) starts when the rest is up
@@ -410,7 +420,8 @@ def _control_run(args, exes, env, logdir, label, with_controller):
                 print(f'demo: {label}: the nodes did not start; see the logs in {logdir}',
                       file=sys.stderr)
                 return {'ok': False, 'codes': stop_processes(procs, logs)}
-        launch('plant_node')
+        if not args.composed:
+            launch('plant_node')
         start = time.monotonic()
         next_report = 0.0
         while True:
@@ -481,7 +492,8 @@ def control_main(args):
     print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; sim time at {args.rtf:g}x real '
           'time', flush=True)
     try:
-        exes = {name: find_executable(name) for name in CONTROL_EXECUTABLES}
+        exes = {name: find_executable(name) for name in CONTROL_EXECUTABLES
+                + (('composed_node',) if args.composed else ())}
     except FileNotFoundError as exc:
         print(f'demo: {exc}; `make demo-control` installs the package', file=sys.stderr)
         return 1

@@ -18,6 +18,8 @@ CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
 # the three nodes of the estimation pipeline, and every installed node executable
 PIPELINE = ('plant_node', 'observer_node', 'monitor_node')
 EXECUTABLES = PIPELINE + ('controller_node',)
+# and the one that runs several of them in one process
+INSTALLED = EXECUTABLES + ('composed_node',)
 
 
 @pytest.fixture(scope='module')
@@ -28,7 +30,7 @@ def install_prefix(tmp_path_factory):
 
 def test_colcon_install_layout(install_prefix):
     """``ros2 run`` looks in lib/<pkg>; the ament index marker and share files exist."""
-    for name in EXECUTABLES:
+    for name in INSTALLED:
         path = os.path.join(install_prefix, 'lib', 'beam_observer', name)
         assert os.access(path, os.X_OK), path
     share = os.path.join(install_prefix, 'share')
@@ -41,7 +43,7 @@ def test_colcon_install_layout(install_prefix):
 def test_node_executable_finds_the_workspace_install_first(install_prefix, monkeypatch):
     """With the workspace on AMENT_PREFIX_PATH (as after setup.bash), its lib/ wins."""
     monkeypatch.setenv('AMENT_PREFIX_PATH', install_prefix)
-    for name in EXECUTABLES:
+    for name in INSTALLED:
         assert node_executable(name) == os.path.join(install_prefix, 'lib', 'beam_observer',
                                                      name)
 
@@ -187,8 +189,9 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
     arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
                  for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
     assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock', 'controller',
-                              'damping_ratio'}
+                              'damping_ratio', 'composed'}
     assert arguments['controller']['default_value'] == 'false'
+    assert arguments['composed']['default_value'] == 'false'
     assert arguments['use_sim_time']['default_value'] == 'false'
     assert arguments['damping_ratio']['default_value'] == ''
     params_file = arguments['params_file']['default_value']
@@ -236,6 +239,37 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
             (on_shutdown,) = [h for h in handlers if type(h).__name__ == 'OnShutdown']
             (again,) = on_shutdown.kwargs['on_shutdown'](None, context)
             assert again.kwargs['msg'] == said.kwargs['msg']       # said again at the end
+    # composed:=true: the same nodes as one composed_node, each with its own overrides
+    from beam_observer.config.settings import load_parameter_file
+    for given in ({'composed': 'true'},
+                  {'composed': 'true', 'controller': 'true', 'use_sim_time': 'true'}):
+        values, context = _launch(arguments, given)
+        built = start(context)
+        (node,) = [a.kwargs for a in built if type(a).__name__ == 'Node']
+        controller = values['controller'] == 'true'
+        sim = values['use_sim_time'] == 'true'
+        expected = EXECUTABLES if controller else PIPELINE
+        assert node['executable'] == 'composed_node' and node['package'] == 'beam_observer'
+        assert node['namespace'] == 'beam' and 'name' not in node      # each keeps its own
+        assert node['arguments'] == list(expected)
+        assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer', 'composed_node'),
+                         os.X_OK)
+        file_param, generated = node['parameters']
+        assert file_param == params_file
+        for name in expected:
+            view = load_parameter_file(generated, name)
+            assert view['use_sim_time'] is sim, name
+            assert view.get('plant.publish_clock') == (sim if name == 'plant_node' else None)
+            assert view.get('observer.publish') == (
+                'sample' if controller and name in ('observer_node', 'controller_node')
+                else None), name
+        handlers = [a.args[0] for a in built if type(a).__name__ == 'RegisterEventHandler']
+        (on_exit,) = [h for h in handlers if type(h).__name__ == 'OnProcessExit']
+        assert on_exit.kwargs['target_action'].kwargs['executable'] == 'composed_node'
+        event = type('Exited', (), {'returncode': 2})()
+        (said,) = on_exit.kwargs['on_exit'](event, context)
+        assert 'composed_node exited with status 2' in said.kwargs['msg']
+        os.unlink(generated)
     # a mistyped params_file: one line, no node
     _, context = _launch(arguments, {'params_file': str(tmp_path / 'bean.yaml')})
     with pytest.raises(LaunchArgumentError) as err:
