@@ -5,17 +5,23 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
 
 
-def test_demo_control_prints_both_energies_and_the_controller_damps(ros_environment, tmp_path):
+@pytest.mark.parametrize('composed', [True, False], ids=['composed_node', 'processes'])
+def test_demo_control_prints_both_energies_and_the_controller_damps(ros_environment, tmp_path,
+                                                                    composed):
+    """As ``make demo-control`` (one composed_node per run), and with one process per node."""
     plot = tmp_path / 'demo_control.png'
     # 0.1x real time: the loop over DDS answers each sample within a period even on a
     # loaded machine (at 1x on two busy cores most commands came several periods late)
     proc = subprocess.run(
         [sys.executable, '-m', 'beam_observer.ros.demo', '--control', '--config',
          os.path.join(ROOT, 'config', 'beam.yaml'), '--t-end', '2', '--rtf', '0.1',
-         '-p', 'plant.damping_ratio:=0.002', '--plot', str(plot)],
+         '-p', 'plant.damping_ratio:=0.002', '--plot', str(plot),
+         *(['--composed'] if composed else [])],
         capture_output=True, text=True, timeout=600, cwd=ROOT)
     out = proc.stdout
     assert proc.returncode == 0, out + proc.stderr
@@ -34,5 +40,6 @@ def test_demo_control_prints_both_energies_and_the_controller_damps(ros_environm
     # open loop, only zeta = 0.002 (1.17x); 10x asked
     assert closed_low > 10 and open_low < 1.5, summary
     assert re.search(r'controller_node: design: .*spectral abscissa -[\d.]+ 1/s', summary)
-    assert 'processes stopped with exit codes [0, 0, 0, 0, 0, 0, 0]' in summary
+    codes = [0, 0] if composed else [0] * 7       # one process per run, or one per node
+    assert f'processes stopped with exit codes {codes}' in summary
     assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
