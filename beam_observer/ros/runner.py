@@ -1,6 +1,10 @@
 """
 The ``main()`` shared by the node executables: the executor and the signals.
 
+`run` builds and spins one node; `run_nodes` several on one executor
+(``composed_node``, `beam_observer.ros.composed`), with the same signal
+handling and the same exit status 2 and one line on a bad parameter.
+
 How a node stops
 ----------------
 SIGINT and SIGTERM end a node with exit status 0, without a traceback, in
