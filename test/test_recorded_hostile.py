@@ -352,10 +352,16 @@ def test_a_bag_too_large_once_decompressed_is_streamed(tmp_path, settings, monke
 
 # -- 19.5: metadata.yaml names plain files inside the bag directory only ---------------
 
-def write_rosbag2(path, msgs):
-    """Write a rosbag2 directory (MCAP storage, metadata.yaml) with rosbags; return its file."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def write_rosbag2(path, msgs, compression=None):
+    """
+    Write a rosbag2 directory (MCAP storage, metadata.yaml) with rosbags; return its file.
+
+    `compression`: ``file`` or ``message`` (rosbags' zstd compression), or None.
+    """
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+    if compression:
+        writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
     writer.open()
     conns = {}
     for topic, t, raw in msgs:
@@ -364,7 +370,7 @@ def write_rosbag2(path, msgs):
                                                  typestore=codec.typestore())
         writer.write(conns[topic], t, raw)
     writer.close()
-    return next(Path(path).glob('*.mcap'))
+    return next(Path(path).glob('*.mcap*'))
 
 
 def set_files(bag, names):
@@ -553,18 +559,8 @@ def test_a_pause_of_a_year_costs_no_ticks(tmp_path, settings):
 # -- 19.3 (continued): a file-compressed bag is decompressed capped, then checked ------
 
 def write_compressed(path, msgs, mode):
-    """Write a rosbag2 bag with rosbags' file or per-message zstd compression."""
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-    writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
-    writer.set_compression(CompressionMode[mode.upper()], CompressionFormat.ZSTD)
-    writer.open()
-    conns = {}
-    for topic, t, raw in msgs:
-        if topic not in conns:
-            conns[topic] = writer.add_connection(topic, codec.JOINT_STATE,
-                                                 typestore=codec.typestore())
-        writer.write(conns[topic], t, raw)
-    writer.close()
+    """Write a rosbag2 bag with rosbags' file or per-message zstd compression; return it."""
+    write_rosbag2(path, msgs, mode)
     return Path(path)
 
 

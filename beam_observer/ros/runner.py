@@ -483,16 +483,13 @@ def run(node_class, prog, args=None):
     ----------
     node_class : type
         The node class, constructed without arguments.
-    prog : str
-        Executable name for messages.
-    args : list of str, optional
-        Command line (``--ros-args ...``); ``sys.argv`` by default.
+    prog, args
+        As for `run_nodes`.
 
     Returns
     -------
     int
-        Exit status: 0 after a normal shutdown (SIGINT, SIGTERM), 2 on
-        invalid parameters.
+        As `run_nodes`.
 
     """
     return run_nodes(lambda nodes: nodes.append(node_class()), prog, args)
