@@ -413,6 +413,40 @@ def test_a_symbolic_link_out_of_the_bag_is_refused(tmp_path, settings, capsys, t
     assert rp.replay(str(bag), settings).outputs == 100
 
 
+@pytest.mark.parametrize('lie', ['none', 'None', 'suffix'])
+def test_metadata_cannot_turn_the_checks_off(tmp_path, settings, capsys, two_bags, lie):
+    """
+    Check that what rosbags reads as MCAP is checked whatever the metadata calls it.
+
+    rosbags reads ``compression_mode: none`` as uncompressed and reads the
+    listed files by ``storage_identifier``, whatever their suffix; a chunk
+    that declares 2^62 bytes (which rosbags does not check) in such a bag
+    must be refused as it is in a plain one.
+    """
+    import yaml
+    bag, inner, _ = two_bags
+
+    def uncompressed(data):
+        struct.pack_into('<Q', data, first(data, 0x06)[0] + 9 + 16, 1 << 62)
+
+    changed(bag, inner, uncompressed, name=inner.name)
+    expect = 'declares 4611686018427387904 bytes uncompressed'
+    with pytest.raises(BagError, match=expect):
+        rp.replay(str(bag), settings)
+    meta = bag / 'metadata.yaml'
+    info = yaml.safe_load(meta.read_text())
+    if lie == 'suffix':
+        inner.rename(bag / 'bag.db')
+        info['rosbag2_bagfile_information']['relative_file_paths'] = ['bag.db']
+    else:
+        info['rosbag2_bagfile_information']['compression_mode'] = lie
+    meta.write_text(yaml.safe_dump(info))
+    assert_refused(bag, settings, capsys, tmp_path, expect)
+    with pytest.raises(BagError, match=expect):
+        with rd.open_bag(str(bag)):            # play's way in
+            pass
+
+
 # -- 19.8: every path gives the same answer --------------------------------------------
 
 def results(path, settings):

@@ -273,6 +273,10 @@ def mcap_files(path):
     """
     Return the MCAP files of a bag, else None (a sqlite3 or file-compressed bag).
 
+    A directory's files are those its ``metadata.yaml`` lists when its
+    ``storage_identifier`` is ``mcap`` and it is not compressed (mode empty
+    or ``none``, as rosbags reads it), whatever their names end with.
+
     Raises
     ------
     BagError
@@ -289,12 +293,14 @@ def mcap_files(path):
             info = yaml.load(fh.read(1 << 20), Loader=getattr(yaml, 'CSafeLoader',
                                                               yaml.SafeLoader))[
                 'rosbag2_bagfile_information']
-        if info.get('storage_identifier') != 'mcap' or info.get('compression_mode'):
-            return None
+        mode = str(info.get('compression_mode') or '').lower()
+        if info.get('storage_identifier') != 'mcap' or mode not in ('', 'none'):
+            return None                  # (rosbags reads 'none' as uncompressed, too)
         files = [p / f for f in info['relative_file_paths']]
-    except (OSError, KeyError, TypeError, yaml.YAMLError):
+    except (OSError, KeyError, TypeError, AttributeError, yaml.YAMLError):
         return None
-    return files if all(f.suffix == '.mcap' and f.is_file() for f in files) else None
+    # rosbags opens the listed files by storage_identifier, whatever their suffix
+    return files if all(f.is_file() for f in files) else None
 
 
 def check_mcap(files):
