@@ -242,3 +242,112 @@ def test_recover_refuses_what_is_not_a_bag_in_one_line(tmp_path, capsys):
         assert main(['recover', arg]) == 2
         err = capsys.readouterr().err
         assert err.count('\n') == 1 and err.rstrip('\n').isprintable(), err
+
+
+# -- recover writes in place: a hostile bag must not make it write elsewhere or lose data ----
+
+def killed_bag(tmp_path, name, n=300, chunk_bytes=1500):
+    """Return (directory, its .mcap, the bytes) of a bag whose recorder died (no end)."""
+    writer = write_bag(str(tmp_path / name), n, chunk_bytes=chunk_bytes, finish=False)
+    writer._out.flush()
+    path = tmp_path / name / f'{name}.mcap'
+    return tmp_path / name, path, path.read_bytes()
+
+
+def top_records(data):
+    """``[(offset, opcode, length)]`` of the top-level records after the magic."""
+    import struct
+    out, off = [], 8
+    while off + 9 <= len(data):
+        op, n = struct.unpack_from('<BQ', data, off)
+        out.append((off, op, n))
+        off += 9 + n
+    return out
+
+
+@pytest.mark.parametrize('link', ['file', 'listed'])
+def test_recover_does_not_follow_a_link_out_of_the_bag(tmp_path, capsys, link):
+    """A bag's ``*.mcap`` that is a symbolic link (or has other hard links) is not written."""
+    from beam_observer.cli import main
+    _, outside, data = killed_bag(tmp_path, 'victim')
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    (bag / 'bag.mcap').symlink_to(outside)
+    if link == 'listed':
+        (bag / 'metadata.yaml').write_text(
+            'rosbag2_bagfile_information: {relative_file_paths: [bag.mcap]}\n')
+    assert main(['recover', str(bag)]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'bag.mcap' in err and 'link' in err, err
+    assert outside.read_bytes() == data
+    (bag / 'bag.mcap').unlink()
+    os.link(outside, bag / 'bag.mcap')
+    assert main(['recover', str(bag)]) == 2
+    assert 'link' in capsys.readouterr().err
+    assert outside.read_bytes() == data
+
+
+def test_recover_does_not_write_through_a_planted_temporary_name(tmp_path):
+    """``metadata.yaml.tmp`` planted as a link to a file elsewhere: that file is untouched."""
+    bag, _, _ = killed_bag(tmp_path, 'bag')
+    precious = tmp_path / 'precious'
+    precious.write_text('keep me\n')
+    (bag / 'metadata.yaml.tmp').symlink_to(precious)
+    assert 'recovered' in recover(str(bag)).line()
+    assert precious.read_text() == 'keep me\n'
+    assert not (bag / 'metadata.yaml').is_symlink()
+    assert len(bag_messages(str(bag))) > 0
+
+
+def test_a_corrupt_chunk_with_good_data_after_it_is_not_cut(tmp_path, capsys):
+    """A flipped bit in an early chunk of an unfinished file: refused, the file unchanged."""
+    from beam_observer.cli import main
+    bag, path, data = killed_bag(tmp_path, 'bag')
+    chunks = [r for r in top_records(data) if r[1] == 0x06]
+    assert len(chunks) >= 5
+    off, _, n = chunks[1]
+    bad = bytearray(data)
+    bad[off + 9 + n - 20] ^= 0x04                   # inside a message of the second chunk
+    path.write_bytes(bytes(bad))
+    assert main(['recover', str(bag)]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and f'offset {off}' in err and 'CRC' in err, err
+    assert path.read_bytes() == bytes(bad)
+    assert not (bag / 'metadata.yaml').exists()
+
+
+def test_a_zero_filled_end_is_dropped(tmp_path):
+    """Zeros after the last chunk (a crash that extended the file): not kept as records."""
+    bag, path, data = killed_bag(tmp_path, 'bag')
+    path.write_bytes(data + bytes(4096))
+    report = recover(str(bag))
+    assert report.files[0].cut_bytes == 4096
+    assert 0 not in {op for _, op, _ in top_records(path.read_bytes()[:-8])}
+    assert len(bag_messages(str(bag))) == report.messages > 0
+
+
+@pytest.mark.parametrize('compression', ['lz4', 'zstd'])
+def test_a_decompression_bomb_costs_recover_at_most_what_it_declares(tmp_path, compression):
+    """A chunk declaring 64 KiB that expands to 256 MiB: decompression stops past 64 KiB."""
+    import struct
+    import tracemalloc
+    bag, path, data = killed_bag(tmp_path, 'bag')
+    piece = bytes(8 << 20)
+    if compression == 'zstd':
+        import zstandard
+        packed = zstandard.ZstdCompressor().compress(bytes(256 << 20))  # content size: 256 MiB
+    else:
+        import lz4.frame
+        comp = lz4.frame.LZ4FrameCompressor()
+        packed = comp.begin() + b''.join(comp.compress(piece) for _ in range(32)) + comp.flush()
+    body = (struct.pack('<QQQI', 0, 0, 1 << 16, 0) + struct.pack('<I', len(compression))
+            + compression.encode() + struct.pack('<Q', len(packed)) + packed)
+    path.write_bytes(data + b'\x06' + struct.pack('<Q', len(body)) + body)
+    tracemalloc.start()
+    try:
+        report = recover(str(bag))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 32 << 20, peak
+    assert report.messages == len(bag_messages(str(bag))) > 0

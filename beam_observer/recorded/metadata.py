@@ -1,5 +1,6 @@
 """rosbag2's ``metadata.yaml`` (version 8, what Jazzy writes): the writer's and `recover`'s."""
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -72,8 +73,17 @@ def dump_metadata(metadata):
 
 
 def write_metadata(directory, metadata):
-    """Write ``metadata.yaml`` into `directory` (a temporary name, then renamed)."""
+    """
+    Write ``metadata.yaml`` into `directory` (a temporary name, then renamed).
+
+    A ``metadata.yaml.tmp`` already there (a link planted to a file
+    elsewhere, or a stale one) is removed first, never written through.
+    """
     path = Path(directory) / 'metadata.yaml'
     tmp = path.with_name('metadata.yaml.tmp')
-    tmp.write_text(dump_metadata(metadata), encoding='utf-8')
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+    with open(fd, 'w', encoding='utf-8') as fh:
+        fh.write(dump_metadata(metadata))
     os.replace(tmp, path)

@@ -26,6 +26,7 @@ import zlib
 
 from beam_observer.recorded.errors import BagError, one_line
 from beam_observer.recorded.metadata import bag_metadata, dump_metadata, write_metadata
+from beam_observer.recorded.scan import decompress
 
 MAGIC = b'\x89MCAP0\r\n'
 MAX_CHUNK = 256 << 20        # the largest chunk (uncompressed) recovery decodes
@@ -75,7 +76,10 @@ class Report:
 
 
 class _Bad(Exception):
-    """The record at hand ends the good part."""
+    """The record at hand ends the good part (the reason, for a record with data after it)."""
+
+    def __init__(self, reason='it does not decode'):
+        super().__init__(reason)
 
 
 def _chunk_records(body):
@@ -86,27 +90,13 @@ def _chunk_records(body):
         chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
     except Exception:
         raise _Bad() from None
-    if chunk.uncompressed_size > MAX_CHUNK:
-        raise _Bad()
-    try:
-        if chunk.compression == '':
-            data = chunk.data
-        elif chunk.compression == 'zstd':
-            import zstandard
-            data = zstandard.ZstdDecompressor().decompress(
-                chunk.data, max_output_size=chunk.uncompressed_size)
-        elif chunk.compression == 'lz4':
-            import lz4.frame
-            data = lz4.frame.decompress(chunk.data)
-        else:
-            raise _Bad()
-    except _Bad:
-        raise
-    except Exception:
-        raise _Bad() from None
-    if len(data) != chunk.uncompressed_size or (
-            chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
-        raise _Bad()
+    try:                 # as a stream, never past the size declared nor past MAX_CHUNK
+        data = decompress('the chunk', chunk.compression, chunk.data, chunk.uncompressed_size,
+                          MAX_CHUNK)
+    except BagError as err:
+        raise _Bad(str(err).replace('; nothing written', '')) from None
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise _Bad('its CRC does not match its records')
     inner, off = [], 0
     while off < len(data):
         if off + 9 > len(data):
@@ -217,12 +207,16 @@ def _scan(fh, size):
     while off + 9 <= size:
         fh.seek(off)
         op, length = _HEAD.unpack(fh.read(9))
-        if length > size - off - 9 or op == _OP['data_end'] or op == _OP['footer']:
-            break
+        if length > size - off - 9 or op in (0, _OP['data_end'], _OP['footer']):
+            break                    # (opcode 0 is invalid: a zero-filled end)
         body = fh.read(length)
         try:
             scan.record(op, off, body)
-        except _Bad:
+        except _Bad as bad:
+            if off + 9 + length < size:  # not a torn end: good data may follow
+                raise BagError(f'the record at offset {off} (opcode {op:#04x}) is damaged '
+                               f'({one_line(bad, 120)}) and {size - off - 9 - length} bytes '
+                               'follow it: not cutting them off; nothing changed') from None
             break
         off += 9 + length
         scan.good = off
@@ -330,7 +324,10 @@ def recover_file(path):
     size = os.path.getsize(path)
     with open(path, 'r+b') as fh:
         complete = _complete(fh, size)
-        scan = _scan(fh, size)
+        try:
+            scan = _scan(fh, size)
+        except BagError as err:
+            raise BagError(f'{one_line(path, 160)}: {err}') from None
         topics = _topics(scan)
         report = FileReport(str(path), sum(scan.counts.values()), len(scan.chunk_indexes),
                             complete, 0 if complete else size - scan.good, topics)
@@ -398,6 +395,11 @@ def recover(path):
     if not files:
         kind = ' (a sqlite3 bag: rosbag2 reindexes those)' if list(p.glob('*.db3')) else ''
         raise BagError(f'{shown}: no .mcap file in the bag directory{kind}')
+    for f in files:                  # written in place: only the bag's own files
+        if f.is_symlink() or f.stat().st_nlink > 1:
+            raise BagError(f'{one_line(f, 160)}: a symbolic link or a file with other hard '
+                           'links: recover writes in place, only plain files of the bag; '
+                           'nothing changed')
     reports = [recover_file(f) for f in files]
     if listed and all(r.complete for r in reports):
         return Report(shown, reports)
