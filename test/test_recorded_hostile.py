@@ -662,3 +662,64 @@ def test_open_bag_refuses_what_replay_refuses(tmp_path, good, settings):
         with rd.open_bag(str(write_compressed(tmp_path / 'm', messages(settings, 0.1),
                                               'message'))):
             pass
+
+
+# -- sqlite3 bags: what the database computes on reading is not in the file -------------
+
+def write_sqlite_bag(path, msgs):
+    """Write a rosbag2 directory of sqlite3 storage with rosbags; return its database."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    writer = Writer(path, version=8, storage_plugin=StoragePlugin.SQLITE3)
+    writer.open()
+    conns = {}
+    for topic, t, raw in msgs:
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, codec.JOINT_STATE,
+                                                 typestore=codec.typestore())
+        writer.write(conns[topic], t, raw)
+    writer.close()
+    return next(Path(path).glob('*.db3'))
+
+
+@pytest.mark.parametrize('trick', ['generated', 'view'])
+def test_a_sqlite3_bag_that_computes_its_data_is_refused(tmp_path, settings, capsys, trick):
+    """
+    A 30 kB database whose ``data`` column is ``zeroblob(...)`` computed on each read.
+
+    (With 900 MB per row, replay ran past 60 s at 1.8 GB.)  Or whose
+    ``message_definitions`` is a view that never ends.  rosbag2 writes
+    neither; both are refused before rosbags reads a row.
+    """
+    import sqlite3
+    bag = tmp_path / 'sq'
+    db = write_sqlite_bag(bag, messages(settings, 0.1))
+    assert rp.replay(str(bag), settings).outputs == 100
+    con = sqlite3.connect(db)
+    if trick == 'generated':
+        rows = con.execute('SELECT id, topic_id, timestamp FROM messages').fetchall()
+        con.execute('DROP TABLE messages')
+        con.execute('CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL,'
+                    ' timestamp INTEGER NOT NULL,'
+                    ' data BLOB GENERATED ALWAYS AS (zeroblob(1 << 20)) VIRTUAL)')
+        con.executemany('INSERT INTO messages(id, topic_id, timestamp) VALUES (?, ?, ?)',
+                        rows)
+        expect = 'a generated column'
+    else:
+        con.execute('DROP TABLE message_definitions')
+        con.execute('CREATE VIEW message_definitions AS WITH RECURSIVE c(x) AS (SELECT 1 '
+                    'UNION ALL SELECT x + 1 FROM c) SELECT x AS id, x AS topic_type, '
+                    "'msg' AS encoding, '' AS encoded_message_definition, "
+                    "'' AS type_description_hash FROM c")
+        expect = 'a view'
+    con.commit()
+    con.close()
+    assert os.path.getsize(db) < 100_000
+    lines = {replay_line(bag, settings, 'auto', c) for c in ('stamp', 'receive')}
+    assert len(lines) == 1 and expect in lines.pop(), lines
+    out_csv = tmp_path / 'e.csv'
+    assert main(['replay', str(bag), '--modes', '8', '--csv', str(out_csv), '--quiet']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and expect in err and not out_csv.exists(), err
+    with pytest.raises(BagError, match=expect):
+        with rd.open_bag(str(bag)):            # play's way in
+            pass

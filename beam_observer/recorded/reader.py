@@ -71,6 +71,61 @@ def check_metadata(path):
                            'are allowed')
 
 
+_SQLITE_MAGIC = b'SQLite format 3\x00'
+
+
+def check_sqlite(path):
+    """
+    Refuse a sqlite3 bag whose database computes what it returns (before rosbags reads it).
+
+    The size of a row rosbags reads is bounded by the file only if every
+    value is stored in it: a generated column (``data BLOB GENERATED ALWAYS
+    AS (zeroblob(900000000))``: 900 MB per message from a 30 kB file) or a
+    view (a recursive one never ends) is not, and rosbag2 writes neither.
+    Every SQLite file of the bag directory is checked, whatever its name.
+
+    Raises
+    ------
+    BagError
+        A view, a virtual table or a generated column; a database that
+        does not open.
+
+    """
+    import sqlite3
+    p = Path(path)
+    if not p.is_dir():
+        return
+    for f in sorted(p.iterdir()):
+        try:
+            with open(f, 'rb') as fh:
+                if fh.read(16) != _SQLITE_MAGIC:
+                    continue
+        except OSError:                 # a directory, unreadable: rosbags says why
+            continue
+        shown = one_line(f, 160)
+        try:
+            con = sqlite3.connect(f'{f.resolve().as_uri()}?mode=ro', uri=True)
+        except sqlite3.Error as err:
+            raise BagError(f'{shown}: the database does not open ({one_line(err)})') from None
+        try:
+            for kind, name, sql in con.execute('SELECT type, name, sql FROM sqlite_master'):
+                what = ('a view' if kind == 'view' else 'a virtual table'
+                        if kind == 'table' and (sql or '').lstrip()[:14].upper()
+                        == 'CREATE VIRTUAL' else None)
+                if what is None and kind == 'table' and any(
+                        hidden for (hidden,) in con.execute(
+                            'SELECT hidden FROM pragma_table_xinfo(?)', (name,))):
+                    what = 'a generated column'
+                if what:
+                    raise BagError(f'{shown}: {one_line(repr(name), 60)} is {what}, computed '
+                                   'on reading rather than stored (rosbag2 writes none): '
+                                   'refused; nothing written')
+        except sqlite3.Error as err:
+            raise BagError(f'{shown}: the database is damaged ({one_line(err)})') from None
+        finally:
+            con.close()
+
+
 #: Largest file of a file-compressed bag accepted once decompressed (bytes): `uncompressed`
 #: writes the decompressed copy to a temporary directory and stops there.
 MAX_FILE_BYTES = 16 << 30
@@ -203,6 +258,7 @@ def open_bag(path, checked=False):
             if files is not None:
                 check_mcap(files)
         check_metadata(p)
+        check_sqlite(p)
         try:
             reader = Reader(p)
             reader.open()
