@@ -85,6 +85,32 @@ def _resolve(topic, namespace):
     return topic if topic.startswith('/') else f'{namespace.rstrip("/")}/{topic}'
 
 
+def check_topic(name):
+    r"""
+    Refuse a topic name from a bag or a command line that is not a full ROS topic name.
+
+    rclpy raises a multi-line exception for those, echoing the name
+    (control characters and all), and cuts a name at a NUL (a bag's
+    ``/beam/commands\0x`` would be published on ``/beam/commands``).
+
+    Raises
+    ------
+    BagError
+        One line, the name escaped and cut short.
+
+    """
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    shown = one_line(repr(name), 80)
+    if not isinstance(name, str) or '\x00' in name:
+        raise BagError(f'topic {shown}: not a valid ROS topic name (a NUL inside)')
+    try:
+        validate_full_topic_name(name)
+    except Exception as err:
+        reason = str(err).split('\n')[0].rstrip(':') or type(err).__name__  # (the name follows)
+        raise BagError(f'topic {shown}: not a valid ROS topic name '
+                       f'({one_line(reason, 120)})') from None
+
+
 def record(path, topics=None, namespace='/beam', duration=None, context=None, executor=None,
            use_sim_time=False, stop=None, log=print, discover=1.0, hold_max=HOLD_MAX):
     """
@@ -147,6 +173,8 @@ def record(path, topics=None, namespace='/beam', duration=None, context=None, ex
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     wanted = {_resolve(t, namespace): ty for t, ty in (topics or RECORD_TOPICS).items()}
+    for topic in wanted:
+        check_topic(topic)
     classes = {topic: message_class(msgtype) for topic, msgtype in wanted.items()}
     if Path(path).exists():
         raise BagError(f'{path} exists already: not overwriting it')
@@ -307,7 +335,7 @@ def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, 
     ------
     BagError
         `rate` or `max_gap` out of range, no such topics, a message type that
-        `message_class` refuses.
+        `message_class` refuses, a topic name that `check_topic` refuses.
 
     """
     import rclpy
@@ -318,6 +346,8 @@ def play(path, rate=1.0, clock=False, clock_hz=40.0, topics=None, context=None, 
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         if not conns:
             raise BagError(f'{path}: none of the topics {sorted(topics or [])} is in the bag')
+        for topic in {c.topic for c in conns}:
+            check_topic(topic)
         classes = {c.msgtype: message_class(c.msgtype) for c in conns}
         if own:
             context = rclpy.Context()

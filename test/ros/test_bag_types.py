@@ -62,3 +62,47 @@ def test_message_class_refuses_a_shadowing_module_in_the_working_directory(tmp_p
     assert run.stdout.startswith('refused: message type diagnostic_msgs/msg/DiagnosticStatus'
                                  ': diagnostic_msgs would be imported from'), run.stdout
     assert not (tmp_path / 'ran').exists()
+
+
+def write_topic_mcap(path, topic):
+    """Write a bare ``.mcap`` of one JointState message on `topic`."""
+    from mcap.writer import Writer
+    msgdef, _ = codec.typestore().generate_msgdef(codec.JOINT_STATE, ros_version=2)
+    with open(path, 'wb') as fh:
+        writer = Writer(fh)
+        writer.start(profile='ros2', library='test')
+        schema = writer.register_schema(codec.JOINT_STATE, 'ros2msg', msgdef.encode())
+        channel = writer.register_channel(topic, 'cdr', schema)
+        writer.add_message(channel, 10**9, codec.encode_joint_state(10**9, ['y0'],
+                                                                    position=[1.0]), 10**9)
+        writer.finish()
+    return path
+
+
+BAD_TOPICS = ['/x y', '/beam/commands\x00junk', '/' + 'a' * 5000, '/x\n\x1b[31mFAKE', '/x//y']
+
+
+@pytest.mark.parametrize('topic', BAD_TOPICS)
+def test_play_of_a_bag_with_an_invalid_topic_name_is_one_line(topic, tmp_path):
+    """Check the name before rclpy: a traceback before, a NUL published on /beam/commands."""
+    from beam_observer.recorded.errors import BagError
+    from beam_observer.ros.record_play import play
+    bag = write_topic_mcap(str(tmp_path / 'b.mcap'), topic)
+    with pytest.raises(BagError, match='not a valid ROS topic name') as err:
+        play(bag, start_wait=0)
+    text = str(err.value)
+    assert text.isprintable() and len(text) < 400, text
+
+
+@pytest.mark.parametrize('how', ['namespace', 'topic'])
+def test_record_with_an_invalid_topic_name_is_one_line_and_creates_nothing(how, tmp_path,
+                                                                           capsys):
+    """``record --namespace 'a b'`` died in a ValueError traceback (exit 1)."""
+    from beam_observer.cli import main
+    bag = tmp_path / 'r1'
+    args = (['--namespace', 'a b'] if how == 'namespace' else
+            ['--topics', '/x y:std_msgs/msg/Float64'])
+    assert main(['record', str(bag), '--duration', '0.1', *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'not a valid ROS topic name' in err, err
+    assert not bag.exists()
