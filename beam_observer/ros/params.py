@@ -380,7 +380,20 @@ def qos_overrides() -> QoSOverridingOptions:
     at start (``--ros-args -p``, a params file, the launch file) replaces that
     policy: ``ros2 param describe`` lists them.
     """
-    return QoSOverridingOptions.with_default_policies()
+    return QoSOverridingOptions.with_default_policies(callback=_check_overridden)
+
+
+#: The depth an override may give (the bound of ``qos.depth`` and ``qos.inputs_depth``).
+MAX_DEPTH = 100_000
+
+
+def _check_overridden(qos):
+    """Validate the overridden profile (rclpy's callback): a keep-last depth in range."""
+    if qos.history == HistoryPolicy.KEEP_LAST and not 1 <= qos.depth <= MAX_DEPTH:
+        return SetParametersResult(successful=False, reason=(
+            f'depth {qos.depth}: expected 1 .. {MAX_DEPTH} with keep_last (the range of '
+            'qos.depth)'))
+    return SetParametersResult(successful=True)
 
 
 def create_subscription(node, msg_type, topic, callback, qos, raw=False):
@@ -392,8 +405,34 @@ def create_subscription(node, msg_type, topic, callback, qos, raw=False):
     """
     # rclpy applies the overrides to the profile in place: a copy, or they leak into the
     # other topics the caller gives the same profile
-    return node.create_subscription(msg_type, topic, callback, copy.copy(qos),
-                                    qos_overriding_options=qos_overrides(), raw=raw)
+    return _overridden(node, topic, 'subscription', lambda: node.create_subscription(
+        msg_type, topic, callback, copy.copy(qos), qos_overriding_options=qos_overrides(),
+        raw=raw))
+
+
+def _overridden(node, topic, entity, create):
+    """
+    Return ``create()``; a bad ``qos_overrides`` value is a `ParameterError` (one line).
+
+    rclpy raises a RuntimeError (an unknown policy name), an RCLError (a
+    negative depth), a TypeError (a depth past 32 bits) or an
+    InvalidParameterTypeException, most of them several lines long.
+    """
+    try:
+        return create()
+    except ParameterError:
+        raise
+    except Exception as err:          # noqa: B902 (rclpy's kinds, see above)
+        from beam_observer.recorded.errors import one_line
+        try:
+            name = node.resolve_topic_name(topic)
+        except Exception:             # noqa: B902
+            name = topic
+        reason = next((ln for ln in str(err).splitlines() if ln.strip()), type(err).__name__)
+        reason = reason.split(', are not valid: ')[-1]      # (rclpy's InvalidQosOverridesError)
+        raise ParameterError(f'qos_overrides.{name}.{entity}', one_line(reason, 160),
+                             f'history keep_last or keep_all, depth 1 .. {MAX_DEPTH}, '
+                             'reliability reliable or best_effort') from None
 
 
 def create_publisher(node, msg_type, topic, qos, overridable=False):
@@ -429,10 +468,11 @@ def create_publisher(node, msg_type, topic, qos, overridable=False):
     # (a copy: rclpy applies the overrides to the profile in place)
     extra = {'qos_overriding_options': qos_overrides()} if overridable else {}
     if profile.reliability == ReliabilityPolicy.RELIABLE:
-        return node.create_publisher(
+        return _overridden(node, topic, 'publisher', lambda: node.create_publisher(
             msg_type, topic, profile,
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra)
-    return node.create_publisher(msg_type, topic, profile, **extra)
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra))
+    return _overridden(node, topic, 'publisher',
+                       lambda: node.create_publisher(msg_type, topic, profile, **extra))
 
 
 class AppliedLog:

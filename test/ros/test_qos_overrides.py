@@ -8,12 +8,18 @@ whose defaults are the profiles of the package's ``qos.*`` parameters, and a val
 given at start changes the QoS the graph sees (``get_publishers_info_by_topic``).
 """
 
+import os
+import subprocess
+import sys
+
 from beam_observer.testing import Pipeline
+import pytest
 from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 NS = 'qos_ovr'
 BASE = {'modes': 4, 'plant.modes': 4}
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
 
 
 def _reliability(infos, node):
@@ -61,3 +67,20 @@ def test_an_override_changes_the_qos_the_graph_sees_and_defaults_are_the_package
             assert m.has_parameter(f'{key}/{topic}.publisher.reliability'), topic
         assert pipe.observer.has_parameter(f'{key}/innovation.publisher.depth')
         assert pipe.observer.has_parameter(f'{key}/inputs.subscription.reliability')
+
+
+@pytest.mark.parametrize('policy, value', [('reliability', 'bogus'), ('depth', '-1'),
+                                           ('depth', '99999999999'), ('depth', 'abc')])
+def test_a_bad_override_is_one_line_and_exit_2(policy, value):
+    """Check one line, not the RuntimeError, RCLError or TypeError tracebacks of rclpy."""
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    run = subprocess.run(
+        [sys.executable, '-m', 'beam_observer.ros.observer_node', '--ros-args', '-r',
+         f'__ns:=/{NS}', '-p', 'modes:=4', '-p',
+         f'qos_overrides./{NS}/outputs.subscription.{policy}:={value}'],
+        capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 2, (run.returncode, run.stderr[-2000:])
+    assert 'Traceback' not in run.stderr, run.stderr[-2000:]
+    lines = [ln for ln in run.stderr.splitlines() if 'error' in ln]
+    assert len(lines) == 1 and f'qos_overrides./{NS}/outputs.subscription' in lines[0], \
+        run.stderr[-2000:]
