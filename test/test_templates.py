@@ -287,3 +287,15 @@ def test_one_template_per_status():
                                                'zero: late'))
     s = codec.decode_joint_state(stamped.fill('zero: late', 4, effort=[0.0, 0.0]))
     assert s.frame_id == 'zero: late' and list(s.effort) == [0, 0]
+
+
+def test_a_command_with_a_million_dims_is_refused_at_once():
+    """16 MB of empty ``layout.dim`` entries cost the plant's callback 2.2 s of parsing."""
+    import time
+    many = cdr.encode_float64_multi_array([1.0, 0.0, 0.0], dims=[('', 0, 0)] * 1_000_000)
+    t = time.perf_counter()
+    with pytest.raises(cdr.MalformedMessage, match='1000000 dims'):
+        templates.decode_float64_multi_array(many)
+    assert time.perf_counter() - t < 0.05
+    few = cdr.encode_float64_multi_array([1.0, 0.0, 0.0], dims=[('x', 3, 3)] * cdr.MAX_DIMS)
+    same(templates.decode_float64_multi_array(few), [1.0, 0.0, 0.0])

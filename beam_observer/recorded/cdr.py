@@ -507,6 +507,11 @@ def parse_float64_multi_array(buf: bytes) -> MultiArray:
     return MultiArray(dims, data_offset, (off, n))
 
 
+#: Most ``layout.dim`` entries `decode_float64_multi_array` reads (the commands carry none):
+#: a 16 MB message of a million empty ones took 2.2 s to parse in the plant's callback.
+MAX_DIMS = 32
+
+
 def decode_float64_multi_array(buf: bytes) -> np.ndarray:
     """
     Return ``data`` of a serialised ``std_msgs/Float64MultiArray`` (a read-only view).
@@ -517,8 +522,14 @@ def decode_float64_multi_array(buf: bytes) -> np.ndarray:
     Raises
     ------
     MalformedMessage
-        As `parse_float64_multi_array`.
+        As `parse_float64_multi_array`, and a layout of more than
+        `MAX_DIMS` dims (refused before they are read).
 
     """
+    check_encapsulation(buf, 'Float64MultiArray (16 bytes)', 16)
+    (count,) = U32.unpack_from(buf, 4)
+    if count > MAX_DIMS:
+        raise MalformedMessage(f'a layout of {count} dims: at most {MAX_DIMS} are read (the '
+                               'commands carry none)')
     off, n = parse_float64_multi_array(buf).data
     return np.frombuffer(buf, '<f8', n, off) if n else _EMPTY
