@@ -351,3 +351,14 @@ def test_a_decompression_bomb_costs_recover_at_most_what_it_declares(tmp_path, c
         tracemalloc.stop()
     assert peak < 32 << 20, peak
     assert report.messages == len(bag_messages(str(bag))) > 0
+
+
+def test_a_bad_file_in_a_bag_of_several_changes_none_of_them(tmp_path, capsys):
+    """A torn ``a.mcap`` beside a ``b.mcap`` that is not MCAP: refused before ``a`` is cut."""
+    from beam_observer.cli import main
+    bag, path, data = killed_bag(tmp_path, 'bag')
+    (bag / 'zz.mcap').write_bytes(b'not mcap at all')
+    assert main(['recover', str(bag)]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'zz.mcap' in err and 'nothing changed' in err, err
+    assert path.read_bytes() == data and not (bag / 'metadata.yaml').exists()

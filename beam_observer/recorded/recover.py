@@ -400,6 +400,14 @@ def recover(path):
             raise BagError(f'{one_line(f, 160)}: a symbolic link or a file with other hard '
                            'links: recover writes in place, only plain files of the bag; '
                            'nothing changed')
+    for f in files:                  # every file read first: one bad file changes none
+        with open(f, 'rb') as fh:
+            try:
+                _scan(fh, os.path.getsize(f))
+            except BagError as err:
+                raise BagError(f'{one_line(f, 160)}: {err}'
+                               + ('' if 'nothing changed' in str(err) else
+                                  '; nothing changed')) from None
     reports = [recover_file(f) for f in files]
     if listed and all(r.complete for r in reports):
         return Report(shown, reports)
