@@ -142,3 +142,9 @@ def test_as_a_subprocess_one_line_and_exit_2():
     assert p.returncode == 2, p.stderr
     assert p.stdout == '' and len(p.stderr.strip().splitlines()) == 1, p.stderr
     assert '--t-end' in p.stderr and 'Traceback' not in p.stderr
+
+
+def test_a_missing_directory_with_control_characters_is_echoed_escaped(capsys, tmp_path):
+    """The missing parent was printed raw: a newline and a terminal escape got through."""
+    path = str(tmp_path / 'no\n\x1b[31mFAKE' / 'x.csv')
+    _refused(capsys, SIM + ['--t-end', '1', '--csv', path], '--csv', 'existing directory')

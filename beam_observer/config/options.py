@@ -211,7 +211,7 @@ def check_output_file(option, path, figure=False):
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
         raise ParameterError(option, shown, 'a file in an existing directory '
-                             f'({_cut(parent, 120)} is not one)')
+                             f'({_cut(parent, 120)!r} is not one)')
     if os.path.exists(path):
         if not os.path.isfile(path) or not os.access(path, os.W_OK):
             raise ParameterError(option, shown, 'a regular file that may be overwritten')
