@@ -362,3 +362,16 @@ def test_a_bad_file_in_a_bag_of_several_changes_none_of_them(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and 'zz.mcap' in err and 'nothing changed' in err, err
     assert path.read_bytes() == data and not (bag / 'metadata.yaml').exists()
+
+
+def test_an_os_error_names_its_file_escaped(tmp_path, capsys, monkeypatch):
+    """The bag commands printed ``OSError.filename`` raw (a name from the bag directory)."""
+    from beam_observer import cli
+    from beam_observer.recorded import recover as rc
+
+    def fail(path):
+        raise OSError(errno.EROFS, 'Read-only file system', str(path) + '/x\n\x1b[31mFAKE.mcap')
+    monkeypatch.setattr(rc, 'recover', fail)
+    assert cli.main(['recover', str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and '\x1b' not in err and 'Read-only' in err, err
