@@ -42,8 +42,9 @@ def _bag_command(func):
             print(f'beam-observer: error: {err}', file=sys.stderr)
             return 2
         except OSError as err:         # a file that cannot be written (nothing half written)
-            print(f'beam-observer: error: {err.strerror or err}: '
-                  f'{err.filename or ""}', file=sys.stderr)
+            from beam_observer.recorded.errors import one_line
+            print(f'beam-observer: error: {one_line(err.strerror or err)}: '
+                  f'{one_line(err.filename or "")}', file=sys.stderr)
             return 2
     wrapped.__doc__ = func.__doc__
     return wrapped
