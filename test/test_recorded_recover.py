@@ -375,3 +375,23 @@ def test_an_os_error_names_its_file_escaped(tmp_path, capsys, monkeypatch):
     assert cli.main(['recover', str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and '\x1b' not in err and 'Read-only' in err, err
+
+
+def test_recover_skips_a_large_attachment_without_reading_it(tmp_path):
+    """A 96 MiB attachment in an unfinished file was read whole into memory."""
+    import struct
+    import tracemalloc
+    bag, path, data = killed_bag(tmp_path, 'bag')
+    with open(path, 'ab') as fh:
+        fh.write(b'\x09' + struct.pack('<Q', 96 << 20))
+        fh.truncate(len(data) + 9 + (96 << 20))           # (sparse: zeros, a torn write)
+    with open(path, 'ab') as fh:
+        fh.write(b'\x06' + struct.pack('<Q', 10))          # and a torn chunk after it
+    tracemalloc.start()
+    try:
+        report = recover(str(bag))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 << 20, peak
+    assert report.messages == len(bag_messages(str(bag))) > 0

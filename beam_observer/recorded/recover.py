@@ -75,6 +75,11 @@ class Report:
                 + (f' ({cut} bytes of an unfinished end dropped)' if cut else ''))
 
 
+#: The records `_scan` reads whole (bounded by about `MAX_CHUNK`); the others are skipped.
+_DECODED = frozenset({_OP['schema'], _OP['channel'], _OP['message'], _OP['chunk'],
+                      _OP['metadata']})
+
+
 class _Bad(Exception):
     """The record at hand ends the good part (the reason, for a record with data after it)."""
 
@@ -209,8 +214,13 @@ def _scan(fh, size):
         op, length = _HEAD.unpack(fh.read(9))
         if length > size - off - 9 or op in (0, _OP['data_end'], _OP['footer']):
             break                    # (opcode 0 is invalid: a zero-filled end)
-        body = fh.read(length)
         try:
+            if op not in _DECODED:   # (an attachment, an index: its opcode, or 2 bytes, will do)
+                body = fh.read(min(length, 2))
+            elif length > MAX_CHUNK + (1 << 20):
+                raise _Bad(f'it declares {length} bytes, more than a chunk of MAX_CHUNK')
+            else:
+                body = fh.read(length)
             scan.record(op, off, body)
         except _Bad as bad:
             if off + 9 + length < size:  # not a torn end: good data may follow
