@@ -51,7 +51,7 @@ def node_cost(samples, context):
     from rclpy.parameter import Parameter
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
-    from beam_observer.ros.messages import JointStateWriter
+    from beam_observer.recorded.templates import JointStateTemplate
     from beam_observer.ros.observer_node import ObserverNode
     node = ObserverNode(context=context, parameter_overrides=[
         Parameter('modes', value=MODES), Parameter('observer.reorder_window', value=0.0)])
@@ -62,8 +62,9 @@ def node_cost(samples, context):
     while time.monotonic() < deadline and not (node.pub_estimate.get_subscription_count()
                                                and node.pub_innovation.get_subscription_count()):
         time.sleep(0.02)
-    out_w = JointStateWriter(node.output_names)
-    in_w = JointStateWriter(node.input_names, ('effort',))
+    # the node's callbacks take the serialized bytes of a raw take
+    out_w = JointStateTemplate(node.output_names, n_position=len(node.output_names))
+    in_w = JointStateTemplate(node.input_names, n_effort=len(node.input_names))
     t0 = time.time_ns() - 3600 * 10**9
     step = {'k': 0}
 
@@ -72,8 +73,8 @@ def node_cost(samples, context):
         for _, u, y, _, _ in samples:
             step['k'] += 1
             stamp = t0 + step['k'] * 1_000_000
-            node.on_inputs(in_w.fill(stamp, u))
-            node.on_outputs(out_w.fill(stamp, y))
+            node.on_inputs(in_w.fill(stamp, effort=u))
+            node.on_outputs(out_w.fill(stamp, position=y))
             node.on_timer()
         return ((time.perf_counter() - start) / len(samples),
                 (time.process_time() - cpu) / len(samples))

@@ -123,6 +123,7 @@ def callback_cost(quick):
     """
     import rclpy
     from rclpy.parameter import Parameter
+    from beam_observer.recorded.templates import JointStateTemplate
     from beam_observer.ros.messages import JointStateWriter
     from beam_observer.ros.observer_node import ObserverNode
     from legacy_observer_node import LegacyObserverNode
@@ -149,12 +150,20 @@ def callback_cost(quick):
     t0 = time.time_ns() - 3600 * 10**9
     cases = {}
     for name, node in nodes.items():
-        writer = JointStateWriter(node.output_names)
+        # what each node's subscription hands its callback: the serialized bytes of a raw
+        # take now (so the decode is in the figure), a typed message then
+        if name == 'now':
+            template = JointStateTemplate(node.output_names, n_position=len(node.output_names))
+
+            def fill(stamp, y, template=template):
+                return template.fill(stamp, position=y)
+        else:
+            fill = JointStateWriter(node.output_names).fill
         state = {'k': 0}
 
-        def cycle(node=node, writer=writer, state=state):
+        def cycle(node=node, fill=fill, state=state):
             state['k'] += 1
-            node.on_outputs(writer.fill(t0 + state['k'] * 1_000_000, y))
+            node.on_outputs(fill(t0 + state['k'] * 1_000_000, y))
             node.on_timer()
         cases[name] = cycle
     try:

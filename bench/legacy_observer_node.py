@@ -79,6 +79,13 @@ class LegacyObserverNode(ObserverNode):
                 ('pub_diag', DiagnosticArray, '/diagnostics', 10)):
             self.destroy_publisher(getattr(self, attr))
             setattr(self, attr, self.create_publisher(msg_type, topic, qos))
+        # typed subscriptions, as then (the node now takes its samples as bytes)
+        for sub in list(self.subscriptions):
+            name = sub.topic_name.rsplit('/', 1)[-1]
+            if name in ('outputs', 'inputs') and getattr(sub, 'raw', False):
+                qos = sub.qos_profile
+                self.destroy_subscription(sub)
+                self.create_subscription(JointState, name, getattr(self, f'on_{name}'), qos)
 
     def on_outputs(self, msg):
         """Validate and queue an output sample."""
