@@ -51,6 +51,7 @@ if HERE not in sys.path:
     sys.path.insert(0, HERE)
 
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
+from executor_cpu import _loads, _pct, _ratio  # noqa: E402  (the same cells as its tables)
 from harness import Cell, cpu_seconds, Goal, machine_busy, REPO, Section, Table  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -176,20 +177,8 @@ def _spread(values, fmt):
     return Cell(fmt(med) if len(v) == 1 else f'{fmt(med)} [{fmt(min(v))} - {fmt(max(v))}]', med)
 
 
-def _pct(x):
-    return f'{100 * x:.0f} %'
-
-
-def _ratio(x):
-    return f'{x:.2f}x'
-
-
 def _us(x):
     return f'{1e6 * x:.0f} us'
-
-
-def _loads(values):
-    return Cell(', '.join(f'{v:.1f}' for v in values), float(np.median(values)))
 
 
 def events(result, node):

@@ -352,14 +352,16 @@ def test_a_bag_too_large_once_decompressed_is_streamed(tmp_path, settings, monke
 
 # -- 19.5: metadata.yaml names plain files inside the bag directory only ---------------
 
-def write_rosbag2(path, msgs, compression=None):
+def write_rosbag2(path, msgs, compression=None, storage='mcap'):
     """
     Write a rosbag2 directory (MCAP storage, metadata.yaml) with rosbags; return its file.
 
-    `compression`: ``file`` or ``message`` (rosbags' zstd compression), or None.
+    `compression`: ``file`` or ``message`` (rosbags' zstd compression), or None;
+    `storage`: ``mcap`` or ``sqlite3`` (then the database is returned).
     """
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-    writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    writer = Writer(path, version=8, storage_plugin=plugin)
     if compression:
         writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
     writer.open()
@@ -370,7 +372,7 @@ def write_rosbag2(path, msgs, compression=None):
                                                  typestore=codec.typestore())
         writer.write(conns[topic], t, raw)
     writer.close()
-    return next(Path(path).glob('*.mcap*'))
+    return next(Path(path).glob('*.mcap*' if storage == 'mcap' else '*.db3'))
 
 
 def set_files(bag, names):
@@ -664,17 +666,7 @@ def test_open_bag_refuses_what_replay_refuses(tmp_path, good, settings):
 
 def write_sqlite_bag(path, msgs):
     """Write a rosbag2 directory of sqlite3 storage with rosbags; return its database."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    writer = Writer(path, version=8, storage_plugin=StoragePlugin.SQLITE3)
-    writer.open()
-    conns = {}
-    for topic, t, raw in msgs:
-        if topic not in conns:
-            conns[topic] = writer.add_connection(topic, codec.JOINT_STATE,
-                                                 typestore=codec.typestore())
-        writer.write(conns[topic], t, raw)
-    writer.close()
-    return next(Path(path).glob('*.db3'))
+    return write_rosbag2(path, msgs, storage='sqlite3')
 
 
 @pytest.mark.parametrize('trick', ['generated', 'view'])
