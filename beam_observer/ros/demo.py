@@ -4,7 +4,12 @@
 Runs ``plant_node``, ``observer_node`` and ``monitor_node`` in namespace
 ``/beam`` with ``--params-file config/beam.yaml``, on simulated time driven by
 the plant (``/clock`` at ``--rtf`` times real time), on a private
-``ROS_DOMAIN_ID``.  Prints one line per simulated second (t, ||e||^2, orders
+``ROS_DOMAIN_ID``.  The observer runs with ``observer.publish: sample``: the
+same sampled observer at ``observer.rate``, but each sample's corrected
+estimate is published as it is folded in, so the monitor sees the error at
+every sample from ``t = 0`` on (with the default ``timer`` a lagging observer
+folds the first two samples in one tick and publishes only the second: the
+paper's start would be missing from the record).  Prints one line per simulated second (t, ||e||^2, orders
 of magnitude fallen, state_error_sq), then a summary with the floor reached
 and the observer's achieved rate, writes
 ``demo_error.png`` and stops every process it started.
@@ -83,7 +88,10 @@ def main(argv=None):
     # sample (plant.wait_for_subscribers): the error is seen from t = 0, the paper's start.
     extra = {'plant_node': ['-p', 'plant.publish_clock:=true',
                             '-p', f'plant.real_time_factor:={args.rtf}',
-                            '-p', 'plant.wait_for_subscribers:=1']}
+                            '-p', 'plant.wait_for_subscribers:=1'],
+             # every sample's estimate, the one at t = 0 included (a timer tick on simulated
+             # time may fold t = 0 and t = h together and publish only t = h)
+             'observer_node': ['-p', 'observer.publish:=sample']}
     print(f'demo: ROS_DOMAIN_ID={domain}, logs in {logdir}; starting '
           + ', '.join(EXECUTABLES) + f' (sim time at {args.rtf:g}x real time)', flush=True)
     try:
