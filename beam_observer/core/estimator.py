@@ -202,6 +202,7 @@ class StreamingEstimator(StampRunner):
         self.requested_resets = 0         # `request_reset` (the node's ~/reset)
         self.states_set = 0               # `set_state` (the node's ~/set_state)
         self.last_request = ''            # a short account of the last of those two
+        self.restarts = 0                 # `restart` (a managed node activated again)
         self._last_now_ns = None
         self._seen_nonfinite = 0
         self._seen_dropped = 0
@@ -316,6 +317,24 @@ class StreamingEstimator(StampRunner):
         self.input_gaps = 0              # outputs folded in without input coverage
         self.folded_since_switch = 0     # samples the current observer has folded in
         self.open_loop_inputs = 0        # inputs consumed open loop while stale
+
+    def restart(self) -> str:
+        """
+        Start again after a pause (a managed node activated again); return the log line.
+
+        Every queued sample is forgotten and the estimate returns to the
+        initial guess, as after the clock jumped back, but not counted as a
+        fault: the samples of after the pause start a new time line (an
+        old estimate propagated over the pause would be stale).
+        """
+        at = 'before any sample' if self.time_ns is None else f'at {self.time_ns / NS:.6f} s'
+        self.reset()
+        self._last_now_ns = None
+        self.stale_since = None
+        self._stale_logged = False
+        self.restarts += 1
+        return (f'restarted from the initial guess (last estimate {at}; samples of the pause '
+                f'not used; {self.restarts} restarts)')
 
     # -- requests from outside (the node's ~/reset and ~/set_state) ---------------
     def request_reset(self) -> str:

@@ -45,6 +45,7 @@ from beam_observer.core.status import LogThrottle, observer_statuses
 from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
 from beam_observer.recorded.templates import JointStateTemplate, TemplateSet
 from beam_observer.ros import diagnostics
+from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import read_vector, SampleError
 from beam_observer.ros.params import (
@@ -54,7 +55,6 @@ from beam_observer.ros.runner import run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker
 
@@ -81,11 +81,14 @@ def _decode(reader, raw):
         raise SampleError('malformed', str(err)) from None
 
 
-class ObserverNode(Node):
-    """The observer node (see the module docstring)."""
+class ObserverNode(ManagedNode):
+    """The observer node (see the module docstring; a managed node: `ManagedNode`)."""
 
     def __init__(self, **kwargs):
-        super().__init__('observer_node', **kwargs)
+        super().__init__('observer_node', 'observer', **kwargs)
+
+    def configure_node(self):
+        """Declare and check the parameters; build the model, checks and entities."""
         self.settings = declare_settings(self, 'observer')
         st = self.settings
         self.system, report = st.checked_system(dt=1.0 / st['observer.rate'])
@@ -123,9 +126,9 @@ class ObserverNode(Node):
         create_subscription(self, JointState, 'inputs', self.on_inputs,
                             sample_qos(st, 'qos.inputs'), raw=True)
         self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st),
-                                             overridable=True)
+                                             overridable=True, managed=True)
         self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st),
-                                               overridable=True)
+                                               overridable=True, managed=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         # subscriber checks for skipping unsubscribed publishes (cheap: runner.Subscribed)
@@ -147,6 +150,19 @@ class ObserverNode(Node):
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1)),
             post_callback=self._on_time_jump)
+
+    def activate_node(self):
+        """Start again from the initial guess: no sample of before the deactivation is used."""
+        if self.estimator.last_now_ns is not None or self.estimator.time_ns is not None:
+            self.get_logger().info(self.estimator.restart())
+
+    def release_node(self):
+        """Release the model and the time-jump callback (cleanup, shutdown, error)."""
+        handle = getattr(self, '_jump_handle', None)
+        if handle is not None:
+            handle.unregister()
+            self._jump_handle = None
+        self.estimator = self.system = self.report = None
 
     # -- parameters ----------------------------------------------------------
     def prepare_settings(self, new):

@@ -104,7 +104,7 @@ def _to_ros(p, value):
                      else value)
 
 
-def declare_settings(node, owner: str = None) -> Settings:
+def declare_settings(node, owner: str = None, only=None) -> Settings:
     """
     Declare the parameters `owner` owns on `node` and return the validated `Settings`.
 
@@ -120,6 +120,9 @@ def declare_settings(node, owner: str = None) -> Settings:
     owner : str, optional
         ``plant``, ``observer`` or ``monitor`` (`beam_observer.config.settings.NODES`);
         by default the node's name without ``_node``.
+    only : set of str, optional
+        Declare only these (``autostart`` before configure) and return their
+        values as a dict, adding no callbacks.
 
     Returns
     -------
@@ -139,6 +142,13 @@ def declare_settings(node, owner: str = None) -> Settings:
     overrides = getattr(node, '_parameter_overrides', {})
     values = {}
     for p in owned(owner):
+        if only is not None and p.name not in only:
+            continue
+        if node.has_parameter(p.name):
+            # declared before (``autostart``; a managed node configured again
+            # after cleanup): its value in force, checked again
+            values[p.name] = coerce(p.name, _value(node.get_parameter(p.name).value))
+            continue
         override = overrides.get(p.name)
         raw = p.default
         if override is not None and override.type_ != Parameter.Type.NOT_SET:
@@ -157,10 +167,44 @@ def declare_settings(node, owner: str = None) -> Settings:
             declare_typed([typed], {p.name: desc})
         else:
             node.declare_parameter(p.name, typed.value, desc, ignore_override=True)
+    if only is not None:
+        return values
     settings = Settings(values, node=owner)
-    node.add_pre_set_parameters_callback(_PreSet(node, owner))
-    node.add_on_set_parameters_callback(lambda params: _held_back(node, params))
+    pre_set = _PreSet(node, owner)
+
+    def held_back(params):
+        return _held_back(node, params)
+    node.add_pre_set_parameters_callback(pre_set)
+    node.add_on_set_parameters_callback(held_back)
+    _callbacks(node).extend([('pre_set', pre_set), ('on_set', held_back)])
     return settings
+
+
+def _callbacks(node):
+    """Return the parameter callbacks this module added (`release_settings` removes them)."""
+    if not hasattr(node, '_beam_param_callbacks'):
+        node._beam_param_callbacks = []
+    return node._beam_param_callbacks
+
+
+def release_settings(node) -> None:
+    """
+    Remove the parameter callbacks `declare_settings` and `set_parameters_callback` added.
+
+    A managed node's cleanup (`beam_observer.ros.managed`): the parameters
+    stay declared with their values (rclpy cannot undeclare a read-only
+    one); the next configure declares nothing again and checks those
+    values anew.
+    """
+    remove = {'pre_set': node.remove_pre_set_parameters_callback,
+              'on_set': node.remove_on_set_parameters_callback,
+              'post_set': node.remove_post_set_parameters_callback}
+    for kind, callback in _callbacks(node):
+        try:
+            remove[kind](callback)
+        except ValueError:
+            pass
+    _callbacks(node).clear()
 
 
 def _held_back(node, params):
@@ -333,6 +377,7 @@ def set_parameters_callback(node, get_settings, apply=None, mutable=None, prepar
 
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(post_set)
+    _callbacks(node).extend([('on_set', on_set), ('post_set', post_set)])
 
 
 def _as_request_error(err, params, new):
@@ -435,7 +480,7 @@ def _overridden(node, topic, entity, create):
                              'reliability reliable or best_effort') from None
 
 
-def create_publisher(node, msg_type, topic, qos, overridable=False):
+def create_publisher(node, msg_type, topic, qos, overridable=False, managed=False):
     """
     Create a publisher; a reliable one without rclpy's default QoS event handlers.
 
@@ -462,17 +507,21 @@ def create_publisher(node, msg_type, topic, qos, overridable=False):
         A hot topic: the standard QoS overrides apply (`qos_overrides`).  A
         reliable profile overridden to best effort keeps no handlers either
         (the handlers are chosen on `qos`, before the override).
+    managed : bool
+        A lifecycle publisher of a managed node (`beam_observer.ros.managed`):
+        it publishes only while the node is active.
 
     """
     profile = copy.copy(qos) if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
     # (a copy: rclpy applies the overrides to the profile in place)
     extra = {'qos_overriding_options': qos_overrides()} if overridable else {}
+    create = node.create_lifecycle_publisher if managed else node.create_publisher
     if profile.reliability == ReliabilityPolicy.RELIABLE:
-        return _overridden(node, topic, 'publisher', lambda: node.create_publisher(
+        return _overridden(node, topic, 'publisher', lambda: create(
             msg_type, topic, profile,
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra))
     return _overridden(node, topic, 'publisher',
-                       lambda: node.create_publisher(msg_type, topic, profile, **extra))
+                       lambda: create(msg_type, topic, profile, **extra))
 
 
 class AppliedLog:

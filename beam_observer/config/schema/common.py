@@ -29,4 +29,7 @@ SCHEMA = (
           'what spins the node (beam_observer.ros.runner), read once at start: events: '
           'rclpy.experimental.EventsExecutor (C++); single: SingleThreadedExecutor',
           ('events', 'single')),
+    Param('autostart', True, bool,
+          'managed node (beam_observer.ros.managed): configure and activate at start; '
+          'false: wait unconfigured for ros2 lifecycle set (~/change_state)'),
 )

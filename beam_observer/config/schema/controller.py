@@ -26,7 +26,7 @@ CONTROLLER_READS = frozenset(
     + ['modes', 'output_model', 'observer.rate', 'observer.method', 'observer.gains',
        'observer.publish', 'plant.input_limits', 'plant.damping_ratio'])
 # ... and, like every node, these (run-time ones stay run-time in the controller)
-CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor'))
+CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor', 'autostart'))
 # Range of the LQR weights: at most 1e9, input weights at least 1e-9 (R > 0), so that
 # the Riccati equation's data stay 18 orders apart at most, inside what
 # scipy.linalg.solve_discrete_are solves in double precision; a mode weight may be 0

@@ -1,0 +1,296 @@
+"""
+Managed (lifecycle) nodes: the transitions shared by the package's nodes.
+
+`ManagedNode` is an ``rclpy.lifecycle.Node``.  A node subclass says what
+to build in `ManagedNode.configure_node` (declare and check the
+parameters, build the model and checks, create publishers, subscriptions,
+timers and services: everything its constructor did before) and,
+optionally, what to do on activation, deactivation and release.  The
+rules per state are `beam_observer.core.lifecycle`:
+
+``configure``
+    `configure_node`; everything it creates is recorded.  Its timers are
+    created cancelled and its subscription and timer callbacks gated: they
+    do nothing until the node is active.  A `ParameterError` is a
+    FAILURE (back to unconfigured, the reason logged and in
+    ``/diagnostics``); any other exception an ERROR (``on_error``).
+``activate``
+    `activate_node`, then the lifecycle publishers are enabled, the timers
+    started and the callbacks let through.
+``deactivate``
+    Callbacks gated and timers cancelled (messages that arrive now are
+    taken and dropped: never used later), lifecycle publishers disabled,
+    then `deactivate_node`; the model is kept.
+``cleanup``, ``shutdown``
+    `release_node`, then everything recorded at configure is destroyed and
+    the parameter callbacks removed (the parameters stay declared with
+    their values: rclpy cannot undeclare a read-only one; the next
+    configure checks them again).
+``on_error``
+    The reason logged and in ``/diagnostics``; released as by cleanup
+    (back to unconfigured).
+
+Every transition publishes one ``<node>: lifecycle`` status on
+``/diagnostics`` (a plain publisher, so that a failure is reported in any
+state).  ``autostart`` (default true, declared in the constructor with
+``executor``) configures and activates the node at the end of its
+constructor, as before lifecycle: a bad parameter then raises its
+`ParameterError` from the constructor (the runner exits 2 with one line)
+and nothing is logged twice.  With ``autostart:=false`` the node waits
+unconfigured for ``ros2 lifecycle set <node> configure`` (its
+``~/change_state`` service) or a lifecycle manager.
+"""
+
+import functools
+
+from beam_observer.core.errors import ParameterError
+from beam_observer.core.lifecycle import lifecycle_status, takes_samples
+from beam_observer.ros import diagnostics
+from beam_observer.ros.params import declare_settings, release_settings
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.lifecycle import Node as LifecycleNode, TransitionCallbackReturn
+from rclpy.node import Node
+
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
+ERROR = TransitionCallbackReturn.ERROR
+# Declared in the constructor, before configure (the runner reads ``executor``).
+AT_START = frozenset(('autostart', 'executor'))
+
+
+def _gated(node, callback):
+    """Return `callback` that runs only while `node` is active (same signature for rclpy)."""
+    def gated(*args):
+        if node.active:
+            return callback(*args)
+        return None
+    return functools.update_wrapper(gated, callback)
+
+
+class ManagedNode(LifecycleNode):
+    """
+    A lifecycle node whose transitions follow the module docstring.
+
+    Parameters
+    ----------
+    node_name : str
+        The node's name.
+    owner : str
+        Its section of the schema (``plant``, ``observer``, ``monitor``, ``controller``).
+    **kwargs
+        As for ``rclpy.node.Node``.
+
+    """
+
+    _building = False            # (class defaults: rclpy's constructor creates entities)
+    active = False
+
+    def __init__(self, node_name, owner, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.owner = owner
+        self.active = False
+        self.lifecycle_state = 'unconfigured'
+        self.lifecycle_failure = ''
+        self._built = []             # (kind, entity) created while configuring
+        self._building = False
+        self._autostarting = False
+        self._failure = None         # exception of the last failed transition
+        self._pub_lifecycle = Node.create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        # the values in force before configure; `configure_node` replaces them
+        self.settings = declare_settings(self, owner, only=AT_START)
+        self.autostart = self.settings['autostart']
+        if self.autostart:
+            self.start()
+
+    # -- what a node says ----------------------------------------------------------
+    def configure_node(self):
+        """Declare and check the parameters, build the model, the publishers, ... (override)."""
+
+    def activate_node(self):
+        """Prepare to take samples again (override; before the publishers are enabled)."""
+
+    def deactivate_node(self):
+        """Note the deactivation (override; after the publishers are disabled)."""
+
+    def release_node(self):
+        """Release what `configure_node` built that is not a ROS entity (override)."""
+
+    # -- autostart -----------------------------------------------------------------
+    def start(self):
+        """
+        Configure and activate now (``autostart``); raise what made configure fail.
+
+        Raises
+        ------
+        ParameterError
+            A bad parameter (nothing logged: the caller reports it).
+
+        """
+        self._autostarting = True
+        try:
+            if self.trigger_configure() == SUCCESS:
+                self.trigger_activate()
+        finally:
+            self._autostarting = False
+        if self._failure is not None:
+            failure, self._failure = self._failure, None
+            raise failure
+
+    # -- entities created while configuring ------------------------------------------
+    def _record(self, kind, entity):
+        if self._building:
+            self._built.append((kind, entity))
+        return entity
+
+    def create_publisher(self, *args, **kwargs):
+        """Create a publisher (recorded while configuring: cleanup destroys it)."""
+        return self._record('publisher', super().create_publisher(*args, **kwargs))
+
+    def create_lifecycle_publisher(self, *args, **kwargs):
+        """Create a lifecycle publisher (publishes only while active; recorded)."""
+        return self._record('lifecycle_publisher',
+                            super().create_lifecycle_publisher(*args, **kwargs))
+
+    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
+        """Create a subscription; while configuring, its callback gated on the active state."""
+        if self._building:
+            callback = _gated(self, callback)
+        return self._record('subscription', super().create_subscription(
+            msg_type, topic, callback, *args, **kwargs))
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        """Create a timer; while configuring, cancelled until activate and gated."""
+        if not self._building:
+            return super().create_timer(timer_period_sec, callback, *args, **kwargs)
+        timer = super().create_timer(timer_period_sec, _gated(self, callback), *args, **kwargs)
+        timer.cancel()
+        return self._record('timer', timer)
+
+    def create_service(self, *args, **kwargs):
+        """Create a service (recorded while configuring)."""
+        return self._record('service', super().create_service(*args, **kwargs))
+
+    def _timers_built(self):
+        return [entity for kind, entity in self._built if kind == 'timer']
+
+    def _destroy_built(self):
+        destroy = {'publisher': Node.destroy_publisher,
+                   'lifecycle_publisher': LifecycleNode.destroy_lifecycle_publisher,
+                   'subscription': Node.destroy_subscription, 'timer': Node.destroy_timer,
+                   'service': Node.destroy_service}
+        while self._built:
+            kind, entity = self._built.pop()
+            try:
+                destroy[kind](self, entity)
+            except Exception:          # noqa: B902 (already gone with the node)
+                pass
+
+    def _release(self):
+        """Release everything configure built (cleanup, shutdown, error, a failed configure)."""
+        self.active = False
+        try:
+            self.release_node()
+        finally:
+            self._destroy_built()
+            release_settings(self)
+
+    # -- transitions ---------------------------------------------------------------------
+    def _report(self, state, failure=''):
+        self.lifecycle_state = state
+        self.lifecycle_failure = failure
+        level, message = lifecycle_status(state, failure)
+        name = self.get_fully_qualified_name()
+        try:
+            self._pub_lifecycle.publish(diagnostics.array(
+                self.get_clock().now().to_msg(),
+                [diagnostics.status(name, 'lifecycle', diagnostics.LEVELS[level], message,
+                                    {'state': state})]))
+        except Exception:          # noqa: B902 (the context shutting down)
+            pass
+
+    def _fail(self, transition, state, err):
+        """Report `err` (log and /diagnostics); return FAILURE for a bad parameter, else ERROR."""
+        from beam_observer.recorded.errors import one_line
+        reason = one_line(f'{type(err).__name__}: {err}' if not isinstance(err, ParameterError)
+                          else str(err), 300)
+        if self._autostarting:
+            self._failure = err             # raised by start(); logged by the runner
+        else:
+            self.get_logger().error(f'{transition} failed: {reason}')
+        self._report(state, f'{transition}: {reason}')
+        return FAILURE if isinstance(err, ParameterError) else ERROR
+
+    def on_configure(self, state):
+        """Run `configure_node`; a bad parameter: FAILURE, anything else: ERROR."""
+        self._failure = None
+        self._building = True
+        try:
+            self.configure_node()
+        except Exception as err:          # noqa: B902 (reported: _fail)
+            self._building = False
+            try:
+                self._release()
+            except Exception:             # noqa: B902 (half built)
+                pass
+            return self._fail('configure', 'unconfigured', err)
+        finally:
+            self._building = False
+        self._report('inactive')
+        return SUCCESS
+
+    def on_activate(self, state):
+        """`activate_node`, then publishers enabled, timers started, callbacks let through."""
+        try:
+            self.activate_node()
+            result = super().on_activate(state)       # the lifecycle publishers
+            for timer in self._timers_built():
+                timer.reset()
+        except Exception as err:          # noqa: B902 (reported: _fail)
+            return self._fail('activate', 'inactive', err)
+        self.active = takes_samples('active')
+        self._report('active')
+        return result
+
+    def on_deactivate(self, state):
+        """Callbacks gated, timers cancelled, publishers disabled, then `deactivate_node`."""
+        self.active = takes_samples('inactive')
+        try:
+            for timer in self._timers_built():
+                timer.cancel()
+            result = super().on_deactivate(state)
+            self.deactivate_node()
+        except Exception as err:          # noqa: B902 (reported: _fail)
+            return self._fail('deactivate', 'inactive', err)
+        self._report('inactive')
+        return result
+
+    def on_cleanup(self, state):
+        """Release the model and everything configure built."""
+        try:
+            self._release()
+        except Exception as err:          # noqa: B902 (reported: _fail)
+            return self._fail('cleanup', 'unconfigured', err)
+        self._report('unconfigured')
+        return SUCCESS
+
+    def on_shutdown(self, state):
+        """Release as cleanup does; the node is finalized."""
+        try:
+            self._release()
+        except Exception:                 # noqa: B902 (shutting down anyway)
+            pass
+        self._report('finalized')
+        return SUCCESS
+
+    def on_error(self, state):
+        """Log and report the failure, release everything: back to unconfigured."""
+        failure = self.lifecycle_failure or 'an error in a transition'
+        if not self._autostarting:
+            self.get_logger().error(f'lifecycle error processing: {failure}; released, '
+                                    'now unconfigured')
+        try:
+            self._release()
+        except Exception:                 # noqa: B902 (half built)
+            pass
+        self._report('unconfigured', failure)
+        return SUCCESS

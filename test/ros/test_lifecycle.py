@@ -1,0 +1,179 @@
+"""
+Managed nodes (issue 23.7): the lifecycle services drive the nodes.
+
+A client node calls ``lifecycle_msgs/srv/ChangeState`` and ``GetState`` on
+``<node>/change_state`` and ``<node>/get_state`` (what ``ros2 lifecycle
+set`` and ``ros2 lifecycle get`` call) and watches what the nodes publish;
+the nodes run in the harness's `Pipeline` on simulated time (the plant is
+the sensor source and the monitor measures the observer's error against
+the plant's true state), or as executables for what only a process shows
+(its log, its exit).
+"""
+
+import time
+
+from beam_observer.testing import node_executable, NodeProcess, Pipeline, spin_until
+from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.srv import ListParameters
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+FAST = {'plant.real_time_factor': 20.0}
+MATCHED = {'modes': 16, 'plant.modes': 16, 'observer.method': 'sampled'}
+
+
+class Lifecycle:
+    """A client of one node's lifecycle services (as ``ros2 lifecycle`` is)."""
+
+    def __init__(self, client_node, node_name, spin):
+        self.spin = spin
+        self.change = client_node.create_client(ChangeState, f'{node_name}/change_state')
+        self.get = client_node.create_client(GetState, f'{node_name}/get_state')
+        self.params = client_node.create_client(ListParameters, f'{node_name}/list_parameters')
+
+    def _call(self, client, request, timeout=30.0):
+        assert self.spin(client.service_is_ready, timeout), f'{client.srv_name} not offered'
+        future = client.call_async(request)
+        assert self.spin(future.done, timeout), f'{client.srv_name}: no answer'
+        return future.result()
+
+    def state(self):
+        """Return the node's state label (``unconfigured``, ``inactive``, ...)."""
+        return self._call(self.get, GetState.Request()).current_state.label
+
+    def set(self, label):
+        """Request the transition `label` (``configure``, ...); return its success."""
+        return self._call(self.change, ChangeState.Request(
+            transition=Transition(label=label))).success
+
+    def parameter_names(self):
+        """Return the names the node lists (``ros2 param list``)."""
+        return set(self._call(self.params, ListParameters.Request()).result.names)
+
+
+def _stamp(msg):
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def test_observer_driven_through_its_lifecycle(ros_context):
+    """Unconfigured and silent, configured and silent, active and converging, twice; cleanup."""
+    with Pipeline(ros_context, MATCHED, plant=FAST, observer={'autostart': False}) as pipe:
+        estimates = pipe.record('estimate', JointState, RELIABLE,
+                                transform=lambda m: (_stamp(m), time.monotonic()))
+        errors = pipe.record('error_norm_sq', Float64, RELIABLE,
+                             transform=lambda m: (m.data, time.monotonic()))
+        diag = pipe.record('/diagnostics', DiagnosticArray, 100,
+                           transform=lambda m: [(s.name, s.level[0], s.message)
+                                                for s in m.status])
+        obs = Lifecycle(pipe.probe, '/beam/observer_node', pipe.spin_until)
+        # autostart:=false: waits unconfigured, declares only what it needs to start
+        assert obs.state() == 'unconfigured'
+        assert 'observer.gains' not in obs.parameter_names()
+        assert pipe.spin_until(lambda: pipe.plant.step_index > 500, 60)   # the plant runs
+        assert len(estimates) == 0 and len(errors) == 0
+
+        assert obs.set('configure')
+        assert obs.state() == 'inactive'
+        names = obs.parameter_names()
+        assert {'observer.gains', 'observer.rate', 'modes', 'autostart'} <= names
+        steps = pipe.plant.step_index
+        assert pipe.spin_until(lambda: pipe.plant.step_index > steps + 500, 60)
+        assert len(estimates) == 0                     # inactive: nothing published
+        assert any(name.endswith('observer_node: lifecycle') and 'inactive' in message
+                   for status in diag.messages for name, _, message in status)
+
+        def converge(since):
+            """Spin until ||e||^2 published after `since` fell 4 decades; those values."""
+            def fell():
+                e = [v for v, w in errors.messages if w >= since]
+                return len(e) > 50 and min(e) < 1e-4 * e[0]
+            assert pipe.spin_until(fell, 120), 'no convergence'
+            return [v for v, w in errors.messages if w >= since]
+
+        assert obs.set('activate')
+        assert obs.state() == 'active'
+        first = converge(0.0)
+
+        assert obs.set('deactivate')
+        assert obs.state() == 'inactive'
+        pipe.spin_until(lambda: False, 0.3)           # the ones already on the wire
+        n, stopped = len(estimates), time.monotonic()
+        steps = pipe.plant.step_index
+        assert pipe.spin_until(lambda: pipe.plant.step_index > steps + 500, 60)
+        assert len(estimates) == n, 'estimates published while inactive'
+        assert pipe.observer.estimator is not None      # the model is kept
+
+        assert obs.set('activate')
+        resumed = time.monotonic()
+        again = converge(resumed)
+        # it started again from the initial guess (the pause's samples not used):
+        # its first error is of the size of the first run's start, not of where it stopped
+        assert again[0] > 1e3 * first[-1]
+        assert [w for _, w in estimates.messages if stopped < w < resumed - 0.05] == []
+
+        assert obs.set('deactivate') and obs.set('cleanup')
+        assert obs.state() == 'unconfigured'
+        assert pipe.observer.estimator is None          # the model released
+        # and it can be configured again (the parameters kept their values)
+        assert obs.set('configure') and obs.state() == 'inactive'
+
+
+def test_a_bad_parameter_fails_configure_with_the_reason(ros_context, tmp_path):
+    """autostart:=false and observer.rate:=-5: configure answers FAILURE, the log says why."""
+    proc = NodeProcess(node_executable('observer_node'),
+                       ['-r', '__ns:=/lc_bad', '-p', 'autostart:=false',
+                        '-p', 'observer.rate:=-5.0'],
+                       log_path=str(tmp_path / 'observer.log'))
+    client = rclpy.create_node('lifecycle_client', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(client)
+    diag = []
+    client.create_subscription(DiagnosticArray, '/diagnostics',
+                               lambda m: diag.extend((s.name, s.level[0], s.message)
+                                                     for s in m.status), 100)
+    try:
+        obs = Lifecycle(client, '/lc_bad/observer_node',
+                        lambda p, t: spin_until(executor, p, t))
+        assert obs.state() == 'unconfigured'          # autostart:=false: started, waiting
+        assert not obs.set('configure')
+        assert obs.state() == 'unconfigured'
+        assert spin_until(executor, lambda: any(
+            name == '/lc_bad/observer_node: lifecycle' and level == 2 and 'observer.rate' in m
+            for name, level, m in diag), 10)
+        # the node keeps running and says why, in one line
+        assert proc.proc.poll() is None
+        lines = [ln for ln in proc.output().splitlines() if 'configure failed' in ln]
+        assert len(lines) == 1 and 'observer.rate' in lines[0] and '-5' in lines[0], lines
+    finally:
+        assert proc.stop() == 0
+        client.destroy_node()
+        executor.shutdown()
+
+
+def test_autostart_false_plant_is_silent_until_activated(ros_context):
+    """A plant waiting unconfigured, or inactive, publishes nothing, /clock included."""
+    with Pipeline(ros_context, MATCHED, plant={**FAST, 'autostart': False},
+                  nodes=('plant',)) as pipe:
+        clock = pipe.record('/clock', Clock, 100)
+        outputs = pipe.record('outputs', JointState, RELIABLE)
+        plant = Lifecycle(pipe.probe, '/beam/plant_node', pipe.spin_until)
+        assert plant.state() == 'unconfigured'
+        pipe.spin_until(lambda: False, 1.0)
+        assert len(clock) == 0 and len(outputs) == 0
+        assert plant.set('configure') and plant.state() == 'inactive'
+        pipe.spin_until(lambda: False, 1.0)
+        assert len(clock) == 0 and len(outputs) == 0
+        assert plant.set('activate')
+        assert pipe.spin_until(lambda: len(clock) > 100 and len(outputs) > 100, 60)
+        assert plant.set('deactivate')
+        pipe.spin_until(lambda: False, 0.3)
+        n_clock, n_out = len(clock), len(outputs)
+        pipe.spin_until(lambda: False, 1.0)
+        assert (len(clock), len(outputs)) == (n_clock, n_out), 'published while inactive'
