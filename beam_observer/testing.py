@@ -195,6 +195,12 @@ class Pipeline:
         the controller directly, which takes none over DDS
         (`beam_observer.ros.composed.connect_estimate`).
 
+    Notes
+    -----
+    The nodes are managed: with ``autostart: False`` among the overrides
+    they wait unconfigured and `transition` drives them (``configure``,
+    ``activate``, ...), as ``ros2 lifecycle set`` would.
+
     """
 
     def __init__(self, context: rclpy.Context, overrides: Optional[Mapping[str, Any]] = None,
@@ -254,6 +260,43 @@ class Pipeline:
     observer = property(lambda self: self.nodes['observer'], doc='The ObserverNode.')
     monitor = property(lambda self: self.nodes['monitor'], doc='The MonitorNode.')
     controller = property(lambda self: self.nodes['controller'], doc='The ControllerNode.')
+
+    # Order of the nodes for each transition: the sources start last and stop first.
+    _ORDER = ('monitor', 'controller', 'observer', 'plant')
+
+    def transition(self, label: str, names: Optional[Sequence[str]] = None) -> Dict[str, bool]:
+        """
+        Drive the nodes through the lifecycle transition `label` (``configure``, ...).
+
+        As ``ros2 lifecycle set <node> <label>`` does, in process (the nodes
+        are managed: `beam_observer.ros.managed`).  ``configure`` and
+        ``activate`` take the consumers first and the plant last, the other
+        transitions the plant first, so that no sample is lost to a node
+        not yet started.
+
+        Parameters
+        ----------
+        label : str
+            ``configure``, ``activate``, ``deactivate``, ``cleanup`` or ``shutdown``.
+        names : sequence of str, optional
+            Which nodes (default: all of this pipeline's).
+
+        Returns
+        -------
+        dict
+            name -> whether its transition succeeded.
+
+        """
+        from rclpy.lifecycle import TransitionCallbackReturn
+        order = [n for n in self._ORDER if n in self.nodes and (names is None or n in names)]
+        if label not in ('configure', 'activate'):
+            order.reverse()
+        return {name: getattr(self.nodes[name], f'trigger_{label}')()
+                == TransitionCallbackReturn.SUCCESS for name in order}
+
+    def states(self) -> Dict[str, str]:
+        """Return each node's lifecycle state (``unconfigured``, ``inactive``, ``active``)."""
+        return {name: node.lifecycle_state for name, node in self.nodes.items()}
 
     def record(self, topic: str, msg_type: type, qos: Any = 1000,
                transform: Optional[Callable[[Any], Any]] = None) -> Recorder:

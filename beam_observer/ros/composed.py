@@ -24,7 +24,9 @@ each estimate it publishes, as the same serialized bytes, to the
 controller's handler directly (`connect_estimate`: before it publishes
 them on ``estimate`` for everyone else), and the controller's own
 ``estimate`` subscription is destroyed, so that each estimate reaches it
-once.  The estimate is then published over DDS only while someone else
+once (a controller configured later creates none: managed nodes,
+`beam_observer.ros.managed`; an inactive controller ignores them).  The
+estimate is then published over DDS only while someone else
 subscribes (``monitor``, ``record``, ``ros2 topic echo``).  The controller
 then hears only this observer: a second publisher on ``estimate`` (another
 process's observer) no longer reaches it.
@@ -122,13 +124,20 @@ def connect_estimate(observer, controller) -> bool:
         Whether the two are now connected.
 
     """
-    topic = observer.pub_estimate.topic_name
-    subscriptions = [s for s in controller.subscriptions if s.topic_name == topic]
-    if not subscriptions:
+    # (resolved names, remappings included: the nodes may not be configured yet
+    # (autostart:=false), so their entities may not exist)
+    topic = observer.resolve_topic_name('estimate')
+    if controller.resolve_topic_name('estimate') != topic:
         return False
-    for subscription in subscriptions:
+    for subscription in [s for s in controller.subscriptions if s.topic_name == topic]:
         controller.destroy_subscription(subscription)
-    observer.estimate_consumers.append(controller.on_estimate)
+    controller.estimate_in_process = True      # (configured again: no subscription)
+
+    def consume(raw):
+        if controller.active:          # an inactive controller takes no estimate
+            controller.on_estimate(raw)
+    consume.__wrapped__ = controller.on_estimate
+    observer.estimate_consumers.append(consume)
     controller.get_logger().info(
         f'{topic} from {observer.get_fully_qualified_name()} in this process: taken '
         'directly, not over DDS (composed_node)')

@@ -88,6 +88,7 @@ from beam_observer.core.estimator import NS
 from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
 from beam_observer.recorded.templates import Float64MultiArrayTemplate, TemplateSet
 from beam_observer.ros import diagnostics
+from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.messages import read_vector, SampleError
 from beam_observer.ros.params import create_publisher, declare_settings, set_parameters_callback
 from beam_observer.ros.runner import run
@@ -95,7 +96,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -114,11 +114,18 @@ _POLICY_FACE = ('active', 'stop_reason', 'enabled', 'estimates', 'commands', 'ze
                 'lag_sum_ns', 'estimate_period')
 
 
-class ControllerNode(Node):
-    """The controller node (see the module docstring)."""
+class ControllerNode(ManagedNode):
+    """The controller node (see the module docstring; a managed node: `ManagedNode`)."""
+
+    # estimates handed over in process (composed_node: `composed.connect_estimate`):
+    # configure then creates no ``estimate`` subscription
+    estimate_in_process = False
 
     def __init__(self, **kwargs):
-        super().__init__('controller_node', **kwargs)
+        super().__init__('controller_node', 'controller', **kwargs)
+
+    def configure_node(self):
+        """Declare and check the parameters; design the controller; build the entities."""
         self.settings = declare_settings(self, 'controller')
         st = self.settings
         self.design = ControllerDesign.from_settings(st)    # ParameterError: exit 2, one line
@@ -144,13 +151,17 @@ class ControllerNode(Node):
 
         reliable = QoSProfile(depth=DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                               history=HistoryPolicy.KEEP_LAST)
-        self.pub_commands = create_publisher(self, Float64MultiArray, 'commands', reliable)
+        self.pub_commands = create_publisher(self, Float64MultiArray, 'commands', reliable,
+                                             managed=True)
         self.pub_stamped = create_publisher(self, JointState, 'commands_stamped',
                                             QoSProfile(depth=st['qos.depth'],
                                                        reliability=ReliabilityPolicy.RELIABLE,
-                                                       history=HistoryPolicy.KEEP_LAST))
+                                                       history=HistoryPolicy.KEEP_LAST),
+                                            managed=True)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'estimate', self.on_estimate, reliable, raw=True)
+        if not self.estimate_in_process:
+            self.create_subscription(JointState, 'estimate', self.on_estimate, reliable,
+                                     raw=True)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.enable_calls = self.disable_calls = 0

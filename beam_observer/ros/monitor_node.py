@@ -60,6 +60,7 @@ from beam_observer.core.projection import deflection_grid, error_blocks, GRID_PO
 from beam_observer.recorded.cdr import JointStateReader, MalformedMessage
 from beam_observer.recorded.templates import Float64Template, JointStateTemplate
 from beam_observer.ros import diagnostics
+from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.messages import cut, describe_names, read_vector, SampleError
 from beam_observer.ros.params import (
     create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
@@ -68,7 +69,6 @@ from beam_observer.ros.runner import message_info_callback, run, Subscribed
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -78,11 +78,14 @@ STALE_AFTER = 1.0
 LOG_EVERY = 5.0
 
 
-class MonitorNode(Node):
-    """The monitor node (see the module docstring)."""
+class MonitorNode(ManagedNode):
+    """The monitor node (see the module docstring; a managed node: `ManagedNode`)."""
 
     def __init__(self, **kwargs):
-        super().__init__('monitor_node', **kwargs)
+        super().__init__('monitor_node', 'monitor', **kwargs)
+
+    def configure_node(self):
+        """Declare and check the parameters; build the deflection grid and the entities."""
         self.settings = declare_settings(self, 'monitor')
         self.n_modes = self.settings['modes']
         self.mode_names = [f'mode_{j + 1}' for j in range(self.n_modes)]
@@ -129,13 +132,13 @@ class MonitorNode(Node):
         self.sources = {'true_state': SingleSource('true_state', sub_true),
                         'estimate': SingleSource('estimate', sub_est)}
         self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings),
-                                         overridable=True)
+                                         overridable=True, managed=True)
         self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings),
-                                          overridable=True)
+                                          overridable=True, managed=True)
         self.pub_state = create_publisher(self, Float64, 'state_error_sq',
-                                          result_qos(self.settings))
+                                          result_qos(self.settings), managed=True)
         self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
-                                               result_qos(self.settings))
+                                               result_qos(self.settings), managed=True)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self._subscribed = [Subscribed(p) for p in (
             self.pub_norm, self.pub_error, self.pub_state, self.pub_deflection)]

@@ -85,6 +85,9 @@ class ObserverNode(ManagedNode):
     """The observer node (see the module docstring; a managed node: `ManagedNode`)."""
 
     def __init__(self, **kwargs):
+        # in-process consumers of the estimate's bytes (composed_node: the controller);
+        # kept across cleanup and configure
+        self.estimate_consumers = []
         super().__init__('observer_node', 'observer', **kwargs)
 
     def configure_node(self):
@@ -134,8 +137,6 @@ class ObserverNode(ManagedNode):
         # subscriber checks for skipping unsubscribed publishes (cheap: runner.Subscribed)
         self._estimate_subscribed = Subscribed(self.pub_estimate)
         self._innovation_subscribed = Subscribed(self.pub_innovation)
-        # in-process consumers of the estimate's bytes (composed_node: the controller)
-        self.estimate_consumers = []
         self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
                                        (0.9, 0.4, 0.1, 1.0))
         self._next_marker_ns = 0

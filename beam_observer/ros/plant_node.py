@@ -101,6 +101,7 @@ from beam_observer.core.projection import build_plant
 from beam_observer.recorded.cdr import decode_float64_multi_array, MalformedMessage
 from beam_observer.recorded.templates import ClockTemplate, JointStateTemplate
 from beam_observer.ros import diagnostics
+from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import ns_to_stamp
 from beam_observer.ros.params import (
@@ -109,7 +110,6 @@ from beam_observer.ros.runner import run
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -130,11 +130,16 @@ WAIT_TOPICS = {'outputs': 'pub_outputs', 'inputs': 'pub_inputs', 'true_state': '
 WAIT_SETTLE = 0.5
 
 
-class PlantNode(Node):
-    """The plant simulator node (see the module docstring)."""
+class PlantNode(ManagedNode):
+    """The plant simulator node (see the module docstring; a managed node: `ManagedNode`)."""
+
+    _paused_wall = None             # wall time of the last deactivation
 
     def __init__(self, **kwargs):
-        super().__init__('plant_node', **kwargs)
+        super().__init__('plant_node', 'plant', **kwargs)
+
+    def configure_node(self):
+        """Declare and check the parameters; build the plant and its publishers."""
         self.settings = declare_settings(self, 'plant')
         st = self.settings
         st.check_plant()            # ParameterError naming the parameter: exit 2
@@ -183,10 +188,13 @@ class PlantNode(Node):
 
         qos = sample_qos(st)
         # the hot topics: qos_overrides.<topic>.publisher.<policy> apply (params.qos_overrides)
-        self.pub_outputs = create_publisher(self, JointState, 'outputs', qos, overridable=True)
+        self.pub_outputs = create_publisher(self, JointState, 'outputs', qos, overridable=True,
+                                            managed=True)
         self.pub_inputs = create_publisher(self, JointState, 'inputs',
-                                           sample_qos(st, 'qos.inputs'), overridable=True)
-        self.pub_true = create_publisher(self, JointState, 'true_state', qos, overridable=True)
+                                           sample_qos(st, 'qos.inputs'), overridable=True,
+                                           managed=True)
+        self.pub_true = create_publisher(self, JointState, 'true_state', qos, overridable=True,
+                                        managed=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
@@ -198,7 +206,7 @@ class PlantNode(Node):
         if st['plant.publish_clock']:
             self.pub_clock = create_publisher(
                 self, ClockMsg, '/clock',
-                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), managed=True)
             self.t0_ns = 0
             period = dt / st['plant.real_time_factor']
             # A steady timer: under use_sim_time a sim-time timer would wait for
@@ -217,6 +225,30 @@ class PlantNode(Node):
             f'{self.limits.tolist()}'
             + (f', publishing /clock at {st["plant.real_time_factor"]:g}x real time'
                if st['plant.publish_clock'] else ''))
+
+    def activate_node(self):
+        """
+        Resume where the plant paused: simulated time does not run while inactive.
+
+        With ``plant.publish_clock`` the schedule (``real_time_factor`` times
+        the wall time) leaves out the pause; on the node clock the samples
+        are re-anchored so that the next one is due now (a gap in the
+        stamps, no burst of catch-up samples).
+        """
+        if self._paused_wall is not None and self._wall0 is not None:
+            self._wall0 += time.monotonic() - self._paused_wall
+            if self.pub_clock is None and self.t0_ns is not None:
+                self.t0_ns = self.get_clock().now().nanoseconds - self.step_index * self.dt_ns
+        self._paused_wall = None
+
+    def deactivate_node(self):
+        """Note when the plant paused (`activate_node`)."""
+        self._paused_wall = time.monotonic()
+
+    def release_node(self):
+        """Release the plant (cleanup, shutdown, error)."""
+        self.plant = self.setup = self.projection = None
+        self._paused_wall = None
 
     def describe_plant(self):
         """Say which plant runs: model, modes or elements, overrides, projection."""

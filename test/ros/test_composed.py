@@ -59,7 +59,7 @@ def test_composed_controller_answers_each_estimate_once_in_process(ros_context):
         ctl = pipe.controller
         topic = pipe.observer.pub_estimate.topic_name
         assert not [s for s in ctl.subscriptions if s.topic_name == topic]
-        assert pipe.observer.estimate_consumers == [ctl.on_estimate]
+        assert [c.__wrapped__ for c in pipe.observer.estimate_consumers] == [ctl.on_estimate]
         estimates = pipe.record('estimate', JointState, RELIABLE, _stamped)
         commands = pipe.record('commands_stamped', JointState, RELIABLE, _stamped)
         assert pipe.spin_until(lambda: len(commands) > 300 and len(estimates) > 300, 120), \

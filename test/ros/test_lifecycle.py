@@ -19,7 +19,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.srv import ListParameters
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -27,6 +27,9 @@ from std_msgs.msg import Float64
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 FAST = {'plant.real_time_factor': 20.0}
 MATCHED = {'modes': 16, 'plant.modes': 16, 'observer.method': 'sampled'}
+# a loop the controller's spillover check accepts (test_composed.SMALL)
+LOOP = {'modes': 4, 'plant.modes': 4, 'plant.damping_ratio': 0.002, 'controller.check_modes': 4,
+        'observer.publish': 'sample'}
 
 
 class Lifecycle:
@@ -162,7 +165,7 @@ def test_autostart_false_plant_is_silent_until_activated(ros_context):
     with Pipeline(ros_context, MATCHED, plant={**FAST, 'autostart': False},
                   nodes=('plant',)) as pipe:
         clock = pipe.record('/clock', Clock, 100)
-        outputs = pipe.record('outputs', JointState, RELIABLE)
+        outputs = pipe.record('outputs', JointState, qos_profile_sensor_data)
         plant = Lifecycle(pipe.probe, '/beam/plant_node', pipe.spin_until)
         assert plant.state() == 'unconfigured'
         pipe.spin_until(lambda: False, 1.0)
@@ -177,3 +180,75 @@ def test_autostart_false_plant_is_silent_until_activated(ros_context):
         n_clock, n_out = len(clock), len(outputs)
         pipe.spin_until(lambda: False, 1.0)
         assert (len(clock), len(outputs)) == (n_clock, n_out), 'published while inactive'
+
+
+def test_autostart_false_monitor_is_silent_until_activated(ros_context):
+    """The observer's estimates flow; the monitor publishes no error until configured and active."""
+    with Pipeline(ros_context, MATCHED, plant=FAST, monitor={'autostart': False}) as pipe:
+        estimates = pipe.record('estimate', JointState, RELIABLE)
+        errors = pipe.record('error_norm_sq', Float64, RELIABLE)
+        mon = Lifecycle(pipe.probe, '/beam/monitor_node', pipe.spin_until)
+        assert mon.state() == 'unconfigured'
+        assert pipe.spin_until(lambda: len(estimates) > 200, 60)
+        assert len(errors) == 0
+        assert mon.set('configure') and mon.state() == 'inactive'
+        n = len(estimates)
+        assert pipe.spin_until(lambda: len(estimates) > n + 200, 60)
+        assert len(errors) == 0 and pipe.monitor.matches == 0     # inactive: nothing matched
+        assert mon.set('activate') and mon.state() == 'active'
+        assert pipe.spin_until(lambda: len(errors) > 100, 60)
+
+
+def test_autostart_false_controller_is_silent_until_activated(ros_context):
+    """No command before the controller is configured and active; none after deactivate."""
+    with Pipeline(ros_context, LOOP, plant=FAST, nodes=('plant', 'observer', 'controller'),
+                  controller={'autostart': False}) as pipe:
+        estimates = pipe.record('estimate', JointState, RELIABLE)
+        commands = pipe.record('commands_stamped', JointState, RELIABLE,
+                               transform=lambda m: time.monotonic())
+        ctl = Lifecycle(pipe.probe, '/beam/controller_node', pipe.spin_until)
+        assert ctl.state() == 'unconfigured'
+        assert pipe.spin_until(lambda: len(estimates) > 200, 60)
+        assert len(commands) == 0
+        assert ctl.set('configure') and ctl.state() == 'inactive'
+        n = len(estimates)
+        assert pipe.spin_until(lambda: len(estimates) > n + 200, 60)
+        assert len(commands) == 0
+        assert ctl.set('activate')
+        assert pipe.spin_until(lambda: len(commands) > 100, 60)
+        assert ctl.set('deactivate')
+        pipe.spin_until(lambda: False, 0.3)
+        n, stopped = len(estimates), time.monotonic()
+        assert pipe.spin_until(lambda: len(estimates) > n + 200, 60)
+        assert [w for w in commands.messages if w > stopped] == []
+
+
+def test_composed_pipeline_follows_the_transitions(ros_context):
+    """As composed_node runs them, all waiting: the harness drives them together, then one."""
+    nodes = ('plant', 'observer', 'controller', 'monitor')
+    with Pipeline(ros_context, {**LOOP, 'autostart': False}, plant=FAST, nodes=nodes,
+                  composed=True) as pipe:
+        assert pipe.states() == dict.fromkeys(nodes, 'unconfigured')
+        commands = pipe.record('commands_stamped', JointState, RELIABLE,
+                               transform=lambda m: time.monotonic())
+        errors = pipe.record('error_norm_sq', Float64, RELIABLE)
+        pipe.spin_until(lambda: False, 1.0)
+        assert len(commands) == 0 and len(errors) == 0
+        assert getattr(pipe.plant, 'step_index', 0) == 0      # nothing built, nothing run
+        assert pipe.transition('configure') == dict.fromkeys(
+            ('monitor', 'controller', 'observer', 'plant'), True)
+        assert pipe.states() == dict.fromkeys(nodes, 'inactive')
+        # the estimate goes to the controller in process, even though it was configured late
+        topic = pipe.observer.pub_estimate.topic_name
+        assert not [s for s in pipe.controller.subscriptions if s.topic_name == topic]
+        assert all(pipe.transition('activate').values())
+        assert pipe.spin_until(lambda: len(commands) > 100 and len(errors) > 100, 60)
+        # the controller alone paused: the observer's estimates go on, no command
+        assert pipe.transition('deactivate', ['controller']) == {'controller': True}
+        pipe.spin_until(lambda: False, 0.3)
+        n, stopped = len(errors), time.monotonic()
+        assert pipe.spin_until(lambda: len(errors) > n + 100, 60)
+        assert [w for w in commands.messages if w > stopped] == []
+        assert all(pipe.transition('deactivate', ['plant', 'observer', 'monitor']).values())
+        assert all(pipe.transition('cleanup').values())
+        assert pipe.states() == dict.fromkeys(nodes, 'unconfigured')
