@@ -29,7 +29,8 @@ ROSDEP_KEYS = {
     **{name: name for name in (
         'rclpy', 'builtin_interfaces', 'std_msgs', 'sensor_msgs', 'geometry_msgs',
         'diagnostic_msgs', 'visualization_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'std_srvs',
-        'ament_index_python', 'launch', 'launch_ros', 'ament_flake8', 'ament_pep257')},
+        'ament_index_python', 'launch', 'launch_ros', 'ament_flake8', 'ament_pep257',
+        'lifecycle_msgs')},
 }
 
 #: Declared without an import, and why.

@@ -9,17 +9,19 @@ optionally, what to do on activation, deactivation and release.  The
 rules per state are `beam_observer.core.lifecycle`:
 
 ``configure``
-    `configure_node`; everything it creates is recorded.  Its timers are
-    created cancelled and its subscription and timer callbacks gated: they
-    do nothing until the node is active.  A `ParameterError` is a
+    `configure_node`; everything it creates is recorded.  Its
+    subscription and timer callbacks are gated: they do nothing until the
+    node is active (the timers are not cancelled: on rclpy 7.1.6's events
+    executor an observer whose timer was cancelled at configure and reset
+    at activate never ticked).  A `ParameterError` is a
     FAILURE (back to unconfigured, the reason logged and in
     ``/diagnostics``); any other exception an ERROR (``on_error``).
 ``activate``
-    `activate_node`, then the lifecycle publishers are enabled, the timers
-    started and the callbacks let through.
+    `activate_node`, then the lifecycle publishers are enabled and the
+    callbacks let through.
 ``deactivate``
-    Callbacks gated and timers cancelled (messages that arrive now are
-    taken and dropped: never used later), lifecycle publishers disabled,
+    Callbacks gated (messages that arrive now are taken and dropped:
+    never used later; timer ticks do nothing), lifecycle publishers disabled,
     then `deactivate_node`; the model is kept.
 ``cleanup``, ``shutdown``
     `release_node`, then everything recorded at configure is destroyed and
@@ -159,19 +161,15 @@ class ManagedNode(LifecycleNode):
             msg_type, topic, callback, *args, **kwargs))
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):
-        """Create a timer; while configuring, cancelled until activate and gated."""
+        """Create a timer; while configuring, its callback gated on the active state."""
         if not self._building:
             return super().create_timer(timer_period_sec, callback, *args, **kwargs)
-        timer = super().create_timer(timer_period_sec, _gated(self, callback), *args, **kwargs)
-        timer.cancel()
-        return self._record('timer', timer)
+        return self._record('timer', super().create_timer(
+            timer_period_sec, _gated(self, callback), *args, **kwargs))
 
     def create_service(self, *args, **kwargs):
         """Create a service (recorded while configuring)."""
         return self._record('service', super().create_service(*args, **kwargs))
-
-    def _timers_built(self):
-        return [entity for kind, entity in self._built if kind == 'timer']
 
     def _destroy_built(self):
         destroy = {'publisher': Node.destroy_publisher,
@@ -239,12 +237,10 @@ class ManagedNode(LifecycleNode):
         return SUCCESS
 
     def on_activate(self, state):
-        """`activate_node`, then publishers enabled, timers started, callbacks let through."""
+        """`activate_node`, then publishers enabled, callbacks let through."""
         try:
             self.activate_node()
             result = super().on_activate(state)       # the lifecycle publishers
-            for timer in self._timers_built():
-                timer.reset()
         except Exception as err:          # noqa: B902 (reported: _fail)
             return self._fail('activate', 'inactive', err)
         self.active = takes_samples('active')
@@ -252,11 +248,9 @@ class ManagedNode(LifecycleNode):
         return result
 
     def on_deactivate(self, state):
-        """Callbacks gated, timers cancelled, publishers disabled, then `deactivate_node`."""
+        """Callbacks gated, publishers disabled, then `deactivate_node`."""
         self.active = takes_samples('inactive')
         try:
-            for timer in self._timers_built():
-                timer.cancel()
             result = super().on_deactivate(state)
             self.deactivate_node()
         except Exception as err:          # noqa: B902 (reported: _fail)

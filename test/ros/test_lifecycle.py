@@ -116,9 +116,10 @@ def test_observer_driven_through_its_lifecycle(ros_context):
         assert obs.set('activate')
         resumed = time.monotonic()
         again = converge(resumed)
-        # it started again from the initial guess (the pause's samples not used):
-        # its first error is of the size of the first run's start, not of where it stopped
-        assert again[0] > 1e3 * first[-1]
+        # it started again from the initial guess (the pause's samples not used): its
+        # error rose back towards the size of the first run's start, then fell again
+        assert pipe.observer.estimator.restarts == 1
+        assert max(again) > 1e2 * first[-1], (max(again), first[-1])
         assert [w for _, w in estimates.messages if stopped < w < resumed - 0.05] == []
 
         assert obs.set('deactivate') and obs.set('cleanup')
