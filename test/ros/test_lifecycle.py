@@ -108,9 +108,13 @@ def test_observer_driven_through_its_lifecycle(ros_context):
         assert obs.state() == 'inactive'
         pipe.spin_until(lambda: False, 0.3)           # the ones already on the wire
         n, stopped = len(estimates), time.monotonic()
+        est = pipe.observer.estimator
+        taken = (est.processed, est.pending, sum(pipe.observer.rejected.values()))
         steps = pipe.plant.step_index
         assert pipe.spin_until(lambda: pipe.plant.step_index > steps + 500, 60)
         assert len(estimates) == n, 'estimates published while inactive'
+        # the samples of the pause were dropped: none folded in, queued or refused
+        assert (est.processed, est.pending, sum(pipe.observer.rejected.values())) == taken
         assert pipe.observer.estimator is not None      # the model is kept
 
         assert obs.set('activate')
