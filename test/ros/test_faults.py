@@ -92,6 +92,13 @@ SIM = ['-p', 'use_sim_time:=true']
 CLOCK = ['-p', 'plant.publish_clock:=true']
 
 
+# Seconds a restarted process may take to have its first estimate matched by the monitor
+# (its Python start-up alone takes 3-6 s under load), and how many more processes are
+# started if it never joins.
+JOIN = 30.0
+RETRIES = 2
+
+
 def test_plant_killed_and_restarted(context, tmp_path):
     """Plant SIGKILLed: observer reports stale; restarted plant (clock from 0): re-convergence."""
     ns = 'restart_plant'
@@ -111,8 +118,22 @@ def test_plant_killed_and_restarted(context, tmp_path):
         stale_at = time.monotonic()
         plant = procs[2] = _start('plant_node', ns, SIM + CLOCK, tmp_path, tag='_2')
         restarted = time.monotonic()
+        last_old = max(t for t, _, w in watch.errors if w < killed)
+        for attempt in range(3, 3 + RETRIES):
+            if watch.spin(lambda: watch.since(restarted), JOIN):
+                break
+            # The restarted process is heard by no one: the rare discovery failure seen
+            # with restarted observers (docs/ros_env_notes.md; once in CI for this test:
+            # nothing matched in 60 s after the plant's restart).  Say what it looked
+            # like and start another: the claim tested is re-convergence after a restart.
+            warnings.warn(f'restarted plant never joined in {JOIN:g} s: '
+                          + _why_silent(watch, ns, restarted, plant))
+            plant.kill()
+            watch.wait(1.0)
+            plant = procs[2] = _start('plant_node', ns, SIM + CLOCK, tmp_path,
+                                      tag=f'_{attempt}')
+            restarted = time.monotonic()
         # the clock restarts at 0: the observer resets, then converges again
-        last_old = max(t for t, _, w in watch.errors if w < restarted)
         assert watch.spin(lambda: _fell([p for p in watch.since(restarted) if p[0] < 30], 3),
                           60), watch.since(restarted)[-3:]
         # the restarted clock starts at 0: the observer sees time jump back and resets
@@ -128,13 +149,6 @@ def test_plant_killed_and_restarted(context, tmp_path):
         codes = [p.stop() for p in procs]
         watch.close()
     assert codes == [0, 0, 0], [p.output()[-800:] for p in procs]
-
-
-# Seconds a restarted observer may take to have its first estimate matched by the monitor
-# (its Python start-up alone takes 3-6 s under load), and how many more observers are
-# started if it never joins.
-JOIN = 30.0
-RETRIES = 2
 
 
 def _why_silent(watch, ns, since, proc):
