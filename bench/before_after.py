@@ -107,6 +107,7 @@ def compare(rounds):
     -------
     list of tuple
         ``(header column, first cell, old median s, new median s, median new/old)``.
+
     """
     pairs = {}
     for old, new in rounds:

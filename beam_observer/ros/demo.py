@@ -9,10 +9,10 @@ same sampled observer at ``observer.rate``, but each sample's corrected
 estimate is published as it is folded in, so the monitor sees the error at
 every sample from ``t = 0`` on (with the default ``timer`` a lagging observer
 folds the first two samples in one tick and publishes only the second: the
-paper's start would be missing from the record).  Prints one line per simulated second (t, ||e||^2, orders
-of magnitude fallen, state_error_sq), then a summary with the floor reached
-and the observer's achieved rate, writes
-``demo_error.png`` and stops every process it started.
+paper's start would be missing from the record).  Prints one line per
+simulated second (t, ||e||^2, orders of magnitude fallen, state_error_sq),
+then a summary with the floor reached and the observer's achieved rate,
+writes ``demo_error.png`` and stops every process it started.
 
 The executables are found as ``ros2 run`` finds them
 (`beam_observer.ros.executables.find_executable`): a sourced workspace's
