@@ -51,8 +51,8 @@ if HERE not in sys.path:
     sys.path.insert(0, HERE)
 
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
-from executor_cpu import _loads, _pct, _ratio  # noqa: E402  (the same cells as its tables)
-from harness import Cell, cpu_seconds, Goal, machine_busy, REPO, Section, Table  # noqa: E402
+from executor_cpu import _loads, _pct, _ratio, _spread  # noqa: E402  (its tables' cells)
+from harness import Cell, Goal, REPO, Section, Table  # noqa: E402
 import numpy as np  # noqa: E402
 
 NAME = 'node_cpu'
@@ -101,7 +101,7 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
         meanwhile by every other process, from ``/proc/stat``).
 
     """
-    from bench_pipeline_scaling import Listener
+    from bench_pipeline_scaling import _rate, Listener, measure_window
     from beam_observer.testing import Process
     from ros_run import environment
     work = tempfile.mkdtemp(prefix='beam_nodecpu_')
@@ -127,20 +127,11 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
             if not os.path.realpath(path).startswith(os.path.realpath(tree) + os.sep):
                 raise RuntimeError(f'{name} imported beam_observer from {path}, not from {tree}')
             imported[name] = path
-        listener.spin_for(warmup)
-        cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        busy0, me0 = machine_busy(), time.process_time()
-        t0 = time.monotonic()
-        listener.spin_for(window)
-        t1 = time.monotonic()
-        cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        busy1, me1 = machine_busy(), time.process_time()
-        ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
-        out = {'load': os.getloadavg()[0], 'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0)}
-        from bench_pipeline_scaling import _rate
+        t0, t1, cpu, other = measure_window(listener, procs, window, warmup)
+        out = {'load': os.getloadavg()[0], 'other': other}
         for n in NODES:
-            out[n] = {'cpu': (cpu1[n] - cpu0[n]) / (t1 - t0),
-                      'rate': _rate(listener.records[n], t0, t1), 'imported': imported[n]}
+            out[n] = {'cpu': cpu[n], 'rate': _rate(listener.records[n], t0, t1),
+                      'imported': imported[n]}
         return out
     finally:
         for p in procs.values():
@@ -166,15 +157,6 @@ def measure_rounds(rounds, window, old_tree, log=None):
         out['order'] = order
         results.append(out)
     return results
-
-
-def _spread(values, fmt):
-    """``median [min - max]`` of the finite `values`, as a cell."""
-    v = [x for x in values if x is not None and math.isfinite(x)]
-    if not v:
-        return Cell('n/a')
-    med = float(np.median(v))
-    return Cell(fmt(med) if len(v) == 1 else f'{fmt(med)} [{fmt(min(v))} - {fmt(max(v))}]', med)
 
 
 def _us(x):
@@ -377,27 +359,11 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         ``per_call`` (s per call) and ``calls`` (per s) of each wrapped function.
 
     """
-    import importlib
-
-    import rclpy
     import rclpy.publisher
-    from beam_observer.ros.runner import make_executor, spin_for
-    from beam_observer.testing import node_executable, NodeProcess
-    from executor_cpu import PROFILED
-    from rclpy.parameter import Parameter
-    from ros_run import environment
-    work = tempfile.mkdtemp(prefix='beam_split_')
-    env = environment(work)
+    from executor_cpu import node_in_process, profiled_class, spin_seconds
     values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
               'use_sim_time': False}
-    ros_args = ['-r', '__ns:=/beam']
-    for k, v in values.items():
-        ros_args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
-    procs = [NodeProcess(node_executable(n), ros_args, env, os.path.join(work, f'{n}.log'))
-             for n in NODES if n != node]
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    module, cls_name = PROFILED[node]
-    cls = getattr(importlib.import_module(module), cls_name)
+    cls = profiled_class(node)
     clock = Clock()
     callbacks = [n for n in vars(cls) if n.startswith('on_') and callable(getattr(cls, n))]
     for name in callbacks:
@@ -409,28 +375,18 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         JointStateReader = None
     if JointStateReader is not None:
         clock.wrap(JointStateReader, '__call__', 'decode')
-    context = rclpy.Context()
-    context.init(domain_id=int(env['ROS_DOMAIN_ID']))
-    instance = cls(context=context, namespace='beam',
-                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-    ex = make_executor('events', context)
-    ex.add_node(instance)
+    with node_in_process(node, values, 'events', 'beam_split_') as (instance, ex):
 
-    def count():
-        if node == 'observer_node':
-            return instance.estimator.processed
-        if node == 'plant_node':
-            return instance.step_index
-        return instance.matches
-    try:
-        end = time.monotonic() + warmup
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        def count():
+            if node == 'observer_node':
+                return instance.estimator.processed
+            if node == 'plant_node':
+                return instance.step_index
+            return instance.matches
+        spin_seconds(ex, warmup)
         s0, c0, n0 = dict(clock.seconds), dict(clock.calls), count()
         p0, t0, w0 = time.process_time(), time.thread_time(), time.monotonic()
-        end = w0 + seconds
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        spin_seconds(ex, seconds)
         wall = time.monotonic() - w0
         out = {k: (clock.seconds[k] - s0[k]) / wall for k in clock.seconds}
         out['callbacks'] = sum(out[k] for k in callbacks)
@@ -443,12 +399,6 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
                            for k in clock.seconds if clock.calls[k] > c0[k]}
         out['calls'] = {k: (clock.calls[k] - c0[k]) / wall for k in clock.seconds}
         return out
-    finally:
-        for p in procs:
-            p.stop()
-        ex.shutdown(timeout_sec=1.0)
-        instance.destroy_node()
-        context.try_shutdown()
 
 
 def main(argv=None):

@@ -102,6 +102,35 @@ def _rate(records, t0, t1):
     return (upto[-1][1] - before[-1][1]) / (upto[-1][0] - before[-1][0])
 
 
+def measure_window(listener, procs, window, warmup):
+    """
+    Spin `listener` for `warmup` s, then measure the pipeline `procs` over `window` s.
+
+    Returns
+    -------
+    t0, t1 : float
+        ``time.monotonic()`` at the start and the end of the window.
+    cpu : dict
+        Per node of `NODES`: its process's CPU over the window, in fractions
+        of one core.
+    other : float
+        Cores used by every other process on the machine meanwhile
+        (``/proc/stat``, less the pipeline and this process).
+
+    """
+    listener.spin_for(warmup)
+    cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+    busy0, me0 = machine_busy(), time.process_time()
+    t0 = time.monotonic()
+    listener.spin_for(window)
+    t1 = time.monotonic()
+    cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+    busy1, me1 = machine_busy(), time.process_time()
+    ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
+    cpu = {n: (cpu1[n] - cpu0[n]) / (t1 - t0) for n in NODES}
+    return t0, t1, cpu, max((busy1 - busy0) - ours, 0.0) / (t1 - t0)
+
+
 def measure(modes, window, warmup=1.0, executor=None):
     """
     Run the pipeline with `modes` modes; return rates and CPU per node.
@@ -138,21 +167,12 @@ def measure(modes, window, warmup=1.0, executor=None):
         if not ok:
             logs = '\n'.join(p.output()[-1500:] for p in procs.values())
             raise RuntimeError(f'pipeline N = {modes} did not report:\n{logs}')
-        listener.spin_for(warmup)
-        cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        busy0, me0 = machine_busy(), time.process_time()
-        t0 = time.monotonic()
-        listener.spin_for(window)
-        t1 = time.monotonic()
-        cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        busy1, me1 = machine_busy(), time.process_time()
-        ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
-        out = {'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0),
-               'load': os.getloadavg()[0]}
+        t0, t1, cpu, other = measure_window(listener, procs, window, warmup)
+        out = {'other': other, 'load': os.getloadavg()[0]}
         for n in NODES:
             rec = listener.records[n]
             hz = [r[2] for r in rec if t0 <= r[0] <= t1 and math.isfinite(r[2])]
-            out[n] = {'rate': _rate(rec, t0, t1), 'cpu': (cpu1[n] - cpu0[n]) / (t1 - t0),
+            out[n] = {'rate': _rate(rec, t0, t1), 'cpu': cpu[n],
                       'wall_hz': float(np.median(hz)) if hz else math.nan}
         return out
     finally:

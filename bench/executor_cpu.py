@@ -43,6 +43,7 @@ other sessions is normal).  The cases:
 """
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -145,35 +146,34 @@ PROFILED = {'plant_node': ('beam_observer.ros.plant_node', 'PlantNode'),
             'monitor_node': ('beam_observer.ros.monitor_node', 'MonitorNode')}
 
 
-def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out=None):
-    """
-    Profile one node of the 1 kHz pipeline in this process (pyinstrument), the others as processes.
-
-    The node `name` runs here, spun by `executor` through `runner.spin_for`
-    (the events executor calls the callbacks on this thread, so its C++
-    time shows as the ``spin_until_future_complete`` frame's own time); the
-    other two nodes run as the installed executables.  The same parameters
-    as `bench_pipeline_scaling.measure`.
-
-    Returns
-    -------
-    str
-        The pyinstrument call tree (library frames shown).
-
-    """
+def profiled_class(name):
+    """Return the class of pipeline node `name` (`PROFILED`)."""
     import importlib
+    module, cls = PROFILED[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+@contextlib.contextmanager
+def node_in_process(name, values, executor, prefix):
+    """
+    Run pipeline node `name` in this process, the other two as the installed executables.
+
+    All three get the parameters `values` (under ``/beam`` on a private
+    domain, logs in a new temporary directory named from `prefix`); the node
+    here (`profiled_class`) is added to a new `executor`
+    (`beam_observer.ros.runner.make_executor`).  Yields ``(node, executor)``;
+    on exit the processes are stopped and the node, the executor and the
+    context are shut down.
+    """
     import tempfile
 
     import rclpy
-    from beam_observer.ros.runner import make_executor, spin_for
+    from beam_observer.ros.runner import make_executor
     from beam_observer.testing import node_executable, NodeProcess
-    from pyinstrument import Profiler
     from rclpy.parameter import Parameter
     from ros_run import environment
-    work = tempfile.mkdtemp(prefix='beam_profile_')
+    work = tempfile.mkdtemp(prefix=prefix)
     env = environment(work)
-    values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
-              'use_sim_time': False, 'executor': executor}
     ros_args = ['-r', '__ns:=/beam']
     for k, v in values.items():
         ros_args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
@@ -182,22 +182,53 @@ def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     context = rclpy.Context()
     context.init(domain_id=int(env['ROS_DOMAIN_ID']))
-    module, cls = PROFILED[name]
-    node_class = getattr(importlib.import_module(module), cls)
     overrides = [Parameter(k, value=v) for k, v in values.items()]
-    node = node_class(context=context, namespace='beam', parameter_overrides=overrides)
+    node = profiled_class(name)(context=context, namespace='beam', parameter_overrides=overrides)
     ex = make_executor(executor, context)
     ex.add_node(node)
     try:
-        end = time.monotonic() + warmup
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        yield node, ex
+    finally:
+        for p in procs:
+            p.stop()
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        context.try_shutdown()
+
+
+def spin_seconds(ex, seconds):
+    """Spin `ex` for `seconds` of wall time (`beam_observer.ros.runner.spin_for`, 0.2 s a call)."""
+    from beam_observer.ros.runner import spin_for
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        spin_for(ex, 0.2)
+
+
+def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out=None):
+    """
+    Profile one node of the 1 kHz pipeline in this process (pyinstrument), the others as processes.
+
+    The node `name` runs here, spun by `executor` through `runner.spin_for`
+    (the events executor calls the callbacks on this thread, so its C++
+    time shows as the ``spin_until_future_complete`` frame's own time); the
+    other two nodes run as the installed executables (`node_in_process`).
+    The same parameters as `bench_pipeline_scaling.measure`.
+
+    Returns
+    -------
+    str
+        The pyinstrument call tree (library frames shown).
+
+    """
+    from pyinstrument import Profiler
+    values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
+              'use_sim_time': False, 'executor': executor}
+    with node_in_process(name, values, executor, 'beam_profile_') as (_node, ex):
+        spin_seconds(ex, warmup)
         profiler = Profiler(interval=0.0002)
         c0 = time.process_time()
         profiler.start()
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        spin_seconds(ex, seconds)
         profiler.stop()
         cpu = (time.process_time() - c0) / seconds
         text = profiler.output_text(unicode=False, color=False, show_all=True)
@@ -208,12 +239,6 @@ def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out
             with open(out, 'w') as fh:
                 fh.write(header + text)
         return header + text
-    finally:
-        for p in procs:
-            p.stop()
-        ex.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        context.try_shutdown()
 
 
 def thread_cpu(pid):

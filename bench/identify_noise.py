@@ -34,14 +34,6 @@ SYMBOL = {'beam.bending_stiffness': 'EI', 'beam.linear_density': 'rho',
           'beam.damping_ratio': 'zeta'}
 
 
-def truth_values(values):
-    beam = ident.true_beam(values)
-    return {'beam.bending_stiffness': beam.bending_stiffness,
-            'beam.linear_density': beam.linear_density, 'beam.body_mass': beam.body_mass,
-            'beam.spring_stiffness': beam.spring_stiffness,
-            'beam.damping_ratio': ident.TRUTH_DAMPING}
-
-
 def truth_system(values, truth, elements):
     if truth == 'modal':
         return build_system(ident.true_beam(values), 100, 'physical')
@@ -55,7 +47,7 @@ def observer_floor(values, truth, elements, model):
     from beam_observer.core.plant import InputSignal
     from beam_observer.core.projection import build_plant
     from beam_observer.studies.spillover import floor, simulate_spillover
-    tv = truth_values(values)
+    tv = ident.true_values(values)
     plant = {f'plant.{k}': v for k, v in tv.items() if k != 'beam.damping_ratio'}
     base = {**values, **plant, 'modes': 16, 'plant.damping_ratio': ident.TRUTH_DAMPING,
             'plant.model': truth, 'plant.modes': 100}
@@ -83,7 +75,7 @@ def main(argv=None):
     t0 = time.monotonic()
     values = load_parameter_file(os.path.join(ROOT, 'config', 'beam.yaml'))
     values['output_model'] = 'physical'
-    tv = truth_values(values)
+    tv = ident.true_values(values)
     system = truth_system(values, args.truth, args.elements)
     clean = ident.record_plant(system, 1e-3, args.t_end, ident.chirp(1.0, 1.0, 120.0, 10.0),
                                damping_ratio=ident.TRUTH_DAMPING, source=args.truth)

@@ -43,14 +43,6 @@ def matched(values):
                               damping_ratio=ident.TRUTH_DAMPING)
 
 
-def _true_values(values):
-    beam = ident.true_beam(values)
-    return {'beam.bending_stiffness': beam.bending_stiffness,
-            'beam.linear_density': beam.linear_density, 'beam.body_mass': beam.body_mass,
-            'beam.spring_stiffness': beam.spring_stiffness,
-            'beam.damping_ratio': ident.TRUTH_DAMPING}
-
-
 # -- the forward model ------------------------------------------------------------------
 @pytest.mark.parametrize('zeta', [0.0, 0.01])
 def test_forward_model_is_the_plants_flow(values, zeta):
@@ -88,7 +80,7 @@ def test_matched_modal_truth_is_found(values, matched):
     """From config/beam.yaml's values to the truth (EI +3 %, rho -2 %, m -8 %, kappa +6 %)."""
     rec = ident.check_record(matched, values)
     res = ident.identify(rec, values, modes=20)
-    truth = _true_values(values)
+    truth = ident.true_values(values)
     assert res.identified.all()
     for name, value, err in zip(res.names, res.value, res.stderr):
         assert abs(value / truth[name] - 1) < 1e-6, (name, value, truth[name])
@@ -225,7 +217,7 @@ def test_finite_element_truth_and_the_floor(values):
     rec = ident.record_plant(system, 1e-3, 30.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
                              damping_ratio=ident.TRUTH_DAMPING)
     res = ident.identify(ident.check_record(rec, values), values)
-    truth = _true_values(values)
+    truth = ident.true_values(values)
     for name, value in zip(res.names, res.value):
         tol = 0.05 if name == 'beam.damping_ratio' else 1e-3
         assert abs(value / truth[name] - 1) < tol, (name, value, truth[name])
@@ -260,7 +252,7 @@ def test_stated_standard_errors_cover_the_truth_under_noise(values):
     clean = ident.record_plant(system, 1e-3, 10.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
                                damping_ratio=ident.TRUTH_DAMPING)
     sigma = 0.01 * np.sqrt(np.mean((clean.y - clean.y.mean(axis=0)) ** 2, axis=0))
-    truth = _true_values(values)
+    truth = ident.true_values(values)
     z = []
     for seed in range(1, 5):
         y = clean.y + np.random.default_rng(seed).standard_normal(clean.y.shape) * sigma

@@ -265,6 +265,18 @@ def top_records(data):
     return out
 
 
+def recover_peak(bag):
+    """Recover `bag`; return its report and the peak of Python memory allocated meanwhile."""
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        report = recover(str(bag))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return report, peak
+
+
 @pytest.mark.parametrize('link', ['file', 'listed'])
 def test_recover_does_not_follow_a_link_out_of_the_bag(tmp_path, capsys, link):
     """A bag's ``*.mcap`` that is a symbolic link (or has other hard links) is not written."""
@@ -330,7 +342,6 @@ def test_a_zero_filled_end_is_dropped(tmp_path):
 def test_a_decompression_bomb_costs_recover_at_most_what_it_declares(tmp_path, compression):
     """A chunk declaring 64 KiB that expands to 256 MiB: decompression stops past 64 KiB."""
     import struct
-    import tracemalloc
     bag, path, data = killed_bag(tmp_path, 'bag')
     piece = bytes(8 << 20)
     if compression == 'zstd':
@@ -343,12 +354,7 @@ def test_a_decompression_bomb_costs_recover_at_most_what_it_declares(tmp_path, c
     body = (struct.pack('<QQQI', 0, 0, 1 << 16, 0) + struct.pack('<I', len(compression))
             + compression.encode() + struct.pack('<Q', len(packed)) + packed)
     path.write_bytes(data + b'\x06' + struct.pack('<Q', len(body)) + body)
-    tracemalloc.start()
-    try:
-        report = recover(str(bag))
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+    report, peak = recover_peak(bag)
     assert peak < 32 << 20, peak
     assert report.messages == len(bag_messages(str(bag))) > 0
 
@@ -380,18 +386,12 @@ def test_an_os_error_names_its_file_escaped(tmp_path, capsys, monkeypatch):
 def test_recover_skips_a_large_attachment_without_reading_it(tmp_path):
     """A 96 MiB attachment in an unfinished file was read whole into memory."""
     import struct
-    import tracemalloc
     bag, path, data = killed_bag(tmp_path, 'bag')
     with open(path, 'ab') as fh:
         fh.write(b'\x09' + struct.pack('<Q', 96 << 20))
         fh.truncate(len(data) + 9 + (96 << 20))           # (sparse: zeros, a torn write)
     with open(path, 'ab') as fh:
         fh.write(b'\x06' + struct.pack('<Q', 10))          # and a torn chunk after it
-    tracemalloc.start()
-    try:
-        report = recover(str(bag))
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+    report, peak = recover_peak(bag)
     assert peak < 16 << 20, peak
     assert report.messages == len(bag_messages(str(bag))) > 0

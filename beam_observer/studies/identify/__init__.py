@@ -36,7 +36,8 @@ from beam_observer.studies.identify.model import (_Projector, base_beam, DAMPING
                                                   free_basis, free_poles, model_of,
                                                   simulate_outputs, start_values, UNITS)
 from beam_observer.studies.identify.recordings import (chirp, record_plant, true_beam,
-                                                       TRUTH_DAMPING, TRUTH_OFFSETS)
+                                                       true_values, TRUTH_DAMPING,
+                                                       TRUTH_OFFSETS)
 from beam_observer.studies.identify.report import (parameter_file_text, plot_report,
                                                    write_parameter_file)
 
@@ -46,5 +47,5 @@ __all__ = ['BAND_LEVEL', 'base_beam', 'check_record', 'chirp', 'CORRELATION_REPO
            'input_band', 'MAX_LOG_ERROR', 'MAX_SAMPLES', 'MIN_PERIODS', 'model_of',
            'parameter_file_text', 'plot_report', 'RANK_TOLERANCE', 'RATE_TOLERANCE',
            'read_csv', 'Record', 'record_plant', 'SEARCH_RANGE', 'simulate_outputs',
-           'start_values', 'true_beam', 'TRUTH_DAMPING', 'TRUTH_OFFSETS', 'UNITS',
+           'start_values', 'true_beam', 'true_values', 'TRUTH_DAMPING', 'TRUTH_OFFSETS', 'UNITS',
            'WINDOW_GROWTH', 'write_csv', 'write_parameter_file', '_cut', '_Projector']

@@ -25,6 +25,15 @@ def true_beam(values, offsets=None):
                             for k, f in offsets.items()})
 
 
+def true_values(values):
+    """Return the true beam's parameters (`true_beam`, `TRUTH_DAMPING`) by parameter name."""
+    beam = true_beam(values)
+    return {'beam.bending_stiffness': beam.bending_stiffness,
+            'beam.linear_density': beam.linear_density, 'beam.body_mass': beam.body_mass,
+            'beam.spring_stiffness': beam.spring_stiffness,
+            'beam.damping_ratio': TRUTH_DAMPING}
+
+
 def record_plant(system, dt, t_end, signals, damping_ratio=0.0, noise_sigma=0.0, seed=0,
                  initial_state=None, source='simulated'):
     """
