@@ -385,11 +385,29 @@ def check_mcap(files):
     return totals['bytes']
 
 
+def tolerant_decoder():
+    """
+    Return a fresh `JointStateDecoder` that returns a `MalformedMessage` instead of raising it.
+
+    For a stream of messages that goes on past a bad one (the mcap
+    library's iterator would end at an exception), whose caller counts the
+    bad ones as the node does.
+    """
+    decode = JointStateDecoder()
+
+    def decoder(data):
+        try:
+            return decode(data)
+        except MalformedMessage as err:
+            return err
+    return decoder
+
+
 class JointStateDecoderFactory(DecoderFactory):
     """
     The mcap library's ``DecoderFactory`` for ``sensor_msgs/msg/JointState`` in CDR.
 
-    ``decoder_for`` returns a fresh `JointStateDecoder` (the library keeps
+    ``decoder_for`` returns a fresh `tolerant_decoder` (the library keeps
     one per channel); a message that does not decode comes back as its
     `MalformedMessage` (returned, not raised: the library's iterator would
     end) for the caller to count as the node does.
@@ -399,14 +417,7 @@ class JointStateDecoderFactory(DecoderFactory):
         """Return a decoder for CDR JointStates, else None."""
         if message_encoding != 'cdr' or schema is None or schema.name != JOINT_STATE:
             return None
-        decode = JointStateDecoder()
-
-        def decoder(data):
-            try:
-                return decode(data)
-            except MalformedMessage as err:
-                return err
-        return decoder
+        return tolerant_decoder()
 
 
 def mcap_library_messages(files, topics):

@@ -13,10 +13,11 @@ output the input held at its stamp.
 
 from dataclasses import dataclass
 
-from beam_observer.recorded.codec import decode_joint_states, JointStateDecoder, MalformedMessage
+from beam_observer.recorded.codec import decode_joint_states, MalformedMessage
 from beam_observer.recorded.errors import BagError, one_line
 from beam_observer.recorded.reader import (check_mcap, connections_of, damaged, iter_messages,
-                                           mcap_files, mcap_library_messages, open_bag)
+                                           mcap_files, mcap_library_messages, open_bag,
+                                           tolerant_decoder)
 import numpy as np
 
 TOPICS = {'outputs': '/beam/outputs', 'inputs': '/beam/inputs'}
@@ -106,14 +107,8 @@ def read_signals(bag, topics=None):
             stream = mcap_library_messages(files, kind_of)
         else:
             selected = [c for cs in conns.values() for c in cs]
-            decoder = JointStateDecoder()
-
-            def _decode(raw):
-                try:
-                    return decoder(raw)
-                except MalformedMessage as err:
-                    return err
-            stream = ((c.topic, t, _decode(raw))
+            decode = tolerant_decoder()
+            stream = ((c.topic, t, decode(raw))
                       for c, t, raw in iter_messages(reader, selected, bag))
         samples = {k: [] for k in conns}
         for topic, _, sample in stream:
