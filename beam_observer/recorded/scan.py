@@ -425,7 +425,7 @@ def _walk(path, channels, data, times=(0, (1 << 64) - 1)):
     """
     counts = {}
     end, off = len(data), 0
-    unpack, msg = _REC.unpack_from, _MSG.unpack_from
+    msg = _MSG.unpack_from
     t0, t1 = times
     arr = np.frombuffer(data, dtype=np.uint8)
     retry = 0 if end > 4096 else end              # small blocks: record by record
@@ -446,15 +446,8 @@ def _walk(path, channels, data, times=(0, (1 << 64) - 1)):
                     counts[cid] = counts.get(cid, 0) + count
                 off += count * size
                 continue
-        if off + 9 > end:
-            raise BagError(f'{path}: a chunk is damaged; nothing written')
-        op, length = unpack(data, off)
-        start, off = off + 9, off + 9 + length
-        if off > end:
-            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        op, start, off = _record(path, channels, data, off, end)
         if op == 0x05:
-            if length < 22:
-                raise BagError(f'{path}: a message record is too short; nothing written')
             cid, _, log_time = msg(data, start)
             if cid not in channels.seen:
                 raise channels.undeclared(cid)
@@ -462,11 +455,31 @@ def _walk(path, channels, data, times=(0, (1 << 64) - 1)):
                 raise BagError(f'{path}: a message logged at {log_time} in a chunk that '
                                f'declares {t0} .. {t1}; nothing written')
             counts[cid] = counts.get(cid, 0) + 1
-        elif op == 0x04:
-            channels.add(data, start, off)
-        elif op == 0x03:
-            channels.schema(data[start:off])
     return counts
+
+
+def _record(path, channels, data, off, end):
+    """
+    Return ``(op, start, stop)`` of the record at `off` of a block, checked.
+
+    A record that runs past `end`, or a message record shorter than its
+    header, is refused; a channel or schema record is given to `channels`
+    (`_Channels.add`, `_Channels.schema`).  The body is ``data[start:stop]``.
+    """
+    if off + 9 > end:
+        raise BagError(f'{path}: a chunk is damaged; nothing written')
+    op, length = _REC.unpack_from(data, off)
+    start, stop = off + 9, off + 9 + length
+    if stop > end:
+        raise BagError(f'{path}: a chunk is damaged; nothing written')
+    if op == 0x05:
+        if length < 22:
+            raise BagError(f'{path}: a message record is too short; nothing written')
+    elif op == 0x04:
+        channels.add(data, start, stop)
+    elif op == 0x03:
+        channels.schema(data[start:stop])
+    return op, start, stop
 
 
 def block_messages(path, channels, data, off=0):
@@ -474,24 +487,13 @@ def block_messages(path, channels, data, off=0):
     wanted = channels.wanted
     end = len(data)
     while off < end:
-        if off + 9 > end:
-            raise BagError(f'{path}: a chunk is damaged; nothing written')
-        op, length = _REC.unpack_from(data, off)
-        start, off = off + 9, off + 9 + length
-        if off > end:
-            raise BagError(f'{path}: a chunk is damaged; nothing written')
+        op, start, off = _record(path, channels, data, off, end)
         if op == 0x05:
-            if length < 22:
-                raise BagError(f'{path}: a message record is too short; nothing written')
             cid, _, log_time = _MSG.unpack_from(data, start)
             if cid in wanted:
                 yield wanted[cid], log_time, start + 22, off
             elif cid not in channels.seen:
                 raise channels.undeclared(cid)
-        elif op == 0x04:
-            channels.add(data, start, off)
-        elif op == 0x03:
-            channels.schema(data[start:off])
 
 
 def mcap_messages(files, topics):
