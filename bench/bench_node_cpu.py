@@ -51,7 +51,8 @@ if HERE not in sys.path:
     sys.path.insert(0, HERE)
 
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
-from executor_cpu import _loads, _pct, _ratio, _spread  # noqa: E402  (its tables' cells)
+from executor_cpu import (_loads, _pct, _ratio, _spread, load_note,  # noqa: E402  (its cells)
+                          run_defaults, run_options)
 from harness import Cell, Goal, REPO, Section, Table  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -60,7 +61,6 @@ TITLE = 'issue 22. CPU per node at 1 kHz against the previous main and a bare ta
 NODES = ('plant_node', 'observer_node', 'monitor_node')
 OLD_REV = 'aeda403'
 OLD_TREE = '/tmp/oldmain'
-CASES = ('old', 'new', 'talker')
 RATE = 1000.0
 HELD = 0.95       # a node "holds 1 kHz" at this share of it
 # The venv's editable install of this checkout adds a finder after sys.path's: it would
@@ -141,19 +141,13 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
 
 def measure_rounds(rounds, window, old_tree, log=None):
     """Run old, new and talker `rounds` times, the order reversed every other round."""
-    from executor_cpu import measure_talker
-    cases = {'old': lambda: measure_pipeline(old_tree, window),
+    from executor_cpu import measure_talker, run_round
+    cases = {'old': lambda: measure_pipeline(old_tree, window),      # this order, then reversed
              'new': lambda: measure_pipeline(REPO, window),
              'talker': lambda: measure_talker(window)}
     results = []
     for rnd in range(rounds):
-        order = list(CASES) if rnd % 2 == 0 else list(CASES)[::-1]
-        out = {}
-        for name in order:
-            if log is not None:
-                print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
-                      flush=True)
-            out[name] = cases[name]()
+        out, order = run_round(cases, rnd, log)
         out['order'] = order
         results.append(out)
     return results
@@ -285,9 +279,7 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
 
     """
     start = time.perf_counter()
-    log = sys.stderr if log is None else log
-    rounds = rounds or (1 if quick else 3)
-    window = window or (2.0 if quick else 6.0)
+    rounds, window, log = run_defaults(quick, rounds, window, log, (6.0, 2.0))
     old = ensure_tree(old_tree, old_rev)
     load0 = os.getloadavg()
     results = measure_rounds(rounds, window, old_tree, log)
@@ -297,11 +289,7 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
     notes = [__doc__.split('\n\n', 1)[1].strip(),
              f'New: {revision(REPO)} (with uncommitted changes if any), {REPO}; old: {old}, '
              f'{old_tree}; order per round: '
-             + '; '.join(' -> '.join(r['order']) for r in results) + '.',
-             'Load average (1, 5, 15 min) at the start: '
-             + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
-             + ', '.join(f'{v:.2f}' for v in os.getloadavg())
-             + f'; {os.cpu_count()} cores shared with other sessions.']
+             + '; '.join(' -> '.join(r['order']) for r in results) + '.', load_note(load0)]
     section = Section(NAME, TITLE, tables=tables, goals=goals, notes=notes)
     section.seconds = time.perf_counter() - start
     return section
@@ -420,12 +408,9 @@ def main(argv=None):
                     if k in per_call else '')
             print(f'  {k}: {100 * v:.1f} %  ({1e6 * v / max(rate, 1.0):.0f} us per event{call})')
         return 0
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--rounds', type=int)
-    parser.add_argument('--window', type=float)
+    parser = run_options(argparse.ArgumentParser(description=__doc__.splitlines()[1]))
     parser.add_argument('--old-tree', default=OLD_TREE)
     parser.add_argument('--old-rev', default=OLD_REV)
-    parser.add_argument('--quick', action='store_true')
     args = parser.parse_args(argv)
     section = run(args.quick, args.rounds, args.window, args.old_tree, args.old_rev,
                   log=sys.stderr)

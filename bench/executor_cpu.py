@@ -375,29 +375,70 @@ def _loads(values):
     return Cell(', '.join(f'{v:.1f}' for v in values), float(np.median(values)))
 
 
+def run_defaults(quick, rounds, window, log, windows):
+    """
+    Return ``(rounds, window, log)`` of a run, the defaults filled in.
+
+    `rounds`: 3, or 1 in `quick` mode; `window`: ``windows[quick]``
+    (seconds); `log`: standard error.
+    """
+    return (rounds or (1 if quick else 3), window or windows[bool(quick)],
+            sys.stderr if log is None else log)
+
+
+def run_options(parser):
+    """Add ``--rounds``, ``--window`` and ``--quick`` (of `run`) to `parser`; return it."""
+    parser.add_argument('--rounds', type=int)
+    parser.add_argument('--window', type=float)
+    parser.add_argument('--quick', action='store_true')
+    return parser
+
+
+def load_note(load0):
+    """Return the note on the load average: `load0` (``os.getloadavg()`` at the start), now."""
+    return ('Load average (1, 5, 15 min) at the start: '
+            + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
+            + ', '.join(f'{v:.2f}' for v in os.getloadavg())
+            + f'; {os.cpu_count()} cores shared with other sessions.')
+
+
+def run_round(cases, rnd, log=None, again=()):
+    """
+    Run the `cases` (name -> function) of round `rnd` (from 0), reversed in every odd round.
+
+    Each case is said on `log` (if given) with the load average before it
+    starts; a case that raises one of the exceptions `again` is said on
+    `log` and measured once more, so one loss does not end the run.
+
+    Returns
+    -------
+    out : dict
+        Name -> what its function returned.
+    order : list
+        The names in the order they ran.
+
+    """
+    order = list(cases) if rnd % 2 == 0 else list(cases)[::-1]
+    out = {}
+    for name in order:
+        if log is not None:
+            print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
+                  flush=True)
+        try:
+            out[name] = cases[name]()
+        except again as err:
+            print(f'  round {rnd + 1}: {name}: {err}; measuring it again', file=log, flush=True)
+            out[name] = cases[name]()
+    return out, order
+
+
 def measure_rounds(rounds, window, quick, log=None):
     """Run every case `rounds` times (order reversed every other round)."""
     from ros_run import LostRecord      # here: the bare talker's process must not load it
-    results = []
-    for rnd in range(rounds):
-        cases = _cases(window, quick)
-        names = list(cases) if rnd % 2 == 0 else list(cases)[::-1]
-        out = {}
-        for name in names:
-            if log is not None:
-                print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
-                      flush=True)
-            try:
-                out[name] = cases[name]()
-            except LostRecord as err:
-                # one case's process left no record (seen once in a 3-round make bench
-                # run: a 10 kHz node under test not stopped within its SIGINT timeout);
-                # say so and measure that case once more, so one loss does not end the run
-                print(f'  round {rnd + 1}: {name}: {err}; measuring it again', file=log,
-                      flush=True)
-                out[name] = cases[name]()
-        results.append(out)
-    return results
+    # one case's process left no record (seen once in a 3-round make bench run: a 10 kHz
+    # node under test not stopped within its SIGINT timeout): that case is measured again
+    return [run_round(_cases(window, quick), rnd, log, again=(LostRecord,))[0]
+            for rnd in range(rounds)]
 
 
 def tables_and_goals(results, quick):
@@ -572,17 +613,11 @@ def run(quick=False, rounds=None, window=None, log=None):
 
     """
     start = time.perf_counter()
-    log = sys.stderr if log is None else log
-    rounds = rounds or (1 if quick else 3)
-    window = window or (1.5 if quick else 5.0)
+    rounds, window, log = run_defaults(quick, rounds, window, log, (5.0, 1.5))
     load0 = os.getloadavg()
     results = measure_rounds(rounds, window, quick, log)
     tables, goals = tables_and_goals(results, quick)
-    notes = [__doc__.split('\n\n', 1)[1].strip(),
-             'Load average (1, 5, 15 min) at the start: '
-             + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
-             + ', '.join(f'{v:.2f}' for v in os.getloadavg())
-             + f'; {os.cpu_count()} cores shared with other sessions.']
+    notes = [__doc__.split('\n\n', 1)[1].strip(), load_note(load0)]
     section = Section(NAME, TITLE, tables=tables, goals=goals, notes=notes)
     section.seconds = time.perf_counter() - start
     return section
@@ -610,10 +645,7 @@ def main(argv=None):
         seconds = float(argv[3]) if len(argv) > 3 else 6.0
         print(profile_node(name, seconds=seconds, executor=executor))
         return 0
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--rounds', type=int)
-    parser.add_argument('--window', type=float)
-    parser.add_argument('--quick', action='store_true')
+    parser = run_options(argparse.ArgumentParser(description=__doc__.splitlines()[1]))
     args = parser.parse_args(argv)
     section = run(args.quick, args.rounds, args.window, log=sys.stderr)
     print(section.markdown())
