@@ -43,6 +43,7 @@ other sessions is normal).  The cases:
 """
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -145,35 +146,34 @@ PROFILED = {'plant_node': ('beam_observer.ros.plant_node', 'PlantNode'),
             'monitor_node': ('beam_observer.ros.monitor_node', 'MonitorNode')}
 
 
-def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out=None):
-    """
-    Profile one node of the 1 kHz pipeline in this process (pyinstrument), the others as processes.
-
-    The node `name` runs here, spun by `executor` through `runner.spin_for`
-    (the events executor calls the callbacks on this thread, so its C++
-    time shows as the ``spin_until_future_complete`` frame's own time); the
-    other two nodes run as the installed executables.  The same parameters
-    as `bench_pipeline_scaling.measure`.
-
-    Returns
-    -------
-    str
-        The pyinstrument call tree (library frames shown).
-
-    """
+def profiled_class(name):
+    """Return the class of pipeline node `name` (`PROFILED`)."""
     import importlib
+    module, cls = PROFILED[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+@contextlib.contextmanager
+def node_in_process(name, values, executor, prefix):
+    """
+    Run pipeline node `name` in this process, the other two as the installed executables.
+
+    All three get the parameters `values` (under ``/beam`` on a private
+    domain, logs in a new temporary directory named from `prefix`); the node
+    here (`profiled_class`) is added to a new `executor`
+    (`beam_observer.ros.runner.make_executor`).  Yields ``(node, executor)``;
+    on exit the processes are stopped and the node, the executor and the
+    context are shut down.
+    """
     import tempfile
 
     import rclpy
-    from beam_observer.ros.runner import make_executor, spin_for
+    from beam_observer.ros.runner import make_executor
     from beam_observer.testing import node_executable, NodeProcess
-    from pyinstrument import Profiler
     from rclpy.parameter import Parameter
     from ros_run import environment
-    work = tempfile.mkdtemp(prefix='beam_profile_')
+    work = tempfile.mkdtemp(prefix=prefix)
     env = environment(work)
-    values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
-              'use_sim_time': False, 'executor': executor}
     ros_args = ['-r', '__ns:=/beam']
     for k, v in values.items():
         ros_args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
@@ -182,22 +182,53 @@ def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     context = rclpy.Context()
     context.init(domain_id=int(env['ROS_DOMAIN_ID']))
-    module, cls = PROFILED[name]
-    node_class = getattr(importlib.import_module(module), cls)
     overrides = [Parameter(k, value=v) for k, v in values.items()]
-    node = node_class(context=context, namespace='beam', parameter_overrides=overrides)
+    node = profiled_class(name)(context=context, namespace='beam', parameter_overrides=overrides)
     ex = make_executor(executor, context)
     ex.add_node(node)
     try:
-        end = time.monotonic() + warmup
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        yield node, ex
+    finally:
+        for p in procs:
+            p.stop()
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        context.try_shutdown()
+
+
+def spin_seconds(ex, seconds):
+    """Spin `ex` for `seconds` of wall time (`beam_observer.ros.runner.spin_for`, 0.2 s a call)."""
+    from beam_observer.ros.runner import spin_for
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        spin_for(ex, 0.2)
+
+
+def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out=None):
+    """
+    Profile one node of the 1 kHz pipeline in this process (pyinstrument), the others as processes.
+
+    The node `name` runs here, spun by `executor` through `runner.spin_for`
+    (the events executor calls the callbacks on this thread, so its C++
+    time shows as the ``spin_until_future_complete`` frame's own time); the
+    other two nodes run as the installed executables (`node_in_process`).
+    The same parameters as `bench_pipeline_scaling.measure`.
+
+    Returns
+    -------
+    str
+        The pyinstrument call tree (library frames shown).
+
+    """
+    from pyinstrument import Profiler
+    values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
+              'use_sim_time': False, 'executor': executor}
+    with node_in_process(name, values, executor, 'beam_profile_') as (_node, ex):
+        spin_seconds(ex, warmup)
         profiler = Profiler(interval=0.0002)
         c0 = time.process_time()
         profiler.start()
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        spin_seconds(ex, seconds)
         profiler.stop()
         cpu = (time.process_time() - c0) / seconds
         text = profiler.output_text(unicode=False, color=False, show_all=True)
@@ -208,12 +239,6 @@ def profile_node(name, seconds=6.0, modes=40, executor='events', warmup=3.0, out
             with open(out, 'w') as fh:
                 fh.write(header + text)
         return header + text
-    finally:
-        for p in procs:
-            p.stop()
-        ex.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        context.try_shutdown()
 
 
 def thread_cpu(pid):
@@ -350,29 +375,70 @@ def _loads(values):
     return Cell(', '.join(f'{v:.1f}' for v in values), float(np.median(values)))
 
 
+def run_defaults(quick, rounds, window, log, windows):
+    """
+    Return ``(rounds, window, log)`` of a run, the defaults filled in.
+
+    `rounds`: 3, or 1 in `quick` mode; `window`: ``windows[quick]``
+    (seconds); `log`: standard error.
+    """
+    return (rounds or (1 if quick else 3), window or windows[bool(quick)],
+            sys.stderr if log is None else log)
+
+
+def run_options(parser):
+    """Add ``--rounds``, ``--window`` and ``--quick`` (of `run`) to `parser`; return it."""
+    parser.add_argument('--rounds', type=int)
+    parser.add_argument('--window', type=float)
+    parser.add_argument('--quick', action='store_true')
+    return parser
+
+
+def load_note(load0):
+    """Return the note on the load average: `load0` (``os.getloadavg()`` at the start), now."""
+    return ('Load average (1, 5, 15 min) at the start: '
+            + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
+            + ', '.join(f'{v:.2f}' for v in os.getloadavg())
+            + f'; {os.cpu_count()} cores shared with other sessions.')
+
+
+def run_round(cases, rnd, log=None, again=()):
+    """
+    Run the `cases` (name -> function) of round `rnd` (from 0), reversed in every odd round.
+
+    Each case is said on `log` (if given) with the load average before it
+    starts; a case that raises one of the exceptions `again` is said on
+    `log` and measured once more, so one loss does not end the run.
+
+    Returns
+    -------
+    out : dict
+        Name -> what its function returned.
+    order : list
+        The names in the order they ran.
+
+    """
+    order = list(cases) if rnd % 2 == 0 else list(cases)[::-1]
+    out = {}
+    for name in order:
+        if log is not None:
+            print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
+                  flush=True)
+        try:
+            out[name] = cases[name]()
+        except again as err:
+            print(f'  round {rnd + 1}: {name}: {err}; measuring it again', file=log, flush=True)
+            out[name] = cases[name]()
+    return out, order
+
+
 def measure_rounds(rounds, window, quick, log=None):
     """Run every case `rounds` times (order reversed every other round)."""
     from ros_run import LostRecord      # here: the bare talker's process must not load it
-    results = []
-    for rnd in range(rounds):
-        cases = _cases(window, quick)
-        names = list(cases) if rnd % 2 == 0 else list(cases)[::-1]
-        out = {}
-        for name in names:
-            if log is not None:
-                print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
-                      flush=True)
-            try:
-                out[name] = cases[name]()
-            except LostRecord as err:
-                # one case's process left no record (seen once in a 3-round make bench
-                # run: a 10 kHz node under test not stopped within its SIGINT timeout);
-                # say so and measure that case once more, so one loss does not end the run
-                print(f'  round {rnd + 1}: {name}: {err}; measuring it again', file=log,
-                      flush=True)
-                out[name] = cases[name]()
-        results.append(out)
-    return results
+    # one case's process left no record (seen once in a 3-round make bench run: a 10 kHz
+    # node under test not stopped within its SIGINT timeout): that case is measured again
+    return [run_round(_cases(window, quick), rnd, log, again=(LostRecord,))[0]
+            for rnd in range(rounds)]
 
 
 def tables_and_goals(results, quick):
@@ -547,17 +613,11 @@ def run(quick=False, rounds=None, window=None, log=None):
 
     """
     start = time.perf_counter()
-    log = sys.stderr if log is None else log
-    rounds = rounds or (1 if quick else 3)
-    window = window or (1.5 if quick else 5.0)
+    rounds, window, log = run_defaults(quick, rounds, window, log, (5.0, 1.5))
     load0 = os.getloadavg()
     results = measure_rounds(rounds, window, quick, log)
     tables, goals = tables_and_goals(results, quick)
-    notes = [__doc__.split('\n\n', 1)[1].strip(),
-             'Load average (1, 5, 15 min) at the start: '
-             + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
-             + ', '.join(f'{v:.2f}' for v in os.getloadavg())
-             + f'; {os.cpu_count()} cores shared with other sessions.']
+    notes = [__doc__.split('\n\n', 1)[1].strip(), load_note(load0)]
     section = Section(NAME, TITLE, tables=tables, goals=goals, notes=notes)
     section.seconds = time.perf_counter() - start
     return section
@@ -585,10 +645,7 @@ def main(argv=None):
         seconds = float(argv[3]) if len(argv) > 3 else 6.0
         print(profile_node(name, seconds=seconds, executor=executor))
         return 0
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--rounds', type=int)
-    parser.add_argument('--window', type=float)
-    parser.add_argument('--quick', action='store_true')
+    parser = run_options(argparse.ArgumentParser(description=__doc__.splitlines()[1]))
     args = parser.parse_args(argv)
     section = run(args.quick, args.rounds, args.window, log=sys.stderr)
     print(section.markdown())
