@@ -4,7 +4,7 @@ The bench rows of an older revision beside this checkout's, from one run.
 Usage::
 
     .venv/bin/python bench/before_after.py [--old-tree /tmp/oldmain] [--old-rev aeda403]
-        [--rows observer_step offline_error spectrum zoh_jitter replay] [--rounds 2] [--quick]
+        [--new-tree DIR] [--rows observer_step offline_error spectrum zoh_jitter replay] [--rounds 2] [--quick]
 
 Each round runs every row (``bench/run.py --only ROW``) once with the old
 checkout's ``beam_observer`` and bench scripts and once with this one's,
@@ -139,12 +139,15 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--old-tree', default=OLD_TREE)
     p.add_argument('--old-rev', default=OLD_REV)
+    p.add_argument('--new-tree', default=NEW_TREE,
+                   help='the tree to compare (default: this checkout; a worktree of a '
+                        'commit keeps the run from seeing edits made meanwhile)')
     p.add_argument('--rows', nargs='+', default=list(ROWS))
     p.add_argument('--rounds', type=int, default=2)
     p.add_argument('--quick', action='store_true')
     args = p.parse_args(argv)
     ensure_tree(args.old_tree, args.old_rev)
-    trees = {'old': args.old_tree, 'new': NEW_TREE}
+    trees = {'old': args.old_tree, 'new': args.new_tree}
     revs = {k: subprocess.run(['git', '-C', t, 'rev-parse', '--short', 'HEAD'],
                               capture_output=True, text=True).stdout.strip()
             for k, t in trees.items()}
@@ -165,7 +168,7 @@ def main(argv=None):
                         got[which] = tables(f.read())
                 results[row].append((got['old'], got['new']))
     print(f'Bench rows before ({revs["old"] or args.old_rev}, {args.old_tree}) and after '
-          f'(this checkout, {revs["new"]}), {args.rounds} rounds alternating, '
+          f'({revs["new"]}, {args.new_tree}), {args.rounds} rounds alternating, '
           f'{"--quick, " if args.quick else ""}load average (1 min) '
           f'{min(loads):.1f}-{max(loads):.1f}.\n')
     for row in args.rows:
