@@ -4,7 +4,8 @@ The bench rows of an older revision beside this checkout's, from one run.
 Usage::
 
     .venv/bin/python bench/before_after.py [--old-tree /tmp/oldmain] [--old-rev aeda403]
-        [--new-tree DIR] [--rows observer_step offline_error spectrum zoh_jitter replay] [--rounds 2] [--quick]
+        [--new-tree DIR] [--rows observer_step offline_error spectrum zoh_jitter replay]
+        [--rounds 2] [--quick]
 
 Each round runs every row (``bench/run.py --only ROW``) once with the old
 checkout's ``beam_observer`` and bench scripts and once with this one's,
