@@ -134,7 +134,7 @@ def connect_estimate(observer, controller) -> bool:
     controller.estimate_in_process = True      # (configured again: no subscription)
 
     def consume(raw):
-        if controller.active:          # an inactive controller takes no estimate
+        if controller.lifecycle_active:        # an inactive controller takes no estimate
             controller.on_estimate(raw)
     consume.__wrapped__ = controller.on_estimate
     observer.estimate_consumers.append(consume)

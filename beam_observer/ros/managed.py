@@ -63,7 +63,7 @@ AT_START = frozenset(('autostart', 'executor'))
 def _gated(node, callback):
     """Return `callback` that runs only while `node` is active (same signature for rclpy)."""
     def gated(*args):
-        if node.active:
+        if node.lifecycle_active:
             return callback(*args)
         return None
     return functools.update_wrapper(gated, callback)
@@ -85,12 +85,12 @@ class ManagedNode(LifecycleNode):
     """
 
     _building = False            # (class defaults: rclpy's constructor creates entities)
-    active = False
+    lifecycle_active = False
 
     def __init__(self, node_name, owner, **kwargs):
         super().__init__(node_name, **kwargs)
         self.owner = owner
-        self.active = False
+        self.lifecycle_active = False
         self.lifecycle_state = 'unconfigured'
         self.lifecycle_failure = ''
         self._built = []             # (kind, entity) created while configuring
@@ -185,7 +185,7 @@ class ManagedNode(LifecycleNode):
 
     def _release(self):
         """Release everything configure built (cleanup, shutdown, error, a failed configure)."""
-        self.active = False
+        self.lifecycle_active = False
         try:
             self.release_node()
         finally:
@@ -243,13 +243,13 @@ class ManagedNode(LifecycleNode):
             result = super().on_activate(state)       # the lifecycle publishers
         except Exception as err:          # noqa: B902 (reported: _fail)
             return self._fail('activate', 'inactive', err)
-        self.active = takes_samples('active')
+        self.lifecycle_active = takes_samples('active')
         self._report('active')
         return result
 
     def on_deactivate(self, state):
         """Callbacks gated, publishers disabled, then `deactivate_node`."""
-        self.active = takes_samples('inactive')
+        self.lifecycle_active = takes_samples('inactive')
         try:
             result = super().on_deactivate(state)
             self.deactivate_node()

@@ -12,7 +12,7 @@ the plant's true state), or as executables for what only a process shows
 
 import time
 
-from beam_observer.testing import node_executable, NodeProcess, Pipeline, spin_until
+from beam_observer.testing import node_executable, NodeProcess, Pipeline, Process, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
@@ -257,3 +257,39 @@ def test_composed_pipeline_follows_the_transitions(ros_context):
         assert all(pipe.transition('deactivate', ['plant', 'observer', 'monitor']).values())
         assert all(pipe.transition('cleanup').values())
         assert pipe.states() == dict.fromkeys(nodes, 'unconfigured')
+
+
+def test_composed_node_process_driven_by_the_lifecycle_services(ros_context, tmp_path):
+    """``composed_node plant observer controller`` with autostart:=false: ros2 lifecycle set."""
+    params = [arg for k, v in LOOP.items() for arg in ('-p', f'{k}:={v}')]
+    argv = [node_executable('composed_node'), 'plant', 'observer', 'controller',
+            '--ros-args', '-r', '__ns:=/lc_composed', *params, '-p', 'autostart:=false',
+            '-p', 'use_sim_time:=true', '-p', 'plant.publish_clock:=true',
+            '-p', 'plant.real_time_factor:=0.5']
+    proc = Process(argv, log_path=str(tmp_path / 'composed.log'))
+    client = rclpy.create_node('lifecycle_client', namespace='/lc_composed', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(client)
+    commands = []
+    client.create_subscription(JointState, 'commands_stamped',
+                               lambda m: commands.append(time.monotonic()), RELIABLE)
+    try:
+        def spin(p, t):
+            return spin_until(executor, p, t)
+        nodes = {n: Lifecycle(client, f'/lc_composed/{n}_node', spin)
+                 for n in ('controller', 'observer', 'plant')}
+        assert {n: lc.state() for n, lc in nodes.items()} == dict.fromkeys(nodes, 'unconfigured')
+        spin(lambda: False, 1.0)
+        assert commands == []
+        for label in ('configure', 'activate'):
+            assert all(lc.set(label) for lc in nodes.values()), label
+        assert {n: lc.state() for n, lc in nodes.items()} == dict.fromkeys(nodes, 'active')
+        assert spin(lambda: len(commands) > 50, 120), proc.output()[-3000:]
+        assert proc.proc.poll() is None
+    finally:
+        code = proc.stop()
+        client.destroy_node()
+        executor.shutdown()
+    out = proc.output()
+    assert code == 0, out[-2000:]
+    assert 'taken directly, not over DDS' in out, out[-2000:]
