@@ -293,3 +293,27 @@ def test_composed_node_process_driven_by_the_lifecycle_services(ros_context, tmp
     out = proc.output()
     assert code == 0, out[-2000:]
     assert 'taken directly, not over DDS' in out, out[-2000:]
+
+
+def test_an_error_in_a_transition_goes_to_on_error_and_is_reported(ros_context):
+    """Not a bad parameter: on_error logs it, /diagnostics says ERROR with it; configurable again."""
+    with Pipeline(ros_context, MATCHED, nodes=('observer',),
+                  observer={'autostart': False}) as pipe:
+        diag = pipe.record('/diagnostics', DiagnosticArray, 100,
+                           transform=lambda m: [(s.name, s.level[0], s.message)
+                                                for s in m.status])
+        obs = Lifecycle(pipe.probe, '/beam/observer_node', pipe.spin_until)
+        node = pipe.observer
+
+        def broken():
+            raise RuntimeError('the model builder broke')
+        node.configure_node = broken            # (the instance's: the class keeps its own)
+        assert not obs.set('configure')
+        assert obs.state() == 'unconfigured'
+        assert 'RuntimeError: the model builder broke' in node.lifecycle_failure
+        assert pipe.spin_until(lambda: any(
+            name.endswith('observer_node: lifecycle') and level == 2 and 'broke' in message
+            for status in diag.messages for name, level, message in status), 10)
+        del node.configure_node
+        assert obs.set('configure') and obs.state() == 'inactive'
+        assert node.lifecycle_failure == ''
