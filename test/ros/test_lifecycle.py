@@ -14,7 +14,7 @@ import time
 
 from beam_observer.testing import node_executable, NodeProcess, Pipeline, Process, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
-from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.srv import ListParameters
 import rclpy
@@ -51,7 +51,7 @@ class Lifecycle:
         """Return the node's state label (``unconfigured``, ``inactive``, ...)."""
         return self._call(self.get, GetState.Request()).current_state.label
 
-    def set(self, label):
+    def set(self, label):  # noqa: A003 (as `ros2 lifecycle set`)
         """Request the transition `label` (``configure``, ...); return its success."""
         return self._call(self.change, ChangeState.Request(
             transition=Transition(label=label))).success
@@ -188,7 +188,7 @@ def test_autostart_false_plant_is_silent_until_activated(ros_context):
 
 
 def test_autostart_false_monitor_is_silent_until_activated(ros_context):
-    """The observer's estimates flow; the monitor publishes no error until configured and active."""
+    """The observer's estimates flow; the monitor publishes nothing until configured, active."""
     with Pipeline(ros_context, MATCHED, plant=FAST, monitor={'autostart': False}) as pipe:
         estimates = pipe.record('estimate', JointState, RELIABLE)
         errors = pipe.record('error_norm_sq', Float64, RELIABLE)
@@ -296,7 +296,7 @@ def test_composed_node_process_driven_by_the_lifecycle_services(ros_context, tmp
 
 
 def test_an_error_in_a_transition_goes_to_on_error_and_is_reported(ros_context):
-    """Not a bad parameter: on_error logs it, /diagnostics says ERROR with it; configurable again."""
+    """Not a bad parameter: on_error logs it, /diagnostics says ERROR with it; configured later."""
     with Pipeline(ros_context, MATCHED, nodes=('observer',),
                   observer={'autostart': False}) as pipe:
         diag = pipe.record('/diagnostics', DiagnosticArray, 100,
