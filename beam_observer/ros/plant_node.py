@@ -194,7 +194,7 @@ class PlantNode(ManagedNode):
                                            sample_qos(st, 'qos.inputs'), overridable=True,
                                            managed=True)
         self.pub_true = create_publisher(self, JointState, 'true_state', qos, overridable=True,
-                                        managed=True)
+                                         managed=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
