@@ -17,6 +17,7 @@ allowed.
 """
 
 import copy
+import warnings
 
 from beam_observer.config.settings import (
     coerce, FLOATS, NODES, owned, runtime_names, Settings, shorten)
@@ -416,10 +417,16 @@ def _overridden(node, topic, entity, create):
 
     rclpy raises a RuntimeError (an unknown policy name), an RCLError (a
     negative depth), a TypeError (a depth past 32 bits) or an
-    InvalidParameterTypeException, most of them several lines long.
+    InvalidParameterTypeException, most of them several lines long; its
+    UserWarning on a zero keep-last depth is silenced (that depth is refused).
     """
     try:
-        return create()
+        with warnings.catch_warnings():
+            # rclpy warns (two lines on stderr) when an override sets a zero keep-last depth,
+            # before `_check_overridden` refuses it in one line: that line alone
+            warnings.filterwarnings('ignore', message='A zero depth with KEEP_LAST',
+                                    category=UserWarning)
+            return create()
     except ParameterError:
         raise
     except Exception as err:          # noqa: B902 (rclpy's kinds, see above)

@@ -70,7 +70,8 @@ def test_an_override_changes_the_qos_the_graph_sees_and_defaults_are_the_package
 
 
 @pytest.mark.parametrize('policy, value', [('reliability', 'bogus'), ('depth', '-1'),
-                                           ('depth', '99999999999'), ('depth', 'abc')])
+                                           ('depth', '0'), ('depth', '99999999999'),
+                                           ('depth', 'abc')])
 def test_a_bad_override_is_one_line_and_exit_2(policy, value):
     """Check one line, not the RuntimeError, RCLError or TypeError tracebacks of rclpy."""
     env = dict(os.environ, PYTHONPATH=ROOT)
@@ -81,6 +82,9 @@ def test_a_bad_override_is_one_line_and_exit_2(policy, value):
         capture_output=True, text=True, timeout=120, env=env)
     assert run.returncode == 2, (run.returncode, run.stderr[-2000:])
     assert 'Traceback' not in run.stderr, run.stderr[-2000:]
-    lines = [ln for ln in run.stderr.splitlines() if 'error' in ln]
+    # every line but the node's log lines ('[INFO] ...', '[OK   ] ...'): the error alone, no
+    # Python warning before it (rclpy's UserWarning on a zero keep-last depth, seen with the
+    # real `ros2 run`)
+    lines = [ln for ln in run.stderr.splitlines() if ln.strip() and not ln.startswith('[')]
     assert len(lines) == 1 and f'qos_overrides./{NS}/outputs.subscription' in lines[0], \
         run.stderr[-2000:]
