@@ -51,8 +51,9 @@ if HERE not in sys.path:
     sys.path.insert(0, HERE)
 
 import beam_observer.blas  # noqa: E402,F401  (first: one BLAS thread)
-from executor_cpu import _loads, _pct, _ratio  # noqa: E402  (the same cells as its tables)
-from harness import Cell, cpu_seconds, Goal, machine_busy, REPO, Section, Table  # noqa: E402
+from executor_cpu import (_loads, _pct, _ratio, _spread, load_note,  # noqa: E402  (its cells)
+                          run_defaults, run_options)
+from harness import Cell, Goal, REPO, Section, Table  # noqa: E402
 import numpy as np  # noqa: E402
 
 NAME = 'node_cpu'
@@ -60,7 +61,6 @@ TITLE = 'issue 22. CPU per node at 1 kHz against the previous main and a bare ta
 NODES = ('plant_node', 'observer_node', 'monitor_node')
 OLD_REV = 'aeda403'
 OLD_TREE = '/tmp/oldmain'
-CASES = ('old', 'new', 'talker')
 RATE = 1000.0
 HELD = 0.95       # a node "holds 1 kHz" at this share of it
 # The venv's editable install of this checkout adds a finder after sys.path's: it would
@@ -101,7 +101,7 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
         meanwhile by every other process, from ``/proc/stat``).
 
     """
-    from bench_pipeline_scaling import Listener
+    from bench_pipeline_scaling import _rate, Listener, measure_window
     from beam_observer.testing import Process
     from ros_run import environment
     work = tempfile.mkdtemp(prefix='beam_nodecpu_')
@@ -127,20 +127,11 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
             if not os.path.realpath(path).startswith(os.path.realpath(tree) + os.sep):
                 raise RuntimeError(f'{name} imported beam_observer from {path}, not from {tree}')
             imported[name] = path
-        listener.spin_for(warmup)
-        cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        busy0, me0 = machine_busy(), time.process_time()
-        t0 = time.monotonic()
-        listener.spin_for(window)
-        t1 = time.monotonic()
-        cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-        busy1, me1 = machine_busy(), time.process_time()
-        ours = sum(cpu1[n] - cpu0[n] for n in NODES) + (me1 - me0)
-        out = {'load': os.getloadavg()[0], 'other': max((busy1 - busy0) - ours, 0.0) / (t1 - t0)}
-        from bench_pipeline_scaling import _rate
+        t0, t1, cpu, other = measure_window(listener, procs, window, warmup)
+        out = {'load': os.getloadavg()[0], 'other': other}
         for n in NODES:
-            out[n] = {'cpu': (cpu1[n] - cpu0[n]) / (t1 - t0),
-                      'rate': _rate(listener.records[n], t0, t1), 'imported': imported[n]}
+            out[n] = {'cpu': cpu[n], 'rate': _rate(listener.records[n], t0, t1),
+                      'imported': imported[n]}
         return out
     finally:
         for p in procs.values():
@@ -150,31 +141,16 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
 
 def measure_rounds(rounds, window, old_tree, log=None):
     """Run old, new and talker `rounds` times, the order reversed every other round."""
-    from executor_cpu import measure_talker
-    cases = {'old': lambda: measure_pipeline(old_tree, window),
+    from executor_cpu import measure_talker, run_round
+    cases = {'old': lambda: measure_pipeline(old_tree, window),      # this order, then reversed
              'new': lambda: measure_pipeline(REPO, window),
              'talker': lambda: measure_talker(window)}
     results = []
     for rnd in range(rounds):
-        order = list(CASES) if rnd % 2 == 0 else list(CASES)[::-1]
-        out = {}
-        for name in order:
-            if log is not None:
-                print(f'  round {rnd + 1}: {name} (load {os.getloadavg()[0]:.1f})', file=log,
-                      flush=True)
-            out[name] = cases[name]()
+        out, order = run_round(cases, rnd, log)
         out['order'] = order
         results.append(out)
     return results
-
-
-def _spread(values, fmt):
-    """``median [min - max]`` of the finite `values`, as a cell."""
-    v = [x for x in values if x is not None and math.isfinite(x)]
-    if not v:
-        return Cell('n/a')
-    med = float(np.median(v))
-    return Cell(fmt(med) if len(v) == 1 else f'{fmt(med)} [{fmt(min(v))} - {fmt(max(v))}]', med)
 
 
 def _us(x):
@@ -303,9 +279,7 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
 
     """
     start = time.perf_counter()
-    log = sys.stderr if log is None else log
-    rounds = rounds or (1 if quick else 3)
-    window = window or (2.0 if quick else 6.0)
+    rounds, window, log = run_defaults(quick, rounds, window, log, (6.0, 2.0))
     old = ensure_tree(old_tree, old_rev)
     load0 = os.getloadavg()
     results = measure_rounds(rounds, window, old_tree, log)
@@ -315,11 +289,7 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
     notes = [__doc__.split('\n\n', 1)[1].strip(),
              f'New: {revision(REPO)} (with uncommitted changes if any), {REPO}; old: {old}, '
              f'{old_tree}; order per round: '
-             + '; '.join(' -> '.join(r['order']) for r in results) + '.',
-             'Load average (1, 5, 15 min) at the start: '
-             + ', '.join(f'{v:.2f}' for v in load0) + '; at the end: '
-             + ', '.join(f'{v:.2f}' for v in os.getloadavg())
-             + f'; {os.cpu_count()} cores shared with other sessions.']
+             + '; '.join(' -> '.join(r['order']) for r in results) + '.', load_note(load0)]
     section = Section(NAME, TITLE, tables=tables, goals=goals, notes=notes)
     section.seconds = time.perf_counter() - start
     return section
@@ -377,27 +347,11 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         ``per_call`` (s per call) and ``calls`` (per s) of each wrapped function.
 
     """
-    import importlib
-
-    import rclpy
     import rclpy.publisher
-    from beam_observer.ros.runner import make_executor, spin_for
-    from beam_observer.testing import node_executable, NodeProcess
-    from executor_cpu import PROFILED
-    from rclpy.parameter import Parameter
-    from ros_run import environment
-    work = tempfile.mkdtemp(prefix='beam_split_')
-    env = environment(work)
+    from executor_cpu import node_in_process, profiled_class, spin_seconds
     values = {'modes': modes, 'plant.modes': max(100, modes), 'diagnostics.period': 0.5,
               'use_sim_time': False}
-    ros_args = ['-r', '__ns:=/beam']
-    for k, v in values.items():
-        ros_args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
-    procs = [NodeProcess(node_executable(n), ros_args, env, os.path.join(work, f'{n}.log'))
-             for n in NODES if n != node]
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    module, cls_name = PROFILED[node]
-    cls = getattr(importlib.import_module(module), cls_name)
+    cls = profiled_class(node)
     clock = Clock()
     callbacks = [n for n in vars(cls) if n.startswith('on_') and callable(getattr(cls, n))]
     for name in callbacks:
@@ -409,28 +363,18 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         JointStateReader = None
     if JointStateReader is not None:
         clock.wrap(JointStateReader, '__call__', 'decode')
-    context = rclpy.Context()
-    context.init(domain_id=int(env['ROS_DOMAIN_ID']))
-    instance = cls(context=context, namespace='beam',
-                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-    ex = make_executor('events', context)
-    ex.add_node(instance)
+    with node_in_process(node, values, 'events', 'beam_split_') as (instance, ex):
 
-    def count():
-        if node == 'observer_node':
-            return instance.estimator.processed
-        if node == 'plant_node':
-            return instance.step_index
-        return instance.matches
-    try:
-        end = time.monotonic() + warmup
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        def count():
+            if node == 'observer_node':
+                return instance.estimator.processed
+            if node == 'plant_node':
+                return instance.step_index
+            return instance.matches
+        spin_seconds(ex, warmup)
         s0, c0, n0 = dict(clock.seconds), dict(clock.calls), count()
         p0, t0, w0 = time.process_time(), time.thread_time(), time.monotonic()
-        end = w0 + seconds
-        while time.monotonic() < end:
-            spin_for(ex, 0.2)
+        spin_seconds(ex, seconds)
         wall = time.monotonic() - w0
         out = {k: (clock.seconds[k] - s0[k]) / wall for k in clock.seconds}
         out['callbacks'] = sum(out[k] for k in callbacks)
@@ -443,12 +387,6 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
                            for k in clock.seconds if clock.calls[k] > c0[k]}
         out['calls'] = {k: (clock.calls[k] - c0[k]) / wall for k in clock.seconds}
         return out
-    finally:
-        for p in procs:
-            p.stop()
-        ex.shutdown(timeout_sec=1.0)
-        instance.destroy_node()
-        context.try_shutdown()
 
 
 def main(argv=None):
@@ -470,12 +408,9 @@ def main(argv=None):
                     if k in per_call else '')
             print(f'  {k}: {100 * v:.1f} %  ({1e6 * v / max(rate, 1.0):.0f} us per event{call})')
         return 0
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--rounds', type=int)
-    parser.add_argument('--window', type=float)
+    parser = run_options(argparse.ArgumentParser(description=__doc__.splitlines()[1]))
     parser.add_argument('--old-tree', default=OLD_TREE)
     parser.add_argument('--old-rev', default=OLD_REV)
-    parser.add_argument('--quick', action='store_true')
     args = parser.parse_args(argv)
     section = run(args.quick, args.rounds, args.window, args.old_tree, args.old_rev,
                   log=sys.stderr)
