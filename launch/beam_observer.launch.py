@@ -36,7 +36,9 @@ otherwise run on their built-in defaults).
 
 With ``controller:=true`` a fourth node, ``controller_node``, closes the loop:
 it reads ``estimate`` and publishes ``commands`` (u = -K zbar, the
-``controller.*`` parameters of the same file), the observer publishes
+``controller.*`` parameters of the same file), on simulated time unless
+``use_sim_time`` is given (a plant behind the wall clock would make every
+estimate stale to the controller), the observer publishes
 each corrected estimate as its sample arrives (``observer.publish: sample``,
 set here for the observer and the controller: the timer's reorder window
 would delay every command by samples), and the plant and the controller's

@@ -114,14 +114,27 @@ def test_controller_true_gives_the_loop_what_it_needs_with_the_shipped_file():
     # one damping for the plant and the controller's check
     assert plan.nodes['plant_node']['plant.damping_ratio'] == CONTROLLER_DAMPING
     assert plan.nodes['controller_node']['plant.damping_ratio'] == CONTROLLER_DAMPING
-    (note,) = plan.notes
+    sim_note, note = plan.notes
     assert 'plant.damping_ratio 0.002' in note and 'damping_ratio:=' in note
+    # a simulated loop runs on the plant's /clock unless use_sim_time is given (on the
+    # wall clock a plant behind it makes every estimate stale to the controller)
+    assert all(o['use_sim_time'] is True for o in plan.nodes.values())
+    assert plan.nodes['plant_node']['plant.publish_clock'] is True
+    assert 'use_sim_time true' in sim_note and 'use_sim_time:=false' in sim_note
+    wall = launch_plan(_arguments(controller='true', use_sim_time='false'))
+    assert all(o['use_sim_time'] is False for o in wall.nodes.values())
+    assert wall.nodes['plant_node']['plant.publish_clock'] is False
+    assert not any('use_sim_time' in n for n in wall.notes)
+    bag = launch_plan(_arguments(controller='true', publish_clock='false'))
+    assert bag.nodes['observer_node']['use_sim_time'] is True
+    assert bag.nodes['plant_node']['plant.publish_clock'] is False
     st = _controller_view(plan)          # the controller's own validation passes
     assert st['observer.publish'] == 'sample' and st['plant.damping_ratio'] == 0.002
 
 
 def test_damping_ratio_argument_is_shared_and_a_damped_file_is_kept(tmp_path):
-    plan = launch_plan(_arguments(controller='true', damping_ratio='0.005'))
+    plan = launch_plan(_arguments(controller='true', damping_ratio='0.005',
+                                  use_sim_time='true'))
     assert plan.notes == ()
     assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.005
     assert plan.nodes['controller_node']['plant.damping_ratio'] == 0.005
@@ -132,7 +145,8 @@ def test_damping_ratio_argument_is_shared_and_a_damped_file_is_kept(tmp_path):
     damped = tmp_path / 'damped.yaml'
     damped.write_text(open(CONFIG).read().replace('damping_ratio: 0.0 ', 'damping_ratio: 0.004 '))
     assert load_parameter_file(str(damped), 'plant_node')['plant.damping_ratio'] == 0.004
-    plan = launch_plan(_arguments(params_file=str(damped), controller='true'))
+    plan = launch_plan(_arguments(params_file=str(damped), controller='true',
+                                  use_sim_time='false'))
     assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004
     assert plan.nodes['controller_node']['plant.damping_ratio'] == 0.004 and plan.notes == ()
 

@@ -18,7 +18,10 @@ and exits 1 before any node starts):
 * ``damping_ratio``: empty, or a number in the range of ``plant.damping_ratio``.
 
 With ``controller:=true`` the controller gets what it needs (issue 23.5):
-the observer publishes on each sample (``observer.publish: sample``, for the
+simulated time unless ``use_sim_time`` is given (the plant drives ``/clock``;
+on the wall clock a plant that falls behind on a loaded machine stamps its
+samples late, and the controller then finds every estimate stale and sends
+nothing), the observer publishes on each sample (``observer.publish: sample``, for the
 observer and the controller, which checks it), and the plant and the
 controller share one modal damping: ``damping_ratio:=Z`` if given, else the
 file's ``plant.damping_ratio`` of ``plant_node`` if it is above 0, else
@@ -43,7 +46,8 @@ from beam_observer.core.errors import ParameterError
 
 #: The launch arguments, their defaults (None: computed) and descriptions.
 ARGUMENTS = (
-    ('use_sim_time', 'false', 'Use simulated time from /clock (true/false).'),
+    ('use_sim_time', '', 'Use simulated time from /clock (true/false; empty: true with '
+                         'controller:=true, the plant driving /clock, else false).'),
     ('params_file', None, 'Parameter file for all nodes (ros__parameters under /**); '
                           'checked at once: a missing or unparsable file stops the launch.'),
     ('publish_clock', None, 'The plant drives /clock (default: the value of use_sim_time).'),
@@ -150,8 +154,9 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     ----------
     arguments : mapping
         The launch configurations by name (strings, as ``ros2 launch``
-        gives them): ``use_sim_time``, ``params_file``, ``publish_clock``
-        (default: ``use_sim_time``), ``controller``, ``damping_ratio``.
+        gives them): ``use_sim_time`` (empty: true with the controller, else
+        false), ``params_file``, ``publish_clock`` (default: ``use_sim_time``),
+        ``controller``, ``damping_ratio``.
 
     Raises
     ------
@@ -161,9 +166,13 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     """
     params_file = str(arguments['params_file'])
     views = check_params_file(params_file)
-    use_sim_time = _flag('use_sim_time', arguments.get('use_sim_time', 'false'))
-    publish_clock = _flag('publish_clock', arguments.get('publish_clock') or use_sim_time)
     controller = _flag('controller', arguments.get('controller', 'false'))
+    sim_text = str(arguments.get('use_sim_time') or '').strip()
+    # A simulated closed loop runs on the plant's /clock unless told otherwise: on the
+    # wall clock a plant that falls behind (a loaded machine) stamps every sample late,
+    # and the controller rightly finds every estimate stale and commands nothing.
+    use_sim_time = _flag('use_sim_time', sim_text) if sim_text else controller
+    publish_clock = _flag('publish_clock', arguments.get('publish_clock') or use_sim_time)
     composed = _flag('composed', arguments.get('composed', 'false'))
     damping_text = str(arguments.get('damping_ratio') or '').strip()
     damping: Optional[float] = None
@@ -178,6 +187,10 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
              if controller or name != 'controller_node'}
     nodes['plant_node']['plant.publish_clock'] = publish_clock
     notes = []
+    if controller and not sim_text:
+        notes.append('controller:=true: use_sim_time true, plant_node drives /clock (a plant '
+                     'slower than real time then slows the loop instead of leaving every '
+                     'estimate stale); use_sim_time:=false for the wall clock')
     if controller:
         for name in ('observer_node', 'controller_node'):
             nodes[name]['observer.publish'] = 'sample'

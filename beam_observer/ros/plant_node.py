@@ -474,7 +474,10 @@ class PlantNode(Node):
                 f'the plant is {self.lag:.2f} s behind {self._schedule_name()} '
                 f'({self.step_index / wall if wall > 0 else float("nan"):.0f} steps per wall '
                 f'second of {self._wanted_wall_rate():g} requested): lower plant.rate or '
-                'plant.real_time_factor, or run on simulated time (plant.publish_clock)')
+                'plant.real_time_factor'
+                + (', or run on simulated time (plant.publish_clock)' if self.pub_clock is None
+                   else ' (on simulated time every node follows /clock: the run is only '
+                        'slower)'))
         elif self.behind and self.lag < 0.5 * LAG_WARN:
             self.behind = False
             self.get_logger().info(

@@ -192,7 +192,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
                               'damping_ratio', 'composed'}
     assert arguments['controller']['default_value'] == 'false'
     assert arguments['composed']['default_value'] == 'false'
-    assert arguments['use_sim_time']['default_value'] == 'false'
+    # empty: simulated time with the controller, else the wall clock (launch_plan)
+    assert arguments['use_sim_time']['default_value'] == ''
     assert arguments['damping_ratio']['default_value'] == ''
     params_file = arguments['params_file']['default_value']
     assert params_file == os.path.join(install_prefix, 'share', 'beam_observer', 'config',
@@ -212,7 +213,7 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
         handlers = [a.args[0] for a in built if type(a).__name__ == 'RegisterEventHandler']
         assert sorted(type(h).__name__ for h in handlers) == (
             ['OnProcessExit', 'OnShutdown'] if controller else []), given
-        sim = values['use_sim_time'] == 'true'
+        sim = values['use_sim_time'] == 'true' or (controller and not values['use_sim_time'])
         for node in nodes:
             assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
             assert node['name'] == node['executable'] and 'condition' not in node
@@ -229,7 +230,9 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
                 damping = float(given.get('damping_ratio', 0.002)) if controller else None
                 assert overrides.get('plant.damping_ratio') == damping, given
         notes = [a.kwargs['msg'] for a in built if type(a).__name__ == 'LogInfo']
-        assert len(notes) == (1 if controller and 'damping_ratio' not in given else 0), notes
+        # the controller's damping, and its simulated time when use_sim_time is not given
+        assert len(notes) == ((controller and 'damping_ratio' not in given)
+                              + (controller and 'use_sim_time' not in given)), notes
         if controller:
             (on_exit,) = [h for h in handlers if type(h).__name__ == 'OnProcessExit']
             assert on_exit.kwargs['target_action'].kwargs['executable'] == 'controller_node'
@@ -247,7 +250,7 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
         built = start(context)
         (node,) = [a.kwargs for a in built if type(a).__name__ == 'Node']
         controller = values['controller'] == 'true'
-        sim = values['use_sim_time'] == 'true'
+        sim = values['use_sim_time'] == 'true' or (controller and not values['use_sim_time'])
         expected = EXECUTABLES if controller else PIPELINE
         assert node['executable'] == 'composed_node' and node['package'] == 'beam_observer'
         assert node['namespace'] == 'beam' and 'name' not in node      # each keeps its own

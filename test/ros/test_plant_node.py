@@ -300,6 +300,7 @@ def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch,
     with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace=f'lag{catch_up}',
                   sim_time=False, plant={'plant.max_catch_up': catch_up}) as pipe:
         plant = pipe.plant
+        warned = _logged_warnings(monkeypatch, plant)
         latest = _lag_statuses(pipe)
         step = plant.plant.step
 
@@ -314,6 +315,7 @@ def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch,
         assert float(values['lag_s']) > LAG_WARN
         assert float(values['steps_per_wall_s']) < 400        # at most 333 with 3 ms steps
         assert float(values['requested_steps_per_wall_s']) == 1000.0
+        assert any('run on simulated time (plant.publish_clock)' in w for w in warned), warned
         # independent check: the newest sample time is that far behind the node clock
         behind = (plant.get_clock().now().nanoseconds - plant.t0_ns) * 1e-9 - plant.plant.time
         assert behind > LAG_WARN
@@ -337,11 +339,27 @@ def test_overloaded_plant_reports_its_lag_and_recovery(ros_context, monkeypatch,
         print(f'load gone: {latest().message}, max lag {values["max_lag_s"]} s')
 
 
-def test_sim_time_plant_reports_the_real_time_factor_it_misses(ros_context):
+def _logged_warnings(monkeypatch, node):
+    """Return the list that collects `node`'s logged warnings from now on (still logged)."""
+    seen, logger = [], node.get_logger()
+
+    class Logger:
+        def warning(self, message, **kwargs):
+            seen.append(message)
+            return logger.warning(message, **kwargs)
+
+        def __getattr__(self, name):
+            return getattr(logger, name)
+    monkeypatch.setattr(node, 'get_logger', Logger)
+    return seen
+
+
+def test_sim_time_plant_reports_the_real_time_factor_it_misses(ros_context, monkeypatch):
     """/clock at 1000x real time at 1 kHz cannot be done: lag and achieved steps reported."""
     with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace='lagsim',
                   plant={'plant.real_time_factor': 1000.0}) as pipe:
         plant = pipe.plant
+        warned = _logged_warnings(monkeypatch, plant)
         latest = _lag_statuses(pipe)
         assert pipe.spin_until(lambda: latest() is not None and latest().level[0] == 1, 20)
         values = {kv.key: kv.value for kv in latest().values}
@@ -351,6 +369,10 @@ def test_sim_time_plant_reports_the_real_time_factor_it_misses(ros_context):
         wall, sim = float(values['wall_time_s']), float(values['sim_time_s'])
         assert float(values['steps_per_wall_s']) == pytest.approx(sim / DT / wall, rel=0.05)
         assert plant.behind
+        # on simulated time the advice is not "run on simulated time" (seen under launch
+        # with controller:=true, which runs on /clock)
+        (line,) = [w for w in warned if 'behind 1000x real time' in w]
+        assert 'only slower' in line and 'run on simulated time' not in line, line
         print(f'sim time at 1000x: {latest().message}')
 
 
