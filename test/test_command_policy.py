@@ -119,6 +119,21 @@ def test_disabling_commands_zero_once_and_enabling_resumes():
     assert _feed(p, 2).status == 'command' and p.commands == 2
 
 
+def test_halting_commands_zero_once_and_the_next_fresh_estimate_resumes():
+    # the lifecycle's deactivate, shutdown or error: the plant holds the last command
+    p = _policy()
+    assert _policy().halt().command is None          # nothing commanded yet: no zero
+    _feed(p, 0)
+    s = p.halt()
+    stamp, u, frame = s.command
+    assert frame == 'zero: inactive' and not np.any(u) and p.zeros_sent == 1
+    assert not p.active and p.stop_reason == 'inactive'
+    assert p.halt().command is None and p.zeros_sent == 1      # once
+    s = _feed(p, 1)
+    assert s.command[2] == 'command' and p.active
+    np.testing.assert_allclose(s.command[1], U, rtol=0, atol=1e-15)
+
+
 def test_repeated_warnings_are_throttled_per_kind():
     p = _policy()
     logged = []

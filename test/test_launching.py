@@ -128,6 +128,9 @@ def test_controller_true_gives_the_loop_what_it_needs_with_the_shipped_file():
     bag = launch_plan(_arguments(controller='true', publish_clock='false'))
     assert bag.nodes['observer_node']['use_sim_time'] is True
     assert bag.nodes['plant_node']['plant.publish_clock'] is False
+    # the line says where /clock must come from (review: it said the plant drives it)
+    (said,) = [n for n in bag.notes if 'use_sim_time' in n]
+    assert 'publish_clock:=false' in said and 'plant_node drives' not in said, said
     st = _controller_view(plan)          # the controller's own validation passes
     assert st['observer.publish'] == 'sample' and st['plant.damping_ratio'] == 0.002
 

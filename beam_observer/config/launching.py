@@ -188,9 +188,11 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     nodes['plant_node']['plant.publish_clock'] = publish_clock
     notes = []
     if controller and not sim_text:
-        notes.append('controller:=true: use_sim_time true, plant_node drives /clock (a plant '
-                     'slower than real time then slows the loop instead of leaving every '
-                     'estimate stale); use_sim_time:=false for the wall clock')
+        source = ('plant_node drives /clock' if publish_clock else
+                  '/clock from elsewhere (publish_clock:=false): nothing runs until it comes')
+        notes.append(f'controller:=true: use_sim_time true, {source} (a plant slower than '
+                     'real time then slows the loop instead of leaving every estimate stale); '
+                     'use_sim_time:=false for the wall clock')
     if controller:
         for name in ('observer_node', 'controller_node'):
             nodes[name]['observer.publish'] = 'sample'

@@ -36,7 +36,7 @@ import numpy as np
 
 NS = 1_000_000_000
 #: ``header.frame_id`` of ``commands_stamped``: a command, or the reason of a zero.
-COMMAND_STATUSES = ('command', 'zero: disabled', 'zero: stale', 'zero: late')
+COMMAND_STATUSES = ('command', 'zero: disabled', 'zero: stale', 'zero: late', 'zero: inactive')
 #: Statuses of ``estimate`` (observer_node's header.frame_id) that may be commanded on.
 FRESH_STATUSES = frozenset(('corrected', 'predicted'))
 #: Wall seconds without an estimate after which it is stale whatever the clock says.
@@ -412,6 +412,19 @@ class CommandPolicy:
             step.status = 'enabled'
             step.logs.append(('info', 'controller.enabled: true: commanding from the next '
                               'fresh estimate'))
+        return step
+
+    def halt(self, reason: str = 'inactive') -> Step:
+        """
+        Stop commanding because the node stops (lifecycle deactivate, shutdown, error).
+
+        Commands zero once if the last command was not zero already (the plant
+        holds the last command it received), as disabling does; commanding
+        resumes with the next fresh estimate after `reason` has gone.
+        """
+        step = Step()
+        self._stop(step, reason, f'{reason}: commanded zero once; no commands until active '
+                   'again', None)
         return step
 
     # -- logging ----------------------------------------------------------------------

@@ -33,7 +33,8 @@ stamp of their own: the estimate's stamp (the output sample ``t_k`` it
 answers) goes with a stamped copy, ``commands_stamped``
 (sensor_msgs/JointState, u in ``effort``, names ``body_force``,
 ``piezo_1 ..``, ``header.stamp`` = the estimate's, ``header.frame_id``
-``command``, ``zero: disabled``, ``zero: stale`` or ``zero: late``), published only while
+``command``, ``zero: disabled``, ``zero: stale``, ``zero: late`` or ``zero: inactive``:
+the lifecycle's deactivate, shutdown or error), published only while
 someone subscribes.  Matching it with ``inputs`` gives the loop delay:
 the first ``t_j`` whose applied input is the command answering ``t_k``
 (``bench/bench_control_delay.py``).
@@ -162,8 +163,10 @@ class ControllerNode(ManagedNode):
         if not self.estimate_in_process:
             self.create_subscription(JointState, 'estimate', self.on_estimate, reliable,
                                      raw=True)
+        # not gated: a plant.input_limits change while inactive still reaches the limits
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event,
-                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                                 gated=False)
         self.enable_calls = self.disable_calls = 0
         self.srv_enable = self.create_service(SetBool, '~/enable', self.on_enable)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -246,6 +249,10 @@ class ControllerNode(ManagedNode):
             self.diag_timer.timer_period_ns = int(round(new['diagnostics.period'] * NS))
         self.settings = new
         self._act(self.policy.set_enabled(new['controller.enabled']))
+
+    def stop_outputs(self):
+        """Command zero once before the node stops (the plant holds the last command)."""
+        self._act(self.policy.halt('inactive'))
 
     # -- the loop --------------------------------------------------------------
     def _now_ns(self):

@@ -111,6 +111,15 @@ class ManagedNode(LifecycleNode):
     def activate_node(self):
         """Prepare to take samples again (override; before the publishers are enabled)."""
 
+    def stop_outputs(self):
+        """
+        Send what must go out before the node stops (override; publishers still enabled).
+
+        Called on deactivate, and on shutdown or an error while active, before
+        anything is gated or released: the controller commands zero here, as
+        the plant holds the last command it received.
+        """
+
     def deactivate_node(self):
         """Note the deactivation (override; after the publishers are disabled)."""
 
@@ -153,9 +162,14 @@ class ManagedNode(LifecycleNode):
         return self._record('lifecycle_publisher',
                             super().create_lifecycle_publisher(*args, **kwargs))
 
-    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
-        """Create a subscription; while configuring, its callback gated on the active state."""
-        if self._building:
+    def create_subscription(self, msg_type, topic, callback, *args, gated=True, **kwargs):
+        """
+        Create a subscription; while configuring, its callback gated on the active state.
+
+        ``gated=False`` for a subscription that only follows state the node
+        needs when it is active again (the controller's ``/parameter_events``).
+        """
+        if self._building and gated:
             callback = _gated(self, callback)
         return self._record('subscription', super().create_subscription(
             msg_type, topic, callback, *args, **kwargs))
@@ -248,7 +262,12 @@ class ManagedNode(LifecycleNode):
         return result
 
     def on_deactivate(self, state):
-        """Callbacks gated, publishers disabled, then `deactivate_node`."""
+        """`stop_outputs`, callbacks gated, publishers disabled, then `deactivate_node`."""
+        try:
+            self.stop_outputs()
+        except Exception as err:          # noqa: B902 (reported: _fail)
+            self.lifecycle_active = takes_samples('inactive')
+            return self._fail('deactivate', 'inactive', err)
         self.lifecycle_active = takes_samples('inactive')
         try:
             result = super().on_deactivate(state)
@@ -257,6 +276,15 @@ class ManagedNode(LifecycleNode):
             return self._fail('deactivate', 'inactive', err)
         self._report('inactive')
         return result
+
+    def _stop_if_active(self):
+        """`stop_outputs` once if the node was active, then gate its callbacks."""
+        if self.lifecycle_active:
+            try:
+                self.stop_outputs()
+            except Exception:             # noqa: B902 (stopping anyway)
+                pass
+        self.lifecycle_active = False
 
     def on_cleanup(self, state):
         """Release the model and everything configure built."""
@@ -268,7 +296,8 @@ class ManagedNode(LifecycleNode):
         return SUCCESS
 
     def on_shutdown(self, state):
-        """Release as cleanup does; the node is finalized."""
+        """`stop_outputs` if active, then release as cleanup does; the node is finalized."""
+        self._stop_if_active()
         try:
             self._release()
         except Exception:                 # noqa: B902 (shutting down anyway)
@@ -279,6 +308,7 @@ class ManagedNode(LifecycleNode):
     def on_error(self, state):
         """Log and report the failure, release everything: back to unconfigured."""
         failure = self.lifecycle_failure or 'an error in a transition'
+        self._stop_if_active()
         if not self._autostarting:
             self.get_logger().error(f'lifecycle error processing: {failure}; released, '
                                     'now unconfigured')

@@ -411,6 +411,19 @@ def _fast_clock(node):
     try:
         return bool(settings['plant.publish_clock']) and settings['plant.real_time_factor'] > 1
     except (KeyError, TypeError):
+        pass
+    # not configured yet (``autostart: false``): what it will be given, else the defaults
+    if getattr(node, 'owner', None) != 'plant':
+        return False
+    from beam_observer.config.settings import param
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+
+    def value(name):
+        given = overrides.get(name)
+        return param(name).default if given is None else given.value
+    try:
+        return bool(value('plant.publish_clock')) and float(value('plant.real_time_factor')) > 1
+    except (KeyError, TypeError, ValueError):
         return False
 
 

@@ -16,6 +16,7 @@ from beam_observer.testing import node_executable, NodeProcess, Pipeline, Proces
 from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+import numpy as np
 from rcl_interfaces.srv import ListParameters
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -210,7 +211,7 @@ def test_autostart_false_controller_is_silent_until_activated(ros_context):
                   controller={'autostart': False}) as pipe:
         estimates = pipe.record('estimate', JointState, RELIABLE)
         commands = pipe.record('commands_stamped', JointState, RELIABLE,
-                               transform=lambda m: time.monotonic())
+                               transform=lambda m: (time.monotonic(), m.header.frame_id))
         ctl = Lifecycle(pipe.probe, '/beam/controller_node', pipe.spin_until)
         assert ctl.state() == 'unconfigured'
         assert pipe.spin_until(lambda: len(estimates) > 200, 60)
@@ -225,7 +226,39 @@ def test_autostart_false_controller_is_silent_until_activated(ros_context):
         pipe.spin_until(lambda: False, 0.3)
         n, stopped = len(estimates), time.monotonic()
         assert pipe.spin_until(lambda: len(estimates) > n + 200, 60)
-        assert [w for w in commands.messages if w > stopped] == []
+        assert [w for w, _ in commands.messages if w > stopped] == []
+        # the plant holds the last command it received: deactivating commanded zero first
+        # (review: the beam stayed pushed by the last u = -K zbar)
+        assert commands.messages[-1][1] == 'zero: inactive', commands.messages[-3:]
+        assert pipe.plant.command is not None and not np.any(pipe.plant.command)
+        # active again, then shut down from active: zero again
+        assert ctl.set('activate')
+        n = len(commands)
+        assert pipe.spin_until(lambda: len(commands) > n + 100, 60)
+        assert np.any(pipe.plant.command)
+        assert ctl.set('shutdown') and ctl.state() == 'finalized'
+        assert pipe.spin_until(lambda: not np.any(pipe.plant.command), 10)
+        assert commands.messages[-1][1] == 'zero: inactive', commands.messages[-3:]
+
+
+def test_an_inactive_controller_still_follows_the_plants_limits(ros_context):
+    """plant.input_limits lowered while the controller is inactive: it clips to them after."""
+    from beam_observer.testing import parameters
+    from rcl_interfaces.srv import SetParameters
+    with Pipeline(ros_context, LOOP, plant=FAST, nodes=('plant', 'controller'),
+                  namespace='lc_limits') as pipe:
+        ctl = pipe.controller
+        assert pipe.transition('deactivate', ['controller']) == {'controller': True}
+        node = pipe.plant.get_fully_qualified_name()
+        client = pipe.probe.create_client(SetParameters, f'{node}/set_parameters')
+        assert pipe.spin_until(client.service_is_ready, 10)
+        fut = client.call_async(SetParameters.Request(parameters=[
+            p.to_parameter_msg() for p in parameters({'plant.input_limits': [10.0, 0.1]})]))
+        assert pipe.spin_until(fut.done, 10) and fut.result().results[0].successful
+        # (review: the gated /parameter_events left the old limits in force after activate)
+        assert pipe.spin_until(lambda: ctl.limits.tolist() == [10.0, 0.1, 0.1], 10), ctl.limits
+        assert pipe.transition('activate', ['controller']) == {'controller': True}
+        assert ctl.limits.tolist() == [10.0, 0.1, 0.1]
 
 
 def test_composed_pipeline_follows_the_transitions(ros_context):

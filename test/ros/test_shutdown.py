@@ -220,3 +220,20 @@ def test_events_falls_back_to_single_only_beside_a_fast_clock_plant():
     assert effective_executor('events', [wall, other]) == 'events'
     assert effective_executor('single', [other]) == 'single'
     assert effective_executor('events', [SimpleNamespace()]) == 'events'   # no settings
+
+
+@pytest.mark.parametrize('rtf, expected', [(20.0, 'single'), (1.0, 'events')])
+def test_an_unconfigured_plant_gets_the_executor_it_is_given(ros_context, rtf, expected):
+    """``autostart: false``: the plant's settings are not read yet; its overrides decide."""
+    from beam_observer.ros.plant_node import PlantNode
+    from beam_observer.ros.runner import effective_executor
+    from beam_observer.testing import parameters
+    node = PlantNode(context=ros_context, namespace='unconfigured_exec',
+                     parameter_overrides=parameters({
+                         'autostart': False, 'plant.publish_clock': True,
+                         'plant.real_time_factor': rtf, 'modes': 4}))
+    try:
+        assert node.lifecycle_state == 'unconfigured'
+        assert effective_executor('events', [node]) == expected
+    finally:
+        node.destroy_node()
