@@ -12,14 +12,26 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-from ament_flake8.main import main_with_errors
+import subprocess
+import sys
+
 import pytest
+
+# The template's check, main_with_errors(argv=[]) on the package root, run in a fresh
+# interpreter: flake8 forks worker processes, and a fork of this pytest process, in which
+# ROS tests ran before (their DDS threads and locks), can hang for good (seen in colcon
+# test: the forked workers sat idle until the 900 s pytest timeout).
+CHECK = ('import sys\n'
+         'from ament_flake8.main import main_with_errors\n'
+         'rc, errors = main_with_errors(argv=[])\n'
+         'print("\\n".join(errors))\n'
+         'sys.exit(rc)\n')
 
 
 @pytest.mark.flake8
 @pytest.mark.linter
 def test_flake8():
-    rc, errors = main_with_errors(argv=[])
-    assert rc == 0, \
-        'Found %d code style errors / warnings:\n' % len(errors) + \
-        '\n'.join(errors)
+    proc = subprocess.run([sys.executable, '-c', CHECK], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, \
+        'Found code style errors / warnings:\n' + proc.stdout + proc.stderr
