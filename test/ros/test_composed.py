@@ -162,6 +162,7 @@ def test_executable_runs_the_loop_publishes_the_estimate_and_stops_on_sigint(
         t0 = time.monotonic()
         code = proc.wait(10)
         took = time.monotonic() - t0
+        spin_until(executor, lambda: False, 0.5)       # what was still in flight
     finally:
         if proc.proc.poll() is None:
             proc.kill()
@@ -175,4 +176,10 @@ def test_executable_runs_the_loop_publishes_the_estimate_and_stops_on_sigint(
     seen = {s for s, _ in estimates}
     assert len(answered) == len(set(answered)) > 200
     late = [s for s in answered if s > min(seen)]
-    assert late and all(s in seen for s in late), [s for s in late if s not in seen][:5]
+    unseen = [s for s in late if s not in seen]
+    # The command leaves before its estimate is published (observer_node: consumers
+    # first), so a stop between the two leaves the last answered estimate unpublished
+    # (seen once in CI: the last of 300, 1.695 s); every other one was published.
+    if unseen == [max(answered)] and max(answered) > max(seen):
+        unseen = []
+    assert late and not unseen, unseen[:5]

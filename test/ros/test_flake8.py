@@ -15,6 +15,7 @@
 import subprocess
 import sys
 
+from ament_flake8.main import main_with_errors
 import pytest
 
 # The template's check, main_with_errors(argv=[]) on the package root, run in a fresh
@@ -22,7 +23,7 @@ import pytest
 # ROS tests ran before (their DDS threads and locks), can hang for good (seen in colcon
 # test: the forked workers sat idle until the 900 s pytest timeout).
 CHECK = ('import sys\n'
-         'from ament_flake8.main import main_with_errors\n'
+         f'from {main_with_errors.__module__} import main_with_errors\n'
          'rc, errors = main_with_errors(argv=[])\n'
          'print("\\n".join(errors))\n'
          'sys.exit(rc)\n')
