@@ -194,6 +194,11 @@ class Pipeline:
         As ``composed_node`` runs them: the observer hands its estimates to
         the controller directly, which takes none over DDS
         (`beam_observer.ros.composed.connect_estimate`).
+    params_files : sequence of str
+        ROS 2 parameter files every node takes, in order, as ``--ros-args
+        --params-file F`` on the command line of ``ros2 run`` (for example
+        the ``calibrated.yaml`` of ``beam-observer identify``); `overrides`
+        and the per-node extras win over them.
 
     Notes
     -----
@@ -211,7 +216,8 @@ class Pipeline:
                  monitor: Optional[Mapping[str, Any]] = None,
                  controller: Optional[Mapping[str, Any]] = None,
                  remap: Optional[Mapping[str, Mapping[str, str]]] = None,
-                 executor: Optional[str] = None, composed: bool = False) -> None:
+                 executor: Optional[str] = None, composed: bool = False,
+                 params_files: Sequence[str] = ()) -> None:
         from beam_observer.ros.controller_node import ControllerNode
         from beam_observer.ros.monitor_node import MonitorNode
         from beam_observer.ros.observer_node import ObserverNode
@@ -236,6 +242,7 @@ class Pipeline:
             for name in nodes:
                 rules = [arg for old, new in (remap or {}).get(name, {}).items()
                          for arg in ('-r', f'{old}:={new}')]
+                rules += [arg for path in params_files for arg in ('--params-file', str(path))]
                 node = classes[name](context=context, namespace=namespace,
                                      cli_args=['--ros-args', *rules] if rules else None,
                                      parameter_overrides=parameters({**common, **extra[name]}))

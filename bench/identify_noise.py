@@ -12,10 +12,14 @@ script counts the seeds whose every parameter lies within 3 stated standard
 errors of the truth.  Then the observer's floor (N = 16, physical, gamma
 100, 2 Hz sine, 10 s on the same truth, `simulate_spillover`) with the true
 values and with each seed's calibrated values (``--floors K``: the first K
-seeds; 0 for none).  Prints a markdown table, the command and the times.
+seeds; 0 for none), on the noise-free plant or, with ``--floor-noise``, on
+the plant with the same sensor noise (one fresh realisation, seed
+`FLOOR_SEED`, for every model: what the observer meets on the noisy beam).
+Prints a markdown table, the command and the times.
 
     .venv/bin/python bench/identify_noise.py --truth modal [--seeds 20] [--floors 20]
     .venv/bin/python bench/identify_noise.py --truth fem --elements 400
+    .venv/bin/python bench/identify_noise.py --truth modal --t-end 30 --floor-noise
 """
 
 import argparse
@@ -29,6 +33,7 @@ from beam_observer.studies import identify as ident
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FLOOR_SEED = 1000          # the noise of the floor runs: a recording none of the fits saw
 SYMBOL = {'beam.bending_stiffness': 'EI', 'beam.linear_density': 'rho',
           'beam.body_mass': 'm', 'beam.spring_stiffness': 'kappa',
           'beam.damping_ratio': 'zeta'}
@@ -41,8 +46,13 @@ def truth_system(values, truth, elements):
     return build_fem_system(ident.true_beam(values), elements)
 
 
-def observer_floor(values, truth, elements, model):
-    """Floor of ||e_N||^2 (N = 16, gamma 100, sine) on the truth plant with `model`'s values."""
+def observer_floor(values, truth, elements, model, sigma=None):
+    """
+    Floor of ||e_N||^2 (N = 16, gamma 100, sine) on the truth plant with `model`'s values.
+
+    `sigma`: the plant's sensor noise (``plant.noise.sigma``, one per output,
+    seed `FLOOR_SEED`, the same realisation for every model); None: noise-free.
+    """
     from beam_observer.core.observer import Observer
     from beam_observer.core.plant import InputSignal
     from beam_observer.core.projection import build_plant
@@ -53,8 +63,11 @@ def observer_floor(values, truth, elements, model):
             'plant.model': truth, 'plant.modes': 100}
     if truth == 'fem':
         base['plant.fem.elements'] = elements
+    if sigma is not None:
+        base['plant.noise.sigma'] = [float(s) for s in sigma]
+        base['plant.noise.seed'] = FLOOR_SEED
     st = Settings({**base, **model})
-    setup = build_plant(st, 1e-3)
+    setup = build_plant(st, 1e-3, noise=sigma is not None)
     obs = Observer(setup.observer_system.truncated(16), [100.0] * 5, 1e-3, 'sampled',
                    damping_ratio=st['beam.damping_ratio'])
     _, e2, _, _ = simulate_spillover(setup, obs, 10000, [InputSignal('sine', 0, 1.0, 2.0)], 10)
@@ -71,6 +84,9 @@ def main(argv=None):
     ap.add_argument('--floors', type=int, default=20)
     ap.add_argument('--t-end', type=float, default=30.0)
     ap.add_argument('--noise', type=float, default=0.01, help='fraction of each output RMS')
+    ap.add_argument('--floor-noise', action='store_true',
+                    help='run the floor on the plant with the same sensor noise (a fresh '
+                    'realisation, the same for every model) instead of noise-free')
     args = ap.parse_args(argv)
     t0 = time.monotonic()
     values = load_parameter_file(os.path.join(ROOT, 'config', 'beam.yaml'))
@@ -103,10 +119,11 @@ def main(argv=None):
               + f' residual {res.residual_rms:.2e} {dt:.0f} s', file=sys.stderr, flush=True)
     floors = {}
     if args.floors:
-        floors['truth'] = observer_floor(values, args.truth, args.elements, tv)
-        floors['config'] = observer_floor(values, args.truth, args.elements, {})
+        fs = sigma if args.floor_noise else None
+        floors['truth'] = observer_floor(values, args.truth, args.elements, tv, fs)
+        floors['config'] = observer_floor(values, args.truth, args.elements, {}, fs)
         for seed, *_, model in rows[:args.floors + (args.first == 0)]:
-            floors[seed] = observer_floor(values, args.truth, args.elements, model)
+            floors[seed] = observer_floor(values, args.truth, args.elements, model, fs)
     print('\n| seed | ' + ' | '.join(SYMBOL[n] + ' (rel., se)' for n in names)
           + ' | residual | floor | floor / true |')
     print('|---' * (len(names) + 4) + '|')
@@ -128,7 +145,8 @@ def main(argv=None):
                           for i, n in enumerate(names)))
     if floors:
         ratio = [floors[s] / floors['truth'] for s in floors if isinstance(s, int) and s]
-        print(f'floor: true values {floors["truth"]:.2e}, config {floors["config"]:.2e}, '
+        print(f'floor ({"with the sensor noise" if args.floor_noise else "noise-free plant"}): '
+              f'true values {floors["truth"]:.2e}, config {floors["config"]:.2e}, '
               f'calibrated noisy seeds: max {max(ratio):.2f}x, median '
               f'{np.median(ratio):.2f}x the true floor ({sum(r <= 10 for r in ratio)} of '
               f'{len(ratio)} within 10x)' if ratio else '')

@@ -7,6 +7,10 @@
     output_model: physical       # the finite-element plant measures physical outputs
     plant:
       model: fem
+      fem:
+        elements: 800            # the mesh's own error (O(h^2) in the beam's compliance) is
+                                 # 7e-6 here, 1e-4 at the default 200: below what the floor
+                                 # check resolves (docs/identify.md, "The mesh")
       damping_ratio: 0.002
       beam:
         bending_stiffness: 37.5538   # 36.46 x 1.03

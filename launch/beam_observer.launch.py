@@ -20,6 +20,7 @@ Usage (ROS 2 Jazzy)::
     ros2 launch beam_observer beam_observer.launch.py
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true
     ros2 launch beam_observer beam_observer.launch.py params_file:=/path/to/beam.yaml
+    ros2 launch beam_observer beam_observer.launch.py overlay_file:=/path/to/calibrated.yaml
     ros2 launch beam_observer beam_observer.launch.py use_sim_time:=true publish_clock:=false
     ros2 launch beam_observer beam_observer.launch.py controller:=true
     ros2 launch beam_observer beam_observer.launch.py controller:=true damping_ratio:=0.005
@@ -32,7 +33,9 @@ else (a bag, a simulator) owns ``/clock``.
 The arguments are checked before any node starts
 (`beam_observer.config.launching.launch_plan`): a ``params_file`` that does not
 exist or does not parse stops the launch at once with one line (the nodes would
-otherwise run on their built-in defaults).
+otherwise run on their built-in defaults).  ``overlay_file`` is a second file
+taken on top of it by every node (its values win), for example the
+``calibrated.yaml`` that ``beam-observer identify`` writes; it is checked the same way.
 
 With ``controller:=true`` a fourth node, ``controller_node``, closes the loop:
 it reads ``estimate`` and publishes ``commands`` (u = -K zbar, the
@@ -96,14 +99,14 @@ def _start(context, *args, **kwargs):
         # one process; no name= (it would rename every node of it to one name)
         node = Node(package=PACKAGE, executable='composed_node', namespace=NAMESPACE,
                     arguments=list(plan.nodes),
-                    parameters=[plan.params_file, write_composed_parameters(plan)],
+                    parameters=[*plan.files, write_composed_parameters(plan)],
                     output='screen')
         actions.append(node)
         watch(node, composed_exit_note)
         return actions
     for executable, overrides in plan.nodes.items():
         node = Node(package=PACKAGE, executable=executable, name=executable,
-                    namespace=NAMESPACE, parameters=[plan.params_file, overrides],
+                    namespace=NAMESPACE, parameters=[*plan.files, overrides],
                     output='screen')
         actions.append(node)
         if executable == 'controller_node':

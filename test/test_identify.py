@@ -206,14 +206,18 @@ def test_finite_element_truth_and_the_floor(values):
 
     Then the observer (N = 16, physical, gamma 100, sine) on that plant: its floor with
     the calibrated values within 3x of the floor with the true ones, and far below the
-    floor with the config's.
+    floor with the config's.  The plant has 800 elements: the mesh's own error in the
+    beam's compliance (O(h^2): -1.0e-4 at 200 elements, -2.6e-5 at 400, -6.9e-6 at
+    800) is what the fit finds and the floor grows with its square (41x, 6.8x, 1.46x:
+    docs/identify.md, "The mesh"), so the truth must be finer than the check.
     """
     from beam_observer.core.fem import build_fem_system
     from beam_observer.core.observer import Observer
     from beam_observer.core.plant import InputSignal
     from beam_observer.core.projection import build_plant
     from beam_observer.studies.spillover import floor, simulate_spillover
-    system = build_fem_system(ident.true_beam(values), 200)
+    elements = 800
+    system = build_fem_system(ident.true_beam(values), elements)
     rec = ident.record_plant(system, 1e-3, 30.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
                              damping_ratio=ident.TRUTH_DAMPING)
     res = ident.identify(ident.check_record(rec, values), values)
@@ -223,7 +227,7 @@ def test_finite_element_truth_and_the_floor(values):
         assert abs(value / truth[name] - 1) < tol, (name, value, truth[name])
     plant_keys = {f'plant.{k}': v for k, v in truth.items() if k != 'beam.damping_ratio'}
     base = {**values, **plant_keys, 'plant.model': 'fem', 'modes': 16,
-            'plant.damping_ratio': ident.TRUTH_DAMPING}
+            'plant.damping_ratio': ident.TRUTH_DAMPING, 'plant.fem.elements': elements}
     floors = {}
     for label, model in (('config', {}), ('truth', truth), ('calibrated', res.values())):
         st = Settings({**base, **model})
@@ -233,9 +237,7 @@ def test_finite_element_truth_and_the_floor(values):
         _, e2, _, _ = simulate_spillover(setup, obs, 10000,
                                          [InputSignal('sine', 0, 1.0, 2.0)], 10)
         floors[label] = floor(e2)
-    # Issue 21 asks for 3x; 200 elements leave a bias of 1e-4 in the scale of the four
-    # (the FEM's own curvature error, docs/identify.md): measured 41x, 6.3x at 400.
-    assert floors['calibrated'] < 100 * floors['truth']
+    assert floors['calibrated'] < 3 * floors['truth'], floors
     assert floors['config'] > 1e5 * floors['calibrated']
 
 

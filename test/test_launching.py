@@ -187,3 +187,29 @@ def test_the_composed_exit_note():
     assert composed_exit_note(0) is None
     note = composed_exit_note(2)
     assert 'status 2' in note and 'composed_node' in note and '\n' not in note
+
+
+def test_an_overlay_file_comes_after_params_file_and_its_values_win(tmp_path):
+    """``overlay_file:=calibrated.yaml``: every node takes it after params_file (21.2)."""
+    assert launch_plan(_arguments()).files == (CONFIG,)
+    overlay = tmp_path / 'calibrated.yaml'
+    overlay.write_text('/**:\n  ros__parameters:\n    plant:\n      damping_ratio: 0.004\n')
+    plan = launch_plan(_arguments(overlay_file=str(overlay), controller='true',
+                                  use_sim_time='true'))
+    assert plan.files == (CONFIG, str(overlay)) and plan.overlay_file == str(overlay)
+    # the plan reads the file's values through the overlay: its damping is kept, no note
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004 and plan.notes == ()
+
+
+@pytest.mark.parametrize('content, words', [
+    (None, ('overlay_file:=', 'missing.yaml', 'No such file')),
+    ('just a string\n', ('overlay_file:=', 'a mapping of node names')),
+])
+def test_a_bad_overlay_file_stops_the_launch_with_its_own_name(tmp_path, content, words):
+    path = tmp_path / 'missing.yaml'
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(overlay_file=str(path)))
+    text = _one_line(err, *words)
+    assert 'params_file:=' not in text

@@ -50,6 +50,9 @@ ARGUMENTS = (
                          'controller:=true, the plant driving /clock, else false).'),
     ('params_file', None, 'Parameter file for all nodes (ros__parameters under /**); '
                           'checked at once: a missing or unparsable file stops the launch.'),
+    ('overlay_file', '', 'A second parameter file taken on top of params_file (its values '
+                         'win), e.g. the calibrated.yaml of beam-observer identify; empty: '
+                         'none. Checked as params_file is.'),
     ('publish_clock', None, 'The plant drives /clock (default: the value of use_sim_time).'),
     ('controller', 'false', 'Also start controller_node: u = -K zbar on commands (true/false).'),
     ('damping_ratio', '', "Modal damping zeta of the plant (and of the controller's check); "
@@ -78,6 +81,9 @@ class LaunchPlan(NamedTuple):
     ----------
     params_file : str
         The checked parameter file, given to every node.
+    overlay_file : str or None
+        The checked ``overlay_file``, given to every node after
+        `params_file` (its values win); None: none.
     nodes : dict
         ``{executable: overrides}`` in start order; the overrides are given
         after the file (they win).
@@ -92,6 +98,12 @@ class LaunchPlan(NamedTuple):
     nodes: Dict[str, Dict[str, object]]
     notes: Tuple[str, ...]
     composed: bool = False
+    overlay_file: Optional[str] = None
+
+    @property
+    def files(self) -> Tuple[str, ...]:
+        """The parameter files every node takes, in order: `params_file`, `overlay_file`."""
+        return (self.params_file,) + ((self.overlay_file,) if self.overlay_file else ())
 
 
 def _short(text, limit=200):
@@ -100,14 +112,16 @@ def _short(text, limit=200):
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
-def check_params_file(path: str) -> Dict[str, Dict[str, object]]:
+def check_params_file(path: str, argument: str = 'params_file') -> Dict[str, Dict[str, object]]:
     """
     Read the parameter file `path`; return each launched node's flat view of it.
 
     Parameters
     ----------
     path : str
-        ``params_file:=``.
+        ``params_file:=`` (or ``overlay_file:=``).
+    argument : str
+        The launch argument's name, for the message.
 
     Returns
     -------
@@ -124,15 +138,15 @@ def check_params_file(path: str) -> Dict[str, Dict[str, object]]:
     """
     shown = _short(path)
     if not str(path).strip():
-        raise LaunchArgumentError('params_file:= is empty: give a ROS 2 parameter file '
+        raise LaunchArgumentError(f'{argument}:= is empty: give a ROS 2 parameter file '
                                   '(default: the installed config/beam.yaml)')
     try:
         views = {node: load_parameter_file(path, node) for node in NODES}
     except ParameterError as err:
         allowed = _short(err.allowed, 160)
         if err.name == '--config':
-            raise LaunchArgumentError(f'params_file:={shown}: expected {allowed}') from None
-        raise LaunchArgumentError(f'params_file:={shown}: block {_short(err.name, 60)}: '
+            raise LaunchArgumentError(f'{argument}:={shown}: expected {allowed}') from None
+        raise LaunchArgumentError(f'{argument}:={shown}: block {_short(err.name, 60)}: '
                                   f'expected {allowed}') from None
     return views
 
@@ -155,8 +169,9 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     arguments : mapping
         The launch configurations by name (strings, as ``ros2 launch``
         gives them): ``use_sim_time`` (empty: true with the controller, else
-        false), ``params_file``, ``publish_clock`` (default: ``use_sim_time``),
-        ``controller``, ``damping_ratio``.
+        false), ``params_file``, ``overlay_file`` (empty: none),
+        ``publish_clock`` (default: ``use_sim_time``), ``controller``,
+        ``damping_ratio``, ``composed``.
 
     Raises
     ------
@@ -166,6 +181,10 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     """
     params_file = str(arguments['params_file'])
     views = check_params_file(params_file)
+    overlay_file = str(arguments.get('overlay_file') or '')
+    if overlay_file:     # on top of params_file: its values win, in the plan's view too
+        overlay = check_params_file(overlay_file, 'overlay_file')
+        views = {node: {**views[node], **overlay[node]} for node in NODES}
     controller = _flag('controller', arguments.get('controller', 'false'))
     sim_text = str(arguments.get('use_sim_time') or '').strip()
     # A simulated closed loop runs on the plant's /clock unless told otherwise: on the
@@ -211,14 +230,14 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
         nodes['controller_node']['plant.damping_ratio'] = damping
     if damping is not None:
         nodes['plant_node']['plant.damping_ratio'] = damping
-    return LaunchPlan(params_file, nodes, tuple(notes), composed)
+    return LaunchPlan(params_file, nodes, tuple(notes), composed, overlay_file or None)
 
 
 def composed_parameters(plan: LaunchPlan) -> Dict[str, Dict[str, Dict[str, object]]]:
     """
     Return the parameter file (as a mapping) of `plan`'s overrides, one block per node.
 
-    Given to ``composed_node`` after ``plan.params_file``: ``/**/<node>``
+    Given to ``composed_node`` after ``plan.files``: ``/**/<node>``
     blocks, so that each node of the one process gets its own overrides (a
     launch ``parameters`` dict would give every node all of them).
     """

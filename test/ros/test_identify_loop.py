@@ -6,11 +6,12 @@ EI +3 %, rho -2 %, m -8 %, kappa +6 %, ``plant.damping_ratio`` 0.002) under a
 chirp; its ``inputs`` and ``outputs`` are recorded from the topics, paired
 as ``identify`` pairs a bag's (`held_inputs`) and identified; then the
 pipeline runs again under a sine, once with the config's values and once
-with the calibrated ones (``beam.*`` on the observer and the monitor): the
-monitor's floor of ``error_norm_sq`` falls by orders of magnitude.
+with the file that ``identify`` writes (`write_parameter_file`) given to every
+node as ``--ros-args --params-file calibrated.yaml``, as ``ros2 run`` takes it:
+the monitor's floor of ``error_norm_sq`` falls by orders of magnitude.
 """
 
-from beam_observer.config.settings import Settings
+from beam_observer.config.settings import load_parameter_file, Settings
 from beam_observer.recorded.signals import held_inputs, Signal
 from beam_observer.ros.messages import stamp_to_ns
 from beam_observer.ros.params import sample_qos
@@ -57,9 +58,10 @@ def _record(ros_context, seconds):
     return ident.Record(t, u, outputs.values[keep], inputs.names, outputs.names, 'pipeline')
 
 
-def _floor(ros_context, model, seconds):
-    overrides = {**BASE, **model, 'plant.input.kind': 'sine', 'plant.input.frequency': 2.0}
-    with Pipeline(ros_context, overrides, namespace='floor') as pipe:
+def _floor(ros_context, seconds, params_files=()):
+    overrides = {**BASE, 'plant.input.kind': 'sine', 'plant.input.frequency': 2.0}
+    with Pipeline(ros_context, overrides, namespace='floor',
+                  params_files=params_files) as pipe:
         e2 = pipe.record('error_norm_sq', Float64, transform=lambda m: m.data)
         mon = pipe.monitor
         assert pipe.spin_until(lambda: mon.last_stamp is not None
@@ -69,7 +71,7 @@ def _floor(ros_context, model, seconds):
 
 
 @pytest.mark.slow
-def test_identify_from_the_live_pipeline_lowers_the_monitors_floor(ros_context):
+def test_identify_from_the_live_pipeline_lowers_the_monitors_floor(ros_context, tmp_path):
     record = _record(ros_context, 6.0)
     values = dict(Settings({'output_model': 'physical'}).values)
     rec = ident.check_record(record, values, rate=1000.0)     # no gaps: every sample arrived
@@ -81,7 +83,10 @@ def test_identify_from_the_live_pipeline_lowers_the_monitors_floor(ros_context):
         assert abs(value / truth[name] - 1) < tol, (name, value, truth[name])
     print('identified:', {n: f'{v / truth[n] - 1:+.2e}' for n, v in zip(res.names, res.value)},
           f'{res.seconds:.0f} s')
-    before = _floor(ros_context, {}, 6.0)
-    after = _floor(ros_context, res.values(), 6.0)
+    calibrated = tmp_path / 'calibrated.yaml'
+    ident.write_parameter_file(str(calibrated), res, rec)
+    assert load_parameter_file(str(calibrated)) == res.values()
+    before = _floor(ros_context, 6.0)
+    after = _floor(ros_context, 6.0, [str(calibrated)])
     print(f'monitor floor: config {before:.3e}, calibrated {after:.3e}')
     assert after < 1e-4 * before, (before, after)

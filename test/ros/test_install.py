@@ -188,8 +188,9 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
     (actions,) = description.args
     arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
                  for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
-    assert set(arguments) == {'use_sim_time', 'params_file', 'publish_clock', 'controller',
-                              'damping_ratio', 'composed'}
+    assert set(arguments) == {'use_sim_time', 'params_file', 'overlay_file', 'publish_clock',
+                              'controller', 'damping_ratio', 'composed'}
+    assert arguments['overlay_file']['default_value'] == ''
     assert arguments['controller']['default_value'] == 'false'
     assert arguments['composed']['default_value'] == 'false'
     # empty: simulated time with the controller, else the wall clock (launch_plan)
@@ -273,9 +274,22 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
         (said,) = on_exit.kwargs['on_exit'](event, context)
         assert 'composed_node exited with status 2' in said.kwargs['msg']
         os.unlink(generated)
-    # a mistyped params_file: one line, no node
-    _, context = _launch(arguments, {'params_file': str(tmp_path / 'bean.yaml')})
-    with pytest.raises(LaunchArgumentError) as err:
-        start(context)
-    assert 'params_file:=' in str(err.value) and 'bean.yaml' in str(err.value)
-    assert '\n' not in str(err.value)
+    # overlay_file (identify's calibrated.yaml): after params_file, before the overrides,
+    # on every node, alone or composed
+    overlay = tmp_path / 'calibrated.yaml'
+    overlay.write_text('/**:\n  ros__parameters:\n    beam:\n      body_mass: 0.46\n')
+    for given in ({'overlay_file': str(overlay)},
+                  {'overlay_file': str(overlay), 'composed': 'true', 'controller': 'true'}):
+        _, context = _launch(arguments, given)
+        nodes = [a.kwargs for a in start(context) if type(a).__name__ == 'Node']
+        assert nodes, given
+        for node in nodes:
+            assert node['parameters'][:2] == [params_file, str(overlay)], node
+            assert len(node['parameters']) == 3
+    # a mistyped params_file or overlay_file: one line, no node
+    for name in ('params_file', 'overlay_file'):
+        _, context = _launch(arguments, {name: str(tmp_path / 'bean.yaml')})
+        with pytest.raises(LaunchArgumentError) as err:
+            start(context)
+        assert f'{name}:=' in str(err.value) and 'bean.yaml' in str(err.value)
+        assert '\n' not in str(err.value)
