@@ -191,9 +191,10 @@ class Pipeline:
         The executor (`beam_observer.ros.runner.make_executor`); by default the
         ``executor`` parameter's value in `overrides`, else its default.
     composed : bool
-        As ``composed_node`` runs them: the observer hands its estimates to
-        the controller directly, which takes none over DDS
-        (`beam_observer.ros.composed.connect_estimate`).
+        As ``composed_node`` runs them: each node hands what it publishes to
+        the nodes here that take it (plant -> observer: inputs, outputs;
+        observer -> controller: estimate; controller -> plant: commands),
+        which take none of it over DDS (`beam_observer.ros.composed.connect`).
     params_files : sequence of str
         ROS 2 parameter files every node takes, in order, as ``--ros-args
         --params-file F`` on the command line of ``ros2 run`` (for example
@@ -251,9 +252,10 @@ class Pipeline:
             for node in self.nodes.values():    # the nodes already built: none left behind
                 node.destroy_node()
             raise
-        if composed and 'observer' in self.nodes and 'controller' in self.nodes:
-            from beam_observer.ros.composed import connect_estimate
-            connect_estimate(self.nodes['observer'], self.nodes['controller'])
+        self.connected = []
+        if composed:
+            from beam_observer.ros.composed import connect_nodes
+            self.connected = connect_nodes(self.nodes)
         # (events falls back to single for nodes it cannot serve: runner.effective_executor)
         self.executor_kind = effective_executor(common['executor'], self.nodes.values())
         self.executor = make_executor(self.executor_kind, context)

@@ -38,13 +38,18 @@ gains with), so that a sample goes plant -> observer -> controller -> plant
 on one thread without a process switch; the recording process and the
 measures are the same.  ``--composed`` runs them as the installed
 ``composed_node plant observer controller`` (one process, one executor,
-the estimate handed to the controller without DDS).  ``--compare`` runs
-the three processes, then ``--composed``, one after the other in this run,
-each with the load average beside it.  Usage::
+the samples, the estimate and the commands handed over without DDS).
+``--split`` runs ``plant_node`` alone and ``composed_node observer
+controller`` (the estimate in process, samples and commands over DDS).
+``--compare`` runs the three processes, then ``--split``, then
+``--composed``, one after the other in this run, each with the load
+average beside it.  Usage::
 
     .venv/bin/python bench/bench_control_delay.py --duration 20
     .venv/bin/python bench/bench_control_delay.py --duration 20 --one-process
     .venv/bin/python bench/bench_control_delay.py --duration 20 --compare
+    .venv/bin/python bench/bench_control_delay.py --duration 20 --split
+    .venv/bin/python bench/bench_control_delay.py --duration 20 --monitor   # four processes
     .venv/bin/python bench/bench_control_delay.py -p modes:=16 -p plant.modes:=16
 
 The machine is shared (other agents' jobs): say so beside any number.
@@ -85,8 +90,12 @@ def _parse(argv):
                    help='the three nodes in one process on one executor (testing.Pipeline)')
     p.add_argument('--composed', action='store_true',
                    help='the three nodes as one composed_node process')
+    p.add_argument('--monitor', action='store_true',
+                   help='also monitor_node, as its own process (the four-process loop)')
+    p.add_argument('--split', action='store_true',
+                   help='plant_node alone, observer and controller as one composed_node')
     p.add_argument('--compare', action='store_true',
-                   help='three processes, then --composed, in this run')
+                   help='three processes, then --split, then --composed, in this run')
     return p.parse_args(argv)
 
 
@@ -130,6 +139,10 @@ def one_process_main(argv):
 def _mode(args):
     if args.composed:
         return 'one composed_node'
+    if args.split:
+        return 'plant_node + composed_node observer controller'
+    if args.monitor:
+        return 'four processes (with monitor_node)'
     return 'one process (Pipeline)' if args.one_process else 'three processes'
 
 
@@ -145,7 +158,7 @@ def main(argv=None):
     args = _parse(argv)
     if args.compare:
         rest = [a for a in (sys.argv[1:] if argv is None else argv) if a != '--compare']
-        return max(main(rest), main(rest + ['--composed']))
+        return max(main(rest), main(rest + ['--split']), main(rest + ['--composed']))
     from beam_observer.ros.demo import private_environment
     domain, logdir, env = private_environment(
         int(os.environ.get('BEAM_OBSERVER_TEST_DOMAIN') or random.randint(101, 160)),
@@ -208,9 +221,17 @@ def main(argv=None):
     elif args.composed:
         commands_to_start = [('composed', [find_executable('composed_node'), 'plant',
                                            'observer', 'controller', '--ros-args', *ros_args])]
+    elif args.split:
+        commands_to_start = [('composed', [find_executable('composed_node'), 'observer',
+                                           'controller', '--ros-args', *ros_args]),
+                             ('plant_node', [find_executable('plant_node'), '--ros-args',
+                                             *ros_args])]
     else:
         commands_to_start = [(name, [find_executable(name), '--ros-args', *ros_args])
                              for name in NODES]
+    if args.monitor:
+        commands_to_start.append(('monitor_node', [find_executable('monitor_node'),
+                                                   '--ros-args', *ros_args]))
     try:
         for name, command in commands_to_start:
             log = open(os.path.join(logdir, f'{name}.log'), 'w')
@@ -220,7 +241,8 @@ def main(argv=None):
         deadline = time.monotonic() + 120
         # composed: the controller takes the estimate in process (no DDS subscription)
         while node.count_publishers('commands_stamped') < 1 or node.count_publishers(
-                'inputs') < 1 or (node.count_publishers('estimate') if args.composed
+                'inputs') < 1 or (node.count_publishers('estimate')
+                                  if args.composed or args.split
                                   else node.count_subscribers('estimate')) < 1:
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
@@ -249,7 +271,8 @@ def main(argv=None):
     load1 = _load()
     report(commands, outputs, inputs, h_ns, args.duration)
     names = (['plant, observer, controller'] if args.one_process or args.composed
-             else NODES)
+             else ['observer + controller', 'plant_node'] if args.split else list(NODES))
+    names += ['monitor_node'] if args.monitor else []
     print('CPU over the record (fraction of one core): ' + ', '.join(
         f'{name} {c:.2f}' for name, c in zip(names, node_cpu)))
     print(f'({_mode(args)}; this process: {cpu:.1f} s CPU recording; load average at the '

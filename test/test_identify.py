@@ -199,6 +199,35 @@ def test_cli_writes_a_parameter_file_every_command_takes(tmp_path, matched, caps
 
 
 # -- against the independent finite-element plant (slow) -------------------------------
+def _floors(values, plant, models, sigma=None):
+    """
+    Return the observer's floor (N = 16, physical, gamma 100, 2 Hz sine, 10 s) per model.
+
+    `plant`: the plant's keys over `values`; `models`: label -> ``beam.*``
+    values for the observer; `sigma`: the plant's sensor noise (one seed, the
+    same realisation for every model), None for exact outputs.
+    """
+    from beam_observer.core.observer import Observer
+    from beam_observer.core.plant import InputSignal
+    from beam_observer.core.projection import build_plant
+    from beam_observer.studies.spillover import floor, simulate_spillover
+    truth = ident.true_values(values)
+    base = {**values, 'modes': 16, 'plant.damping_ratio': ident.TRUTH_DAMPING, **plant,
+            **{f'plant.{k}': v for k, v in truth.items() if k != 'beam.damping_ratio'}}
+    if sigma is not None:
+        base.update({'plant.noise.sigma': [float(x) for x in sigma], 'plant.noise.seed': 1000})
+    floors = {}
+    for label, model in models.items():
+        st = Settings({**base, **model})
+        setup = build_plant(st, 1e-3, noise=sigma is not None)
+        obs = Observer(setup.observer_system.truncated(16), [100.0] * 5, 1e-3, 'sampled',
+                       damping_ratio=st['beam.damping_ratio'])
+        _, e2, _, _ = simulate_spillover(setup, obs, 10000,
+                                         [InputSignal('sine', 0, 1.0, 2.0)], 10)
+        floors[label] = floor(e2)
+    return floors
+
+
 @pytest.mark.slow
 def test_finite_element_truth_and_the_floor(values):
     """
@@ -212,10 +241,6 @@ def test_finite_element_truth_and_the_floor(values):
     docs/identify.md, "The mesh"), so the truth must be finer than the check.
     """
     from beam_observer.core.fem import build_fem_system
-    from beam_observer.core.observer import Observer
-    from beam_observer.core.plant import InputSignal
-    from beam_observer.core.projection import build_plant
-    from beam_observer.studies.spillover import floor, simulate_spillover
     elements = 800
     system = build_fem_system(ident.true_beam(values), elements)
     rec = ident.record_plant(system, 1e-3, 30.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
@@ -225,18 +250,8 @@ def test_finite_element_truth_and_the_floor(values):
     for name, value in zip(res.names, res.value):
         tol = 0.05 if name == 'beam.damping_ratio' else 1e-3
         assert abs(value / truth[name] - 1) < tol, (name, value, truth[name])
-    plant_keys = {f'plant.{k}': v for k, v in truth.items() if k != 'beam.damping_ratio'}
-    base = {**values, **plant_keys, 'plant.model': 'fem', 'modes': 16,
-            'plant.damping_ratio': ident.TRUTH_DAMPING, 'plant.fem.elements': elements}
-    floors = {}
-    for label, model in (('config', {}), ('truth', truth), ('calibrated', res.values())):
-        st = Settings({**base, **model})
-        setup = build_plant(st, 1e-3)
-        obs = Observer(setup.observer_system.truncated(16), [100.0] * 5, 1e-3, 'sampled',
-                       damping_ratio=st['beam.damping_ratio'])
-        _, e2, _, _ = simulate_spillover(setup, obs, 10000,
-                                         [InputSignal('sine', 0, 1.0, 2.0)], 10)
-        floors[label] = floor(e2)
+    floors = _floors(values, {'plant.model': 'fem', 'plant.fem.elements': elements},
+                     {'config': {}, 'truth': truth, 'calibrated': res.values()})
     assert floors['calibrated'] < 3 * floors['truth'], floors
     assert floors['config'] > 1e5 * floors['calibrated']
 
@@ -247,8 +262,11 @@ def test_stated_standard_errors_cover_the_truth_under_noise(values):
     Sensor noise at 1 % of each output's RMS, exact modal truth, 10 s: 4 seeds.
 
     Every value within 3 stated standard errors of the truth, and the errors
-    neither far smaller nor far larger than stated (the 20-seed study with the
-    floors: ``bench/identify_noise.py``, docs/identify.md).
+    neither far smaller nor far larger than stated.  Then the floor on the
+    plant with that sensor noise (a fresh realisation): each seed's calibrated
+    observer within 10x of the true-parameter observer's, the config's far
+    above (the 20-seed study, and the floor on a noise-free plant, which the
+    noise leaves 28-63x above: ``bench/identify_noise.py``, docs/identify.md).
     """
     system = build_system(ident.true_beam(values), 100, 'physical')
     clean = ident.record_plant(system, 1e-3, 10.0, ident.chirp(1.0, 1.0, 120.0, 10.0),
@@ -256,6 +274,7 @@ def test_stated_standard_errors_cover_the_truth_under_noise(values):
     sigma = 0.01 * np.sqrt(np.mean((clean.y - clean.y.mean(axis=0)) ** 2, axis=0))
     truth = ident.true_values(values)
     z = []
+    models = {'truth': truth, 'config': {}}
     for seed in range(1, 5):
         y = clean.y + np.random.default_rng(seed).standard_normal(clean.y.shape) * sigma
         rec = ident.Record(clean.t, clean.u, y, clean.input_names, clean.output_names)
@@ -263,9 +282,14 @@ def test_stated_standard_errors_cover_the_truth_under_noise(values):
         assert res.identified.all()
         assert abs(res.residual_rms / 0.01 - 1) < 0.05        # the fit leaves the noise
         z.append([(v - truth[n]) / e for n, v, e in zip(res.names, res.value, res.stderr)])
+        models[seed] = res.values()
     z = np.array(z)
     assert np.all(np.abs(z) < 3), z
     assert 0.05 < np.sqrt(np.mean(z ** 2)) < 2, z            # errors of the stated size
+    floors = _floors(values, {'plant.modes': 100}, models, sigma)
+    for seed in range(1, 5):
+        assert floors[seed] < 10 * floors['truth'], floors
+    assert floors['config'] > 1e3 * floors['truth'], floors
 
 
 def test_spillover_observer_takes_the_models_damping(values):

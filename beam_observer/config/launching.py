@@ -102,7 +102,7 @@ class LaunchPlan(NamedTuple):
 
     @property
     def files(self) -> Tuple[str, ...]:
-        """The parameter files every node takes, in order: `params_file`, `overlay_file`."""
+        """Return the parameter files every node takes, in order: params_file, overlay_file."""
         return (self.params_file,) + ((self.overlay_file,) if self.overlay_file else ())
 
 

@@ -17,19 +17,27 @@ its ``/**/observer_node`` block to the observer only.  ``-r __node:=``
 would rename every node of the process to one name: use per-node blocks
 and leave the names alone.
 
-The estimate without a DDS round trip.  With ``observer`` and
-``controller`` in the process, and the controller's ``estimate`` the
-topic the observer publishes (the same resolved name), the observer hands
-each estimate it publishes, as the same serialized bytes, to the
-controller's handler directly (`connect_estimate`: before it publishes
-them on ``estimate`` for everyone else), and the controller's own
-``estimate`` subscription is destroyed, so that each estimate reaches it
-once (a controller configured later creates none: managed nodes,
-`beam_observer.ros.managed`; an inactive controller ignores them).  The
-estimate is then published over DDS only while someone else
-subscribes (``monitor``, ``record``, ``ros2 topic echo``).  The controller
-then hears only this observer: a second publisher on ``estimate`` (another
-process's observer) no longer reaches it.
+The loop without DDS round trips.  Where a node of the process publishes a
+topic that another node of it takes (the same resolved name: remappings
+and namespaces included), the publisher hands each message, as the same
+serialized bytes, to the taker's handler directly, before it publishes them
+over DDS for everyone else, and the taker's own DDS subscription on that
+topic is destroyed, so that each message reaches it once (`connect`,
+`LINKS`):
+
+- ``plant`` -> ``observer``: ``inputs``, then ``outputs`` (the observer holds
+  the input from its stamp on);
+- ``observer`` -> ``controller``: ``estimate``;
+- ``controller`` -> ``plant``: ``commands``.
+
+So ``composed_node plant observer controller`` runs a sample, its estimate
+and its command in one call of the plant's timer, with no take.  A node
+configured later creates no subscription on a topic it is handed (managed
+nodes, `beam_observer.ros.managed`); an inactive taker ignores them.  A
+handed-over topic is published over DDS only while someone else subscribes
+(``monitor``, ``record``, ``ros2 topic echo``, a plant of another process).
+The taker then hears only this publisher: a second publisher on the topic
+(another process's observer) no longer reaches it.
 
 Bad command lines exit with status 2 and one line: an unknown node name, a
 name given twice, no name, or nodes whose parameters name different
@@ -37,7 +45,7 @@ executors; an invalid parameter as for a single node.
 """
 
 import sys
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from beam_observer.recorded.errors import one_line
 
@@ -103,20 +111,35 @@ def node_classes(names: Sequence[str]) -> Dict[str, type]:
             for name in names}
 
 
-def connect_estimate(observer, controller) -> bool:
-    """
-    Hand the observer's estimates to the controller in process; drop its DDS subscription.
+#: What composed_node hands over in process: (publisher, topic, taker, taker's handler),
+#: in the order a sample flows.
+LINKS: Tuple[Tuple[str, str, str, str], ...] = (
+    ('plant', 'inputs', 'observer', 'on_inputs'),
+    ('plant', 'outputs', 'observer', 'on_outputs'),
+    ('observer', 'estimate', 'controller', 'on_estimate'),
+    ('controller', 'commands', 'plant', 'on_command'),
+)
 
-    Only when the controller's ``estimate`` subscription is on the topic the
-    observer publishes (same resolved name, remappings and namespaces
-    included); otherwise nothing changes.
+
+def connect(publisher, topic: str, taker, handler: str) -> bool:
+    """
+    Hand `publisher`'s messages on `topic` to `taker`'s `handler` in process.
+
+    Only when both resolve `topic` to the same name (remappings and
+    namespaces included); otherwise nothing changes.  The taker's DDS
+    subscriptions on it are destroyed and it creates none when configured
+    again (`ManagedNode.in_process`); the publisher calls the handler with the
+    serialized bytes before it publishes them (`ManagedNode.hand_over`), and
+    an inactive taker ignores them.
 
     Parameters
     ----------
-    observer : beam_observer.ros.observer_node.ObserverNode
-        Its ``estimate_consumers`` get the controller's handler.
-    controller : beam_observer.ros.controller_node.ControllerNode
-        Its ``estimate`` subscription is destroyed.
+    publisher, taker : beam_observer.ros.managed.ManagedNode
+        Two nodes of this process.
+    topic : str
+        The local topic name (``outputs``, ``estimate``, ...).
+    handler : str
+        The taker's raw-bytes callback (``on_outputs``, ...).
 
     Returns
     -------
@@ -124,31 +147,64 @@ def connect_estimate(observer, controller) -> bool:
         Whether the two are now connected.
 
     """
-    # (resolved names, remappings included: the nodes may not be configured yet
-    # (autostart:=false), so their entities may not exist)
-    topic = observer.resolve_topic_name('estimate')
-    if controller.resolve_topic_name('estimate') != topic:
+    # (resolved names: the nodes may not be configured yet (autostart:=false), so
+    # their entities may not exist)
+    name = publisher.resolve_topic_name(topic)
+    if taker.resolve_topic_name(topic) != name:
         return False
-    for subscription in [s for s in controller.subscriptions if s.topic_name == topic]:
-        controller.destroy_subscription(subscription)
-    controller.estimate_in_process = True      # (configured again: no subscription)
+    for subscription in [s for s in taker.subscriptions if s.topic_name == name]:
+        taker.destroy_subscription(subscription)
+    taker.in_process.add(topic)
+    callback = getattr(taker, handler)
 
     def consume(raw):
-        if controller.lifecycle_active:        # an inactive controller takes no estimate
-            controller.on_estimate(raw)
-    consume.__wrapped__ = controller.on_estimate
-    observer.estimate_consumers.append(consume)
-    controller.get_logger().info(
-        f'{topic} from {observer.get_fully_qualified_name()} in this process: taken '
+        if taker.lifecycle_active:         # an inactive node takes nothing
+            callback(raw)
+    consume.__wrapped__ = callback
+    publisher.consumers.setdefault(topic, []).append(consume)
+    taker.get_logger().info(
+        f'{name} from {publisher.get_fully_qualified_name()} in this process: taken '
         'directly, not over DDS (composed_node)')
     return True
 
 
+def connect_clock(plant, observer) -> bool:
+    """
+    Give the observer the plant's simulated time as the plant publishes ``/clock``.
+
+    With the samples handed over in process, ``y_k`` reaches the observer in
+    the plant's callback that published ``/clock`` at ``t_k``, before the
+    observer's time source has taken it: its clock would say ``t_(k-1)``, and
+    ``y_k``, not yet due, would be folded in (and answered) a sample late
+    (`ObserverNode.follow_clock`).  The observer's ``/clock`` subscription
+    stays: it still follows any other source of ``/clock``.
+    """
+    if plant.resolve_topic_name('/clock') != observer.resolve_topic_name('/clock'):
+        return False
+    plant.consumers.setdefault('clock', []).append(observer.follow_clock)
+    return True
+
+
+def connect_nodes(built: Mapping[str, object]) -> List[str]:
+    """
+    Connect every pair of `LINKS` among the nodes `built` (name -> node); the topics connected.
+
+    With the plant's samples handed to the observer, its ``/clock`` too
+    (`connect_clock`).
+    """
+    topics = [topic for publisher, topic, taker, handler in LINKS
+              if publisher in built and taker in built
+              and connect(built[publisher], topic, built[taker], handler)]
+    if 'outputs' in topics:
+        connect_clock(built['plant'], built['observer'])
+    return topics
+
+
 def build(names: Sequence[str], nodes: List, context=None,
           classes: Optional[Dict[str, type]] = None,
-          connect: Callable = connect_estimate) -> Dict[str, object]:
+          connect: Callable = connect_nodes) -> Dict[str, object]:
     """
-    Construct the nodes of `names` into `nodes` (as built) and connect the estimate.
+    Construct the nodes of `names` into `nodes` (as built) and connect them (`LINKS`).
 
     Parameters
     ----------
@@ -162,7 +218,7 @@ def build(names: Sequence[str], nodes: List, context=None,
     classes : dict, optional
         From `node_classes` (imported here if omitted).
     connect : callable
-        ``connect(observer, controller)`` when both are built.
+        ``connect(built)`` once all are built (`connect_nodes`).
 
     Returns
     -------
@@ -177,8 +233,7 @@ def build(names: Sequence[str], nodes: List, context=None,
         node = classes[name](**kwargs)
         nodes.append(node)
         built[name] = node
-    if 'observer' in built and 'controller' in built:
-        connect(built['observer'], built['controller'])
+    connect(built)
     return built
 
 

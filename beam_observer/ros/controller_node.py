@@ -118,10 +118,6 @@ _POLICY_FACE = ('active', 'stop_reason', 'enabled', 'estimates', 'commands', 'ze
 class ControllerNode(ManagedNode):
     """The controller node (see the module docstring; a managed node: `ManagedNode`)."""
 
-    # estimates handed over in process (composed_node: `composed.connect_estimate`):
-    # configure then creates no ``estimate`` subscription
-    estimate_in_process = False
-
     def __init__(self, **kwargs):
         super().__init__('controller_node', 'controller', **kwargs)
 
@@ -160,7 +156,7 @@ class ControllerNode(ManagedNode):
                                                        history=HistoryPolicy.KEEP_LAST),
                                             managed=True)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        if not self.estimate_in_process:
+        if 'estimate' not in self.in_process:     # (composed_node: handed over)
             self.create_subscription(JointState, 'estimate', self.on_estimate, reliable,
                                      raw=True)
         # not gated: a plant.input_limits change while inactive still reaches the limits
@@ -300,7 +296,11 @@ class ControllerNode(ManagedNode):
         self._act(self.policy.step(msg.stamp_ns, msg.frame_id, xi, eta, self._now_ns(), wall))
 
     def _publish(self, stamp, u, what):
-        self.pub_commands.publish(self._command.fill(u))
+        raw = self._command.fill(u)
+        # composed_node with the plant: handed over in process; over DDS as well when
+        # someone else subscribes (a plant of another process, `record`)
+        if not self.hand_over('commands', raw) or self.pub_commands.get_subscription_count():
+            self.pub_commands.publish(raw)
         if self.pub_stamped.get_subscription_count():
             self.pub_stamped.publish(self._stamped.fill(what, stamp, effort=u))
 

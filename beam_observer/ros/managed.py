@@ -88,6 +88,14 @@ class ManagedNode(LifecycleNode):
     lifecycle_active = False
 
     def __init__(self, node_name, owner, **kwargs):
+        #: In-process consumers of what this node publishes (composed_node,
+        #: `beam_observer.ros.composed.connect`): local topic name -> callables that
+        #: take the serialized bytes, called before (or instead of) the DDS publish;
+        #: kept across cleanup and configure.
+        self.consumers = {}
+        #: Local topic names this node is handed in process: configure creates no
+        #: DDS subscription on them.
+        self.in_process = set()
         super().__init__(node_name, **kwargs)
         self.owner = owner
         self.lifecycle_active = False
@@ -103,6 +111,20 @@ class ManagedNode(LifecycleNode):
         self.autostart = self.settings['autostart']
         if self.autostart:
             self.start()
+
+    def hand_over(self, topic, raw):
+        """
+        Give the serialized `raw` of `topic` to its in-process consumers; whether it has any.
+
+        The consumers copy what they keep: `raw` is a template buffer that the
+        next publish overwrites.
+        """
+        consumers = self.consumers.get(topic)
+        if not consumers:
+            return False
+        for consume in consumers:
+            consume(raw)
+        return True
 
     # -- what a node says ----------------------------------------------------------
     def configure_node(self):

@@ -85,9 +85,6 @@ class ObserverNode(ManagedNode):
     """The observer node (see the module docstring; a managed node: `ManagedNode`)."""
 
     def __init__(self, **kwargs):
-        # in-process consumers of the estimate's bytes (composed_node: the controller);
-        # kept across cleanup and configure
-        self.estimate_consumers = []
         super().__init__('observer_node', 'observer', **kwargs)
 
     def configure_node(self):
@@ -116,6 +113,8 @@ class ObserverNode(ManagedNode):
         self._read_outputs = JointStateReader(self.output_names)
         self._read_inputs = JointStateReader(self.input_names)
         self._now_ns = clock_reader(self.get_clock())
+        if 'clock' in self.in_process:
+            self.follow_clock(self.time_floor_ns)
         self.rejected = {}
         self.last_reject_reason = ''
         self._throttle = LogThrottle(5.0)
@@ -125,9 +124,12 @@ class ObserverNode(ManagedNode):
 
         qos = sample_qos(st)
         # the hot topics: qos_overrides.<topic>.<publisher|subscription>.<policy> apply
-        create_subscription(self, JointState, 'outputs', self.on_outputs, qos, raw=True)
-        create_subscription(self, JointState, 'inputs', self.on_inputs,
-                            sample_qos(st, 'qos.inputs'), raw=True)
+        # (composed_node with the plant: handed over in process, `ManagedNode.in_process`)
+        if 'outputs' not in self.in_process:
+            create_subscription(self, JointState, 'outputs', self.on_outputs, qos, raw=True)
+        if 'inputs' not in self.in_process:
+            create_subscription(self, JointState, 'inputs', self.on_inputs,
+                                sample_qos(st, 'qos.inputs'), raw=True)
         self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st),
                                              overridable=True, managed=True)
         self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st),
@@ -266,6 +268,27 @@ class ObserverNode(ManagedNode):
         self._log(('rejected', topic, reason),
                   f'rejected a message on {topic}: {reason}: {detail}')
 
+    time_floor_ns = 0
+
+    def follow_clock(self, t_ns):
+        """
+        Take the simulated time `t_ns` of a plant of this process as it publishes ``/clock``.
+
+        ``composed_node`` (`composed.connect_clock`): the plant hands over its
+        sample ``y_k`` within the callback that publishes ``/clock`` at ``t_k``,
+        before this node's own ``/clock`` subscription has taken it, so the clock
+        would still read ``t_(k-1)`` and ``y_k`` would wait a sample to be folded
+        in.  From the first call, the node's time is the later of its clock and
+        the plant's last ``t_ns`` (which goes back with the plant's, so a restarted
+        plant still reads as a time jump).
+        """
+        following = getattr(self, '_following', None)
+        if following is None or getattr(self, '_now_ns', None) is not following:
+            self.in_process.add('clock')         # (configure again: wrapped again)
+            clock_now = clock_reader(self.get_clock())
+            self._following = self._now_ns = lambda: max(clock_now(), self.time_floor_ns)
+        self.time_floor_ns = t_ns
+
     def on_outputs(self, raw):
         """Decode, validate and queue an output sample (`raw`: the serialized JointState)."""
         try:
@@ -324,12 +347,11 @@ class ObserverNode(ManagedNode):
     def _publish_estimate(self, stamp_ns, xi, eta, status):
         self.last_publish_wall = time.monotonic()
         self.last_publish_status = status
-        consumers = self.estimate_consumers
+        consumers = self.consumers.get('estimate')
         if consumers or self._estimate_subscribed():
             raw = self._estimate_msg.fill(status, stamp_ns, xi, eta)
-            for consume in consumers:       # first: the command leaves before the publish
-                consume(raw)
-            if not consumers or self._estimate_subscribed():
+            # first the in-process controller: the command leaves before the publish
+            if not self.hand_over('estimate', raw) or self._estimate_subscribed():
                 self.pub_estimate.publish(raw)
         rate = self.settings['marker.rate']
         if rate > 0 and stamp_ns >= self._next_marker_ns:

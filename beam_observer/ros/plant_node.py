@@ -56,7 +56,8 @@ its channel (refused at start and at run time otherwise).
 Start.  As a simulator starts paused, with ``plant.wait_for_subscribers: n``
 (``n > 0``; ``config/beam.yaml`` has 1) the plant publishes nothing, not even
 ``/clock``, until each of ``outputs``, ``inputs`` and ``true_state`` has at
-least ``n`` matched subscriptions (for `WAIT_SETTLE` s), so that the first
+least ``n`` matched subscriptions (a node of the same ``composed_node``
+handed the topic in process counts as one) (for `WAIT_SETTLE` s), so that the first
 sample, ``t = 0`` (the paper's start), reaches the observer and the monitor
 whatever the order and speed of discovery; after ``plant.wait_timeout`` wall
 seconds without them it logs one warning naming the topics and starts anyway
@@ -197,8 +198,9 @@ class PlantNode(ManagedNode):
                                          managed=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
-                                                     self.on_command, 10, raw=True)
+        if 'commands' not in self.in_process:     # (composed_node: handed over)
+            self.create_subscription(Float64MultiArray, 'commands', self.on_command, 10,
+                                     raw=True)
         self.marker = DeflectionMarker(self.setup.observer_system, st['marker.points'], 'true',
                                        (0.1, 0.5, 0.9, 1.0))
         self._next_marker_ns = 0
@@ -391,7 +393,9 @@ class PlantNode(ManagedNode):
                     f'waiting for {need} subscriber(s) on each of {", ".join(WAIT_TOPICS)} '
                     f'before simulated time starts (plant.wait_for_subscribers; at most '
                     f'{st["plant.wait_timeout"]:g} s, plant.wait_timeout)')
+        # (a node of this process handed the topic counts as a subscription: composed_node)
         counts = {name: getattr(self, attr).get_subscription_count()
+                  + len(self.consumers.get(name, ()))
                   for name, attr in WAIT_TOPICS.items()}
         missing = [f'{name} ({n})' for name, n in counts.items() if n < need]
         if missing:
@@ -431,11 +435,28 @@ class PlantNode(ManagedNode):
         for _ in range(count):
             self._sample()
 
+    def _send(self, publisher, topic, template, t_ns, field, value):
+        """
+        Send one per-sample message: to in-process consumers, over DDS to subscribers.
+
+        Neither: nothing is computed (`value` is called only when sent) and the
+        skip is counted.
+        """
+        subscribed = publisher.get_subscription_count()
+        if not subscribed and not self.consumers.get(topic):
+            self.unsubscribed_skips += 1
+            return
+        raw = template.fill(t_ns, **{field: value()})
+        self.hand_over(topic, raw)
+        if subscribed:
+            publisher.publish(raw)
+
     def _sample(self):
         """Publish the sample at ``t_k`` and advance the plant to ``t_{k+1}``."""
         t_ns = self.t0_ns + self.step_index * self.dt_ns
         if self.pub_clock is not None:
             self.pub_clock.publish(self._clock_msg.fill(t_ns))
+            self.hand_over('clock', t_ns)        # (composed_node: `connect_clock`)
         plant = self.plant
         self._expire_command(plant.time)
         u = self.raw_input(plant.time)
@@ -444,14 +465,11 @@ class PlantNode(ManagedNode):
         # A per-sample topic nobody subscribes to is not published (the count is
         # current from the first matched sample on: a late `record` gets every
         # sample from then); true_state's projection is not even computed.
-        if self.pub_inputs.get_subscription_count():
-            self.pub_inputs.publish(self._inputs_msg.fill(t_ns, effort=u))
-        else:
-            self.unsubscribed_skips += 1
-        if self.pub_outputs.get_subscription_count():
-            self.pub_outputs.publish(self._outputs_msg.fill(t_ns, position=plant.output()))
-        else:
-            self.unsubscribed_skips += 1
+        # composed_node with the observer: handed over in process (`hand_over`), the
+        # input first (the observer holds it from t_k), then the output.
+        self._send(self.pub_inputs, 'inputs', self._inputs_msg, t_ns, 'effort', lambda: u)
+        self._send(self.pub_outputs, 'outputs', self._outputs_msg, t_ns, 'position',
+                   plant.output)
         rate = self.settings['marker.rate']
         marker = (rate > 0 and t_ns >= self._next_marker_ns
                   and self.pub_marker.get_subscription_count())   # volatile: no one would get it

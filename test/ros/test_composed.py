@@ -2,7 +2,7 @@
 ``composed_node`` (issue 22.3): the nodes in one process, the estimate handed over in process.
 
 In process through the harness (`Pipeline(..., composed=True)`, what
-``composed_node`` does: `beam_observer.ros.composed.connect_estimate`), the
+``composed_node`` does: `beam_observer.ros.composed.connect`), the
 parameter blocks through `composed.build` in a context with a params file, and
 the installed executable as a process: its exit on a bad command line, its
 stop on SIGINT, and the estimate still on the topic for a subscriber outside.
@@ -14,6 +14,7 @@ import time
 
 from beam_observer.ros import composed
 from beam_observer.ros.messages import stamp_to_ns
+from beam_observer.ros.params import sample_qos
 from beam_observer.testing import node_executable, Pipeline, Process, spin_until
 import pytest
 import rclpy
@@ -59,7 +60,8 @@ def test_composed_controller_answers_each_estimate_once_in_process(ros_context):
         ctl = pipe.controller
         topic = pipe.observer.pub_estimate.topic_name
         assert not [s for s in ctl.subscriptions if s.topic_name == topic]
-        assert [c.__wrapped__ for c in pipe.observer.estimate_consumers] == [ctl.on_estimate]
+        assert [c.__wrapped__ for c in pipe.observer.consumers['estimate']] == [
+            ctl.on_estimate]
         estimates = pipe.record('estimate', JointState, RELIABLE, _stamped)
         commands = pipe.record('commands_stamped', JointState, RELIABLE, _stamped)
         assert pipe.spin_until(lambda: len(commands) > 300 and len(estimates) > 300, 120), \
@@ -77,6 +79,46 @@ def test_composed_controller_answers_each_estimate_once_in_process(ros_context):
     assert len(late) > 200 and not missing, missing[:5]
     # each estimate the controller saw is one the observer produced, once
     assert n_estimates >= len(answered)
+
+
+def test_composed_loop_takes_no_sample_and_no_command_over_dds(ros_context):
+    """
+    Plant -> observer (inputs, outputs) and controller -> plant (commands) in process too.
+
+    The observer has no ``outputs``/``inputs`` subscription and the plant none on
+    ``commands``; every command the controller sends is applied by the plant from the
+    very next sample (one period: the command answering y_k is in before the plant
+    steps past t_k+1), and a probe on ``outputs`` and ``inputs`` still gets them over
+    DDS, as one on ``estimate`` does.
+    """
+    with Pipeline(ros_context, SMALL, namespace='composed_all',
+                  nodes=('plant', 'observer', 'controller'),
+                  plant={'plant.real_time_factor': 0.5}, composed=True) as pipe:
+        assert pipe.connected == ['inputs', 'outputs', 'estimate', 'commands']
+        taken = {s.topic_name for node in pipe.nodes.values() for s in node.subscriptions}
+        for node, topic in ((pipe.observer, 'outputs'), (pipe.observer, 'inputs'),
+                            (pipe.plant, 'commands'), (pipe.controller, 'estimate')):
+            assert node.resolve_topic_name(topic) not in taken, topic
+        h_ns = pipe.plant.dt_ns
+        commands = pipe.record('commands_stamped', JointState, RELIABLE,
+                               lambda m: (stamp_to_ns(m.header.stamp), m.header.frame_id,
+                                          tuple(m.effort)))
+        inputs = pipe.record('inputs', JointState, RELIABLE,
+                             lambda m: (stamp_to_ns(m.header.stamp), tuple(m.effort)))
+        outputs = pipe.record('outputs', JointState, sample_qos(pipe.plant.settings),
+                              _stamped)
+        estimates = pipe.record('estimate', JointState, RELIABLE, _stamped)
+        assert pipe.spin_until(lambda: len(commands) > 400 and len(inputs) > 400, 120), \
+            (len(commands), len(inputs))
+        pipe.spin_until(lambda: False, 0.3)
+    applied = dict(inputs.messages)
+    answered = [(s, u) for s, what, u in commands.messages if what == 'command']
+    checked = [(s, u) for s, u in answered if s + h_ns in applied]
+    assert len(checked) > 300, len(checked)
+    late = [(s, u, applied[s + h_ns]) for s, u in checked if applied[s + h_ns] != u]
+    shift = {d: sum(applied.get(s + d * h_ns) == u for s, u in checked) for d in range(4)}
+    assert not late, (len(late), len(checked), shift)     # each acts from the next sample
+    assert len(outputs) > 300 and len(estimates) > 300
 
 
 def test_parameter_blocks_apply_per_node_as_when_run_alone(ros_context, tmp_path):
