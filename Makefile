@@ -40,7 +40,7 @@ demo: $(STAMP)
 # controller in process).
 demo-control: $(STAMP)
 	$(PY) -m beam_observer.ros.demo --control --composed --config config/beam.yaml --t-end 10 \
-	    --rtf 0.2 -p plant.damping_ratio:=0.002 --plot demo_control.png
+	    --rtf 0.2 -p plant.damping_ratio:=0.002 -p beam.damping_ratio:=0.002 --plot demo_control.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
 paper: $(STAMP)

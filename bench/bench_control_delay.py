@@ -73,7 +73,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NODES = ('observer_node', 'controller_node', 'plant_node')
 # config/beam.yaml (N = 16, 100 plant modes, the default design) on the lightly damped
 # beam, where the spillover check passes (on the lossless one the controller refuses).
-DEFAULT_PARAMS = ('plant.damping_ratio:=0.002',)
+DEFAULT_PARAMS = ('plant.damping_ratio:=0.002', 'beam.damping_ratio:=0.002')
 
 
 def _parse(argv):

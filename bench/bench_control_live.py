@@ -170,6 +170,7 @@ def main(argv=None):
 
     n, npl, zeta = args.modes, args.plant_modes, args.damping_ratio
     base = {'modes': n, 'plant.modes': npl, 'plant.damping_ratio': zeta,
+            'beam.damping_ratio': zeta,
             'observer.publish': 'sample'}
     st = Settings({k: v for k, v in base.items() if k != 'observer.publish'})
     dt = 1.0 / st['observer.rate']

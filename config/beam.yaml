@@ -62,16 +62,18 @@
 # What controller_node alone needs from this file (`ros2 run beam_observer controller_node
 # --ros-args --params-file config/beam.yaml`; `ros2 launch ... controller:=true` sets the
 # same for it and for the observer and the plant, issue 23.5): the observer answering each
-# sample at once, and the beam's damping its spillover check assumes.  On the lossless
-# beam above (plant.damping_ratio 0) the check refuses every design.  The plant must then
-# run with the same damping: `ros2 run beam_observer plant_node --ros-args --params-file
-# config/beam.yaml -p plant.damping_ratio:=0.002` (and the observer with
-# -p observer.publish:=sample).  rcl applies a node's own block after /** and after every
-# -p: to change these two for the controller, edit this block or give a later
-# --params-file with its own /**/controller_node block (the launch file does that).
+# sample at once, and the model's damping (beam.damping_ratio: the controller designs
+# and checks on the model, not on the plant).  On the lossless model above
+# (beam.damping_ratio 0) the check refuses every design.  The plant and the observer
+# should then run with the same damping: `ros2 run beam_observer plant_node --ros-args
+# --params-file config/beam.yaml -p plant.damping_ratio:=0.002` (and the observer with
+# -p observer.publish:=sample -p beam.damping_ratio:=0.002).  rcl applies a node's own
+# block after /** and after every -p: to change these two for the controller, edit this
+# block or give a later --params-file with its own /**/controller_node block (the launch
+# file does that).
 /**/controller_node:
   ros__parameters:
     observer:
       publish: sample
-    plant:
+    beam:
       damping_ratio: 0.002

@@ -90,3 +90,40 @@ def test_build_plant_reads_plant_damping_ratio():
     assert setup.plant.energy() < 0.99 * e0
     setup.restart()
     assert setup.plant.damping_ratio == 0.01 and setup.plant.energy() == pytest.approx(e0)
+
+
+def _cost(phi, gam, k, q, r, z0):
+    """Return the closed loop's cost from `z0`, by a Lyapunov solve (not Riccati)."""
+    a = phi - gam @ k
+    x = scipy.linalg.solve_discrete_lyapunov(a.T, q + k.T @ r @ k)
+    return float(z0 @ x @ z0)
+
+
+def test_the_design_on_the_models_damping_is_optimal_for_that_model():
+    """
+    ``design_lqr(..., damping_ratio)`` (issue 21.2: the controller designs on the model).
+
+    On the damped model (zeta 0.05, N = 4) the cost of ``u = -K z`` summed by a
+    Lyapunov equation, an independent solver: the damped design's K costs less than
+    the lossless design's and than any small perturbation of it (first-order
+    optimality), and ``zeta = 0`` gives the lossless design exactly.
+    """
+    from beam_observer.core.control import design_lqr
+    system = ST.system(4)
+    dt, w, r = 1e-3, [10.0] * 4, [5.05e-4, 86500.0, 86500.0]
+    r = r[:system.n_inputs] + [r[-1]] * (system.n_inputs - len(r))
+    lossless = design_lqr(system, dt, w, r)
+    assert np.array_equal(design_lqr(system, dt, w, r, damping_ratio=0.0), lossless)
+    damped = design_lqr(system, dt, w, r, damping_ratio=0.05)
+    phi, gam = damped_discretise(system, dt, 0.05)
+    q, rm = np.diag(np.concatenate([w, w]) / 2.0), np.diag(r)
+    rng = np.random.default_rng(3)
+    for j in range(4):
+        z0 = np.zeros(8)
+        z0[j] = 1.0 / system.omega[j]
+        best = _cost(phi, gam, damped, q, rm, z0)
+        assert best < (1 - 1e-3) * _cost(phi, gam, lossless, q, rm, z0)   # 0.27-37 %
+        for _ in range(5):
+            step = rng.standard_normal(damped.shape) * 1e-3 * np.abs(damped).max()
+            assert best <= min(_cost(phi, gam, damped + step, q, rm, z0),
+                               _cost(phi, gam, damped - step, q, rm, z0))

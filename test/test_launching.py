@@ -111,11 +111,15 @@ def test_controller_true_gives_the_loop_what_it_needs_with_the_shipped_file():
                                 'controller_node']
     for name in ('observer_node', 'controller_node'):
         assert plan.nodes[name]['observer.publish'] == 'sample'
-    # one damping for the plant and the controller's check
+    # one damping for the plant and the model (observer, and the controller's design
+    # and check: the controller knows the model, not the plant)
     assert plan.nodes['plant_node']['plant.damping_ratio'] == CONTROLLER_DAMPING
-    assert plan.nodes['controller_node']['plant.damping_ratio'] == CONTROLLER_DAMPING
+    for name in ('observer_node', 'controller_node'):
+        assert plan.nodes[name]['beam.damping_ratio'] == CONTROLLER_DAMPING
+    assert 'beam.damping_ratio' not in plan.nodes['plant_node']
     sim_note, note = plan.notes
-    assert 'plant.damping_ratio 0.002' in note and 'damping_ratio:=' in note
+    assert 'beam.damping_ratio 0.002' in note and 'plant.damping_ratio 0.002' in note
+    assert 'damping_ratio:=' in note
     # a simulated loop runs on the plant's /clock unless use_sim_time is given (on the
     # wall clock a plant behind it makes every estimate stale to the controller)
     assert all(o['use_sim_time'] is True for o in plan.nodes.values())
@@ -132,7 +136,7 @@ def test_controller_true_gives_the_loop_what_it_needs_with_the_shipped_file():
     (said,) = [n for n in bag.notes if 'use_sim_time' in n]
     assert 'publish_clock:=false' in said and 'plant_node drives' not in said, said
     st = _controller_view(plan)          # the controller's own validation passes
-    assert st['observer.publish'] == 'sample' and st['plant.damping_ratio'] == 0.002
+    assert st['observer.publish'] == 'sample' and st['beam.damping_ratio'] == 0.002
 
 
 def test_damping_ratio_argument_is_shared_and_a_damped_file_is_kept(tmp_path):
@@ -140,18 +144,33 @@ def test_damping_ratio_argument_is_shared_and_a_damped_file_is_kept(tmp_path):
                                   use_sim_time='true'))
     assert plan.notes == ()
     assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.005
-    assert plan.nodes['controller_node']['plant.damping_ratio'] == 0.005
+    assert plan.nodes['controller_node']['beam.damping_ratio'] == 0.005
+    assert plan.nodes['observer_node']['beam.damping_ratio'] == 0.005
     # without the controller the argument is the plant's damping alone
     alone = launch_plan(_arguments(damping_ratio='0.01'))
     assert alone.nodes['plant_node']['plant.damping_ratio'] == 0.01
     assert 'controller_node' not in alone.nodes
     damped = tmp_path / 'damped.yaml'
-    damped.write_text(open(CONFIG).read().replace('damping_ratio: 0.0 ', 'damping_ratio: 0.004 '))
+    damped.write_text(open(CONFIG).read().replace('damping_ratio: 0.0 ', 'damping_ratio: 0.004 ')
+                      .replace('damping_ratio: 0.002', 'damping_ratio: 0.004'))
     assert load_parameter_file(str(damped), 'plant_node')['plant.damping_ratio'] == 0.004
+    assert load_parameter_file(str(damped), 'controller_node')['beam.damping_ratio'] == 0.004
     plan = launch_plan(_arguments(params_file=str(damped), controller='true',
                                   use_sim_time='false'))
     assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004
-    assert plan.nodes['controller_node']['plant.damping_ratio'] == 0.004 and plan.notes == ()
+    assert plan.nodes['controller_node']['beam.damping_ratio'] == 0.004 and plan.notes == ()
+    # a file whose plant alone is damped: the model takes the plant's damping, said
+    plant_only = tmp_path / 'plant_only.yaml'
+    text = open(CONFIG).read()
+    plant_only.write_text(text.replace('damping_ratio: 0.002', 'damping_ratio: 0.0')
+                          .replace('damping_ratio: 0.0         # zeta: modal',
+                                   'damping_ratio: 0.006         # zeta: modal'))
+    plan = launch_plan(_arguments(params_file=str(plant_only), controller='true',
+                                  use_sim_time='false'))
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.006
+    assert plan.nodes['controller_node']['beam.damping_ratio'] == 0.006
+    (note,) = plan.notes
+    assert 'beam.damping_ratio 0.006' in note
 
 
 def test_the_controller_exit_note():
@@ -193,12 +212,16 @@ def test_an_overlay_file_comes_after_params_file_and_its_values_win(tmp_path):
     """``overlay_file:=calibrated.yaml``: every node takes it after params_file (21.2)."""
     assert launch_plan(_arguments()).files == (CONFIG,)
     overlay = tmp_path / 'calibrated.yaml'
-    overlay.write_text('/**:\n  ros__parameters:\n    plant:\n      damping_ratio: 0.004\n')
+    overlay.write_text('/**:\n  ros__parameters:\n    beam:\n      damping_ratio: 0.004\n'
+                       '/**/controller_node:\n  ros__parameters:\n    beam:\n'
+                       '      damping_ratio: 0.004\n')
     plan = launch_plan(_arguments(overlay_file=str(overlay), controller='true',
                                   use_sim_time='true'))
     assert plan.files == (CONFIG, str(overlay)) and plan.overlay_file == str(overlay)
-    # the plan reads the file's values through the overlay: its damping is kept, no note
-    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004 and plan.notes == ()
+    # the plan reads the file's values through the overlay: the identified model damping
+    # is kept, and the lossless plant of the file gets it
+    assert plan.nodes['controller_node']['beam.damping_ratio'] == 0.004
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004
 
 
 @pytest.mark.parametrize('content, words', [

@@ -22,12 +22,16 @@ simulated time unless ``use_sim_time`` is given (the plant drives ``/clock``;
 on the wall clock a plant that falls behind on a loaded machine stamps its
 samples late, and the controller then finds every estimate stale and sends
 nothing), the observer publishes on each sample (``observer.publish: sample``, for the
-observer and the controller, which checks it), and the plant and the
-controller share one modal damping: ``damping_ratio:=Z`` if given, else the
-file's ``plant.damping_ratio`` of ``plant_node`` if it is above 0, else
+observer and the controller, which checks it), and the plant and the model
+share one modal damping: ``damping_ratio:=Z`` if given sets the plant's
+``plant.damping_ratio`` and the model's ``beam.damping_ratio`` (observer and
+controller: the controller designs and checks on the model's damping, not the
+plant's).  Without it the file's values are kept where they are above 0; a
+lossless model gets the file's plant damping if above 0, else
 `CONTROLLER_DAMPING` (on the paper's lossless beam the controller's spillover
-check refuses every design: it would destabilise residual modes).  Without
-the controller, ``damping_ratio:=Z`` sets the plant's damping only.
+check refuses every design: it would destabilise residual modes), and a
+lossless plant the model's.  Without the controller, ``damping_ratio:=Z``
+sets the plant's damping only.
 
 With ``composed:=true`` the same nodes run as one ``composed_node``
 process (`beam_observer.ros.composed`) with the same parameters: the file,
@@ -55,9 +59,9 @@ ARGUMENTS = (
                          'none. Checked as params_file is.'),
     ('publish_clock', None, 'The plant drives /clock (default: the value of use_sim_time).'),
     ('controller', 'false', 'Also start controller_node: u = -K zbar on commands (true/false).'),
-    ('damping_ratio', '', "Modal damping zeta of the plant (and of the controller's check); "
-                          "empty: the file's, or 0.002 with controller:=true on a lossless "
-                          'file.'),
+    ('damping_ratio', '', 'Modal damping zeta of the plant, and with controller:=true of the '
+                          'model too (beam.damping_ratio: observer and controller); empty: '
+                          "the file's, or 0.002 with controller:=true on a lossless file."),
     ('composed', 'false', 'Run the nodes as one composed_node process, one executor, the '
                           'estimate handed to the controller in process (true/false).'),
 )
@@ -215,22 +219,41 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     if controller:
         for name in ('observer_node', 'controller_node'):
             nodes[name]['observer.publish'] = 'sample'
+        files = {'observer_node': _file_damping(views['observer_node'], 'beam.damping_ratio'),
+                 'controller_node': _file_damping(views['controller_node'],
+                                                  'beam.damping_ratio'),
+                 'plant_node': _file_damping(views['plant_node'], 'plant.damping_ratio')}
         if damping is None:
-            in_file = views['plant_node'].get('plant.damping_ratio', 0.0)
-            try:
-                in_file = coerce('plant.damping_ratio', in_file)
-            except ParameterError:
-                in_file = 0.0            # the plant itself refuses it, in one line
-            damping = in_file if in_file > 0 else CONTROLLER_DAMPING
-            if in_file <= 0:
+            # the controller's model as the file gives it to the controller; a lossless
+            # one gets the plant's damping, else CONTROLLER_DAMPING
+            model = files['controller_node']
+            if model <= 0:
+                model = files['plant_node'] if files['plant_node'] > 0 else CONTROLLER_DAMPING
+            plant = files['plant_node'] if files['plant_node'] > 0 else model
+            if (files['observer_node'], files['controller_node'], files['plant_node']) != (
+                    model, model, plant):
                 notes.append(
-                    f'controller:=true: plant.damping_ratio {damping:g} for plant_node and '
-                    f'controller_node ({_short(params_file, 120)} has the lossless beam, on '
-                    'which the controller refuses every design; damping_ratio:=Z to choose)')
-        nodes['controller_node']['plant.damping_ratio'] = damping
-    if damping is not None:
+                    f'controller:=true: beam.damping_ratio {model:g} for observer_node and '
+                    f'controller_node, plant.damping_ratio {plant:g} for plant_node (the '
+                    f'model of {_short(params_file, 120)} is lossless or not the same for '
+                    'both, and on the lossless model the controller refuses every design; '
+                    'damping_ratio:=Z to choose)')
+        else:
+            model = plant = damping
+        for name in ('observer_node', 'controller_node'):
+            nodes[name]['beam.damping_ratio'] = model
+        nodes['plant_node']['plant.damping_ratio'] = plant
+    elif damping is not None:
         nodes['plant_node']['plant.damping_ratio'] = damping
     return LaunchPlan(params_file, nodes, tuple(notes), composed, overlay_file or None)
+
+
+def _file_damping(view, name):
+    """Return the file's `name` in a node's `view` if valid, else 0 (the node refuses it)."""
+    try:
+        return coerce(name, view.get(name, 0.0))
+    except ParameterError:
+        return 0.0
 
 
 def composed_parameters(plan: LaunchPlan) -> Dict[str, Dict[str, Dict[str, object]]]:

@@ -117,7 +117,9 @@ class ControllerDesign:
     method : str
         ``observer.method``.
     damping_ratio : float
-        ``plant.damping_ratio`` of the check's plant.
+        The model's modal damping ``beam.damping_ratio``: of the design's
+        model, of the observer the check models, and of the check's plant
+        (the controller knows the model, not the plant).
     max_delay : int
         ``controller.max_delay``: delays ``1 .. max_delay`` are checked.
     weights_text : object
@@ -151,8 +153,8 @@ class ControllerDesign:
         self.n_plant = plant_system.n_modes
         weights = list(mode_weights) if weights_text is None else weights_text
         try:
-            self.gain = np.asarray(design_lqr(system, self.dt, mode_weights, input_weights),
-                                   dtype=float)
+            self.gain = np.asarray(design_lqr(system, self.dt, mode_weights, input_weights,
+                                              damping_ratio=damping_ratio), dtype=float)
         except (ControlDesignError, np.linalg.LinAlgError, ValueError) as err:
             raise ParameterError('controller.mode_weights', weights,
                                  f'weights for which the LQR design succeeds ({_line(err)})'
@@ -160,7 +162,7 @@ class ControllerDesign:
         gains = np.asarray(gains, dtype=float)
         self._check = lambda d: closed_loop_check(
             system, plant_system, gains, self.gain, self.dt, method=method, delay=d,
-            damping_ratio=damping_ratio)
+            damping_ratio=damping_ratio, model_damping_ratio=damping_ratio)
         try:
             # delay 1: the plant applies a command from its next sample on
             self.report = self._check(1)
@@ -173,8 +175,8 @@ class ControllerDesign:
             raise ParameterError(
                 'controller.mode_weights', weights,
                 f'a design whose predicted closed loop with {self.n_plant} plant modes '
-                f"(controller.check_modes) is stable (smaller weights, or the beam's "
-                f'plant.damping_ratio): {self.verdict()}')
+                f"(controller.check_modes) is stable (smaller weights, or the model's "
+                f'beam.damping_ratio): {self.verdict()}')
         self.check_delays(max_delay)
 
     @classmethod
@@ -187,7 +189,8 @@ class ControllerDesign:
         settings : Settings
             Read: the model (``beam.*``, ``modes``, ``output_model``),
             ``observer.rate``, ``observer.gains``, ``observer.method``,
-            ``controller.*`` and ``plant.damping_ratio``.
+            ``controller.*`` and ``beam.damping_ratio`` (the model's damping,
+            not the plant's: the controller knows the model).
 
         """
         from beam_observer.core.modal import build_system
@@ -197,7 +200,7 @@ class ControllerDesign:
         return cls(system, plant_system, st.gains, 1.0 / st['observer.rate'],
                    mode_weight_vector(st['controller.mode_weights'], system.n_modes),
                    per_input_values(st['controller.input_weights'], system.n_inputs),
-                   method=st['observer.method'], damping_ratio=st['plant.damping_ratio'],
+                   method=st['observer.method'], damping_ratio=st['beam.damping_ratio'],
                    max_delay=st['controller.max_delay'],
                    weights_text=st['controller.mode_weights'])
 

@@ -207,14 +207,15 @@ def _modes_of(system, index):
                        system.output_model, system.output_names, system.input_names)
 
 
-def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
+def design_lqr(system, dt, mode_weights, input_weights, damping_ratio=0.0) -> np.ndarray:
     """
     Discrete LQR gain ``K`` on the observer's ``N``-mode model at the sample period.
 
     Minimises ``sum_k (sum_j w_j E_j(k) + sum_i r_i u_i(k)^2)`` with the
     modal energy ``E_j = (xi_j^2 + eta_j^2) / 2`` (module notes) for the
     exact zero-order-hold model ``z_{k+1} = Phi z_k + Gamma u_k``
-    (`discretise`): ``Q = diag(w, w) / 2``, ``R = diag(r)``, ``P`` from
+    (`discretise`, or `damped_discretise` with the model's modal damping):
+    ``Q = diag(w, w) / 2``, ``R = diag(r)``, ``P`` from
     `scipy.linalg.solve_discrete_are`, ``K = (R + Gamma^T P Gamma)^-1
     Gamma^T P Phi``.
 
@@ -233,6 +234,9 @@ def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
         ``r_i`` per input (body force in 1/N^2, then each patch in
         1/(N m)^2; one value: every input), finite and ``> 0``;
         `default_input_weights`.
+    damping_ratio : float
+        The model's modal damping ``zeta`` (``beam.damping_ratio``; 0: the
+        paper's lossless beam), ``0 <= zeta < 1``.
 
     Returns
     -------
@@ -249,6 +253,7 @@ def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
 
     """
     dt = _positive_dt(dt)
+    zeta = _damping(damping_ratio)
     n, m = system.n_modes, system.n_inputs
     w = _pad(mode_weights, n)
     w = _weights('mode_weights', w, n, allow_zero=True)
@@ -260,7 +265,7 @@ def design_lqr(system, dt, mode_weights, input_weights) -> np.ndarray:
     # weights has no stabilising Riccati solution to ask for).
     on = np.flatnonzero(w > 0)
     sub = system.truncated(n) if on.size == n else _modes_of(system, on)
-    phi, gam = discretise(sub, dt)
+    phi, gam = damped_discretise(sub, dt, zeta)
     q = np.diag(np.concatenate([w[on], w[on]]) / 2.0)
     rm = np.diag(r)
     try:
@@ -428,8 +433,17 @@ class ClosedLoopReport:
         return '\n'.join(lines)
 
 
+def _damping(damping_ratio):
+    """Return `damping_ratio` as a float in ``[0, 1)``, else raise."""
+    zeta = float(damping_ratio)
+    if not (np.isfinite(zeta) and 0 <= zeta < 1):
+        raise ControlDesignError(f'damping_ratio = {damping_ratio!r}: expected 0 <= '
+                                 'damping_ratio < 1')
+    return zeta
+
+
 def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='sampled',
-                       delay=1, damping_ratio=0.0):
+                       delay=1, damping_ratio=0.0, model_damping_ratio=0.0):
     """
     Build the one-step map of the sampled closed loop (plant, observer, ``u = -K zbar``).
 
@@ -449,10 +463,8 @@ def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='samp
     if method not in METHODS:
         raise ControlDesignError(f'method = {method!r}: expected one of {", ".join(METHODS)}')
     delay = _delay(delay)
-    zeta = float(damping_ratio)
-    if not (np.isfinite(zeta) and 0 <= zeta < 1):
-        raise ControlDesignError(f'damping_ratio = {damping_ratio!r}: expected 0 <= '
-                                 'damping_ratio < 1')
+    zeta = _damping(damping_ratio)
+    zeta_model = _damping(model_damping_ratio)
     n, npl, m = observer_system.n_modes, plant_system.n_modes, observer_system.n_inputs
     if plant_system.n_inputs != m or plant_system.n_outputs != observer_system.n_outputs:
         raise ControlDesignError('plant_system and observer_system differ in their inputs or '
@@ -474,12 +486,12 @@ def closed_loop_matrix(observer_system, plant_system, gains, K, dt, method='samp
                          np.zeros((n, observer_system.n_outputs))])
         corr_z = np.eye(2 * n) - kin @ c                  # on zbar_k
         corr_y = kin                                      # on y_k
-        rot, gam_o = discretise(observer_system, dt)
+        rot, gam_o = damped_discretise(observer_system, dt, zeta_model)
         step_z, step_y = rot @ corr_z, rot @ corr_y
     else:
         # published zbar_k; zbar_{k+1} = Phi zbar_k + Gu u_k + Gy y_k
         corr_z, corr_y = np.eye(2 * n), np.zeros((2 * n, observer_system.n_outputs))
-        step_z, gam_o, step_y = zoh_matrices(observer_system, gamma, dt)
+        step_z, gam_o, step_y = zoh_matrices(observer_system, gamma, dt, zeta_model)
     # the command c_k = -K zbar_{k|k} = -K corr_z zbar_k - K corr_y Cp z_k
     cmd_z, cmd_p = -K @ corr_z, -K @ corr_y @ cp
     np2, n2 = 2 * npl, 2 * n
@@ -546,7 +558,8 @@ def mode_visibility(left, right, n_plant):
 
 
 def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampled', delay=1,
-                      damping_ratio=0.0, tolerance=RATE_TOLERANCE) -> ClosedLoopReport:
+                      damping_ratio=0.0, tolerance=RATE_TOLERANCE,
+                      model_damping_ratio=0.0) -> ClosedLoopReport:
     """
     Check the sampled closed loop of plant, observer and ``u = -K zbar`` against spillover.
 
@@ -573,6 +586,9 @@ def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampl
     tolerance : float
         Rate change (1/s) below which a mode is ``unchanged``
         (`RATE_TOLERANCE`).
+    model_damping_ratio : float
+        The observer model's modal damping (``beam.damping_ratio``: the
+        observer nodes propagate with it, every method), ``0 <= zeta < 1``.
 
     Returns
     -------
@@ -593,7 +609,7 @@ def closed_loop_check(observer_system, plant_system, gains, K, dt, method='sampl
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ControlDesignError(f'tolerance = {tolerance!r}: expected a finite number > 0')
     big = closed_loop_matrix(observer_system, plant_system, gains, K, dt, method, delay,
-                             damping_ratio)
+                             damping_ratio, model_damping_ratio)
     lam, left, right = scipy.linalg.eig(big, left=True, right=True)
     with np.errstate(divide='ignore'):
         rates = np.log(np.abs(lam)) / dt

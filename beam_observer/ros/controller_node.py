@@ -14,8 +14,10 @@ the observer's sample period ``h = 1 / observer.rate``, with the weights
 and ``controller.input_weights`` (on ``u_i^2``).  Before it subscribes, the
 node runs the closed-loop spillover check
 (`beam_observer.core.control.closed_loop_check`): the plant with
-``controller.check_modes`` modes of the same beam and the damping
-``plant.damping_ratio`` of the same parameter file, the N-mode observer with
+``controller.check_modes`` modes of the same beam and the model's damping
+``beam.damping_ratio`` of the same parameter file (the controller knows the
+model, not the plant: ``plant.damping_ratio`` is the simulator's own), the
+design and the N-mode observer damped alike, the observer with
 ``observer.gains`` and ``observer.method``, and K, sampled at h, with the
 command applied ``d`` samples after the output it answers, for every
 ``d = 1 .. controller.max_delay`` (the plant node applies a command from its

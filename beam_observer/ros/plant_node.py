@@ -198,9 +198,10 @@ class PlantNode(ManagedNode):
                                          managed=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        if 'commands' not in self.in_process:     # (composed_node: handed over)
-            self.create_subscription(Float64MultiArray, 'commands', self.on_command, 10,
-                                     raw=True)
+        self.sub_commands = None                  # (composed_node: handed over)
+        if 'commands' not in self.in_process:
+            self.sub_commands = self.create_subscription(Float64MultiArray, 'commands',
+                                                         self.on_command, 10, raw=True)
         self.marker = DeflectionMarker(self.setup.observer_system, st['marker.points'], 'true',
                                        (0.1, 0.5, 0.9, 1.0))
         self._next_marker_ns = 0

@@ -25,7 +25,7 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
 CONFIG = os.path.join(ROOT, 'config', 'beam.yaml')
 # a small damped loop that the controller's spillover check passes quickly
 SMALL = {'modes': 4, 'plant.modes': 4, 'plant.damping_ratio': 0.002,
-         'controller.check_modes': 4, 'plant.input.kind': 'command',
+         'beam.damping_ratio': 0.002, 'controller.check_modes': 4, 'plant.input.kind': 'command',
          'observer.publish': 'sample'}
 RELIABLE = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -125,7 +125,8 @@ def test_parameter_blocks_apply_per_node_as_when_run_alone(ros_context, tmp_path
     """A params file's ``/**`` block for all, ``/**/<node>`` for one: rcl's rules, per node."""
     path = tmp_path / 'blocks.yaml'
     path.write_text('/**:\n  ros__parameters:\n    modes: 4\n    plant.modes: 4\n'
-                    '    plant.damping_ratio: 0.002\n    controller.check_modes: 4\n'
+                    '    plant.damping_ratio: 0.002\n    beam.damping_ratio: 0.002\n'
+                    '    controller.check_modes: 4\n'
                     '/**/observer_node:\n  ros__parameters:\n    observer.rate: 500.0\n'
                     '/**/controller_node:\n  ros__parameters:\n'
                     '    controller.estimate_timeout: 0.125\n')

@@ -20,7 +20,8 @@ def test_demo_control_prints_both_energies_and_the_controller_damps(ros_environm
     proc = subprocess.run(
         [sys.executable, '-m', 'beam_observer.ros.demo', '--control', '--config',
          os.path.join(ROOT, 'config', 'beam.yaml'), '--t-end', '2', '--rtf', '0.1',
-         '-p', 'plant.damping_ratio:=0.002', '--plot', str(plot),
+         '-p', 'plant.damping_ratio:=0.002', '-p', 'beam.damping_ratio:=0.002',
+         '--plot', str(plot),
          *(['--composed'] if composed else [])],
         capture_output=True, text=True, timeout=600, cwd=ROOT)
     out = proc.stdout

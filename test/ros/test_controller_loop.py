@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 FOUR = ('plant', 'observer', 'monitor', 'controller')
 # Free vibration from the paper's start on a lightly damped 100-mode beam (zeta = 0.002:
 # bare aluminium), the default controller (modes 1-4 weighted), 1/4 real time.
-LOOP = {'modes': 16, 'plant.modes': 100, 'plant.damping_ratio': 0.002,
+LOOP = {'modes': 16, 'plant.modes': 100, 'plant.damping_ratio': 0.002, 'beam.damping_ratio': 0.002,
         'plant.input.kind': 'command', 'observer.publish': 'sample'}
 HORIZON = 2.0
 
@@ -97,7 +97,7 @@ def test_controller_true_with_the_shipped_config_closes_a_working_loop(ros_conte
     horizon = 1.5
     with Pipeline(ros_context, {}, namespace='loop_shipped', nodes=FOUR, **views) as pipe:
         assert pipe.plant.settings['plant.damping_ratio'] == 0.002
-        assert pipe.controller.settings['plant.damping_ratio'] == 0.002
+        assert pipe.controller.settings['beam.damping_ratio'] == 0.002
         rec = pipe.record('true_state', JointState, QoSProfile(
             depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT), transform=lambda m: (
                 m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,

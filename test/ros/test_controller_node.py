@@ -617,7 +617,7 @@ def test_the_default_max_delay_is_the_longest_delay_the_default_design_survives(
     from beam_observer.config.settings import param
     from beam_observer.core.command_policy import ControllerDesign
     assert param('controller.max_delay').default == 3
-    st = Settings({'observer.publish': 'sample', 'plant.damping_ratio': 0.002},
+    st = Settings({'observer.publish': 'sample', 'beam.damping_ratio': 0.002},
                   node='controller')
     design = ControllerDesign.from_settings(st)     # checks 1 .. 3: stable
     assert sorted(design.delay_abscissas) == [1, 2, 3]
@@ -646,6 +646,43 @@ def test_the_shipped_config_starts_the_controller(ros_environment, tmp_path):
         assert p.proc.poll() is None, p.output()
         assert 'u = -K zbar on 16 observer modes' in p.output(), p.output()
         assert '0 destabilised' in p.output(), p.output()
+    finally:
+        code = p.stop()
+    assert code == 0, p.output()
+
+
+def test_a_calibrated_file_gives_the_controller_its_model_damping(ros_environment, tmp_path):
+    """
+    ``--params-file config/beam.yaml --params-file calibrated.yaml`` (issue 21.2).
+
+    The controller designs and checks on the model's ``beam.damping_ratio`` (not the
+    plant's).  The file `identify` writes repeats it in a ``/**/controller_node``
+    block: rcl applies config/beam.yaml's own block of the controller after every
+    ``/**``, so a ``/**`` alone would leave the controller at 0.002.
+    """
+    import time
+    import types
+    from beam_observer.studies.identify.report import parameter_file_text
+    result = types.SimpleNamespace(
+        values=lambda: {'beam.body_mass': 0.5, 'beam.damping_ratio': 0.0031}, dt=1e-3,
+        n_samples=100, every=1, modes=20, nfev=3, seconds=1.0, residual_rms=1e-5,
+        residual_rms_start=1.0, names=['beam.body_mass', 'beam.damping_ratio'],
+        start=[0.5, 1e-3], value=[0.5, 0.0031], stderr=[1e-6, 1e-6], identified=[True, True],
+        unidentified=[], warnings=[])
+    record = types.SimpleNamespace(source='test', t=np.zeros(100), duration=0.1,
+                                   input_names=['body_force'], output_names=['y'])
+    calibrated = tmp_path / 'calibrated.yaml'
+    calibrated.write_text(parameter_file_text(result, record))
+    p = NodeProcess(node_executable('controller_node'),
+                    ['--params-file', CONFIG, '--params-file', str(calibrated)],
+                    log_path=str(tmp_path / 'calibrated.log'))
+    try:
+        deadline = time.monotonic() + 120
+        while ('u = -K zbar on' not in p.output() and p.proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.2)
+        assert p.proc.poll() is None, p.output()
+        assert 'zeta = 0.0031' in p.output() and 'zeta = 0.002,' not in p.output(), p.output()
     finally:
         code = p.stop()
     assert code == 0, p.output()

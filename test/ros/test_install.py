@@ -227,9 +227,13 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
                 assert overrides['plant.publish_clock'] is sim
             if node['executable'] in ('controller_node', 'observer_node'):
                 assert overrides.get('observer.publish') == ('sample' if controller else None)
-            if node['executable'] in ('controller_node', 'plant_node'):
-                damping = float(given.get('damping_ratio', 0.002)) if controller else None
+            # one damping: the plant's, and the model's of the observer and the controller
+            damping = float(given.get('damping_ratio', 0.002)) if controller else None
+            if node['executable'] == 'plant_node':
                 assert overrides.get('plant.damping_ratio') == damping, given
+            if node['executable'] in ('controller_node', 'observer_node'):
+                assert overrides.get('beam.damping_ratio') == damping, given
+                assert 'plant.damping_ratio' not in overrides, given
         notes = [a.kwargs['msg'] for a in built if type(a).__name__ == 'LogInfo']
         # the controller's damping, and its simulated time when use_sim_time is not given
         assert len(notes) == ((controller and 'damping_ratio' not in given)

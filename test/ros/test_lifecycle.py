@@ -29,7 +29,8 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 FAST = {'plant.real_time_factor': 20.0}
 MATCHED = {'modes': 16, 'plant.modes': 16, 'observer.method': 'sampled'}
 # a loop the controller's spillover check accepts (test_composed.SMALL)
-LOOP = {'modes': 4, 'plant.modes': 4, 'plant.damping_ratio': 0.002, 'controller.check_modes': 4,
+LOOP = {'modes': 4, 'plant.modes': 4, 'plant.damping_ratio': 0.002, 'beam.damping_ratio': 0.002,
+        'controller.check_modes': 4,
         'observer.publish': 'sample'}
 
 

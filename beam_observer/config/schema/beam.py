@@ -33,8 +33,9 @@ SCHEMA = (
           low=0.0, high=100.0, low_open=True, owners=NODES),
     Param('beam.damping_ratio', 0.0, float,
           "the model's modal damping: 2 zeta omega_j on every model mode, used by every "
-          "observer method (0: the paper's lossless beam; identify writes it); the plant's "
-          'own damping is plant.damping_ratio', low=0.0, high=1.0, high_open=True,
+          "observer method, and the controller's design and check (0: the paper's lossless "
+          "beam; identify writes it); the plant's own damping is plant.damping_ratio",
+          low=0.0, high=1.0, high_open=True,
           owners=(OBSERVER,),
           why='underdamped modes (below 1, critical damping); structures: 0.001 .. 0.05'),
     Param('modes', 16, int, 'number of modes N', low=1, high=1000),

@@ -24,7 +24,7 @@ import numpy as np
 CONTROLLER_READS = frozenset(
     [f'beam.{key}' for key in BEAM_KEYS]
     + ['modes', 'output_model', 'observer.rate', 'observer.method', 'observer.gains',
-       'observer.publish', 'plant.input_limits', 'plant.damping_ratio'])
+       'observer.publish', 'plant.input_limits', 'beam.damping_ratio'])
 # ... and, like every node, these (run-time ones stay run-time in the controller)
 CONTROLLER_GENERIC = frozenset(('qos.depth', 'diagnostics.period', 'executor', 'autostart'))
 # Range of the LQR weights: at most 1e9, input weights at least 1e-9 (R > 0), so that

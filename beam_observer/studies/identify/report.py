@@ -54,6 +54,13 @@ def parameter_file_text(result, record, config=''):
                          + (f' {unit}' if unit else ''))
     if not values:
         lines.append('    {}')
+    if 'beam.damping_ratio' in values:
+        # config/beam.yaml gives controller_node a damping of its own in a block of its
+        # own, which rcl applies after every /** block, a later file's included
+        lines += ['# the same model damping for controller_node (its own block in '
+                  'config/beam.yaml would win over /**)',
+                  '/**/controller_node:', '  ros__parameters:', '    beam:',
+                  f'      damping_ratio: {values["beam.damping_ratio"]!r}']
     return '\n'.join(lines) + '\n'
 
 
