@@ -635,20 +635,25 @@ def test_the_shipped_config_starts_the_controller(ros_environment, tmp_path):
     the observer's per-sample publishing and the damping its check assumes: it starts,
     logs its design, runs and stops cleanly.
     """
+    out = _started_controller(['--params-file', CONFIG], tmp_path / 'shipped.log')
+    assert 'u = -K zbar on 16 observer modes' in out and '0 destabilised' in out, out
+
+
+def _started_controller(ros_args, log_path):
+    """Start controller_node with `ros_args`, wait for its design, stop it (exit 0); its log."""
     import time
-    p = NodeProcess(node_executable('controller_node'), ['--params-file', CONFIG],
-                    log_path=str(tmp_path / 'shipped.log'))
+    p = NodeProcess(node_executable('controller_node'), ros_args, log_path=str(log_path))
     try:
         deadline = time.monotonic() + 120
         while ('u = -K zbar on' not in p.output() and p.proc.poll() is None
                and time.monotonic() < deadline):
             time.sleep(0.2)
         assert p.proc.poll() is None, p.output()
-        assert 'u = -K zbar on 16 observer modes' in p.output(), p.output()
-        assert '0 destabilised' in p.output(), p.output()
+        out = p.output()
     finally:
         code = p.stop()
     assert code == 0, p.output()
+    return out
 
 
 def test_a_calibrated_file_gives_the_controller_its_model_damping(ros_environment, tmp_path):
@@ -660,7 +665,6 @@ def test_a_calibrated_file_gives_the_controller_its_model_damping(ros_environmen
     block: rcl applies config/beam.yaml's own block of the controller after every
     ``/**``, so a ``/**`` alone would leave the controller at 0.002.
     """
-    import time
     import types
     from beam_observer.studies.identify.report import parameter_file_text
     result = types.SimpleNamespace(
@@ -673,16 +677,6 @@ def test_a_calibrated_file_gives_the_controller_its_model_damping(ros_environmen
                                    input_names=['body_force'], output_names=['y'])
     calibrated = tmp_path / 'calibrated.yaml'
     calibrated.write_text(parameter_file_text(result, record))
-    p = NodeProcess(node_executable('controller_node'),
-                    ['--params-file', CONFIG, '--params-file', str(calibrated)],
-                    log_path=str(tmp_path / 'calibrated.log'))
-    try:
-        deadline = time.monotonic() + 120
-        while ('u = -K zbar on' not in p.output() and p.proc.poll() is None
-               and time.monotonic() < deadline):
-            time.sleep(0.2)
-        assert p.proc.poll() is None, p.output()
-        assert 'zeta = 0.0031' in p.output() and 'zeta = 0.002,' not in p.output(), p.output()
-    finally:
-        code = p.stop()
-    assert code == 0, p.output()
+    out = _started_controller(['--params-file', CONFIG, '--params-file', str(calibrated)],
+                              tmp_path / 'calibrated.log')
+    assert 'zeta = 0.0031' in out and 'zeta = 0.002,' not in out, out
