@@ -177,8 +177,10 @@ def main(argv=None):
     plant_system = st.plant_system(npl)
     observer_system = st.system(n)
     limits = st.input_limits()
+    # as controller_node designs it: on the model's damping (beam.damping_ratio = zeta)
     k_gain = design_lqr(observer_system, dt, DEFAULT_MODE_WEIGHTS,
-                        default_input_weights(plant_system.n_inputs, limits.tolist()))
+                        default_input_weights(plant_system.n_inputs, limits.tolist()),
+                        damping_ratio=zeta)
     low = list(range(4))
     high = list(range(n, npl))
     times = [float(x) for x in np.arange(0.0, args.free_seconds + 1e-9, 10.0)]
@@ -193,7 +195,7 @@ def main(argv=None):
         sine = st.input_signal()
         for label, gain in (('open', np.zeros_like(k_gain)), ('closed', k_gain)):
             r = _free_and_forced(plant_system, observer_system, st.gains, gain, dt, limits,
-                                 zeta, (0.0,), sine, args.sine_seconds, low)
+                                 zeta, (0.0,), sine, args.sine_seconds, low, model_zeta=zeta)
             off[label] = r['rms']
         print(f'offline RMS w(l0): open {off["open"]:.4g} m, closed {off["closed"]:.4g} m '
               f'({time.monotonic() - t0:.0f} s)', flush=True)
@@ -202,7 +204,7 @@ def main(argv=None):
         plant = ModalPlant(plant_system, dt, paper_start(plant_system.omega),
                            damping_ratio=zeta)
         tt, _, _, e, _ = simulate_closed_loop(
-            plant, Observer(observer_system, st.gains, dt), k_gain,
+            plant, Observer(observer_system, st.gains, dt, damping_ratio=zeta), k_gain,
             int(round(args.free_seconds / dt)), limits=limits, record=range(npl))
         at = [int(round(x / dt)) for x in times]
         off['low'] = [float(e[i, :4].sum()) for i in at]

@@ -46,10 +46,11 @@ each corrected estimate as its sample arrives (``observer.publish: sample``,
 set here for the observer and the controller: the timer's reorder window
 would delay every command by samples), and the plant (``plant.damping_ratio``)
 and the model (``beam.damping_ratio`` of the observer and the controller, whose
-design and spillover check use it) share one modal damping: ``damping_ratio:=Z``,
-else the controller's model damping of the file if above 0, else the file's
-plant damping if above 0, else 0.002 (the controller refuses every design on
-the paper's lossless beam).  If the controller cannot start (exit 2,
+design and spillover check use it) share one model damping: ``damping_ratio:=Z``,
+else the first above 0 of the file's model damping for the observer, for the
+controller, the file's plant damping, and 0.002 (the controller refuses every
+design on the paper's lossless beam); a damped plant keeps its own damping, a
+lossless one gets the model's.  If the controller cannot start (exit 2,
 one line) the launch says so when it exits and again at the end.
 
 With ``composed:=true`` the same nodes, with the same parameters, run as one

@@ -159,6 +159,15 @@ def test_damping_ratio_argument_is_shared_and_a_damped_file_is_kept(tmp_path):
                                   use_sim_time='false'))
     assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004
     assert plan.nodes['controller_node']['beam.damping_ratio'] == 0.004 and plan.notes == ()
+    # the model's damping edited in /** only (what identify writes): the observer's wins
+    # over config/beam.yaml's controller block, for both (review)
+    model = tmp_path / 'model.yaml'
+    model.write_text(open(CONFIG).read().replace(
+        'damping_ratio: 0.0         # zeta of the model', 'damping_ratio: 0.004         # zeta'))
+    plan = launch_plan(_arguments(params_file=str(model), controller='true'))
+    for name in ('observer_node', 'controller_node'):
+        assert plan.nodes[name]['beam.damping_ratio'] == 0.004, name
+    assert plan.nodes['plant_node']['plant.damping_ratio'] == 0.004
     # a file whose plant alone is damped: the model takes the plant's damping, said
     plant_only = tmp_path / 'plant_only.yaml'
     text = open(CONFIG).read()

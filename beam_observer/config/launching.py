@@ -26,11 +26,12 @@ observer and the controller, which checks it), and the plant and the model
 share one modal damping: ``damping_ratio:=Z`` if given sets the plant's
 ``plant.damping_ratio`` and the model's ``beam.damping_ratio`` (observer and
 controller: the controller designs and checks on the model's damping, not the
-plant's).  Without it the file's values are kept where they are above 0; a
-lossless model gets the file's plant damping if above 0, else
-`CONTROLLER_DAMPING` (on the paper's lossless beam the controller's spillover
-check refuses every design: it would destabilise residual modes), and a
-lossless plant the model's.  Without the controller, ``damping_ratio:=Z``
+plant's).  Without it the model's damping is the first above 0 of the file's
+``beam.damping_ratio`` for the observer (``/**``), for the controller (its own
+block), the file's ``plant.damping_ratio``, and `CONTROLLER_DAMPING` (on the
+paper's lossless beam the controller's spillover check refuses every design:
+it would destabilise residual modes); a damped plant keeps its own, a
+lossless one gets the model's.  Without the controller, ``damping_ratio:=Z``
 sets the plant's damping only.
 
 With ``composed:=true`` the same nodes run as one ``composed_node``
@@ -224,11 +225,11 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
                                                   'beam.damping_ratio'),
                  'plant_node': _file_damping(views['plant_node'], 'plant.damping_ratio')}
         if damping is None:
-            # the controller's model as the file gives it to the controller; a lossless
-            # one gets the plant's damping, else CONTROLLER_DAMPING
-            model = files['controller_node']
-            if model <= 0:
-                model = files['plant_node'] if files['plant_node'] > 0 else CONTROLLER_DAMPING
+            # the model's damping as the file gives it to the observer (its /** value:
+            # identify's, a user's edit), else the controller's (config/beam.yaml's own
+            # block), else the plant's, else CONTROLLER_DAMPING
+            model = next((z for z in (files['observer_node'], files['controller_node'],
+                                      files['plant_node']) if z > 0), CONTROLLER_DAMPING)
             plant = files['plant_node'] if files['plant_node'] > 0 else model
             if (files['observer_node'], files['controller_node'], files['plant_node']) != (
                     model, model, plant):

@@ -112,9 +112,9 @@ class ObserverNode(ManagedNode):
         self._innovation_msg = JointStateTemplate(self.output_names, n_position=n_out)
         self._read_outputs = JointStateReader(self.output_names)
         self._read_inputs = JointStateReader(self.input_names)
-        self._now_ns = clock_reader(self.get_clock())
-        if 'clock' in self.in_process:
-            self.follow_clock(self.time_floor_ns)
+        self._clock_ns = clock_reader(self.get_clock())
+        # (composed_node with a plant that drives /clock: its time, `follow_clock`)
+        self._now_ns = self._clock_ns if self.plant_time_ns is None else self._plant_now
         self.rejected = {}
         self.last_reject_reason = ''
         self._throttle = LogThrottle(5.0)
@@ -268,7 +268,12 @@ class ObserverNode(ManagedNode):
         self._log(('rejected', topic, reason),
                   f'rejected a message on {topic}: {reason}: {detail}')
 
-    time_floor_ns = 0
+    #: The simulated time of a plant of this process that drives /clock, as it last
+    #: published it (`follow_clock`); None: the node's own clock.
+    plant_time_ns = None
+
+    def _plant_now(self):
+        return self.plant_time_ns
 
     def follow_clock(self, t_ns):
         """
@@ -278,16 +283,24 @@ class ObserverNode(ManagedNode):
         sample ``y_k`` within the callback that publishes ``/clock`` at ``t_k``,
         before this node's own ``/clock`` subscription has taken it, so the clock
         would still read ``t_(k-1)`` and ``y_k`` would wait a sample to be folded
-        in.  From the first call, the node's time is the later of its clock and
-        the plant's last ``t_ns`` (which goes back with the plant's, so a restarted
-        plant still reads as a time jump).
+        in.  While the plant drives the time, the node's time is the plant's last
+        ``t_ns``: a plant that goes back (restarted) resets the estimator at once
+        (`StreamingEstimator.time_jumped_back`, before its first sample is
+        taken), and the node clock's own jump, taken later, is not a second one.
+        ``None``: the plant stopped (deactivated, cleaned up): the node clock
+        again (a bag or another simulator may drive ``/clock`` now).
         """
-        following = getattr(self, '_following', None)
-        if following is None or getattr(self, '_now_ns', None) is not following:
-            self.in_process.add('clock')         # (configure again: wrapped again)
-            clock_now = clock_reader(self.get_clock())
-            self._following = self._now_ns = lambda: max(clock_now(), self.time_floor_ns)
-        self.time_floor_ns = t_ns
+        self.plant_time_ns = t_ns
+        configured = hasattr(self, '_clock_ns') and getattr(self, 'estimator', None) is not None
+        if not configured:
+            return              # (configure picks the time source)
+        if t_ns is None:
+            self._now_ns = self._clock_ns
+            return
+        self._now_ns = self._plant_now
+        last = self.estimator.last_now_ns
+        if last is not None and t_ns < last:
+            self.get_logger().warning(self.estimator.time_jumped_back(t_ns, time.monotonic()))
 
     def on_outputs(self, raw):
         """Decode, validate and queue an output sample (`raw`: the serialized JointState)."""
@@ -368,6 +381,8 @@ class ObserverNode(ManagedNode):
     def _on_time_jump(self, jump):
         if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
             return          # ROS time switched on or off, not a jump within it
+        if self.plant_time_ns is not None:
+            return          # the plant of this process drives the time (`follow_clock`)
         if jump.delta.nanoseconds < 0 and self.estimator.last_now_ns is not None:
             self.get_logger().warning(
                 self.estimator.time_jumped_back(self._now_ns(), time.monotonic()))

@@ -135,6 +135,7 @@ class PlantNode(ManagedNode):
     """The plant simulator node (see the module docstring; a managed node: `ManagedNode`)."""
 
     _paused_wall = None             # wall time of the last deactivation
+    _in_sample = False              # handing the sample over in process (`_sample`)
 
     def __init__(self, **kwargs):
         super().__init__('plant_node', 'plant', **kwargs)
@@ -245,13 +246,15 @@ class PlantNode(ManagedNode):
         self._paused_wall = None
 
     def deactivate_node(self):
-        """Note when the plant paused (`activate_node`)."""
+        """Note when the plant paused (`activate_node`); it no longer drives the time."""
         self._paused_wall = time.monotonic()
+        self.hand_over('clock', None)       # (composed_node: `connect_clock`)
 
     def release_node(self):
         """Release the plant (cleanup, shutdown, error)."""
         self.plant = self.setup = self.projection = None
         self._paused_wall = None
+        self.hand_over('clock', None)       # (composed_node: `connect_clock`)
 
     def describe_plant(self):
         """Say which plant runs: model, modes or elements, overrides, projection."""
@@ -332,7 +335,10 @@ class PlantNode(ManagedNode):
                        f'plant.input_limits {self.limits.tolist()}: clipped '
                        f'({self.clipped_commands} commands clipped)')
         self.command = u
-        self.command_time = self.plant.time
+        # The time it first applies from, which plant.command_timeout counts from: a
+        # command handed over in process within a sample (composed_node) arrives before
+        # the plant steps past t_k, one over DDS after: both first apply at t_(k+1).
+        self.command_time = self.plant.time + (self.plant.dt if self._in_sample else 0.0)
 
     def _expire_command(self, t):
         """Drop the command in force if it is older than ``plant.command_timeout`` at `t`."""
@@ -468,9 +474,13 @@ class PlantNode(ManagedNode):
         # sample from then); true_state's projection is not even computed.
         # composed_node with the observer: handed over in process (`hand_over`), the
         # input first (the observer holds it from t_k), then the output.
-        self._send(self.pub_inputs, 'inputs', self._inputs_msg, t_ns, 'effort', lambda: u)
-        self._send(self.pub_outputs, 'outputs', self._outputs_msg, t_ns, 'position',
-                   plant.output)
+        self._in_sample = True
+        try:
+            self._send(self.pub_inputs, 'inputs', self._inputs_msg, t_ns, 'effort', lambda: u)
+            self._send(self.pub_outputs, 'outputs', self._outputs_msg, t_ns, 'position',
+                       plant.output)
+        finally:
+            self._in_sample = False
         rate = self.settings['marker.rate']
         marker = (rate > 0 and t_ns >= self._next_marker_ns
                   and self.pub_marker.get_subscription_count())   # volatile: no one would get it

@@ -104,14 +104,19 @@ def body_displacement(system, xi):
 
 
 def _free_and_forced(plant_system, observer_system, gains, K, dt, limits, zeta, times,
-                     sine, sine_seconds, record_modes):
-    """One controller: free vibration (energies of `record_modes` at `times`) and the sine."""
+                     sine, sine_seconds, record_modes, model_zeta=0.0):
+    """
+    One controller: free vibration (energies of `record_modes` at `times`) and the sine.
+
+    `zeta`: the plant's damping; `model_zeta`: the observer model's
+    (``beam.damping_ratio``; 0: the paper's lossless model).
+    """
     from beam_observer.core.observer import Observer
     from beam_observer.core.plant import ModalPlant
     from beam_observer.core.projection import paper_start
     steps = int(round(max(times) / dt))
     plant = ModalPlant(plant_system, dt, paper_start(plant_system.omega), damping_ratio=zeta)
-    obs = Observer(observer_system, gains, dt)
+    obs = Observer(observer_system, gains, dt, damping_ratio=model_zeta)
     t, energy, _, modes, clipped = simulate_closed_loop(plant, obs, K, steps, limits=limits,
                                                         record=record_modes)
     at = [int(round(x / dt)) for x in times]
@@ -119,7 +124,7 @@ def _free_and_forced(plant_system, observer_system, gains, K, dt, limits, zeta, 
             'energy_total': [float(energy[i]) for i in at], 'clipped_free': clipped,
             't': t, 'modes_energy': modes.sum(axis=1)}
     plant = ModalPlant(plant_system, dt, None, damping_ratio=zeta)
-    obs = Observer(observer_system, gains, dt)
+    obs = Observer(observer_system, gains, dt, damping_ratio=model_zeta)
     n = int(round(sine_seconds / dt))
     w = np.empty(n)
     command = np.zeros(observer_system.n_inputs)

@@ -91,9 +91,12 @@ def test_composed_loop_takes_no_sample_and_no_command_over_dds(ros_context):
     steps past t_k+1), and a probe on ``outputs`` and ``inputs`` still gets them over
     DDS, as one on ``estimate`` does.
     """
+    # a command times out after one period: in process, each one holds until the next
+    # (it first applies at t_k+1 wherever it arrives from: review of e095c27)
     with Pipeline(ros_context, SMALL, namespace='composed_all',
                   nodes=('plant', 'observer', 'controller'),
-                  plant={'plant.real_time_factor': 0.5}, composed=True) as pipe:
+                  plant={'plant.real_time_factor': 0.5, 'plant.command_timeout': 0.001},
+                  composed=True) as pipe:
         assert pipe.connected == ['inputs', 'outputs', 'estimate', 'commands']
         taken = {s.topic_name for node in pipe.nodes.values() for s in node.subscriptions}
         for node, topic in ((pipe.observer, 'outputs'), (pipe.observer, 'inputs'),
@@ -111,6 +114,8 @@ def test_composed_loop_takes_no_sample_and_no_command_over_dds(ros_context):
         assert pipe.spin_until(lambda: len(commands) > 400 and len(inputs) > 400, 120), \
             (len(commands), len(inputs))
         pipe.spin_until(lambda: False, 0.3)
+        timed_out = pipe.plant.timed_out_commands
+    assert timed_out == 0, timed_out
     applied = dict(inputs.messages)
     answered = [(s, u) for s, what, u in commands.messages if what == 'command']
     checked = [(s, u) for s, u in answered if s + h_ns in applied]
@@ -119,6 +124,32 @@ def test_composed_loop_takes_no_sample_and_no_command_over_dds(ros_context):
     shift = {d: sum(applied.get(s + d * h_ns) == u for s, u in checked) for d in range(4)}
     assert not late, (len(late), len(checked), shift)     # each acts from the next sample
     assert len(outputs) > 300 and len(estimates) > 300
+
+
+def test_composed_plant_restart_resets_the_observer_before_its_first_sample(ros_context):
+    """
+    The plant cleaned up, configured and activated again: simulated time starts at 0.
+
+    The observer follows the plant's time in process (`connect_clock`): it resets at
+    the plant's first sample of the new run, refuses none of its samples as old or
+    late (its own clock, one take behind, still read the old time), resets once, and
+    its estimates start again at stamp 0.
+    """
+    with Pipeline(ros_context, SMALL, namespace='composed_restart',
+                  nodes=('plant', 'observer'), plant={'plant.real_time_factor': 0.5},
+                  composed=True) as pipe:
+        estimates = pipe.record('estimate', JointState, RELIABLE, _stamped)
+        assert pipe.spin_until(lambda: len(estimates) > 100, 60), len(estimates)
+        for label in ('deactivate', 'cleanup', 'configure', 'activate'):
+            assert pipe.transition(label, ['plant']) == {'plant': True}, label
+        before = len(estimates)
+        assert pipe.spin_until(lambda: len(estimates) > before + 100, 60)
+        rejected = dict(pipe.observer.rejected)
+        resets = pipe.observer.reset_count
+    stamps = [s for s, _ in estimates.messages[before:]]
+    assert not rejected, rejected
+    assert resets == 1, resets
+    assert min(stamps) == 0 and stamps == sorted(stamps), stamps[:5]
 
 
 def test_parameter_blocks_apply_per_node_as_when_run_alone(ros_context, tmp_path):

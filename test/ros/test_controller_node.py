@@ -679,4 +679,6 @@ def test_a_calibrated_file_gives_the_controller_its_model_damping(ros_environmen
     calibrated.write_text(parameter_file_text(result, record))
     out = _started_controller(['--params-file', CONFIG, '--params-file', str(calibrated)],
                               tmp_path / 'calibrated.log')
-    assert 'zeta = 0.0031' in out and 'zeta = 0.002,' not in out, out
+    import re
+    said = re.findall(r'zeta = ([0-9.e+-]+)', out)
+    assert said and set(said) == {'0.0031'}, (said, out)
