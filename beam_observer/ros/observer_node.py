@@ -271,6 +271,7 @@ class ObserverNode(ManagedNode):
     #: The simulated time of a plant of this process that drives /clock, as it last
     #: published it (`follow_clock`); None: the node's own clock.
     plant_time_ns = None
+    _clock_ns = None                # the node clock's reader (set by configure)
 
     def _plant_now(self):
         return self.plant_time_ns
@@ -291,9 +292,8 @@ class ObserverNode(ManagedNode):
         again (a bag or another simulator may drive ``/clock`` now).
         """
         self.plant_time_ns = t_ns
-        configured = hasattr(self, '_clock_ns') and getattr(self, 'estimator', None) is not None
-        if not configured:
-            return              # (configure picks the time source)
+        if self._clock_ns is None:
+            return              # not configured yet: configure picks the time source
         if t_ns is None:
             self._now_ns = self._clock_ns
             return
