@@ -154,6 +154,9 @@ def connect(publisher, topic: str, taker, handler: str) -> bool:
         return False
     for subscription in [s for s in taker.subscriptions if s.topic_name == name]:
         taker.destroy_subscription(subscription)
+        for attr, value in list(vars(taker).items()):    # (e.g. the plant's sub_commands)
+            if value is subscription:
+                setattr(taker, attr, None)
     taker.in_process.add(topic)
     callback = getattr(taker, handler)
 
@@ -161,6 +164,7 @@ def connect(publisher, topic: str, taker, handler: str) -> bool:
         if taker.lifecycle_active:         # an inactive node takes nothing
             callback(raw)
     consume.__wrapped__ = callback
+    consume.taker = taker
     publisher.consumers.setdefault(topic, []).append(consume)
     taker.get_logger().info(
         f'{name} from {publisher.get_fully_qualified_name()} in this process: taken '

@@ -400,9 +400,11 @@ class PlantNode(ManagedNode):
                     f'waiting for {need} subscriber(s) on each of {", ".join(WAIT_TOPICS)} '
                     f'before simulated time starts (plant.wait_for_subscribers; at most '
                     f'{st["plant.wait_timeout"]:g} s, plant.wait_timeout)')
-        # (a node of this process handed the topic counts as a subscription: composed_node)
+        # (an active node of this process handed the topic counts as a subscription:
+        # composed_node; one not activated yet would lose the first samples)
         counts = {name: getattr(self, attr).get_subscription_count()
-                  + len(self.consumers.get(name, ()))
+                  + sum(1 for consume in self.consumers.get(name, ())
+                        if getattr(consume, 'taker', self).lifecycle_active)
                   for name, attr in WAIT_TOPICS.items()}
         missing = [f'{name} ({n})' for name, n in counts.items() if n < need]
         if missing:

@@ -98,6 +98,7 @@ def test_composed_loop_takes_no_sample_and_no_command_over_dds(ros_context):
                   plant={'plant.real_time_factor': 0.5, 'plant.command_timeout': 0.001},
                   composed=True) as pipe:
         assert pipe.connected == ['inputs', 'outputs', 'estimate', 'commands']
+        assert pipe.plant.sub_commands is None              # destroyed, not left dangling
         taken = {s.topic_name for node in pipe.nodes.values() for s in node.subscriptions}
         for node, topic in ((pipe.observer, 'outputs'), (pipe.observer, 'inputs'),
                             (pipe.plant, 'commands'), (pipe.controller, 'estimate')):
@@ -150,6 +151,31 @@ def test_composed_plant_restart_resets_the_observer_before_its_first_sample(ros_
     assert not rejected, rejected
     assert resets == 1, resets
     assert min(stamps) == 0 and stamps == sorted(stamps), stamps[:5]
+
+
+def test_composed_plant_waits_for_its_in_process_observer_to_be_active(ros_context):
+    """
+    ``plant.wait_for_subscribers``: an observer handed the samples counts once active.
+
+    Managed nodes (``autostart: False``) activated plant first: the plant waits (the
+    observer is configured but inactive, it would drop the first samples), then starts
+    when the observer is activated, and the observer's first estimate is the sample at 0.
+    """
+    with Pipeline(ros_context, {**SMALL, 'autostart': False}, namespace='composed_wait',
+                  nodes=('plant', 'observer'),
+                  plant={'plant.real_time_factor': 0.5, 'plant.wait_for_subscribers': 1,
+                         'plant.wait_timeout': 60.0}, composed=True) as pipe:
+        assert all(pipe.transition('configure').values())
+        true_state = pipe.record('true_state', JointState, sample_qos(pipe.plant.settings),
+                                 _stamped)
+        estimates = pipe.record('estimate', JointState, RELIABLE, _stamped)
+        assert pipe.transition('activate', ['plant']) == {'plant': True}
+        pipe.spin_until(lambda: False, 1.5)
+        assert pipe.plant.step_index == 0 and not true_state.messages
+        assert pipe.transition('activate', ['observer']) == {'observer': True}
+        # well before plant.wait_timeout (60 s): started by the active observer
+        assert pipe.spin_until(lambda: len(estimates) > 50, 20), len(estimates)
+    assert estimates.messages[0][0] == 0, estimates.messages[:3]
 
 
 def test_parameter_blocks_apply_per_node_as_when_run_alone(ros_context, tmp_path):
