@@ -64,7 +64,11 @@ def _initial_errors(values):
 
 
 def test_the_first_matched_error_is_the_initial_one(ros_context):
-    values = {'modes': 8, 'plant.modes': 24, 'plant.wait_for_subscribers': 1}
+    # observer.publish: sample, as the demo runs it: the timer on simulated time first
+    # fires at t = h and may fold the samples at 0 and h in one tick, publishing only the
+    # later (stop 24's test_demo failure; a colcon-stage failure of stop 26's CI)
+    values = {'modes': 8, 'plant.modes': 24, 'plant.wait_for_subscribers': 1,
+              'observer.publish': 'sample'}
     with Pipeline(ros_context, values, namespace='start_matched') as pipe:
         errors = pipe.record('error', JointState, qos=RELIABLE, transform=lambda m: (
             m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
