@@ -33,14 +33,14 @@ demo: $(STAMP)
 # vibration energy each second and writes demo_control.png.  The beam is lightly
 # damped (zeta = 0.002, bare aluminium): on the lossless beam the controller's
 # spillover check finds residual modes that grow, and it refuses to start.  At
-# 0.2x real time (about 2 min): the loop must answer each sample within one
-# period, which a loaded machine does not at 1x (the controller's `delay` status
-# says so; docs/control.md "The loop in one process").  Each run is one
-# composed_node process (the nodes on one executor, the estimate handed to the
-# controller in process).
+# 1x real time (about 35 s): each run is one composed_node process (the nodes on
+# one executor, the whole loop handed over in process), which answers each sample
+# within one period (the controller's `delay` status says how many did not; on a
+# loaded machine pass RTF=0.2; docs/control.md "The loop in one process").
+RTF ?= 1
 demo-control: $(STAMP)
 	$(PY) -m beam_observer.ros.demo --control --composed --config config/beam.yaml --t-end 10 \
-	    --rtf 0.2 -p plant.damping_ratio:=0.002 -p beam.damping_ratio:=0.002 --plot demo_control.png
+	    --rtf $(RTF) -p plant.damping_ratio:=0.002 -p beam.damping_ratio:=0.002 --plot demo_control.png
 
 # The paper's experiment offline (N = 16, gamma in {0.8, 6, 12}), sampled at 1 ms.
 paper: $(STAMP)

@@ -12,7 +12,7 @@ with ``git worktree add --detach OLD_TREE OLD_REV`` if ``--old-tree`` does
 not exist), and its results go into ``RESULTS_MANUAL.md``.  It still has
 ``NAME``, ``TITLE`` and ``run()`` for `run.py`.
 
-Three cases per round, each as separate processes on a private domain on
+Four cases per round, each as separate processes on a private domain on
 the wall clock:
 
 - **new**: ``plant_node``, ``observer_node`` and ``monitor_node`` of this
@@ -28,7 +28,12 @@ the wall clock:
   which would shadow ``PYTHONPATH``);
 - **talker**: the bare tutorial talker of ``executor_cpu.py`` (``rclpy.spin``,
   i.e. a ``SingleThreadedExecutor``, one 1 kHz timer building and publishing
-  a typed ``JointState`` with 40 names), with one subscriber (this process).
+  a typed ``JointState`` with 40 names), with one subscriber (this process);
+- **floor**: this checkout's ``plant_node`` with the bare observer and
+  monitor of ``floor_nodes.py`` (the same topics and QoS, raw takes, empty
+  callbacks, the observer's 1 kHz timer publishing a pre-encoded estimate):
+  the least rclpy and Fast DDS charge for the two nodes' wire work; a node's
+  CPU per event less its floor's is what the package's own code costs.
 
 CPU per process is user + system time from ``/proc/PID/stat`` over the
 window divided by the wall time; rates from the nodes' ``/diagnostics``
@@ -139,12 +144,58 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
         listener.close()
 
 
-def measure_rounds(rounds, window, old_tree, log=None):
-    """Run old, new and talker `rounds` times, the order reversed every other round."""
+def measure_floor(window, modes=40, warmup=1.0):
+    """
+    Run this checkout's plant with the bare floor observer and monitor (`floor_nodes`).
+
+    Returns
+    -------
+    dict
+        As `measure_pipeline`; the floor nodes report no counters, so their
+        ``rate`` is the plant's steps per second (one sample each per step).
+
+    """
+    from bench_pipeline_scaling import _rate, Listener, measure_window
+    from beam_observer.testing import Process
+    from ros_run import environment
+    work = tempfile.mkdtemp(prefix='beam_nodefloor_')
+    env = environment(work)
+    env['PYTHONPATH'] = REPO + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
+    procs = {}
+    listener = Listener(int(env['ROS_DOMAIN_ID']))
+    try:
+        for name, kind in (('observer_node', 'observer'), ('monitor_node', 'monitor')):
+            argv = [sys.executable, os.path.join(HERE, 'floor_nodes.py'), kind,
+                    '--ros-args', '-r', '__ns:=/beam']
+            procs[name] = Process(argv, env, os.path.join(work, f'floor_{kind}.log'))
+        argv = [sys.executable, '-P', '-c', LAUNCH.format(node='plant_node'), '--ros-args',
+                '-r', '__ns:=/beam', '-p', f'modes:={modes}', '-p',
+                f'plant.modes:={max(100, modes)}', '-p', 'diagnostics.period:=0.5',
+                '-p', 'use_sim_time:=false']
+        procs['plant_node'] = Process(argv, env, os.path.join(work, 'plant_node.log'))
+        if not listener.spin_for(60.0, lambda: len(listener.records['plant_node']) >= 2):
+            logs = '\n'.join(p.output()[-1500:] for p in procs.values())
+            raise RuntimeError(f'the floor case did not start:\n{logs}')
+        t0, t1, cpu, other = measure_window(listener, procs, window, warmup)
+        rate = _rate(listener.records['plant_node'], t0, t1)
+        out = {'load': os.getloadavg()[0], 'other': other}
+        for n in NODES:
+            out[n] = {'cpu': cpu[n], 'rate': rate, 'imported': '-'}
+        return out
+    finally:
+        for p in procs.values():
+            p.stop()
+        listener.close()
+
+
+def measure_rounds(rounds, window, old_tree, log=None, floor=True):
+    """Run old, new, talker (and floor) `rounds` times, the order reversed every other round."""
     from executor_cpu import measure_talker, run_round
     cases = {'old': lambda: measure_pipeline(old_tree, window),      # this order, then reversed
              'new': lambda: measure_pipeline(REPO, window),
              'talker': lambda: measure_talker(window)}
+    if floor:
+        cases['floor'] = lambda: measure_floor(window)
     results = []
     for rnd in range(rounds):
         out, order = run_round(cases, rnd, log)
@@ -253,7 +304,38 @@ def tables_and_goals(results):
              f"new {totals['new']:.2f} cores measured (old {totals['old']:.2f}); at 1 kHz "
              f"from the CPU per event: new {per_event_total['new']:.2f} "
              f"(old {per_event_total['old']:.2f})")]
-    return [per_node, pipe], goals
+    tables = [per_node, pipe]
+    if all('floor' in r for r in results):
+        tables.append(floor_table(results, tk_per))
+    return tables, goals
+
+
+def floor_table(results, tk_per):
+    """
+    Tabulate the observer and the monitor against their rclpy floors (`floor_nodes`), per event.
+
+    The floor case runs the same plant; its observer and monitor do only the
+    takes, the timer and the publish.  Per round: the node's CPU per event,
+    its floor's, the difference (the package's own code per sample), the
+    floor against the talker, and what the 0.6x-talker goal leaves for the
+    package's code above the floor (0.6 x talker - floor).
+    """
+    table = Table(['node', 'CPU per event: node (new)', 'floor', 'node / floor',
+                   "node - floor (the package's code)", 'floor / talker',
+                   'left by the 0.6x-talker goal above the floor', 'load floor (per round)'],
+                  caption='Observer and monitor against a bare rclpy node with the same topics '
+                          '(`floor_nodes.py`, beside the same plant in its own case), CPU per '
+                          "event (the plant's steps), median [min - max]:")
+    for node in NODES[1:]:
+        new = [r['new'][node]['cpu'] / events(r['new'], node) for r in results]
+        floor = [r['floor'][node]['cpu'] / r['floor'][node]['rate'] for r in results]
+        table.add(node.replace('_node', ''), _spread(new, _us), _spread(floor, _us),
+                  _spread([a / b for a, b in zip(new, floor)], _ratio),
+                  _spread([a - b for a, b in zip(new, floor)], _us),
+                  _spread([a / b for a, b in zip(floor, tk_per)], _ratio),
+                  _spread([0.6 * t - b for t, b in zip(tk_per, floor)], _us),
+                  _loads([r['floor']['load'] for r in results]))
+    return table
 
 
 def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_REV, log=None):

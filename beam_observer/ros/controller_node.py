@@ -93,7 +93,8 @@ from beam_observer.recorded.templates import Float64MultiArrayTemplate, Template
 from beam_observer.ros import diagnostics
 from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.messages import read_vector, SampleError
-from beam_observer.ros.params import create_publisher, declare_settings, set_parameters_callback
+from beam_observer.ros.params import (
+    create_publisher, declare_settings, set_parameters_callback, Subscribed)
 from beam_observer.ros.runner import run
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -150,13 +151,15 @@ class ControllerNode(ManagedNode):
 
         reliable = QoSProfile(depth=DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                               history=HistoryPolicy.KEEP_LAST)
+        # subscriber counts kept by the matched events (params.Subscribed)
+        self._commands_subscribed, self._stamped_subscribed = Subscribed(), Subscribed()
         self.pub_commands = create_publisher(self, Float64MultiArray, 'commands', reliable,
-                                             managed=True)
+                                             managed=True, subscribed=self._commands_subscribed)
         self.pub_stamped = create_publisher(self, JointState, 'commands_stamped',
                                             QoSProfile(depth=st['qos.depth'],
                                                        reliability=ReliabilityPolicy.RELIABLE,
                                                        history=HistoryPolicy.KEEP_LAST),
-                                            managed=True)
+                                            managed=True, subscribed=self._stamped_subscribed)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         if 'estimate' not in self.in_process:     # (composed_node: handed over)
             self.create_subscription(JointState, 'estimate', self.on_estimate, reliable,
@@ -301,9 +304,9 @@ class ControllerNode(ManagedNode):
         raw = self._command.fill(u)
         # composed_node with the plant: handed over in process; over DDS as well when
         # someone else subscribes (a plant of another process, `record`)
-        if not self.hand_over('commands', raw) or self.pub_commands.get_subscription_count():
+        if not self.hand_over('commands', raw) or self._commands_subscribed():
             self.pub_commands.publish(raw)
-        if self.pub_stamped.get_subscription_count():
+        if self._stamped_subscribed():
             self.pub_stamped.publish(self._stamped.fill(what, stamp, effort=u))
 
     def freshness(self):

@@ -64,8 +64,8 @@ from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.messages import cut, describe_names, read_vector, SampleError
 from beam_observer.ros.params import (
     create_publisher, create_subscription, declare_settings, result_qos, sample_qos,
-    set_parameters_callback)
-from beam_observer.ros.runner import message_info_callback, run, Subscribed
+    set_parameters_callback, Subscribed)
+from beam_observer.ros.runner import message_info_callback, run
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -131,17 +131,19 @@ class MonitorNode(ManagedNode):
                                       message_info_callback(self.on_estimate), qos, raw=True)
         self.sources = {'true_state': SingleSource('true_state', sub_true),
                         'estimate': SingleSource('estimate', sub_est)}
+        # each result only while subscribed (its matched event: params.Subscribed)
+        self._subscribed = norm, error, state, defl = [Subscribed() for _ in range(4)]
         self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings),
-                                         overridable=True, managed=True)
+                                         overridable=True, managed=True, subscribed=norm)
         self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings),
-                                          overridable=True, managed=True)
+                                          overridable=True, managed=True, subscribed=error)
         self.pub_state = create_publisher(self, Float64, 'state_error_sq',
-                                          result_qos(self.settings), managed=True)
+                                          result_qos(self.settings), managed=True,
+                                          subscribed=state)
         self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
-                                               result_qos(self.settings), managed=True)
+                                               result_qos(self.settings), managed=True,
+                                               subscribed=defl)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        self._subscribed = [Subscribed(p) for p in (
-            self.pub_norm, self.pub_error, self.pub_state, self.pub_deflection)]
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -487,7 +487,55 @@ def _overridden(node, topic, entity, create):
                              'reliability reliable or best_effort') from None
 
 
-def create_publisher(node, msg_type, topic, qos, overridable=False, managed=False):
+class Subscribed:
+    """
+    Whether a publisher has a subscriber, kept current by the publisher's matched event.
+
+    Given to `create_publisher` (``subscribed=``), it becomes the
+    publisher's ``matched`` event callback: the middleware reports each
+    subscription that matches or leaves, and the executor runs the callback.
+    While the count is positive a per-sample publish asks an int, not
+    ``get_subscription_count()`` (about 0.7 us per call, several per sample);
+    one that leaves is noticed as soon as its event is taken.  While it is
+    zero, each call asks the publisher as well: the event of a subscription
+    that has just matched may still wait in the executor's queue behind the
+    sample, and a late subscriber (``record``, ``ros2 topic echo``) is to get
+    the very first sample published after its match.
+
+    Attributes
+    ----------
+    count : int
+        Subscriptions matched now: ``current_count`` of the last event, or
+        the publisher's own count when that was asked last.
+    publisher : rclpy.publisher.Publisher or None
+        The publisher (set by `attach`).
+
+    """
+
+    def __init__(self):
+        self.count = 0
+        self.publisher = None
+
+    def on_matched(self, info) -> None:
+        """Take a matched event (``QoSPublisherMatchedInfo``): the current count."""
+        self.count = info.current_count
+
+    def attach(self, publisher):
+        """Start from `publisher`'s present count; return `publisher`."""
+        self.publisher = publisher
+        self.count = publisher.get_subscription_count()
+        return publisher
+
+    def __call__(self) -> bool:
+        """Return True while the publisher has a subscriber."""
+        if self.count > 0:
+            return True
+        self.count = self.publisher.get_subscription_count()
+        return self.count > 0
+
+
+def create_publisher(node, msg_type, topic, qos, overridable=False, managed=False,
+                     subscribed=None):
     """
     Create a publisher; a reliable one without rclpy's default QoS event handlers.
 
@@ -517,18 +565,24 @@ def create_publisher(node, msg_type, topic, qos, overridable=False, managed=Fals
     managed : bool
         A lifecycle publisher of a managed node (`beam_observer.ros.managed`):
         it publishes only while the node is active.
+    subscribed : Subscribed, optional
+        Kept current by the publisher's matched event (`Subscribed`); the
+        executor handles that event only when it fires (the events executor)
+        or polls it on each wake-up (``executor: single``).
 
     """
     profile = copy.copy(qos) if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
     # (a copy: rclpy applies the overrides to the profile in place)
     extra = {'qos_overriding_options': qos_overrides()} if overridable else {}
     create = node.create_lifecycle_publisher if managed else node.create_publisher
+    matched = {} if subscribed is None else {'matched': subscribed.on_matched}
     if profile.reliability == ReliabilityPolicy.RELIABLE:
-        return _overridden(node, topic, 'publisher', lambda: create(
-            msg_type, topic, profile,
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra))
-    return _overridden(node, topic, 'publisher',
-                       lambda: create(msg_type, topic, profile, **extra))
+        events = PublisherEventCallbacks(use_default_callbacks=False, **matched)
+    else:
+        events = PublisherEventCallbacks(**matched)
+    publisher = _overridden(node, topic, 'publisher', lambda: create(
+        msg_type, topic, profile, event_callbacks=events, **extra))
+    return publisher if subscribed is None else subscribed.attach(publisher)
 
 
 class AppliedLog:

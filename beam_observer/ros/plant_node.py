@@ -106,7 +106,7 @@ from beam_observer.ros.managed import ManagedNode
 from beam_observer.ros.markers import DeflectionMarker
 from beam_observer.ros.messages import ns_to_stamp
 from beam_observer.ros.params import (
-    create_publisher, declare_settings, sample_qos, set_parameters_callback)
+    create_publisher, declare_settings, sample_qos, set_parameters_callback, Subscribed)
 from beam_observer.ros.runner import run
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
@@ -190,13 +190,16 @@ class PlantNode(ManagedNode):
 
         qos = sample_qos(st)
         # the hot topics: qos_overrides.<topic>.publisher.<policy> apply (params.qos_overrides)
+        # published only while subscribed (kept by their matched events: params.Subscribed)
+        self._outputs_subscribed, self._inputs_subscribed, self._true_subscribed = (
+            Subscribed(), Subscribed(), Subscribed())
         self.pub_outputs = create_publisher(self, JointState, 'outputs', qos, overridable=True,
-                                            managed=True)
+                                            managed=True, subscribed=self._outputs_subscribed)
         self.pub_inputs = create_publisher(self, JointState, 'inputs',
                                            sample_qos(st, 'qos.inputs'), overridable=True,
-                                           managed=True)
+                                           managed=True, subscribed=self._inputs_subscribed)
         self.pub_true = create_publisher(self, JointState, 'true_state', qos, overridable=True,
-                                         managed=True)
+                                         managed=True, subscribed=self._true_subscribed)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = None                  # (composed_node: handed over)
@@ -444,14 +447,14 @@ class PlantNode(ManagedNode):
         for _ in range(count):
             self._sample()
 
-    def _send(self, publisher, topic, template, t_ns, field, value):
+    def _send(self, publisher, subscribed, topic, template, t_ns, field, value):
         """
         Send one per-sample message: to in-process consumers, over DDS to subscribers.
 
         Neither: nothing is computed (`value` is called only when sent) and the
-        skip is counted.
+        skip is counted.  `subscribed`: the publisher's `Subscribed`.
         """
-        subscribed = publisher.get_subscription_count()
+        subscribed = subscribed()
         if not subscribed and not self.consumers.get(topic):
             self.unsubscribed_skips += 1
             return
@@ -478,21 +481,23 @@ class PlantNode(ManagedNode):
         # input first (the observer holds it from t_k), then the output.
         self._in_sample = True
         try:
-            self._send(self.pub_inputs, 'inputs', self._inputs_msg, t_ns, 'effort', lambda: u)
-            self._send(self.pub_outputs, 'outputs', self._outputs_msg, t_ns, 'position',
-                       plant.output)
+            self._send(self.pub_inputs, self._inputs_subscribed, 'inputs', self._inputs_msg, t_ns,
+                       'effort', lambda: u)
+            self._send(self.pub_outputs, self._outputs_subscribed, 'outputs', self._outputs_msg,
+                       t_ns, 'position', plant.output)
         finally:
             self._in_sample = False
         rate = self.settings['marker.rate']
         marker = (rate > 0 and t_ns >= self._next_marker_ns
                   and self.pub_marker.get_subscription_count())   # volatile: no one would get it
-        if self.pub_true.get_subscription_count() or marker:
+        true_subscribed = self._true_subscribed()
+        if true_subscribed or marker:
             if self.projection.matched:
                 xi, eta = plant.xi, plant.eta
             else:
                 z = self.projection(plant.state)
                 xi, eta = z[:self._n_true], z[self._n_true:]
-            if self.pub_true.get_subscription_count():
+            if true_subscribed:
                 self.pub_true.publish(self._true_msg.fill(t_ns, position=xi, velocity=eta))
             else:
                 self.unsubscribed_skips += 1

@@ -56,12 +56,10 @@ can call (the monitor's).
 """
 
 import inspect
-import math
 import os
 import signal
 import sys
 import threading
-import time
 
 EXECUTORS = ('events', 'single')
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -288,42 +286,6 @@ def make_executor(kind, context=None):
     # Later EventsExecutors take SIGINT/SIGTERM with asio; keep Python's.
     _restore_python_handlers(saved)
     return executor
-
-
-class Subscribed:
-    """
-    Whether a publisher has a subscriber, for skipping unsubscribed publishes cheaply.
-
-    ``Publisher.get_subscription_count()`` costs 0.7 us per call here
-    (0.1 us for this check), taken twice per sample by the observer and
-    four times per match by the monitor.  A "yes" is
-    kept for `period` seconds (a subscriber that leaves is noticed that
-    late; the messages published meanwhile reach no one); a "no" is never
-    kept, so a subscriber that joins gets the very next message.
-
-    Parameters
-    ----------
-    publisher : rclpy.publisher.Publisher
-        The publisher.
-    period : float
-        Seconds a positive answer is reused.
-
-    """
-
-    def __init__(self, publisher, period=0.2):
-        self.publisher = publisher
-        self.period = period
-        self._until = -math.inf
-
-    def __call__(self):
-        """Return True if the publisher has (or had within `period`) a subscriber."""
-        now = time.monotonic()
-        if now < self._until:
-            return True
-        if self.publisher.get_subscription_count():
-            self._until = now + self.period
-            return True
-        return False
 
 
 _MSG_INFO_SIGNATURE = inspect.Signature([

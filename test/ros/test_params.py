@@ -458,3 +458,33 @@ def test_refusals_echo_at_most_a_few_hundred_characters(nodes):
         result = obs.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and result.reason.startswith(name)
         assert len(result.reason) < 400, len(result.reason)
+
+
+def test_subscribed_takes_matched_events_and_asks_the_publisher_only_while_zero():
+    """`Subscribed`: the events' current count; the publisher's own count while it is 0."""
+    from types import SimpleNamespace
+
+    from beam_observer.ros.params import Subscribed
+
+    class Publisher:
+        def __init__(self):
+            self.n, self.asked = 0, 0
+
+        def get_subscription_count(self):
+            self.asked += 1
+            return self.n
+
+    pub, sub = Publisher(), Subscribed()
+    assert sub.attach(pub) is pub and sub.count == 0
+    assert not sub() and pub.asked == 2            # zero: asked at attach and at the call
+    pub.n = 1                                       # matched; its event not taken yet
+    assert sub() and sub.count == 1
+    asked = pub.asked
+    for _ in range(5):
+        assert sub()
+    assert pub.asked == asked                       # positive: an int, no question
+    sub.on_matched(SimpleNamespace(current_count=0, current_count_change=-1))
+    pub.n = 0
+    assert not sub() and pub.asked == asked + 1     # the leave, at its event
+    sub.on_matched(SimpleNamespace(current_count=2, current_count_change=2))
+    assert sub() and pub.asked == asked + 1
