@@ -257,7 +257,7 @@ class ControllerNode(ManagedNode):
 
     # -- the loop --------------------------------------------------------------
     def _now_ns(self):
-        return self.get_clock().now().nanoseconds
+        return self.clock_ns()
 
     def _logs(self, step):
         log = self.get_logger()

@@ -69,6 +69,20 @@ def _gated(node, callback):
     return functools.update_wrapper(gated, callback)
 
 
+def clock_reader(clock):
+    """
+    Return a function that reads `clock` as integer nanoseconds.
+
+    ``Clock.now()`` builds a ``Time`` (about 1.8 us); the clock's handle
+    gives the same reading (simulated time included) in about 0.4 us.  The
+    handle is rclpy's own object, so fall back to ``now()`` if it changes.
+    """
+    get_now = getattr(getattr(clock, 'handle', None), 'get_now', None)
+    if get_now is None or not isinstance(getattr(get_now(), 'nanoseconds', None), int):
+        return lambda: clock.now().nanoseconds
+    return lambda: get_now().nanoseconds
+
+
 class ManagedNode(LifecycleNode):
     """
     A lifecycle node whose transitions follow the module docstring.
@@ -97,6 +111,8 @@ class ManagedNode(LifecycleNode):
         #: DDS subscription on them.
         self.in_process = set()
         super().__init__(node_name, **kwargs)
+        #: The node clock (simulated time included) in integer ns (`clock_reader`).
+        self.clock_ns = clock_reader(self.get_clock())
         self.owner = owner
         self.lifecycle_active = False
         self.lifecycle_state = 'unconfigured'

@@ -250,7 +250,7 @@ class MonitorNode(ManagedNode):
         self._arrive(stamp, (xi, eta), mine, other)
 
     def _arrive(self, stamp, value, mine, other):
-        now = self.get_clock().now().nanoseconds
+        now = self.clock_ns()
         outcome, got = arrive(mine, other, stamp, value, now)
         if outcome == 'match':
             true, est = (value, got) if mine is self.true else (got, value)
@@ -278,7 +278,6 @@ class MonitorNode(ManagedNode):
         n = self.n_modes
         xi, eta = true
         m = xi.size
-        delta, small_delta = xi[:n] - est[0], eta[:n] - est[1]     # the error topic
         # the three measures of beam_observer.core.projection, on a block of one
         e2, state, deflection = (float(v[0]) for v in error_blocks(
             (xi[None], eta[None]), np.concatenate(est)[None], self.grid))
@@ -296,8 +295,8 @@ class MonitorNode(ManagedNode):
         if norm():
             self.pub_norm.publish(self._norm_msg.fill(e2))
         if error():
-            self.pub_error.publish(self._error_msg.fill(stamp, position=delta,
-                                                        velocity=small_delta))
+            self.pub_error.publish(self._error_msg.fill(stamp, position=xi[:n] - est[0],
+                                                        velocity=eta[:n] - est[1]))
         if state_sq():
             self.pub_state.publish(self._state_msg.fill(state))
         if defl():
@@ -327,7 +326,7 @@ class MonitorNode(ManagedNode):
         """
         if self.last_match_wall is None:
             return math.inf, math.inf
-        node = max(0, self.get_clock().now().nanoseconds - self.last_match_node) / NS
+        node = max(0, self.clock_ns() - self.last_match_node) / NS
         return node, time.monotonic() - self.last_match_wall
 
     def is_fresh(self):
@@ -338,7 +337,7 @@ class MonitorNode(ManagedNode):
     def why_stale(self):
         """Say why nothing has matched lately (`beam_observer.core.matching.why_stale`)."""
         return why_stale(self.sources, (self.true, self.estimates), self.started_wall,
-                         time.monotonic(), self.get_clock().now().nanoseconds, STALE_AFTER)
+                         time.monotonic(), self.clock_ns(), STALE_AFTER)
 
     def publish_diagnostics(self):
         """Publish `diagnostic_statuses` on ``/diagnostics``."""

@@ -59,20 +59,6 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker
 
 
-def clock_reader(clock):
-    """
-    Return a function that reads `clock` as integer nanoseconds.
-
-    ``Clock.now()`` builds a ``Time`` (about 1.8 us); the clock's handle
-    gives the same reading (simulated time included) in about 0.4 us.  The
-    handle is rclpy's own object, so fall back to ``now()`` if it changes.
-    """
-    get_now = getattr(getattr(clock, 'handle', None), 'get_now', None)
-    if get_now is None or not isinstance(getattr(get_now(), 'nanoseconds', None), int):
-        return lambda: clock.now().nanoseconds
-    return lambda: get_now().nanoseconds
-
-
 def _decode(reader, raw):
     """Return `reader`'s decode of `raw`; bytes that are not a JointState: ``malformed``."""
     try:
@@ -112,7 +98,7 @@ class ObserverNode(ManagedNode):
         self._innovation_msg = JointStateTemplate(self.output_names, n_position=n_out)
         self._read_outputs = JointStateReader(self.output_names)
         self._read_inputs = JointStateReader(self.input_names)
-        self._clock_ns = clock_reader(self.get_clock())
+        self._clock_ns = self.clock_ns
         # (composed_node with a plant that drives /clock: its time, `follow_clock`)
         self._now_ns = self._clock_ns if self.plant_time_ns is None else self._plant_now
         self.rejected = {}
