@@ -151,15 +151,16 @@ class ControllerNode(ManagedNode):
 
         reliable = QoSProfile(depth=DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                               history=HistoryPolicy.KEEP_LAST)
-        # subscriber counts kept by the matched events (params.Subscribed)
-        self._commands_subscribed, self._stamped_subscribed = Subscribed(), Subscribed()
         self.pub_commands = create_publisher(self, Float64MultiArray, 'commands', reliable,
-                                             managed=True, subscribed=self._commands_subscribed)
+                                             managed=True)
         self.pub_stamped = create_publisher(self, JointState, 'commands_stamped',
                                             QoSProfile(depth=st['qos.depth'],
                                                        reliability=ReliabilityPolicy.RELIABLE,
                                                        history=HistoryPolicy.KEEP_LAST),
-                                            managed=True, subscribed=self._stamped_subscribed)
+                                            managed=True)
+        # subscriber checks (params.Subscribed: a "yes" kept 0.2 s)
+        self._commands_subscribed = Subscribed(self.pub_commands)
+        self._stamped_subscribed = Subscribed(self.pub_stamped)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         if 'estimate' not in self.in_process:     # (composed_node: handed over)
             self.create_subscription(JointState, 'estimate', self.on_estimate, reliable,

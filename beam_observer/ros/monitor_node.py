@@ -131,19 +131,18 @@ class MonitorNode(ManagedNode):
                                       message_info_callback(self.on_estimate), qos, raw=True)
         self.sources = {'true_state': SingleSource('true_state', sub_true),
                         'estimate': SingleSource('estimate', sub_est)}
-        # each result only while subscribed (its matched event: params.Subscribed)
-        self._subscribed = norm, error, state, defl = [Subscribed() for _ in range(4)]
         self.pub_norm = create_publisher(self, Float64, 'error_norm_sq', result_qos(self.settings),
-                                         overridable=True, managed=True, subscribed=norm)
+                                         overridable=True, managed=True)
         self.pub_error = create_publisher(self, JointState, 'error', result_qos(self.settings),
-                                          overridable=True, managed=True, subscribed=error)
+                                          overridable=True, managed=True)
         self.pub_state = create_publisher(self, Float64, 'state_error_sq',
-                                          result_qos(self.settings), managed=True,
-                                          subscribed=state)
+                                          result_qos(self.settings), managed=True)
         self.pub_deflection = create_publisher(self, Float64, 'deflection_error',
-                                               result_qos(self.settings), managed=True,
-                                               subscribed=defl)
+                                               result_qos(self.settings), managed=True)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        # each result only while subscribed (params.Subscribed)
+        self._subscribed = [Subscribed(p) for p in (
+            self.pub_norm, self.pub_error, self.pub_state, self.pub_deflection)]
         self.diag_timer = self.create_timer(self.settings['diagnostics.period'],
                                             self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -116,17 +116,15 @@ class ObserverNode(ManagedNode):
         if 'inputs' not in self.in_process:
             create_subscription(self, JointState, 'inputs', self.on_inputs,
                                 sample_qos(st, 'qos.inputs'), raw=True)
-        # published only while subscribed (kept by their matched events: params.Subscribed)
-        self._estimate_subscribed = Subscribed()
-        self._innovation_subscribed = Subscribed()
         self.pub_estimate = create_publisher(self, JointState, 'estimate', result_qos(st),
-                                             overridable=True, managed=True,
-                                             subscribed=self._estimate_subscribed)
+                                             overridable=True, managed=True)
         self.pub_innovation = create_publisher(self, JointState, 'innovation', result_qos(st),
-                                               overridable=True, managed=True,
-                                               subscribed=self._innovation_subscribed)
+                                               overridable=True, managed=True)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        # subscriber checks for skipping unsubscribed publishes (cheap: params.Subscribed)
+        self._estimate_subscribed = Subscribed(self.pub_estimate)
+        self._innovation_subscribed = Subscribed(self.pub_innovation)
         self.marker = DeflectionMarker(self.system, st['marker.points'], 'estimate',
                                        (0.9, 0.4, 0.1, 1.0))
         self._next_marker_ns = 0

@@ -17,6 +17,8 @@ allowed.
 """
 
 import copy
+import math
+import time
 import warnings
 
 from beam_observer.config.settings import (
@@ -489,53 +491,47 @@ def _overridden(node, topic, entity, create):
 
 class Subscribed:
     """
-    Whether a publisher has a subscriber, kept current by the publisher's matched event.
+    Whether a publisher has a subscriber, for skipping unsubscribed publishes cheaply.
 
-    Given to `create_publisher` (``subscribed=``), it becomes the
-    publisher's ``matched`` event callback: the middleware reports each
-    subscription that matches or leaves, and the executor runs the callback.
-    While the count is positive a per-sample publish asks an int, not
-    ``get_subscription_count()`` (about 0.7 us per call, several per sample);
-    one that leaves is noticed as soon as its event is taken.  While it is
-    zero, each call asks the publisher as well: the event of a subscription
-    that has just matched may still wait in the executor's queue behind the
-    sample, and a late subscriber (``record``, ``ros2 topic echo``) is to get
-    the very first sample published after its match.
+    ``Publisher.get_subscription_count()`` costs 0.7 us per call here (0.1
+    us for this check), taken several times per sample.  A "yes" is kept for
+    `period` seconds (a subscriber that leaves is noticed that late; the
+    messages published meanwhile reach no one); a "no" is never kept, so a
+    subscriber that joins (``record``, ``ros2 topic echo``) gets the very
+    next message.
 
-    Attributes
+    Not the publisher's ``matched`` event: in rclpy 7.1.6 the events executor
+    may still take a queued event of a publisher that a lifecycle cleanup
+    has just destroyed, and the node dies (``InvalidHandle``, then a
+    segmentation fault; ros2/rclpy#1644), which a subscriber that joins or
+    leaves during cleanup triggers within a few cycles here.
+
+    Parameters
     ----------
-    count : int
-        Subscriptions matched now: ``current_count`` of the last event, or
-        the publisher's own count when that was asked last.
-    publisher : rclpy.publisher.Publisher or None
-        The publisher (set by `attach`).
+    publisher : rclpy.publisher.Publisher
+        The publisher.
+    period : float
+        Seconds a positive answer is reused.
 
     """
 
-    def __init__(self):
-        self.count = 0
-        self.publisher = None
-
-    def on_matched(self, info) -> None:
-        """Take a matched event (``QoSPublisherMatchedInfo``): the current count."""
-        self.count = info.current_count
-
-    def attach(self, publisher):
-        """Start from `publisher`'s present count; return `publisher`."""
+    def __init__(self, publisher, period=0.2):
         self.publisher = publisher
-        self.count = publisher.get_subscription_count()
-        return publisher
+        self.period = period
+        self._until = -math.inf
 
     def __call__(self) -> bool:
-        """Return True while the publisher has a subscriber."""
-        if self.count > 0:
+        """Return True if the publisher has (or had within `period`) a subscriber."""
+        now = time.monotonic()
+        if now < self._until:
             return True
-        self.count = self.publisher.get_subscription_count()
-        return self.count > 0
+        if self.publisher.get_subscription_count():
+            self._until = now + self.period
+            return True
+        return False
 
 
-def create_publisher(node, msg_type, topic, qos, overridable=False, managed=False,
-                     subscribed=None):
+def create_publisher(node, msg_type, topic, qos, overridable=False, managed=False):
     """
     Create a publisher; a reliable one without rclpy's default QoS event handlers.
 
@@ -565,24 +561,18 @@ def create_publisher(node, msg_type, topic, qos, overridable=False, managed=Fals
     managed : bool
         A lifecycle publisher of a managed node (`beam_observer.ros.managed`):
         it publishes only while the node is active.
-    subscribed : Subscribed, optional
-        Kept current by the publisher's matched event (`Subscribed`); the
-        executor handles that event only when it fires (the events executor)
-        or polls it on each wake-up (``executor: single``).
 
     """
     profile = copy.copy(qos) if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
     # (a copy: rclpy applies the overrides to the profile in place)
     extra = {'qos_overriding_options': qos_overrides()} if overridable else {}
     create = node.create_lifecycle_publisher if managed else node.create_publisher
-    matched = {} if subscribed is None else {'matched': subscribed.on_matched}
     if profile.reliability == ReliabilityPolicy.RELIABLE:
-        events = PublisherEventCallbacks(use_default_callbacks=False, **matched)
-    else:
-        events = PublisherEventCallbacks(**matched)
-    publisher = _overridden(node, topic, 'publisher', lambda: create(
-        msg_type, topic, profile, event_callbacks=events, **extra))
-    return publisher if subscribed is None else subscribed.attach(publisher)
+        return _overridden(node, topic, 'publisher', lambda: create(
+            msg_type, topic, profile,
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False), **extra))
+    return _overridden(node, topic, 'publisher',
+                       lambda: create(msg_type, topic, profile, **extra))
 
 
 class AppliedLog:

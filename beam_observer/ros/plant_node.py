@@ -190,16 +190,17 @@ class PlantNode(ManagedNode):
 
         qos = sample_qos(st)
         # the hot topics: qos_overrides.<topic>.publisher.<policy> apply (params.qos_overrides)
-        # published only while subscribed (kept by their matched events: params.Subscribed)
-        self._outputs_subscribed, self._inputs_subscribed, self._true_subscribed = (
-            Subscribed(), Subscribed(), Subscribed())
         self.pub_outputs = create_publisher(self, JointState, 'outputs', qos, overridable=True,
-                                            managed=True, subscribed=self._outputs_subscribed)
+                                            managed=True)
         self.pub_inputs = create_publisher(self, JointState, 'inputs',
                                            sample_qos(st, 'qos.inputs'), overridable=True,
-                                           managed=True, subscribed=self._inputs_subscribed)
+                                           managed=True)
         self.pub_true = create_publisher(self, JointState, 'true_state', qos, overridable=True,
-                                         managed=True, subscribed=self._true_subscribed)
+                                         managed=True)
+        # published only while subscribed (params.Subscribed: a "yes" kept 0.2 s)
+        self._outputs_subscribed = Subscribed(self.pub_outputs)
+        self._inputs_subscribed = Subscribed(self.pub_inputs)
+        self._true_subscribed = Subscribed(self.pub_true)
         self.pub_marker = create_publisher(self, Marker, 'deflection', 10)
         self.pub_diag = create_publisher(self, DiagnosticArray, '/diagnostics', 10)
         self.sub_commands = None                  # (composed_node: handed over)

@@ -460,11 +460,9 @@ def test_refusals_echo_at_most_a_few_hundred_characters(nodes):
         assert len(result.reason) < 400, len(result.reason)
 
 
-def test_subscribed_takes_matched_events_and_asks_the_publisher_only_while_zero():
-    """`Subscribed`: the events' current count; the publisher's own count while it is 0."""
-    from types import SimpleNamespace
-
-    from beam_observer.ros.params import Subscribed
+def test_subscribed_keeps_a_yes_for_its_period_and_never_a_no(monkeypatch):
+    """`Subscribed`: a "no" is asked again at every call, a "yes" reused for `period` s."""
+    from beam_observer.ros import params
 
     class Publisher:
         def __init__(self):
@@ -474,17 +472,18 @@ def test_subscribed_takes_matched_events_and_asks_the_publisher_only_while_zero(
             self.asked += 1
             return self.n
 
-    pub, sub = Publisher(), Subscribed()
-    assert sub.attach(pub) is pub and sub.count == 0
-    assert not sub() and pub.asked == 2            # zero: asked at attach and at the call
-    pub.n = 1                                       # matched; its event not taken yet
-    assert sub() and sub.count == 1
-    asked = pub.asked
+    now = [100.0]
+    monkeypatch.setattr(params.time, 'monotonic', lambda: now[0])
+    pub = Publisher()
+    sub = params.Subscribed(pub, period=0.2)
+    assert not sub() and not sub() and pub.asked == 2     # a "no": asked every time
+    pub.n = 1                                             # a subscriber joins
+    assert sub() and pub.asked == 3                       # seen at the very next call
     for _ in range(5):
         assert sub()
-    assert pub.asked == asked                       # positive: an int, no question
-    sub.on_matched(SimpleNamespace(current_count=0, current_count_change=-1))
-    pub.n = 0
-    assert not sub() and pub.asked == asked + 1     # the leave, at its event
-    sub.on_matched(SimpleNamespace(current_count=2, current_count_change=2))
-    assert sub() and pub.asked == asked + 1
+    assert pub.asked == 3                                 # the "yes" reused
+    pub.n = 0                                             # it leaves
+    now[0] += 0.19
+    assert sub() and pub.asked == 3                       # still within the period
+    now[0] += 0.02
+    assert not sub() and pub.asked == 4                   # noticed after the period

@@ -440,20 +440,17 @@ def test_per_sample_topics_without_subscribers_are_skipped_then_sent_to_a_late_o
         assert pipe.plant.unsubscribed_skips >= skipped + 2 * 400
 
 
-def test_a_subscriber_that_leaves_stops_the_publishes_at_its_matched_event(ros_context):
-    """The count follows the matched events: a leave is taken at once, not after a cache."""
+def test_a_subscriber_that_leaves_stops_the_publishes(ros_context):
+    """A subscriber's leave is noticed within `Subscribed`'s 0.2 s: the topic is skipped again."""
     with Pipeline(ros_context, {'modes': 6}, nodes=('plant',), namespace='leave',
-                  plant={'plant.real_time_factor': 5.0}) as pipe:
+                  plant={'plant.real_time_factor': 1.0}) as pipe:
         inputs = _inputs(pipe)
-        subscribed = pipe.plant._inputs_subscribed
-        assert pipe.spin_until(lambda: subscribed.count == 1, 10)
+        assert pipe.spin_until(lambda: pipe.plant.pub_inputs.get_subscription_count() > 0, 10)
         _run_for(pipe, 0.2)
-        got = len(inputs.messages)
-        assert got > 100
+        assert len(inputs.messages) > 100
         pipe.probe.destroy_subscription(inputs.subscription)
-        # the leave arrives as an event (count 0) within a few executor turns
-        assert pipe.spin_until(lambda: subscribed.count == 0, 2)
-        skipped = pipe.plant.unsubscribed_skips
+        pipe.spin_until(lambda: False, 0.3)          # past the period a "yes" is kept
+        skipped, steps = pipe.plant.unsubscribed_skips, pipe.plant.step_index
         _run_for(pipe, 0.2)
         # every step from now on skips inputs, outputs and true_state: 3 per step
-        assert pipe.plant.unsubscribed_skips - skipped >= 3 * 150
+        assert pipe.plant.unsubscribed_skips - skipped == 3 * (pipe.plant.step_index - steps)
