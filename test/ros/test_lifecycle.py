@@ -17,6 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
+import pytest
 from rcl_interfaces.srv import ListParameters
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -351,3 +352,55 @@ def test_an_error_in_a_transition_goes_to_on_error_and_is_reported(ros_context):
         del node.configure_node
         assert obs.set('configure') and obs.state() == 'inactive'
         assert node.lifecycle_failure == ''
+
+
+CHURN = """
+import sys, time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = rclpy.create_node('churner', namespace=sys.argv[1])
+end = time.monotonic() + float(sys.argv[2])
+qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+while time.monotonic() < end:
+    sub = node.create_subscription(JointState, 'inputs', lambda m: None, qos)
+    time.sleep(0.007)
+    node.destroy_subscription(sub)
+    time.sleep(0.005)
+"""
+
+
+@pytest.mark.slow
+def test_plant_survives_lifecycle_cycles_while_a_subscriber_joins_and_leaves(ros_context,
+                                                                              tmp_path):
+    """
+    Forty deactivate, cleanup, configure, activate cycles, a subscription churning meanwhile.
+
+    A regression test: publishers with a ``matched`` event handler made rclpy
+    7.1.6's events executor take an event of a publisher the cleanup had just
+    destroyed, and the plant died within a few cycles (ros2/rclpy#1644;
+    `beam_observer.ros.params.Subscribed` polls instead).
+    """
+    import sys
+    proc = NodeProcess(node_executable('plant_node'),
+                       ['-r', '__ns:=/lc_churn', '-p', 'modes:=6', '-p', 'use_sim_time:=false',
+                        '-p', 'plant.wait_for_subscribers:=0'],
+                       log_path=str(tmp_path / 'plant.log'))
+    churn = Process([sys.executable, '-c', CHURN, '/lc_churn', '120'],
+                    log_path=str(tmp_path / 'churn.log'))
+    client = rclpy.create_node('lifecycle_client', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(client)
+    try:
+        plant = Lifecycle(client, '/lc_churn/plant_node', lambda p, t: spin_until(executor, p, t))
+        assert plant.state() == 'active'
+        for cycle in range(40):
+            for label in ('deactivate', 'cleanup', 'configure', 'activate'):
+                assert plant.set(label), (cycle, label, proc.output()[-2000:])
+            assert proc.proc.poll() is None, (cycle, proc.output()[-2000:])
+        assert plant.state() == 'active'
+    finally:
+        churn.kill()
+        assert proc.stop() == 0, proc.output()[-2000:]
+        client.destroy_node()
+        executor.shutdown()
