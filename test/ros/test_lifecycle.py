@@ -371,8 +371,7 @@ while time.monotonic() < end:
 
 
 @pytest.mark.slow
-def test_plant_survives_lifecycle_cycles_while_a_subscriber_joins_and_leaves(ros_context,
-                                                                              tmp_path):
+def test_plant_survives_lifecycle_cycles_while_a_subscriber_churns(ros_context, tmp_path):
     """
     Forty deactivate, cleanup, configure, activate cycles, a subscription churning meanwhile.
 
