@@ -6,6 +6,7 @@ Usage::
     .venv/bin/python bench/bench_node_cpu.py [--old-tree /tmp/oldmain] [--old-rev aeda403]
                                              [--rounds 3] [--window 6]
     .venv/bin/python bench/bench_node_cpu.py split NODE [SECONDS]
+    .venv/bin/python bench/bench_node_cpu.py levers [ROUNDS]
 
 Not a ``run.py`` row: it needs a checkout of the previous revision (made
 with ``git worktree add --detach OLD_TREE OLD_REV`` if ``--old-tree`` does
@@ -34,6 +35,13 @@ the wall clock:
   callbacks, the observer's 1 kHz timer publishing a pre-encoded estimate):
   the least rclpy and Fast DDS charge for the two nodes' wire work; a node's
   CPU per event less its floor's is what the package's own code costs.
+
+``levers``: the four observer-shaped floors of ``floor_nodes.LEVERS`` side
+by side beside one plant (with and without the ``inputs`` take, the estimate
+from the 1 kHz timer or on each output), each on its own ``estimate_*``
+topic into one sink: what merging ``inputs`` into ``outputs`` or dropping the
+per-sample timer event would save at most, against the floor of today's
+interface, in the same run.
 
 CPU per process is user + system time from ``/proc/PID/stat`` over the
 window divided by the wall time; rates from the nodes' ``/diagnostics``
@@ -471,9 +479,92 @@ def cpu_split(node, seconds=8.0, modes=40, warmup=3.0):
         return out
 
 
+def measure_levers(window=6.0, rounds=3, warmup=1.0, log=None):
+    """
+    Run the observer-shaped floors of `floor_nodes.LEVERS` side by side beside one plant.
+
+    Each variant subscribes the plant's topics (``inputs`` or not) and
+    publishes one estimate per sample (from a 1 kHz timer or on each output)
+    on ``estimate_<variant>``, all of them taken by one ``sink``.  Per round:
+    each variant's CPU per plant step.
+
+    Returns
+    -------
+    list of dict
+        Per round: variant -> CPU per event (s); ``load`` and ``rate``.
+
+    """
+    from bench_pipeline_scaling import _rate, Listener
+    from beam_observer.testing import Process
+    from floor_nodes import lever_topic, LEVERS
+    from harness import cpu_seconds
+    from ros_run import environment
+    work = tempfile.mkdtemp(prefix='beam_levers_')
+    env = environment(work)
+    env['PYTHONPATH'] = REPO + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
+    floor = os.path.join(HERE, 'floor_nodes.py')
+    procs = {}
+    listener = Listener(int(env['ROS_DOMAIN_ID']))
+    out = []
+    try:
+        for name in (*LEVERS, 'sink'):
+            procs[name] = Process([sys.executable, floor, name, lever_topic(name), '--ros-args',
+                                   '-r', '__ns:=/beam'], env, os.path.join(work, f'{name}.log'))
+        procs['plant_node'] = Process(
+            [sys.executable, '-P', '-c', LAUNCH.format(node='plant_node'), '--ros-args',
+             '-r', '__ns:=/beam', '-p', 'modes:=40', '-p', 'plant.modes:=100',
+             '-p', 'diagnostics.period:=0.5', '-p', 'use_sim_time:=false'],
+            env, os.path.join(work, 'plant_node.log'))
+        if not listener.spin_for(60.0, lambda: len(listener.records['plant_node']) >= 2):
+            raise RuntimeError('levers: the plant did not report')
+        dead = [n for n, p in procs.items() if p.proc.poll() is not None]
+        if dead:
+            raise RuntimeError(f'levers: {dead} exited:\n'
+                               + '\n'.join(procs[n].output()[-800:] for n in dead))
+        listener.spin_for(warmup)
+        for rnd in range(rounds):
+            c0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+            t0 = time.monotonic()
+            listener.spin_for(window)
+            t1 = time.monotonic()
+            c1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+            rate = _rate(listener.records['plant_node'], t0, t1)
+            row = {n: (c1[n] - c0[n]) / (t1 - t0) / rate for n in procs}
+            row.update(load=os.getloadavg()[0], rate=rate)
+            out.append(row)
+            if log is not None:
+                print(f'  levers round {rnd + 1}: {rate:.0f} steps per s, load '
+                      f'{row["load"]:.1f}', file=log, flush=True)
+        return out
+    finally:
+        for p in procs.values():
+            p.stop()
+        listener.close()
+
+
+def levers_table(rows):
+    """Tabulate `measure_levers`: each variant per event and against the full floor."""
+    from floor_nodes import LEVERS
+    table = Table(['variant', 'inputs taken', 'estimate from', 'CPU per event',
+                   'against the floor (observer)'],
+                  caption='Observer-shaped floors beside one plant (1 kHz, N = 40), CPU per plant '
+                          'step, median [min - max] over the rounds; loads '
+                          + ', '.join(f"{r['load']:.1f}" for r in rows) + ':')
+    for name, (inputs, timer) in LEVERS.items():
+        per = [r[name] for r in rows]
+        table.add(name, 'yes' if inputs else 'no', 'timer' if timer else 'each output',
+                  _spread(per, _us), _spread([r[name] / r['observer'] for r in rows], _ratio))
+    return table
+
+
 def main(argv=None):
     """Command line (see the module docstring)."""
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ['levers']:
+        # levers [ROUNDS]: what merging inputs into outputs or dropping the timer would save
+        rows = measure_levers(rounds=int(argv[1]) if len(argv) > 1 else 3, log=sys.stderr)
+        print(levers_table(rows).markdown())
+        return 0
     if argv[:1] == ['split']:
         if os.environ.get('PYTHONPATH'):
             exec(ISOLATE)       # the checkout on PYTHONPATH alone (see ISOLATE)
