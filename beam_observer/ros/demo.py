@@ -51,11 +51,21 @@ EXECUTABLES = ('plant_node', 'observer_node', 'monitor_node')
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def _rtf(text):
+    """Check ``--rtf`` as the plant checks ``plant.real_time_factor`` (one line if not)."""
+    from beam_observer.config.settings import coerce
+    try:
+        return coerce('plant.real_time_factor', float(text))
+    except ValueError as err:        # float() or the range (ParameterError)
+        raise argparse.ArgumentTypeError(str(err).splitlines()[0][:200]) from None
+
+
 def _parse(argv):
     p = argparse.ArgumentParser(prog='beam-observer demo', description=__doc__.split('\n')[1])
     p.add_argument('--config', default=os.path.join(ROOT, 'config', 'beam.yaml'))
     p.add_argument('--t-end', type=float, default=20.0, help='simulated seconds')
-    p.add_argument('--rtf', type=float, default=1.0, help='real-time factor of the plant')
+    p.add_argument('--rtf', type=_rtf, default=1.0,
+                   help='real-time factor of the plant (plant.real_time_factor)')
     p.add_argument('--plot', default='demo_error.png')
     p.add_argument('--timeout', type=float, default=180.0, help='wall seconds before giving up')
     p.add_argument('--control', action='store_true',

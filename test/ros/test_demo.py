@@ -59,3 +59,18 @@ def test_demo_runs_reports_and_stops_everything(ros_environment, tmp_path):
                         summary)
     assert offline and float(offline.group(1)) > 0, summary
     assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_demo_refuses_a_real_time_factor_the_plant_would_refuse(capsys):
+    """``--rtf`` is checked against plant.real_time_factor's range: exit 2, one line."""
+    import pytest
+
+    from beam_observer.ros.demo import _parse
+    assert _parse(['--rtf', '0.5']).rtf == 0.5
+    for bad in ('0', '-1', 'nan', 'inf', '1e9', 'x' * 5000):
+        with pytest.raises(SystemExit) as exit_:
+            _parse(['--rtf', bad])
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith('beam-observer demo: error: argument --rtf:') and len(err) < 300
+        assert 'expected a number in 0.001 .. 1000' in err or 'float' in err
