@@ -32,6 +32,7 @@ or an installed node executable, run as a separate process and stopped
 with SIGINT).
 """
 
+import gc
 import os
 import shutil
 import signal
@@ -81,12 +82,21 @@ def ros_environment() -> Iterator[int]:
 
 @pytest.fixture
 def ros_context(ros_environment: int) -> Iterator[rclpy.Context]:
-    """Yield an initialised rclpy Context on the session's domain."""
+    """
+    Yield an initialised rclpy Context on the session's domain.
+
+    At the end, before the context shuts down, a garbage collection
+    finalizes whatever the test left for one (a node not destroyed, an
+    executor not shut down) here, while nothing spins, rather than at a
+    random point of a later test with the middleware's threads busy
+    (`beam_observer.ros.managed.ManagedNode.destroy_node`).
+    """
     context = rclpy.Context()
     context.init(domain_id=ros_environment)
     try:
         yield context
     finally:
+        gc.collect()
         context.try_shutdown()
 
 

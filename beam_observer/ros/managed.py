@@ -244,6 +244,24 @@ class ManagedNode(LifecycleNode):
             self._destroy_built()
             release_settings(self)
 
+    def destroy_node(self):
+        """
+        Destroy the node, its lifecycle state machine included, now.
+
+        rclpy 7.1.6's ``LifecycleNode`` leaves its state machine to the
+        garbage collector, and the machine holds the rcl node: a destroyed
+        managed node stayed in the graph, with its five lifecycle services,
+        until a collection happened to run, at any point of any later code
+        and with the middleware's threads busy (one such collection, in the
+        middle of another node's configure, finalized a service while a
+        Fast DDS thread held the lock it needed, and never returned).  Here
+        the machine is finalized with the node, in the caller's thread.
+        """
+        super().destroy_node()
+        machine = getattr(self, '_state_machine', None)
+        if machine is not None:
+            machine.destroy_when_not_in_use()
+
     # -- transitions ---------------------------------------------------------------------
     def _report(self, state, failure=''):
         self.lifecycle_state = state

@@ -21,6 +21,7 @@ import pytest
 from rcl_interfaces.srv import ListParameters
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -352,6 +353,37 @@ def test_an_error_in_a_transition_goes_to_on_error_and_is_reported(ros_context):
         del node.configure_node
         assert obs.set('configure') and obs.state() == 'inactive'
         assert node.lifecycle_failure == ''
+
+
+def test_a_destroyed_node_leaves_the_graph_without_a_garbage_collection(ros_context):
+    """destroy_node finalizes the lifecycle state machine: no node or service left to the GC."""
+    import gc
+    from beam_observer.ros.plant_node import PlantNode
+    probe = rclpy.create_node('graph_probe', namespace='/beam', context=ros_context)
+    gc.disable()                            # (what a collection would otherwise do at random)
+    try:
+        node = PlantNode(context=ros_context, namespace='/beam', parameter_overrides=[
+            Parameter('autostart', value=False)])
+
+        def seen():
+            names = {name for name, _ in probe.get_node_names_and_namespaces()}
+            services = {s for s, _ in probe.get_service_names_and_types()
+                        if s.startswith('/beam/plant_node/')}
+            return 'plant_node' in names, '/beam/plant_node/get_state' in services
+
+        def wait_for(expected):
+            deadline = time.monotonic() + 10
+            while seen() != expected and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return seen() == expected
+
+        assert wait_for((True, True)), seen()
+        node.destroy_node()
+        assert wait_for((False, False)), f'(in the graph, get_state offered) = {seen()}'
+        node.destroy_node()                 # (twice: nothing left to destroy, no error)
+    finally:
+        gc.enable()
+        probe.destroy_node()
 
 
 CHURN = """
