@@ -50,6 +50,7 @@ average beside it.  Usage::
     .venv/bin/python bench/bench_control_delay.py --duration 20 --compare
     .venv/bin/python bench/bench_control_delay.py --duration 20 --split
     .venv/bin/python bench/bench_control_delay.py --duration 20 --monitor   # four processes
+    .venv/bin/python bench/bench_control_delay.py --duration 20 --monitor --monitor-nice 0
     .venv/bin/python bench/bench_control_delay.py -p modes:=16 -p plant.modes:=16
 
 The machine is shared (other agents' jobs): say so beside any number.
@@ -92,6 +93,9 @@ def _parse(argv):
                    help='the three nodes as one composed_node process')
     p.add_argument('--monitor', action='store_true',
                    help='also monitor_node, as its own process (the four-process loop)')
+    p.add_argument('--monitor-nice', default=None, metavar='N',
+                   help="with --monitor: the monitor's niceness, 0 .. 19 (default: the launch "
+                        "file's monitor_nice, 10: started with its prefix, nice -n 10)")
     p.add_argument('--split', action='store_true',
                    help='plant_node alone, observer and controller as one composed_node')
     p.add_argument('--compare', action='store_true',
@@ -136,13 +140,26 @@ def one_process_main(argv):
     return 0
 
 
+def monitor_prefix(args):
+    """Return the monitor's command prefix as the launch file gives it (``monitor_nice``)."""
+    import shlex
+    from beam_observer.config.launching import ARGUMENTS, launch_plan, node_prefix
+    given = {name: default for name, default, _ in ARGUMENTS}
+    given.update(params_file=args.config, publish_clock='false')
+    if args.monitor_nice is not None:
+        given['monitor_nice'] = args.monitor_nice
+    prefix = node_prefix(launch_plan(given), 'monitor_node')
+    return shlex.split(prefix) if prefix else []
+
+
 def _mode(args):
     if args.composed:
         return 'one composed_node'
     if args.split:
         return 'plant_node + composed_node observer controller'
     if args.monitor:
-        return 'four processes (with monitor_node)'
+        prefix = ' '.join(monitor_prefix(args)) or 'no prefix'
+        return f'four processes (with monitor_node: {prefix})'
     return 'one process (Pipeline)' if args.one_process else 'three processes'
 
 
@@ -156,6 +173,12 @@ def _load():
 def main(argv=None):
     """Run the three nodes, record, print the delay distribution; 0 on success."""
     args = _parse(argv)
+    from beam_observer.config.launching import LaunchArgumentError
+    try:
+        monitor_prefix(args)
+    except LaunchArgumentError as err:
+        print(f'bench_control_delay: --monitor-nice: {err}', file=sys.stderr)
+        return 2
     if args.compare:
         rest = [a for a in (sys.argv[1:] if argv is None else argv) if a != '--compare']
         return max(main(rest), main(rest + ['--split']), main(rest + ['--composed']))
@@ -230,8 +253,9 @@ def main(argv=None):
         commands_to_start = [(name, [find_executable(name), '--ros-args', *ros_args])
                              for name in NODES]
     if args.monitor:
-        commands_to_start.append(('monitor_node', [find_executable('monitor_node'),
-                                                   '--ros-args', *ros_args]))
+        # as the launch file starts it: its prefix (nice -n monitor_nice), then the node
+        commands_to_start.append(('monitor_node', monitor_prefix(args) + [
+            find_executable('monitor_node'), '--ros-args', *ros_args]))
     try:
         for name, command in commands_to_start:
             log = open(os.path.join(logdir, f'{name}.log'), 'w')

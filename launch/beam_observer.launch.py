@@ -25,6 +25,7 @@ Usage (ROS 2 Jazzy)::
     ros2 launch beam_observer beam_observer.launch.py controller:=true
     ros2 launch beam_observer beam_observer.launch.py controller:=true damping_ratio:=0.005
     ros2 launch beam_observer beam_observer.launch.py controller:=true composed:=true
+    ros2 launch beam_observer beam_observer.launch.py controller:=true monitor_nice:=0
 
 With ``use_sim_time:=true`` the plant publishes ``/clock`` itself (``publish_clock``
 follows ``use_sim_time`` unless given); set ``publish_clock:=false`` when something
@@ -53,6 +54,11 @@ design on the paper's lossless beam); a damped plant keeps its own damping, a
 lossless one gets the model's.  If the controller cannot start (exit 2,
 one line) the launch says so when it exits and again at the end.
 
+``monitor_node`` runs at niceness ``monitor_nice`` (default 10, ``nice -n 10`` as
+its launch prefix, before any ``--launch-prefix``): it is off the control loop,
+and on a loaded machine it would otherwise take the core that a loop node needs
+at each sample; ``monitor_nice:=0`` runs it as the others.
+
 With ``composed:=true`` the same nodes, with the same parameters, run as one
 ``composed_node`` process on one executor (the estimate handed to the
 controller in process): the file, then a generated file with each node's
@@ -76,7 +82,7 @@ NAMESPACE = 'beam'
 def _start(context, *args, **kwargs):
     """Check the arguments (one line and no node on a bad one) and return the nodes."""
     from beam_observer.config.launching import (
-        ARGUMENTS, composed_exit_note, controller_exit_note, launch_plan,
+        ARGUMENTS, composed_exit_note, controller_exit_note, launch_plan, node_prefix,
         write_composed_parameters)
     plan = launch_plan({name: context.launch_configurations.get(name, '')
                         for name, _, _ in ARGUMENTS})
@@ -107,10 +113,15 @@ def _start(context, *args, **kwargs):
         actions.append(node)
         watch(node, composed_exit_note)
         return actions
+    given = context.launch_configurations
     for executable, overrides in plan.nodes.items():
+        # the monitor's nice -n N, then any --launch-prefix (None: launch's own rule)
+        prefix = node_prefix(plan, executable, given.get('launch-prefix', ''),
+                             given.get('launch-prefix-filter', ''))
+        extra = {} if prefix is None else {'prefix': prefix}
         node = Node(package=PACKAGE, executable=executable, name=executable,
                     namespace=NAMESPACE, parameters=[*plan.files, overrides],
-                    output='screen')
+                    output='screen', **extra)
         actions.append(node)
         if executable == 'controller_node':
             watch(node, controller_exit_note)

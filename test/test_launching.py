@@ -11,7 +11,7 @@ import os
 
 from beam_observer.config.launching import (
     ARGUMENTS, composed_exit_note, CONTROLLER_DAMPING, controller_exit_note, launch_plan,
-    LaunchArgumentError, write_composed_parameters)
+    LaunchArgumentError, node_prefix, write_composed_parameters)
 from beam_observer.config.settings import load_parameter_file, Settings
 import pytest
 
@@ -245,3 +245,49 @@ def test_a_bad_overlay_file_stops_the_launch_with_its_own_name(tmp_path, content
         launch_plan(_arguments(overlay_file=str(path)))
     text = _one_line(err, *words)
     assert 'params_file:=' not in text
+
+
+def test_the_monitor_runs_niced_by_default_and_monitor_nice_sets_it():
+    """``monitor_nice`` (default 10): the monitor's prefix; 0, or one composed process: none."""
+    assert launch_plan(_arguments()).prefixes == {'monitor_node': 'nice -n 10'}
+    assert launch_plan(_arguments(controller='true')).prefixes == {'monitor_node': 'nice -n 10'}
+    assert launch_plan(_arguments(monitor_nice='19')).prefixes == {'monitor_node': 'nice -n 19'}
+    assert launch_plan(_arguments(monitor_nice=' 0 ')).prefixes == {}
+    # one process, one niceness: the loop's
+    assert launch_plan(_arguments(composed='true')).prefixes == {}
+
+
+@pytest.mark.parametrize('value', ['-1', '20', '1.5', 'ten', '', '10; rm -rf /', 'x' * 500])
+def test_a_bad_monitor_nice_is_refused_in_one_line(value):
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_plan(_arguments(monitor_nice=value))
+    text = _one_line(err, 'monitor_nice:=', 'an integer 0 .. 19')
+    assert len(text) < 200
+
+
+def test_the_monitor_prefix_comes_before_a_launch_prefix_where_launch_applies_it():
+    """``ros2 launch --launch-prefix P [--launch-prefix-filter R]``: nice first, then P."""
+    plan = launch_plan(_arguments())
+    assert node_prefix(plan, 'observer_node') is None           # launch's own rule
+    assert node_prefix(plan, 'observer_node', 'gdb --args') is None
+    assert node_prefix(plan, 'monitor_node') == 'nice -n 10'
+    assert node_prefix(plan, 'monitor_node', 'gdb --args') == 'nice -n 10 gdb --args'
+    assert node_prefix(plan, 'monitor_node', 'gdb --args', 'monitor.*') == (
+        'nice -n 10 gdb --args')
+    assert node_prefix(plan, 'monitor_node', 'gdb --args', 'observer_node') == 'nice -n 10'
+    assert node_prefix(launch_plan(_arguments(monitor_nice='0')), 'monitor_node',
+                       'gdb --args') is None
+
+
+def test_the_monitor_prefix_runs_a_command_at_that_niceness():
+    """The prefix as launch runs it (shlex.split, then the command): the child's niceness."""
+    import shlex
+    import subprocess
+    import sys
+    prefix = node_prefix(launch_plan(_arguments(monitor_nice='7')), 'monitor_node')
+    base = int(subprocess.run([sys.executable, '-c', 'import os; print(os.nice(0))'],
+                              capture_output=True, text=True, check=True).stdout)
+    out = subprocess.run(shlex.split(prefix) + [sys.executable, '-c',
+                                                'import os; print(os.nice(0))'],
+                         capture_output=True, text=True, check=True).stdout
+    assert int(out) == min(base + 7, 19)

@@ -16,6 +16,10 @@ and exits 1 before any node starts):
 * ``use_sim_time``, ``publish_clock``, ``controller``, ``composed``: ``true``
   or ``false``.
 * ``damping_ratio``: empty, or a number in the range of ``plant.damping_ratio``.
+* ``monitor_nice``: an integer 0 .. 19, the niceness ``monitor_node`` runs at
+  (default 10; `node_prefix`).  The monitor is off the control loop; on a
+  loaded machine it would otherwise take the core a loop node needs at each
+  sample (``bench/bench_control_delay.py --monitor``, docs/performance.md).
 
 With ``controller:=true`` the controller gets what it needs (issue 23.5):
 simulated time unless ``use_sim_time`` is given (the plant drives ``/clock``;
@@ -65,7 +69,12 @@ ARGUMENTS = (
                           "the file's, or 0.002 with controller:=true on a lossless file."),
     ('composed', 'false', 'Run the nodes as one composed_node process, one executor, the '
                           'estimate handed to the controller in process (true/false).'),
+    ('monitor_nice', '10', 'Niceness of the monitor_node process (an integer 0 .. 19, 0: as '
+                           'the others): the monitor is off the loop and yields the CPU to it '
+                           '(nice -n N as the launch prefix; ignored with composed:=true).'),
 )
+#: The niceness range of ``monitor_nice`` (what an unprivileged ``nice -n N`` can set).
+NICE_RANGE = (0, 19)
 #: The nodes, in start order; the controller only with ``controller:=true``.
 NODES = ('plant_node', 'observer_node', 'monitor_node', 'controller_node')
 #: The damping the controller is given on a lossless parameter file (docs/control.md:
@@ -96,6 +105,9 @@ class LaunchPlan(NamedTuple):
         Lines to log at start (what the launch chose for the user).
     composed : bool
         Start `nodes` as one ``composed_node`` (`composed_parameters`).
+    prefixes : dict or None
+        ``{executable: command prefix}`` for the nodes that get one (the
+        monitor's ``nice -n N``, `node_prefix`); None or absent: none.
 
     """
 
@@ -104,6 +116,7 @@ class LaunchPlan(NamedTuple):
     notes: Tuple[str, ...]
     composed: bool = False
     overlay_file: Optional[str] = None
+    prefixes: Optional[Dict[str, str]] = None
 
     @property
     def files(self) -> Tuple[str, ...]:
@@ -176,7 +189,7 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
         gives them): ``use_sim_time`` (empty: true with the controller, else
         false), ``params_file``, ``overlay_file`` (empty: none),
         ``publish_clock`` (default: ``use_sim_time``), ``controller``,
-        ``damping_ratio``, ``composed``.
+        ``damping_ratio``, ``composed``, ``monitor_nice`` (default ``10``).
 
     Raises
     ------
@@ -198,6 +211,7 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
     use_sim_time = _flag('use_sim_time', sim_text) if sim_text else controller
     publish_clock = _flag('publish_clock', arguments.get('publish_clock') or use_sim_time)
     composed = _flag('composed', arguments.get('composed', 'false'))
+    nice = _nice(arguments.get('monitor_nice', '10'))
     damping_text = str(arguments.get('damping_ratio') or '').strip()
     damping: Optional[float] = None
     if damping_text:
@@ -246,7 +260,49 @@ def launch_plan(arguments: Mapping[str, str]) -> LaunchPlan:
         nodes['plant_node']['plant.damping_ratio'] = plant
     elif damping is not None:
         nodes['plant_node']['plant.damping_ratio'] = damping
-    return LaunchPlan(params_file, nodes, tuple(notes), composed, overlay_file or None)
+    prefixes = {'monitor_node': f'nice -n {nice}'} if nice and not composed else {}
+    return LaunchPlan(params_file, nodes, tuple(notes), composed, overlay_file or None,
+                      prefixes)
+
+
+def _nice(value):
+    text = str(value).strip()
+    low, high = NICE_RANGE
+    try:
+        nice = int(text)
+    except ValueError:
+        nice = None
+    if nice is None or not low <= nice <= high:
+        raise LaunchArgumentError(f'monitor_nice:={_short(value, 60)}: expected an integer '
+                                  f'{low} .. {high} (0: the monitor runs at the priority of the '
+                                  'others)')
+    return nice
+
+
+def node_prefix(plan: LaunchPlan, executable: str, launch_prefix: str = '',
+                prefix_filter: str = '') -> Optional[str]:
+    """
+    Return the command prefix for `executable` (launch_ros ``Node(prefix=...)``), or None.
+
+    None leaves launch's own rule (the ``--launch-prefix`` of ``ros2
+    launch``, filtered by ``--launch-prefix-filter``).  A node of
+    ``plan.prefixes`` gets its prefix (``nice -n 10``) followed by the
+    user's launch prefix where launch would have applied it (the filter, a
+    regular expression, matches the executable's name; empty matches all):
+    ``nice -n 10 gdb -ex run --args monitor_node`` debugs the monitor, niced.
+    """
+    import re
+    own = (plan.prefixes or {}).get(executable)
+    if own is None:
+        return None
+    if launch_prefix.strip():
+        try:
+            applies = re.match(prefix_filter, executable) is not None
+        except re.error:
+            applies = True          # (launch itself would fail on that filter)
+        if applies:
+            return f'{own} {launch_prefix}'
+    return own
 
 
 def _file_damping(view, name):

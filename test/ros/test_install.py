@@ -189,7 +189,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
     arguments = {a.args[0] if a.args else a.kwargs['name']: a.kwargs
                  for a in actions if type(a).__name__ == 'DeclareLaunchArgument'}
     assert set(arguments) == {'use_sim_time', 'params_file', 'overlay_file', 'publish_clock',
-                              'controller', 'damping_ratio', 'composed'}
+                              'controller', 'damping_ratio', 'composed', 'monitor_nice'}
+    assert arguments['monitor_nice']['default_value'] == '10'
     assert arguments['overlay_file']['default_value'] == ''
     assert arguments['controller']['default_value'] == 'false'
     assert arguments['composed']['default_value'] == 'false'
@@ -217,6 +218,9 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
         sim = values['use_sim_time'] == 'true' or (controller and not values['use_sim_time'])
         for node in nodes:
             assert node['package'] == 'beam_observer' and node['namespace'] == 'beam'
+            # the monitor niced (monitor_nice, default 10); the others: launch's own prefix
+            assert node.get('prefix') == ('nice -n 10' if node['executable'] == 'monitor_node'
+                                          else None), node
             assert node['name'] == node['executable'] and 'condition' not in node
             assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
                                           node['executable']), os.X_OK)
@@ -247,6 +251,13 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
             (on_shutdown,) = [h for h in handlers if type(h).__name__ == 'OnShutdown']
             (again,) = on_shutdown.kwargs['on_shutdown'](None, context)
             assert again.kwargs['msg'] == said.kwargs['msg']       # said again at the end
+    # ros2 launch --launch-prefix: after the monitor's nice, launch's own for the others
+    values, context = _launch(arguments, {'monitor_nice': '5'})
+    context.launch_configurations['launch-prefix'] = 'valgrind'
+    prefixes = {a.kwargs['executable']: a.kwargs.get('prefix') for a in start(context)
+                if type(a).__name__ == 'Node'}
+    assert prefixes == {'plant_node': None, 'observer_node': None,
+                        'monitor_node': 'nice -n 5 valgrind'}
     # composed:=true: the same nodes as one composed_node, each with its own overrides
     from beam_observer.config.settings import load_parameter_file
     for given in ({'composed': 'true'},
