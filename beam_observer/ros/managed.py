@@ -122,11 +122,17 @@ class ManagedNode(LifecycleNode):
         self._autostarting = False
         self._failure = None         # exception of the last failed transition
         self._pub_lifecycle = Node.create_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        # the values in force before configure; `configure_node` replaces them
-        self.settings = declare_settings(self, owner, only=AT_START)
-        self.autostart = self.settings['autostart']
-        if self.autostart:
-            self.start()
+        try:
+            # the values in force before configure; `configure_node` replaces them
+            self.settings = declare_settings(self, owner, only=AT_START)
+            self.autostart = self.settings['autostart']
+            if self.autostart:
+                self.start()
+        except BaseException:
+            # no one holds a node whose constructor raised: out of the graph now, not
+            # at a garbage collection (`destroy_node`)
+            self.destroy_node()
+            raise
 
     def hand_over(self, topic, raw):
         """

@@ -386,6 +386,27 @@ def test_a_destroyed_node_leaves_the_graph_without_a_garbage_collection(ros_cont
         probe.destroy_node()
 
 
+def test_a_node_whose_constructor_raises_leaves_the_graph_at_once(ros_context):
+    """A bad parameter at autostart: the half-built node is destroyed before the error."""
+    import gc
+    from beam_observer.core.errors import ParameterError
+    from beam_observer.ros.plant_node import PlantNode
+    probe = rclpy.create_node('graph_probe', namespace='/beam', context=ros_context)
+    gc.disable()                            # (what a collection would otherwise do at random)
+    try:
+        with pytest.raises(ParameterError):
+            PlantNode(context=ros_context, namespace='/beam', parameter_overrides=[
+                Parameter('plant.rate', value=-5.0)])
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline:  # (discovery would show it within this)
+            names = {name for name, _ in probe.get_node_names_and_namespaces()}
+            assert 'plant_node' not in names, names
+            time.sleep(0.1)
+    finally:
+        gc.enable()
+        probe.destroy_node()
+
+
 CHURN = """
 import sys, time, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
