@@ -173,12 +173,16 @@ def _load():
 def main(argv=None):
     """Run the three nodes, record, print the delay distribution; 0 on success."""
     args = _parse(argv)
-    from beam_observer.config.launching import LaunchArgumentError
-    try:
-        monitor_prefix(args)
-    except LaunchArgumentError as err:
-        print(f'bench_control_delay: --monitor-nice: {err}', file=sys.stderr)
-        return 2
+    if args.monitor_nice is not None:
+        from beam_observer.config.launching import LaunchArgumentError
+        if not args.monitor:
+            print('bench_control_delay: --monitor-nice needs --monitor', file=sys.stderr)
+            return 2
+        try:
+            monitor_prefix(args)
+        except LaunchArgumentError as err:
+            print(f'bench_control_delay: --monitor-nice: {err}', file=sys.stderr)
+            return 2
     if args.compare:
         rest = [a for a in (sys.argv[1:] if argv is None else argv) if a != '--compare']
         return max(main(rest), main(rest + ['--split']), main(rest + ['--composed']))

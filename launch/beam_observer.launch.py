@@ -54,8 +54,8 @@ design on the paper's lossless beam); a damped plant keeps its own damping, a
 lossless one gets the model's.  If the controller cannot start (exit 2,
 one line) the launch says so when it exits and again at the end.
 
-``monitor_node`` runs at niceness ``monitor_nice`` (default 10, ``nice -n 10`` as
-its launch prefix, before any ``--launch-prefix``): it is off the control loop,
+``monitor_node`` runs ``monitor_nice`` steps nicer than the launch (default 10,
+``nice -n 10`` as its launch prefix, before any ``--launch-prefix``): it is off the control loop,
 and on a loaded machine it would otherwise take the core that a loop node needs
 at each sample; ``monitor_nice:=0`` runs it as the others.
 
@@ -118,7 +118,8 @@ def _start(context, *args, **kwargs):
         # the monitor's nice -n N, then any --launch-prefix (None: launch's own rule)
         prefix = node_prefix(plan, executable, given.get('launch-prefix', ''),
                              given.get('launch-prefix-filter', ''))
-        extra = {} if prefix is None else {'prefix': prefix}
+        # (exec_name: launch names a process after cmd[0], which a prefix makes `nice`)
+        extra = {} if prefix is None else {'prefix': prefix, 'exec_name': executable}
         node = Node(package=PACKAGE, executable=executable, name=executable,
                     namespace=NAMESPACE, parameters=[*plan.files, overrides],
                     output='screen', **extra)

@@ -16,10 +16,11 @@ and exits 1 before any node starts):
 * ``use_sim_time``, ``publish_clock``, ``controller``, ``composed``: ``true``
   or ``false``.
 * ``damping_ratio``: empty, or a number in the range of ``plant.damping_ratio``.
-* ``monitor_nice``: an integer 0 .. 19, the niceness ``monitor_node`` runs at
-  (default 10; `node_prefix`).  The monitor is off the control loop; on a
-  loaded machine it would otherwise take the core a loop node needs at each
-  sample (``bench/bench_control_delay.py --monitor``, docs/performance.md).
+* ``monitor_nice``: an integer 0 .. 19, how much nicer than the launch
+  ``monitor_node`` runs (``nice -n N`` adds N; default 10; `node_prefix`).
+  The monitor is off the control loop; on a loaded machine it would
+  otherwise take the core a loop node needs at each sample
+  (``bench/bench_control_delay.py --monitor``, docs/control.md).
 
 With ``controller:=true`` the controller gets what it needs (issue 23.5):
 simulated time unless ``use_sim_time`` is given (the plant drives ``/clock``;
@@ -69,9 +70,10 @@ ARGUMENTS = (
                           "the file's, or 0.002 with controller:=true on a lossless file."),
     ('composed', 'false', 'Run the nodes as one composed_node process, one executor, the '
                           'estimate handed to the controller in process (true/false).'),
-    ('monitor_nice', '10', 'Niceness of the monitor_node process (an integer 0 .. 19, 0: as '
-                           'the others): the monitor is off the loop and yields the CPU to it '
-                           '(nice -n N as the launch prefix; ignored with composed:=true).'),
+    ('monitor_nice', '10', 'How much nicer than the other nodes monitor_node runs (an '
+                           'integer 0 .. 19, 0: as the others): the monitor is off the loop '
+                           'and yields the CPU to it (nice -n N as its launch prefix; ignored '
+                           'with composed:=true).'),
 )
 #: The niceness range of ``monitor_nice`` (what an unprivileged ``nice -n N`` can set).
 NICE_RANGE = (0, 19)

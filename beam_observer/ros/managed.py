@@ -50,6 +50,7 @@ from beam_observer.core.lifecycle import lifecycle_status, takes_samples
 from beam_observer.ros import diagnostics
 from beam_observer.ros.params import declare_settings, release_settings
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy._rclpy_pybind11 import InvalidHandle
 from rclpy.lifecycle import Node as LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 
@@ -58,6 +59,13 @@ FAILURE = TransitionCallbackReturn.FAILURE
 ERROR = TransitionCallbackReturn.ERROR
 # Declared in the constructor, before configure (the runner reads ``executor``).
 AT_START = frozenset(('autostart', 'executor'))
+
+
+class _DestroyedMachine:
+    """Stands for a finalized lifecycle state machine: any use raises ``InvalidHandle``."""
+
+    def __getattr__(self, name):
+        raise InvalidHandle(f'lifecycle state machine used after destroy_node ({name})')
 
 
 def _gated(node, callback):
@@ -261,12 +269,16 @@ class ManagedNode(LifecycleNode):
         and with the middleware's threads busy (one such collection, in the
         middle of another node's configure, finalized a service while a
         Fast DDS thread held the lock it needed, and never returned).  Here
-        the machine is finalized with the node, in the caller's thread.
+        the machine is finalized with the node, in the caller's thread (as for
+        any rclpy node, no other thread may be spinning it then).  A lifecycle
+        call on the destroyed node raises ``InvalidHandle`` (rclpy would read
+        the finalized machine through a null pointer: a segfault).
         """
         super().destroy_node()
         machine = getattr(self, '_state_machine', None)
-        if machine is not None:
+        if machine is not None and not isinstance(machine, _DestroyedMachine):
             machine.destroy_when_not_in_use()
+            self._state_machine = _DestroyedMachine()
 
     # -- transitions ---------------------------------------------------------------------
     def _report(self, state, failure=''):

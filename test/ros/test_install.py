@@ -221,6 +221,8 @@ def test_launch_file_describes_the_installed_nodes(install_prefix, monkeypatch, 
             # the monitor niced (monitor_nice, default 10); the others: launch's own prefix
             assert node.get('prefix') == ('nice -n 10' if node['executable'] == 'monitor_node'
                                           else None), node
+            # launch names a process after cmd[0]: with a prefix, `nice`, unless exec_name
+            assert node.get('exec_name') == ('monitor_node' if node.get('prefix') else None)
             assert node['name'] == node['executable'] and 'condition' not in node
             assert os.access(os.path.join(install_prefix, 'lib', 'beam_observer',
                                           node['executable']), os.X_OK)

@@ -407,6 +407,34 @@ def test_a_node_whose_constructor_raises_leaves_the_graph_at_once(ros_context):
         probe.destroy_node()
 
 
+AFTER_DESTROY = """
+import sys, rclpy
+from rclpy.parameter import Parameter
+from beam_observer.ros.plant_node import PlantNode
+rclpy.init(domain_id=int(sys.argv[1]))
+node = PlantNode(parameter_overrides=[Parameter('autostart', value=False)])
+node.destroy_node()
+for call in (node.trigger_configure, node.trigger_shutdown,
+             lambda: node._state_machine.current_state):
+    try:
+        call()
+        print('no error')
+    except Exception as err:
+        print(type(err).__name__)
+rclpy.shutdown()
+"""
+
+
+def test_a_lifecycle_call_after_destroy_node_raises_and_does_not_crash(ros_environment):
+    """The node raises where rclpy would read a finalized machine through a null pointer."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, '-c', AFTER_DESTROY, str(ros_environment)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])   # -11: segfault
+    assert done.stdout.split() == ['InvalidHandle'] * 3, done.stdout
+
+
 CHURN = """
 import sys, time, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
