@@ -54,10 +54,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def _rtf(text):
     """Check ``--rtf`` as the plant checks ``plant.real_time_factor`` (one line if not)."""
     from beam_observer.config.settings import coerce
+    from beam_observer.recorded.errors import one_line
     try:
         return coerce('plant.real_time_factor', float(text))
     except ValueError as err:        # float() or the range (ParameterError)
-        raise argparse.ArgumentTypeError(str(err).splitlines()[0][:200]) from None
+        raise argparse.ArgumentTypeError(one_line(err)) from None
 
 
 def _parse(argv):
