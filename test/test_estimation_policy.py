@@ -9,7 +9,7 @@ from beam_observer.config.settings import Settings
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.estimator import (
-    Estimate, NS, STATUSES, StreamingEstimator, WALL_STALE_MIN)
+    Estimate, NS, SampleRejected, STATUSES, StreamingEstimator, WALL_STALE_MIN, WATCHDOG_MAX)
 from beam_observer.core.modal import build_system
 from beam_observer.core.observer_base import ModalObserver, OBSERVER_INTERFACE, ObserverInterface
 from beam_observer.core.observers import build_observer
@@ -291,3 +291,203 @@ def test_the_estimator_runs_the_fused_step_the_benchmark_times(method):
     split_got, _ = _stream_state(method, fusable=False)
     assert not np.array_equal(split_got, fused.state)
     np.testing.assert_allclose(split_got, got, rtol=0, atol=1e-13 * np.abs(got).max())
+
+
+# -- publish: sample, the timer as a watchdog (`tick_period_ns`) --------------------
+LONG = [(stamp, y, u) for stamp, u, y, _, _ in plant_samples(
+    Settings({'modes': 8, 'plant.input.kind': 'sine', 'plant.input.amplitude': 1.0,
+              'plant.input.frequency': 3.0}), 0.4, DT_NS / NS, t0_ns=0)]
+
+
+def test_tick_period_is_the_watchdog_only_while_samples_flow_in_order():
+    """The rule of `tick_period_ns`, state by state."""
+    est = _estimator(publish='sample', sensor_timeout=0.1)
+    assert est.tick_period_ns(DT_NS, 0) == DT_NS                 # before the first sample
+    (t0, y0, u0), (t1, y1, u1), (t2, y2, u2), (t3, y3, u3) = LONG[:4]
+    est.add_input(t0, u0, t0)
+    est.add_output(t0, y0, t0, 0.0)
+    est.take_arrivals(t0, 0.0)
+    assert est.tick_period_ns(DT_NS, t0) == 10 * DT_NS            # sensor_timeout / 10
+    # an output just arrived ahead of its input: the input's arrival will take it
+    est.add_output(t1, y1, t1, 0.0)
+    assert est.take_arrivals(t1, 0.0) is None
+    assert est.tick_period_ns(DT_NS, t1) == 10 * DT_NS
+    assert est.tick_period_ns(DT_NS, t1 + DT_NS // 2 + 1) == DT_NS  # it has waited
+    est.add_input(t1, u1, t1)
+    est.take_arrivals(t1 + DT_NS, 0.0)
+    assert est.tick_period_ns(DT_NS, t1 + DT_NS) == 10 * DT_NS
+    # after a gap (t2 lost): t3 waits for the window, which only a tick can end
+    est.add_input(t3, u3, t3)
+    est.add_output(t3, y3, t3, 0.0)
+    assert est.take_arrivals(t3, 0.0) is None
+    assert est.tick_period_ns(DT_NS, t3) == DT_NS
+    est.tick(t3 + 2 * DT_NS, 0.0)
+    assert est.queue_lengths['outputs'] == 0 and est.tick_period_ns(DT_NS, t3) == 10 * DT_NS
+    # stale until a tick sees the outputs again
+    est.tick(t3 + 200 * DT_NS, 0.2)
+    assert est.stale_since is not None and est.tick_period_ns(DT_NS, t3 + 200 * DT_NS) == DT_NS
+    # bounds: capped at WATCHDOG_MAX, never faster than the nominal period, timer mode
+    est = _estimator(publish='sample', sensor_timeout=5.0)
+    est.add_input(t0, u0, t0)
+    est.add_output(t0, y0, t0, 0.0)
+    est.take_arrivals(t0, 0.0)
+    assert est.tick_period_ns(DT_NS, t0) == WATCHDOG_MAX * NS
+    assert est.tick_period_ns(int(0.5 * NS), t0) == int(0.5 * NS)
+    est.configure(sensor_timeout=0.005)
+    assert est.tick_period_ns(DT_NS, t0) == DT_NS                 # 0.5 ms < 1 ms
+    est.configure(sensor_timeout=0.1, publish='timer')
+    assert est.tick_period_ns(DT_NS, t0) == DT_NS
+
+
+def _paced(est, arrivals, end_ns, period_ns, paced=True):
+    """
+    Run `est` with a timer as rcl runs one, paced by `tick_period_ns` (else always `period_ns`).
+
+    rcl computes a timer's next call at the call, from the period it has then;
+    a change of period applies from the next call, and ``reset`` (done when the
+    period gets shorter, as the node does) starts it from now.  Returns the
+    published estimates ``[(time, status, stamp, xi, eta)]``, the tick times, the
+    rejected samples and ``{stamp: (time, innovation)}`` of the outputs folded in.
+    """
+    arrivals = sorted(arrivals, key=lambda a: a[:2])
+    published, ticks, rejected, folded = [], [], [], {}
+    period, next_tick, i = period_ns, period_ns, 0
+
+    def note(t, tick):
+        for stamp, innovation in (() if tick is None else tick.innovations):
+            folded[stamp] = (t, innovation)
+        if tick is not None and tick.estimate is not None:
+            e = tick.estimate
+            published.append((t, e.status, e.stamp_ns, e.xi.copy(), e.eta.copy()))
+
+    def pace(t):
+        nonlocal period, next_tick
+        want = est.tick_period_ns(period_ns, t) if paced else period_ns
+        if want < period:
+            next_tick = t + want
+        period = want
+
+    while True:
+        t_arrival = arrivals[i][0] if i < len(arrivals) else None
+        if t_arrival is not None and t_arrival < next_tick:
+            _, _, kind, stamp, value = arrivals[i]
+            i += 1
+            try:
+                if kind == 'y':
+                    est.add_output(stamp, value, t_arrival, t_arrival / NS)
+                else:
+                    est.add_input(stamp, value, t_arrival)
+            except SampleRejected as err:
+                rejected.append((kind, stamp, err.reason))
+            note(t_arrival, est.take_arrivals(t_arrival, t_arrival / NS))
+            pace(t_arrival)
+            continue
+        t = next_tick
+        if t > end_ns:
+            return published, ticks, rejected, folded
+        next_tick = t + period
+        ticks.append(t)
+        note(t, est.tick(t, t / NS))
+        pace(t)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(method=st.sampled_from(['sampled', 'zoh', 'kalman']),
+       lost=st.sets(st.integers(1, 299), max_size=12),
+       late=st.dictionaries(st.integers(3, 299), st.tuples(st.integers(0, 3 * DT_NS),
+                                                           st.integers(0, 3 * DT_NS)),
+                            max_size=40),
+       offset=st.integers(0, DT_NS - 1))
+def test_the_paced_timer_publishes_what_the_full_rate_timer_does(method, lost, late, offset):
+    """
+    Lost and late samples, any phase: what a tick every period gives, bit for bit.
+
+    Lost outputs, late outputs and inputs (each topic in order): the same samples
+    folded in, the same innovations and estimates as with a tick every period, each
+    a few periods later at most, with a third of the ticks or fewer.
+    """
+    window, timeout = 2 * DT_NS, 0.1
+    arrivals, t_y, t_u = [], 0, 0
+    for k, (stamp, y, u) in enumerate(LONG[:300]):
+        dy, du = late.get(k, (0, 0))
+        # each topic has one publisher: its samples arrive in order (DDS keeps it)
+        t_u = max(t_u, stamp + offset + du)
+        arrivals.append((t_u, 2 * k, 'u', stamp, u))
+        if k not in lost:
+            t_y = max(t_y, stamp + offset + dy)
+            arrivals.append((t_y, 2 * k + 1, 'y', stamp, y))
+    end = LONG[299][0] + 20 * DT_NS
+    runs = {}
+    for paced in (False, True):
+        est = _estimator(method, reorder_window=window / NS, publish='sample',
+                         sensor_timeout=timeout)
+        runs[paced] = _paced(est, arrivals, end, DT_NS, paced)
+        assert est.queue_lengths['outputs'] == 0
+    (ref, ref_ticks, ref_rejected, ref_folded), (got, got_ticks, rejected, folded) = \
+        runs[False], runs[True]
+    # (an output later than the window after its successor is refused, in both)
+    assert rejected == ref_rejected
+    assert sorted(folded) == sorted(ref_folded) and len(folded) >= 300 - len(lost) - len(late)
+    for stamp, (t, innovation) in folded.items():
+        t_ref, innovation_ref = ref_folded[stamp]
+        np.testing.assert_array_equal(innovation, innovation_ref)
+        # a waiting output sets the full rate at the next arrival: one period late at
+        # most, or the 3 ms that both topics may fall silent (the watchdog: 10 ms)
+        assert t <= t_ref + 4 * DT_NS
+    # every estimate published is the one at its stamp, bit for bit, whenever the tick
+    # came (two samples folded at one tick publish the second's only)
+    assert all(p[1] == 'corrected' for p in got + ref) and len(got) >= len(folded) / 2
+    ref_at = {p[2]: p for p in ref}
+    common = [p for p in got if p[2] in ref_at]
+    assert len(common) >= len(got) - 2 * (len(lost) + len(late))
+    for _, _, stamp, xi, eta in common:
+        np.testing.assert_array_equal(xi, ref_at[stamp][3])
+        np.testing.assert_array_equal(eta, ref_at[stamp][4])
+    assert len(got_ticks) < len(ref_ticks) / 3
+
+
+def test_the_paced_timer_notices_staleness_within_a_tenth_of_the_timeout():
+    """A silence of 0.1 s: open_loop at the full rate within timeout / 10, then flowing."""
+    timeout = 0.02
+    arrivals = []
+    for k, (stamp, y, u) in enumerate(LONG[:300]):
+        if 100 <= k < 200:
+            continue                                  # the sensors fall silent
+        arrivals += [(stamp, 2 * k, 'u', stamp, u), (stamp, 2 * k + 1, 'y', stamp, y)]
+    end = LONG[299][0] + 5 * DT_NS
+    runs = {}
+    for paced in (False, True):
+        est = _estimator(publish='sample', sensor_timeout=timeout)
+        runs[paced] = _paced(est, arrivals, end, DT_NS, paced)[0]
+
+    def open_loop(published):
+        return [t for t, status, *_ in published if status == 'open_loop']
+
+    ref, got = open_loop(runs[False]), open_loop(runs[True])
+    last = LONG[99][0]
+    assert ref[0] > last + timeout * NS and got[0] >= ref[0]
+    assert got[0] - ref[0] <= timeout * NS / 10 + DT_NS
+    assert np.all(np.diff(got) == DT_NS)                 # then at the full rate
+    assert len(ref) - len(got) <= timeout * NS / 10 / DT_NS + 1
+    # flowing again: the samples after the silence are published when they were before
+    # (the first after the window, a gap; the others on arrival)
+    after, ref_after = ([(t, s) for t, status, s, *_ in run if status == 'corrected' and s > last]
+                        for run in (runs[True], runs[False]))
+    assert after == ref_after and len(after) >= 98
+    assert all(t == s for t, s in after[2:])
+
+
+def test_publish_sample_resets_a_non_finite_estimate_before_publishing_it():
+    """Outputs so large that the state overflows: the initial guess goes out, with the event."""
+    est = _estimator(publish='sample')
+    (t0, y0, u0), (t1, _, u1) = LONG[:2]
+    est.add_input(t0, u0, t0)
+    est.add_output(t0, y0, t0, 0.0)
+    est.take_arrivals(t0, 0.0)
+    est.add_input(t1, u1, t1)
+    est.add_output(t1, np.full_like(y0, 1e308), t1, 0.0)
+    with np.errstate(over='ignore', invalid='ignore'):
+        tick = est.take_arrivals(t1, 0.0)
+    assert est.nonfinite_resets == 1 and [k for k, _ in tick.events] == ['nonfinite']
+    assert np.all(np.isfinite(tick.estimate.xi)) and np.all(np.isfinite(tick.estimate.eta))
+    np.testing.assert_array_equal(tick.estimate.xi, np.zeros(8))

@@ -17,7 +17,13 @@ estimate at the stamp of the last sample folded in), ``predicted`` (with
 With ``observer.publish: sample`` each sample that arrives in order (and
 whose input has arrived) is folded in and its ``corrected`` estimate
 published from the subscription callback; the timer still drives
-predictions and staleness (`StreamingEstimator.take_arrivals`).
+predictions and staleness (`StreamingEstimator.take_arrivals`).  While the
+samples flow in order it has nothing to do and runs as a watchdog, at
+``observer.sensor_timeout / 10`` (at most 0.1 s, never faster than
+``observer.rate``); back at ``observer.rate`` before the first sample, while
+stale and while a sample waits (`StreamingEstimator.tick_period_ns`).  The
+``rate`` status then counts the samples' updates and the timer's ticks at
+``observer.rate``, not the watchdog's.
 
 The node is a thin translation: stamp handling, the status rules,
 staleness, the time-jump reset, method switches (and their dwell), queue
@@ -129,6 +135,7 @@ class ObserverNode(ManagedNode):
                                        (0.9, 0.4, 0.1, 1.0))
         self._next_marker_ns = 0
         self.timer = self.create_timer(1.0 / st['observer.rate'], self.on_timer)
+        self._period_ns = self._timer_ns = self.timer.timer_period_ns   # 1 / observer.rate
         self.diag_timer = self.create_timer(st['diagnostics.period'], self.publish_diagnostics,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.applied_log = AppliedLog(self, lambda new: f'gains {new.gains.tolist()}, '
@@ -174,6 +181,7 @@ class ObserverNode(ManagedNode):
             if new['diagnostics.period'] != old['diagnostics.period']:
                 self.diag_timer.timer_period_ns = int(new['diagnostics.period'] * NS)
             self.settings = new
+            self._pace()                        # (observer.publish, observer.sensor_timeout)
             self.applied_log.note(old, new)     # one line per service call (AppliedLog)
         return apply
 
@@ -299,7 +307,7 @@ class ObserverNode(ManagedNode):
             self._reject('outputs', err)
             return
         if self.estimator.publish == 'sample':
-            self._publish(self.estimator.take_arrivals(now, wall))
+            self._publish_arrivals(self.estimator.take_arrivals(now, wall), now)
 
     def on_inputs(self, raw):
         """Decode, validate and queue an input sample (zero-order hold from its stamp)."""
@@ -312,13 +320,33 @@ class ObserverNode(ManagedNode):
             self._reject('inputs', err)
             return
         if self.estimator.publish == 'sample' and self.estimator.pending:
-            self._publish(self.estimator.take_arrivals(now, time.monotonic()))
+            self._publish_arrivals(self.estimator.take_arrivals(now, time.monotonic()), now)
+
+    def _publish_arrivals(self, tick, now):
+        """``publish: sample``: publish what the arrival folded in (an update); pace the timer."""
+        if tick is not None:
+            self.rate.tick()
+            self._publish(tick)
+        self._pace(now)
 
     # -- the fixed-rate update ---------------------------------------------------
     def on_timer(self):
         """Run the estimator's update (`StreamingEstimator.tick`) and publish what it says."""
-        self.rate.tick()
-        self._publish(self.estimator.tick(self._now_ns(), time.monotonic()))
+        if self._timer_ns == self._period_ns:
+            self.rate.tick()                    # (the watchdog's ticks are no updates)
+        now = self._now_ns()
+        self._publish(self.estimator.tick(now, time.monotonic()))
+        self._pace(now)
+
+    def _pace(self, now=None):
+        """Run the timer at the period `StreamingEstimator.tick_period_ns` asks for now."""
+        want = self.estimator.tick_period_ns(self._period_ns,
+                                             self._now_ns() if now is None else now)
+        if want != self._timer_ns:
+            faster = want < self._timer_ns
+            self._timer_ns = self.timer.timer_period_ns = want
+            if faster:
+                self.timer.reset()      # now, not at the end of the watchdog's period
 
     _LEVELS = {'time_jump': 'warning', 'stale': 'warning', 'flowing': 'info',
                'nonfinite': 'error', 'dropped': 'warning'}

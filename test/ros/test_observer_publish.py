@@ -142,3 +142,68 @@ def test_publish_sample_has_lower_latency(ros_context):
           f'({lat["sample"].size})')
     assert lat['timer'].size > 300 and lat['sample'].size > 300
     assert s50 < t50
+
+
+def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_context):
+    """
+    ``sample``: ticks at sensor_timeout / 10 while samples flow, at the full rate when stale.
+
+    Simulated time, one sample per clock millisecond, ``sensor_timeout`` 0.05 s
+    (watchdog 5 ms); the ticks are counted at the estimator.
+    """
+    samples = _samples(400)
+    overrides = {'modes': 8, 'qos.samples': 'reliable', 'qos.depth': 1000,
+                 'observer.publish': 'sample', 'observer.sensor_timeout': 0.05}
+    with Pipeline(ros_context, overrides, nodes=('observer',), namespace='watchdog') as pipe:
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        clock = pipe.probe.create_publisher(Clock, '/clock', 10)
+        outputs = pipe.probe.create_publisher(JointState, 'outputs', reliable)
+        inputs = pipe.probe.create_publisher(JointState, 'inputs', reliable)
+        estimates = pipe.record('estimate', JointState, qos=reliable, transform=lambda m: (
+            stamp_to_ns(m.header.stamp), m.header.frame_id))
+        obs = pipe.observer
+        est = obs.estimator
+        est.configure(wall_timeout=30.0)   # (stale by the sim clock only, however slow)
+        ticks, tick = [], est.tick
+        est.tick = lambda now, wall=None: ticks.append(now) or tick(now, wall)
+        assert pipe.spin_until(lambda: outputs.get_subscription_count() > 0 and len(
+            pipe.probe.get_subscriptions_info_by_topic('/watchdog/estimate')) > 0, 5)
+
+        def run(part, send):
+            for stamp, y, u in part:
+                clock.publish(Clock(clock=ns_to_stamp(stamp)))
+                assert pipe.spin_until(lambda: obs.get_clock().now().nanoseconds >= stamp, 5)
+                if send:
+                    seen = est.processed + est.queue_lengths['outputs']
+                    inputs.publish(joint_state(stamp, obs.input_names, effort=u))
+                    outputs.publish(joint_state(stamp, obs.output_names, y))
+                    assert pipe.spin_until(lambda: est.processed + est.queue_lengths[
+                        'outputs'] > seen and est.latest_input_ns == stamp, 5)
+                else:                       # (a tick at `stamp` or none: the watchdog's)
+                    pipe.spin_until(lambda: ticks and ticks[-1] >= stamp, 0.01)
+
+        run(samples[:200], True)
+        # the `rate` status counts each sample's update, not the watchdog's ticks
+        assert 200 <= obs.rate.total <= 200 + 30, obs.rate.total
+        flowing = [t for t in ticks if samples[20][0] <= t <= samples[199][0]]
+        assert obs._timer_ns == 5 * DT_NS and est.stale_since is None
+        assert len(flowing) <= 180 / 5 + 10, len(flowing)       # 1 kHz: 180
+        run(samples[200:300], False)                             # silent for 100 ms
+        assert est.stale_since is not None and obs._timer_ns == DT_NS
+        run(samples[300:], True)                                 # flowing again
+        assert est.stale_since is None and obs._timer_ns == 5 * DT_NS
+        end = samples[-1][0]
+        assert pipe.spin_until(lambda: estimates.messages and estimates.messages[-1][0] == end,
+                               5)
+    got = estimates.messages
+    corrected = [s for s, status in got if status == 'corrected']
+    open_loop = [s for s, status in got if status == 'open_loop']
+    # every sample's estimate on arrival; the first after the silence waits for the
+    # reorder window (2 ms, a gap), and the tick that takes it takes the next ones too
+    want = [s for s, _, _ in samples[:200] + samples[300:]]
+    assert set(corrected) <= set(want)
+    assert set(want) - set(corrected) <= {s for s, _, _ in samples[300:303]}
+    last = samples[199][0]
+    # stale after 50 ms of silence, noticed within the watchdog's 5 ms; then every 1 ms
+    assert last + 50 * DT_NS < open_loop[0] <= last + 57 * DT_NS, (open_loop[0] - last) / 1e6
+    assert len(open_loop) >= 40 and np.all(np.diff(open_loop) <= 2 * DT_NS)

@@ -71,5 +71,6 @@ SCHEMA = (
     Param('observer.publish', 'timer', str,
           'timer: fold in and publish at observer.rate; sample: fold in each in-order sample '
           'on arrival and publish its corrected estimate at once (the timer still drives '
-          'predictions and staleness)', ('timer', 'sample'), runtime=True),
+          'predictions and staleness, and while samples flow in order runs as a watchdog at '
+          'observer.sensor_timeout / 10, at most 0.1 s)', ('timer', 'sample'), runtime=True),
 )
