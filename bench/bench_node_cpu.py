@@ -4,7 +4,7 @@ Issue 22, the per-node goals: CPU per node against the previous main and a bare 
 Usage::
 
     .venv/bin/python bench/bench_node_cpu.py [--old-tree /tmp/oldmain] [--old-rev aeda403]
-                                             [--rounds 3] [--window 6]
+                                             [--rounds 3] [--window 6] [--publish sample]
     .venv/bin/python bench/bench_node_cpu.py split NODE [SECONDS]
     .venv/bin/python bench/bench_node_cpu.py levers [ROUNDS]
 
@@ -101,9 +101,12 @@ def ensure_tree(tree, rev):
     return revision(tree)
 
 
-def measure_pipeline(tree, window, modes=40, warmup=1.0):
+def measure_pipeline(tree, window, modes=40, warmup=1.0, publish='timer'):
     """
     Run plant, observer and monitor of checkout `tree`; return CPU and rate per node.
+
+    `publish` is the observer's ``observer.publish`` (``timer``, the default, or
+    ``sample``).
 
     Returns
     -------
@@ -122,7 +125,7 @@ def measure_pipeline(tree, window, modes=40, warmup=1.0):
     env['PYTHONPATH'] = tree + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
     ros_args = ['--ros-args', '-r', '__ns:=/beam', '-p', f'modes:={modes}',
                 '-p', f'plant.modes:={max(100, modes)}', '-p', 'diagnostics.period:=0.5',
-                '-p', 'use_sim_time:=false']
+                '-p', 'use_sim_time:=false', '-p', f'observer.publish:={publish}']
     procs = {}
     listener = Listener(int(env['ROS_DOMAIN_ID']))
     try:
@@ -196,11 +199,11 @@ def measure_floor(window, modes=40, warmup=1.0):
         listener.close()
 
 
-def measure_rounds(rounds, window, old_tree, log=None, floor=True):
+def measure_rounds(rounds, window, old_tree, log=None, floor=True, publish='timer'):
     """Run old, new, talker (and floor) `rounds` times, the order reversed every other round."""
     from executor_cpu import measure_talker, run_round
-    cases = {'old': lambda: measure_pipeline(old_tree, window),      # this order, then reversed
-             'new': lambda: measure_pipeline(REPO, window),
+    cases = {'old': lambda: measure_pipeline(old_tree, window, publish=publish),   # then reversed
+             'new': lambda: measure_pipeline(REPO, window, publish=publish),
              'talker': lambda: measure_talker(window)}
     if floor:
         cases['floor'] = lambda: measure_floor(window)
@@ -346,7 +349,8 @@ def floor_table(results, tk_per):
     return table
 
 
-def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_REV, log=None):
+def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_REV, log=None,
+        publish='timer'):
     """
     Run the benchmark.
 
@@ -362,6 +366,9 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
         Checkout of the previous main, made from `old_rev` if missing.
     log : file, optional
         Progress lines (default stderr).
+    publish : {'timer', 'sample'}
+        The observer's ``observer.publish`` in both pipelines (the goals are
+        stated for the default, ``timer``).
 
     Returns
     -------
@@ -372,13 +379,13 @@ def run(quick=False, rounds=None, window=None, old_tree=OLD_TREE, old_rev=OLD_RE
     rounds, window, log = run_defaults(quick, rounds, window, log, (6.0, 2.0))
     old = ensure_tree(old_tree, old_rev)
     load0 = os.getloadavg()
-    results = measure_rounds(rounds, window, old_tree, log)
+    results = measure_rounds(rounds, window, old_tree, log, publish=publish)
     tables, goals = tables_and_goals(results)
     if quick:
         goals = [Goal('quick mode: no verdicts', None)]
     notes = [__doc__.split('\n\n', 1)[1].strip(),
              f'New: {revision(REPO)} (with uncommitted changes if any), {REPO}; old: {old}, '
-             f'{old_tree}; order per round: '
+             f'{old_tree}; observer.publish: {publish}; order per round: '
              + '; '.join(' -> '.join(r['order']) for r in results) + '.', load_note(load0)]
     section = Section(NAME, TITLE, tables=tables, goals=goals, notes=notes)
     section.seconds = time.perf_counter() - start
@@ -584,9 +591,11 @@ def main(argv=None):
     parser = run_options(argparse.ArgumentParser(description=__doc__.splitlines()[1]))
     parser.add_argument('--old-tree', default=OLD_TREE)
     parser.add_argument('--old-rev', default=OLD_REV)
+    parser.add_argument('--publish', choices=('timer', 'sample'), default='timer',
+                        help="the observer's observer.publish in both pipelines")
     args = parser.parse_args(argv)
     section = run(args.quick, args.rounds, args.window, args.old_tree, args.old_rev,
-                  log=sys.stderr)
+                  log=sys.stderr, publish=args.publish)
     print(section.markdown())
     return 0
 
