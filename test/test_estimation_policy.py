@@ -491,3 +491,26 @@ def test_publish_sample_resets_a_non_finite_estimate_before_publishing_it():
     assert est.nonfinite_resets == 1 and [k for k, _ in tick.events] == ['nonfinite']
     assert np.all(np.isfinite(tick.estimate.xi)) and np.all(np.isfinite(tick.estimate.eta))
     np.testing.assert_array_equal(tick.estimate.xi, np.zeros(8))
+
+
+def test_the_rate_counts_samples_in_sample_mode_and_ticks_in_timer_mode():
+    """`updates`: sample mode counts samples folded in, ticks only while none flows."""
+    est = _estimator(publish='sample', sensor_timeout=0.01)
+    assert est.updates(est.tick(0, 0.0), timer=True) == 1          # before the first sample
+    assert est.updates(None, timer=False) == 0
+    (t0, y0, u0), (t1, y1, u1), _, (t3, y3, u3), (t4, y4, u4) = LONG[:5]
+    for stamp, y, u in ((t0, y0, u0), (t1, y1, u1)):
+        est.add_input(stamp, u, stamp)
+        est.add_output(stamp, y, stamp, 0.0)
+        assert est.updates(est.take_arrivals(stamp, 0.0), timer=False) == 1
+    assert est.updates(est.tick(t1 + DT_NS // 2, 0.0), timer=True) == 0   # nothing to do
+    for stamp, y, u in ((t3, y3, u3), (t4, y4, u4)):               # t2 lost: both wait
+        est.add_input(stamp, u, stamp)
+        est.add_output(stamp, y, stamp, 0.0)
+        assert est.take_arrivals(stamp, 0.0) is None
+    assert est.updates(est.tick(t4 + 2 * DT_NS, 0.0), timer=True) == 2    # two samples
+    tick = est.tick(t4 + 20 * DT_NS, 0.02)                          # stale: open_loop
+    assert tick.estimate.status == 'open_loop' and est.updates(tick, timer=True) == 1
+    est.configure(publish='timer')
+    assert est.updates(est.tick(t4 + 21 * DT_NS, 0.021), timer=True) == 1
+    assert est.updates(None, timer=False) == 0

@@ -53,8 +53,7 @@ WALL_STALE_MIN = 0.5
 # update has nothing to do (`take_arrivals` folds each sample in); the timer then
 # runs as a watchdog at sensor_timeout / WATCHDOG_DIVISOR (at most WATCHDOG_MAX s,
 # never faster than observer.rate), so that staleness is still noticed within a
-# tenth of the timeout after it, and a clock that jumped back within 0.1 s
-# (`StreamingEstimator.tick_period_ns`).
+# tenth of the timeout after it (`StreamingEstimator.tick_period_ns`).
 WATCHDOG_DIVISOR = 10
 WATCHDOG_MAX = 0.1
 
@@ -682,6 +681,38 @@ class StreamingEstimator(StampRunner):
                 return period_ns
         watchdog = min(self.sensor_timeout_ns // WATCHDOG_DIVISOR, int(WATCHDOG_MAX * NS))
         return max(period_ns, watchdog)
+
+    def updates(self, tick, timer):
+        """
+        Return how many updates `tick` counts for the ``rate`` status.
+
+        ``publish: timer``: one per tick of the timer, whatever it did (the
+        paper's fixed rate); arrivals count none.  ``publish: sample``: the
+        samples folded in, on arrival or by a tick; a tick that folded none
+        counts one if it published (``open_loop``, ``held``: stale) or while
+        no sample has been folded in (before the first, after a reset), so
+        that the status reads the sample rate while samples flow, the tick
+        rate otherwise, and never the watchdog's ticks (`tick_period_ns`).
+
+        Parameters
+        ----------
+        tick : Tick or None
+            What `tick` (`timer` true) or `take_arrivals` returned.
+        timer : bool
+            Whether it came from the timer.
+
+        Returns
+        -------
+        int
+
+        """
+        if self.publish != 'sample':
+            return 1 if timer else 0
+        if tick is None:
+            return 0
+        if tick.innovations:
+            return len(tick.innovations)
+        return 1 if timer and (tick.estimate is not None or self.time_ns is None) else 0
 
     def tick(self, now_ns, wall_s=None):
         """

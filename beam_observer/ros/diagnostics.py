@@ -92,10 +92,10 @@ class RateMeter:
         self._t0 = None
         self._wall0 = time.monotonic()
 
-    def tick(self):
-        """Count one event."""
-        self.count += 1
-        self.total += 1
+    def tick(self, n=1):
+        """Count `n` events (one by default)."""
+        self.count += n
+        self.total += n
 
     def take(self, now_s):
         """Return ``(rate in node time, rate in wall time)`` since the last call; reset."""

@@ -22,8 +22,8 @@ samples flow in order it has nothing to do and runs as a watchdog, at
 ``observer.sensor_timeout / 10`` (at most 0.1 s, never faster than
 ``observer.rate``); back at ``observer.rate`` before the first sample, while
 stale and while a sample waits (`StreamingEstimator.tick_period_ns`).  The
-``rate`` status then counts the samples' updates and the timer's ticks at
-``observer.rate``, not the watchdog's.
+``rate`` status then counts the samples folded in, and the ticks only while
+no sample flows (`StreamingEstimator.updates`).
 
 The node is a thin translation: stamp handling, the status rules,
 staleness, the time-jump reset, method switches (and their dwell), queue
@@ -151,6 +151,7 @@ class ObserverNode(ManagedNode):
         """Start again from the initial guess: no sample of before the deactivation is used."""
         if self.estimator.last_now_ns is not None or self.estimator.time_ns is not None:
             self.get_logger().info(self.estimator.restart())
+        self._pace()                        # (from the first sample again: the full rate)
 
     def release_node(self):
         """Release the model and the time-jump callback (cleanup, shutdown, error)."""
@@ -295,6 +296,7 @@ class ObserverNode(ManagedNode):
         last = self.estimator.last_now_ns
         if last is not None and t_ns < last:
             self.get_logger().warning(self.estimator.time_jumped_back(t_ns, time.monotonic()))
+            self._pace(t_ns)
 
     def on_outputs(self, raw):
         """Decode, validate and queue an output sample (`raw`: the serialized JointState)."""
@@ -323,19 +325,19 @@ class ObserverNode(ManagedNode):
             self._publish_arrivals(self.estimator.take_arrivals(now, time.monotonic()), now)
 
     def _publish_arrivals(self, tick, now):
-        """``publish: sample``: publish what the arrival folded in (an update); pace the timer."""
+        """``publish: sample``: publish what the arrival folded in; pace the timer."""
         if tick is not None:
-            self.rate.tick()
+            self.rate.tick(self.estimator.updates(tick, timer=False))
             self._publish(tick)
         self._pace(now)
 
     # -- the fixed-rate update ---------------------------------------------------
     def on_timer(self):
         """Run the estimator's update (`StreamingEstimator.tick`) and publish what it says."""
-        if self._timer_ns == self._period_ns:
-            self.rate.tick()                    # (the watchdog's ticks are no updates)
         now = self._now_ns()
-        self._publish(self.estimator.tick(now, time.monotonic()))
+        tick = self.estimator.tick(now, time.monotonic())
+        self.rate.tick(self.estimator.updates(tick, timer=True))
+        self._publish(tick)
         self._pace(now)
 
     def _pace(self, now=None):
@@ -390,6 +392,7 @@ class ObserverNode(ManagedNode):
         stale, event = self.estimator.update_stale(now, time.monotonic())
         if event is not None:
             self._log(event[0], event[1], self._LEVELS[event[0]])
+            self._pace(now)
         return stale
 
     def _on_time_jump(self, jump):
@@ -400,6 +403,7 @@ class ObserverNode(ManagedNode):
         if jump.delta.nanoseconds < 0 and self.estimator.last_now_ns is not None:
             self.get_logger().warning(
                 self.estimator.time_jumped_back(self._now_ns(), time.monotonic()))
+            self._pace()
 
     # -- diagnostics ---------------------------------------------------------------
     def publish_diagnostics(self):

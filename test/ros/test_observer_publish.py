@@ -9,6 +9,7 @@ from beam_observer.ros.messages import joint_state, ns_to_stamp, stamp_to_ns
 from beam_observer.studies.analysis import paper_initial_error
 from beam_observer.testing import Pipeline
 import numpy as np
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -144,17 +145,22 @@ def test_publish_sample_has_lower_latency(ros_context):
     assert s50 < t50
 
 
-def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_context):
+@pytest.mark.parametrize('timeout', [0.05, 0.005])
+def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_context, timeout):
     """
     ``sample``: ticks at sensor_timeout / 10 while samples flow, at the full rate when stale.
 
     Simulated time, one sample per clock millisecond, ``sensor_timeout`` 0.05 s
-    (watchdog 5 ms); the ticks are counted at the estimator.
+    (watchdog 5 ms) or 0.005 s (10 % of it is below the period: no watchdog);
+    the ticks are counted at the estimator.  The ``rate`` status counts the
+    samples, then the stale ticks; a run-time switch to ``timer`` and back.
     """
     samples = _samples(400)
+    watchdog = max(DT_NS, int(timeout * 1e9) // 10)
     overrides = {'modes': 8, 'qos.samples': 'reliable', 'qos.depth': 1000,
-                 'observer.publish': 'sample', 'observer.sensor_timeout': 0.05}
-    with Pipeline(ros_context, overrides, nodes=('observer',), namespace='watchdog') as pipe:
+                 'observer.publish': 'sample', 'observer.sensor_timeout': timeout}
+    namespace = f'watchdog{int(timeout * 1000)}'
+    with Pipeline(ros_context, overrides, nodes=('observer',), namespace=namespace) as pipe:
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         clock = pipe.probe.create_publisher(Clock, '/clock', 10)
         outputs = pipe.probe.create_publisher(JointState, 'outputs', reliable)
@@ -164,10 +170,18 @@ def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_cont
         obs = pipe.observer
         est = obs.estimator
         est.configure(wall_timeout=30.0)   # (stale by the sim clock only, however slow)
-        ticks, tick = [], est.tick
-        est.tick = lambda now, wall=None: ticks.append(now) or tick(now, wall)
+        ticks, tick, idle = [], est.tick, []
+
+        def counted(now, wall=None):
+            before, processed = est.time_ns, est.processed
+            ticks.append(now)
+            out = tick(now, wall)
+            if before is None and est.processed == processed:
+                idle.append(now)            # a tick before the first sample
+            return out
+        est.tick = counted
         assert pipe.spin_until(lambda: outputs.get_subscription_count() > 0 and len(
-            pipe.probe.get_subscriptions_info_by_topic('/watchdog/estimate')) > 0, 5)
+            pipe.probe.get_subscriptions_info_by_topic(f'/{namespace}/estimate')) > 0, 5)
 
         def run(part, send):
             for stamp, y, u in part:
@@ -182,16 +196,29 @@ def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_cont
                 else:                       # (a tick at `stamp` or none: the watchdog's)
                     pipe.spin_until(lambda: ticks and ticks[-1] >= stamp, 0.01)
 
+        def publish_mode(value):
+            from rclpy.parameter import Parameter
+            assert obs.set_parameters([Parameter('observer.publish', value=value)])[0].successful
+
         run(samples[:200], True)
-        # the `rate` status counts each sample's update, not the watchdog's ticks
-        assert 200 <= obs.rate.total <= 200 + 30, obs.rate.total
+        # the `rate` status counts each sample folded in (and the ticks before the first)
+        assert obs.rate.total == est.processed + len(idle) == 200 + len(idle), idle
         flowing = [t for t in ticks if samples[20][0] <= t <= samples[199][0]]
-        assert obs._timer_ns == 5 * DT_NS and est.stale_since is None
-        assert len(flowing) <= 180 / 5 + 10, len(flowing)       # 1 kHz: 180
+        assert obs._timer_ns == watchdog and est.stale_since is None
+        assert len(flowing) <= 180 * DT_NS / watchdog + 10, len(flowing)   # 1 kHz: 180
+        total = obs.rate.total
         run(samples[200:300], False)                             # silent for 100 ms
         assert est.stale_since is not None and obs._timer_ns == DT_NS
-        run(samples[300:], True)                                 # flowing again
-        assert est.stale_since is None and obs._timer_ns == 5 * DT_NS
+        stale_updates = obs.rate.total - total
+        run(samples[300:350], True)                              # flowing again
+        assert est.stale_since is None and obs._timer_ns == watchdog
+        publish_mode('timer')                                    # the full rate at once
+        assert obs._timer_ns == DT_NS
+        run(samples[350:360], True)
+        assert obs._timer_ns == DT_NS
+        publish_mode('sample')
+        run(samples[360:], True)
+        assert obs._timer_ns == watchdog
         end = samples[-1][0]
         assert pipe.spin_until(lambda: estimates.messages and estimates.messages[-1][0] == end,
                                5)
@@ -199,11 +226,14 @@ def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_cont
     corrected = [s for s, status in got if status == 'corrected']
     open_loop = [s for s, status in got if status == 'open_loop']
     # every sample's estimate on arrival; the first after the silence waits for the
-    # reorder window (2 ms, a gap), and the tick that takes it takes the next ones too
+    # reorder window (2 ms, a gap), and the tick that takes it takes the next ones too;
+    # in timer mode a tick may fold two samples in
     want = [s for s, _, _ in samples[:200] + samples[300:]]
     assert set(corrected) <= set(want)
-    assert set(want) - set(corrected) <= {s for s, _, _ in samples[300:303]}
+    assert set(want) - set(corrected) <= {s for s, _, _ in samples[300:303] + samples[350:362]}
     last = samples[199][0]
-    # stale after 50 ms of silence, noticed within the watchdog's 5 ms; then every 1 ms
-    assert last + 50 * DT_NS < open_loop[0] <= last + 57 * DT_NS, (open_loop[0] - last) / 1e6
-    assert len(open_loop) >= 40 and np.all(np.diff(open_loop) <= 2 * DT_NS)
+    # stale after the timeout, noticed within the watchdog's period; then every 1 ms
+    assert last + timeout * 1e9 < open_loop[0] <= last + timeout * 1e9 + watchdog + 2 * DT_NS, \
+        (open_loop[0] - last) / 1e6
+    assert len(open_loop) >= 100 - timeout * 1e3 - 10 and np.all(np.diff(open_loop) <= 2 * DT_NS)
+    assert stale_updates == len(open_loop)                       # one per open_loop tick
