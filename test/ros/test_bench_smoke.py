@@ -92,3 +92,23 @@ def test_main_writes_markdown(bench, sections, tmp_path, monkeypatch):
     text = out.read_text()
     assert text.startswith('# beam_observer benchmarks')
     assert "numpy's BLAS" in text and 'Quick mode' in text
+
+
+def test_revision_prefix_runs_the_named_checkout(tmp_path, monkeypatch):
+    """``revision_prefix.py``: ``find_executable`` finds its nodes; they import that tree."""
+    import subprocess
+    from beam_observer.ros.executables import find_executable
+    repo = os.path.dirname(BENCH)
+    monkeypatch.syspath_prepend(BENCH)
+    import revision_prefix
+    out = str(tmp_path / 'prefix')
+    assert revision_prefix.main([out, repo]) == 0
+    monkeypatch.setenv('AMENT_PREFIX_PATH', out)
+    path = find_executable('plant_node')
+    assert path == os.path.join(out, 'lib', 'beam_observer', 'plant_node')
+    done = subprocess.run([path, '--ros-args', '-p', 'modes:=0'], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert f'beam_observer from {os.path.realpath(repo)}/beam_observer/' in done.stderr
+    assert 'modes = 0' in done.stderr
+    assert revision_prefix.main([str(tmp_path / 'p2'), str(tmp_path)]) == 2   # not a checkout
