@@ -75,6 +75,14 @@ def _start(name, namespace, args, tmp_path, env=None, tag=''):
                        str(tmp_path / f'{namespace}_{name}{tag}.log'))
 
 
+def _from_peak(points):
+    """The `points` ``(stamp, ||e||^2)`` from the largest error on."""
+    if not points:
+        return points
+    k = max(range(len(points)), key=lambda i: points[i][1])
+    return points[k:]
+
+
 def _fell(points, orders):
     """Whether ||e||^2 fell by `orders` decades within `points` (after their first value)."""
     return len(points) > 10 and min(e for _, e in points) < 10 ** -orders * points[0][1]
@@ -193,17 +201,20 @@ def test_observer_killed_and_restarted(context, tmp_path):
             watch.wait(1.0)
             procs[1] = _start('observer_node', ns, SIM, tmp_path, tag=f'_{attempt}')
             restarted = time.monotonic()
-        # a fresh observer starts from zero: the error jumps to ~||z||^2, then falls
-        assert watch.spin(lambda: _fell(watch.since(restarted), 3), 60), \
+        # a fresh observer starts from zero: the error jumps to ~||z||^2, then falls (from
+        # its peak: a monitor that lags on a loaded machine still matches some of the dead
+        # observer's estimates after the restart, below the error at the kill; seen in CI,
+        # 3.7e-7 then against 5.7e-6 at the kill)
+        assert watch.spin(lambda: _fell(_from_peak(watch.since(restarted)), 3), 60), \
             (watch.since(restarted)[-3:], _why_silent(watch, ns, restarted, procs[1]))
-        # the first matched error after the restart is above the one at the kill (a fresh
-        # observer); how far above depends on how long the monitor holds a new publisher
-        # beside the dead one and on the new observer's wait for its inputs (1.1e-2 vs
-        # 1.7e-7 in one run, 5.8e-5 vs 5.7e-6 in a loaded CI run)
-        first = watch.since(restarted)[0][1]
-        assert first > at_kill, (first, at_kill)
-        print(f'observer restart: ||e||^2 {at_kill:.2e} at the kill, {first:.2e} after the '
-              f'restart, then {min(e for _, e in watch.since(restarted)):.2e}')
+        # the new observer's peak is above the error at the kill; how far above depends on
+        # the new observer's wait for its inputs before its first estimate (1.1e-2 vs 1.7e-7
+        # in one run, 5.8e-5 vs 5.7e-6 in a loaded CI run)
+        after = watch.since(restarted)
+        peak = _from_peak(after)[0][1]
+        assert peak > at_kill, (peak, at_kill, after[:5])
+        print(f'observer restart: ||e||^2 {at_kill:.2e} at the kill, first {after[0][1]:.2e} '
+              f'and peak {peak:.2e} after the restart, then {min(e for _, e in after):.2e}')
     finally:
         codes = [p.stop() for p in procs]
         watch.close()
