@@ -76,7 +76,7 @@ def _start(name, namespace, args, tmp_path, env=None, tag=''):
 
 
 def _from_peak(points):
-    """The `points` ``(stamp, ||e||^2)`` from the largest error on."""
+    """Return the `points` ``(stamp, ||e||^2)`` from the largest error on."""
     if not points:
         return points
     k = max(range(len(points)), key=lambda i: points[i][1])
