@@ -9,10 +9,11 @@ from beam_observer.config.settings import Settings
 from beam_observer.core.beam import BeamParameters
 from beam_observer.core.errors import ParameterError
 from beam_observer.core.estimator import (
-    Estimate, NS, SampleRejected, STATUSES, StreamingEstimator, WALL_STALE_MIN, WATCHDOG_MAX)
+    Estimate, NS, SampleRejected, STATUSES, StreamingEstimator, WALL_STALE_MIN)
 from beam_observer.core.modal import build_system
 from beam_observer.core.observer_base import ModalObserver, OBSERVER_INTERFACE, ObserverInterface
 from beam_observer.core.observers import build_observer
+from beam_observer.core.pacing import tick_period_ns, updates, WATCHDOG_MAX
 from beam_observer.studies.samples import plant_samples
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
@@ -302,41 +303,41 @@ LONG = [(stamp, y, u) for stamp, u, y, _, _ in plant_samples(
 def test_tick_period_is_the_watchdog_only_while_samples_flow_in_order():
     """The rule of `tick_period_ns`, state by state."""
     est = _estimator(publish='sample', sensor_timeout=0.1)
-    assert est.tick_period_ns(DT_NS, 0) == DT_NS                 # before the first sample
+    assert tick_period_ns(est, DT_NS, 0) == DT_NS                 # before the first sample
     (t0, y0, u0), (t1, y1, u1), (t2, y2, u2), (t3, y3, u3) = LONG[:4]
     est.add_input(t0, u0, t0)
     est.add_output(t0, y0, t0, 0.0)
     est.take_arrivals(t0, 0.0)
-    assert est.tick_period_ns(DT_NS, t0) == 10 * DT_NS            # sensor_timeout / 10
+    assert tick_period_ns(est, DT_NS, t0) == 10 * DT_NS            # sensor_timeout / 10
     # an output just arrived ahead of its input: the input's arrival will take it
     est.add_output(t1, y1, t1, 0.0)
     assert est.take_arrivals(t1, 0.0) is None
-    assert est.tick_period_ns(DT_NS, t1) == 10 * DT_NS
-    assert est.tick_period_ns(DT_NS, t1 + DT_NS // 2 + 1) == DT_NS  # it has waited
+    assert tick_period_ns(est, DT_NS, t1) == 10 * DT_NS
+    assert tick_period_ns(est, DT_NS, t1 + DT_NS // 2 + 1) == DT_NS  # it has waited
     est.add_input(t1, u1, t1)
     est.take_arrivals(t1 + DT_NS, 0.0)
-    assert est.tick_period_ns(DT_NS, t1 + DT_NS) == 10 * DT_NS
+    assert tick_period_ns(est, DT_NS, t1 + DT_NS) == 10 * DT_NS
     # after a gap (t2 lost): t3 waits for the window, which only a tick can end
     est.add_input(t3, u3, t3)
     est.add_output(t3, y3, t3, 0.0)
     assert est.take_arrivals(t3, 0.0) is None
-    assert est.tick_period_ns(DT_NS, t3) == DT_NS
+    assert tick_period_ns(est, DT_NS, t3) == DT_NS
     est.tick(t3 + 2 * DT_NS, 0.0)
-    assert est.queue_lengths['outputs'] == 0 and est.tick_period_ns(DT_NS, t3) == 10 * DT_NS
+    assert est.queue_lengths['outputs'] == 0 and tick_period_ns(est, DT_NS, t3) == 10 * DT_NS
     # stale until a tick sees the outputs again
     est.tick(t3 + 200 * DT_NS, 0.2)
-    assert est.stale_since is not None and est.tick_period_ns(DT_NS, t3 + 200 * DT_NS) == DT_NS
+    assert est.stale_since is not None and tick_period_ns(est, DT_NS, t3 + 200 * DT_NS) == DT_NS
     # bounds: capped at WATCHDOG_MAX, never faster than the nominal period, timer mode
     est = _estimator(publish='sample', sensor_timeout=5.0)
     est.add_input(t0, u0, t0)
     est.add_output(t0, y0, t0, 0.0)
     est.take_arrivals(t0, 0.0)
-    assert est.tick_period_ns(DT_NS, t0) == WATCHDOG_MAX * NS
-    assert est.tick_period_ns(int(0.5 * NS), t0) == int(0.5 * NS)
+    assert tick_period_ns(est, DT_NS, t0) == WATCHDOG_MAX * NS
+    assert tick_period_ns(est, int(0.5 * NS), t0) == int(0.5 * NS)
     est.configure(sensor_timeout=0.005)
-    assert est.tick_period_ns(DT_NS, t0) == DT_NS                 # 0.5 ms < 1 ms
+    assert tick_period_ns(est, DT_NS, t0) == DT_NS                 # 0.5 ms < 1 ms
     est.configure(sensor_timeout=0.1, publish='timer')
-    assert est.tick_period_ns(DT_NS, t0) == DT_NS
+    assert tick_period_ns(est, DT_NS, t0) == DT_NS
 
 
 def _paced(est, arrivals, end_ns, period_ns, paced=True):
@@ -362,7 +363,7 @@ def _paced(est, arrivals, end_ns, period_ns, paced=True):
 
     def pace(t):
         nonlocal period, next_tick
-        want = est.tick_period_ns(period_ns, t) if paced else period_ns
+        want = tick_period_ns(est, period_ns, t) if paced else period_ns
         if want < period:
             next_tick = t + want
         period = want
@@ -496,21 +497,21 @@ def test_publish_sample_resets_a_non_finite_estimate_before_publishing_it():
 def test_the_rate_counts_samples_in_sample_mode_and_ticks_in_timer_mode():
     """`updates`: sample mode counts samples folded in, ticks only while none flows."""
     est = _estimator(publish='sample', sensor_timeout=0.01)
-    assert est.updates(est.tick(0, 0.0), timer=True) == 1          # before the first sample
-    assert est.updates(None, timer=False) == 0
+    assert updates(est, est.tick(0, 0.0), timer=True) == 1          # before the first sample
+    assert updates(est, None, timer=False) == 0
     (t0, y0, u0), (t1, y1, u1), _, (t3, y3, u3), (t4, y4, u4) = LONG[:5]
     for stamp, y, u in ((t0, y0, u0), (t1, y1, u1)):
         est.add_input(stamp, u, stamp)
         est.add_output(stamp, y, stamp, 0.0)
-        assert est.updates(est.take_arrivals(stamp, 0.0), timer=False) == 1
-    assert est.updates(est.tick(t1 + DT_NS // 2, 0.0), timer=True) == 0   # nothing to do
+        assert updates(est, est.take_arrivals(stamp, 0.0), timer=False) == 1
+    assert updates(est, est.tick(t1 + DT_NS // 2, 0.0), timer=True) == 0   # nothing to do
     for stamp, y, u in ((t3, y3, u3), (t4, y4, u4)):               # t2 lost: both wait
         est.add_input(stamp, u, stamp)
         est.add_output(stamp, y, stamp, 0.0)
         assert est.take_arrivals(stamp, 0.0) is None
-    assert est.updates(est.tick(t4 + 2 * DT_NS, 0.0), timer=True) == 2    # two samples
+    assert updates(est, est.tick(t4 + 2 * DT_NS, 0.0), timer=True) == 2    # two samples
     tick = est.tick(t4 + 20 * DT_NS, 0.02)                          # stale: open_loop
-    assert tick.estimate.status == 'open_loop' and est.updates(tick, timer=True) == 1
+    assert tick.estimate.status == 'open_loop' and updates(est, tick, timer=True) == 1
     est.configure(publish='timer')
-    assert est.updates(est.tick(t4 + 21 * DT_NS, 0.021), timer=True) == 1
-    assert est.updates(None, timer=False) == 0
+    assert updates(est, est.tick(t4 + 21 * DT_NS, 0.021), timer=True) == 1
+    assert updates(est, None, timer=False) == 0

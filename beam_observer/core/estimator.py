@@ -49,13 +49,6 @@ STALE_BEHAVIORS = ('predict', 'hold')    # observer.stale_behavior
 # cores); with the default sensor_timeout of 0.1 s those would flip the status
 # for nothing.  Half a second keeps a stopped clock detected within a second.
 WALL_STALE_MIN = 0.5
-# ``publish: sample``: while samples flow in order and none waits, the fixed-rate
-# update has nothing to do (`take_arrivals` folds each sample in); the timer then
-# runs as a watchdog at sensor_timeout / WATCHDOG_DIVISOR (at most WATCHDOG_MAX s,
-# never faster than observer.rate), so that staleness is still noticed within a
-# tenth of the timeout after it (`StreamingEstimator.tick_period_ns`).
-WATCHDOG_DIVISOR = 10
-WATCHDOG_MAX = 0.1
 
 
 def make_observer(system, settings, initial_state=None):
@@ -639,80 +632,9 @@ class StreamingEstimator(StampRunner):
         done = self._fold_due(now_ns, now_ns, 3 * self.spacing_ns // 2)
         if not done:
             return None
-        self._check_finite(now_ns)          # (no tick may follow soon: `tick_period_ns`)
+        self._check_finite(now_ns)          # (no tick may follow soon: `pacing`)
         events = self._fault_events(now_ns)
         return Tick(self._estimate_now(now_ns), done, events)
-
-    def tick_period_ns(self, period_ns, now_ns):
-        """
-        Return the period (ns) the fixed-rate update should run at now.
-
-        ``publish: timer``: always `period_ns` (``1 / observer.rate``).
-        ``publish: sample``: `period_ns` before the first sample, while
-        stale (`update_stale`: until a tick has seen the outputs flowing
-        again), while the next output queued follows a gap (it waits for
-        the reorder window, and only `tick` folds it in) and while one has
-        waited in the queue for more than half of `period_ns` (for its
-        inputs, or for the clock to reach its stamp); otherwise the watchdog
-        period, ``sensor_timeout /
-        WATCHDOG_DIVISOR`` capped at `WATCHDOG_MAX` s and never shorter
-        than `period_ns`: samples that flow in order need no tick.
-
-        Parameters
-        ----------
-        period_ns : int
-            The nominal period, ``1 / observer.rate`` in ns.
-        now_ns : int
-            Current clock time (ns).
-
-        Returns
-        -------
-        int
-
-        """
-        if self.publish != 'sample' or self.time_ns is None or self.stale_since is not None:
-            return period_ns
-        outputs = self._outputs
-        if outputs:
-            head, _, _, arrived = outputs[0]
-            last, spacing = self.last_output_ns, self.spacing_ns   # (as `take_arrivals`)
-            if now_ns - arrived > period_ns // 2 \
-                    or (spacing and last is not None and head - last > 3 * spacing // 2):
-                return period_ns
-        watchdog = min(self.sensor_timeout_ns // WATCHDOG_DIVISOR, int(WATCHDOG_MAX * NS))
-        return max(period_ns, watchdog)
-
-    def updates(self, tick, timer):
-        """
-        Return how many updates `tick` counts for the ``rate`` status.
-
-        ``publish: timer``: one per tick of the timer, whatever it did (the
-        paper's fixed rate); arrivals count none.  ``publish: sample``: the
-        samples folded in, on arrival or by a tick; a tick that folded none
-        counts one if it published (``open_loop``, ``held``: stale) or while
-        no sample has been folded in (before the first, after a reset), so
-        that the status reads the sample rate while samples flow, the tick
-        rate otherwise, and never the watchdog's ticks (`tick_period_ns`).
-
-        Parameters
-        ----------
-        tick : Tick or None
-            What `tick` (`timer` true) or `take_arrivals` returned.
-        timer : bool
-            Whether it came from the timer.
-
-        Returns
-        -------
-        int
-
-        """
-        if self.publish != 'sample':
-            return 1 if timer else 0
-        if tick is None:
-            return 0
-        if tick.innovations:
-            return len(tick.innovations)
-        return 1 if timer and (tick.estimate is not None or self.time_ns is None) else 0
 
     def tick(self, now_ns, wall_s=None):
         """
@@ -907,6 +829,14 @@ class StreamingEstimator(StampRunner):
             xi, eta = obs.estimate()
             return xi.copy(), eta.copy()
         return obs.predict((t_ns - self.time_ns) / NS, self.u_held)
+
+    @property
+    def next_output(self):
+        """Return ``(stamp_ns, arrival_ns)`` of the next queued output, or None."""
+        if not self._outputs:
+            return None
+        stamp, _, _, arrived = self._outputs[0]
+        return stamp, arrived
 
     def waiting_since(self):
         """Arrival time (ns) of the oldest output held back for inputs, or None."""

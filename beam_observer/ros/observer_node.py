@@ -21,9 +21,9 @@ predictions and staleness (`StreamingEstimator.take_arrivals`).  While the
 samples flow in order it has nothing to do and runs as a watchdog, at
 ``observer.sensor_timeout / 10`` (at most 0.1 s, never faster than
 ``observer.rate``); back at ``observer.rate`` before the first sample, while
-stale and while a sample waits (`StreamingEstimator.tick_period_ns`).  The
-``rate`` status then counts the samples folded in, and the ticks only while
-no sample flows (`StreamingEstimator.updates`).
+stale and while a sample waits (`beam_observer.core.pacing.tick_period_ns`).
+The ``rate`` status then counts the samples folded in, and the ticks only
+while no sample flows (`beam_observer.core.pacing.updates`).
 
 The node is a thin translation: stamp handling, the status rules,
 staleness, the time-jump reset, method switches (and their dwell), queue
@@ -44,6 +44,7 @@ are rejected as ``malformed``; the names and values are then validated by
 
 import time
 
+from beam_observer.core import pacing
 from beam_observer.core.estimator import (
     make_observer, NS, SampleRejected, STATUSES, StreamingEstimator)
 from beam_observer.core.reconfigure import prepare_settings
@@ -327,7 +328,7 @@ class ObserverNode(ManagedNode):
     def _publish_arrivals(self, tick, now):
         """``publish: sample``: publish what the arrival folded in; pace the timer."""
         if tick is not None:
-            self.rate.tick(self.estimator.updates(tick, timer=False))
+            self.rate.tick(pacing.updates(self.estimator, tick, timer=False))
             self._publish(tick)
         self._pace(now)
 
@@ -336,14 +337,14 @@ class ObserverNode(ManagedNode):
         """Run the estimator's update (`StreamingEstimator.tick`) and publish what it says."""
         now = self._now_ns()
         tick = self.estimator.tick(now, time.monotonic())
-        self.rate.tick(self.estimator.updates(tick, timer=True))
+        self.rate.tick(pacing.updates(self.estimator, tick, timer=True))
         self._publish(tick)
         self._pace(now)
 
     def _pace(self, now=None):
-        """Run the timer at the period `StreamingEstimator.tick_period_ns` asks for now."""
-        want = self.estimator.tick_period_ns(self._period_ns,
-                                             self._now_ns() if now is None else now)
+        """Run the timer at the period `pacing.tick_period_ns` asks for now."""
+        want = pacing.tick_period_ns(self.estimator, self._period_ns,
+                                     self._now_ns() if now is None else now)
         if want != self._timer_ns:
             faster = want < self._timer_ns
             self._timer_ns = self.timer.timer_period_ns = want

@@ -30,15 +30,20 @@ def _samples(n):
     return out
 
 
+def _feed(pipe):
+    """Return a reliable QoS and the probe's ``/clock``, ``outputs`` and ``inputs`` publishers."""
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    return (reliable, pipe.probe.create_publisher(Clock, '/clock', 10),
+            pipe.probe.create_publisher(JointState, 'outputs', reliable),
+            pipe.probe.create_publisher(JointState, 'inputs', reliable))
+
+
 def _stream(context, samples, publish, namespace):
     """Publish the samples in order on sim time, one per clock millisecond; return estimates."""
     overrides = {'modes': 8, 'qos.samples': 'reliable', 'qos.depth': 1000,
                  'observer.publish': publish}
     with Pipeline(context, overrides, nodes=('observer',), namespace=namespace) as pipe:
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        clock = pipe.probe.create_publisher(Clock, '/clock', 10)
-        outputs = pipe.probe.create_publisher(JointState, 'outputs', reliable)
-        inputs = pipe.probe.create_publisher(JointState, 'inputs', reliable)
+        reliable, clock, outputs, inputs = _feed(pipe)
         estimates = pipe.record('estimate', JointState, qos=reliable, transform=lambda m: (
             stamp_to_ns(m.header.stamp), m.header.frame_id, np.array(m.position),
             np.array(m.velocity)))
@@ -161,10 +166,7 @@ def test_publish_sample_runs_the_timer_as_a_watchdog_while_samples_flow(ros_cont
                  'observer.publish': 'sample', 'observer.sensor_timeout': timeout}
     namespace = f'watchdog{int(timeout * 1000)}'
     with Pipeline(ros_context, overrides, nodes=('observer',), namespace=namespace) as pipe:
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        clock = pipe.probe.create_publisher(Clock, '/clock', 10)
-        outputs = pipe.probe.create_publisher(JointState, 'outputs', reliable)
-        inputs = pipe.probe.create_publisher(JointState, 'inputs', reliable)
+        reliable, clock, outputs, inputs = _feed(pipe)
         estimates = pipe.record('estimate', JointState, qos=reliable, transform=lambda m: (
             stamp_to_ns(m.header.stamp), m.header.frame_id))
         obs = pipe.observer
